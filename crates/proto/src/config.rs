@@ -1,0 +1,468 @@
+//! The environment config: one TOML file, typed, with unknown fields refused
+//! and every range checked. Errors name the file and the dotted field.
+//!
+//! Every section has defaults, so `EnvConfig::default()` is the embedded
+//! default and a file only states what it changes.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{check_range, ConfigError, FieldError};
+use crate::obs::ObsLayout;
+use crate::terrain::{TerrainGenome, TerrainKind};
+
+/// How the robot's joints are simulated (see the README's performance
+/// section for the measurement behind the default).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum JointModel {
+    /// Maximal coordinates, joints as constraints: fast, small drift.
+    #[default]
+    Impulse,
+    /// Reduced coordinates (Featherstone): exact joints, slower.
+    Multibody,
+}
+
+/// Physics stepping.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PhysicsConfig {
+    /// Physics time step, s.
+    pub dt: f32,
+    /// Physics steps per policy step.
+    pub decimation: u32,
+    /// Rapier solver iterations per physics step.
+    pub solver_iterations: u32,
+    /// Joint formulation.
+    pub joint_model: JointModel,
+    /// Friction coefficient of feet and ground.
+    pub friction: f32,
+}
+
+impl Default for PhysicsConfig {
+    fn default() -> Self {
+        PhysicsConfig {
+            dt: 0.005,
+            decimation: 4,
+            solver_iterations: 2,
+            joint_model: JointModel::Impulse,
+            friction: 1.0,
+        }
+    }
+}
+
+/// The robot: its URDF and its PD controller,
+/// `τ = clip(Kp·(scale·a + q0 − q) − Kd·q̇, ±effort)`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotConfig {
+    /// URDF file; relative paths are relative to the config file. `None`
+    /// uses the pup shipped in `configs/robots/pup.urdf` (embedded).
+    pub urdf: Option<PathBuf>,
+    /// Proportional gain, N·m/rad.
+    pub kp: f32,
+    /// Derivative gain, N·m·s/rad.
+    pub kd: f32,
+    /// Action → joint-target scale, rad.
+    pub action_scale: f32,
+    /// Actions are clipped to ±this before use.
+    pub action_clip: f32,
+    /// Default joint angles q0 by joint name, rad; joints not named get 0.
+    pub default_joint_pos: BTreeMap<String, f32>,
+    /// Height of the base above the terrain at spawn, m.
+    pub spawn_height: f32,
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        let mut q0 = BTreeMap::new();
+        for leg in ["fl", "fr", "rl", "rr"] {
+            let abduction = if leg.ends_with('l') { 0.1 } else { -0.1 };
+            let thigh = if leg.starts_with('f') { 0.8 } else { 1.0 };
+            q0.insert(format!("{leg}_hip"), abduction);
+            q0.insert(format!("{leg}_thigh"), thigh);
+            q0.insert(format!("{leg}_calf"), -1.5);
+        }
+        RobotConfig {
+            urdf: None,
+            kp: 20.0,
+            kd: 0.5,
+            action_scale: 0.25,
+            action_clip: 10.0,
+            default_joint_pos: q0,
+            spawn_height: 0.34,
+        }
+    }
+}
+
+/// The treat curriculum of PG-1 eq. 1.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CurriculumConfig {
+    /// Treat distance of a new env, m.
+    pub d_init: f32,
+    /// Floor of the distance, m.
+    pub d_min: f32,
+    /// Ceiling of the distance, m (the map must hold it).
+    pub d_max: f32,
+    /// Step Δ by which a fetch grows and a missed episode shrinks `d`, m.
+    pub delta: f32,
+    /// A treat is fetched when the base is within ε of it (horizontally), m.
+    pub epsilon: f32,
+    /// A new treat's heading is uniform within ± half this cone around the
+    /// base's heading, degrees (360 = any direction).
+    pub cone_deg: f32,
+}
+
+impl Default for CurriculumConfig {
+    fn default() -> Self {
+        CurriculumConfig {
+            d_init: 1.0,
+            d_min: 0.5,
+            d_max: 8.0,
+            delta: 0.5,
+            epsilon: 0.25,
+            cone_deg: 90.0,
+        }
+    }
+}
+
+/// Weights of the reward terms. All but `fetch` are rates, multiplied by the
+/// policy time step (as legged_gym does), so they do not depend on dt.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardWeights {
+    /// Bonus per fetched treat.
+    pub fetch: f32,
+    /// Per m/s of speed toward the treat.
+    pub progress: f32,
+    /// Per second alive.
+    pub alive: f32,
+    /// Penalty per (N·m)² summed over joints.
+    pub torque: f32,
+    /// Penalty per squared action change summed over joints.
+    pub action_rate: f32,
+    /// Penalty per squared horizontal component of projected gravity.
+    pub orientation: f32,
+}
+
+impl Default for RewardWeights {
+    fn default() -> Self {
+        RewardWeights {
+            fetch: 10.0,
+            progress: 1.0,
+            alive: 0.1,
+            torque: 1e-4,
+            action_rate: 0.01,
+            orientation: 1.0,
+        }
+    }
+}
+
+/// Episode, curriculum, reward and termination.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TaskConfig {
+    /// Episode length, s; reaching it is a truncation, not a termination.
+    pub episode_s: f32,
+    /// Terminate when the base tilts past this angle, degrees.
+    pub max_tilt_deg: f32,
+    /// Treat curriculum.
+    pub curriculum: CurriculumConfig,
+    /// Reward weights.
+    pub reward: RewardWeights,
+}
+
+impl Default for TaskConfig {
+    fn default() -> Self {
+        TaskConfig {
+            episode_s: 20.0,
+            max_tilt_deg: 60.0,
+            curriculum: CurriculumConfig::default(),
+            reward: RewardWeights::default(),
+        }
+    }
+}
+
+/// Observation shape.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObsConfig {
+    /// Height-scan points along the base's forward axis.
+    pub scan_nx: usize,
+    /// Height-scan points along the base's left axis.
+    pub scan_ny: usize,
+    /// Scan grid spacing, m.
+    pub scan_spacing: f32,
+}
+
+impl Default for ObsConfig {
+    fn default() -> Self {
+        ObsConfig {
+            scan_nx: 11,
+            scan_ny: 11,
+            scan_spacing: 0.15,
+        }
+    }
+}
+
+/// The square map each env's terrain is generated on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MapConfig {
+    /// Side of the square map, m (centred on the spawn point).
+    pub size: f32,
+    /// Heightfield cell size, m.
+    pub resolution: f32,
+}
+
+impl Default for MapConfig {
+    fn default() -> Self {
+        MapConfig {
+            size: 24.0,
+            resolution: 0.1,
+        }
+    }
+}
+
+/// A vectorised environment: B envs, each its own world, terrains assigned
+/// round-robin from `terrains`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvConfig {
+    /// Number of envs B.
+    pub num_envs: usize,
+    /// Base seed; env i uses a stream derived from (seed, i).
+    pub seed: u64,
+    /// Terrain genomes, assigned to envs round-robin.
+    pub terrains: Vec<TerrainGenome>,
+    /// Physics stepping.
+    pub physics: PhysicsConfig,
+    /// The robot.
+    pub robot: RobotConfig,
+    /// The task.
+    pub task: TaskConfig,
+    /// Observation shape.
+    pub obs: ObsConfig,
+    /// Terrain map.
+    pub map: MapConfig,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        EnvConfig {
+            num_envs: 16,
+            seed: 0,
+            terrains: vec![TerrainGenome::new(TerrainKind::Flat, 0.0, 0)],
+            physics: PhysicsConfig::default(),
+            robot: RobotConfig::default(),
+            task: TaskConfig::default(),
+            obs: ObsConfig::default(),
+            map: MapConfig::default(),
+        }
+    }
+}
+
+impl EnvConfig {
+    /// Reads, parses and validates a TOML file. A relative `robot.urdf` is
+    /// resolved against the file's folder.
+    pub fn from_file(path: impl AsRef<Path>) -> Result<EnvConfig, ConfigError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            file: path.to_path_buf(),
+            source,
+        })?;
+        let mut cfg = EnvConfig::from_toml_str(&text, path)?;
+        if let Some(urdf) = &cfg.robot.urdf {
+            if urdf.is_relative() {
+                let base = path.parent().unwrap_or(Path::new("."));
+                cfg.robot.urdf = Some(base.join(urdf));
+            }
+        }
+        Ok(cfg)
+    }
+
+    /// Parses and validates TOML text; `origin` names it in errors.
+    pub fn from_toml_str(text: &str, origin: impl AsRef<Path>) -> Result<EnvConfig, ConfigError> {
+        let origin = origin.as_ref();
+        let cfg: EnvConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            file: origin.to_path_buf(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        cfg.validate().map_err(|e| e.in_file(origin))?;
+        Ok(cfg)
+    }
+
+    /// Checks every range and cross-field rule.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        check_range("num_envs", self.num_envs, 1, 65_536)?;
+        if self.terrains.is_empty() {
+            return Err(FieldError {
+                field: "terrains".into(),
+                message: "at least one terrain genome is needed".into(),
+            });
+        }
+        for (i, t) in self.terrains.iter().enumerate() {
+            t.validate(&format!("terrains[{i}]"))?;
+        }
+        let p = &self.physics;
+        check_range("physics.dt", p.dt, 1e-4, 0.05)?;
+        check_range("physics.decimation", p.decimation, 1, 100)?;
+        check_range("physics.solver_iterations", p.solver_iterations, 1, 50)?;
+        check_range("physics.friction", p.friction, 0.0, 5.0)?;
+        let r = &self.robot;
+        check_range("robot.kp", r.kp, 0.0, 1e4)?;
+        check_range("robot.kd", r.kd, 0.0, 1e3)?;
+        check_range("robot.action_scale", r.action_scale, 0.0, 10.0)?;
+        check_range("robot.action_clip", r.action_clip, 0.0, 1e3)?;
+        check_range("robot.spawn_height", r.spawn_height, 0.01, 5.0)?;
+        for (name, q) in &r.default_joint_pos {
+            check_range(&format!("robot.default_joint_pos.{name}"), *q, -6.3, 6.3)?;
+        }
+        let t = &self.task;
+        check_range("task.episode_s", t.episode_s, 0.1, 3600.0)?;
+        check_range("task.max_tilt_deg", t.max_tilt_deg, 1.0, 180.0)?;
+        let c = &t.curriculum;
+        check_range("task.curriculum.d_min", c.d_min, 0.0, 1e3)?;
+        check_range("task.curriculum.d_max", c.d_max, c.d_min, 1e3)?;
+        check_range("task.curriculum.d_init", c.d_init, c.d_min, c.d_max)?;
+        check_range("task.curriculum.delta", c.delta, 0.0, 1e3)?;
+        check_range("task.curriculum.epsilon", c.epsilon, 0.01, 10.0)?;
+        check_range("task.curriculum.cone_deg", c.cone_deg, 0.0, 360.0)?;
+        let w = &t.reward;
+        for (name, v) in [
+            ("fetch", w.fetch),
+            ("progress", w.progress),
+            ("alive", w.alive),
+            ("torque", w.torque),
+            ("action_rate", w.action_rate),
+            ("orientation", w.orientation),
+        ] {
+            check_range(&format!("task.reward.{name}"), v, -1e6, 1e6)?;
+        }
+        let o = &self.obs;
+        check_range("obs.scan_nx", o.scan_nx, 0, 64)?;
+        check_range("obs.scan_ny", o.scan_ny, 0, 64)?;
+        check_range("obs.scan_spacing", o.scan_spacing, 0.01, 1.0)?;
+        let m = &self.map;
+        check_range("map.resolution", m.resolution, 0.02, 1.0)?;
+        check_range("map.size", m.size, 4.0, 200.0)?;
+        // The farthest treat must fit on the map with a margin.
+        let needed = 2.0 * (c.d_max + 2.0);
+        if m.size < needed {
+            return Err(FieldError {
+                field: "map.size".into(),
+                message: format!(
+                    "{} m cannot hold treats at task.curriculum.d_max = {} m; need at least {needed} m",
+                    m.size, c.d_max
+                ),
+            });
+        }
+        let cells = (m.size / m.resolution).round() as usize + 1;
+        check_range(
+            "map.size / map.resolution + 1 (cells per side)",
+            cells,
+            8,
+            4001,
+        )?;
+        Ok(())
+    }
+
+    /// The observation layout of this config for a robot with `num_joints`.
+    pub fn obs_layout(&self, num_joints: usize) -> ObsLayout {
+        ObsLayout {
+            num_joints,
+            scan_nx: self.obs.scan_nx,
+            scan_ny: self.obs.scan_ny,
+            scan_spacing_mm: (self.obs.scan_spacing * 1000.0).round() as u32,
+        }
+    }
+
+    /// Policy time step, s.
+    pub fn policy_dt(&self) -> f32 {
+        self.physics.dt * self.physics.decimation as f32
+    }
+
+    /// Policy steps per episode.
+    pub fn episode_steps(&self) -> u32 {
+        (self.task.episode_s / self.policy_dt()).round().max(1.0) as u32
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_config_is_valid_and_matches_the_design_numbers() {
+        let c = EnvConfig::default();
+        c.validate().unwrap();
+        assert_eq!(c.physics.dt, 0.005);
+        assert_eq!(c.physics.decimation, 4);
+        assert_eq!(c.episode_steps(), 1000);
+    }
+
+    #[test]
+    fn unknown_field_is_refused_with_file_and_key() {
+        let e = EnvConfig::from_toml_str("[physics]\ndt = 0.005\nwarp = 9\n", "my.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("my.toml"), "{e}");
+        assert!(e.contains("warp"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_names_the_dotted_field() {
+        let e =
+            EnvConfig::from_toml_str("[task.curriculum]\nd_min = 2.0\nd_init = 1.0\n", "c.toml")
+                .unwrap_err()
+                .to_string();
+        assert!(e.contains("c.toml"), "{e}");
+        assert!(e.contains("task.curriculum.d_init"), "{e}");
+        let e = EnvConfig::from_toml_str("[physics]\ndt = nan\n", "c.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("physics.dt"), "{e}");
+        let e = EnvConfig::from_toml_str(
+            "[[terrains]]\nkind = \"rough\"\ndifficulty = 3.0\n",
+            "c.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("terrains[0].difficulty"), "{e}");
+    }
+
+    #[test]
+    fn wrong_type_and_unknown_terrain_are_parse_errors() {
+        let e = EnvConfig::from_toml_str("num_envs = \"many\"\n", "c.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("num_envs"), "{e}");
+        let e = EnvConfig::from_toml_str(
+            "[[terrains]]\nkind = \"lava\"\ndifficulty = 0.1\n",
+            "c.toml",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("lava"), "{e}");
+    }
+
+    #[test]
+    fn missing_file_names_the_file() {
+        let e = EnvConfig::from_file("/nonexistent/x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("/nonexistent/x.toml"), "{e}");
+    }
+
+    #[test]
+    fn relative_urdf_resolves_next_to_the_config() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("env.toml");
+        std::fs::write(&path, "[robot]\nurdf = \"bot.urdf\"\n").unwrap();
+        let c = EnvConfig::from_file(&path).unwrap();
+        assert_eq!(c.robot.urdf.unwrap(), dir.path().join("bot.urdf"));
+    }
+}

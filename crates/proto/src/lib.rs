@@ -1,0 +1,17 @@
+//! pedigree's contracts: the config schema and its validation, the terrain
+//! genome, and the observation layout (with the hash every process checks).
+//!
+//! This crate depends on nothing of pedigree's; everything else depends on it.
+
+pub mod config;
+pub mod error;
+pub mod obs;
+pub mod terrain;
+
+pub use config::{
+    CurriculumConfig, EnvConfig, JointModel, ObsConfig, PhysicsConfig, RewardWeights, RobotConfig,
+    TaskConfig,
+};
+pub use error::ConfigError;
+pub use obs::{ObsField, ObsLayout};
+pub use terrain::{TerrainGenome, TerrainKind, TerrainParams};

@@ -1,0 +1,478 @@
+//! One pup in one world: PD control, observation, reward, termination and
+//! the treat curriculum.
+
+use std::sync::Arc;
+
+use pedigree_proto::obs::scales;
+use pedigree_proto::{EnvConfig, ObsLayout, TerrainGenome};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rapier3d::prelude::*;
+
+use crate::curriculum::Curriculum;
+use crate::robot::{RobotHandles, RobotModel, ROBOT_GROUP, TERRAIN_GROUP};
+use crate::terrain::HeightMap;
+
+/// Reward terms of the last step, each already weighted (their sum is the
+/// reward).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RewardTerms {
+    /// Fetch bonus.
+    pub fetch: f32,
+    /// Progress toward the treat.
+    pub progress: f32,
+    /// Alive bonus.
+    pub alive: f32,
+    /// Torque penalty (≤ 0).
+    pub torque: f32,
+    /// Action-rate penalty (≤ 0).
+    pub action_rate: f32,
+    /// Orientation penalty (≤ 0).
+    pub orientation: f32,
+}
+
+impl RewardTerms {
+    /// The reward: the sum of the terms.
+    pub fn total(&self) -> f32 {
+        self.fetch + self.progress + self.alive + self.torque + self.action_rate + self.orientation
+    }
+}
+
+/// What one policy step of one env produced besides its observation.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepInfo {
+    /// The reward.
+    pub reward: f32,
+    /// The episode terminated (fall, base contact, off the map, non-finite state).
+    pub done: bool,
+    /// The episode hit its time limit (not a termination).
+    pub truncated: bool,
+    /// A treat was fetched this step.
+    pub fetched: bool,
+    /// The state went non-finite; the env was reset.
+    pub nan_reset: bool,
+    /// The weighted reward terms.
+    pub terms: RewardTerms,
+}
+
+/// Counters kept over the env's life.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct EnvStats {
+    /// Episodes finished.
+    pub episodes: u64,
+    /// Treats fetched.
+    pub fetches: u64,
+    /// Resets caused by a non-finite state.
+    pub nan_resets: u64,
+    /// Treats fetched in the last finished episode.
+    pub last_episode_fetches: u32,
+}
+
+/// The physical state read back after a step.
+#[derive(Debug, Clone, Default)]
+struct State {
+    pos: Vector,
+    rot: Rotation,
+    linvel: Vector,
+    angvel: Vector,
+    q: Vec<f32>,
+    qd: Vec<f32>,
+}
+
+impl State {
+    fn is_finite(&self) -> bool {
+        self.pos.is_finite()
+            && self.rot.is_finite()
+            && self.linvel.is_finite()
+            && self.angvel.is_finite()
+            && self.q.iter().chain(&self.qd).all(|v| v.is_finite())
+    }
+}
+
+/// One env: its own world, terrain, robot and curriculum.
+pub struct PupEnv {
+    world: PhysicsWorld,
+    robot: RobotHandles,
+    terrain_collider: ColliderHandle,
+    map: Arc<HeightMap>,
+    genome: TerrainGenome,
+    terrain_id: u32,
+    model: Arc<RobotModel>,
+    cfg: Arc<EnvConfig>,
+    layout: ObsLayout,
+    rng: ChaCha8Rng,
+    curriculum: Curriculum,
+    treat: [f32; 2],
+    prev_dist: f32,
+    step_in_episode: u32,
+    episode_steps: u32,
+    last_action: Vec<f32>,
+    targets: Vec<f32>,
+    state: State,
+    stats: EnvStats,
+    cos_max_tilt: f32,
+}
+
+impl PupEnv {
+    /// Builds env number `terrain_id` on `map` (generated from `genome`),
+    /// seeded with `seed`.
+    pub fn new(
+        cfg: Arc<EnvConfig>,
+        model: Arc<RobotModel>,
+        genome: TerrainGenome,
+        map: Arc<HeightMap>,
+        terrain_id: u32,
+        seed: u64,
+    ) -> PupEnv {
+        let mut world = PhysicsWorld::new();
+        world.gravity = Vector::new(0.0, 0.0, -9.81);
+        world.integration_parameters.dt = cfg.physics.dt;
+        world.integration_parameters.num_solver_iterations = cfg.physics.solver_iterations as usize;
+        let ground = world.insert_body(RigidBodyBuilder::fixed());
+        let terrain_collider = world.insert_collider(
+            map.collider()
+                .friction(cfg.physics.friction)
+                .collision_groups(InteractionGroups::new(
+                    TERRAIN_GROUP,
+                    ROBOT_GROUP,
+                    InteractionTestMode::And,
+                )),
+            Some(ground),
+        );
+        let robot = model.spawn(&mut world, cfg.physics.joint_model, Pose::IDENTITY);
+        let n = model.num_joints();
+        let layout = cfg.obs_layout(n);
+        let mut env = PupEnv {
+            world,
+            robot,
+            terrain_collider,
+            map,
+            genome,
+            terrain_id,
+            layout,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            curriculum: Curriculum::new(&cfg.task.curriculum),
+            treat: [0.0; 2],
+            prev_dist: 0.0,
+            step_in_episode: 0,
+            episode_steps: cfg.episode_steps(),
+            last_action: vec![0.0; n],
+            targets: vec![0.0; n],
+            state: State {
+                q: vec![0.0; n],
+                qd: vec![0.0; n],
+                ..State::default()
+            },
+            stats: EnvStats::default(),
+            cos_max_tilt: cfg.task.max_tilt_deg.to_radians().cos(),
+            model,
+            cfg,
+        };
+        env.reset();
+        env
+    }
+
+    /// The observation layout.
+    pub fn layout(&self) -> &ObsLayout {
+        &self.layout
+    }
+
+    /// The terrain's genome.
+    pub fn genome(&self) -> &TerrainGenome {
+        &self.genome
+    }
+
+    /// Index of this env's terrain in the config's `terrains`.
+    pub fn terrain_id(&self) -> u32 {
+        self.terrain_id
+    }
+
+    /// The heightmap.
+    pub fn map(&self) -> &HeightMap {
+        &self.map
+    }
+
+    /// The curriculum state.
+    pub fn curriculum(&self) -> &Curriculum {
+        &self.curriculum
+    }
+
+    /// Lifetime counters.
+    pub fn stats(&self) -> EnvStats {
+        self.stats
+    }
+
+    /// Treat position (x, y), world frame.
+    pub fn treat(&self) -> [f32; 2] {
+        self.treat
+    }
+
+    /// Base position, world frame.
+    pub fn base_position(&self) -> [f32; 3] {
+        self.state.pos.into()
+    }
+
+    /// The world (for viewers and tests).
+    pub fn world(&self) -> &PhysicsWorld {
+        &self.world
+    }
+
+    /// The robot's handles in this world.
+    pub fn robot(&self) -> &RobotHandles {
+        &self.robot
+    }
+
+    /// Joint angles of the last step.
+    pub fn joint_positions(&self) -> &[f32] {
+        &self.state.q
+    }
+
+    /// Moves the base horizontally to `(x, y)`, keeping its height above the
+    /// terrain and its velocity (for tests and demonstrations).
+    pub fn place_base(&mut self, x: f32, y: f32) {
+        let dz = self.map.height_at(x, y) - self.map.height_at(self.state.pos.x, self.state.pos.y);
+        let shift = Vector::new(x - self.state.pos.x, y - self.state.pos.y, dz);
+        for &b in &self.robot.bodies {
+            let rb = &mut self.world.bodies[b];
+            let mut p = *rb.position();
+            p.translation += shift;
+            rb.set_position(p, true);
+        }
+        self.read_state();
+    }
+
+    /// Overwrites the base's linear velocity (tests use it to force a
+    /// non-finite state).
+    pub fn set_base_velocity(&mut self, v: [f32; 3]) {
+        self.world.bodies[self.robot.base].set_linvel(Vector::from(v), true);
+    }
+
+    /// Starts a new episode: robot in its default stance at the centre with
+    /// a random heading, and a treat at the curriculum distance.
+    pub fn reset(&mut self) {
+        let yaw = self
+            .rng
+            .random_range(-std::f32::consts::PI..std::f32::consts::PI);
+        // Stand above the highest ground under the footprint.
+        let mut ground = f32::NEG_INFINITY;
+        for dx in [-0.3, 0.0, 0.3] {
+            for dy in [-0.2, 0.0, 0.2] {
+                ground = ground.max(self.map.height_at(dx, dy));
+            }
+        }
+        let base = Pose::from_parts(
+            Vector::new(0.0, 0.0, ground + self.model.config.spawn_height),
+            Rotation::from_rotation_z(yaw),
+        );
+        self.robot.reset(&mut self.world, base);
+        let defaults: Vec<f32> = self.model.joints.iter().map(|j| j.default_pos).collect();
+        self.robot.set_targets(
+            &mut self.world,
+            &defaults,
+            self.model.config.kp,
+            self.model.config.kd,
+        );
+        self.last_action.fill(0.0);
+        self.step_in_episode = 0;
+        self.read_state();
+        let d = self.curriculum.distance();
+        self.spawn_treat(d);
+    }
+
+    /// Places the next treat `d` from the base, heading within the cone.
+    fn spawn_treat(&mut self, d: f32) {
+        let half_cone = 0.5 * self.cfg.task.curriculum.cone_deg.to_radians();
+        let yaw = self.yaw();
+        let limit = 0.5 * self.map.size() - 1.0;
+        let (x, y) = (self.state.pos.x, self.state.pos.y);
+        let mut treat = None;
+        for attempt in 0..16 {
+            // After a few misses, widen to any heading that stays on the map.
+            let spread = if attempt < 8 {
+                half_cone
+            } else {
+                std::f32::consts::PI
+            };
+            let heading = yaw
+                + if spread > 0.0 {
+                    self.rng.random_range(-spread..=spread)
+                } else {
+                    0.0
+                };
+            let t = [x + d * heading.cos(), y + d * heading.sin()];
+            if t[0].abs() < limit && t[1].abs() < limit {
+                treat = Some(t);
+                break;
+            }
+        }
+        self.treat = treat.unwrap_or_else(|| {
+            // Toward the centre: always on the map, since d_max fits it.
+            let heading = (-y).atan2(-x);
+            [x + d * heading.cos(), y + d * heading.sin()]
+        });
+        self.prev_dist = self.treat_distance();
+    }
+
+    fn yaw(&self) -> f32 {
+        let fwd = self.state.rot * Vector::X;
+        fwd.y.atan2(fwd.x)
+    }
+
+    fn treat_distance(&self) -> f32 {
+        let dx = self.treat[0] - self.state.pos.x;
+        let dy = self.treat[1] - self.state.pos.y;
+        (dx * dx + dy * dy).sqrt()
+    }
+
+    fn read_state(&mut self) {
+        let base = &self.world.bodies[self.robot.base];
+        self.state.pos = base.translation();
+        self.state.rot = *base.rotation();
+        self.state.linvel = base.linvel();
+        self.state.angvel = base.angvel();
+        self.robot
+            .read_joints(&self.world, &mut self.state.q, &mut self.state.qd);
+    }
+
+    /// Applies `action`, steps physics `decimation` times, writes the next
+    /// observation into `obs` (after an automatic reset when the episode
+    /// ended) and returns the step's reward and flags.
+    pub fn step(&mut self, action: &[f32], obs: &mut [f32]) -> StepInfo {
+        let rc = &self.model.config;
+        let (kp, kd) = (rc.kp, rc.kd);
+        let mut action_rate = 0.0;
+        for (i, (&a, spec)) in action.iter().zip(&self.model.joints).enumerate() {
+            // A non-finite action is treated as zero rather than fed to physics.
+            let a = if a.is_finite() {
+                a.clamp(-rc.action_clip, rc.action_clip)
+            } else {
+                0.0
+            };
+            action_rate += (a - self.last_action[i]).powi(2);
+            self.last_action[i] = a;
+            self.targets[i] =
+                (spec.default_pos + rc.action_scale * a).clamp(spec.lower, spec.upper);
+        }
+        self.robot
+            .set_targets(&mut self.world, &self.targets, kp, kd);
+        for _ in 0..self.cfg.physics.decimation {
+            self.world.step();
+        }
+        self.read_state();
+        self.step_in_episode += 1;
+
+        let mut info = StepInfo::default();
+        if !self.state.is_finite() {
+            self.stats.nan_resets += 1;
+            info.nan_reset = true;
+            info.done = true;
+            self.end_episode();
+            self.write_obs(obs);
+            return info;
+        }
+
+        let w = &self.cfg.task.reward;
+        let dt = self.cfg.policy_dt();
+        let mut torque_sq = 0.0;
+        for (i, spec) in self.model.joints.iter().enumerate() {
+            let tau = (kp * (self.targets[i] - self.state.q[i]) - kd * self.state.qd[i])
+                .clamp(-spec.effort, spec.effort);
+            torque_sq += tau * tau;
+        }
+        let gravity = self.state.rot.inverse() * Vector::NEG_Z;
+        let dist = self.treat_distance();
+        let mut terms = RewardTerms {
+            progress: w.progress * (self.prev_dist - dist),
+            alive: w.alive * dt,
+            torque: -w.torque * torque_sq * dt,
+            action_rate: -w.action_rate * action_rate * dt,
+            orientation: -w.orientation * (gravity.x * gravity.x + gravity.y * gravity.y) * dt,
+            fetch: 0.0,
+        };
+        self.prev_dist = dist;
+        if dist < self.cfg.task.curriculum.epsilon {
+            terms.fetch = w.fetch;
+            info.fetched = true;
+            self.stats.fetches += 1;
+            let next = self.curriculum.on_fetch();
+            self.spawn_treat(next);
+        }
+        info.terms = terms;
+        info.reward = terms.total();
+
+        let half = 0.5 * self.map.size() - 0.5;
+        let base_contact = self
+            .world
+            .narrow_phase
+            .contact_pair(self.robot.base_collider, self.terrain_collider)
+            .is_some_and(|p| p.has_any_active_contact());
+        let tilted = -gravity.z < self.cos_max_tilt;
+        let off_map = self.state.pos.x.abs() > half || self.state.pos.y.abs() > half;
+        let fell = self.state.pos.z < self.map.height_at(self.state.pos.x, self.state.pos.y) - 0.5;
+        info.done = base_contact || tilted || off_map || fell;
+        info.truncated = !info.done && self.step_in_episode >= self.episode_steps;
+        if info.done || info.truncated {
+            self.end_episode();
+        }
+        self.write_obs(obs);
+        info
+    }
+
+    fn end_episode(&mut self) {
+        self.stats.episodes += 1;
+        self.stats.last_episode_fetches = self.curriculum.on_episode_end();
+        self.reset();
+    }
+
+    /// Writes the current observation (layout in `pedigree_proto::obs`).
+    pub fn write_obs(&self, obs: &mut [f32]) {
+        let s = &self.state;
+        let inv = s.rot.inverse();
+        let gravity = inv * Vector::NEG_Z;
+        let lin = inv * s.linvel;
+        let ang = inv * s.angvel;
+        let mut k = 0;
+        let mut put = |v: f32| {
+            obs[k] = v;
+            k += 1;
+        };
+        for v in [gravity.x, gravity.y, gravity.z] {
+            put(v);
+        }
+        for v in [lin.x, lin.y, lin.z] {
+            put(v * scales::LIN_VEL);
+        }
+        for v in [ang.x, ang.y, ang.z] {
+            put(v * scales::ANG_VEL);
+        }
+        for (q, spec) in s.q.iter().zip(&self.model.joints) {
+            put((q - spec.default_pos) * scales::JOINT_POS);
+        }
+        for qd in &s.qd {
+            put(qd * scales::JOINT_VEL);
+        }
+        for a in &self.last_action {
+            put(*a);
+        }
+        let yaw = self.yaw();
+        let (sin, cos) = yaw.sin_cos();
+        let dx = self.treat[0] - s.pos.x;
+        let dy = self.treat[1] - s.pos.y;
+        put((cos * dx + sin * dy) * scales::TREAT);
+        put((-sin * dx + cos * dy) * scales::TREAT);
+        put((dx * dx + dy * dy).sqrt() * scales::TREAT);
+        let (nx, ny) = (self.layout.scan_nx, self.layout.scan_ny);
+        let spacing = self.cfg.obs.scan_spacing;
+        for i in 0..nx {
+            let fx = (i as f32 - 0.5 * (nx as f32 - 1.0)) * spacing;
+            for j in 0..ny {
+                let fy = (j as f32 - 0.5 * (ny as f32 - 1.0)) * spacing;
+                let wx = s.pos.x + cos * fx - sin * fy;
+                let wy = s.pos.y + sin * fx + cos * fy;
+                let h = s.pos.z - scales::HEIGHT_OFFSET - self.map.height_at(wx, wy);
+                put(h.clamp(-1.0, 1.0) * scales::HEIGHT);
+            }
+        }
+        debug_assert_eq!(k, self.layout.obs_dim());
+    }
+}

@@ -1,0 +1,45 @@
+//! The one error type of the simulator.
+
+use std::path::PathBuf;
+
+/// What can go wrong when building worlds.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    /// The URDF could not be read or parsed.
+    #[error("robot URDF {file}: {message}")]
+    Urdf {
+        /// The URDF file (`<embedded pup>` for the shipped one).
+        file: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// The robot config does not fit the URDF.
+    #[error("robot config field `{field}`: {message}")]
+    Robot {
+        /// Dotted config field at fault.
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// The config failed validation.
+    #[error(transparent)]
+    Config(#[from] pedigree_proto::ConfigError),
+    /// A caller passed buffers of the wrong size.
+    #[error("buffer `{name}` has {got} values, expected {expected}")]
+    Buffer {
+        /// Which buffer.
+        name: &'static str,
+        /// Its length.
+        got: usize,
+        /// The length required.
+        expected: usize,
+    },
+    /// Writing a picture failed.
+    #[error("writing {file}: {message}")]
+    Image {
+        /// The output file.
+        file: PathBuf,
+        /// What failed.
+        message: String,
+    },
+}

@@ -1,0 +1,21 @@
+//! pedigree's simulator: the pup (a 12-dof quadruped from URDF) on terrains
+//! generated from genomes, fetching treats under the PG-1 curriculum, in
+//! rapier3d worlds batched as a [`VecEnv`].
+//!
+//! It knows nothing of processes or IPC: [`VecEnv::step`] writes into slices
+//! the caller owns.
+
+pub mod curriculum;
+pub mod env;
+pub mod error;
+pub mod render;
+pub mod robot;
+pub mod terrain;
+pub mod vec_env;
+
+pub use curriculum::Curriculum;
+pub use env::{EnvStats, PupEnv, RewardTerms, StepInfo};
+pub use error::SimError;
+pub use robot::{RobotHandles, RobotModel};
+pub use terrain::{generate, HeightMap};
+pub use vec_env::{StepBuffers, StepSummary, TerrainScore, VecEnv};

@@ -1,0 +1,540 @@
+//! The robot: a URDF loaded with rapier3d-urdf, its actuated joints in URDF
+//! order, and per-world handles to read joint state and drive the PD motors.
+//!
+//! PD control runs inside rapier's joint motors (force-based model), so the
+//! solver applies `τ = clip(Kp·(target − q) − Kd·q̇, ±effort)` implicitly at
+//! every physics step; that is stabler than an explicit torque at dt 0.005.
+
+use std::path::{Path, PathBuf};
+
+use pedigree_proto::{JointModel, RobotConfig};
+use rapier3d::prelude::*;
+use rapier3d_urdf::{UrdfLoaderOptions, UrdfMultibodyOptions, UrdfRobot};
+
+use crate::error::SimError;
+
+/// The URDF shipped in `configs/robots/pup.urdf`, embedded so the binary
+/// runs from anywhere.
+pub const PUP_URDF: &str = include_str!("../../../configs/robots/pup.urdf");
+
+/// Collision group of robot links.
+pub const ROBOT_GROUP: Group = Group::GROUP_1;
+/// Collision group of the terrain.
+pub const TERRAIN_GROUP: Group = Group::GROUP_2;
+
+/// One actuated joint, as read from the URDF.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointSpec {
+    /// URDF joint name.
+    pub name: String,
+    /// Lower limit, rad.
+    pub lower: f32,
+    /// Upper limit, rad.
+    pub upper: f32,
+    /// Effort limit, N·m (the PD torque is clipped to it).
+    pub effort: f32,
+    /// Default angle q0, rad.
+    pub default_pos: f32,
+}
+
+/// A loaded robot: the rapier template (cloned into each world), its
+/// actuated joints and the link poses of its default stance.
+#[derive(Debug, Clone)]
+pub struct RobotModel {
+    template: UrdfRobot,
+    /// Actuated joints in URDF order.
+    pub joints: Vec<JointSpec>,
+    /// Index into the template's joints of each actuated joint.
+    joint_index: Vec<usize>,
+    root_link: usize,
+    /// Pose of every link relative to the root at q0.
+    stance: Vec<Pose>,
+    /// Total mass, kg.
+    pub mass: f32,
+    /// The config it was built with.
+    pub config: RobotConfig,
+}
+
+impl RobotModel {
+    /// Loads the URDF named by `cfg` (the embedded pup when `None`) and
+    /// checks that `cfg` fits it.
+    pub fn load(cfg: &RobotConfig, friction: f32) -> Result<RobotModel, SimError> {
+        let (text, file) = match &cfg.urdf {
+            None => (PUP_URDF.to_string(), PathBuf::from("<embedded pup>")),
+            Some(path) => (
+                std::fs::read_to_string(path).map_err(|e| SimError::Urdf {
+                    file: path.clone(),
+                    message: format!("cannot read: {e}"),
+                })?,
+                path.clone(),
+            ),
+        };
+        let mesh_dir = file.parent().unwrap_or(Path::new(".")).to_path_buf();
+        RobotModel::from_urdf_str(&text, &file, &mesh_dir, cfg, friction)
+    }
+
+    /// Builds the model from URDF text; `file` names it in errors.
+    pub fn from_urdf_str(
+        text: &str,
+        file: &Path,
+        mesh_dir: &Path,
+        cfg: &RobotConfig,
+        friction: f32,
+    ) -> Result<RobotModel, SimError> {
+        let urdf_err = |message: String| SimError::Urdf {
+            file: file.to_path_buf(),
+            message,
+        };
+        let options = UrdfLoaderOptions {
+            collider_blueprint: ColliderBuilder::default()
+                .density(0.0)
+                .friction(friction)
+                .collision_groups(InteractionGroups::new(
+                    ROBOT_GROUP,
+                    TERRAIN_GROUP,
+                    InteractionTestMode::And,
+                )),
+            rigid_body_blueprint: RigidBodyBuilder::dynamic().can_sleep(false),
+            ..UrdfLoaderOptions::default()
+        };
+        let (template, urdf) = UrdfRobot::from_str(text, options, mesh_dir)
+            .map_err(|e| urdf_err(format!("does not parse: {e:#}")))?;
+
+        let mut is_child = vec![false; template.links.len()];
+        for j in &template.joints {
+            is_child[j.link2] = true;
+        }
+        let roots: Vec<usize> = (0..template.links.len())
+            .filter(|&i| !is_child[i])
+            .collect();
+        let root_link = match roots.as_slice() {
+            [root] => *root,
+            _ => {
+                return Err(urdf_err(format!(
+                    "needs exactly one root link, found {}",
+                    roots.len()
+                )))
+            }
+        };
+        if template.links[root_link].colliders.is_empty() {
+            return Err(urdf_err(
+                "the root (base) link has no <collision>: base contact could not be detected"
+                    .into(),
+            ));
+        }
+
+        let mut joints = Vec::new();
+        let mut joint_index = Vec::new();
+        for (k, j) in template.joints.iter().enumerate() {
+            let u = &urdf.joints[j.urdf_joint_index];
+            match u.joint_type {
+                rapier3d_urdf::urdf_rs::JointType::Revolute
+                | rapier3d_urdf::urdf_rs::JointType::Continuous => {}
+                rapier3d_urdf::urdf_rs::JointType::Fixed => continue,
+                ref other => {
+                    return Err(urdf_err(format!(
+                        "joint `{}` has type {other:?}; only revolute, continuous and fixed joints are supported",
+                        u.name
+                    )))
+                }
+            }
+            let continuous = matches!(u.joint_type, rapier3d_urdf::urdf_rs::JointType::Continuous);
+            let (lower, upper) = if continuous {
+                (-std::f32::consts::PI, std::f32::consts::PI)
+            } else {
+                (u.limit.lower as f32, u.limit.upper as f32)
+            };
+            let effort = u.limit.effort as f32;
+            if !(effort > 0.0) {
+                return Err(urdf_err(format!(
+                    "joint `{}` has effort limit {effort}; a positive <limit effort> is required",
+                    u.name
+                )));
+            }
+            if !continuous && !(lower < upper) {
+                return Err(urdf_err(format!(
+                    "joint `{}` has lower limit {lower} ≥ upper limit {upper}",
+                    u.name
+                )));
+            }
+            joints.push(JointSpec {
+                name: u.name.clone(),
+                lower,
+                upper,
+                effort,
+                default_pos: 0.0,
+            });
+            joint_index.push(k);
+        }
+        if joints.is_empty() {
+            return Err(urdf_err("has no revolute joints to actuate".into()));
+        }
+        for (name, &q0) in &cfg.default_joint_pos {
+            let Some(spec) = joints.iter_mut().find(|j| &j.name == name) else {
+                let names: Vec<_> = joints.iter().map(|j| j.name.as_str()).collect();
+                return Err(SimError::Robot {
+                    field: format!("robot.default_joint_pos.{name}"),
+                    message: format!(
+                        "no such joint in {}; joints: {}",
+                        file.display(),
+                        names.join(", ")
+                    ),
+                });
+            };
+            if q0 < spec.lower || q0 > spec.upper {
+                return Err(SimError::Robot {
+                    field: format!("robot.default_joint_pos.{name}"),
+                    message: format!(
+                        "{q0} is outside the joint's limits [{}, {}]",
+                        spec.lower, spec.upper
+                    ),
+                });
+            }
+            spec.default_pos = q0;
+        }
+
+        let mass = urdf
+            .links
+            .iter()
+            .map(|l| l.inertial.mass.value as f32)
+            .sum();
+        let mut model = RobotModel {
+            template,
+            joints,
+            joint_index,
+            root_link,
+            stance: Vec::new(),
+            mass,
+            config: cfg.clone(),
+        };
+        model.stance = model.forward_kinematics();
+        Ok(model)
+    }
+
+    /// Number of actuated joints.
+    pub fn num_joints(&self) -> usize {
+        self.joints.len()
+    }
+
+    /// Link poses relative to the root with every actuated joint at q0
+    /// (fixed joints at 0). A child is `parent · frame1 · Rx(q) · frame2⁻¹`,
+    /// the same composition rapier's multibody uses.
+    fn forward_kinematics(&self) -> Vec<Pose> {
+        let links = &self.template.links;
+        let root_pose = *links[self.root_link].body.position();
+        let mut pose: Vec<Option<Pose>> = vec![None; links.len()];
+        pose[self.root_link] = Some(Pose::IDENTITY);
+        let angle_of = |k: usize| {
+            self.joint_index
+                .iter()
+                .position(|&i| i == k)
+                .map_or(0.0, |a| self.joints[a].default_pos)
+        };
+        // Parents may come after children in a URDF: sweep until settled.
+        for _ in 0..links.len() {
+            for (k, j) in self.template.joints.iter().enumerate() {
+                if let (Some(parent), None) = (pose[j.link1], pose[j.link2]) {
+                    let data = &j.joint;
+                    let rot = Pose::from_rotation(Rotation::from_rotation_x(angle_of(k)));
+                    pose[j.link2] =
+                        Some(parent * data.local_frame1 * rot * data.local_frame2.inverse());
+                }
+            }
+        }
+        // Links the loader placed relative to the URDF root frame keep their
+        // offset from the root body when unreachable (cannot happen for a tree).
+        pose.into_iter()
+            .enumerate()
+            .map(|(i, p)| p.unwrap_or_else(|| root_pose.inverse() * *links[i].body.position()))
+            .collect()
+    }
+
+    /// Inserts one copy of the robot into `world` with the root at `base`.
+    pub fn spawn(&self, world: &mut PhysicsWorld, model: JointModel, base: Pose) -> RobotHandles {
+        let mut robot = self.template.clone();
+        for (link, stance) in robot.links.iter_mut().zip(&self.stance) {
+            link.body.set_position(base * *stance, false);
+        }
+        let spec = |i: usize| &self.joints[i];
+        // Configure every actuated joint's motor before insertion.
+        for (a, &k) in self.joint_index.iter().enumerate() {
+            let data = &mut robot.joints[k].joint;
+            data.set_motor_model(JointAxis::AngX, MotorModel::ForceBased);
+            data.set_motor_max_force(JointAxis::AngX, spec(a).effort);
+            data.set_motor_position(
+                JointAxis::AngX,
+                spec(a).default_pos,
+                self.config.kp,
+                self.config.kd,
+            );
+        }
+        let frames: Vec<(Rotation, Rotation)> = self
+            .joint_index
+            .iter()
+            .map(|&k| {
+                let d = &robot.joints[k].joint;
+                (d.local_frame1.rotation, d.local_frame2.rotation)
+            })
+            .collect();
+        let (links, joints) = match model {
+            JointModel::Impulse => {
+                let h = robot.insert_using_impulse_joints(
+                    &mut world.bodies,
+                    &mut world.colliders,
+                    &mut world.impulse_joints,
+                );
+                let joints = self
+                    .joint_index
+                    .iter()
+                    .zip(&frames)
+                    .map(|(&k, &(f1, _))| ActuatedJoint {
+                        handle: JointHandleKind::Impulse(h.joints[k].joint),
+                        body1: h.joints[k].link1,
+                        body2: h.joints[k].link2,
+                        frame1: f1,
+                    })
+                    .collect();
+                (h.links, joints)
+            }
+            JointModel::Multibody => {
+                let h = robot.insert_using_multibody_joints(
+                    &mut world.bodies,
+                    &mut world.colliders,
+                    &mut world.multibody_joints,
+                    UrdfMultibodyOptions::DISABLE_SELF_CONTACTS,
+                );
+                let joints = self
+                    .joint_index
+                    .iter()
+                    .zip(&frames)
+                    .map(|(&k, &(f1, _))| ActuatedJoint {
+                        handle: JointHandleKind::Multibody(
+                            h.joints[k]
+                                .joint
+                                .expect("a tree URDF makes one multibody link per joint"),
+                        ),
+                        body1: h.joints[k].link1,
+                        body2: h.joints[k].link2,
+                        frame1: f1,
+                    })
+                    .collect();
+                (h.links, joints)
+            }
+        };
+        let bodies: Vec<RigidBodyHandle> = links.iter().map(|l| l.body).collect();
+        let handles = RobotHandles {
+            base: bodies[self.root_link],
+            base_collider: links[self.root_link].colliders[0].handle,
+            colliders: links
+                .iter()
+                .flat_map(|l| l.colliders.iter().map(|c| c.handle))
+                .collect(),
+            bodies,
+            joints,
+            stance: self.stance.clone(),
+            default_pos: self.joints.iter().map(|j| j.default_pos).collect(),
+            model,
+        };
+        // Multibody links follow their joint coordinates, which start at 0.
+        handles.reset(world, base);
+        handles
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+enum JointHandleKind {
+    Impulse(ImpulseJointHandle),
+    Multibody(MultibodyJointHandle),
+}
+
+#[derive(Debug, Clone)]
+struct ActuatedJoint {
+    handle: JointHandleKind,
+    body1: RigidBodyHandle,
+    body2: RigidBodyHandle,
+    frame1: Rotation,
+}
+
+/// One robot inside one world.
+#[derive(Debug, Clone)]
+pub struct RobotHandles {
+    /// The root (base) body.
+    pub base: RigidBodyHandle,
+    /// The base's first collider (base contact ends an episode).
+    pub base_collider: ColliderHandle,
+    /// Every collider of the robot.
+    pub colliders: Vec<ColliderHandle>,
+    /// Every link body, in template order.
+    pub bodies: Vec<RigidBodyHandle>,
+    joints: Vec<ActuatedJoint>,
+    stance: Vec<Pose>,
+    default_pos: Vec<f32>,
+    /// The joint formulation in use.
+    pub model: JointModel,
+}
+
+impl RobotHandles {
+    /// Reads joint angles and velocities into `q` and `qd`.
+    pub fn read_joints(&self, world: &PhysicsWorld, q: &mut [f32], qd: &mut [f32]) {
+        for (i, j) in self.joints.iter().enumerate() {
+            match j.handle {
+                JointHandleKind::Impulse(h) => {
+                    let b1 = &world.bodies[j.body1];
+                    let b2 = &world.bodies[j.body2];
+                    let joint = world.impulse_joints.get(h).expect("robot joint exists");
+                    q[i] = joint
+                        .data
+                        .as_revolute()
+                        .map_or(0.0, |r| r.angle(b1.rotation(), b2.rotation()));
+                    let axis = *b1.rotation() * j.frame1 * Vector::X;
+                    qd[i] = (b2.angvel() - b1.angvel()).dot(axis);
+                }
+                JointHandleKind::Multibody(h) => {
+                    let (mb, link_id) = world.multibody_joints.get(h).expect("robot joint exists");
+                    let link = mb.link(link_id).expect("link exists");
+                    q[i] = link.joint.coords()[3];
+                    qd[i] = mb.joint_velocity(link)[0];
+                }
+            }
+        }
+    }
+
+    /// Sets every actuated joint's PD target (rad).
+    pub fn set_targets(&self, world: &mut PhysicsWorld, targets: &[f32], kp: f32, kd: f32) {
+        for (j, &target) in self.joints.iter().zip(targets) {
+            match j.handle {
+                JointHandleKind::Impulse(h) => {
+                    if let Some(joint) = world.impulse_joints.get_mut(h, false) {
+                        joint
+                            .data
+                            .set_motor_position(JointAxis::AngX, target, kp, kd);
+                    }
+                }
+                JointHandleKind::Multibody(h) => {
+                    if let Some((mb, link_id)) = world.multibody_joints.get_mut(h) {
+                        if let Some(link) = mb.link_mut(link_id) {
+                            link.joint
+                                .data
+                                .set_motor_position(JointAxis::AngX, target, kp, kd);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Puts the robot back in its default stance at `base`, at rest.
+    pub fn reset(&self, world: &mut PhysicsWorld, base: Pose) {
+        for (&body, stance) in self.bodies.iter().zip(&self.stance) {
+            let rb = &mut world.bodies[body];
+            rb.set_position(base * *stance, true);
+            rb.set_linvel(Vector::ZERO, true);
+            rb.set_angvel(Vector::ZERO, true);
+            rb.reset_forces(true);
+            rb.reset_torques(true);
+        }
+        if self.model == JointModel::Multibody {
+            let mut q = vec![0.0; self.joints.len()];
+            let mut qd = vec![0.0; self.joints.len()];
+            self.read_joints(world, &mut q, &mut qd);
+            let mut multibody = None;
+            for (i, j) in self.joints.iter().enumerate() {
+                if let JointHandleKind::Multibody(h) = j.handle {
+                    if let Some((mb, link_id)) = world.multibody_joints.get_mut(h) {
+                        if let Some(link) = mb.link_mut(link_id) {
+                            link.joint.apply_displacement(&[self.default_pos[i] - q[i]]);
+                        }
+                    }
+                    multibody = Some(h);
+                }
+            }
+            if let Some(h) = multibody {
+                let PhysicsWorld {
+                    bodies,
+                    multibody_joints,
+                    ..
+                } = world;
+                if let Some((mb, _)) = multibody_joints.get_mut(h) {
+                    mb.generalized_velocity_mut().fill(0.0);
+                    mb.forward_kinematics(bodies, true);
+                    mb.update_rigid_bodies(bodies, false);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pup_has_twelve_joints_and_realistic_mass() {
+        let m = RobotModel::load(&RobotConfig::default(), 1.0).unwrap();
+        assert_eq!(m.num_joints(), 12);
+        assert!((10.0..=15.0).contains(&m.mass), "mass {}", m.mass);
+        let names: Vec<_> = m.joints.iter().take(3).map(|j| j.name.as_str()).collect();
+        assert_eq!(names, ["fl_hip", "fl_thigh", "fl_calf"]);
+        assert!(m
+            .joints
+            .iter()
+            .all(|j| j.effort > 0.0 && j.lower < j.default_pos && j.default_pos < j.upper));
+    }
+
+    #[test]
+    fn bad_urdf_is_refused_with_file_name() {
+        let cfg = RobotConfig::default();
+        let e = RobotModel::from_urdf_str(
+            "<robot name='x'><link",
+            Path::new("bad.urdf"),
+            Path::new("."),
+            &cfg,
+            1.0,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("bad.urdf") && e.contains("does not parse"),
+            "{e}"
+        );
+        let no_joints = "<robot name='x'><link name='a'><collision><geometry><box size='1 1 1'/></geometry></collision></link></robot>";
+        let e =
+            RobotModel::from_urdf_str(no_joints, Path::new("flat.urdf"), Path::new("."), &cfg, 1.0)
+                .unwrap_err()
+                .to_string();
+        assert!(
+            e.contains("flat.urdf") && e.contains("no revolute joints"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn q0_for_a_missing_joint_names_the_field() {
+        let mut cfg = RobotConfig::default();
+        cfg.default_joint_pos.insert("tail".into(), 0.0);
+        let e = RobotModel::load(&cfg, 1.0).unwrap_err().to_string();
+        assert!(e.contains("robot.default_joint_pos.tail"), "{e}");
+    }
+
+    #[test]
+    fn spawned_stance_reads_back_q0_in_both_models() {
+        let m = RobotModel::load(&RobotConfig::default(), 1.0).unwrap();
+        for model in [JointModel::Impulse, JointModel::Multibody] {
+            let mut world = PhysicsWorld::new();
+            let base = Pose::from_translation(Vector::new(0.0, 0.0, 1.0));
+            let r = m.spawn(&mut world, model, base);
+            world.step();
+            let mut q = vec![0.0; 12];
+            let mut qd = vec![0.0; 12];
+            r.read_joints(&world, &mut q, &mut qd);
+            for (qi, j) in q.iter().zip(&m.joints) {
+                assert!(
+                    (qi - j.default_pos).abs() < 0.02,
+                    "{model:?} {}: {qi} vs {}",
+                    j.name,
+                    j.default_pos
+                );
+            }
+        }
+    }
+}

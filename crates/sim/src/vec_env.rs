@@ -1,0 +1,237 @@
+//! `VecEnv`: B envs, each its own world, stepped in turn on one thread.
+//! Results go into slices the caller owns, so a sim actor can hand it
+//! shared memory directly.
+
+use std::sync::Arc;
+
+use pedigree_proto::{EnvConfig, ObsLayout, TerrainGenome};
+
+use crate::env::{PupEnv, StepInfo};
+use crate::error::SimError;
+use crate::robot::RobotModel;
+use crate::terrain;
+
+/// Where one `step` writes its results; each slice holds one entry per env
+/// (`obs` holds `num_envs × obs_dim`, env-major).
+pub struct StepBuffers<'a> {
+    /// Observations after the step (after automatic resets).
+    pub obs: &'a mut [f32],
+    /// Rewards.
+    pub reward: &'a mut [f32],
+    /// 1 where the episode terminated.
+    pub done: &'a mut [u8],
+    /// 1 where the episode hit its time limit.
+    pub truncated: &'a mut [u8],
+    /// Index of each env's terrain in the config's `terrains`.
+    pub terrain_id: &'a mut [u32],
+}
+
+/// Totals over the envs of one `step`.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepSummary {
+    /// Treats fetched.
+    pub fetches: u32,
+    /// Episodes ended (terminated or truncated).
+    pub episodes_ended: u32,
+    /// Envs reset because their state went non-finite.
+    pub nan_resets: u32,
+}
+
+/// Curriculum standing of the envs on one terrain.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct TerrainScore {
+    /// The terrain.
+    pub genome: TerrainGenome,
+    /// Envs on it.
+    pub envs: usize,
+    /// Median curriculum distance `d` over those envs, m: the terrain score
+    /// once `d` has saturated.
+    pub median_distance: f32,
+    /// Mean `d`, m.
+    pub mean_distance: f32,
+    /// Treats fetched per finished episode, averaged over all episodes so far.
+    pub fetches_per_episode: f32,
+    /// Episodes finished.
+    pub episodes: u64,
+}
+
+/// A batch of pup envs.
+pub struct VecEnv {
+    envs: Vec<PupEnv>,
+    cfg: Arc<EnvConfig>,
+    model: Arc<RobotModel>,
+    layout: ObsLayout,
+}
+
+/// SplitMix64: decorrelates the per-env seeds derived from one base seed.
+fn splitmix64(mut x: u64) -> u64 {
+    x = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    x ^ (x >> 31)
+}
+
+impl VecEnv {
+    /// Validates `cfg`, loads the robot, generates each terrain once and
+    /// builds `cfg.num_envs` envs, terrains assigned round-robin.
+    pub fn new(cfg: EnvConfig) -> Result<VecEnv, SimError> {
+        cfg.validate().map_err(|e| e.in_file("<config>"))?;
+        let model = Arc::new(RobotModel::load(&cfg.robot, cfg.physics.friction)?);
+        VecEnv::with_model(cfg, model)
+    }
+
+    /// As [`VecEnv::new`] with an already loaded robot.
+    pub fn with_model(cfg: EnvConfig, model: Arc<RobotModel>) -> Result<VecEnv, SimError> {
+        let cfg = Arc::new(cfg);
+        let maps: Vec<_> = cfg
+            .terrains
+            .iter()
+            .map(|g| Arc::new(terrain::generate(g, &cfg.map)))
+            .collect();
+        let envs = (0..cfg.num_envs)
+            .map(|i| {
+                let t = i % cfg.terrains.len();
+                PupEnv::new(
+                    cfg.clone(),
+                    model.clone(),
+                    cfg.terrains[t],
+                    maps[t].clone(),
+                    t as u32,
+                    splitmix64(cfg.seed ^ splitmix64(i as u64)),
+                )
+            })
+            .collect();
+        let layout = cfg.obs_layout(model.num_joints());
+        Ok(VecEnv {
+            envs,
+            cfg,
+            model,
+            layout,
+        })
+    }
+
+    /// Number of envs B.
+    pub fn num_envs(&self) -> usize {
+        self.envs.len()
+    }
+
+    /// Observation size per env.
+    pub fn obs_dim(&self) -> usize {
+        self.layout.obs_dim()
+    }
+
+    /// Action size per env.
+    pub fn action_dim(&self) -> usize {
+        self.layout.action_dim()
+    }
+
+    /// The observation layout (its `hash()` is what processes compare).
+    pub fn layout(&self) -> &ObsLayout {
+        &self.layout
+    }
+
+    /// The config in use.
+    pub fn config(&self) -> &EnvConfig {
+        &self.cfg
+    }
+
+    /// The robot model.
+    pub fn robot(&self) -> &RobotModel {
+        &self.model
+    }
+
+    /// The envs.
+    pub fn envs(&self) -> &[PupEnv] {
+        &self.envs
+    }
+
+    /// Mutable access to one env (tests and viewers).
+    pub fn env_mut(&mut self, i: usize) -> &mut PupEnv {
+        &mut self.envs[i]
+    }
+
+    /// Writes the current observations (e.g. the first ones, before any step).
+    pub fn observe(&self, obs: &mut [f32]) -> Result<(), SimError> {
+        let d = self.obs_dim();
+        check("obs", obs.len(), self.num_envs() * d)?;
+        for (env, o) in self.envs.iter().zip(obs.chunks_exact_mut(d)) {
+            env.write_obs(o);
+        }
+        Ok(())
+    }
+
+    /// Steps every env with its slice of `actions` (`num_envs × action_dim`).
+    pub fn step(&mut self, actions: &[f32], out: StepBuffers<'_>) -> Result<StepSummary, SimError> {
+        let (b, d, a) = (self.num_envs(), self.obs_dim(), self.action_dim());
+        check("actions", actions.len(), b * a)?;
+        check("obs", out.obs.len(), b * d)?;
+        check("reward", out.reward.len(), b)?;
+        check("done", out.done.len(), b)?;
+        check("truncated", out.truncated.len(), b)?;
+        check("terrain_id", out.terrain_id.len(), b)?;
+        let mut summary = StepSummary::default();
+        for (i, env) in self.envs.iter_mut().enumerate() {
+            let info: StepInfo = env.step(
+                &actions[i * a..(i + 1) * a],
+                &mut out.obs[i * d..(i + 1) * d],
+            );
+            out.reward[i] = info.reward;
+            out.done[i] = info.done as u8;
+            out.truncated[i] = info.truncated as u8;
+            out.terrain_id[i] = env.terrain_id();
+            summary.fetches += info.fetched as u32;
+            summary.episodes_ended += (info.done || info.truncated) as u32;
+            summary.nan_resets += info.nan_reset as u32;
+        }
+        Ok(summary)
+    }
+
+    /// Curriculum standing per terrain, in the order of the config's `terrains`.
+    pub fn terrain_scores(&self) -> Vec<TerrainScore> {
+        self.cfg
+            .terrains
+            .iter()
+            .enumerate()
+            .map(|(t, genome)| {
+                let on: Vec<&PupEnv> = self
+                    .envs
+                    .iter()
+                    .filter(|e| e.terrain_id() as usize == t)
+                    .collect();
+                let mut d: Vec<f32> = on.iter().map(|e| e.curriculum().distance()).collect();
+                d.sort_by(f32::total_cmp);
+                let median = match d.len() {
+                    0 => f32::NAN,
+                    n if n % 2 == 1 => d[n / 2],
+                    n => 0.5 * (d[n / 2 - 1] + d[n / 2]),
+                };
+                let episodes: u64 = on.iter().map(|e| e.stats().episodes).sum();
+                let fetches: u64 = on.iter().map(|e| e.stats().fetches).sum();
+                TerrainScore {
+                    genome: *genome,
+                    envs: on.len(),
+                    median_distance: median,
+                    mean_distance: d.iter().sum::<f32>() / d.len().max(1) as f32,
+                    fetches_per_episode: if episodes == 0 {
+                        0.0
+                    } else {
+                        fetches as f32 / episodes as f32
+                    },
+                    episodes,
+                }
+            })
+            .collect()
+    }
+}
+
+fn check(name: &'static str, got: usize, expected: usize) -> Result<(), SimError> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(SimError::Buffer {
+            name,
+            got,
+            expected,
+        })
+    }
+}
