@@ -1,1 +1,127 @@
-fn main() {}
+//! The `pedigree` binary: subcommands and wiring only; the work lives in
+//! the library crates.
+
+mod bench;
+mod rollout;
+mod terrain_cmd;
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use pedigree_proto::{EnvConfig, JointModel, TerrainGenome};
+
+/// pedigree: evolve legged-robot locomotion policies by parental guidance.
+#[derive(Parser)]
+#[command(version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Terrain tools.
+    Terrain {
+        #[command(subcommand)]
+        command: TerrainCommand,
+    },
+    /// Benchmarks that print their figures.
+    Bench {
+        #[command(subcommand)]
+        command: BenchCommand,
+    },
+    /// Roll out a random policy on terrains: per-terrain curriculum report,
+    /// terrain pictures and a JSON summary.
+    Rollout(RolloutArgs),
+}
+
+#[derive(Subcommand)]
+enum TerrainCommand {
+    /// Write a PNG heightmap (with the treat ring) for each genome.
+    Render {
+        /// Genomes as kind:difficulty[:seed], e.g. stairs_up:0.5:7.
+        #[arg(required = true)]
+        genomes: Vec<TerrainGenome>,
+        /// Output folder.
+        #[arg(long, default_value = "runs/terrains")]
+        out: PathBuf,
+        /// Radius of the treat ring, m (default: the config's d_init).
+        #[arg(long)]
+        ring: Option<f32>,
+        /// Pixels per heightfield cell.
+        #[arg(long, default_value_t = 2)]
+        px: usize,
+        /// Env config TOML (map size, resolution, curriculum).
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// Simulator throughput: env steps/s per core, physics steps/s, µs per env step.
+    Sim(bench::SimArgs),
+    /// Multibody against impulse joints on every terrain: speed and stability.
+    Joints(bench::JointsArgs),
+}
+
+/// Arguments of `pedigree rollout`.
+#[derive(clap::Args)]
+pub struct RolloutArgs {
+    /// Env config TOML (default: the embedded default).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Terrains (override the config's), as kind:difficulty[:seed].
+    #[arg(long, num_args = 1..)]
+    terrain: Vec<TerrainGenome>,
+    /// Envs (overrides the config's).
+    #[arg(long)]
+    envs: Option<usize>,
+    /// Simulated seconds per env.
+    #[arg(long, default_value_t = 20.0)]
+    seconds: f32,
+    /// Output folder.
+    #[arg(long, default_value = "runs/rollout")]
+    out: PathBuf,
+}
+
+/// Loads the env config from `path`, or the embedded default.
+pub fn load_config(path: Option<&PathBuf>) -> Result<EnvConfig> {
+    Ok(match path {
+        Some(p) => EnvConfig::from_file(p)?,
+        None => EnvConfig::default(),
+    })
+}
+
+/// Parses a joint model name for clap.
+pub fn parse_joint_model(s: &str) -> Result<JointModel, String> {
+    match s {
+        "impulse" => Ok(JointModel::Impulse),
+        "multibody" => Ok(JointModel::Multibody),
+        _ => Err(format!(
+            "unknown joint model `{s}`; expected impulse or multibody"
+        )),
+    }
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Terrain {
+            command:
+                TerrainCommand::Render {
+                    genomes,
+                    out,
+                    ring,
+                    px,
+                    config,
+                },
+        } => terrain_cmd::render(&genomes, &out, ring, px, config.as_ref()),
+        Command::Bench { command } => match command {
+            BenchCommand::Sim(args) => bench::sim(&args),
+            BenchCommand::Joints(args) => bench::joints(&args),
+        },
+        Command::Rollout(args) => rollout::run(&args),
+    }
+}

@@ -87,8 +87,8 @@ impl Default for RobotConfig {
         }
         RobotConfig {
             urdf: None,
-            kp: 20.0,
-            kd: 0.5,
+            kp: 40.0,
+            kd: 1.0,
             action_scale: 0.25,
             action_clip: 10.0,
             default_joint_pos: q0,

@@ -355,14 +355,21 @@ impl PupEnv {
         }
         self.robot
             .set_targets(&mut self.world, &self.targets, kp, kd);
+        // Rapier quarantines (rolls back and disables) bodies whose state
+        // went non-finite; that counts as non-finite here too.
+        let mut quarantined = false;
         for _ in 0..self.cfg.physics.decimation {
             self.world.step();
+            if !self.world.quarantine().is_empty() {
+                quarantined = true;
+                break;
+            }
         }
         self.read_state();
         self.step_in_episode += 1;
 
         let mut info = StepInfo::default();
-        if !self.state.is_finite() {
+        if quarantined || !self.state.is_finite() {
             self.stats.nan_resets += 1;
             info.nan_reset = true;
             info.done = true;

@@ -268,12 +268,12 @@ impl RobotModel {
                 self.config.kd,
             );
         }
-        let frames: Vec<(Rotation, Rotation)> = self
+        let frames: Vec<(Pose, Pose)> = self
             .joint_index
             .iter()
             .map(|&k| {
                 let d = &robot.joints[k].joint;
-                (d.local_frame1.rotation, d.local_frame2.rotation)
+                (d.local_frame1, d.local_frame2)
             })
             .collect();
         let (links, joints) = match model {
@@ -287,11 +287,12 @@ impl RobotModel {
                     .joint_index
                     .iter()
                     .zip(&frames)
-                    .map(|(&k, &(f1, _))| ActuatedJoint {
+                    .map(|(&k, &(frame1, frame2))| ActuatedJoint {
                         handle: JointHandleKind::Impulse(h.joints[k].joint),
                         body1: h.joints[k].link1,
                         body2: h.joints[k].link2,
-                        frame1: f1,
+                        frame1,
+                        frame2,
                     })
                     .collect();
                 (h.links, joints)
@@ -307,7 +308,7 @@ impl RobotModel {
                     .joint_index
                     .iter()
                     .zip(&frames)
-                    .map(|(&k, &(f1, _))| ActuatedJoint {
+                    .map(|(&k, &(frame1, frame2))| ActuatedJoint {
                         handle: JointHandleKind::Multibody(
                             h.joints[k]
                                 .joint
@@ -315,7 +316,8 @@ impl RobotModel {
                         ),
                         body1: h.joints[k].link1,
                         body2: h.joints[k].link2,
-                        frame1: f1,
+                        frame1,
+                        frame2,
                     })
                     .collect();
                 (h.links, joints)
@@ -352,7 +354,8 @@ struct ActuatedJoint {
     handle: JointHandleKind,
     body1: RigidBodyHandle,
     body2: RigidBodyHandle,
-    frame1: Rotation,
+    frame1: Pose,
+    frame2: Pose,
 }
 
 /// One robot inside one world.
@@ -386,7 +389,7 @@ impl RobotHandles {
                         .data
                         .as_revolute()
                         .map_or(0.0, |r| r.angle(b1.rotation(), b2.rotation()));
-                    let axis = *b1.rotation() * j.frame1 * Vector::X;
+                    let axis = *b1.rotation() * j.frame1.rotation * Vector::X;
                     qd[i] = (b2.angvel() - b1.angvel()).dot(axis);
                 }
                 JointHandleKind::Multibody(h) => {
@@ -397,6 +400,20 @@ impl RobotHandles {
                 }
             }
         }
+    }
+
+    /// The largest distance, m, between the two bodies' anchors of any
+    /// actuated joint: zero for an exact joint, the constraint drift for
+    /// impulse joints.
+    pub fn max_anchor_drift(&self, world: &PhysicsWorld) -> f32 {
+        self.joints
+            .iter()
+            .map(|j| {
+                let a1 = world.bodies[j.body1].position() * j.frame1.translation;
+                let a2 = world.bodies[j.body2].position() * j.frame2.translation;
+                (a1 - a2).length()
+            })
+            .fold(0.0, f32::max)
     }
 
     /// Sets every actuated joint's PD target (rad).
@@ -427,11 +444,18 @@ impl RobotHandles {
     pub fn reset(&self, world: &mut PhysicsWorld, base: Pose) {
         for (&body, stance) in self.bodies.iter().zip(&self.stance) {
             let rb = &mut world.bodies[body];
+            // Undo a quarantine (rapier disables bodies that went non-finite).
+            rb.set_enabled(true);
             rb.set_position(base * *stance, true);
             rb.set_linvel(Vector::ZERO, true);
             rb.set_angvel(Vector::ZERO, true);
             rb.reset_forces(true);
             rb.reset_torques(true);
+        }
+        for &c in &self.colliders {
+            if let Some(collider) = world.colliders.get_mut(c) {
+                collider.set_enabled(true);
+            }
         }
         if self.model == JointModel::Multibody {
             let mut q = vec![0.0; self.joints.len()];

@@ -1,0 +1,209 @@
+//! `pedigree bench sim` and `pedigree bench joints`.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Result;
+use pedigree_proto::{JointModel, TerrainGenome, TerrainKind};
+use pedigree_sim::{StepBuffers, VecEnv};
+use rand::{Rng, SeedableRng};
+
+/// Arguments of `pedigree bench sim`.
+#[derive(clap::Args)]
+pub struct SimArgs {
+    /// Number of envs in the (single-threaded) VecEnv.
+    #[arg(long, default_value_t = 16)]
+    envs: usize,
+    /// Terrain, as kind[:difficulty[:seed]].
+    #[arg(long, default_value = "rough")]
+    terrain: TerrainGenome,
+    /// Wall-clock seconds to measure for (after a warm-up).
+    #[arg(long, default_value_t = 20.0)]
+    seconds: f64,
+    /// Joint model (default: the config's).
+    #[arg(long, value_parser = crate::parse_joint_model)]
+    joint_model: Option<JointModel>,
+    /// Env config TOML.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Buffers for one VecEnv step.
+struct Buffers {
+    obs: Vec<f32>,
+    reward: Vec<f32>,
+    done: Vec<u8>,
+    truncated: Vec<u8>,
+    terrain_id: Vec<u32>,
+    actions: Vec<f32>,
+}
+
+impl Buffers {
+    fn new(env: &VecEnv) -> Buffers {
+        let b = env.num_envs();
+        Buffers {
+            obs: vec![0.0; b * env.obs_dim()],
+            reward: vec![0.0; b],
+            done: vec![0; b],
+            truncated: vec![0; b],
+            terrain_id: vec![0; b],
+            actions: vec![0.0; b * env.action_dim()],
+        }
+    }
+
+    /// Random actions in [-1, 1], then one step.
+    fn step_random(
+        &mut self,
+        env: &mut VecEnv,
+        rng: &mut impl Rng,
+    ) -> Result<pedigree_sim::StepSummary> {
+        self.actions
+            .iter_mut()
+            .for_each(|x| *x = rng.random_range(-1.0..=1.0));
+        Ok(env.step(
+            &self.actions,
+            StepBuffers {
+                obs: &mut self.obs,
+                reward: &mut self.reward,
+                done: &mut self.done,
+                truncated: &mut self.truncated,
+                terrain_id: &mut self.terrain_id,
+            },
+        )?)
+    }
+}
+
+/// Measures env steps/s of a single-threaded VecEnv with random actions.
+pub fn sim(args: &SimArgs) -> Result<()> {
+    let mut cfg = crate::load_config(args.config.as_ref())?;
+    cfg.num_envs = args.envs;
+    cfg.terrains = vec![args.terrain];
+    if let Some(m) = args.joint_model {
+        cfg.physics.joint_model = m;
+    }
+    let mut env = VecEnv::new(cfg.clone())?;
+    let mut buf = Buffers::new(&env);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+    for _ in 0..25 {
+        buf.step_random(&mut env, &mut rng)?;
+    }
+    let start = Instant::now();
+    let mut steps = 0u64;
+    let mut nan = 0u64;
+    while start.elapsed().as_secs_f64() < args.seconds {
+        nan += buf.step_random(&mut env, &mut rng)?.nan_resets as u64;
+        steps += 1;
+    }
+    let elapsed = start.elapsed().as_secs_f64();
+    let env_steps = steps * args.envs as u64;
+    let env_steps_per_s = env_steps as f64 / elapsed;
+    let physics_steps_per_s = env_steps_per_s * cfg.physics.decimation as f64;
+    let us_per_env_step = 1e6 / env_steps_per_s;
+    if args.json {
+        let out = serde_json::json!({
+            "envs": args.envs,
+            "terrain": args.terrain.to_string(),
+            "joint_model": format!("{:?}", cfg.physics.joint_model).to_lowercase(),
+            "solver_iterations": cfg.physics.solver_iterations,
+            "decimation": cfg.physics.decimation,
+            "threads": 1,
+            "seconds": elapsed,
+            "env_steps": env_steps,
+            "env_steps_per_s_per_core": env_steps_per_s,
+            "physics_steps_per_s": physics_steps_per_s,
+            "us_per_env_step": us_per_env_step,
+            "nan_resets": nan,
+        });
+        println!("{out}");
+    } else {
+        println!(
+            "{} envs on {} ({:?} joints, 1 core): {env_steps_per_s:.0} env steps/s, {physics_steps_per_s:.0} physics steps/s, {us_per_env_step:.1} µs per env step, {nan} non-finite resets",
+            args.envs, args.terrain, cfg.physics.joint_model
+        );
+    }
+    Ok(())
+}
+
+/// Arguments of `pedigree bench joints`.
+#[derive(clap::Args)]
+pub struct JointsArgs {
+    /// Physics steps per terrain and model.
+    #[arg(long, default_value_t = 10_000)]
+    steps: u32,
+    /// Terrain difficulty.
+    #[arg(long, default_value_t = 1.0)]
+    difficulty: f32,
+    /// Env config TOML.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Print JSON lines instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs random actions on every terrain with both joint models and reports
+/// speed, non-finite resets, joint anchor drift and limit overshoot.
+pub fn joints(args: &JointsArgs) -> Result<()> {
+    let base = crate::load_config(args.config.as_ref())?;
+    if !args.json {
+        println!(
+            "{:<16} {:<10} {:>10} {:>8} {:>8} {:>12} {:>14}",
+            "terrain", "joints", "µs/phys", "NaN", "falls", "drift (mm)", "overshoot (rad)"
+        );
+    }
+    for kind in TerrainKind::ALL {
+        for model in [JointModel::Impulse, JointModel::Multibody] {
+            let mut cfg = base.clone();
+            cfg.num_envs = 1;
+            cfg.terrains = vec![TerrainGenome::new(kind, args.difficulty, 1)];
+            cfg.physics.joint_model = model;
+            let mut env = VecEnv::new(cfg.clone())?;
+            let mut buf = Buffers::new(&env);
+            let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+            let policy_steps = (args.steps / cfg.physics.decimation).max(1);
+            let (mut nan, mut falls) = (0u64, 0u64);
+            let (mut drift, mut overshoot) = (0.0f32, 0.0f32);
+            let mut busy = 0.0f64;
+            for _ in 0..policy_steps {
+                let t = Instant::now();
+                let s = buf.step_random(&mut env, &mut rng)?;
+                busy += t.elapsed().as_secs_f64();
+                nan += s.nan_resets as u64;
+                falls += buf.done[0] as u64;
+                let e = &env.envs()[0];
+                drift = drift.max(e.robot().max_anchor_drift(e.world()));
+                for (q, j) in e.joint_positions().iter().zip(&env.robot().joints) {
+                    overshoot = overshoot.max(q - j.upper).max(j.lower - q);
+                }
+            }
+            let us = busy * 1e6 / (policy_steps * cfg.physics.decimation) as f64;
+            let model_name = format!("{model:?}").to_lowercase();
+            if args.json {
+                println!(
+                    "{}",
+                    serde_json::json!({
+                        "terrain": kind.name(), "difficulty": args.difficulty, "joint_model": model_name,
+                        "physics_steps": policy_steps * cfg.physics.decimation,
+                        "us_per_physics_step": us, "nan_resets": nan, "terminations": falls,
+                        "max_anchor_drift_m": drift, "max_limit_overshoot_rad": overshoot,
+                    })
+                );
+            } else {
+                println!(
+                    "{:<16} {:<10} {:>10.1} {:>8} {:>8} {:>12.2} {:>14.4}",
+                    kind.name(),
+                    model_name,
+                    us,
+                    nan,
+                    falls,
+                    drift * 1000.0,
+                    overshoot.max(0.0)
+                );
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,250 @@
+//! The pup's task: standing, curriculum, determinism, layout, NaN safety.
+
+mod common;
+
+use common::{config, noise, Rollout};
+use pedigree_proto::JointModel;
+
+#[test]
+fn pup_stands_still_under_zero_action_with_both_joint_models() {
+    for model in [JointModel::Impulse, JointModel::Multibody] {
+        let mut cfg = config(&["flat:0"], 2);
+        cfg.physics.joint_model = model;
+        let mut r = Rollout::new(cfg);
+        let zeros = vec![0.0; 2 * 12];
+        for step in 0..150 {
+            r.step(&zeros);
+            assert_eq!(r.done, [0, 0], "{model:?}: fell at step {step}");
+        }
+        let z = r.env.envs()[0].base_position()[2];
+        assert!((0.22..0.36).contains(&z), "{model:?}: base height {z}");
+    }
+}
+
+#[test]
+fn every_terrain_type_at_difficulty_one_stays_finite_under_random_actions() {
+    let kinds = [
+        "flat:1",
+        "slope_up:1",
+        "slope_down:1",
+        "stairs_up:1",
+        "stairs_down:1",
+        "rough:1:3",
+        "obstacles:1:4",
+        "stepping_stones:1",
+    ];
+    let mut r = Rollout::new(config(&kinds, kinds.len()));
+    let mut rng = 0x1234_5678_u64;
+    let mut actions = vec![0.0; kinds.len() * 12];
+    let mut nan_resets = 0;
+    for _ in 0..400 {
+        noise(&mut rng, &mut actions);
+        nan_resets += r.step(&actions).nan_resets;
+        assert!(
+            r.obs.iter().all(|v| v.is_finite()),
+            "non-finite observation escaped"
+        );
+        assert!(
+            r.reward.iter().all(|v| v.is_finite()),
+            "non-finite reward escaped"
+        );
+    }
+    assert_eq!(nan_resets, 0, "physics went non-finite");
+    for e in r.env.envs() {
+        let drift = e.robot().max_anchor_drift(e.world());
+        assert!(
+            drift < 0.05,
+            "{}: joint anchors {drift} m apart",
+            e.genome()
+        );
+    }
+}
+
+#[test]
+fn fetched_treat_moves_next_spawn_farther() {
+    let cfg = config(&["flat:0"], 1);
+    let (d0, delta) = (cfg.task.curriculum.d_init, cfg.task.curriculum.delta);
+    let mut r = Rollout::new(cfg);
+    let treat = r.env.envs()[0].treat();
+    r.env.env_mut(0).place_base(treat[0], treat[1]);
+    r.step(&[0.0; 12]);
+    let e = &r.env.envs()[0];
+    assert_eq!(e.stats().fetches, 1);
+    assert!((e.curriculum().distance() - (d0 + delta)).abs() < 1e-6);
+    // The next treat spawned d0 + Δ from where the base was at the fetch.
+    let treat_dist = r.obs[e.layout().field("treat_dist").unwrap().offset] / 0.2;
+    assert!(
+        (treat_dist - (d0 + delta)).abs() < 0.05,
+        "next treat at {treat_dist}"
+    );
+    assert!(r.reward[0] > 5.0, "fetch bonus paid: {}", r.reward[0]);
+}
+
+#[test]
+fn missed_episode_pulls_treat_closer() {
+    let mut cfg = config(&["flat:0"], 1);
+    cfg.task.episode_s = 0.2; // 10 policy steps
+    cfg.task.curriculum.d_init = 2.0;
+    let mut r = Rollout::new(cfg);
+    for _ in 0..10 {
+        r.step(&[0.0; 12]);
+    }
+    assert_eq!(r.truncated, [1], "time limit is a truncation");
+    assert_eq!(r.done, [0], "time limit is not a termination");
+    assert!((r.env.envs()[0].curriculum().distance() - 1.5).abs() < 1e-6);
+}
+
+#[test]
+fn missed_episodes_never_pull_the_treat_below_d_min() {
+    let mut cfg = config(&["flat:0"], 1);
+    cfg.task.episode_s = 0.1;
+    cfg.task.curriculum.d_init = 1.0;
+    cfg.task.curriculum.d_min = 0.75;
+    let mut r = Rollout::new(cfg);
+    for _ in 0..30 {
+        r.step(&[0.0; 12]);
+    }
+    assert!(r.env.envs()[0].stats().episodes >= 5);
+    assert_eq!(r.env.envs()[0].curriculum().distance(), 0.75);
+}
+
+#[test]
+fn same_seed_gives_bit_identical_rollouts_and_another_seed_does_not() {
+    let run = |seed: u64| {
+        let mut cfg = config(&["rough:0.8:2", "stairs_up:0.5"], 4);
+        cfg.seed = seed;
+        let mut r = Rollout::new(cfg);
+        let mut rng = 99u64;
+        let mut actions = vec![0.0; 4 * 12];
+        let mut trace = Vec::new();
+        for _ in 0..60 {
+            noise(&mut rng, &mut actions);
+            r.step(&actions);
+            trace.extend(r.obs.iter().map(|v| v.to_bits()));
+            trace.extend(r.reward.iter().map(|v| v.to_bits()));
+        }
+        trace
+    };
+    assert_eq!(run(5), run(5));
+    assert_ne!(run(5), run(6));
+}
+
+#[test]
+fn observation_follows_the_documented_layout() {
+    let mut r = Rollout::new(config(&["flat:0"], 1));
+    for _ in 0..25 {
+        r.step(&[0.0; 12]);
+    }
+    let e = &r.env.envs()[0];
+    let layout = *e.layout();
+    assert_eq!(r.obs.len(), layout.obs_dim());
+    let f = |name: &str| {
+        let f = layout.field(name).unwrap();
+        r.obs[f.offset..f.offset + f.len].to_vec()
+    };
+    let g = f("projected_gravity");
+    assert!(
+        g[2] < -0.98 && g[0].abs() < 0.1 && g[1].abs() < 0.1,
+        "upright: {g:?}"
+    );
+    assert!(
+        f("joint_pos").iter().all(|q| q.abs() < 0.3),
+        "near q0: {:?}",
+        f("joint_pos")
+    );
+    assert!(f("last_action").iter().all(|&a| a == 0.0));
+    let base = e.base_position();
+    let treat = e.treat();
+    let dist = ((treat[0] - base[0]).powi(2) + (treat[1] - base[1]).powi(2)).sqrt();
+    assert!((f("treat_dist")[0] - 0.2 * dist).abs() < 1e-4);
+    let tp = f("treat_pos");
+    assert!(((tp[0].powi(2) + tp[1].powi(2)).sqrt() - 0.2 * dist).abs() < 1e-4);
+    let expected_scan = ((base[2] - 0.3).clamp(-1.0, 1.0)) * 5.0;
+    assert!(f("height_scan")
+        .iter()
+        .all(|h| (h - expected_scan).abs() < 1e-4));
+    assert_eq!(
+        layout.hash(),
+        config(&["rough:1"], 3).obs_layout(12).hash(),
+        "terrain does not change the layout"
+    );
+}
+
+#[test]
+fn forced_non_finite_state_is_reset_flagged_and_counted() {
+    let mut r = Rollout::new(config(&["flat:0"], 2));
+    r.env.env_mut(0).set_base_velocity([f32::NAN, 0.0, 0.0]);
+    let s = r.step(&[0.0; 24]);
+    assert_eq!(s.nan_resets, 1);
+    assert_eq!(r.done[0], 1, "the episode ends");
+    assert_eq!(r.done[1], 0, "the other env is untouched");
+    assert!(r.obs.iter().all(|v| v.is_finite()));
+    assert!(r.reward.iter().all(|v| v.is_finite()));
+    assert_eq!(r.env.envs()[0].stats().nan_resets, 1);
+    // It goes on stepping normally afterwards.
+    let s = r.step(&[0.0; 24]);
+    assert_eq!(s.nan_resets, 0);
+    // A non-finite action is not fed to physics either.
+    let mut actions = vec![0.0; 24];
+    actions[3] = f32::INFINITY;
+    assert_eq!(r.step(&actions).nan_resets, 0);
+}
+
+#[test]
+fn bad_config_and_bad_urdf_are_clear_errors() {
+    let mut cfg = config(&["flat:0"], 1);
+    cfg.physics.decimation = 0;
+    let e = pedigree_sim::VecEnv::new(cfg).err().unwrap().to_string();
+    assert!(e.contains("physics.decimation"), "{e}");
+    let dir = tempfile::tempdir().unwrap();
+    let urdf = dir.path().join("broken.urdf");
+    std::fs::write(&urdf, "<robot name='b'><link name='x'>").unwrap();
+    let mut cfg = config(&["flat:0"], 1);
+    cfg.robot.urdf = Some(urdf.clone());
+    let e = pedigree_sim::VecEnv::new(cfg).err().unwrap().to_string();
+    assert!(
+        e.contains("broken.urdf") && e.contains("does not parse"),
+        "{e}"
+    );
+    let mut cfg = config(&["flat:0"], 1);
+    cfg.robot.urdf = Some(dir.path().join("missing.urdf"));
+    let e = pedigree_sim::VecEnv::new(cfg).err().unwrap().to_string();
+    assert!(
+        e.contains("missing.urdf") && e.contains("cannot read"),
+        "{e}"
+    );
+}
+
+#[test]
+fn buffers_of_the_wrong_size_are_refused() {
+    let mut r = Rollout::new(config(&["flat:0"], 2));
+    let e = r
+        .env
+        .step(
+            &[0.0; 12],
+            pedigree_sim::StepBuffers {
+                obs: &mut r.obs,
+                reward: &mut r.reward,
+                done: &mut r.done,
+                truncated: &mut r.truncated,
+                terrain_id: &mut r.terrain_id,
+            },
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("actions") && e.contains("24"), "{e}");
+}
+
+#[test]
+fn terrain_scores_report_distance_and_fetches_per_terrain() {
+    let mut r = Rollout::new(config(&["flat:0", "rough:0.5"], 4));
+    let treat = r.env.envs()[0].treat();
+    r.env.env_mut(0).place_base(treat[0], treat[1]);
+    r.step(&[0.0; 48]);
+    let scores = r.env.terrain_scores();
+    assert_eq!(scores.len(), 2);
+    assert_eq!(scores[0].envs, 2);
+    assert_eq!(scores[0].median_distance, 1.25, "median of 1.5 and 1.0");
+    assert_eq!(scores[1].median_distance, 1.0);
+    assert_eq!(r.terrain_id, [0, 1, 0, 1]);
+}
