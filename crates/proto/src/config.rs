@@ -33,8 +33,10 @@ pub struct PhysicsConfig {
     pub dt: f32,
     /// Physics steps per policy step.
     pub decimation: u32,
-    /// Rapier solver iterations per physics step.
+    /// Rapier solver iterations (substeps) per physics step.
     pub solver_iterations: u32,
+    /// Rapier PGS iterations inside each solver iteration.
+    pub pgs_iterations: u32,
     /// Joint formulation.
     pub joint_model: JointModel,
     /// Friction coefficient of feet and ground.
@@ -46,7 +48,10 @@ impl Default for PhysicsConfig {
         PhysicsConfig {
             dt: 0.005,
             decimation: 4,
-            solver_iterations: 2,
+            // One substep of eight PGS iterations: as stable as four substeps
+            // for impulse joints and ~25% cheaper (README, performance).
+            solver_iterations: 1,
+            pgs_iterations: 8,
             joint_model: JointModel::Impulse,
             friction: 1.0,
         }
@@ -311,6 +316,7 @@ impl EnvConfig {
         check_range("physics.dt", p.dt, 1e-4, 0.05)?;
         check_range("physics.decimation", p.decimation, 1, 100)?;
         check_range("physics.solver_iterations", p.solver_iterations, 1, 50)?;
+        check_range("physics.pgs_iterations", p.pgs_iterations, 1, 50)?;
         check_range("physics.friction", p.friction, 0.0, 5.0)?;
         let r = &self.robot;
         check_range("robot.kp", r.kp, 0.0, 1e4)?;
