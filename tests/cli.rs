@@ -113,6 +113,10 @@ fn rollout_reports_terrains_and_writes_summary_and_pictures() {
     assert_eq!(summary["policy_steps"], 50);
     assert_eq!(summary["terrains"].as_array().unwrap().len(), 2);
     assert_eq!(summary["nan_resets"], 0);
+    let per_env = summary["per_env"].as_array().unwrap();
+    assert_eq!(per_env.len(), 2);
+    assert_eq!(per_env[1]["terrain_id"], 1);
+    assert!(per_env[0]["distance"].as_f64().unwrap() >= 0.5);
     assert!(dir.path().join("terrain_1_obstacles.png").exists());
 }
 

@@ -101,6 +101,14 @@ pub fn run(args: &RolloutArgs) -> Result<()> {
         "nan_resets": nan,
         "obs_layout_hash": format!("{:016x}", env.layout().hash()),
         "terrains": scores,
+        "per_env": env.envs().iter().map(|e| serde_json::json!({
+            "terrain_id": e.terrain_id(),
+            "distance": e.curriculum().distance(),
+            "episodes": e.stats().episodes,
+            "fetches": e.stats().fetches,
+            "last_episode_fetches": e.stats().last_episode_fetches,
+            "nan_resets": e.stats().nan_resets,
+        })).collect::<Vec<_>>(),
     });
     let path = args.out.join("summary.json");
     std::fs::write(&path, serde_json::to_string_pretty(&summary)?)

@@ -128,7 +128,8 @@ impl PupEnv {
         world.gravity = Vector::new(0.0, 0.0, -9.81);
         world.integration_parameters.dt = cfg.physics.dt;
         world.integration_parameters.num_solver_iterations = cfg.physics.solver_iterations as usize;
-        world.integration_parameters.num_internal_pgs_iterations = cfg.physics.pgs_iterations as usize;
+        world.integration_parameters.num_internal_pgs_iterations =
+            cfg.physics.pgs_iterations as usize;
         let ground = world.insert_body(RigidBodyBuilder::fixed());
         let terrain_collider = world.insert_collider(
             map.collider()

@@ -145,13 +145,13 @@ impl RobotModel {
                 (u.limit.lower as f32, u.limit.upper as f32)
             };
             let effort = u.limit.effort as f32;
-            if !(effort > 0.0) {
+            if effort.is_nan() || effort <= 0.0 {
                 return Err(urdf_err(format!(
                     "joint `{}` has effort limit {effort}; a positive <limit effort> is required",
                     u.name
                 )));
             }
-            if !continuous && !(lower < upper) {
+            if !continuous && (lower.is_nan() || upper.is_nan() || lower >= upper) {
                 return Err(urdf_err(format!(
                     "joint `{}` has lower limit {lower} ≥ upper limit {upper}",
                     u.name

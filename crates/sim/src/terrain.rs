@@ -250,9 +250,9 @@ impl Shape {
             }
             Shape::Obstacles { blocks } => blocks
                 .iter()
-                .filter(|(b, _)| x >= b[0] && x <= b[1] && y >= b[2] && y <= b[3])
+                .rev()
+                .find(|(b, _)| x >= b[0] && x <= b[1] && y >= b[2] && y <= b[3])
                 .map(|(_, h)| *h)
-                .last()
                 .unwrap_or(0.0),
             Shape::Stones { size, gap } => {
                 if r <= PLATFORM_HALF {
@@ -305,11 +305,7 @@ mod tests {
         assert!(lo >= -0.1 - 1e-6 && hi <= 0.1 + 1e-6 && hi - lo > 0.1);
         for kind in TerrainKind::ALL {
             let h = generate(&TerrainGenome::new(kind, 1.0, 3), &m);
-            assert_eq!(
-                h.height_at(0.0, 0.0).abs() <= 0.1,
-                true,
-                "{kind:?} platform"
-            );
+            assert!(h.height_at(0.0, 0.0).abs() <= 0.1, "{kind:?} platform");
         }
     }
 

@@ -48,13 +48,14 @@ impl Rollout {
 
 /// A small config on `terrains` with `envs` envs.
 pub fn config(terrains: &[&str], envs: usize) -> EnvConfig {
-    let mut cfg = EnvConfig::default();
-    cfg.num_envs = envs;
-    cfg.terrains = terrains
-        .iter()
-        .map(|t| t.parse::<TerrainGenome>().unwrap())
-        .collect();
-    cfg
+    EnvConfig {
+        num_envs: envs,
+        terrains: terrains
+            .iter()
+            .map(|t| t.parse::<TerrainGenome>().unwrap())
+            .collect(),
+        ..EnvConfig::default()
+    }
 }
 
 /// Deterministic pseudo-random actions in [-1, 1] (xorshift).
