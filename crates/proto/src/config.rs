@@ -366,13 +366,16 @@ impl EnvConfig {
                 ),
             });
         }
-        let cells = (m.size / m.resolution).round() as usize + 1;
-        check_range(
-            "map.size / map.resolution + 1 (cells per side)",
-            cells,
-            8,
-            4001,
-        )?;
+        let points = (m.size / m.resolution).round() as usize + 1;
+        if points > 4001 {
+            return Err(FieldError {
+                field: "map.resolution".into(),
+                message: format!(
+                    "{} m cells on a {} m map make {points} points per side; at most 4001 are allowed",
+                    m.resolution, m.size
+                ),
+            });
+        }
         Ok(())
     }
 

@@ -240,6 +240,7 @@ impl PupEnv {
             p.translation += shift;
             rb.set_position(p, true);
         }
+        self.robot.sync_multibody_root(&mut self.world);
         self.read_state();
     }
 

@@ -473,17 +473,32 @@ impl RobotHandles {
                 }
             }
             if let Some(h) = multibody {
-                let PhysicsWorld {
-                    bodies,
-                    multibody_joints,
-                    ..
-                } = world;
-                if let Some((mb, _)) = multibody_joints.get_mut(h) {
+                if let Some((mb, _)) = world.multibody_joints.get_mut(h) {
                     mb.generalized_velocity_mut().fill(0.0);
-                    mb.forward_kinematics(bodies, true);
-                    mb.update_rigid_bodies(bodies, false);
                 }
             }
+            self.sync_multibody_root(world);
+        }
+    }
+
+    /// Multibody links follow their joint coordinates and root pose: after
+    /// the root body was moved by hand, re-read it and re-place the links.
+    /// Does nothing for impulse joints, whose bodies are the state.
+    pub fn sync_multibody_root(&self, world: &mut PhysicsWorld) {
+        let Some(h) = self.joints.iter().find_map(|j| match j.handle {
+            JointHandleKind::Multibody(h) => Some(h),
+            JointHandleKind::Impulse(_) => None,
+        }) else {
+            return;
+        };
+        let PhysicsWorld {
+            bodies,
+            multibody_joints,
+            ..
+        } = world;
+        if let Some((mb, _)) = multibody_joints.get_mut(h) {
+            mb.forward_kinematics(bodies, true);
+            mb.update_rigid_bodies(bodies, false);
         }
     }
 }

@@ -248,3 +248,18 @@ fn terrain_scores_report_distance_and_fetches_per_terrain() {
     assert_eq!(scores[1].median_distance, 1.0);
     assert_eq!(r.terrain_id, [0, 1, 0, 1]);
 }
+
+#[test]
+fn fetch_works_with_multibody_joints_too() {
+    let mut cfg = config(&["flat:0"], 1);
+    cfg.physics.joint_model = JointModel::Multibody;
+    let d0 = cfg.task.curriculum.d_init;
+    let mut r = Rollout::new(cfg);
+    let treat = r.env.envs()[0].treat();
+    r.env.env_mut(0).place_base(treat[0], treat[1]);
+    let base = r.env.envs()[0].base_position();
+    assert!((base[0] - treat[0]).abs() < 1e-3 && (base[1] - treat[1]).abs() < 1e-3);
+    r.step(&[0.0; 12]);
+    assert_eq!(r.env.envs()[0].stats().fetches, 1);
+    assert!(r.env.envs()[0].curriculum().distance() > d0);
+}
