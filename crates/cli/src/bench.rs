@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use anyhow::Result;
 use pedigree_proto::{JointModel, TerrainGenome, TerrainKind};
-use pedigree_sim::{StepBuffers, VecEnv};
+use pedigree_sim::{StepOutputs, VecEnv};
 use rand::{Rng, SeedableRng};
 
 /// Arguments of `pedigree bench sim`.
@@ -31,26 +31,17 @@ pub struct SimArgs {
     json: bool,
 }
 
-/// Buffers for one VecEnv step.
+/// Outputs and actions for stepping one VecEnv with random actions.
 struct Buffers {
-    obs: Vec<f32>,
-    reward: Vec<f32>,
-    done: Vec<u8>,
-    truncated: Vec<u8>,
-    terrain_id: Vec<u32>,
+    out: StepOutputs,
     actions: Vec<f32>,
 }
 
 impl Buffers {
     fn new(env: &VecEnv) -> Buffers {
-        let b = env.num_envs();
         Buffers {
-            obs: vec![0.0; b * env.obs_dim()],
-            reward: vec![0.0; b],
-            done: vec![0; b],
-            truncated: vec![0; b],
-            terrain_id: vec![0; b],
-            actions: vec![0.0; b * env.action_dim()],
+            out: StepOutputs::for_env(env),
+            actions: vec![0.0; env.num_envs() * env.action_dim()],
         }
     }
 
@@ -63,16 +54,7 @@ impl Buffers {
         self.actions
             .iter_mut()
             .for_each(|x| *x = rng.random_range(-1.0..=1.0));
-        Ok(env.step(
-            &self.actions,
-            StepBuffers {
-                obs: &mut self.obs,
-                reward: &mut self.reward,
-                done: &mut self.done,
-                truncated: &mut self.truncated,
-                terrain_id: &mut self.terrain_id,
-            },
-        )?)
+        Ok(env.step(&self.actions, self.out.buffers())?)
     }
 }
 
@@ -172,7 +154,7 @@ pub fn joints(args: &JointsArgs) -> Result<()> {
                 let s = buf.step_random(&mut env, &mut rng)?;
                 busy += t.elapsed().as_secs_f64();
                 nan += s.nan_resets as u64;
-                falls += buf.done[0] as u64;
+                falls += buf.out.done[0] as u64;
                 let e = &env.envs()[0];
                 drift = drift.max(e.robot().max_anchor_drift(e.world()));
                 for (q, j) in e.joint_positions().iter().zip(&env.robot().joints) {

@@ -3,7 +3,7 @@
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use pedigree_sim::{render, StepBuffers, VecEnv};
+use pedigree_sim::{render, StepOutputs, VecEnv};
 use rand::{Rng, SeedableRng};
 
 use crate::RolloutArgs;
@@ -28,11 +28,7 @@ pub fn run(args: &RolloutArgs) -> Result<()> {
         args.seconds,
         env.layout().hash()
     );
-    let mut obs = vec![0.0; b * d];
-    let mut reward = vec![0.0; b];
-    let mut done = vec![0u8; b];
-    let mut truncated = vec![0u8; b];
-    let mut terrain_id = vec![0u32; b];
+    let mut out = StepOutputs::for_env(&env);
     let mut actions = vec![0.0; b * a];
     let mut rng = rand::rngs::StdRng::seed_from_u64(cfg.seed);
     let mut total_reward = 0.0f64;
@@ -43,17 +39,8 @@ pub fn run(args: &RolloutArgs) -> Result<()> {
         actions
             .iter_mut()
             .for_each(|x| *x = rng.random_range(-1.0..=1.0));
-        let s = env.step(
-            &actions,
-            StepBuffers {
-                obs: &mut obs,
-                reward: &mut reward,
-                done: &mut done,
-                truncated: &mut truncated,
-                terrain_id: &mut terrain_id,
-            },
-        )?;
-        total_reward += reward.iter().map(|&r| r as f64).sum::<f64>();
+        let s = env.step(&actions, out.buffers())?;
+        total_reward += out.reward.iter().map(|&r| r as f64).sum::<f64>();
         fetches += s.fetches as u64;
         ended += s.episodes_ended as u64;
         nan += s.nan_resets as u64;

@@ -18,4 +18,4 @@ pub use env::{EnvStats, PupEnv, RewardTerms, StepInfo};
 pub use error::SimError;
 pub use robot::{RobotHandles, RobotModel};
 pub use terrain::{generate, HeightMap};
-pub use vec_env::{StepBuffers, StepSummary, TerrainScore, VecEnv};
+pub use vec_env::{StepBuffers, StepOutputs, StepSummary, TerrainScore, VecEnv};

@@ -26,6 +26,47 @@ pub struct StepBuffers<'a> {
     pub terrain_id: &'a mut [u32],
 }
 
+/// Owned step outputs sized for one `VecEnv`, for callers that do not bring
+/// their own memory (benchmarks, tools, tests).
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepOutputs {
+    /// Observations, `num_envs × obs_dim`.
+    pub obs: Vec<f32>,
+    /// Rewards.
+    pub reward: Vec<f32>,
+    /// 1 where the episode terminated.
+    pub done: Vec<u8>,
+    /// 1 where the episode hit its time limit.
+    pub truncated: Vec<u8>,
+    /// Terrain index per env.
+    pub terrain_id: Vec<u32>,
+}
+
+impl StepOutputs {
+    /// Zeroed outputs for `env`.
+    pub fn for_env(env: &VecEnv) -> StepOutputs {
+        let b = env.num_envs();
+        StepOutputs {
+            obs: vec![0.0; b * env.obs_dim()],
+            reward: vec![0.0; b],
+            done: vec![0; b],
+            truncated: vec![0; b],
+            terrain_id: vec![0; b],
+        }
+    }
+
+    /// Borrows them as the slices `VecEnv::step` writes into.
+    pub fn buffers(&mut self) -> StepBuffers<'_> {
+        StepBuffers {
+            obs: &mut self.obs,
+            reward: &mut self.reward,
+            done: &mut self.done,
+            truncated: &mut self.truncated,
+            terrain_id: &mut self.terrain_id,
+        }
+    }
+}
+
 /// Totals over the envs of one `step`.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct StepSummary {

@@ -2,46 +2,25 @@
 #![allow(dead_code)]
 
 use pedigree_proto::{EnvConfig, TerrainGenome};
-use pedigree_sim::{StepBuffers, StepSummary, VecEnv};
+use pedigree_sim::{StepOutputs, StepSummary, VecEnv};
 
-/// Buffers for stepping a VecEnv.
+/// A VecEnv with its outputs.
 pub struct Rollout {
     pub env: VecEnv,
-    pub obs: Vec<f32>,
-    pub reward: Vec<f32>,
-    pub done: Vec<u8>,
-    pub truncated: Vec<u8>,
-    pub terrain_id: Vec<u32>,
+    pub out: StepOutputs,
 }
 
 impl Rollout {
     pub fn new(cfg: EnvConfig) -> Rollout {
         let env = VecEnv::new(cfg).expect("valid config");
-        let b = env.num_envs();
-        let mut r = Rollout {
-            obs: vec![0.0; b * env.obs_dim()],
-            reward: vec![0.0; b],
-            done: vec![0; b],
-            truncated: vec![0; b],
-            terrain_id: vec![0; b],
-            env,
-        };
-        r.env.observe(&mut r.obs).unwrap();
-        r
+        let mut out = StepOutputs::for_env(&env);
+        env.observe(&mut out.obs).unwrap();
+        Rollout { env, out }
     }
 
     pub fn step(&mut self, actions: &[f32]) -> StepSummary {
         self.env
-            .step(
-                actions,
-                StepBuffers {
-                    obs: &mut self.obs,
-                    reward: &mut self.reward,
-                    done: &mut self.done,
-                    truncated: &mut self.truncated,
-                    terrain_id: &mut self.terrain_id,
-                },
-            )
+            .step(actions, self.out.buffers())
             .expect("buffers fit")
     }
 }

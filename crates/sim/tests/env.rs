@@ -14,7 +14,7 @@ fn pup_stands_still_under_zero_action_with_both_joint_models() {
         let zeros = vec![0.0; 2 * 12];
         for step in 0..150 {
             r.step(&zeros);
-            assert_eq!(r.done, [0, 0], "{model:?}: fell at step {step}");
+            assert_eq!(r.out.done, [0, 0], "{model:?}: fell at step {step}");
         }
         let z = r.env.envs()[0].base_position()[2];
         assert!((0.22..0.36).contains(&z), "{model:?}: base height {z}");
@@ -41,11 +41,11 @@ fn every_terrain_type_at_difficulty_one_stays_finite_under_random_actions() {
         noise(&mut rng, &mut actions);
         nan_resets += r.step(&actions).nan_resets;
         assert!(
-            r.obs.iter().all(|v| v.is_finite()),
+            r.out.obs.iter().all(|v| v.is_finite()),
             "non-finite observation escaped"
         );
         assert!(
-            r.reward.iter().all(|v| v.is_finite()),
+            r.out.reward.iter().all(|v| v.is_finite()),
             "non-finite reward escaped"
         );
     }
@@ -72,12 +72,16 @@ fn fetched_treat_moves_next_spawn_farther() {
     assert_eq!(e.stats().fetches, 1);
     assert!((e.curriculum().distance() - (d0 + delta)).abs() < 1e-6);
     // The next treat spawned d0 + Δ from where the base was at the fetch.
-    let treat_dist = r.obs[e.layout().field("treat_dist").unwrap().offset] / 0.2;
+    let treat_dist = r.out.obs[e.layout().field("treat_dist").unwrap().offset] / 0.2;
     assert!(
         (treat_dist - (d0 + delta)).abs() < 0.05,
         "next treat at {treat_dist}"
     );
-    assert!(r.reward[0] > 5.0, "fetch bonus paid: {}", r.reward[0]);
+    assert!(
+        r.out.reward[0] > 5.0,
+        "fetch bonus paid: {}",
+        r.out.reward[0]
+    );
 }
 
 #[test]
@@ -89,8 +93,8 @@ fn missed_episode_pulls_treat_closer() {
     for _ in 0..10 {
         r.step(&[0.0; 12]);
     }
-    assert_eq!(r.truncated, [1], "time limit is a truncation");
-    assert_eq!(r.done, [0], "time limit is not a termination");
+    assert_eq!(r.out.truncated, [1], "time limit is a truncation");
+    assert_eq!(r.out.done, [0], "time limit is not a termination");
     assert!((r.env.envs()[0].curriculum().distance() - 1.5).abs() < 1e-6);
 }
 
@@ -120,8 +124,8 @@ fn same_seed_gives_bit_identical_rollouts_and_another_seed_does_not() {
         for _ in 0..60 {
             noise(&mut rng, &mut actions);
             r.step(&actions);
-            trace.extend(r.obs.iter().map(|v| v.to_bits()));
-            trace.extend(r.reward.iter().map(|v| v.to_bits()));
+            trace.extend(r.out.obs.iter().map(|v| v.to_bits()));
+            trace.extend(r.out.reward.iter().map(|v| v.to_bits()));
         }
         trace
     };
@@ -137,10 +141,10 @@ fn observation_follows_the_documented_layout() {
     }
     let e = &r.env.envs()[0];
     let layout = *e.layout();
-    assert_eq!(r.obs.len(), layout.obs_dim());
+    assert_eq!(r.out.obs.len(), layout.obs_dim());
     let f = |name: &str| {
         let f = layout.field(name).unwrap();
-        r.obs[f.offset..f.offset + f.len].to_vec()
+        r.out.obs[f.offset..f.offset + f.len].to_vec()
     };
     let g = f("projected_gravity");
     assert!(
@@ -176,10 +180,10 @@ fn forced_non_finite_state_is_reset_flagged_and_counted() {
     r.env.env_mut(0).set_base_velocity([f32::NAN, 0.0, 0.0]);
     let s = r.step(&[0.0; 24]);
     assert_eq!(s.nan_resets, 1);
-    assert_eq!(r.done[0], 1, "the episode ends");
-    assert_eq!(r.done[1], 0, "the other env is untouched");
-    assert!(r.obs.iter().all(|v| v.is_finite()));
-    assert!(r.reward.iter().all(|v| v.is_finite()));
+    assert_eq!(r.out.done[0], 1, "the episode ends");
+    assert_eq!(r.out.done[1], 0, "the other env is untouched");
+    assert!(r.out.obs.iter().all(|v| v.is_finite()));
+    assert!(r.out.reward.iter().all(|v| v.is_finite()));
     assert_eq!(r.env.envs()[0].stats().nan_resets, 1);
     // It goes on stepping normally afterwards.
     let s = r.step(&[0.0; 24]);
@@ -220,16 +224,7 @@ fn buffers_of_the_wrong_size_are_refused() {
     let mut r = Rollout::new(config(&["flat:0"], 2));
     let e = r
         .env
-        .step(
-            &[0.0; 12],
-            pedigree_sim::StepBuffers {
-                obs: &mut r.obs,
-                reward: &mut r.reward,
-                done: &mut r.done,
-                truncated: &mut r.truncated,
-                terrain_id: &mut r.terrain_id,
-            },
-        )
+        .step(&[0.0; 12], r.out.buffers())
         .unwrap_err()
         .to_string();
     assert!(e.contains("actions") && e.contains("24"), "{e}");
@@ -246,7 +241,7 @@ fn terrain_scores_report_distance_and_fetches_per_terrain() {
     assert_eq!(scores[0].envs, 2);
     assert_eq!(scores[0].median_distance, 1.25, "median of 1.5 and 1.0");
     assert_eq!(scores[1].median_distance, 1.0);
-    assert_eq!(r.terrain_id, [0, 1, 0, 1]);
+    assert_eq!(r.out.terrain_id, [0, 1, 0, 1]);
 }
 
 #[test]
