@@ -7,6 +7,25 @@ fn pedigree() -> Command {
     Command::new(env!("CARGO_BIN_EXE_pedigree"))
 }
 
+/// Runs `cmd`, asserts that it succeeded (showing its stderr if not) and
+/// returns its output.
+fn succeed(cmd: &mut Command) -> std::process::Output {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// Runs `cmd`, asserts that it failed and returns its stderr.
+fn fail(cmd: &mut Command) -> String {
+    let out = cmd.output().unwrap();
+    assert!(!out.status.success(), "expected failure");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
 fn decode_png(path: &Path) -> (u32, u32, Vec<u8>) {
     let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
     let mut reader = decoder.read_info().unwrap();
@@ -19,15 +38,10 @@ fn decode_png(path: &Path) -> (u32, u32, Vec<u8>) {
 #[test]
 fn terrain_render_writes_a_png_per_genome() {
     let dir = tempfile::tempdir().unwrap();
-    let out = pedigree()
-        .args(["terrain", "render", "stairs_up:0.5:7", "rough:1:3", "--out"])
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    succeed(
+        pedigree()
+            .args(["terrain", "render", "stairs_up:0.5:7", "rough:1:3", "--out"])
+            .arg(dir.path()),
     );
     for name in ["stairs_up_0.5_7.png", "rough_1_3.png"] {
         let (w, h, pixels) = decode_png(&dir.path().join(name));
@@ -39,12 +53,7 @@ fn terrain_render_writes_a_png_per_genome() {
 
 #[test]
 fn terrain_render_refuses_a_bad_genome_clearly() {
-    let out = pedigree()
-        .args(["terrain", "render", "lava:0.5"])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = fail(pedigree().args(["terrain", "render", "lava:0.5"]));
     assert!(
         err.contains("lava") && err.contains("unknown terrain type"),
         "{err}"
@@ -53,25 +62,17 @@ fn terrain_render_refuses_a_bad_genome_clearly() {
 
 #[test]
 fn bench_sim_json_prints_its_figures() {
-    let out = pedigree()
-        .args([
-            "bench",
-            "sim",
-            "--envs",
-            "2",
-            "--terrain",
-            "rough",
-            "--seconds",
-            "0.5",
-            "--json",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = succeed(pedigree().args([
+        "bench",
+        "sim",
+        "--envs",
+        "2",
+        "--terrain",
+        "rough",
+        "--seconds",
+        "0.5",
+        "--json",
+    ]));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     for key in [
         "env_steps_per_s_per_core",
@@ -88,25 +89,20 @@ fn bench_sim_json_prints_its_figures() {
 #[test]
 fn rollout_reports_terrains_and_writes_summary_and_pictures() {
     let dir = tempfile::tempdir().unwrap();
-    let out = pedigree()
-        .args([
-            "rollout",
-            "--terrain",
-            "flat:0",
-            "obstacles:0.5:1",
-            "--envs",
-            "2",
-            "--seconds",
-            "1",
-            "--out",
-        ])
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    succeed(
+        pedigree()
+            .args([
+                "rollout",
+                "--terrain",
+                "flat:0",
+                "obstacles:0.5:1",
+                "--envs",
+                "2",
+                "--seconds",
+                "1",
+                "--out",
+            ])
+            .arg(dir.path()),
     );
     let summary: serde_json::Value =
         serde_json::from_slice(&std::fs::read(dir.path().join("summary.json")).unwrap()).unwrap();
@@ -125,13 +121,7 @@ fn a_bad_config_file_names_file_and_field() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = dir.path().join("bad.toml");
     std::fs::write(&cfg, "[task.curriculum]\nepsilon = -1.0\n").unwrap();
-    let out = pedigree()
-        .args(["rollout", "--config"])
-        .arg(&cfg)
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = fail(pedigree().args(["rollout", "--config"]).arg(&cfg));
     assert!(
         err.contains("bad.toml") && err.contains("task.curriculum.epsilon"),
         "{err}"

@@ -268,6 +268,7 @@ impl RobotModel {
                 self.config.kd,
             );
         }
+        // Frames are read before insertion consumes the template.
         let frames: Vec<(Pose, Pose)> = self
             .joint_index
             .iter()
@@ -276,26 +277,23 @@ impl RobotModel {
                 (d.local_frame1, d.local_frame2)
             })
             .collect();
-        let (links, joints) = match model {
+        let (links, ends, handles): (_, Vec<_>, Vec<_>) = match model {
             JointModel::Impulse => {
                 let h = robot.insert_using_impulse_joints(
                     &mut world.bodies,
                     &mut world.colliders,
                     &mut world.impulse_joints,
                 );
-                let joints = self
-                    .joint_index
+                let handles = h
+                    .joints
                     .iter()
-                    .zip(&frames)
-                    .map(|(&k, &(frame1, frame2))| ActuatedJoint {
-                        handle: JointHandleKind::Impulse(h.joints[k].joint),
-                        body1: h.joints[k].link1,
-                        body2: h.joints[k].link2,
-                        frame1,
-                        frame2,
-                    })
+                    .map(|j| JointHandleKind::Impulse(j.joint))
                     .collect();
-                (h.links, joints)
+                (
+                    h.links,
+                    h.joints.iter().map(|j| (j.link1, j.link2)).collect(),
+                    handles,
+                )
             }
             JointModel::Multibody => {
                 let h = robot.insert_using_multibody_joints(
@@ -304,25 +302,35 @@ impl RobotModel {
                     &mut world.multibody_joints,
                     UrdfMultibodyOptions::DISABLE_SELF_CONTACTS,
                 );
-                let joints = self
-                    .joint_index
+                let handles = h
+                    .joints
                     .iter()
-                    .zip(&frames)
-                    .map(|(&k, &(frame1, frame2))| ActuatedJoint {
-                        handle: JointHandleKind::Multibody(
-                            h.joints[k]
-                                .joint
+                    .map(|j| {
+                        JointHandleKind::Multibody(
+                            j.joint
                                 .expect("a tree URDF makes one multibody link per joint"),
-                        ),
-                        body1: h.joints[k].link1,
-                        body2: h.joints[k].link2,
-                        frame1,
-                        frame2,
+                        )
                     })
                     .collect();
-                (h.links, joints)
+                (
+                    h.links,
+                    h.joints.iter().map(|j| (j.link1, j.link2)).collect(),
+                    handles,
+                )
             }
         };
+        let joints = self
+            .joint_index
+            .iter()
+            .zip(&frames)
+            .map(|(&k, &(frame1, frame2))| ActuatedJoint {
+                handle: handles[k],
+                body1: ends[k].0,
+                body2: ends[k].1,
+                frame1,
+                frame2,
+            })
+            .collect();
         let bodies: Vec<RigidBodyHandle> = links.iter().map(|l| l.body).collect();
         let handles = RobotHandles {
             base: bodies[self.root_link],
@@ -461,7 +469,6 @@ impl RobotHandles {
             let mut q = vec![0.0; self.joints.len()];
             let mut qd = vec![0.0; self.joints.len()];
             self.read_joints(world, &mut q, &mut qd);
-            let mut multibody = None;
             for (i, j) in self.joints.iter().enumerate() {
                 if let JointHandleKind::Multibody(h) = j.handle {
                     if let Some((mb, link_id)) = world.multibody_joints.get_mut(h) {
@@ -469,26 +476,31 @@ impl RobotHandles {
                             link.joint.apply_displacement(&[self.default_pos[i] - q[i]]);
                         }
                     }
-                    multibody = Some(h);
                 }
             }
-            if let Some(h) = multibody {
-                if let Some((mb, _)) = world.multibody_joints.get_mut(h) {
-                    mb.generalized_velocity_mut().fill(0.0);
-                }
+            if let Some((mb, _)) = self
+                .multibody()
+                .and_then(|h| world.multibody_joints.get_mut(h))
+            {
+                mb.generalized_velocity_mut().fill(0.0);
             }
             self.sync_multibody_root(world);
         }
+    }
+
+    /// A handle into the robot's multibody (any of its joints), if it is one.
+    fn multibody(&self) -> Option<MultibodyJointHandle> {
+        self.joints.iter().find_map(|j| match j.handle {
+            JointHandleKind::Multibody(h) => Some(h),
+            JointHandleKind::Impulse(_) => None,
+        })
     }
 
     /// Multibody links follow their joint coordinates and root pose: after
     /// the root body was moved by hand, re-read it and re-place the links.
     /// Does nothing for impulse joints, whose bodies are the state.
     pub fn sync_multibody_root(&self, world: &mut PhysicsWorld) {
-        let Some(h) = self.joints.iter().find_map(|j| match j.handle {
-            JointHandleKind::Multibody(h) => Some(h),
-            JointHandleKind::Impulse(_) => None,
-        }) else {
+        let Some(h) = self.multibody() else {
             return;
         };
         let PhysicsWorld {
