@@ -7,6 +7,7 @@ pub mod config;
 pub mod error;
 pub mod obs;
 pub mod terrain;
+pub mod train;
 
 pub use config::{
     CurriculumConfig, EnvConfig, JointModel, ObsConfig, PhysicsConfig, RewardWeights, RobotConfig,
@@ -15,3 +16,7 @@ pub use config::{
 pub use error::ConfigError;
 pub use obs::{ObsField, ObsLayout};
 pub use terrain::{TerrainGenome, TerrainKind, TerrainParams};
+pub use train::{
+    Activation, BlendSchedule, BudgetConfig, ExpertConfig, LrSchedule, PolicyConfig, PpoConfig,
+    StdParam, TrainConfig,
+};

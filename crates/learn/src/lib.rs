@@ -1,0 +1,25 @@
+//! pedigree's learning core: the actor-critic in tch (Gaussian policy,
+//! learnable σ, separate critic, observation normaliser), rollout storage
+//! with the parents' labels, GAE, PPO with parental BC on μ and σ, the blend
+//! schedules, checkpoints, the training log and the in-process runner.
+//!
+//! It knows nothing of processes or IPC: envs come in through
+//! [`runner::VecEnvironment`].
+
+pub mod adam;
+pub mod checkpoint;
+pub mod error;
+pub mod log;
+pub mod pendulum;
+pub mod policy;
+pub mod ppo;
+pub mod runner;
+pub mod storage;
+pub mod tb;
+
+pub use checkpoint::{EnvSpec, Manifest};
+pub use error::LearnError;
+pub use policy::{ActorCritic, Dist};
+pub use ppo::{Learner, UpdateStats};
+pub use runner::{Expert, IterationReport, Runner, RunnerConfig, VecEnvironment};
+pub use storage::RolloutStorage;

@@ -1,0 +1,553 @@
+//! The in-process training loop: step the envs, query the student, fill the
+//! storage, relabel with the parents, update. The envs come in through
+//! [`VecEnvironment`], so the learner process can feed the same loop from
+//! shared memory instead of a local `VecEnv`.
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use pedigree_proto::BlendSchedule;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+use tch::{Device, Kind, Tensor};
+
+use crate::checkpoint::{self, EnvSpec, Provenance, SaveRequest, TrainState};
+use crate::error::LearnError;
+use crate::policy::ActorCritic;
+use crate::ppo::{Learner, UpdateStats};
+use crate::storage::{RolloutStorage, StepRecord};
+
+/// Buffers one env step writes into (`N` envs).
+pub struct EnvStepBuffers<'a> {
+    /// Next observations `[N, D]` (after automatic resets).
+    pub obs: &'a mut [f32],
+    /// Rewards `[N]`.
+    pub reward: &'a mut [f32],
+    /// 1 where the episode terminated.
+    pub terminated: &'a mut [u8],
+    /// 1 where it was cut off by the time limit.
+    pub truncated: &'a mut [u8],
+}
+
+/// A batch of `N` envs that reset themselves when an episode ends.
+pub trait VecEnvironment {
+    /// Envs `N`.
+    fn num_envs(&self) -> usize;
+    /// Observation and action sizes and the layout hash.
+    fn spec(&self) -> EnvSpec;
+    /// Writes the current observations `[N, D]`.
+    fn observe(&mut self, obs: &mut [f32]) -> Result<(), LearnError>;
+    /// Terrain (group) id of each env, which routes it to a parent.
+    fn groups(&self, ids: &mut [u32]);
+    /// Steps every env with its slice of `actions` `[N, A]`.
+    fn step(&mut self, actions: &[f32], out: EnvStepBuffers<'_>) -> Result<(), LearnError>;
+    /// Starts a fresh episode in every env, seeded by `epoch` and the env's
+    /// own seed, keeping the state of [`VecEnvironment::state`]. The runner
+    /// calls it at each checkpoint, so that a run resumed from one
+    /// continues exactly as the run that wrote it.
+    fn restart(&mut self, epoch: u64) -> Result<(), LearnError>;
+    /// What outlives episodes (curricula, counters), for checkpoints.
+    fn state(&self) -> serde_json::Value;
+    /// Restores [`VecEnvironment::state`].
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), LearnError>;
+    /// Named scalars to log (e.g. per-terrain scores).
+    fn metrics(&self) -> Vec<(String, f64)>;
+    /// The headline score the progress bar shows.
+    fn score(&self) -> f64;
+}
+
+/// A parent and the groups it labels.
+pub struct Expert {
+    /// The parent policy (with its own normaliser).
+    pub policy: ActorCritic,
+    /// Group ids whose samples it labels.
+    pub groups: Vec<u32>,
+    /// Its weights' sha256 (provenance of the child).
+    pub weights_sha256: String,
+}
+
+/// What the runner needs beyond the learner and the envs.
+#[derive(Debug, Clone)]
+pub struct RunnerConfig {
+    /// Run name (provenance).
+    pub run: String,
+    /// BC/RL blend.
+    pub schedule: BlendSchedule,
+    /// Learner seed.
+    pub seed: u64,
+    /// Code revision (provenance).
+    pub code_revision: String,
+}
+
+/// One iteration's figures.
+#[derive(Debug, Clone)]
+pub struct IterationReport {
+    /// Iterations completed (this one included).
+    pub iteration: u64,
+    /// Env steps consumed in total.
+    pub env_steps: u64,
+    /// Loss terms and schedule state.
+    pub update: UpdateStats,
+    /// Mean per-step reward of the rollout.
+    pub mean_reward: f64,
+    /// Mean return of the last 100 finished episodes (NaN before the first).
+    pub mean_return: f64,
+    /// Mean length of the last 100 finished episodes, in steps.
+    pub mean_episode_length: f64,
+    /// Seconds collecting.
+    pub collect_s: f64,
+    /// Seconds updating.
+    pub update_s: f64,
+    /// The envs' metrics.
+    pub metrics: Vec<(String, f64)>,
+    /// The envs' headline score.
+    pub score: f64,
+}
+
+impl IterationReport {
+    /// Env steps per second of this iteration (collection and update).
+    pub fn steps_per_s(&self, steps: usize) -> f64 {
+        steps as f64 / (self.collect_s + self.update_s).max(1e-9)
+    }
+
+    /// Every scalar as `(name, value)`, in a fixed order (CSV columns).
+    pub fn scalars(&self, steps: usize) -> Vec<(String, f64)> {
+        let u = &self.update;
+        let mut v: Vec<(String, f64)> = [
+            ("iteration", self.iteration as f64),
+            ("env_steps", self.env_steps as f64),
+            ("bc_weight", u.bc_weight),
+            ("loss/bc_mu", u.bc_mu),
+            ("loss/bc_sigma", u.bc_sigma),
+            ("loss/surrogate", u.surrogate),
+            ("loss/value", u.value),
+            ("entropy", u.entropy),
+            ("kl", u.kl),
+            ("learning_rate", u.learning_rate),
+            ("grad_norm", u.grad_norm),
+            ("policy/mean_std", u.mean_std),
+            ("labelled_fraction", u.labelled),
+            ("reward/mean_step", self.mean_reward),
+            ("episode/mean_return", self.mean_return),
+            ("episode/mean_length", self.mean_episode_length),
+            ("perf/steps_per_s", self.steps_per_s(steps)),
+            ("perf/collect_s", self.collect_s),
+            ("perf/update_s", self.update_s),
+            ("score", self.score),
+        ]
+        .into_iter()
+        .map(|(k, x)| (k.to_string(), x))
+        .collect();
+        v.extend(self.metrics.iter().cloned());
+        v
+    }
+}
+
+/// Runner state that outlives iterations (checkpointed with the envs').
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+struct RunnerState {
+    recent_returns: VecDeque<f64>,
+    recent_lengths: VecDeque<f64>,
+}
+
+/// The training loop over one [`VecEnvironment`].
+pub struct Runner<E: VecEnvironment> {
+    /// The envs.
+    pub env: E,
+    /// The student and its optimiser.
+    pub learner: Learner,
+    experts: Vec<Expert>,
+    storage: RolloutStorage,
+    cfg: RunnerConfig,
+    spec: EnvSpec,
+    rng: ChaCha8Rng,
+    iteration: u64,
+    env_steps: u64,
+    obs: Vec<f32>,
+    groups: Vec<u32>,
+    next_obs: Vec<f32>,
+    reward: Vec<f32>,
+    terminated: Vec<u8>,
+    truncated: Vec<u8>,
+    episode_return: Vec<f64>,
+    episode_length: Vec<u64>,
+    state: RunnerState,
+}
+
+fn to_vec(t: &Tensor, out: &mut [f32]) {
+    t.to_device(Device::Cpu)
+        .to_kind(Kind::Float)
+        .contiguous()
+        .copy_data(out, out.len());
+}
+
+impl<E: VecEnvironment> Runner<E> {
+    /// A runner at iteration 0. Checks that the policy and every parent fit
+    /// the envs' spec.
+    pub fn new(
+        mut env: E,
+        learner: Learner,
+        experts: Vec<Expert>,
+        cfg: RunnerConfig,
+    ) -> Result<Runner<E>, LearnError> {
+        let spec = env.spec();
+        let (n, d, a) = (env.num_envs(), spec.obs_dim, spec.action_dim);
+        let p = &learner.policy;
+        if p.obs_dim() != d || p.action_dim() != a {
+            return Err(LearnError::Invalid(format!(
+                "policy is {}→{} but the envs are {d}→{a}",
+                p.obs_dim(),
+                p.action_dim()
+            )));
+        }
+        for (i, e) in experts.iter().enumerate() {
+            if e.policy.obs_dim() != d || e.policy.action_dim() != a {
+                return Err(LearnError::Invalid(format!(
+                    "expert {i} is {}→{} but the envs are {d}→{a}",
+                    e.policy.obs_dim(),
+                    e.policy.action_dim()
+                )));
+            }
+        }
+        let steps = learner.cfg.steps_per_env;
+        let mut obs = vec![0.0; n * d];
+        env.observe(&mut obs)?;
+        let mut groups = vec![0; n];
+        env.groups(&mut groups);
+        Ok(Runner {
+            storage: RolloutStorage::new(steps, n, d, a),
+            rng: ChaCha8Rng::seed_from_u64(cfg.seed),
+            env,
+            learner,
+            experts,
+            cfg,
+            spec,
+            iteration: 0,
+            env_steps: 0,
+            next_obs: vec![0.0; n * d],
+            obs,
+            groups,
+            reward: vec![0.0; n],
+            terminated: vec![0; n],
+            truncated: vec![0; n],
+            episode_return: vec![0.0; n],
+            episode_length: vec![0; n],
+            state: RunnerState::default(),
+        })
+    }
+
+    /// Continues from a training checkpoint's state (the learner must
+    /// already hold its weights and optimiser, see
+    /// [`checkpoint::restore_training`]).
+    pub fn resume(
+        &mut self,
+        train: &TrainState,
+        iteration: u64,
+        env_steps: u64,
+    ) -> Result<(), LearnError> {
+        self.rng = train
+            .rng
+            .restore()
+            .map_err(|e| LearnError::Invalid(format!("checkpoint train.rng: {e}")))?;
+        let env_state = train.env_state.get("env").cloned().unwrap_or_default();
+        self.env.load_state(&env_state)?;
+        if let Some(s) = train.env_state.get("runner") {
+            self.state = serde_json::from_value(s.clone())
+                .map_err(|e| LearnError::Invalid(format!("checkpoint runner state: {e}")))?;
+        }
+        self.iteration = iteration;
+        self.env_steps = env_steps;
+        self.restart_envs()
+    }
+
+    fn restart_envs(&mut self) -> Result<(), LearnError> {
+        self.env.restart(self.iteration)?;
+        self.env.observe(&mut self.obs)?;
+        self.env.groups(&mut self.groups);
+        self.episode_return.fill(0.0);
+        self.episode_length.fill(0);
+        Ok(())
+    }
+
+    /// Iterations completed.
+    pub fn iteration(&self) -> u64 {
+        self.iteration
+    }
+
+    /// Env steps consumed.
+    pub fn env_steps(&self) -> u64 {
+        self.env_steps
+    }
+
+    /// Samples per iteration (`T·N`).
+    pub fn batch_size(&self) -> usize {
+        self.storage.len()
+    }
+
+    /// The envs' spec.
+    pub fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    /// Collects one rollout, relabels it and updates the student.
+    pub fn iterate(&mut self) -> Result<IterationReport, LearnError> {
+        let t0 = Instant::now();
+        let (n, d, a) = (self.env.num_envs(), self.spec.obs_dim, self.spec.action_dim);
+        let dev = self.learner.policy.device();
+        let gamma = self.learner.cfg.gamma;
+        let mut nobs = vec![0.0f32; n * d];
+        let mut actions = vec![0.0f32; n * a];
+        let mut mu = vec![0.0f32; n * a];
+        let mut sigma = vec![0.0f32; n * a];
+        let mut values = vec![0.0f32; n];
+        let mut log_probs = vec![0.0f32; n];
+        let mut noise = vec![0.0f32; n * a];
+        let mut reward_sum = 0.0f64;
+        self.storage.clear();
+        for _ in 0..self.storage.steps {
+            let raw = Tensor::from_slice(&self.obs)
+                .view([n as i64, d as i64])
+                .to_device(dev);
+            self.learner.policy.update_normalizer(&raw);
+            for z in noise.iter_mut() {
+                *z = StandardNormal.sample(&mut self.rng);
+            }
+            tch::no_grad(|| {
+                let p = &self.learner.policy;
+                let x = p.normalize(&raw);
+                let dist = p.dist(&x);
+                let eps = Tensor::from_slice(&noise)
+                    .view([n as i64, a as i64])
+                    .to_device(dev);
+                let act = &dist.mean + &dist.std * eps;
+                to_vec(&dist.log_prob(&act), &mut log_probs);
+                to_vec(&p.value(&x), &mut values);
+                to_vec(&act, &mut actions);
+                to_vec(&dist.mean, &mut mu);
+                to_vec(&dist.std, &mut sigma);
+                to_vec(&x, &mut nobs);
+            });
+            self.env.step(
+                &actions,
+                EnvStepBuffers {
+                    obs: &mut self.next_obs,
+                    reward: &mut self.reward,
+                    terminated: &mut self.terminated,
+                    truncated: &mut self.truncated,
+                },
+            )?;
+            self.storage.push(
+                &StepRecord {
+                    obs: &nobs,
+                    raw_obs: &self.obs,
+                    actions: &actions,
+                    rewards: &self.reward,
+                    terminated: &self.terminated,
+                    truncated: &self.truncated,
+                    values: &values,
+                    log_probs: &log_probs,
+                    mu: &mu,
+                    sigma: &sigma,
+                    groups: &self.groups,
+                },
+                gamma,
+            );
+            for i in 0..n {
+                let r = self.reward[i] as f64;
+                reward_sum += r;
+                self.episode_return[i] += r;
+                self.episode_length[i] += 1;
+                if self.terminated[i] != 0 || self.truncated[i] != 0 {
+                    push_recent(&mut self.state.recent_returns, self.episode_return[i]);
+                    push_recent(
+                        &mut self.state.recent_lengths,
+                        self.episode_length[i] as f64,
+                    );
+                    self.episode_return[i] = 0.0;
+                    self.episode_length[i] = 0;
+                }
+            }
+            std::mem::swap(&mut self.obs, &mut self.next_obs);
+            self.env.groups(&mut self.groups);
+        }
+        let mut last_values = vec![0.0f32; n];
+        tch::no_grad(|| {
+            let p = &self.learner.policy;
+            let raw = Tensor::from_slice(&self.obs)
+                .view([n as i64, d as i64])
+                .to_device(dev);
+            to_vec(&p.value(&p.normalize(&raw)), &mut last_values);
+        });
+        let lam = self.learner.cfg.lam;
+        self.storage.compute_returns(&last_values, gamma, lam);
+        self.relabel()?;
+        let collect_s = t0.elapsed().as_secs_f64();
+
+        let t1 = Instant::now();
+        let w = self.cfg.schedule.weight(self.iteration);
+        let update = self.learner.update(&self.storage, w, &mut self.rng);
+        let update_s = t1.elapsed().as_secs_f64();
+        self.iteration += 1;
+        self.env_steps += self.storage.len() as u64;
+        let mean = |q: &VecDeque<f64>| {
+            if q.is_empty() {
+                f64::NAN
+            } else {
+                q.iter().sum::<f64>() / q.len() as f64
+            }
+        };
+        Ok(IterationReport {
+            iteration: self.iteration,
+            env_steps: self.env_steps,
+            update,
+            mean_reward: reward_sum / self.storage.len() as f64,
+            mean_return: mean(&self.state.recent_returns),
+            mean_episode_length: mean(&self.state.recent_lengths),
+            collect_s,
+            update_s,
+            metrics: self.env.metrics(),
+            score: self.env.score(),
+        })
+    }
+
+    /// DAgger relabelling: each parent labels, on the student's own states,
+    /// the samples of the groups routed to it.
+    fn relabel(&mut self) -> Result<(), LearnError> {
+        let (d, a) = (self.spec.obs_dim, self.spec.action_dim);
+        for e in &self.experts {
+            let idx: Vec<usize> = (0..self.storage.len())
+                .filter(|&i| e.groups.contains(&self.storage.groups[i]))
+                .collect();
+            if idx.is_empty() {
+                continue;
+            }
+            let mut raw = Vec::with_capacity(idx.len() * d);
+            for &i in &idx {
+                raw.extend_from_slice(&self.storage.raw_obs[i * d..(i + 1) * d]);
+            }
+            let dev = e.policy.device();
+            let x = Tensor::from_slice(&raw)
+                .view([idx.len() as i64, d as i64])
+                .to_device(dev);
+            let label = e.policy.label(&x);
+            let mut mu = vec![0.0f32; idx.len() * a];
+            let mut sigma = vec![0.0f32; idx.len() * a];
+            to_vec(&label.mean, &mut mu);
+            to_vec(&label.std, &mut sigma);
+            for (k, &i) in idx.iter().enumerate() {
+                self.storage.expert_mu[i * a..(i + 1) * a].copy_from_slice(&mu[k * a..(k + 1) * a]);
+                self.storage.expert_sigma[i * a..(i + 1) * a]
+                    .copy_from_slice(&sigma[k * a..(k + 1) * a]);
+                self.storage.label_mask[i] = 1.0;
+            }
+        }
+        Ok(())
+    }
+
+    /// Writes a training checkpoint `ckpt_<iteration>` into `dir`, then
+    /// restarts the envs' episodes (see [`VecEnvironment::restart`]).
+    pub fn checkpoint(&mut self, dir: &Path, elapsed_s: f64) -> Result<PathBuf, LearnError> {
+        let env_state = serde_json::json!({
+            "env": self.env.state(),
+            "runner": serde_json::to_value(&self.state).expect("runner state serialises"),
+        });
+        let path = checkpoint::save(
+            &self.learner,
+            SaveRequest {
+                dir,
+                stem: &format!("ckpt_{:06}", self.iteration),
+                spec: &self.spec,
+                provenance: Provenance {
+                    run: self.cfg.run.clone(),
+                    parents: self
+                        .experts
+                        .iter()
+                        .map(|e| e.weights_sha256.clone())
+                        .collect(),
+                    schedule: self.cfg.schedule,
+                    iteration: self.iteration,
+                    env_steps: self.env_steps,
+                    seed: self.cfg.seed,
+                    code_revision: self.cfg.code_revision.clone(),
+                    created_unix: std::time::SystemTime::now()
+                        .duration_since(std::time::UNIX_EPOCH)
+                        .map(|d| d.as_secs())
+                        .unwrap_or(0),
+                },
+                rng: &self.rng,
+                env_state,
+                elapsed_s,
+            },
+        )?;
+        self.restart_envs()?;
+        Ok(path)
+    }
+}
+
+fn push_recent(q: &mut VecDeque<f64>, x: f64) {
+    if q.len() == 100 {
+        q.pop_front();
+    }
+    q.push_back(x);
+}
+
+/// Runs `policy` on `env` for `steps` steps: the mean action when
+/// `deterministic`, else sampled with `seed`. Returns the mean per-step
+/// reward; the env keeps its own scores (read them with `metrics`).
+pub fn evaluate<E: VecEnvironment>(
+    policy: &ActorCritic,
+    env: &mut E,
+    steps: usize,
+    deterministic: bool,
+    seed: u64,
+) -> Result<f64, LearnError> {
+    let spec = env.spec();
+    let (n, d, a) = (env.num_envs(), spec.obs_dim, spec.action_dim);
+    let dev = policy.device();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut obs = vec![0.0f32; n * d];
+    let mut actions = vec![0.0f32; n * a];
+    let mut noise = vec![0.0f32; n * a];
+    let mut reward = vec![0.0f32; n];
+    let (mut term, mut trunc) = (vec![0u8; n], vec![0u8; n]);
+    env.observe(&mut obs)?;
+    let mut total = 0.0;
+    for _ in 0..steps {
+        if !deterministic {
+            for z in noise.iter_mut() {
+                *z = StandardNormal.sample(&mut rng);
+            }
+        }
+        tch::no_grad(|| {
+            let raw = Tensor::from_slice(&obs)
+                .view([n as i64, d as i64])
+                .to_device(dev);
+            let dist = policy.label(&raw);
+            let act = if deterministic {
+                dist.mean
+            } else {
+                let eps = Tensor::from_slice(&noise)
+                    .view([n as i64, a as i64])
+                    .to_device(dev);
+                &dist.mean + &dist.std * eps
+            };
+            to_vec(&act, &mut actions);
+        });
+        let mut next = vec![0.0f32; n * d];
+        env.step(
+            &actions,
+            EnvStepBuffers {
+                obs: &mut next,
+                reward: &mut reward,
+                terminated: &mut term,
+                truncated: &mut trunc,
+            },
+        )?;
+        obs = next;
+        total += reward.iter().map(|&r| r as f64).sum::<f64>();
+    }
+    Ok(total / (steps * n).max(1) as f64)
+}

@@ -1,0 +1,261 @@
+//! Rollout storage `[T, N, …]` in plain `f32` slices (time-major, env-minor),
+//! holding beside the PPO fields the parents' labels μ_E, σ_E and a
+//! per-sample label mask, and GAE with timeout bootstrapping.
+
+/// One iteration's rollout of `T` steps of `N` envs.
+#[derive(Debug, Clone)]
+pub struct RolloutStorage {
+    /// Steps per env `T`.
+    pub steps: usize,
+    /// Envs `N`.
+    pub envs: usize,
+    /// Observation size.
+    pub obs_dim: usize,
+    /// Action size.
+    pub action_dim: usize,
+    /// Normalised observations the student acted on, `[T, N, D]`.
+    pub obs: Vec<f32>,
+    /// Raw observations (kept for relabelling by the parents), `[T, N, D]`.
+    pub raw_obs: Vec<f32>,
+    /// Sampled actions, `[T, N, A]`.
+    pub actions: Vec<f32>,
+    /// Rewards after timeout bootstrapping, `[T, N]`.
+    pub rewards: Vec<f32>,
+    /// 1 where the episode ended (terminated or truncated) at this step.
+    pub dones: Vec<f32>,
+    /// Critic values `V(s_t)`, `[T, N]`.
+    pub values: Vec<f32>,
+    /// `log π_old(a_t | s_t)`, `[T, N]`.
+    pub log_probs: Vec<f32>,
+    /// The rollout policy's μ, `[T, N, A]`.
+    pub mu: Vec<f32>,
+    /// The rollout policy's σ, `[T, N, A]`.
+    pub sigma: Vec<f32>,
+    /// Parent's μ_E, `[T, N, A]` (0 where unlabelled).
+    pub expert_mu: Vec<f32>,
+    /// Parent's σ_E, `[T, N, A]` (0 where unlabelled).
+    pub expert_sigma: Vec<f32>,
+    /// 1 where a parent labelled the sample, `[T, N]`.
+    pub label_mask: Vec<f32>,
+    /// Terrain (group) id of each sample, `[T, N]`: routes relabelling.
+    pub groups: Vec<u32>,
+    /// GAE returns, `[T, N]` (after [`RolloutStorage::compute_returns`]).
+    pub returns: Vec<f32>,
+    /// GAE advantages, `[T, N]` (after [`RolloutStorage::compute_returns`]).
+    pub advantages: Vec<f32>,
+    filled: usize,
+}
+
+/// What the runner records for one step of all `N` envs.
+pub struct StepRecord<'a> {
+    /// Normalised observations, `[N, D]`.
+    pub obs: &'a [f32],
+    /// Raw observations, `[N, D]`.
+    pub raw_obs: &'a [f32],
+    /// Actions, `[N, A]`.
+    pub actions: &'a [f32],
+    /// Rewards as the env gave them, `[N]`.
+    pub rewards: &'a [f32],
+    /// Terminated flags, `[N]`.
+    pub terminated: &'a [u8],
+    /// Truncated (time-out) flags, `[N]`.
+    pub truncated: &'a [u8],
+    /// `V(s_t)`, `[N]`.
+    pub values: &'a [f32],
+    /// Log-probabilities, `[N]`.
+    pub log_probs: &'a [f32],
+    /// μ, `[N, A]`.
+    pub mu: &'a [f32],
+    /// σ, `[N, A]`.
+    pub sigma: &'a [f32],
+    /// Group ids, `[N]`.
+    pub groups: &'a [u32],
+}
+
+impl RolloutStorage {
+    /// Empty storage for `steps × envs` samples.
+    pub fn new(steps: usize, envs: usize, obs_dim: usize, action_dim: usize) -> Self {
+        let (s, so, sa) = (
+            steps * envs,
+            steps * envs * obs_dim,
+            steps * envs * action_dim,
+        );
+        RolloutStorage {
+            steps,
+            envs,
+            obs_dim,
+            action_dim,
+            obs: vec![0.0; so],
+            raw_obs: vec![0.0; so],
+            actions: vec![0.0; sa],
+            rewards: vec![0.0; s],
+            dones: vec![0.0; s],
+            values: vec![0.0; s],
+            log_probs: vec![0.0; s],
+            mu: vec![0.0; sa],
+            sigma: vec![0.0; sa],
+            expert_mu: vec![0.0; sa],
+            expert_sigma: vec![0.0; sa],
+            label_mask: vec![0.0; s],
+            groups: vec![0; s],
+            returns: vec![0.0; s],
+            advantages: vec![0.0; s],
+            filled: 0,
+        }
+    }
+
+    /// Samples `T·N`.
+    pub fn len(&self) -> usize {
+        self.steps * self.envs
+    }
+
+    /// Whether it holds no samples at all (`T·N = 0`).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Steps recorded since the last [`RolloutStorage::clear`].
+    pub fn filled(&self) -> usize {
+        self.filled
+    }
+
+    /// Starts a new rollout.
+    pub fn clear(&mut self) {
+        self.filled = 0;
+        self.label_mask.fill(0.0);
+        self.expert_mu.fill(0.0);
+        self.expert_sigma.fill(0.0);
+    }
+
+    /// Records one step. On a time-out the reward is bootstrapped,
+    /// `r += γ·V(s_t)` (rsl_rl's approximation of the cut-off tail), and the
+    /// step counts as an episode end for GAE.
+    pub fn push(&mut self, step: &StepRecord<'_>, gamma: f32) {
+        assert!(self.filled < self.steps, "rollout storage is full");
+        let (n, d, a) = (self.envs, self.obs_dim, self.action_dim);
+        let t = self.filled;
+        let (s, so, sa) = (
+            t * n..(t + 1) * n,
+            t * n * d..(t + 1) * n * d,
+            t * n * a..(t + 1) * n * a,
+        );
+        self.obs[so.clone()].copy_from_slice(step.obs);
+        self.raw_obs[so].copy_from_slice(step.raw_obs);
+        self.actions[sa.clone()].copy_from_slice(step.actions);
+        self.mu[sa.clone()].copy_from_slice(step.mu);
+        self.sigma[sa].copy_from_slice(step.sigma);
+        self.values[s.clone()].copy_from_slice(step.values);
+        self.log_probs[s.clone()].copy_from_slice(step.log_probs);
+        self.groups[s.clone()].copy_from_slice(step.groups);
+        for (k, i) in s.enumerate() {
+            let timeout = step.truncated[k] != 0;
+            self.rewards[i] = step.rewards[k] + if timeout { gamma * step.values[k] } else { 0.0 };
+            self.dones[i] = (timeout || step.terminated[k] != 0) as u8 as f32;
+        }
+        self.filled += 1;
+    }
+
+    /// GAE(γ, λ) from `last_values = V(s_T)`; fills `returns` and
+    /// `advantages` (raw; the update normalises them).
+    pub fn compute_returns(&mut self, last_values: &[f32], gamma: f32, lam: f32) {
+        assert_eq!(self.filled, self.steps, "rollout is not complete");
+        gae(
+            &self.rewards,
+            &self.values,
+            &self.dones,
+            last_values,
+            gamma,
+            lam,
+            &mut self.advantages,
+            &mut self.returns,
+        );
+    }
+}
+
+/// Generalised advantage estimation over `[T, N]` slices:
+/// `δ_t = r_t + γ·V_{t+1}·(1 − done_t) − V_t`,
+/// `A_t = δ_t + γλ·(1 − done_t)·A_{t+1}`, `R_t = A_t + V_t`.
+#[allow(clippy::too_many_arguments)]
+pub fn gae(
+    rewards: &[f32],
+    values: &[f32],
+    dones: &[f32],
+    last_values: &[f32],
+    gamma: f32,
+    lam: f32,
+    advantages: &mut [f32],
+    returns: &mut [f32],
+) {
+    let n = last_values.len();
+    let steps = rewards.len() / n;
+    let mut running = vec![0.0f32; n];
+    for t in (0..steps).rev() {
+        for e in 0..n {
+            let i = t * n + e;
+            let next_value = if t + 1 == steps {
+                last_values[e]
+            } else {
+                values[i + n]
+            };
+            let not_done = 1.0 - dones[i];
+            let delta = rewards[i] + gamma * next_value * not_done - values[i];
+            running[e] = delta + gamma * lam * not_done * running[e];
+            advantages[i] = running[e];
+            returns[i] = running[e] + values[i];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gae_matches_a_hand_computation() {
+        // One env, three steps, the episode ends after step 1.
+        let (g, l) = (0.9f32, 0.5f32);
+        let r = [1.0, 2.0, 3.0];
+        let v = [0.5, 1.0, 1.5];
+        let d = [0.0, 1.0, 0.0];
+        let last = [2.0];
+        let mut a = [0.0; 3];
+        let mut ret = [0.0; 3];
+        gae(&r, &v, &d, &last, g, l, &mut a, &mut ret);
+        let d2 = 3.0 + g * 2.0 - 1.5; // t = 2 bootstraps from V(s_3)
+        let d1 = 2.0 - 1.0; // t = 1 ends the episode
+        let d0 = 1.0 + g * 1.0 - 0.5;
+        let a2 = d2;
+        let a1 = d1;
+        let a0 = d0 + g * l * a1;
+        for (got, want) in a.iter().zip([a0, a1, a2]) {
+            assert!((got - want).abs() < 1e-6, "{got} vs {want}");
+        }
+        for (i, want) in [a0 + 0.5, a1 + 1.0, a2 + 1.5].iter().enumerate() {
+            assert!((ret[i] - want).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn timeout_bootstraps_the_reward_and_ends_the_episode() {
+        let mut s = RolloutStorage::new(1, 2, 1, 1);
+        let z = [0.0f32; 2];
+        s.push(
+            &StepRecord {
+                obs: &z,
+                raw_obs: &z,
+                actions: &z,
+                rewards: &[1.0, 1.0],
+                terminated: &[0, 1],
+                truncated: &[1, 0],
+                values: &[4.0, 4.0],
+                log_probs: &z,
+                mu: &z,
+                sigma: &z,
+                groups: &[0, 0],
+            },
+            0.5,
+        );
+        assert_eq!(s.rewards, [3.0, 1.0]);
+        assert_eq!(s.dones, [1.0, 1.0]);
+    }
+}

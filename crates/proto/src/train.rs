@@ -1,0 +1,500 @@
+//! The training-job schema: policy architecture, PPO hyper-parameters, the
+//! BC/RL blend schedule, the budget and the parents (experts) with their
+//! terrain routing. One TOML file (`configs/jobs/*.toml`) holds a whole job:
+//! its `[env]` table is an [`EnvConfig`].
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::EnvConfig;
+use crate::error::{check_range, ConfigError, FieldError};
+
+/// Hidden-layer non-linearity of the actor and critic MLPs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Activation {
+    /// ELU (rsl_rl's default for legged robots).
+    #[default]
+    Elu,
+    /// ReLU.
+    Relu,
+    /// tanh.
+    Tanh,
+}
+
+/// How the learnable state-independent std is stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum StdParam {
+    /// σ itself is the parameter (rsl_rl's `scalar`); clamped to stay positive.
+    #[default]
+    Scalar,
+    /// log σ is the parameter.
+    Log,
+}
+
+/// Actor-critic architecture.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PolicyConfig {
+    /// Actor hidden sizes.
+    pub actor_hidden: Vec<usize>,
+    /// Critic hidden sizes (a separate network).
+    pub critic_hidden: Vec<usize>,
+    /// Hidden non-linearity.
+    pub activation: Activation,
+    /// Initial σ of every action dimension.
+    pub init_std: f32,
+    /// Parameterisation of the state-independent σ.
+    pub std_param: StdParam,
+    /// σ from a linear head on the actor's last hidden layer (log σ,
+    /// clamped) instead of a state-independent parameter.
+    pub state_dependent_std: bool,
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        PolicyConfig {
+            actor_hidden: vec![256, 128, 64],
+            critic_hidden: vec![256, 128, 64],
+            activation: Activation::Elu,
+            init_std: 1.0,
+            std_param: StdParam::Scalar,
+            state_dependent_std: false,
+        }
+    }
+}
+
+/// Learning-rate rule.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum LrSchedule {
+    /// rsl_rl's adaptive rule: ÷1.5 when KL > 2·target, ×1.5 when KL < target/2.
+    #[default]
+    Adaptive,
+    /// Constant learning rate.
+    Fixed,
+}
+
+/// PPO hyper-parameters; defaults are rsl_rl's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    /// Rollout length per env per iteration.
+    pub steps_per_env: usize,
+    /// Passes over the rollout per update.
+    pub epochs: usize,
+    /// Minibatches per epoch.
+    pub minibatches: usize,
+    /// Surrogate and value clip ε.
+    pub clip: f32,
+    /// Discount γ.
+    pub gamma: f32,
+    /// GAE λ.
+    pub lam: f32,
+    /// Value-loss coefficient β.
+    pub value_coef: f32,
+    /// Clip the value loss around the rollout's values.
+    pub clip_value: bool,
+    /// Entropy bonus coefficient.
+    pub entropy_coef: f32,
+    /// Global gradient-norm clip.
+    pub max_grad_norm: f32,
+    /// Initial (or fixed) Adam learning rate.
+    pub learning_rate: f64,
+    /// Learning-rate rule.
+    pub lr_schedule: LrSchedule,
+    /// KL target of the adaptive rule.
+    pub desired_kl: f64,
+    /// The paper's `c` in `L_RL = L_surr − c·KL[π_old‖π] + β·L_value`, here
+    /// added as a penalty `+c·KL` on the minimised loss (0 = rsl_rl).
+    pub kl_coef: f32,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        PpoConfig {
+            steps_per_env: 24,
+            epochs: 5,
+            minibatches: 4,
+            clip: 0.2,
+            gamma: 0.99,
+            lam: 0.95,
+            value_coef: 1.0,
+            clip_value: true,
+            entropy_coef: 0.005,
+            max_grad_norm: 1.0,
+            learning_rate: 1e-3,
+            lr_schedule: LrSchedule::Adaptive,
+            desired_kl: 0.01,
+            kl_coef: 0.0,
+        }
+    }
+}
+
+/// The weight `w_i` of `L_BC` in `L = w_i·L_BC + (1 − w_i)·L_RL` at learner
+/// iteration `i` (counted from 0).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum BlendSchedule {
+    /// `w_i = λ^i` (the paper's BC decay rate λ).
+    Exp {
+        /// λ in (0, 1].
+        lambda: f64,
+    },
+    /// `w_i = weight` (1 = pure BC, 0 = pure RL).
+    Constant {
+        /// The constant weight in [0, 1].
+        weight: f64,
+    },
+    /// `w_i = 1` for `i < k`, then 0.
+    Step {
+        /// First iteration of pure RL.
+        k: u64,
+    },
+    /// `w_i = 1 − i/k` until `k`, then 0.
+    Linear {
+        /// Iteration at which the weight reaches 0.
+        k: u64,
+    },
+}
+
+impl Default for BlendSchedule {
+    fn default() -> Self {
+        BlendSchedule::Constant { weight: 0.0 }
+    }
+}
+
+impl BlendSchedule {
+    /// `w_i`.
+    pub fn weight(&self, i: u64) -> f64 {
+        match *self {
+            BlendSchedule::Exp { lambda } => lambda.powf(i as f64),
+            BlendSchedule::Constant { weight } => weight,
+            BlendSchedule::Step { k } => {
+                if i < k {
+                    1.0
+                } else {
+                    0.0
+                }
+            }
+            BlendSchedule::Linear { k } => {
+                if k == 0 || i >= k {
+                    0.0
+                } else {
+                    1.0 - i as f64 / k as f64
+                }
+            }
+        }
+    }
+
+    /// Whether any iteration gives BC a non-zero weight (so experts are needed).
+    pub fn uses_bc(&self) -> bool {
+        match *self {
+            BlendSchedule::Exp { lambda } => lambda > 0.0,
+            BlendSchedule::Constant { weight } => weight > 0.0,
+            BlendSchedule::Step { k } | BlendSchedule::Linear { k } => k > 0,
+        }
+    }
+
+    fn validate(&self) -> Result<(), FieldError> {
+        match *self {
+            BlendSchedule::Exp { lambda } => check_range("schedule.lambda", lambda, 0.0, 1.0),
+            BlendSchedule::Constant { weight } => check_range("schedule.weight", weight, 0.0, 1.0),
+            BlendSchedule::Step { .. } | BlendSchedule::Linear { .. } => Ok(()),
+        }
+    }
+}
+
+/// When a job stops: whichever limit comes first.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BudgetConfig {
+    /// Learner iterations.
+    pub iterations: u64,
+    /// Wall-clock minutes (none = no limit).
+    pub max_minutes: Option<f64>,
+    /// Env steps over all envs (none = no limit).
+    pub env_steps: Option<u64>,
+}
+
+impl Default for BudgetConfig {
+    fn default() -> Self {
+        BudgetConfig {
+            iterations: 1500,
+            max_minutes: None,
+            env_steps: None,
+        }
+    }
+}
+
+/// One parent: a checkpoint and the terrains (indices into `env.terrains`)
+/// whose envs it labels.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExpertConfig {
+    /// Checkpoint manifest (`…/ckpt_000100.json`) or its folder's `latest.json`.
+    pub checkpoint: PathBuf,
+    /// Indices into `env.terrains` routed to this parent.
+    pub terrains: Vec<usize>,
+}
+
+/// A whole training job.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Run name: output goes to `runs/<name>/`.
+    pub name: String,
+    /// Seed of the learner (policy init, sampling, minibatches); the envs
+    /// have their own `env.seed`.
+    pub seed: u64,
+    /// Torch intra-op threads (and sim threads).
+    pub threads: usize,
+    /// Checkpoint every this many iterations (and at the end).
+    pub checkpoint_every: u64,
+    /// The envs.
+    pub env: EnvConfig,
+    /// Actor-critic architecture.
+    pub policy: PolicyConfig,
+    /// PPO hyper-parameters.
+    pub ppo: PpoConfig,
+    /// BC/RL blend.
+    pub schedule: BlendSchedule,
+    /// Stop conditions.
+    pub budget: BudgetConfig,
+    /// Parents for BC (empty for a gen-0 specialist).
+    pub experts: Vec<ExpertConfig>,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            name: "train".into(),
+            seed: 0,
+            threads: 2,
+            checkpoint_every: 50,
+            env: EnvConfig::default(),
+            policy: PolicyConfig::default(),
+            ppo: PpoConfig::default(),
+            schedule: BlendSchedule::default(),
+            budget: BudgetConfig::default(),
+            experts: Vec::new(),
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Reads and validates a job file; relative paths in it (URDF, expert
+    /// checkpoints) are taken from the file's folder.
+    pub fn from_file(path: impl AsRef<Path>) -> Result<TrainConfig, ConfigError> {
+        let path = path.as_ref();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            file: path.to_path_buf(),
+            source,
+        })?;
+        let mut cfg = TrainConfig::from_toml_str(&text, path)?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        if let Some(urdf) = &cfg.env.robot.urdf {
+            if urdf.is_relative() {
+                cfg.env.robot.urdf = Some(base.join(urdf));
+            }
+        }
+        for e in &mut cfg.experts {
+            if e.checkpoint.is_relative() {
+                e.checkpoint = base.join(&e.checkpoint);
+            }
+        }
+        Ok(cfg)
+    }
+
+    /// Parses and validates TOML; `origin` names it in errors.
+    pub fn from_toml_str(text: &str, origin: impl AsRef<Path>) -> Result<TrainConfig, ConfigError> {
+        let origin = origin.as_ref();
+        let cfg: TrainConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            file: origin.to_path_buf(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        cfg.validate().map_err(|e| e.in_file(origin))?;
+        Ok(cfg)
+    }
+
+    /// Checks every range and cross-field rule; errors name the dotted field.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        let bad = |field: &str, message: String| FieldError {
+            field: field.into(),
+            message,
+        };
+        if self.name.is_empty()
+            || !self
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
+            || self.name.starts_with('.')
+        {
+            return Err(bad(
+                "name",
+                format!(
+                    "`{}` must be non-empty ASCII letters, digits, `-`, `_`, `.`",
+                    self.name
+                ),
+            ));
+        }
+        check_range("threads", self.threads, 1, 256)?;
+        check_range("checkpoint_every", self.checkpoint_every, 1, u64::MAX)?;
+        self.env.validate().map_err(|e| FieldError {
+            field: format!("env.{}", e.field),
+            message: e.message,
+        })?;
+        let p = &self.policy;
+        for (name, sizes) in [
+            ("actor_hidden", &p.actor_hidden),
+            ("critic_hidden", &p.critic_hidden),
+        ] {
+            if sizes.is_empty() {
+                return Err(bad(
+                    &format!("policy.{name}"),
+                    "at least one hidden layer".into(),
+                ));
+            }
+            for (i, &s) in sizes.iter().enumerate() {
+                check_range(&format!("policy.{name}[{i}]"), s, 1, 16_384)?;
+            }
+        }
+        check_range("policy.init_std", p.init_std, 1e-4, 100.0)?;
+        let o = &self.ppo;
+        check_range("ppo.steps_per_env", o.steps_per_env, 1, 100_000)?;
+        check_range("ppo.epochs", o.epochs, 1, 1000)?;
+        check_range("ppo.minibatches", o.minibatches, 1, 1 << 20)?;
+        let batch = o.steps_per_env * self.env.num_envs;
+        if o.minibatches > batch {
+            return Err(bad(
+                "ppo.minibatches",
+                format!(
+                    "{} minibatches but a rollout holds only {batch} samples (steps_per_env × env.num_envs)",
+                    o.minibatches
+                ),
+            ));
+        }
+        check_range("ppo.clip", o.clip, 0.0, 10.0)?;
+        check_range("ppo.gamma", o.gamma, 0.0, 1.0)?;
+        check_range("ppo.lam", o.lam, 0.0, 1.0)?;
+        check_range("ppo.value_coef", o.value_coef, 0.0, 1e3)?;
+        check_range("ppo.entropy_coef", o.entropy_coef, -1.0, 1.0)?;
+        check_range("ppo.max_grad_norm", o.max_grad_norm, 1e-6, 1e6)?;
+        check_range("ppo.learning_rate", o.learning_rate, 1e-8, 1.0)?;
+        check_range("ppo.desired_kl", o.desired_kl, 1e-6, 10.0)?;
+        check_range("ppo.kl_coef", o.kl_coef, 0.0, 1e3)?;
+        self.schedule.validate()?;
+        check_range("budget.iterations", self.budget.iterations, 1, u64::MAX)?;
+        if let Some(m) = self.budget.max_minutes {
+            check_range("budget.max_minutes", m, 1e-3, 1e7)?;
+        }
+        let n = self.env.terrains.len();
+        let mut owner = vec![None; n];
+        for (i, e) in self.experts.iter().enumerate() {
+            if e.terrains.is_empty() {
+                return Err(bad(
+                    &format!("experts[{i}].terrains"),
+                    "an expert must label at least one terrain".into(),
+                ));
+            }
+            for &t in &e.terrains {
+                if t >= n {
+                    return Err(bad(
+                        &format!("experts[{i}].terrains"),
+                        format!("terrain index {t} but env.terrains has {n} entries"),
+                    ));
+                }
+                if let Some(j) = owner[t] {
+                    return Err(bad(
+                        &format!("experts[{i}].terrains"),
+                        format!("terrain {t} is already routed to experts[{j}]"),
+                    ));
+                }
+                owner[t] = Some(i);
+            }
+        }
+        if self.schedule.uses_bc() && self.experts.is_empty() {
+            return Err(bad(
+                "schedule",
+                "the schedule gives L_BC weight but no [[experts]] are configured".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The expert index routed to each terrain (`None` = unlabelled).
+    pub fn routing(&self) -> Vec<Option<usize>> {
+        let mut r = vec![None; self.env.terrains.len()];
+        for (i, e) in self.experts.iter().enumerate() {
+            for &t in &e.terrains {
+                r[t] = Some(i);
+            }
+        }
+        r
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn schedules_give_their_weights() {
+        let e = BlendSchedule::Exp { lambda: 0.9 };
+        assert_eq!(e.weight(0), 1.0);
+        assert_eq!(e.weight(3), 0.9f64.powf(3.0));
+        assert_eq!(BlendSchedule::Constant { weight: 0.25 }.weight(77), 0.25);
+        let s = BlendSchedule::Step { k: 5 };
+        assert_eq!((s.weight(4), s.weight(5)), (1.0, 0.0));
+        let l = BlendSchedule::Linear { k: 4 };
+        let w: Vec<f64> = (0..6).map(|i| l.weight(i)).collect();
+        assert_eq!(w, [1.0, 0.75, 0.5, 0.25, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn job_toml_parses_with_schedule_and_experts() {
+        let cfg = TrainConfig::from_toml_str(
+            r#"
+            name = "child"
+            [env]
+            num_envs = 4
+            [[env.terrains]]
+            kind = "flat"
+            difficulty = 0.0
+            [[env.terrains]]
+            kind = "rough"
+            difficulty = 0.5
+            [schedule]
+            kind = "exp"
+            lambda = 0.95
+            [[experts]]
+            checkpoint = "a.json"
+            terrains = [0]
+            "#,
+            "job.toml",
+        )
+        .unwrap();
+        assert_eq!(cfg.schedule, BlendSchedule::Exp { lambda: 0.95 });
+        assert_eq!(cfg.routing(), vec![Some(0), None]);
+    }
+
+    #[test]
+    fn errors_name_the_field() {
+        let err = |text: &str| {
+            TrainConfig::from_toml_str(text, "job.toml")
+                .unwrap_err()
+                .to_string()
+        };
+        assert!(err("[ppo]\nclip = -1").contains("`ppo.clip`"));
+        assert!(err("[schedule]\nkind = \"exp\"\nlambda = 2").contains("`schedule.lambda`"));
+        assert!(err("[schedule]\nkind = \"constant\"\nweight = 1").contains("no [[experts]]"));
+        assert!(err("[env]\nnum_envs = 0").contains("`env.num_envs`"));
+        assert!(
+            err("[[experts]]\ncheckpoint = \"x\"\nterrains = [3]").contains("experts[0].terrains")
+        );
+        assert!(err("[policy]\nactor_hidden = []").contains("policy.actor_hidden"));
+        assert!(err("name = \"../x\"").contains("`name`"));
+    }
+}
