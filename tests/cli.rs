@@ -127,3 +127,313 @@ fn a_bad_config_file_names_file_and_field() {
         "{err}"
     );
 }
+
+/// A tiny job: two terrains, two envs, a small network, a few iterations.
+fn tiny_job(dir: &Path, name: &str, extra: &str) -> std::path::PathBuf {
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(
+        &path,
+        format!(
+            r#"
+name = "{name}"
+threads = 1
+checkpoint_every = 2
+[budget]
+iterations = 3
+[env]
+num_envs = 2
+[[env.terrains]]
+kind = "flat"
+difficulty = 0.0
+[[env.terrains]]
+kind = "rough"
+difficulty = 0.5
+[policy]
+actor_hidden = [16]
+critic_hidden = [16]
+[ppo]
+steps_per_env = 4
+epochs = 1
+minibatches = 2
+{extra}
+"#
+        ),
+    )
+    .unwrap();
+    path
+}
+
+/// The rows of a metrics CSV as column → values.
+fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header = lines
+        .next()
+        .unwrap()
+        .split(',')
+        .map(str::to_string)
+        .collect();
+    let rows = lines
+        .map(|l| {
+            l.split(',')
+                .map(|x| x.parse().unwrap_or(f64::NAN))
+                .collect()
+        })
+        .collect();
+    (header, rows)
+}
+
+fn column(csv: &(Vec<String>, Vec<Vec<f64>>), name: &str) -> Vec<f64> {
+    let i = csv
+        .0
+        .iter()
+        .position(|c| c == name)
+        .unwrap_or_else(|| panic!("no column {name}"));
+    csv.1.iter().map(|r| r[i]).collect()
+}
+
+#[test]
+fn train_writes_a_run_resumes_it_and_a_child_distils_from_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().join("runs");
+    let job = tiny_job(dir.path(), "tiny", "");
+    let out = succeed(pedigree().arg("train").arg(&job).arg("--out").arg(&runs));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("3 iterations"), "{stdout}");
+    let run = runs.join("tiny");
+    for f in [
+        "config.toml",
+        "metrics.csv",
+        "checkpoints/ckpt_000002.json",
+        "checkpoints/ckpt_000003.json",
+        "checkpoints/latest.json",
+        "checkpoints/ckpt_000003.safetensors",
+    ] {
+        assert!(run.join(f).exists(), "{f} missing");
+    }
+    let csv = read_csv(&run.join("metrics.csv"));
+    assert_eq!(column(&csv, "iteration"), [1.0, 2.0, 3.0]);
+    for name in [
+        "bc_weight",
+        "loss/bc_mu",
+        "loss/bc_sigma",
+        "loss/surrogate",
+        "loss/value",
+        "entropy",
+        "kl",
+        "learning_rate",
+        "terrain/rough:0.50/median_d",
+    ] {
+        assert!(
+            column(&csv, name).iter().all(|v| v.is_finite()),
+            "{name} logged every iteration"
+        );
+    }
+
+    // A second start would overwrite the run: refused, nothing touched.
+    let err = fail(pedigree().arg("train").arg(&job).arg("--out").arg(&runs));
+    assert!(err.contains("--resume"), "{err}");
+    // Resume continues the iteration count and the CSV.
+    succeed(
+        pedigree()
+            .arg("train")
+            .arg(&job)
+            .arg("--out")
+            .arg(&runs)
+            .args(["--resume", "--iterations", "5"]),
+    );
+    let csv = read_csv(&run.join("metrics.csv"));
+    assert_eq!(column(&csv, "iteration"), [1.0, 2.0, 3.0, 4.0, 5.0]);
+
+    // TensorBoard's own reader reads our event files.
+    let python = std::env::var("VIRTUAL_ENV")
+        .map(|v| format!("{v}/bin/python"))
+        .unwrap_or_else(|_| "python3".into());
+    let script = r#"
+import glob, sys
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+n = 0
+for f in sorted(glob.glob(sys.argv[1] + "/events.out.tfevents.*")):
+    acc = EventAccumulator(f); acc.Reload()
+    n += len(acc.Scalars("loss/surrogate"))
+print(n)
+"#;
+    let out = Command::new(&python)
+        .args(["-c", script])
+        .arg(run.join("tb"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "tensorboard could not read the events (launch/setup installs it into .venv): {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        String::from_utf8_lossy(&out.stdout).trim(),
+        "5",
+        "3 + 2 surrogate scalars"
+    );
+
+    // A child trained from the parent on terrain 0 only: half the samples
+    // are labelled, and the schedule gives w = λ^i.
+    let parent = run.join("checkpoints/latest.json");
+    let child = tiny_job(
+        dir.path(),
+        "child",
+        &format!(
+            "[schedule]\nkind = \"exp\"\nlambda = 0.5\n[[experts]]\ncheckpoint = {:?}\nterrains = [0]\n",
+            parent.to_str().unwrap()
+        ),
+    );
+    succeed(
+        pedigree()
+            .arg("train")
+            .arg(&child)
+            .arg("--out")
+            .arg(&runs)
+            .args(["--iterations", "2"]),
+    );
+    let csv = read_csv(&runs.join("child/metrics.csv"));
+    assert_eq!(column(&csv, "bc_weight"), [1.0, 0.5]);
+    assert_eq!(column(&csv, "labelled_fraction"), [0.5, 0.5]);
+    assert!(
+        column(&csv, "loss/bc_sigma").iter().all(|&v| v > 0.0),
+        "σ_E is the parent's real std"
+    );
+    let manifest = std::fs::read_to_string(runs.join("child/checkpoints/latest.json")).unwrap();
+    assert!(manifest.contains("\"parents\": [\n      \""), "{manifest}");
+
+    // Eval prints per-terrain scores, deterministically.
+    let eval = |extra: &[&str]| {
+        let out = succeed(
+            pedigree()
+                .arg("eval")
+                .arg(&parent)
+                .args([
+                    "--terrains",
+                    "flat:0",
+                    "rough:0.3",
+                    "--envs-per-terrain",
+                    "2",
+                    "--episodes",
+                    "1",
+                    "--json",
+                ])
+                .args(extra),
+        );
+        String::from_utf8(out.stdout).unwrap()
+    };
+    let a = eval(&[]);
+    assert!(
+        a.contains("\"terrain\": \"rough:0.3") && a.contains("treats_per_episode"),
+        "{a}"
+    );
+    assert_eq!(a, eval(&[]), "policy-mean eval is deterministic");
+
+    // An env whose observation layout differs is refused by the checkpoint.
+    let other = dir.path().join("other_env.toml");
+    std::fs::write(&other, "[obs]\nscan_nx = 9\n").unwrap();
+    let err = fail(
+        pedigree()
+            .arg("eval")
+            .arg(&parent)
+            .args(["--terrains", "flat:0", "--env"])
+            .arg(&other),
+    );
+    assert!(err.contains("spec.obs_dim"), "{err}");
+}
+
+#[test]
+fn train_refuses_a_bad_job_and_a_missing_parent_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    let job = tiny_job(dir.path(), "bad", "clip = -1\n");
+    let err = fail(
+        pedigree()
+            .arg("train")
+            .arg(&job)
+            .arg("--out")
+            .arg(dir.path()),
+    );
+    assert!(
+        err.contains("bad.toml") && err.contains("ppo.clip"),
+        "{err}"
+    );
+    let job = tiny_job(
+        dir.path(),
+        "orphan",
+        "[schedule]\nkind = \"constant\"\nweight = 1.0\n[[experts]]\ncheckpoint = \"nowhere.json\"\nterrains = [1]\n",
+    );
+    let err = fail(
+        pedigree()
+            .arg("train")
+            .arg(&job)
+            .arg("--out")
+            .arg(dir.path()),
+    );
+    assert!(
+        err.contains("experts[0]") && err.contains("nowhere.json"),
+        "{err}"
+    );
+    assert!(
+        !dir.path().join("orphan").exists(),
+        "a job that cannot start leaves no run folder"
+    );
+}
+
+#[test]
+fn sigint_stops_training_with_a_checkpoint_it_can_resume_from() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().join("runs");
+    let job = tiny_job(dir.path(), "long", "");
+    let mut child = pedigree()
+        .arg("train")
+        .arg(&job)
+        .arg("--out")
+        .arg(&runs)
+        .args(["--iterations", "100000"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let csv = runs.join("long/metrics.csv");
+    // Wait (without a wall-clock bound on the work itself) for a few logged
+    // iterations, then interrupt.
+    while read_rows(&csv) < 3 {
+        assert!(child.try_wait().unwrap().is_none(), "training exited early");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let status = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("interrupted"), "{stderr}");
+    let manifest: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(runs.join("long/checkpoints/latest.json")).unwrap(),
+    )
+    .unwrap();
+    let at = manifest["provenance"]["iteration"].as_u64().unwrap();
+    assert_eq!(
+        at as usize,
+        read_rows(&csv),
+        "the checkpoint is the last logged iteration"
+    );
+    succeed(
+        pedigree()
+            .arg("train")
+            .arg(&job)
+            .arg("--out")
+            .arg(&runs)
+            .args(["--resume", "--iterations"])
+            .arg((at + 1).to_string()),
+    );
+    assert_eq!(read_rows(&csv), at as usize + 1);
+}
+
+fn read_rows(csv: &Path) -> usize {
+    std::fs::read_to_string(csv)
+        .map(|t| t.lines().count().saturating_sub(1))
+        .unwrap_or(0)
+}

@@ -2,8 +2,11 @@
 //! the library crates.
 
 mod bench;
+mod bench_learn;
 mod rollout;
+mod sim_env;
 mod terrain_cmd;
+mod train;
 
 use std::path::PathBuf;
 
@@ -34,6 +37,11 @@ enum Command {
     /// Roll out a random policy on terrains: per-terrain curriculum report,
     /// terrain pictures and a JSON summary.
     Rollout(RolloutArgs),
+    /// Train a policy (PPO, optionally distilled from parents) on a job file;
+    /// writes runs/<name>/ with checkpoints, metrics.csv and TensorBoard events.
+    Train(train::TrainArgs),
+    /// Evaluate a checkpoint: terrain score and treats per episode per terrain.
+    Eval(train::EvalArgs),
 }
 
 #[derive(Subcommand)]
@@ -64,6 +72,8 @@ enum BenchCommand {
     Sim(bench::SimArgs),
     /// Multibody against impulse joints on every terrain: speed and stability.
     Joints(bench::JointsArgs),
+    /// Learner update samples/s and inference µs per batch of 64.
+    Learn(bench_learn::LearnArgs),
 }
 
 /// Arguments of `pedigree rollout`.
@@ -121,7 +131,10 @@ fn main() -> Result<()> {
         Command::Bench { command } => match command {
             BenchCommand::Sim(args) => bench::sim(&args),
             BenchCommand::Joints(args) => bench::joints(&args),
+            BenchCommand::Learn(args) => bench_learn::learn(&args),
         },
         Command::Rollout(args) => rollout::run(&args),
+        Command::Train(args) => train::train(&args),
+        Command::Eval(args) => train::eval(&args),
     }
 }

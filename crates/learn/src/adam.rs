@@ -136,3 +136,37 @@ impl Adam {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::{nn, Device, Kind};
+
+    #[test]
+    fn gradients_do_not_accumulate_across_steps() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let w = vs.root().var("w", &[3], nn::Init::Const(1.0));
+        let mut adam = Adam::new(vec![("w".into(), w.shallow_clone())]);
+        let x = Tensor::from_slice(&[1.0f32, 2.0, 3.0]);
+        let loss = || (&w * &x).sum(Kind::Float);
+        let a = adam.backward_step(&loss(), 0.0, 1e9).grad_norm;
+        let b = adam.backward_step(&loss(), 0.0, 1e9).grad_norm;
+        assert!((a - 14f64.sqrt()).abs() < 1e-5, "{a}");
+        assert!((a - b).abs() < 1e-9, "first {a}, second {b}");
+    }
+
+    #[test]
+    fn a_step_matches_pytorch_adam() {
+        // One step from zero moments moves each weight by lr·sign(g).
+        let vs = nn::VarStore::new(Device::Cpu);
+        let w = vs.root().var("w", &[2], nn::Init::Const(0.5));
+        let mut adam = Adam::new(vec![("w".into(), w.shallow_clone())]);
+        let x = Tensor::from_slice(&[3.0f32, -0.001]);
+        adam.backward_step(&(&w * &x).sum(Kind::Float), 0.1, 1e9);
+        let got = Vec::<f32>::try_from(&w).unwrap();
+        assert!(
+            (got[0] - 0.4).abs() < 1e-6 && (got[1] - 0.6).abs() < 1e-5,
+            "{got:?}"
+        );
+    }
+}

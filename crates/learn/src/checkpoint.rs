@@ -440,21 +440,27 @@ fn assign(
     })
 }
 
-/// Restores the optimiser and learning rate of a training checkpoint into
-/// `learner` (whose policy came from [`load`]); returns the train state.
-pub fn restore_training(loaded: &Loaded, learner: &mut Learner) -> Result<TrainState, LearnError> {
-    let Some(train) = loaded.manifest.train.clone() else {
+/// Restores the optimiser and learning rate of the training checkpoint at
+/// `path` (manifest `manifest`) into `learner`, whose policy came from
+/// [`load`]; returns the train state.
+pub fn restore_training(
+    manifest: &Manifest,
+    path: &Path,
+    learner: &mut Learner,
+) -> Result<TrainState, LearnError> {
+    let Some(train) = manifest.train.clone() else {
         return Err(LearnError::Checkpoint {
-            path: loaded.path.clone(),
+            path: path.to_path_buf(),
             message: "holds no training state (optimiser, RNG): it can be evaluated or used as a parent, not resumed".into(),
         });
     };
-    let tensors = read_tensors(&loaded.path, &loaded.dir, &train.optimizer)?;
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let tensors = read_tensors(path, dir, &train.optimizer)?;
     learner
         .adam
         .load_state(&tensors, train.adam_steps)
         .map_err(|e| LearnError::Checkpoint {
-            path: loaded.dir.join(&train.optimizer.file),
+            path: dir.join(&train.optimizer.file),
             message: e.to_string(),
         })?;
     learner.learning_rate = train.learning_rate;

@@ -9,6 +9,10 @@ use tch::{Device, Kind, Tensor};
 
 /// Added to the normaliser's std, as rsl_rl does, so constant inputs stay finite.
 const NORM_EPS: f64 = 1e-2;
+/// Normalised observations are clipped to ±this: a feature that barely
+/// varies (the height scan on flat ground) would otherwise reach tens of σ
+/// when the pup falls.
+const NORM_CLIP: f64 = 5.0;
 /// σ never goes below this, whatever the optimiser does to the parameter.
 const MIN_STD: f64 = 1e-3;
 /// Clamp of the state-dependent head's log σ.
@@ -82,9 +86,9 @@ impl ObsNormalizer {
         });
     }
 
-    /// `(x − mean) / (std + ε)`.
+    /// `clip((x − mean) / (std + ε), ±5)`.
     pub fn normalize(&self, x: &Tensor) -> Tensor {
-        (x - &self.mean) / (self.var.sqrt() + NORM_EPS)
+        ((x - &self.mean) / (self.var.sqrt() + NORM_EPS)).clamp(-NORM_CLIP, NORM_CLIP)
     }
 
     /// Observations merged so far.
@@ -198,9 +202,14 @@ impl ActorCritic {
         self.normalizer.update(raw_obs);
     }
 
-    /// Normalises a raw batch with the current statistics.
+    /// Normalises a raw batch with the current statistics (the identity
+    /// when the architecture turns normalisation off).
     pub fn normalize(&self, raw_obs: &Tensor) -> Tensor {
-        self.normalizer.normalize(raw_obs)
+        if self.cfg.normalize_obs {
+            self.normalizer.normalize(raw_obs)
+        } else {
+            raw_obs.shallow_clone()
+        }
     }
 
     fn activate(&self, x: Tensor) -> Tensor {

@@ -287,15 +287,9 @@ fn resume_from_a_checkpoint_continues_bit_identically() {
         loaded.manifest.provenance.env_steps,
     );
     assert_eq!((iteration, env_steps), (2, 2 * 8 * 4));
-    let mut learner = Learner::new(ActorCritic::new(&policy, 3, 1, Device::Cpu), ppo.clone());
-    // Move the loaded weights into a learner built the normal way.
-    learner.policy = loaded.policy;
-    learner.adam = pedigree_learn::adam::Adam::new(learner.policy.trainable());
-    let train = checkpoint::restore_training(
-        &checkpoint::load(&ckpt, &spec, Device::Cpu).unwrap(),
-        &mut learner,
-    )
-    .unwrap_or_else(|e| panic!("{e}"));
+    let (manifest, path) = (loaded.manifest, loaded.path);
+    let mut learner = Learner::new(loaded.policy, ppo.clone());
+    let train = checkpoint::restore_training(&manifest, &path, &mut learner).unwrap();
     let mut env = Pendulum::new(4, 5);
     env.reward_scale = 0.1;
     let mut b = Runner::new(

@@ -151,17 +151,21 @@ pub struct RewardWeights {
     pub action_rate: f32,
     /// Penalty per squared horizontal component of projected gravity.
     pub orientation: f32,
+    /// One-off penalty when an episode terminates (falls, leaves the map);
+    /// not applied on the time limit.
+    pub termination: f32,
 }
 
 impl Default for RewardWeights {
     fn default() -> Self {
         RewardWeights {
             fetch: 10.0,
-            progress: 1.0,
-            alive: 0.1,
+            progress: 4.0,
+            alive: 1.0,
             torque: 1e-4,
             action_rate: 0.01,
             orientation: 1.0,
+            termination: 5.0,
         }
     }
 }
@@ -345,6 +349,7 @@ impl EnvConfig {
             ("torque", w.torque),
             ("action_rate", w.action_rate),
             ("orientation", w.orientation),
+            ("termination", w.termination),
         ] {
             check_range(&format!("task.reward.{name}"), v, -1e6, 1e6)?;
         }

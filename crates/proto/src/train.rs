@@ -51,6 +51,9 @@ pub struct PolicyConfig {
     /// σ from a linear head on the actor's last hidden layer (log σ,
     /// clamped) instead of a state-independent parameter.
     pub state_dependent_std: bool,
+    /// Normalise observations by their running mean and std (the statistics
+    /// are kept and saved either way).
+    pub normalize_obs: bool,
 }
 
 impl Default for PolicyConfig {
@@ -62,6 +65,7 @@ impl Default for PolicyConfig {
             init_std: 1.0,
             std_param: StdParam::Scalar,
             state_dependent_std: false,
+            normalize_obs: true,
         }
     }
 }
@@ -249,8 +253,12 @@ pub struct TrainConfig {
     /// Seed of the learner (policy init, sampling, minibatches); the envs
     /// have their own `env.seed`.
     pub seed: u64,
-    /// Torch intra-op threads (and sim threads).
+    /// Sim threads stepping the envs.
     pub threads: usize,
+    /// Torch intra-op threads. 1 by default: at these network sizes a
+    /// second thread buys less in the update than its spin-waiting costs
+    /// the sim threads during collection.
+    pub torch_threads: usize,
     /// Checkpoint every this many iterations (and at the end).
     pub checkpoint_every: u64,
     /// The envs.
@@ -273,6 +281,7 @@ impl Default for TrainConfig {
             name: "train".into(),
             seed: 0,
             threads: 2,
+            torch_threads: 1,
             checkpoint_every: 50,
             env: EnvConfig::default(),
             policy: PolicyConfig::default(),
@@ -341,6 +350,7 @@ impl TrainConfig {
             ));
         }
         check_range("threads", self.threads, 1, 256)?;
+        check_range("torch_threads", self.torch_threads, 1, 256)?;
         check_range("checkpoint_every", self.checkpoint_every, 1, u64::MAX)?;
         self.env.validate().map_err(|e| FieldError {
             field: format!("env.{}", e.field),

@@ -43,6 +43,11 @@ impl Curriculum {
         self.d
     }
 
+    /// Sets `d` (clamped to `[d_min, d_max]`), as when restoring a checkpoint.
+    pub fn set_distance(&mut self, d: f32) {
+        self.d = d.clamp(self.d_min, self.d_max);
+    }
+
     /// The episode ended: without a fetch, `d ← max(d_min, d − Δ)`.
     /// Returns the treats fetched in the episode that ended.
     pub fn on_episode_end(&mut self) -> u32 {

@@ -29,12 +29,20 @@ pub struct RewardTerms {
     pub action_rate: f32,
     /// Orientation penalty (≤ 0).
     pub orientation: f32,
+    /// Termination penalty (≤ 0).
+    pub termination: f32,
 }
 
 impl RewardTerms {
     /// The reward: the sum of the terms.
     pub fn total(&self) -> f32 {
-        self.fetch + self.progress + self.alive + self.torque + self.action_rate + self.orientation
+        self.fetch
+            + self.progress
+            + self.alive
+            + self.torque
+            + self.action_rate
+            + self.orientation
+            + self.termination
     }
 }
 
@@ -56,7 +64,7 @@ pub struct StepInfo {
 }
 
 /// Counters kept over the env's life.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EnvStats {
     /// Episodes finished.
     pub episodes: u64,
@@ -66,6 +74,15 @@ pub struct EnvStats {
     pub nan_resets: u64,
     /// Treats fetched in the last finished episode.
     pub last_episode_fetches: u32,
+}
+
+/// The part of an env that outlives episodes (see [`PupEnv::snapshot`]).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EnvSnapshot {
+    /// Curriculum distance `d`.
+    pub distance: f32,
+    /// Counters.
+    pub stats: EnvStats,
 }
 
 /// The physical state read back after a step.
@@ -253,6 +270,44 @@ impl PupEnv {
     /// Starts a new episode: robot in its default stance at the centre with
     /// a random heading, and a treat at the curriculum distance.
     pub fn reset(&mut self) {
+        self.reset_episode();
+    }
+
+    /// Rebuilds the env with `seed` and starts a fresh episode, keeping the curriculum
+    /// distance and the counters: after `restart(s)` an env's future depends
+    /// only on `s` and [`PupEnv::snapshot`], which is what makes a resumed
+    /// training run exact.
+    pub fn restart(&mut self, seed: u64) {
+        // A fresh world, not a reset: rapier keeps solver and contact caches
+        // across a reset, so only a new world is a function of the seed.
+        let snapshot = self.snapshot();
+        *self = PupEnv::new(
+            self.cfg.clone(),
+            self.model.clone(),
+            self.genome,
+            self.map.clone(),
+            self.terrain_id,
+            seed,
+        );
+        self.restore(&snapshot);
+        self.reset_episode();
+    }
+
+    /// What outlives episodes: the curriculum distance and the counters.
+    pub fn snapshot(&self) -> EnvSnapshot {
+        EnvSnapshot {
+            distance: self.curriculum.distance(),
+            stats: self.stats,
+        }
+    }
+
+    /// Restores a [`PupEnv::snapshot`]; takes effect at the next episode.
+    pub fn restore(&mut self, s: &EnvSnapshot) {
+        self.curriculum.set_distance(s.distance);
+        self.stats = s.stats;
+    }
+
+    fn reset_episode(&mut self) {
         let yaw = self
             .rng
             .random_range(-std::f32::consts::PI..std::f32::consts::PI);
@@ -398,6 +453,7 @@ impl PupEnv {
             action_rate: -w.action_rate * action_rate * dt,
             orientation: -w.orientation * (gravity.x * gravity.x + gravity.y * gravity.y) * dt,
             fetch: 0.0,
+            termination: 0.0,
         };
         self.prev_dist = dist;
         if dist < self.cfg.task.curriculum.epsilon {
@@ -407,8 +463,6 @@ impl PupEnv {
             let next = self.curriculum.on_fetch();
             self.spawn_treat(next);
         }
-        info.terms = terms;
-        info.reward = terms.total();
 
         let half = 0.5 * self.map.size() - 0.5;
         let base_contact = self
@@ -421,6 +475,11 @@ impl PupEnv {
         let fell = self.state.pos.z < self.map.height_at(self.state.pos.x, self.state.pos.y) - 0.5;
         info.done = base_contact || tilted || off_map || fell;
         info.truncated = !info.done && self.step_in_episode >= self.episode_steps;
+        if info.done {
+            terms.termination = -self.cfg.task.reward.termination;
+        }
+        info.terms = terms;
+        info.reward = terms.total();
         if info.done || info.truncated {
             self.end_episode();
         }

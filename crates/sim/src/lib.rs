@@ -14,7 +14,7 @@ pub mod terrain;
 pub mod vec_env;
 
 pub use curriculum::Curriculum;
-pub use env::{EnvStats, PupEnv, RewardTerms, StepInfo};
+pub use env::{EnvSnapshot, EnvStats, PupEnv, RewardTerms, StepInfo};
 pub use error::SimError;
 pub use robot::{RobotHandles, RobotModel};
 pub use terrain::{generate, HeightMap};

@@ -1,4 +1,6 @@
-//! `VecEnv`: B envs, each its own world, stepped in turn on one thread.
+//! `VecEnv`: B envs, each its own world, stepped in turn on one thread or
+//! split over a few (each env is independent, so results do not depend on
+//! the thread count).
 //! Results go into slices the caller owns, so a sim actor can hand it
 //! shared memory directly.
 
@@ -6,7 +8,7 @@ use std::sync::Arc;
 
 use pedigree_proto::{EnvConfig, ObsLayout, TerrainGenome};
 
-use crate::env::{PupEnv, StepInfo};
+use crate::env::{EnvSnapshot, PupEnv, StepInfo};
 use crate::error::SimError;
 use crate::robot::RobotModel;
 use crate::terrain;
@@ -99,6 +101,8 @@ pub struct TerrainScore {
 /// A batch of pup envs.
 pub struct VecEnv {
     envs: Vec<PupEnv>,
+    seeds: Vec<u64>,
+    threads: usize,
     cfg: Arc<EnvConfig>,
     model: Arc<RobotModel>,
     layout: ObsLayout,
@@ -129,6 +133,9 @@ impl VecEnv {
             .iter()
             .map(|g| Arc::new(terrain::generate(g, &cfg.map)))
             .collect();
+        let seeds: Vec<u64> = (0..cfg.num_envs)
+            .map(|i| splitmix64(cfg.seed ^ splitmix64(i as u64)))
+            .collect();
         let envs = (0..cfg.num_envs)
             .map(|i| {
                 let t = i % cfg.terrains.len();
@@ -138,13 +145,15 @@ impl VecEnv {
                     cfg.terrains[t],
                     maps[t].clone(),
                     t as u32,
-                    splitmix64(cfg.seed ^ splitmix64(i as u64)),
+                    seeds[i],
                 )
             })
             .collect();
         let layout = cfg.obs_layout(model.num_joints());
         Ok(VecEnv {
             envs,
+            seeds,
+            threads: 1,
             cfg,
             model,
             layout,
@@ -201,6 +210,33 @@ impl VecEnv {
         Ok(())
     }
 
+    /// Steps envs on up to `threads` threads (1 = the caller's thread only).
+    pub fn set_threads(&mut self, threads: usize) {
+        self.threads = threads.max(1);
+    }
+
+    /// Restarts every env (see [`PupEnv::restart`]) with a seed derived from
+    /// its own and `epoch`.
+    pub fn restart(&mut self, epoch: u64) {
+        for (env, &seed) in self.envs.iter_mut().zip(&self.seeds) {
+            env.restart(splitmix64(seed ^ splitmix64(epoch.wrapping_add(0x5eed))));
+        }
+    }
+
+    /// Every env's [`EnvSnapshot`], in env order.
+    pub fn snapshot(&self) -> Vec<EnvSnapshot> {
+        self.envs.iter().map(PupEnv::snapshot).collect()
+    }
+
+    /// Restores [`VecEnv::snapshot`]; the count must match.
+    pub fn restore(&mut self, snapshots: &[EnvSnapshot]) -> Result<(), SimError> {
+        check("snapshots", snapshots.len(), self.num_envs())?;
+        for (env, s) in self.envs.iter_mut().zip(snapshots) {
+            env.restore(s);
+        }
+        Ok(())
+    }
+
     /// Steps every env with its slice of `actions` (`num_envs × action_dim`).
     pub fn step(&mut self, actions: &[f32], out: StepBuffers<'_>) -> Result<StepSummary, SimError> {
         let (b, d, a) = (self.num_envs(), self.obs_dim(), self.action_dim());
@@ -210,21 +246,41 @@ impl VecEnv {
         check("done", out.done.len(), b)?;
         check("truncated", out.truncated.len(), b)?;
         check("terrain_id", out.terrain_id.len(), b)?;
-        let mut summary = StepSummary::default();
-        for (i, env) in self.envs.iter_mut().enumerate() {
-            let info: StepInfo = env.step(
-                &actions[i * a..(i + 1) * a],
-                &mut out.obs[i * d..(i + 1) * d],
-            );
-            out.reward[i] = info.reward;
-            out.done[i] = info.done as u8;
-            out.truncated[i] = info.truncated as u8;
-            out.terrain_id[i] = env.terrain_id();
-            summary.fetches += info.fetched as u32;
-            summary.episodes_ended += (info.done || info.truncated) as u32;
-            summary.nan_resets += info.nan_reset as u32;
+        let per = b.div_ceil(self.threads.min(b).max(1));
+        if per >= b {
+            return Ok(step_chunk(&mut self.envs, actions, out, d, a));
         }
-        Ok(summary)
+        let mut rest = Some(out);
+        let mut chunks = Vec::new();
+        let mut envs = self.envs.as_mut_slice();
+        let mut acts = actions;
+        while !envs.is_empty() {
+            let n = per.min(envs.len());
+            let (e, e_rest) = envs.split_at_mut(n);
+            let (x, x_rest) = acts.split_at(n * a);
+            let (o, o_rest) = rest.take().expect("buffers left").split(n, d);
+            chunks.push((e, x, o));
+            envs = e_rest;
+            acts = x_rest;
+            rest = Some(o_rest);
+        }
+        let summaries: Vec<StepSummary> = std::thread::scope(|scope| {
+            let handles: Vec<_> = chunks
+                .into_iter()
+                .map(|(e, x, o)| scope.spawn(move || step_chunk(e, x, o, d, a)))
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().expect("an env thread panicked"))
+                .collect()
+        });
+        Ok(summaries
+            .into_iter()
+            .fold(StepSummary::default(), |acc, s| StepSummary {
+                fetches: acc.fetches + s.fetches,
+                episodes_ended: acc.episodes_ended + s.episodes_ended,
+                nan_resets: acc.nan_resets + s.nan_resets,
+            }))
     }
 
     /// Curriculum standing per terrain, in the order of the config's `terrains`.
@@ -262,6 +318,58 @@ impl VecEnv {
                 }
             })
             .collect()
+    }
+}
+
+/// Steps `envs` in turn, writing into `out` (sized for exactly these envs).
+fn step_chunk(
+    envs: &mut [PupEnv],
+    actions: &[f32],
+    out: StepBuffers<'_>,
+    d: usize,
+    a: usize,
+) -> StepSummary {
+    let mut summary = StepSummary::default();
+    for (i, env) in envs.iter_mut().enumerate() {
+        let info: StepInfo = env.step(
+            &actions[i * a..(i + 1) * a],
+            &mut out.obs[i * d..(i + 1) * d],
+        );
+        out.reward[i] = info.reward;
+        out.done[i] = info.done as u8;
+        out.truncated[i] = info.truncated as u8;
+        out.terrain_id[i] = env.terrain_id();
+        summary.fetches += info.fetched as u32;
+        summary.episodes_ended += (info.done || info.truncated) as u32;
+        summary.nan_resets += info.nan_reset as u32;
+    }
+    summary
+}
+
+impl<'a> StepBuffers<'a> {
+    /// Splits off the first `n` envs' buffers.
+    fn split(self, n: usize, d: usize) -> (StepBuffers<'a>, StepBuffers<'a>) {
+        let (o1, o2) = self.obs.split_at_mut(n * d);
+        let (r1, r2) = self.reward.split_at_mut(n);
+        let (d1, d2) = self.done.split_at_mut(n);
+        let (t1, t2) = self.truncated.split_at_mut(n);
+        let (i1, i2) = self.terrain_id.split_at_mut(n);
+        (
+            StepBuffers {
+                obs: o1,
+                reward: r1,
+                done: d1,
+                truncated: t1,
+                terrain_id: i1,
+            },
+            StepBuffers {
+                obs: o2,
+                reward: r2,
+                done: d2,
+                truncated: t2,
+                terrain_id: i2,
+            },
+        )
     }
 }
 

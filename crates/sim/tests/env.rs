@@ -258,3 +258,55 @@ fn fetch_works_with_multibody_joints_too() {
     assert_eq!(r.env.envs()[0].stats().fetches, 1);
     assert!(r.env.envs()[0].curriculum().distance() > d0);
 }
+
+#[test]
+fn stepping_on_several_threads_gives_the_same_rollout() {
+    let cfg = config(&["rough:0.5", "flat:0"], 5);
+    let mut one = Rollout::new(cfg.clone());
+    let mut three = Rollout::new(cfg);
+    three.env.set_threads(3);
+    let mut state = 9u64;
+    let mut actions = vec![0.0; 5 * one.env.action_dim()];
+    for _ in 0..40 {
+        noise(&mut state, &mut actions);
+        one.step(&actions);
+        three.step(&actions);
+        assert_eq!(one.out.obs, three.out.obs);
+        assert_eq!(one.out.reward, three.out.reward);
+        assert_eq!(one.out.terrain_id, three.out.terrain_id);
+    }
+}
+
+#[test]
+fn restart_from_a_snapshot_reproduces_the_run() {
+    let cfg = config(&["flat:0"], 2);
+    let mut a = Rollout::new(cfg.clone());
+    let mut state = 4u64;
+    let mut actions = vec![0.0; 2 * a.env.action_dim()];
+    for _ in 0..30 {
+        noise(&mut state, &mut actions);
+        a.step(&actions);
+    }
+    let snap = a.env.snapshot();
+    a.env.restart(7);
+    // A fresh VecEnv given the snapshot and the same epoch is the same env.
+    let mut b = Rollout::new(cfg);
+    b.env.restore(&snap).unwrap();
+    b.env.restart(7);
+    assert_eq!(b.env.snapshot(), snap);
+    let save = state;
+    for _ in 0..30 {
+        noise(&mut state, &mut actions);
+        a.step(&actions);
+    }
+    state = save;
+    for _ in 0..30 {
+        noise(&mut state, &mut actions);
+        b.step(&actions);
+    }
+    assert_eq!(a.out.obs, b.out.obs);
+    assert!(
+        b.env.restore(&snap[..1]).is_err(),
+        "a snapshot of another size is refused"
+    );
+}
