@@ -170,6 +170,12 @@ pub fn train(args: &TrainArgs) -> Result<()> {
             let prov = loaded.manifest.provenance.clone();
             let mut learner = Learner::new(loaded.policy, cfg.ppo.clone());
             let train = checkpoint::restore_training(&loaded.manifest, &loaded.path, &mut learner)?;
+            if train.ppo != cfg.ppo {
+                eprintln!(
+                    "warning: [ppo] in {} differs from the checkpoint's; the resumed run uses the file's and will not retrace the original curve",
+                    args.config.display()
+                );
+            }
             let mut runner = Runner::new(env, learner, experts, runner_cfg)?;
             runner.resume(&train, prov.iteration, prov.env_steps)?;
             eprintln!(

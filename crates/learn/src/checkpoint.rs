@@ -327,28 +327,31 @@ pub fn save(learner: &Learner, req: SaveRequest<'_>) -> Result<PathBuf, LearnErr
     Ok(path)
 }
 
-/// Reads a manifest (no tensors).
+/// Reads a manifest (no tensors). The kind and format version are checked
+/// before the shape, so a manifest from another version says so.
 pub fn read_manifest(path: &Path) -> Result<Manifest, LearnError> {
     let text = std::fs::read(path).map_err(|e| LearnError::io(path, e))?;
-    let m: Manifest = serde_json::from_slice(&text).map_err(|e| LearnError::Checkpoint {
+    let bad = |message: String| LearnError::Checkpoint {
         path: path.to_path_buf(),
-        message: format!("manifest is not valid JSON of the expected shape: {e}"),
-    })?;
-    if m.kind != MANIFEST_KIND {
-        return Err(LearnError::Checkpoint {
-            path: path.to_path_buf(),
-            message: format!("kind is `{}`, not `{MANIFEST_KIND}`", m.kind),
-        });
+        message,
+    };
+    let value: serde_json::Value = serde_json::from_slice(&text)
+        .map_err(|e| bad(format!("manifest is not valid JSON: {e}")))?;
+    let kind = value.get("kind").and_then(|k| k.as_str()).unwrap_or("");
+    if kind != MANIFEST_KIND {
+        return Err(bad(format!("kind is `{kind}`, not `{MANIFEST_KIND}`")));
     }
-    if m.format_version != FORMAT_VERSION {
+    let version = value.get("format_version").and_then(|v| v.as_u64());
+    if version != Some(FORMAT_VERSION as u64) {
         return Err(LearnError::Mismatch {
             path: path.to_path_buf(),
             field: "format_version".into(),
             expected: FORMAT_VERSION.to_string(),
-            found: m.format_version.to_string(),
+            found: version.map_or("missing".into(), |v| v.to_string()),
         });
     }
-    Ok(m)
+    serde_json::from_value(value)
+        .map_err(|e| bad(format!("manifest does not have the expected fields: {e}")))
 }
 
 /// Loads a policy checkpoint for envs of `spec` onto `device`, refusing a

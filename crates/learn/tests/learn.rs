@@ -436,3 +436,45 @@ fn the_runner_logs_the_schedules_weight_each_iteration() {
         assert_eq!(rep.update.bc_mu, 0.0);
     }
 }
+
+#[test]
+fn every_sigma_parameterisation_starts_at_init_std_and_learns() {
+    use pedigree_proto::StdParam;
+    for (std_param, state_dependent) in [
+        (StdParam::Scalar, false),
+        (StdParam::Log, false),
+        (StdParam::Scalar, true),
+    ] {
+        let cfg = PolicyConfig {
+            std_param,
+            state_dependent_std: state_dependent,
+            ..tiny_policy(8, 0.3)
+        };
+        tch::manual_seed(2);
+        let p = ActorCritic::new(&cfg, 3, 2, Device::Cpu);
+        let x = Tensor::randn([5, 3], (Kind::Float, Device::Cpu));
+        let sd = p.dist(&x).std;
+        assert_eq!(sd.size(), [5, 2]);
+        let err = (sd - 0.3).abs().max().double_value(&[]);
+        assert!(
+            err < 1e-6,
+            "{std_param:?}/{state_dependent}: σ starts {err} off init_std"
+        );
+        // σ receives gradient through whichever parameters hold it.
+        let loss = p.dist(&x).std.sum(Kind::Float);
+        loss.backward();
+        let with_grad = p
+            .trainable()
+            .iter()
+            .filter(|(n, t)| {
+                n.contains("std")
+                    && t.grad().defined()
+                    && t.grad().abs().sum(Kind::Float).double_value(&[]) > 0.0
+            })
+            .count();
+        assert!(
+            with_grad > 0,
+            "{std_param:?}/{state_dependent}: no σ parameter got a gradient"
+        );
+    }
+}
