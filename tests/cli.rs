@@ -164,6 +164,13 @@ minibatches = 2
 }
 
 /// The rows of a metrics CSV as column → values.
+/// `pedigree train JOB --out OUT`.
+fn train(job: &Path, out: &Path) -> Command {
+    let mut cmd = pedigree();
+    cmd.arg("train").arg(job).arg("--out").arg(out);
+    cmd
+}
+
 fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
     let text = std::fs::read_to_string(path).unwrap();
     let mut lines = text.lines();
@@ -197,7 +204,7 @@ fn train_writes_a_run_resumes_it_and_a_child_distils_from_it() {
     let dir = tempfile::tempdir().unwrap();
     let runs = dir.path().join("runs");
     let job = tiny_job(dir.path(), "tiny", "");
-    let out = succeed(pedigree().arg("train").arg(&job).arg("--out").arg(&runs));
+    let out = succeed(&mut train(&job, &runs));
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.contains("3 iterations"), "{stdout}");
     let run = runs.join("tiny");
@@ -231,17 +238,10 @@ fn train_writes_a_run_resumes_it_and_a_child_distils_from_it() {
     }
 
     // A second start would overwrite the run: refused, nothing touched.
-    let err = fail(pedigree().arg("train").arg(&job).arg("--out").arg(&runs));
+    let err = fail(&mut train(&job, &runs));
     assert!(err.contains("--resume"), "{err}");
     // Resume continues the iteration count and the CSV.
-    succeed(
-        pedigree()
-            .arg("train")
-            .arg(&job)
-            .arg("--out")
-            .arg(&runs)
-            .args(["--resume", "--iterations", "5"]),
-    );
+    succeed(train(&job, &runs).args(["--resume", "--iterations", "5"]));
     let csv = read_csv(&run.join("metrics.csv"));
     assert_eq!(column(&csv, "iteration"), [1.0, 2.0, 3.0, 4.0, 5.0]);
 
@@ -285,14 +285,7 @@ print(n)
             parent.to_str().unwrap()
         ),
     );
-    succeed(
-        pedigree()
-            .arg("train")
-            .arg(&child)
-            .arg("--out")
-            .arg(&runs)
-            .args(["--iterations", "2"]),
-    );
+    succeed(train(&child, &runs).args(["--iterations", "2"]));
     let csv = read_csv(&runs.join("child/metrics.csv"));
     assert_eq!(column(&csv, "bc_weight"), [1.0, 0.5]);
     assert_eq!(column(&csv, "labelled_fraction"), [0.5, 0.5]);
@@ -347,13 +340,7 @@ print(n)
 fn train_refuses_a_bad_job_and_a_missing_parent_clearly() {
     let dir = tempfile::tempdir().unwrap();
     let job = tiny_job(dir.path(), "bad", "clip = -1\n");
-    let err = fail(
-        pedigree()
-            .arg("train")
-            .arg(&job)
-            .arg("--out")
-            .arg(dir.path()),
-    );
+    let err = fail(&mut train(&job, dir.path()));
     assert!(
         err.contains("bad.toml") && err.contains("ppo.clip"),
         "{err}"
@@ -363,13 +350,7 @@ fn train_refuses_a_bad_job_and_a_missing_parent_clearly() {
         "orphan",
         "[schedule]\nkind = \"constant\"\nweight = 1.0\n[[experts]]\ncheckpoint = \"nowhere.json\"\nterrains = [1]\n",
     );
-    let err = fail(
-        pedigree()
-            .arg("train")
-            .arg(&job)
-            .arg("--out")
-            .arg(dir.path()),
-    );
+    let err = fail(&mut train(&job, dir.path()));
     assert!(
         err.contains("experts[0]") && err.contains("nowhere.json"),
         "{err}"
@@ -385,11 +366,7 @@ fn sigint_stops_training_with_a_checkpoint_it_can_resume_from() {
     let dir = tempfile::tempdir().unwrap();
     let runs = dir.path().join("runs");
     let job = tiny_job(dir.path(), "long", "");
-    let mut child = pedigree()
-        .arg("train")
-        .arg(&job)
-        .arg("--out")
-        .arg(&runs)
+    let mut child = train(&job, &runs)
         .args(["--iterations", "100000"])
         .stderr(std::process::Stdio::piped())
         .spawn()
@@ -421,11 +398,7 @@ fn sigint_stops_training_with_a_checkpoint_it_can_resume_from() {
         "the checkpoint is the last logged iteration"
     );
     succeed(
-        pedigree()
-            .arg("train")
-            .arg(&job)
-            .arg("--out")
-            .arg(&runs)
+        train(&job, &runs)
             .args(["--resume", "--iterations"])
             .arg((at + 1).to_string()),
     );

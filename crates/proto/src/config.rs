@@ -9,7 +9,9 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{check_range, ConfigError, FieldError};
+use crate::error::{
+    check_range, parse_toml, read_config_text, resolve_beside, ConfigError, FieldError,
+};
 use crate::obs::ObsLayout;
 use crate::terrain::{TerrainGenome, TerrainKind};
 
@@ -279,16 +281,9 @@ impl EnvConfig {
     /// resolved against the file's folder.
     pub fn from_file(path: impl AsRef<Path>) -> Result<EnvConfig, ConfigError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            file: path.to_path_buf(),
-            source,
-        })?;
-        let mut cfg = EnvConfig::from_toml_str(&text, path)?;
-        if let Some(urdf) = &cfg.robot.urdf {
-            if urdf.is_relative() {
-                let base = path.parent().unwrap_or(Path::new("."));
-                cfg.robot.urdf = Some(base.join(urdf));
-            }
+        let mut cfg = EnvConfig::from_toml_str(&read_config_text(path)?, path)?;
+        if let Some(urdf) = &mut cfg.robot.urdf {
+            resolve_beside(path, urdf);
         }
         Ok(cfg)
     }
@@ -296,10 +291,7 @@ impl EnvConfig {
     /// Parses and validates TOML text; `origin` names it in errors.
     pub fn from_toml_str(text: &str, origin: impl AsRef<Path>) -> Result<EnvConfig, ConfigError> {
         let origin = origin.as_ref();
-        let cfg: EnvConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            file: origin.to_path_buf(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
+        let cfg: EnvConfig = parse_toml(text, origin)?;
         cfg.validate().map_err(|e| e.in_file(origin))?;
         Ok(cfg)
     }

@@ -77,3 +77,32 @@ where
         })
     }
 }
+
+/// Reads a config file, naming it when it cannot be read.
+pub(crate) fn read_config_text(path: &std::path::Path) -> Result<String, ConfigError> {
+    std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        file: path.to_path_buf(),
+        source,
+    })
+}
+
+/// Parses TOML text into `T`; toml's message names the key and the line.
+pub(crate) fn parse_toml<T: serde::de::DeserializeOwned>(
+    text: &str,
+    origin: &std::path::Path,
+) -> Result<T, ConfigError> {
+    toml::from_str(text).map_err(|e| ConfigError::Parse {
+        file: origin.to_path_buf(),
+        message: e.to_string().trim_end().to_string(),
+    })
+}
+
+/// Makes a relative `path` relative to the folder of the config file `file`.
+pub(crate) fn resolve_beside(file: &std::path::Path, path: &mut PathBuf) {
+    if path.is_relative() {
+        *path = file
+            .parent()
+            .unwrap_or(std::path::Path::new("."))
+            .join(&*path);
+    }
+}

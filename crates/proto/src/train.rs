@@ -8,7 +8,9 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::config::EnvConfig;
-use crate::error::{check_range, ConfigError, FieldError};
+use crate::error::{
+    check_range, parse_toml, read_config_text, resolve_beside, ConfigError, FieldError,
+};
 
 /// Hidden-layer non-linearity of the actor and critic MLPs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -298,21 +300,12 @@ impl TrainConfig {
     /// checkpoints) are taken from the file's folder.
     pub fn from_file(path: impl AsRef<Path>) -> Result<TrainConfig, ConfigError> {
         let path = path.as_ref();
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            file: path.to_path_buf(),
-            source,
-        })?;
-        let mut cfg = TrainConfig::from_toml_str(&text, path)?;
-        let base = path.parent().unwrap_or(Path::new("."));
-        if let Some(urdf) = &cfg.env.robot.urdf {
-            if urdf.is_relative() {
-                cfg.env.robot.urdf = Some(base.join(urdf));
-            }
+        let mut cfg = TrainConfig::from_toml_str(&read_config_text(path)?, path)?;
+        if let Some(urdf) = &mut cfg.env.robot.urdf {
+            resolve_beside(path, urdf);
         }
         for e in &mut cfg.experts {
-            if e.checkpoint.is_relative() {
-                e.checkpoint = base.join(&e.checkpoint);
-            }
+            resolve_beside(path, &mut e.checkpoint);
         }
         Ok(cfg)
     }
@@ -320,10 +313,7 @@ impl TrainConfig {
     /// Parses and validates TOML; `origin` names it in errors.
     pub fn from_toml_str(text: &str, origin: impl AsRef<Path>) -> Result<TrainConfig, ConfigError> {
         let origin = origin.as_ref();
-        let cfg: TrainConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
-            file: origin.to_path_buf(),
-            message: e.to_string().trim_end().to_string(),
-        })?;
+        let cfg: TrainConfig = parse_toml(text, origin)?;
         cfg.validate().map_err(|e| e.in_file(origin))?;
         Ok(cfg)
     }
