@@ -158,9 +158,7 @@ pub struct Manifest {
 pub struct Loaded {
     /// Its manifest.
     pub manifest: Manifest,
-    /// Folder of the manifest.
-    pub dir: PathBuf,
-    /// The path given.
+    /// The manifest's path (`latest.json` when a folder was given).
     pub path: PathBuf,
     /// The policy with its weights and normaliser.
     pub policy: ActorCritic,
@@ -263,10 +261,18 @@ fn read_tensors(
             r.sha256
         )));
     }
-    // Hash verified: parse from a private temp copy, since tch reads paths.
-    let tmp = tempfile::NamedTempFile::new().map_err(|e| LearnError::io("<tempdir>", e))?;
-    std::fs::write(tmp.path(), &bytes).map_err(|e| LearnError::io(tmp.path(), e))?;
-    Tensor::read_safetensors(tmp.path()).map_err(|e| bad(format!("not a safetensors file: {e}")))
+    // Hash verified: parse the bytes already in memory.
+    let parsed = safetensors::SafeTensors::deserialize(&bytes)
+        .map_err(|e| bad(format!("not a safetensors file: {e}")))?;
+    parsed
+        .tensors()
+        .into_iter()
+        .map(|(name, view)| {
+            Tensor::try_from(view)
+                .map(|t| (name.clone(), t))
+                .map_err(|e| bad(format!("tensor `{name}`: {e}")))
+        })
+        .collect()
 }
 
 /// The inputs of [`save`] beyond the learner.
@@ -397,7 +403,6 @@ pub fn load(path: &Path, spec: &EnvSpec, device: Device) -> Result<Loaded, Learn
     assign(&path, &dir.join(&m.weights.file), &policy, &tensors)?;
     Ok(Loaded {
         manifest: m,
-        dir,
         path,
         policy,
     })
