@@ -1,7 +1,7 @@
 //! `pedigree train` and `pedigree eval`: the in-process training loop on a
 //! local `VecEnv`, its run folder, progress bar and log.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
@@ -12,7 +12,7 @@ use pedigree_learn::checkpoint;
 use pedigree_learn::log::RunLog;
 use pedigree_learn::runner::{evaluate, VecEnvironment};
 use pedigree_learn::{ActorCritic, Expert, Learner, Runner, RunnerConfig};
-use pedigree_proto::{EnvConfig, TerrainGenome, TrainConfig};
+use pedigree_proto::{TerrainGenome, TrainConfig};
 use tch::Device;
 
 use crate::sim_env::SimEnv;
@@ -281,10 +281,7 @@ pub fn train(args: &TrainArgs) -> Result<()> {
 
 /// `pedigree eval`.
 pub fn eval(args: &EvalArgs) -> Result<()> {
-    let mut env_cfg = match &args.env {
-        Some(p) => EnvConfig::from_file(p)?,
-        None => EnvConfig::default(),
-    };
+    let mut env_cfg = crate::load_config(args.env.as_ref())?;
     if args.envs_per_terrain == 0 || args.episodes == 0 {
         bail!("--envs-per-terrain and --episodes must be at least 1");
     }
@@ -326,7 +323,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     }
     println!(
         "{} (iteration {}, {}), {} episodes × {} envs per terrain",
-        display(&loaded.path),
+        loaded.path.display(),
         loaded.manifest.provenance.iteration,
         if args.stochastic {
             "sampled"
@@ -352,8 +349,4 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     }
     println!("mean step reward {mean_reward:.4}");
     Ok(())
-}
-
-fn display(p: &Path) -> String {
-    p.display().to_string()
 }

@@ -188,21 +188,32 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), LearnError> {
     let dir = path.parent().unwrap_or(Path::new("."));
     let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(|e| LearnError::io(dir, e))?;
     tmp.write_all(bytes).map_err(|e| LearnError::io(path, e))?;
+    persist_synced(tmp, path)
+}
+
+/// Syncs a finished temp file (in `path`'s folder) and renames it to `path`.
+fn persist_synced(tmp: tempfile::NamedTempFile, path: &Path) -> Result<(), LearnError> {
     tmp.as_file()
         .sync_all()
         .map_err(|e| LearnError::io(path, e))?;
     tmp.persist(path)
         .map_err(|e| LearnError::io(path, e.error))?;
     // The rename itself is durable once the folder is synced.
-    if let Ok(d) = std::fs::File::open(dir) {
+    if let Ok(d) = std::fs::File::open(path.parent().unwrap_or(Path::new("."))) {
         let _ = d.sync_all();
     }
     Ok(())
 }
 
-/// Serialises named tensors to safetensors bytes (through a temp file: tch
-/// writes only to paths).
-fn safetensors_bytes(dir: &Path, tensors: &[(String, Tensor)]) -> Result<Vec<u8>, LearnError> {
+/// Writes named tensors to `dir/file` atomically and returns its size and
+/// hash. tch writes only to paths, so it writes the temp file itself, which
+/// is then read back once for the hash and renamed into place.
+fn write_tensors(
+    dir: &Path,
+    file: &str,
+    tensors: &[(String, Tensor)],
+) -> Result<FileRef, LearnError> {
+    let path = dir.join(file);
     let tmp = tempfile::Builder::new()
         .suffix(".safetensors")
         .tempfile_in(dir)
@@ -212,16 +223,8 @@ fn safetensors_bytes(dir: &Path, tensors: &[(String, Tensor)]) -> Result<Vec<u8>
         .map(|(n, t)| (n.clone(), t.to_device(Device::Cpu).contiguous()))
         .collect();
     Tensor::write_safetensors(&cpu, tmp.path())?;
-    std::fs::read(tmp.path()).map_err(|e| LearnError::io(tmp.path(), e))
-}
-
-fn write_tensors(
-    dir: &Path,
-    file: &str,
-    tensors: &[(String, Tensor)],
-) -> Result<FileRef, LearnError> {
-    let bytes = safetensors_bytes(dir, tensors)?;
-    write_atomic(&dir.join(file), &bytes)?;
+    let bytes = std::fs::read(tmp.path()).map_err(|e| LearnError::io(tmp.path(), e))?;
+    persist_synced(tmp, &path)?;
     Ok(FileRef {
         file: file.to_string(),
         bytes: bytes.len() as u64,

@@ -509,6 +509,7 @@ pub fn evaluate<E: VecEnvironment>(
     let dev = policy.device();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut obs = vec![0.0f32; n * d];
+    let mut next = vec![0.0f32; n * d];
     let mut actions = vec![0.0f32; n * a];
     let mut noise = vec![0.0f32; n * a];
     let mut reward = vec![0.0f32; n];
@@ -536,7 +537,6 @@ pub fn evaluate<E: VecEnvironment>(
             };
             to_vec(&act, &mut actions);
         });
-        let mut next = vec![0.0f32; n * d];
         env.step(
             &actions,
             EnvStepBuffers {
@@ -546,7 +546,7 @@ pub fn evaluate<E: VecEnvironment>(
                 truncated: &mut trunc,
             },
         )?;
-        obs = next;
+        std::mem::swap(&mut obs, &mut next);
         total += reward.iter().map(|&r| r as f64).sum::<f64>();
     }
     Ok(total / (steps * n).max(1) as f64)
