@@ -14,6 +14,7 @@ pub mod pendulum;
 pub mod policy;
 pub mod ppo;
 pub mod runner;
+pub mod session;
 pub mod storage;
 pub mod tb;
 

@@ -4,6 +4,7 @@
 //! shared memory instead of a local `VecEnv`.
 
 use std::collections::VecDeque;
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -57,6 +58,59 @@ pub trait VecEnvironment {
     fn metrics(&self) -> Vec<(String, f64)>;
     /// The headline score the progress bar shows.
     fn score(&self) -> f64;
+
+    /// Row ranges that step apart (one per sim actor): the runner acts on
+    /// each as soon as its step is done, with no barrier across them. The
+    /// default is one segment of all envs, stepped by [`VecEnvironment::step`].
+    fn segments(&self) -> Vec<Range<usize>> {
+        vec![0..self.num_envs()]
+    }
+
+    /// Hands over the actions of segment `segment` (its rows of the full
+    /// `[N, A]` buffer). The default does nothing: [`VecEnvironment::wait_step`]
+    /// steps all envs at once.
+    fn submit(&mut self, segment: usize, actions: &[f32]) -> Result<(), LearnError> {
+        let _ = (segment, actions);
+        Ok(())
+    }
+
+    /// Waits until one submitted segment has stepped and writes its rows of
+    /// `out`; `actions` is the full `[N, A]` buffer. The default steps all
+    /// envs with [`VecEnvironment::step`].
+    fn wait_step(
+        &mut self,
+        actions: &[f32],
+        out: EnvStepBuffers<'_>,
+    ) -> Result<SegmentStep, LearnError> {
+        self.step(actions, out)?;
+        Ok(SegmentStep::Stepped(0))
+    }
+
+    /// Called before each rollout. Envs whose membership changes (sim
+    /// actors joining or leaving) reshape here and return, for each row of
+    /// the new layout, the row it had before (`None` for new envs); the
+    /// runner then re-reads observations and groups.
+    fn begin_iteration(&mut self) -> Result<Option<Vec<Option<usize>>>, LearnError> {
+        Ok(None)
+    }
+
+    /// Fills the parents' labels of the rollout from outside the runner
+    /// (expert processes) and returns true; the default returns false and
+    /// the runner labels with its in-process experts.
+    fn fill_labels(&mut self, storage: &mut RolloutStorage) -> Result<bool, LearnError> {
+        let _ = storage;
+        Ok(false)
+    }
+}
+
+/// What [`VecEnvironment::wait_step`] reports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SegmentStep {
+    /// The segment stepped; its rows of the buffers are written.
+    Stepped(usize),
+    /// The segment's envs are gone (a sim actor died): its rollout of this
+    /// iteration is discarded.
+    Lost(usize),
 }
 
 /// A parent and the groups it labels.
@@ -80,6 +134,9 @@ pub struct RunnerConfig {
     pub seed: u64,
     /// Code revision (provenance).
     pub code_revision: String,
+    /// Weights sha256 of parents that label from outside the runner (expert
+    /// processes), recorded in the provenance after the in-process experts'.
+    pub external_parents: Vec<String>,
 }
 
 /// One iteration's figures.
@@ -89,6 +146,10 @@ pub struct IterationReport {
     pub iteration: u64,
     /// Env steps consumed in total.
     pub env_steps: u64,
+    /// Samples this iteration trained on (`T·N`, less any lost segment's).
+    pub samples: usize,
+    /// Envs this iteration trained on.
+    pub envs: usize,
     /// Loss terms and schedule state.
     pub update: UpdateStats,
     /// Mean per-step reward of the rollout.
@@ -109,16 +170,17 @@ pub struct IterationReport {
 
 impl IterationReport {
     /// Env steps per second of this iteration (collection and update).
-    pub fn steps_per_s(&self, steps: usize) -> f64 {
-        steps as f64 / (self.collect_s + self.update_s).max(1e-9)
+    pub fn steps_per_s(&self) -> f64 {
+        self.samples as f64 / (self.collect_s + self.update_s).max(1e-9)
     }
 
     /// Every scalar as `(name, value)`, in a fixed order (CSV columns).
-    pub fn scalars(&self, steps: usize) -> Vec<(String, f64)> {
+    pub fn scalars(&self) -> Vec<(String, f64)> {
         let u = &self.update;
         let mut v: Vec<(String, f64)> = [
             ("iteration", self.iteration as f64),
             ("env_steps", self.env_steps as f64),
+            ("envs", self.envs as f64),
             ("bc_weight", u.bc_weight),
             ("loss/bc_mu", u.bc_mu),
             ("loss/bc_sigma", u.bc_sigma),
@@ -133,7 +195,7 @@ impl IterationReport {
             ("reward/mean_step", self.mean_reward),
             ("episode/mean_return", self.mean_return),
             ("episode/mean_length", self.mean_episode_length),
-            ("perf/steps_per_s", self.steps_per_s(steps)),
+            ("perf/steps_per_s", self.steps_per_s()),
             ("perf/collect_s", self.collect_s),
             ("perf/update_s", self.update_s),
             ("score", self.score),
@@ -292,73 +354,110 @@ impl<E: VecEnvironment> Runner<E> {
         &self.spec
     }
 
+    /// Resizes the per-env buffers after a membership change: `origin[i]`
+    /// is the old row of new row `i`.
+    fn reshape(&mut self, origin: &[Option<usize>]) -> Result<(), LearnError> {
+        let (n, d, a) = (origin.len(), self.spec.obs_dim, self.spec.action_dim);
+        let pick = |old: &[f64]| -> Vec<f64> {
+            origin.iter().map(|o| o.map_or(0.0, |i| old[i])).collect()
+        };
+        self.episode_return = pick(&self.episode_return);
+        let lengths: Vec<f64> = self.episode_length.iter().map(|&l| l as f64).collect();
+        self.episode_length = pick(&lengths).into_iter().map(|l| l as u64).collect();
+        self.obs = vec![0.0; n * d];
+        self.next_obs = vec![0.0; n * d];
+        self.groups = vec![0; n];
+        self.reward = vec![0.0; n];
+        self.terminated = vec![0; n];
+        self.truncated = vec![0; n];
+        self.storage = RolloutStorage::new(self.learner.cfg.steps_per_env, n, d, a);
+        self.env.observe(&mut self.obs)?;
+        self.env.groups(&mut self.groups);
+        Ok(())
+    }
+
     /// Collects one rollout, relabels it and updates the student.
     pub fn iterate(&mut self) -> Result<IterationReport, LearnError> {
         let t0 = Instant::now();
+        if let Some(origin) = self.env.begin_iteration()? {
+            self.reshape(&origin)?;
+        }
         let (n, d, a) = (self.env.num_envs(), self.spec.obs_dim, self.spec.action_dim);
-        let dev = self.learner.policy.device();
+        if n == 0 {
+            return Err(LearnError::Env("no envs are attached".into()));
+        }
         let gamma = self.learner.cfg.gamma;
+        let steps = self.storage.steps;
+        let segments = self.env.segments();
         let mut nobs = vec![0.0f32; n * d];
         let mut actions = vec![0.0f32; n * a];
         let mut mu = vec![0.0f32; n * a];
         let mut sigma = vec![0.0f32; n * a];
         let mut values = vec![0.0f32; n];
         let mut log_probs = vec![0.0f32; n];
-        let mut noise = vec![0.0f32; n * a];
         let mut reward_sum = 0.0f64;
+        let mut done_steps = vec![0usize; segments.len()];
+        let mut lost = vec![false; segments.len()];
+        let mut pending = segments.len();
         self.storage.clear();
-        for _ in 0..self.storage.steps {
-            let raw = Tensor::from_slice(&self.obs)
-                .view([n as i64, d as i64])
-                .to_device(dev);
-            self.learner.policy.update_normalizer(&raw);
-            for z in noise.iter_mut() {
-                *z = StandardNormal.sample(&mut self.rng);
+        for (k, rows) in segments.iter().enumerate() {
+            self.act(
+                rows.clone(),
+                &mut nobs,
+                &mut actions,
+                &mut mu,
+                &mut sigma,
+                &mut values,
+                &mut log_probs,
+            );
+            self.env.submit(k, &actions)?;
+        }
+        while pending > 0 {
+            let out = EnvStepBuffers {
+                obs: &mut self.next_obs,
+                reward: &mut self.reward,
+                terminated: &mut self.terminated,
+                truncated: &mut self.truncated,
+            };
+            let k = match self.env.wait_step(&actions, out)? {
+                SegmentStep::Stepped(k) => k,
+                SegmentStep::Lost(k) => {
+                    if !lost[k] && done_steps[k] < steps {
+                        pending -= 1;
+                    }
+                    lost[k] = true;
+                    continue;
+                }
+            };
+            if lost[k] || done_steps[k] >= steps {
+                return Err(LearnError::Env(format!(
+                    "segment {k} stepped when it had no actions"
+                )));
             }
-            tch::no_grad(|| {
-                let p = &self.learner.policy;
-                let x = p.normalize(&raw);
-                let dist = p.dist(&x);
-                let eps = Tensor::from_slice(&noise)
-                    .view([n as i64, a as i64])
-                    .to_device(dev);
-                let act = &dist.mean + &dist.std * eps;
-                to_vec(&dist.log_prob(&act), &mut log_probs);
-                to_vec(&p.value(&x), &mut values);
-                to_vec(&act, &mut actions);
-                to_vec(&dist.mean, &mut mu);
-                to_vec(&dist.std, &mut sigma);
-                to_vec(&x, &mut nobs);
-            });
-            self.env.step(
-                &actions,
-                EnvStepBuffers {
-                    obs: &mut self.next_obs,
-                    reward: &mut self.reward,
-                    terminated: &mut self.terminated,
-                    truncated: &mut self.truncated,
-                },
-            )?;
-            self.storage.push(
+            let r = segments[k].clone();
+            let (rd, ra) = (r.start * d..r.end * d, r.start * a..r.end * a);
+            self.storage.push_rows(
+                done_steps[k],
+                r.start,
                 &StepRecord {
-                    obs: &nobs,
-                    raw_obs: &self.obs,
-                    actions: &actions,
-                    rewards: &self.reward,
-                    terminated: &self.terminated,
-                    truncated: &self.truncated,
-                    values: &values,
-                    log_probs: &log_probs,
-                    mu: &mu,
-                    sigma: &sigma,
-                    groups: &self.groups,
+                    obs: &nobs[rd.clone()],
+                    raw_obs: &self.obs[rd.clone()],
+                    actions: &actions[ra.clone()],
+                    rewards: &self.reward[r.clone()],
+                    terminated: &self.terminated[r.clone()],
+                    truncated: &self.truncated[r.clone()],
+                    values: &values[r.clone()],
+                    log_probs: &log_probs[r.clone()],
+                    mu: &mu[ra.clone()],
+                    sigma: &sigma[ra],
+                    groups: &self.groups[r.clone()],
                 },
                 gamma,
             );
-            for i in 0..n {
-                let r = self.reward[i] as f64;
-                reward_sum += r;
-                self.episode_return[i] += r;
+            for i in r.clone() {
+                let x = self.reward[i] as f64;
+                reward_sum += x;
+                self.episode_return[i] += x;
                 self.episode_length[i] += 1;
                 if self.terminated[i] != 0 || self.truncated[i] != 0 {
                     push_recent(&mut self.state.recent_returns, self.episode_return[i]);
@@ -370,10 +469,27 @@ impl<E: VecEnvironment> Runner<E> {
                     self.episode_length[i] = 0;
                 }
             }
-            std::mem::swap(&mut self.obs, &mut self.next_obs);
+            self.obs[rd.clone()].copy_from_slice(&self.next_obs[rd]);
             self.env.groups(&mut self.groups);
+            done_steps[k] += 1;
+            if done_steps[k] < steps {
+                self.act(
+                    r,
+                    &mut nobs,
+                    &mut actions,
+                    &mut mu,
+                    &mut sigma,
+                    &mut values,
+                    &mut log_probs,
+                );
+                self.env.submit(k, &actions)?;
+            } else {
+                pending -= 1;
+            }
         }
+        self.storage.mark_filled();
         let mut last_values = vec![0.0f32; n];
+        let dev = self.learner.policy.device();
         tch::no_grad(|| {
             let p = &self.learner.policy;
             let raw = Tensor::from_slice(&self.obs)
@@ -383,15 +499,37 @@ impl<E: VecEnvironment> Runner<E> {
         });
         let lam = self.learner.cfg.lam;
         self.storage.compute_returns(&last_values, gamma, lam);
-        self.relabel()?;
+        if !self.env.fill_labels(&mut self.storage)? {
+            self.relabel()?;
+        }
+        if lost.iter().any(|&l| l) {
+            let mut keep = vec![true; n];
+            for (k, rows) in segments.iter().enumerate() {
+                if lost[k] {
+                    keep[rows.clone()].fill(false);
+                }
+            }
+            self.storage = self.storage.retain_envs(&keep);
+        }
         let collect_s = t0.elapsed().as_secs_f64();
 
         let t1 = Instant::now();
         let w = self.cfg.schedule.weight(self.iteration);
+        let samples = self.storage.len();
+        if samples == 0 {
+            return Err(LearnError::Env(
+                "every sim actor of this iteration was lost".into(),
+            ));
+        }
         let update = self.learner.update(&self.storage, w, &mut self.rng);
         let update_s = t1.elapsed().as_secs_f64();
         self.iteration += 1;
-        self.env_steps += self.storage.len() as u64;
+        self.env_steps += samples as u64;
+        let trained_envs = self.storage.envs;
+        if trained_envs != n {
+            // Back to the full layout; `begin_iteration` reshapes next time.
+            self.storage = RolloutStorage::new(steps, n, d, a);
+        }
         let mean = |q: &VecDeque<f64>| {
             if q.is_empty() {
                 f64::NAN
@@ -402,8 +540,10 @@ impl<E: VecEnvironment> Runner<E> {
         Ok(IterationReport {
             iteration: self.iteration,
             env_steps: self.env_steps,
+            samples,
+            envs: trained_envs,
             update,
-            mean_reward: reward_sum / self.storage.len() as f64,
+            mean_reward: reward_sum / samples as f64,
             mean_return: mean(&self.state.recent_returns),
             mean_episode_length: mean(&self.state.recent_lengths),
             collect_s,
@@ -411,6 +551,50 @@ impl<E: VecEnvironment> Runner<E> {
             metrics: self.env.metrics(),
             score: self.env.score(),
         })
+    }
+
+    /// Runs the student on the rows `rows` of the current observations:
+    /// updates the normaliser, samples actions with the runner's noise
+    /// stream, and writes actions, μ, σ, values, log-probabilities and the
+    /// normalised observations into those rows of the buffers.
+    #[allow(clippy::too_many_arguments)]
+    fn act(
+        &mut self,
+        rows: Range<usize>,
+        nobs: &mut [f32],
+        actions: &mut [f32],
+        mu: &mut [f32],
+        sigma: &mut [f32],
+        values: &mut [f32],
+        log_probs: &mut [f32],
+    ) {
+        let (d, a) = (self.spec.obs_dim, self.spec.action_dim);
+        let k = rows.len();
+        let dev = self.learner.policy.device();
+        let raw = Tensor::from_slice(&self.obs[rows.start * d..rows.end * d])
+            .view([k as i64, d as i64])
+            .to_device(dev);
+        self.learner.policy.update_normalizer(&raw);
+        let mut noise = vec![0.0f32; k * a];
+        for z in noise.iter_mut() {
+            *z = StandardNormal.sample(&mut self.rng);
+        }
+        let (ra, rv) = (rows.start * a..rows.end * a, rows.clone());
+        tch::no_grad(|| {
+            let p = &self.learner.policy;
+            let x = p.normalize(&raw);
+            let dist = p.dist(&x);
+            let eps = Tensor::from_slice(&noise)
+                .view([k as i64, a as i64])
+                .to_device(dev);
+            let act = &dist.mean + &dist.std * eps;
+            to_vec(&dist.log_prob(&act), &mut log_probs[rv.clone()]);
+            to_vec(&p.value(&x), &mut values[rv]);
+            to_vec(&act, &mut actions[ra.clone()]);
+            to_vec(&dist.mean, &mut mu[ra.clone()]);
+            to_vec(&dist.std, &mut sigma[ra]);
+            to_vec(&x, &mut nobs[rows.start * d..rows.end * d]);
+        });
     }
 
     /// DAgger relabelling: each parent labels, on the student's own states,
@@ -466,6 +650,7 @@ impl<E: VecEnvironment> Runner<E> {
                         .experts
                         .iter()
                         .map(|e| e.weights_sha256.clone())
+                        .chain(self.cfg.external_parents.iter().cloned())
                         .collect(),
                     schedule: self.cfg.schedule,
                     iteration: self.iteration,

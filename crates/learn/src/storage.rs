@@ -127,17 +127,31 @@ impl RolloutStorage {
         self.expert_sigma.fill(0.0);
     }
 
-    /// Records one step. On a time-out the reward is bootstrapped,
-    /// `r += γ·V(s_t)` (rsl_rl's approximation of the cut-off tail), and the
-    /// step counts as an episode end for GAE.
+    /// Records one step of all envs at the next free step. On a time-out
+    /// the reward is bootstrapped, `r += γ·V(s_t)` (rsl_rl's approximation
+    /// of the cut-off tail), and the step counts as an episode end for GAE.
     pub fn push(&mut self, step: &StepRecord<'_>, gamma: f32) {
         assert!(self.filled < self.steps, "rollout storage is full");
+        self.push_rows(self.filled, 0, step, gamma);
+        self.filled += 1;
+    }
+
+    /// Records step `t` of the envs `first..first + k` (`k` = the record's
+    /// length), as [`RolloutStorage::push`] does for all of them: segments
+    /// (one sim actor's batch each) arrive apart. Call
+    /// [`RolloutStorage::mark_filled`] once every segment holds `T` steps.
+    pub fn push_rows(&mut self, t: usize, first: usize, step: &StepRecord<'_>, gamma: f32) {
         let (n, d, a) = (self.envs, self.obs_dim, self.action_dim);
-        let t = self.filled;
+        let k = step.values.len();
+        assert!(
+            t < self.steps && first + k <= n,
+            "step {t} rows {first}+{k} outside the storage"
+        );
+        let base = t * n + first;
         let (s, so, sa) = (
-            t * n..(t + 1) * n,
-            t * n * d..(t + 1) * n * d,
-            t * n * a..(t + 1) * n * a,
+            base..base + k,
+            base * d..(base + k) * d,
+            base * a..(base + k) * a,
         );
         self.obs[so.clone()].copy_from_slice(step.obs);
         self.raw_obs[so].copy_from_slice(step.raw_obs);
@@ -152,7 +166,48 @@ impl RolloutStorage {
             self.rewards[i] = step.rewards[k] + if timeout { gamma * step.values[k] } else { 0.0 };
             self.dones[i] = (timeout || step.terminated[k] != 0) as u8 as f32;
         }
-        self.filled += 1;
+    }
+
+    /// Declares the rollout complete after segment-wise
+    /// [`RolloutStorage::push_rows`].
+    pub fn mark_filled(&mut self) {
+        self.filled = self.steps;
+    }
+
+    /// A copy holding only the envs whose `keep` flag is set (in order):
+    /// the rollout of a sim actor that vanished mid-iteration is dropped.
+    pub fn retain_envs(&self, keep: &[bool]) -> RolloutStorage {
+        assert_eq!(keep.len(), self.envs);
+        let kept: Vec<usize> = (0..self.envs).filter(|&e| keep[e]).collect();
+        let mut out = RolloutStorage::new(self.steps, kept.len(), self.obs_dim, self.action_dim);
+        out.filled = self.filled;
+        let (n, m) = (self.envs, kept.len());
+        fn rows<T: Copy>(src: &[T], dst: &mut [T], n: usize, m: usize, w: usize, kept: &[usize]) {
+            let steps = src.len() / (n * w).max(1);
+            for t in 0..steps {
+                for (j, &e) in kept.iter().enumerate() {
+                    let (si, di) = ((t * n + e) * w, (t * m + j) * w);
+                    dst[di..di + w].copy_from_slice(&src[si..si + w]);
+                }
+            }
+        }
+        let (d, a) = (self.obs_dim, self.action_dim);
+        rows(&self.obs, &mut out.obs, n, m, d, &kept);
+        rows(&self.raw_obs, &mut out.raw_obs, n, m, d, &kept);
+        rows(&self.actions, &mut out.actions, n, m, a, &kept);
+        rows(&self.mu, &mut out.mu, n, m, a, &kept);
+        rows(&self.sigma, &mut out.sigma, n, m, a, &kept);
+        rows(&self.expert_mu, &mut out.expert_mu, n, m, a, &kept);
+        rows(&self.expert_sigma, &mut out.expert_sigma, n, m, a, &kept);
+        rows(&self.rewards, &mut out.rewards, n, m, 1, &kept);
+        rows(&self.dones, &mut out.dones, n, m, 1, &kept);
+        rows(&self.values, &mut out.values, n, m, 1, &kept);
+        rows(&self.log_probs, &mut out.log_probs, n, m, 1, &kept);
+        rows(&self.label_mask, &mut out.label_mask, n, m, 1, &kept);
+        rows(&self.groups, &mut out.groups, n, m, 1, &kept);
+        rows(&self.returns, &mut out.returns, n, m, 1, &kept);
+        rows(&self.advantages, &mut out.advantages, n, m, 1, &kept);
+        out
     }
 
     /// GAE(γ, λ) from `last_values = V(s_T)`; fills `returns` and
@@ -257,5 +312,42 @@ mod tests {
         );
         assert_eq!(s.rewards, [3.0, 1.0]);
         assert_eq!(s.dones, [1.0, 1.0]);
+    }
+
+    #[test]
+    fn segments_fill_their_rows_and_retain_drops_envs() {
+        let mut s = RolloutStorage::new(2, 3, 1, 1);
+        let rec = |v: f32, k: usize| (vec![v; k], vec![0u8; k], vec![7u32; k]);
+        for t in 0..2 {
+            // Env 0..2 is one segment, env 2 another.
+            for (first, k) in [(0, 2), (2, 1)] {
+                let v = (10 * t + first) as f32;
+                let (x, flags, g) = rec(v, k);
+                s.push_rows(
+                    t,
+                    first,
+                    &StepRecord {
+                        obs: &x,
+                        raw_obs: &x,
+                        actions: &x,
+                        rewards: &x,
+                        terminated: &flags,
+                        truncated: &flags,
+                        values: &x,
+                        log_probs: &x,
+                        mu: &x,
+                        sigma: &x,
+                        groups: &g,
+                    },
+                    0.9,
+                );
+            }
+        }
+        s.mark_filled();
+        assert_eq!(s.values, [0.0, 0.0, 2.0, 10.0, 10.0, 12.0]);
+        let kept = s.retain_envs(&[true, false, true]);
+        assert_eq!((kept.envs, kept.filled()), (2, 2));
+        assert_eq!(kept.values, [0.0, 2.0, 10.0, 12.0]);
+        assert_eq!(kept.obs, [0.0, 2.0, 10.0, 12.0]);
     }
 }

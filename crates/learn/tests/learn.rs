@@ -203,6 +203,7 @@ fn runner(
             schedule,
             seed,
             code_revision: "test".into(),
+            external_parents: Vec::new(),
         },
     )
     .unwrap()
@@ -301,6 +302,7 @@ fn resume_from_a_checkpoint_continues_bit_identically() {
             schedule,
             seed: 5,
             code_revision: "test".into(),
+            external_parents: Vec::new(),
         },
     )
     .unwrap();

@@ -5,6 +5,7 @@
 
 pub mod config;
 pub mod error;
+pub mod ipc;
 pub mod obs;
 pub mod terrain;
 pub mod train;
@@ -17,6 +18,6 @@ pub use error::ConfigError;
 pub use obs::{ObsField, ObsLayout};
 pub use terrain::{TerrainGenome, TerrainKind, TerrainParams};
 pub use train::{
-    Activation, BlendSchedule, BudgetConfig, ExpertConfig, LrSchedule, PolicyConfig, PpoConfig,
-    StdParam, TrainConfig,
+    Activation, BlendSchedule, BudgetConfig, ExpertConfig, GraphConfig, LrSchedule, PolicyConfig,
+    PpoConfig, SimActorPlan, SimGroupConfig, StdParam, TrainConfig,
 };

@@ -246,6 +246,72 @@ pub struct ExpertConfig {
     pub terrains: Vec<usize>,
 }
 
+/// A group of identical sim actors of the process graph.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimGroupConfig {
+    /// Actors in the group.
+    #[serde(default = "one")]
+    pub count: usize,
+    /// Envs per actor (`B`).
+    pub envs: usize,
+    /// Indices into `env.terrains` the actor's envs cycle through (empty:
+    /// all of them).
+    #[serde(default)]
+    pub terrains: Vec<usize>,
+}
+
+fn one() -> usize {
+    1
+}
+
+/// The job as a process graph (`pedigree launch`): sim actors, supervision
+/// and the learner's waits. `pedigree train` ignores it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GraphConfig {
+    /// Sim actor groups; empty means one actor holding `env.num_envs` envs
+    /// on every terrain.
+    pub sims: Vec<SimGroupConfig>,
+    /// How long the learner waits at the end of an iteration for the
+    /// experts' labels, s.
+    pub label_timeout_s: f64,
+    /// How long the learner waits for a sim actor's step before dropping
+    /// it (a live actor that stopped answering), s.
+    pub actor_timeout_s: f64,
+    /// How long a sim or expert actor waits for the learner at start, s.
+    pub connect_timeout_s: f64,
+    /// Restarts of one crashed sim or expert actor before the launcher
+    /// gives up on it.
+    pub restart_limit: u32,
+    /// First restart delay, s; doubled at each restart of the same actor.
+    pub restart_backoff_s: f64,
+}
+
+impl Default for GraphConfig {
+    fn default() -> Self {
+        GraphConfig {
+            sims: Vec::new(),
+            label_timeout_s: 30.0,
+            actor_timeout_s: 60.0,
+            connect_timeout_s: 60.0,
+            restart_limit: 5,
+            restart_backoff_s: 0.5,
+        }
+    }
+}
+
+/// One sim actor of the graph: its id, env count and terrain indices.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SimActorPlan {
+    /// Actor id (0-based, in file order).
+    pub id: u32,
+    /// Envs `B`.
+    pub envs: usize,
+    /// Indices into `env.terrains`.
+    pub terrains: Vec<usize>,
+}
+
 /// A whole training job.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -275,6 +341,8 @@ pub struct TrainConfig {
     pub budget: BudgetConfig,
     /// Parents for BC (empty for a gen-0 specialist).
     pub experts: Vec<ExpertConfig>,
+    /// The process graph (`pedigree launch`).
+    pub graph: GraphConfig,
 }
 
 impl Default for TrainConfig {
@@ -291,6 +359,7 @@ impl Default for TrainConfig {
             schedule: BlendSchedule::default(),
             budget: BudgetConfig::default(),
             experts: Vec::new(),
+            graph: GraphConfig::default(),
         }
     }
 }
@@ -316,6 +385,33 @@ impl TrainConfig {
         let cfg: TrainConfig = parse_toml(text, origin)?;
         cfg.validate().map_err(|e| e.in_file(origin))?;
         Ok(cfg)
+    }
+
+    /// The sim actors the graph spawns, ids in file order.
+    pub fn sim_actors(&self) -> Vec<SimActorPlan> {
+        let all: Vec<usize> = (0..self.env.terrains.len()).collect();
+        if self.graph.sims.is_empty() {
+            return vec![SimActorPlan {
+                id: 0,
+                envs: self.env.num_envs,
+                terrains: all,
+            }];
+        }
+        let mut out = Vec::new();
+        for g in &self.graph.sims {
+            for _ in 0..g.count {
+                out.push(SimActorPlan {
+                    id: out.len() as u32,
+                    envs: g.envs,
+                    terrains: if g.terrains.is_empty() {
+                        all.clone()
+                    } else {
+                        g.terrains.clone()
+                    },
+                });
+            }
+        }
+        out
     }
 
     /// Checks every range and cross-field rule; errors name the dotted field.
@@ -421,6 +517,24 @@ impl TrainConfig {
                 "the schedule gives L_BC weight but no [[experts]] are configured".into(),
             ));
         }
+        let g = &self.graph;
+        for (i, sg) in g.sims.iter().enumerate() {
+            check_range(&format!("graph.sims[{i}].count"), sg.count, 1, 256)?;
+            check_range(&format!("graph.sims[{i}].envs"), sg.envs, 1, 65_536)?;
+            for &t in &sg.terrains {
+                if t >= n {
+                    return Err(bad(
+                        &format!("graph.sims[{i}].terrains"),
+                        format!("terrain index {t} but env.terrains has {n} entries"),
+                    ));
+                }
+            }
+        }
+        check_range("graph.label_timeout_s", g.label_timeout_s, 0.1, 3600.0)?;
+        check_range("graph.actor_timeout_s", g.actor_timeout_s, 0.1, 3600.0)?;
+        check_range("graph.connect_timeout_s", g.connect_timeout_s, 0.1, 3600.0)?;
+        check_range("graph.restart_limit", g.restart_limit, 0, 1000)?;
+        check_range("graph.restart_backoff_s", g.restart_backoff_s, 0.0, 600.0)?;
         Ok(())
     }
 

@@ -1,0 +1,421 @@
+//! iceoryx2 plumbing shared by the actors: nodes, the job's services with
+//! the limits a graph of many actors needs, the layout check at connect,
+//! liveness and clean-up of dead processes' resources.
+
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context, Result};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+use pedigree_proto::ipc::{
+    service_name, ActionHeader, BatchHeader, LabelHeader, MetricsRecord, IPC_LAYOUT_VERSION,
+};
+
+/// The service flavour every process uses (inter-process, one thread per
+/// port).
+pub type Ipc = ipc::Service;
+
+/// Most sim actors (obs publishers) one job takes.
+pub const MAX_SIM_ACTORS: usize = 64;
+/// Subscribers of the obs stream: the learner, the experts, spare.
+const MAX_OBS_SUBSCRIBERS: usize = 8;
+/// Obs batches one subscriber may queue per sim actor: an expert that lags
+/// this far behind loses the oldest (the learner then waits for labels
+/// that never come and says so).
+const OBS_BUFFER: usize = 32;
+
+/// Starts iceoryx2 for this process: quiet unless `IOX2_LOG_LEVEL` says
+/// otherwise, and with iceoryx2's own signal handling off (the actors use
+/// signal-hook flags, which must see SIGINT/SIGTERM).
+pub fn node(name: &str) -> Result<Node<Ipc>> {
+    set_log_level_from_env_or(LogLevel::Error);
+    let node_name = NodeName::new(name).map_err(|e| anyhow!("node name `{name}`: {e:?}"))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Ipc>()
+        .map_err(|e| anyhow!("iceoryx2 node `{name}`: {e:?}"))
+}
+
+/// A wait set that does not swallow termination signals.
+pub fn waitset() -> Result<WaitSet<Ipc>> {
+    WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Ipc>()
+        .map_err(|e| anyhow!("iceoryx2 wait set: {e:?}"))
+}
+
+fn name_of(job: &str, stream: &str) -> Result<ServiceName> {
+    let n = service_name(job, stream);
+    ServiceName::new(&n).map_err(|e| anyhow!("service name `{n}`: {e:?}"))
+}
+
+/// `CLOCK_MONOTONIC`, ns: the same clock in every process of the host.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes the struct we pass and nothing else.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Whether process `pid` exists and is not a zombie.
+pub fn pid_alive(pid: u32) -> bool {
+    // SAFETY: signal 0 only checks that the process exists.
+    if unsafe { libc::kill(pid as libc::pid_t, 0) } != 0 {
+        return std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM);
+    }
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        // The state follows the parenthesised command name.
+        Ok(s) => s
+            .rsplit_once(')')
+            .and_then(|(_, rest)| rest.split_whitespace().next())
+            .is_none_or(|state| state != "Z" && state != "X"),
+        Err(_) => false,
+    }
+}
+
+/// Removes the shared memory and files of every dead iceoryx2 node on this
+/// host (a process killed with SIGKILL leaves them behind). Returns how
+/// many were cleaned.
+pub fn clean_dead_nodes() -> usize {
+    let mut dead = Vec::new();
+    let _ = Node::<Ipc>::list(Config::global_config(), |state| {
+        if let NodeState::Dead(view) = state {
+            dead.push(view);
+        }
+        CallbackProgression::Continue
+    });
+    let mut cleaned = 0;
+    for view in dead {
+        if view.try_remove_stale_resources().is_ok() {
+            cleaned += 1;
+        }
+    }
+    cleaned
+}
+
+/// Names of the iceoryx2 services of `job` that exist on this host.
+pub fn job_services(job: &str) -> Vec<String> {
+    let prefix = format!("pedigree/{job}/");
+    let mut out = Vec::new();
+    let _ = Ipc::list(Config::global_config(), |s| {
+        let name = s.static_details.name().as_str().to_string();
+        if name.starts_with(&prefix) {
+            out.push(format!(
+                "{name} ({:?})",
+                s.static_details.messaging_pattern()
+            ));
+        }
+        CallbackProgression::Continue
+    });
+    out.sort();
+    out
+}
+
+/// What the learner declares on the obs service and every actor checks.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JobAttributes {
+    /// Observation layout hash, 16 hex digits.
+    pub layout_hash: u64,
+    /// Observation size.
+    pub obs_dim: usize,
+    /// Action size.
+    pub action_dim: usize,
+    /// The learner's pid (actors leave when it is gone).
+    pub learner_pid: u32,
+    /// The job file (attached sims read the env from it).
+    pub config: String,
+}
+
+const ATTRS: [&str; 5] = [
+    "layout_hash",
+    "obs_dim",
+    "action_dim",
+    "learner_pid",
+    "config",
+];
+
+impl JobAttributes {
+    fn specifier(&self) -> Result<AttributeSpecifier> {
+        let values = [
+            format!("{:016x}", self.layout_hash),
+            self.obs_dim.to_string(),
+            self.action_dim.to_string(),
+            self.learner_pid.to_string(),
+            self.config.clone(),
+        ];
+        let mut spec = AttributeSpecifier::new();
+        for (k, v) in ATTRS.iter().zip(values) {
+            let key =
+                AttributeKey::new(k.as_bytes()).map_err(|e| anyhow!("attribute {k}: {e:?}"))?;
+            let value = AttributeValue::new(v.as_bytes())
+                .map_err(|e| anyhow!("attribute {k} = `{v}` (at most 256 bytes): {e:?}"))?;
+            spec = spec
+                .define(&key, &value)
+                .map_err(|e| anyhow!("attribute {k}: {e:?}"))?;
+        }
+        Ok(spec)
+    }
+
+    fn read(set: &AttributeSet, job: &str) -> Result<JobAttributes> {
+        let get = |k: &str| -> Result<String> {
+            let key = AttributeKey::new(k.as_bytes()).map_err(|e| anyhow!("{e:?}"))?;
+            set.key_value(&key, 0)
+                .map(|v| String::from_utf8_lossy(v.as_bytes()).into_owned())
+                .ok_or_else(|| anyhow!("job {job}: the obs service lacks the attribute `{k}` (not a pedigree learner, or another version)"))
+        };
+        let num = |k: &str| -> Result<u64> {
+            let v = get(k)?;
+            v.parse()
+                .map_err(|_| anyhow!("job {job}: attribute {k} = `{v}` is not a number"))
+        };
+        let hash = get("layout_hash")?;
+        Ok(JobAttributes {
+            layout_hash: u64::from_str_radix(&hash, 16)
+                .map_err(|_| anyhow!("job {job}: attribute layout_hash = `{hash}`"))?,
+            obs_dim: num("obs_dim")? as usize,
+            action_dim: num("action_dim")? as usize,
+            learner_pid: num("learner_pid")? as u32,
+            config: get("config")?,
+        })
+    }
+
+    /// Refuses a process whose layout differs from the job's, naming both.
+    pub fn check(
+        &self,
+        job: &str,
+        layout_hash: u64,
+        obs_dim: usize,
+        action_dim: usize,
+    ) -> Result<()> {
+        if self.layout_hash != layout_hash
+            || self.obs_dim != obs_dim
+            || self.action_dim != action_dim
+        {
+            bail!(
+                "refused by job {job}: observation layout mismatch: this process has layout hash {layout_hash:016x} ({obs_dim} obs → {action_dim} actions), the job's learner has {:016x} ({} obs → {} actions)",
+                self.layout_hash,
+                self.obs_dim,
+                self.action_dim
+            );
+        }
+        Ok(())
+    }
+}
+
+/// The obs stream of a job: pub/sub of batches plus its wake-up event.
+pub struct ObsService {
+    /// Pub/sub factory.
+    pub pubsub: PubSubFactory<Ipc, [u8], BatchHeader>,
+    /// Event factory.
+    pub event: iceoryx2::service::port_factory::event::PortFactory<Ipc>,
+    /// What the learner declared.
+    pub attributes: JobAttributes,
+}
+
+fn obs_builder(
+    node: &Node<Ipc>,
+    job: &str,
+) -> Result<iceoryx2::service::builder::publish_subscribe::Builder<[u8], BatchHeader, Ipc>> {
+    Ok(node
+        .service_builder(&name_of(job, "obs")?)
+        .publish_subscribe::<[u8]>()
+        .user_header::<BatchHeader>()
+        .payload_alignment(Alignment::new(8).expect("8 is a power of two"))
+        .max_publishers(MAX_SIM_ACTORS)
+        .max_subscribers(MAX_OBS_SUBSCRIBERS)
+        .subscriber_max_buffer_size(OBS_BUFFER)
+        .subscriber_max_borrowed_samples(4)
+        .history_size(0)
+        .enable_safe_overflow(true))
+}
+
+fn event_service(
+    node: &Node<Ipc>,
+    job: &str,
+    stream: &str,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>> {
+    node.service_builder(&name_of(job, stream)?)
+        .event()
+        .max_notifiers(MAX_SIM_ACTORS + 4)
+        .max_listeners(MAX_OBS_SUBSCRIBERS)
+        .open_or_create()
+        .map_err(|e| anyhow!("job {job}: event service {stream}: {e:?}"))
+}
+
+impl ObsService {
+    /// The learner's side: creates the job's obs stream, declaring its
+    /// layout. Fails when another learner of the same job is running.
+    pub fn create(node: &Node<Ipc>, job: &str, attributes: JobAttributes) -> Result<ObsService> {
+        let pubsub = obs_builder(node, job)?
+            .create_with_attributes(&attributes.specifier()?)
+            .map_err(|e| {
+                anyhow!("job {job}: cannot create its obs service ({e:?}); is another learner of this job running? (`pedigree ipc ls --job {job}`)")
+            })?;
+        Ok(ObsService {
+            pubsub,
+            event: event_service(node, job, "obs")?,
+            attributes,
+        })
+    }
+
+    /// An actor's side: waits up to `timeout` for the learner to create the
+    /// stream, then reads and returns its attributes.
+    pub fn open(node: &Node<Ipc>, job: &str, timeout: Duration) -> Result<ObsService> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            match obs_builder(node, job)?.open() {
+                Ok(pubsub) => {
+                    let attributes = JobAttributes::read(pubsub.attributes(), job)?;
+                    return Ok(ObsService {
+                        pubsub,
+                        event: event_service(node, job, "obs")?,
+                        attributes,
+                    });
+                }
+                Err(e) => {
+                    if Instant::now() >= deadline {
+                        bail!("job {job}: no learner appeared within {timeout:?} (opening pedigree/{job}/obs: {e:?})");
+                    }
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+            }
+        }
+    }
+
+    /// A publisher for batches of up to `bytes` bytes.
+    pub fn publisher(&self, bytes: usize) -> Result<Publisher<Ipc, [u8], BatchHeader>> {
+        self.pubsub
+            .publisher_builder()
+            .initial_max_slice_len(bytes)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| anyhow!("obs publisher: {e:?}"))
+    }
+
+    /// A subscriber of every actor's batches.
+    pub fn subscriber(&self) -> Result<Subscriber<Ipc, [u8], BatchHeader>> {
+        self.pubsub
+            .subscriber_builder()
+            .buffer_size(OBS_BUFFER)
+            .create()
+            .map_err(|e| anyhow!("obs subscriber: {e:?}"))
+    }
+
+    /// The wake-up side.
+    pub fn notifier(&self) -> Result<Notifier<Ipc>> {
+        self.event
+            .notifier_builder()
+            .create()
+            .map_err(|e| anyhow!("obs notifier: {e:?}"))
+    }
+
+    /// The waiting side.
+    pub fn listener(&self) -> Result<Listener<Ipc>> {
+        self.event
+            .listener_builder()
+            .create()
+            .map_err(|e| anyhow!("obs listener: {e:?}"))
+    }
+}
+
+/// One sim actor's action stream (learner → that actor).
+pub struct ActionService {
+    /// Pub/sub factory.
+    pub pubsub: PubSubFactory<Ipc, [f32], ActionHeader>,
+    /// Event factory.
+    pub event: iceoryx2::service::port_factory::event::PortFactory<Ipc>,
+}
+
+impl ActionService {
+    /// Opens (or creates) the action stream of actor `id` incarnation `pid`.
+    pub fn open(node: &Node<Ipc>, job: &str, id: u32, pid: u32) -> Result<ActionService> {
+        let stream = pedigree_proto::ipc::actions_stream(id, pid);
+        let pubsub = node
+            .service_builder(&name_of(job, &stream)?)
+            .publish_subscribe::<[f32]>()
+            .user_header::<ActionHeader>()
+            .max_publishers(1)
+            .max_subscribers(2)
+            .subscriber_max_buffer_size(4)
+            .history_size(0)
+            .open_or_create()
+            .map_err(|e| anyhow!("job {job}: action service {stream}: {e:?}"))?;
+        Ok(ActionService {
+            pubsub,
+            event: event_service(node, job, &stream)?,
+        })
+    }
+}
+
+/// The labels stream (experts → learner).
+pub struct LabelService {
+    /// Pub/sub factory.
+    pub pubsub: PubSubFactory<Ipc, [u8], LabelHeader>,
+    /// Event factory.
+    pub event: iceoryx2::service::port_factory::event::PortFactory<Ipc>,
+}
+
+impl LabelService {
+    /// Opens (or creates) the job's labels stream.
+    pub fn open(node: &Node<Ipc>, job: &str) -> Result<LabelService> {
+        let pubsub = node
+            .service_builder(&name_of(job, "labels")?)
+            .publish_subscribe::<[u8]>()
+            .user_header::<LabelHeader>()
+            .payload_alignment(Alignment::new(8).expect("8 is a power of two"))
+            .max_publishers(16)
+            .max_subscribers(2)
+            .subscriber_max_buffer_size(256)
+            .history_size(0)
+            .open_or_create()
+            .map_err(|e| anyhow!("job {job}: labels service: {e:?}"))?;
+        Ok(LabelService {
+            pubsub,
+            event: event_service(node, job, "labels")?,
+        })
+    }
+}
+
+/// The metrics stream (every process → `pedigree top`).
+pub fn metrics_service(
+    node: &Node<Ipc>,
+    job: &str,
+) -> Result<PubSubFactory<Ipc, MetricsRecord, ()>> {
+    node.service_builder(&name_of(job, "metrics")?)
+        .publish_subscribe::<MetricsRecord>()
+        .max_publishers(MAX_SIM_ACTORS + 24)
+        .max_subscribers(8)
+        .subscriber_max_buffer_size(256)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| anyhow!("job {job}: metrics service: {e:?}"))
+}
+
+/// Checks a received header's layout version.
+pub fn check_version(what: &str, version: u32) -> Result<()> {
+    if version != IPC_LAYOUT_VERSION {
+        bail!("{what}: IPC layout version {version}, this build speaks {IPC_LAYOUT_VERSION}");
+    }
+    Ok(())
+}
+
+/// Drains a listener's pending wake-ups (events coalesce; the caller then
+/// loops on `receive`).
+pub fn drain(listener: &Listener<Ipc>) -> Result<()> {
+    listener
+        .try_wait(|_| {})
+        .map_err(|e| anyhow!("event listener: {e:?}"))
+        .context("draining wake-ups")?;
+    Ok(())
+}

@@ -1,0 +1,488 @@
+//! The wire contracts of one training job's process graph (iceoryx2 shared
+//! memory on one host).
+//!
+//! # Services
+//!
+//! Every service of job `J` is named `pedigree/J/<stream>`:
+//!
+//! | stream | pattern | publishers → subscribers | payload |
+//! | --- | --- | --- | --- |
+//! | `obs` | pub/sub + event | every sim actor → learner, experts | [`BatchHeader`] + obs batch bytes |
+//! | `actions/<id>-<pid>` | pub/sub + event | learner → that sim actor | [`ActionHeader`] + `[B·A] f32` |
+//! | `labels` | pub/sub + event | every expert → learner | [`LabelHeader`] + label bytes |
+//! | `metrics` | pub/sub | every process → `pedigree top`, launcher | [`MetricsRecord`] |
+//!
+//! The learner creates `obs` with the attributes `layout_hash` (16 hex
+//! digits), `obs_dim`, `action_dim`, `learner_pid` and `config` (the job
+//! file). A sim or expert actor compares them with its own layout when it
+//! opens the service and refuses to connect on a mismatch, naming both
+//! hashes; the learner also drops any batch whose header disagrees.
+//!
+//! # Obs batch bytes (`B` envs, `D` obs)
+//!
+//! One loaned sample; the sim writes the envs' state straight into it.
+//! Sections follow each other in this order, each starting at a multiple of
+//! 4 bytes (the payload itself is 8-aligned):
+//!
+//! | section | type | length |
+//! | --- | --- | --- |
+//! | obs | f32 | B·D (row-major, env-minor) |
+//! | reward (of the step that led here) | f32 | B |
+//! | distance (curriculum d) | f32 | B |
+//! | terrain (index into the job's `env.terrains`) | u32 | B |
+//! | terminated | u8 | B |
+//! | truncated | u8 | B |
+//!
+//! # Label bytes (`K` labelled envs, `A` actions)
+//!
+//! | section | type | length |
+//! | --- | --- | --- |
+//! | env index (row in the obs batch) | u32 | K |
+//! | μ_E | f32 | K·A |
+//! | σ_E | f32 | K·A |
+
+use iceoryx2_bb_derive_macros::ZeroCopySend;
+use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
+
+/// Version of every layout in this module; bumped on any change.
+pub const IPC_LAYOUT_VERSION: u32 = 1;
+
+/// `pedigree/<job>/<stream>`.
+pub fn service_name(job: &str, stream: &str) -> String {
+    format!("pedigree/{job}/{stream}")
+}
+
+/// The actions stream of one sim actor incarnation.
+pub fn actions_stream(actor_id: u32, pid: u32) -> String {
+    format!("actions/{actor_id}-{pid}")
+}
+
+/// Checks a job name for use in service names and paths.
+pub fn check_job_name(job: &str) -> Result<(), String> {
+    if job.is_empty()
+        || job.len() > 64
+        || !job
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.')
+    {
+        return Err(format!(
+            "job name `{job}`: 1–64 characters of letters, digits, `-`, `_` and `.`"
+        ));
+    }
+    Ok(())
+}
+
+/// What an obs batch is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum BatchKind {
+    /// A sim actor asks to join; no payload sections are meaningful.
+    Hello = 0,
+    /// The result of a step: rewards and flags of that step, then the
+    /// observations (after automatic resets) to act on.
+    Step = 1,
+    /// Fresh episodes after a start or restart command: observations only.
+    Fresh = 2,
+    /// The actor leaves (SIGINT/SIGTERM or a stop command).
+    Bye = 3,
+}
+
+impl BatchKind {
+    /// Parses the header field.
+    pub fn from_u32(v: u32) -> Option<BatchKind> {
+        Some(match v {
+            0 => BatchKind::Hello,
+            1 => BatchKind::Step,
+            2 => BatchKind::Fresh,
+            3 => BatchKind::Bye,
+            _ => return None,
+        })
+    }
+}
+
+/// Header of an obs batch (the iceoryx2 user header).
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("pedigree::BatchHeader")]
+pub struct BatchHeader {
+    /// [`IPC_LAYOUT_VERSION`].
+    pub layout_version: u32,
+    /// A [`BatchKind`].
+    pub kind: u32,
+    /// The observation layout hash ([`crate::ObsLayout::hash`]).
+    pub layout_hash: u64,
+    /// Sim actor id.
+    pub actor_id: u32,
+    /// Its process id (tells incarnations of one id apart).
+    pub pid: u32,
+    /// Step sequence number within this incarnation.
+    pub seq: u64,
+    /// Envs `B`.
+    pub envs: u32,
+    /// Observation size `D`.
+    pub obs_dim: u32,
+    /// Action size `A`.
+    pub action_dim: u32,
+    /// Padding (keeps the layout explicit).
+    pub reserved: u32,
+    /// Policy version (learner iteration) of the actions this step used.
+    pub policy_version: u64,
+    /// `CLOCK_MONOTONIC` at send, ns.
+    pub sent_ns: u64,
+}
+
+/// What an action message tells a sim actor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum ActionKind {
+    /// Step with these actions (answers batch `seq`).
+    Act = 0,
+    /// Start (or restart) every episode with `epoch`, then send a
+    /// [`BatchKind::Fresh`] batch.
+    Restart = 1,
+    /// Leave the job and exit.
+    Stop = 2,
+    /// Refused: the learner does not accept this actor (see the log).
+    Refuse = 3,
+}
+
+impl ActionKind {
+    /// Parses the header field.
+    pub fn from_u32(v: u32) -> Option<ActionKind> {
+        Some(match v {
+            0 => ActionKind::Act,
+            1 => ActionKind::Restart,
+            2 => ActionKind::Stop,
+            3 => ActionKind::Refuse,
+            _ => return None,
+        })
+    }
+}
+
+/// Header of an action message; the payload is `[B·A] f32` for
+/// [`ActionKind::Act`] and empty otherwise.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("pedigree::ActionHeader")]
+pub struct ActionHeader {
+    /// [`IPC_LAYOUT_VERSION`].
+    pub layout_version: u32,
+    /// An [`ActionKind`].
+    pub kind: u32,
+    /// The learner's layout hash.
+    pub layout_hash: u64,
+    /// The obs batch these actions answer.
+    pub seq: u64,
+    /// Policy version (learner iteration).
+    pub policy_version: u64,
+    /// Restart epoch (for [`ActionKind::Restart`]).
+    pub epoch: u64,
+    /// Time the learner spent between receiving the batch and sending
+    /// these actions, ns: the sim subtracts it to get the transport's
+    /// round trip.
+    pub service_ns: u64,
+}
+
+/// Header of a label message.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("pedigree::LabelHeader")]
+pub struct LabelHeader {
+    /// [`IPC_LAYOUT_VERSION`].
+    pub layout_version: u32,
+    /// Expert index (into the job's `[[experts]]`).
+    pub expert: u32,
+    /// Sim actor id of the labelled batch.
+    pub actor_id: u32,
+    /// Its pid.
+    pub pid: u32,
+    /// Sequence number of the labelled batch.
+    pub seq: u64,
+    /// Labelled envs `K`.
+    pub count: u32,
+    /// Action size `A`.
+    pub action_dim: u32,
+}
+
+/// Byte offsets of the sections of an obs batch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BatchLayout {
+    /// Envs `B`.
+    pub envs: usize,
+    /// Observation size `D`.
+    pub obs_dim: usize,
+}
+
+fn pad4(x: usize) -> usize {
+    x.div_ceil(4) * 4
+}
+
+/// Mutable views of an obs batch's sections.
+pub struct BatchSectionsMut<'a> {
+    /// `[B·D]`.
+    pub obs: &'a mut [f32],
+    /// `[B]`.
+    pub reward: &'a mut [f32],
+    /// `[B]`.
+    pub distance: &'a mut [f32],
+    /// `[B]`.
+    pub terrain: &'a mut [u32],
+    /// `[B]`.
+    pub terminated: &'a mut [u8],
+    /// `[B]`.
+    pub truncated: &'a mut [u8],
+}
+
+/// Views of an obs batch's sections.
+pub struct BatchSections<'a> {
+    /// `[B·D]`.
+    pub obs: &'a [f32],
+    /// `[B]`.
+    pub reward: &'a [f32],
+    /// `[B]`.
+    pub distance: &'a [f32],
+    /// `[B]`.
+    pub terrain: &'a [u32],
+    /// `[B]`.
+    pub terminated: &'a [u8],
+    /// `[B]`.
+    pub truncated: &'a [u8],
+}
+
+impl BatchLayout {
+    /// Payload bytes.
+    pub fn bytes(&self) -> usize {
+        let b = self.envs;
+        4 * (b * self.obs_dim + 3 * b) + pad4(2 * b)
+    }
+
+    /// Splits a payload of [`BatchLayout::bytes`] bytes (4-aligned).
+    pub fn split_mut<'a>(&self, buf: &'a mut [u8]) -> Result<BatchSectionsMut<'a>, String> {
+        let (b, d) = (self.envs, self.obs_dim);
+        if buf.len() < self.bytes() {
+            return Err(format!(
+                "obs batch of {} bytes, {} expected for {b} envs × {d} obs",
+                buf.len(),
+                self.bytes()
+            ));
+        }
+        let (words, flags) = buf.split_at_mut(4 * (b * d + 3 * b));
+        let words: &mut [u32] =
+            bytemuck::try_cast_slice_mut(words).map_err(|e| format!("obs batch: {e}"))?;
+        let (obs, rest) = words.split_at_mut(b * d);
+        let (reward, rest) = rest.split_at_mut(b);
+        let (distance, terrain) = rest.split_at_mut(b);
+        let (terminated, rest) = flags.split_at_mut(b);
+        Ok(BatchSectionsMut {
+            obs: bytemuck::cast_slice_mut(obs),
+            reward: bytemuck::cast_slice_mut(reward),
+            distance: bytemuck::cast_slice_mut(distance),
+            terrain,
+            terminated,
+            truncated: &mut rest[..b],
+        })
+    }
+
+    /// Splits a received payload.
+    pub fn split<'a>(&self, buf: &'a [u8]) -> Result<BatchSections<'a>, String> {
+        let (b, d) = (self.envs, self.obs_dim);
+        if buf.len() < self.bytes() {
+            return Err(format!(
+                "obs batch of {} bytes, {} expected for {b} envs × {d} obs",
+                buf.len(),
+                self.bytes()
+            ));
+        }
+        let (words, flags) = buf.split_at(4 * (b * d + 3 * b));
+        let words: &[u32] =
+            bytemuck::try_cast_slice(words).map_err(|e| format!("obs batch: {e}"))?;
+        let (obs, rest) = words.split_at(b * d);
+        let (reward, rest) = rest.split_at(b);
+        let (distance, terrain) = rest.split_at(b);
+        let (terminated, rest) = flags.split_at(b);
+        Ok(BatchSections {
+            obs: bytemuck::cast_slice(obs),
+            reward: bytemuck::cast_slice(reward),
+            distance: bytemuck::cast_slice(distance),
+            terrain,
+            terminated,
+            truncated: &rest[..b],
+        })
+    }
+}
+
+/// Byte offsets of a label message's sections.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LabelLayout {
+    /// Labelled envs `K`.
+    pub count: usize,
+    /// Action size `A`.
+    pub action_dim: usize,
+}
+
+impl LabelLayout {
+    /// Payload bytes.
+    pub fn bytes(&self) -> usize {
+        4 * (self.count + 2 * self.count * self.action_dim)
+    }
+
+    /// Splits a payload into (env index, μ_E, σ_E).
+    pub fn split_mut<'a>(
+        &self,
+        buf: &'a mut [u8],
+    ) -> Result<(&'a mut [u32], &'a mut [f32], &'a mut [f32]), String> {
+        let (k, a) = (self.count, self.action_dim);
+        let words: &mut [u32] = bytemuck::try_cast_slice_mut(&mut buf[..self.bytes()])
+            .map_err(|e| format!("label message: {e}"))?;
+        let (idx, rest) = words.split_at_mut(k);
+        let (mu, sigma) = rest.split_at_mut(k * a);
+        Ok((
+            idx,
+            bytemuck::cast_slice_mut(mu),
+            bytemuck::cast_slice_mut(sigma),
+        ))
+    }
+
+    /// Splits a received payload into (env index, μ_E, σ_E).
+    pub fn split<'a>(&self, buf: &'a [u8]) -> Result<(&'a [u32], &'a [f32], &'a [f32]), String> {
+        let (k, a) = (self.count, self.action_dim);
+        if buf.len() < self.bytes() {
+            return Err(format!(
+                "label message of {} bytes, {} expected for {k} labels × {a} actions",
+                buf.len(),
+                self.bytes()
+            ));
+        }
+        let words: &[u32] = bytemuck::try_cast_slice(&buf[..self.bytes()])
+            .map_err(|e| format!("label message: {e}"))?;
+        let (idx, rest) = words.split_at(k);
+        let (mu, sigma) = rest.split_at(k * a);
+        Ok((idx, bytemuck::cast_slice(mu), bytemuck::cast_slice(sigma)))
+    }
+}
+
+/// A process's role in the graph.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum Role {
+    /// `pedigree sim`.
+    Sim = 0,
+    /// `pedigree expert`.
+    Expert = 1,
+    /// `pedigree learn`.
+    Learner = 2,
+    /// `pedigree launch`.
+    Launcher = 3,
+}
+
+impl Role {
+    /// Parses the record field.
+    pub fn from_u32(v: u32) -> Option<Role> {
+        Some(match v {
+            0 => Role::Sim,
+            1 => Role::Expert,
+            2 => Role::Learner,
+            3 => Role::Launcher,
+            _ => return None,
+        })
+    }
+
+    /// Lower-case name (file names, tables).
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Sim => "sim",
+            Role::Expert => "expert",
+            Role::Learner => "learner",
+            Role::Launcher => "launcher",
+        }
+    }
+
+    /// Names of the role-specific counters of [`MetricsRecord::counters`].
+    pub fn counter_names(self) -> &'static [&'static str] {
+        match self {
+            Role::Sim => &["envs", "resets", "nan_resets", "fetches", "mean_d", "seq"],
+            Role::Expert => &["labels_served", "batches_seen", "label_ms"],
+            Role::Learner => &[
+                "iteration",
+                "envs",
+                "actors",
+                "bc_weight",
+                "lr",
+                "loss_surrogate",
+                "loss_bc_mu",
+                "loss_value",
+            ],
+            Role::Launcher => &["children", "restarts"],
+        }
+    }
+}
+
+/// Counters per record.
+pub const METRIC_COUNTERS: usize = 8;
+
+/// One process's metrics of the last second, published once a second.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("pedigree::MetricsRecord")]
+pub struct MetricsRecord {
+    /// [`IPC_LAYOUT_VERSION`].
+    pub layout_version: u32,
+    /// A [`Role`].
+    pub role: u32,
+    /// Actor id within the role.
+    pub id: u32,
+    /// Process id.
+    pub pid: u32,
+    /// Wall-clock time, ms since the Unix epoch.
+    pub unix_ms: u64,
+    /// Env steps (sim), labels (expert) or env steps served (learner) per s.
+    pub steps_per_s: f64,
+    /// Batch round trip p50, µs (sim: publish → actions, less the learner's
+    /// service time; learner: receive → send).
+    pub rtt_p50_us: f64,
+    /// Batch round trip p99, µs.
+    pub rtt_p99_us: f64,
+    /// Fraction of the second spent working.
+    pub work_frac: f64,
+    /// Fraction spent waiting.
+    pub wait_frac: f64,
+    /// CPU use, % of one core.
+    pub cpu_pct: f64,
+    /// Resident memory, MiB.
+    pub rss_mib: f64,
+    /// Role-specific counters, named by [`Role::counter_names`].
+    pub counters: [f64; METRIC_COUNTERS],
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn batch_sections_round_trip_through_bytes() {
+        let layout = BatchLayout {
+            envs: 3,
+            obs_dim: 2,
+        };
+        let mut buf = vec![0u32; layout.bytes().div_ceil(4)];
+        let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut buf);
+        let s = layout.split_mut(bytes).unwrap();
+        s.obs.copy_from_slice(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+        s.reward.copy_from_slice(&[0.5, -0.5, 1.5]);
+        s.terrain.copy_from_slice(&[0, 2, 1]);
+        s.truncated.copy_from_slice(&[0, 1, 0]);
+        let r = layout.split(bytes).unwrap();
+        assert_eq!(r.obs[5], 6.0);
+        assert_eq!(r.reward, [0.5, -0.5, 1.5]);
+        assert_eq!(r.terrain, [0, 2, 1]);
+        assert_eq!(r.truncated, [0, 1, 0]);
+        assert!(layout.split(&bytes[..layout.bytes() - 1]).is_err());
+    }
+
+    #[test]
+    fn job_names_are_checked() {
+        assert!(check_job_name("child-a_b.1").is_ok());
+        assert!(check_job_name("a/b").is_err());
+        assert!(check_job_name("").is_err());
+    }
+}
