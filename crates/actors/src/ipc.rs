@@ -33,13 +33,20 @@ const OBS_BUFFER: usize = 32;
 /// otherwise, and with iceoryx2's own signal handling off (the actors use
 /// signal-hook flags, which must see SIGINT/SIGTERM).
 pub fn node(name: &str) -> Result<Node<Ipc>> {
-    set_log_level_from_env_or(LogLevel::Error);
+    quiet();
     let node_name = NodeName::new(name).map_err(|e| anyhow!("node name `{name}`: {e:?}"))?;
     NodeBuilder::new()
         .name(&node_name)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
         .map_err(|e| anyhow!("iceoryx2 node `{name}`: {e:?}"))
+}
+
+/// iceoryx2 logs errors only (it warns about its missing config file at
+/// every start), unless `IOX2_LOG_LEVEL` says otherwise.
+pub fn quiet() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| set_log_level_from_env_or(LogLevel::Error));
 }
 
 /// A wait set that does not swallow termination signals.
@@ -86,6 +93,7 @@ pub fn pid_alive(pid: u32) -> bool {
 /// host (a process killed with SIGKILL leaves them behind). Returns how
 /// many were cleaned.
 pub fn clean_dead_nodes() -> usize {
+    quiet();
     let mut dead = Vec::new();
     let _ = Node::<Ipc>::list(Config::global_config(), |state| {
         if let NodeState::Dead(view) = state {
@@ -104,6 +112,7 @@ pub fn clean_dead_nodes() -> usize {
 
 /// Names of the iceoryx2 services of `job` that exist on this host.
 pub fn job_services(job: &str) -> Vec<String> {
+    quiet();
     let prefix = format!("pedigree/{job}/");
     let mut out = Vec::new();
     let _ = Ipc::list(Config::global_config(), |s| {
@@ -133,14 +142,17 @@ pub struct JobAttributes {
     pub learner_pid: u32,
     /// The job file (attached sims read the env from it).
     pub config: String,
+    /// The job folder (attached sims write their metrics under it).
+    pub dir: String,
 }
 
-const ATTRS: [&str; 5] = [
+const ATTRS: [&str; 6] = [
     "layout_hash",
     "obs_dim",
     "action_dim",
     "learner_pid",
     "config",
+    "dir",
 ];
 
 impl JobAttributes {
@@ -151,6 +163,7 @@ impl JobAttributes {
             self.action_dim.to_string(),
             self.learner_pid.to_string(),
             self.config.clone(),
+            self.dir.clone(),
         ];
         let mut spec = AttributeSpecifier::new();
         for (k, v) in ATTRS.iter().zip(values) {
@@ -185,6 +198,7 @@ impl JobAttributes {
             action_dim: num("action_dim")? as usize,
             learner_pid: num("learner_pid")? as u32,
             config: get("config")?,
+            dir: get("dir")?,
         })
     }
 

@@ -166,6 +166,10 @@ impl IpcEnv {
                 action_dim: layout.action_dim(),
                 learner_pid: std::process::id(),
                 config,
+                dir: std::fs::canonicalize(dir)
+                    .with_context(|| dir.display().to_string())?
+                    .display()
+                    .to_string(),
             },
         )?;
         let obs_sub = obs.subscriber()?;

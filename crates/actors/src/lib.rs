@@ -6,6 +6,8 @@
 
 pub mod expert;
 pub mod ipc;
+pub mod launcher;
 pub mod learner;
 pub mod metrics;
 pub mod sim;
+pub mod top;

@@ -3,6 +3,7 @@
 
 mod bench;
 mod bench_learn;
+mod graph;
 mod rollout;
 mod sim_env;
 mod terrain_cmd;
@@ -42,6 +43,22 @@ enum Command {
     Train(train::TrainArgs),
     /// Evaluate a checkpoint: terrain score and treats per episode per terrain.
     Eval(train::EvalArgs),
+    /// Run a job as a process graph (learner, experts, sim actors) and
+    /// supervise it; exits with the learner's status.
+    Launch(graph::LaunchArgs),
+    /// The learner process of a job (spawned by `launch`).
+    Learn(graph::LearnArgs),
+    /// A sim actor: B envs joining a running job (`launch/attach-sim`).
+    Sim(graph::SimArgs),
+    /// An expert actor: one parent labelling its terrains (spawned by `launch`).
+    Expert(graph::ExpertArgs),
+    /// Live table of a job's processes (steps/s, latency, CPU, memory, counters).
+    Top(graph::TopArgs),
+    /// iceoryx2 resources of jobs on this host.
+    Ipc {
+        #[command(subcommand)]
+        command: graph::IpcCommand,
+    },
 }
 
 #[derive(Subcommand)]
@@ -136,5 +153,14 @@ fn main() -> Result<()> {
         Command::Rollout(args) => rollout::run(&args),
         Command::Train(args) => train::train(&args),
         Command::Eval(args) => train::eval(&args),
+        Command::Launch(args) => {
+            let code = graph::launch(&args)?;
+            std::process::exit(code);
+        }
+        Command::Learn(args) => graph::learn(&args),
+        Command::Sim(args) => graph::sim(&args),
+        Command::Expert(args) => graph::expert(&args),
+        Command::Top(args) => graph::top(&args),
+        Command::Ipc { command } => graph::ipc_cmd(&command),
     }
 }

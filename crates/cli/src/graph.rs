@@ -1,0 +1,251 @@
+//! The process-graph subcommands: `launch`, `learn`, `sim`, `expert`, `top`
+//! and `ipc` (wiring only; the bodies are in `pedigree-actors`).
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{anyhow, Result};
+use pedigree_actors::{expert, ipc, launcher, learner, sim, top};
+use pedigree_learn::session::stop_flag;
+
+fn parse_list(s: &str) -> Result<Vec<usize>, String> {
+    if s.trim().is_empty() {
+        return Ok(Vec::new());
+    }
+    s.split(',')
+        .map(|x| {
+            x.trim()
+                .parse::<usize>()
+                .map_err(|_| format!("`{x}` is not an index"))
+        })
+        .collect()
+}
+
+/// Arguments of `pedigree launch`.
+#[derive(clap::Args)]
+pub struct LaunchArgs {
+    /// Job file (TOML) with its `[graph]`.
+    config: PathBuf,
+    /// Job name for the services and the job folder (default: the file's `name`).
+    #[arg(long)]
+    job: Option<String>,
+    /// Where run folders go: `<out>/<name>/jobs/<job>/`.
+    #[arg(long, default_value = "runs")]
+    out: PathBuf,
+    /// Continue from the job's latest checkpoint, or from the manifest given.
+    #[arg(long, num_args = 0..=1, default_missing_value = "latest")]
+    resume: Option<String>,
+    /// `cpu` or `cuda` for the learner.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+}
+
+/// Arguments of `pedigree learn` (spawned by the launcher).
+#[derive(clap::Args)]
+pub struct LearnArgs {
+    /// Job file.
+    config: PathBuf,
+    /// Job name.
+    #[arg(long)]
+    job: String,
+    /// Job folder.
+    #[arg(long)]
+    dir: PathBuf,
+    /// Sim actors to wait for before the first iteration.
+    #[arg(long, default_value_t = 1)]
+    expect_sims: usize,
+    /// As for `pedigree train`.
+    #[arg(long, num_args = 0..=1, default_missing_value = "latest")]
+    resume: Option<String>,
+    /// `cpu` or `cuda`.
+    #[arg(long, default_value = "cpu")]
+    device: String,
+}
+
+/// Arguments of `pedigree sim`.
+#[derive(clap::Args)]
+pub struct SimArgs {
+    /// Job to join.
+    #[arg(long)]
+    job: String,
+    /// Actor id (default: this process's pid).
+    #[arg(long)]
+    id: Option<u32>,
+    /// Envs in this actor.
+    #[arg(long, default_value_t = 32)]
+    envs: usize,
+    /// Terrains by kind or genome (`rough`, `rough:0.5`), matched against the job's.
+    #[arg(long, num_args = 1..)]
+    terrain: Vec<String>,
+    /// Terrains as indices into the job's `env.terrains`, comma-separated.
+    #[arg(long, default_value = "")]
+    terrain_index: String,
+    /// Job file (default: the one the running learner declares).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Env file replacing the job's `[env]` (a different observation layout is refused).
+    #[arg(long)]
+    env: Option<PathBuf>,
+    /// Folder for this actor's metrics CSV (default: the job folder's metrics/).
+    #[arg(long)]
+    metrics_dir: Option<PathBuf>,
+    /// Seconds to wait for the job's learner.
+    #[arg(long, default_value_t = 60.0)]
+    connect_timeout: f64,
+}
+
+/// Arguments of `pedigree expert` (spawned by the launcher).
+#[derive(clap::Args)]
+pub struct ExpertArgs {
+    /// Job to serve.
+    #[arg(long)]
+    job: String,
+    /// Index in the job's `[[experts]]`.
+    #[arg(long)]
+    index: u32,
+    /// Parent checkpoint.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Job terrain indices it labels, comma-separated.
+    #[arg(long)]
+    terrains: String,
+    /// Folder for this actor's metrics CSV.
+    #[arg(long)]
+    metrics_dir: Option<PathBuf>,
+    /// Seconds to wait for the job's learner.
+    #[arg(long, default_value_t = 60.0)]
+    connect_timeout: f64,
+}
+
+/// Arguments of `pedigree top`.
+#[derive(clap::Args)]
+pub struct TopArgs {
+    /// Job to watch.
+    #[arg(long)]
+    job: String,
+    /// Print one table (after listening for `--collect` seconds) and exit.
+    #[arg(long)]
+    once: bool,
+    /// With --once: JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+    /// Refresh period, s.
+    #[arg(long, default_value_t = 1.0)]
+    interval: f64,
+    /// With --once: how long to listen, s (records come once a second).
+    #[arg(long, default_value_t = 1.5)]
+    collect: f64,
+}
+
+/// `pedigree ipc`.
+#[derive(clap::Subcommand)]
+pub enum IpcCommand {
+    /// List a job's iceoryx2 services on this host.
+    Ls {
+        /// Job.
+        #[arg(long)]
+        job: String,
+    },
+    /// Remove the shared memory of dead processes.
+    Clean,
+}
+
+/// `pedigree launch`.
+pub fn launch(args: &LaunchArgs) -> Result<i32> {
+    let stop = stop_flag()?;
+    launcher::run(
+        &launcher::LaunchOptions {
+            config: args.config.clone(),
+            job: args.job.clone(),
+            out: args.out.clone(),
+            resume: args.resume.clone(),
+            device: args.device.clone(),
+            binary: std::env::current_exe()?,
+        },
+        stop,
+    )
+}
+
+/// `pedigree learn`.
+pub fn learn(args: &LearnArgs) -> Result<()> {
+    let stop = stop_flag()?;
+    learner::run(
+        &learner::LearnerOptions {
+            job: args.job.clone(),
+            config: args.config.clone(),
+            dir: args.dir.clone(),
+            expect_sims: args.expect_sims,
+            resume: args.resume.clone(),
+            device: crate::train::device(&args.device)?,
+            code_revision: env!("PEDIGREE_GIT_REV").to_string(),
+        },
+        stop,
+    )
+}
+
+/// `pedigree sim`.
+pub fn sim(args: &SimArgs) -> Result<()> {
+    let stop = stop_flag()?;
+    if args.envs == 0 {
+        return Err(anyhow!("--envs must be at least 1"));
+    }
+    sim::run(
+        &sim::SimOptions {
+            job: args.job.clone(),
+            id: args.id.unwrap_or_else(std::process::id),
+            envs: args.envs,
+            terrain_indices: parse_list(&args.terrain_index)
+                .map_err(|e| anyhow!("--terrain-index: {e}"))?,
+            terrain_names: args.terrain.clone(),
+            config: args.config.clone(),
+            env_override: args.env.clone(),
+            metrics_dir: args.metrics_dir.clone(),
+            connect_timeout: Duration::from_secs_f64(args.connect_timeout),
+        },
+        stop,
+    )
+}
+
+/// `pedigree expert`.
+pub fn expert(args: &ExpertArgs) -> Result<()> {
+    let stop = stop_flag()?;
+    expert::run(
+        &expert::ExpertOptions {
+            job: args.job.clone(),
+            index: args.index,
+            checkpoint: args.checkpoint.clone(),
+            terrains: parse_list(&args.terrains)
+                .map_err(|e| anyhow!("--terrains: {e}"))?
+                .into_iter()
+                .map(|t| t as u32)
+                .collect(),
+            metrics_dir: args.metrics_dir.clone(),
+            connect_timeout: Duration::from_secs_f64(args.connect_timeout),
+        },
+        stop,
+    )
+}
+
+/// `pedigree top`.
+pub fn top(args: &TopArgs) -> Result<()> {
+    top::run(
+        &args.job,
+        args.once,
+        args.json,
+        Duration::from_secs_f64(args.interval),
+        Duration::from_secs_f64(args.collect),
+    )
+}
+
+/// `pedigree ipc`.
+pub fn ipc_cmd(cmd: &IpcCommand) -> Result<()> {
+    match cmd {
+        IpcCommand::Ls { job } => {
+            for s in ipc::job_services(job) {
+                println!("{s}");
+            }
+        }
+        IpcCommand::Clean => println!("cleaned {} dead node(s)", ipc::clean_dead_nodes()),
+    }
+    Ok(())
+}
