@@ -1,30 +1,11 @@
 //! End-to-end tests of the `pedigree` binary: each spawns the real process.
 
+mod common;
+
 use std::path::Path;
 use std::process::Command;
 
-fn pedigree() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_pedigree"))
-}
-
-/// Runs `cmd`, asserts that it succeeded (showing its stderr if not) and
-/// returns its output.
-fn succeed(cmd: &mut Command) -> std::process::Output {
-    let out = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-/// Runs `cmd`, asserts that it failed and returns its stderr.
-fn fail(cmd: &mut Command) -> String {
-    let out = cmd.output().unwrap();
-    assert!(!out.status.success(), "expected failure");
-    String::from_utf8_lossy(&out.stderr).into_owned()
-}
+use common::*;
 
 fn decode_png(path: &Path) -> (u32, u32, Vec<u8>) {
     let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
@@ -126,77 +107,6 @@ fn a_bad_config_file_names_file_and_field() {
         err.contains("bad.toml") && err.contains("task.curriculum.epsilon"),
         "{err}"
     );
-}
-
-/// A tiny job: two terrains, two envs, a small network, a few iterations.
-fn tiny_job(dir: &Path, name: &str, extra: &str) -> std::path::PathBuf {
-    let path = dir.join(format!("{name}.toml"));
-    std::fs::write(
-        &path,
-        format!(
-            r#"
-name = "{name}"
-threads = 1
-checkpoint_every = 2
-[budget]
-iterations = 3
-[env]
-num_envs = 2
-[[env.terrains]]
-kind = "flat"
-difficulty = 0.0
-[[env.terrains]]
-kind = "rough"
-difficulty = 0.5
-[policy]
-actor_hidden = [16]
-critic_hidden = [16]
-[ppo]
-steps_per_env = 4
-epochs = 1
-minibatches = 2
-{extra}
-"#
-        ),
-    )
-    .unwrap();
-    path
-}
-
-/// The rows of a metrics CSV as column → values.
-/// `pedigree train JOB --out OUT`.
-fn train(job: &Path, out: &Path) -> Command {
-    let mut cmd = pedigree();
-    cmd.arg("train").arg(job).arg("--out").arg(out);
-    cmd
-}
-
-fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
-    let text = std::fs::read_to_string(path).unwrap();
-    let mut lines = text.lines();
-    let header = lines
-        .next()
-        .unwrap()
-        .split(',')
-        .map(str::to_string)
-        .collect();
-    let rows = lines
-        .map(|l| {
-            l.split(',')
-                .map(|x| x.parse().unwrap_or(f64::NAN))
-                .collect()
-        })
-        .collect();
-    (header, rows)
-}
-
-fn column(csv: &(Vec<String>, Vec<Vec<f64>>), name: &str) -> Vec<f64> {
-    let i = csv
-        .0
-        .iter()
-        .position(|c| c == name)
-        .unwrap_or_else(|| panic!("no column {name}"));
-    csv.1.iter().map(|r| r[i]).collect()
 }
 
 #[test]

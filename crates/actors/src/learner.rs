@@ -19,6 +19,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::PortFactory;
 use iceoryx2::sample::Sample;
 use pedigree_learn::checkpoint;
 use pedigree_learn::runner::{EnvStepBuffers, SegmentStep, VecEnvironment};
@@ -110,7 +111,7 @@ pub struct IpcEnv {
     label_sub: Subscriber<Ipc, [u8], LabelHeader>,
     label_listener: Listener<Ipc>,
     _labels: LabelService,
-    _obs: ObsService,
+    obs: ObsService,
     actors: Vec<Actor>,
     hellos: HashMap<(u32, u32), u32>,
     labels: HashMap<(u32, u32, u64, u32), Labels>,
@@ -146,7 +147,7 @@ impl IpcEnv {
             e.num_envs = 1;
             pedigree_sim::VecEnv::new(e)?
         };
-        let layout = probe.layout().clone();
+        let layout = *probe.layout();
         drop(probe);
         let node = ipc::node(&format!("pedigree-learner-{job}"))?;
         let cleaned = ipc::clean_dead_nodes();
@@ -205,7 +206,7 @@ impl IpcEnv {
             label_sub,
             label_listener,
             _labels: labels,
-            _obs: obs,
+            obs,
             actors: Vec::new(),
             hellos: HashMap::new(),
             labels: HashMap::new(),
@@ -220,6 +221,20 @@ impl IpcEnv {
             membership_log,
         };
         let deadline = Instant::now() + Duration::from_secs_f64(cfg.graph.connect_timeout_s);
+        // The experts subscribe first: a batch sent before an expert's
+        // subscriber exists never reaches it, and its labels would be missing.
+        let subscribers = 1 + cfg.experts.len();
+        while env.obs.pubsub.dynamic_config().number_of_subscribers() < subscribers {
+            if Instant::now() >= deadline {
+                bail!(
+                    "job {job}: {} of {} expert(s) connected within {:.0} s (see logs/expert-<i>.log)",
+                    env.obs.pubsub.dynamic_config().number_of_subscribers() - 1,
+                    cfg.experts.len(),
+                    cfg.graph.connect_timeout_s
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
         eprintln!("learner: job {job} open; waiting for {expect} sim actor(s)");
         while env.actors.len() < expect {
             env.poll().map_err(|e| anyhow!("{e}"))?;
@@ -281,19 +296,20 @@ impl IpcEnv {
                 .iter()
                 .position(|a| a.id == h.actor_id && a.pid == h.pid);
             match BatchKind::from_u32(h.kind) {
-                Some(BatchKind::Hello) => {
-                    if member.is_none() && !self.hellos.contains_key(&(h.actor_id, h.pid)) {
-                        if h.layout_hash != self.layout_hash {
-                            self.log(&format!(
-                                "refused sim {} (pid {}): layout hash {:016x} is not the job's {:016x}",
-                                h.actor_id, h.pid, h.layout_hash, self.layout_hash
-                            ));
-                            self.refuse(h.actor_id, h.pid);
-                            continue;
-                        }
-                        self.hellos.insert((h.actor_id, h.pid), h.envs);
+                Some(BatchKind::Hello)
+                    if member.is_none() && !self.hellos.contains_key(&(h.actor_id, h.pid)) =>
+                {
+                    if h.layout_hash != self.layout_hash {
+                        self.log(&format!(
+                            "refused sim {} (pid {}): layout hash {:016x} is not the job's {:016x}",
+                            h.actor_id, h.pid, h.layout_hash, self.layout_hash
+                        ));
+                        self.refuse(h.actor_id, h.pid);
+                        continue;
                     }
+                    self.hellos.insert((h.actor_id, h.pid), h.envs);
                 }
+                Some(BatchKind::Hello) => {}
                 Some(BatchKind::Bye) => {
                     self.hellos.remove(&(h.actor_id, h.pid));
                     if let Some(i) = member {
@@ -614,11 +630,18 @@ impl VecEnvironment for IpcEnv {
         let mut next = Vec::new();
         let mut dropped = Vec::new();
         for (a, rows) in std::mem::take(&mut self.actors).into_iter().zip(old) {
-            if a.gone || !ipc::pid_alive(a.pid) {
+            let dead = !ipc::pid_alive(a.pid);
+            if a.gone || dead {
                 changed = true;
                 dropped.push(format!(
-                    "dropped sim {} (pid {}) at the iteration boundary",
-                    a.id, a.pid
+                    "dropped sim {} (pid {}) at the iteration boundary ({})",
+                    a.id,
+                    a.pid,
+                    if dead {
+                        "its process is gone"
+                    } else {
+                        "it left or failed"
+                    }
                 ));
             } else {
                 origin.extend(rows.map(Some));

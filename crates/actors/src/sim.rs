@@ -76,7 +76,7 @@ fn match_terrains(names: &[String], terrains: &[TerrainGenome]) -> Result<Vec<us
 fn actor_env(base: &EnvConfig, id: u32, envs: usize, terrains: &[usize]) -> Result<EnvConfig> {
     let mut env = base.clone();
     env.num_envs = envs;
-    env.terrains = terrains.iter().map(|&t| base.terrains[t].clone()).collect();
+    env.terrains = terrains.iter().map(|&t| base.terrains[t]).collect();
     env.seed = base
         .seed
         .wrapping_add(1_000_003u64.wrapping_mul(id as u64 + 1));
@@ -103,16 +103,17 @@ pub fn run(opts: &SimOptions, stop: Arc<AtomicBool>) -> Result<()> {
         Some(p) => EnvConfig::from_file(p)?,
         None => job_cfg.env.clone(),
     };
-    let mut indices = opts.terrain_indices.clone();
-    indices.extend(match_terrains(&opts.terrain_names, &job_cfg.env.terrains)?);
-    if indices.is_empty() {
-        indices = (0..job_cfg.env.terrains.len()).collect();
-    }
+    // Terrain indices refer to the job's terrains, or to the override's.
     let terrain_base = if opts.env_override.is_some() {
         &base_env
     } else {
         &job_cfg.env
     };
+    let mut indices = opts.terrain_indices.clone();
+    indices.extend(match_terrains(&opts.terrain_names, &terrain_base.terrains)?);
+    if indices.is_empty() {
+        indices = (0..terrain_base.terrains.len()).collect();
+    }
     for &t in &indices {
         if t >= terrain_base.terrains.len() {
             bail!(

@@ -63,7 +63,7 @@ pub trait VecEnvironment {
     /// each as soon as its step is done, with no barrier across them. The
     /// default is one segment of all envs, stepped by [`VecEnvironment::step`].
     fn segments(&self) -> Vec<Range<usize>> {
-        vec![0..self.num_envs()]
+        std::iter::once(0..self.num_envs()).collect()
     }
 
     /// Hands over the actions of segment `segment` (its rows of the full

@@ -237,21 +237,21 @@ impl<E: VecEnvironment> Session<E> {
             );
             bar.set_position(rep.iteration);
             bar.set_message(msg.clone());
-            if !on_terminal && (rep.iteration % 10 == 0 || rep.iteration == 1) {
+            if !on_terminal && (rep.iteration.is_multiple_of(10) || rep.iteration == 1) {
                 eprintln!(
                     "it {}/{total}  {:.1} min  {msg}",
                     rep.iteration,
                     elapsed(self.elapsed0) / 60.0
                 );
             }
-            if rep.iteration % cfg.checkpoint_every == 0 {
+            if rep.iteration.is_multiple_of(cfg.checkpoint_every) {
                 last_ckpt = Some(runner.checkpoint(&ckpt_dir, elapsed(self.elapsed0))?);
             }
         }
         bar.finish_and_clear();
         if last_ckpt
             .as_ref()
-            .is_none_or(|_| runner.iteration() % cfg.checkpoint_every != 0)
+            .is_none_or(|_| !runner.iteration().is_multiple_of(cfg.checkpoint_every))
         {
             last_ckpt = Some(runner.checkpoint(&ckpt_dir, elapsed(self.elapsed0))?);
         }

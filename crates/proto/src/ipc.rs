@@ -311,6 +311,12 @@ impl BatchLayout {
     }
 }
 
+/// A label message's sections: env index, μ_E, σ_E.
+pub type LabelSections<'a> = (&'a [u32], &'a [f32], &'a [f32]);
+
+/// A label message's sections, writable.
+pub type LabelSectionsMut<'a> = (&'a mut [u32], &'a mut [f32], &'a mut [f32]);
+
 /// Byte offsets of a label message's sections.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct LabelLayout {
@@ -327,10 +333,7 @@ impl LabelLayout {
     }
 
     /// Splits a payload into (env index, μ_E, σ_E).
-    pub fn split_mut<'a>(
-        &self,
-        buf: &'a mut [u8],
-    ) -> Result<(&'a mut [u32], &'a mut [f32], &'a mut [f32]), String> {
+    pub fn split_mut<'a>(&self, buf: &'a mut [u8]) -> Result<LabelSectionsMut<'a>, String> {
         let (k, a) = (self.count, self.action_dim);
         let words: &mut [u32] = bytemuck::try_cast_slice_mut(&mut buf[..self.bytes()])
             .map_err(|e| format!("label message: {e}"))?;
@@ -344,7 +347,7 @@ impl LabelLayout {
     }
 
     /// Splits a received payload into (env index, μ_E, σ_E).
-    pub fn split<'a>(&self, buf: &'a [u8]) -> Result<(&'a [u32], &'a [f32], &'a [f32]), String> {
+    pub fn split<'a>(&self, buf: &'a [u8]) -> Result<LabelSections<'a>, String> {
         let (k, a) = (self.count, self.action_dim);
         if buf.len() < self.bytes() {
             return Err(format!(

@@ -1,0 +1,102 @@
+//! Helpers shared by the end-to-end tests (each test file is its own crate
+//! and uses only some of them).
+#![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// The binary under test.
+pub fn pedigree() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_pedigree"))
+}
+
+/// Runs `cmd`, asserts that it succeeded (showing its stderr if not) and
+/// returns its output.
+pub fn succeed(cmd: &mut Command) -> std::process::Output {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+/// Runs `cmd`, asserts that it failed and returns its stderr.
+pub fn fail(cmd: &mut Command) -> String {
+    let out = cmd.output().unwrap();
+    assert!(!out.status.success(), "expected failure");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// A tiny job: two terrains, two envs, a small network, a few iterations.
+pub fn tiny_job(dir: &Path, name: &str, extra: &str) -> PathBuf {
+    let path = dir.join(format!("{name}.toml"));
+    std::fs::write(
+        &path,
+        format!(
+            r#"
+name = "{name}"
+threads = 1
+checkpoint_every = 2
+[budget]
+iterations = 3
+[env]
+num_envs = 2
+[[env.terrains]]
+kind = "flat"
+difficulty = 0.0
+[[env.terrains]]
+kind = "rough"
+difficulty = 0.5
+[policy]
+actor_hidden = [16]
+critic_hidden = [16]
+[ppo]
+steps_per_env = 4
+epochs = 1
+minibatches = 2
+{extra}
+"#
+        ),
+    )
+    .unwrap();
+    path
+}
+
+/// `pedigree train JOB --out OUT`.
+pub fn train(job: &Path, out: &Path) -> Command {
+    let mut cmd = pedigree();
+    cmd.arg("train").arg(job).arg("--out").arg(out);
+    cmd
+}
+
+/// The header and rows of a metrics CSV.
+pub fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header = lines
+        .next()
+        .unwrap()
+        .split(',')
+        .map(str::to_string)
+        .collect();
+    let rows = lines
+        .map(|l| {
+            l.split(',')
+                .map(|x| x.parse().unwrap_or(f64::NAN))
+                .collect()
+        })
+        .collect();
+    (header, rows)
+}
+
+/// One column of [`read_csv`]'s result.
+pub fn column(csv: &(Vec<String>, Vec<Vec<f64>>), name: &str) -> Vec<f64> {
+    let i = csv
+        .0
+        .iter()
+        .position(|c| c == name)
+        .unwrap_or_else(|| panic!("no column {name}"));
+    csv.1.iter().map(|r| r[i]).collect()
+}

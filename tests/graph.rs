@@ -1,0 +1,372 @@
+//! End-to-end tests of a job as a process graph: `pedigree launch` spawns
+//! the real learner, expert and sim processes, which talk over iceoryx2.
+//! Each test uses its own job name, so they can run side by side.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::*;
+
+/// Two tiny parents (flat and rough specialists) trained in-process.
+fn parents(dir: &Path) -> (PathBuf, PathBuf) {
+    let runs = dir.join("runs");
+    let mut out = Vec::new();
+    for (name, kind) in [("pflat", "flat"), ("prough", "rough")] {
+        let job = dir.join(format!("{name}.toml"));
+        std::fs::write(
+            &job,
+            format!(
+                "name = \"{name}\"\nthreads = 1\n[budget]\niterations = 1\n[env]\nnum_envs = 2\n[[env.terrains]]\nkind = \"{kind}\"\ndifficulty = 0.5\n[policy]\nactor_hidden = [16]\ncritic_hidden = [16]\n[ppo]\nsteps_per_env = 4\nepochs = 1\nminibatches = 2\n"
+            ),
+        )
+        .unwrap();
+        succeed(&mut train(&job, &runs));
+        out.push(runs.join(name).join("checkpoints").join("latest.json"));
+    }
+    (out[0].clone(), out[1].clone())
+}
+
+/// A child of both parents on flat and rough, as a graph of two sim
+/// actors of 4 envs (one per terrain) and the two experts.
+fn child_job(dir: &Path, name: &str, iterations: u64, extra: &str) -> PathBuf {
+    let (flat, rough) = parents(dir);
+    let job = tiny_job(
+        dir,
+        name,
+        &format!(
+            r#"
+[schedule]
+kind = "exp"
+lambda = 0.99
+[[experts]]
+checkpoint = "{}"
+terrains = [0]
+[[experts]]
+checkpoint = "{}"
+terrains = [1]
+[graph]
+label_timeout_s = 2.0
+restart_backoff_s = 0.2
+{extra}
+[[graph.sims]]
+count = 2
+envs = 4
+"#,
+            flat.display(),
+            rough.display()
+        ),
+    );
+    with_iterations(job, iterations)
+}
+
+/// Sets the job file's `budget.iterations`.
+fn with_iterations(job: PathBuf, iterations: u64) -> PathBuf {
+    let text = std::fs::read_to_string(&job).unwrap();
+    std::fs::write(
+        &job,
+        text.replace("iterations = 3", &format!("iterations = {iterations}")),
+    )
+    .unwrap();
+    job
+}
+
+fn launch(job: &Path, out: &Path) -> Command {
+    let mut cmd = pedigree();
+    cmd.arg("launch").arg(job).arg("--out").arg(out);
+    cmd
+}
+
+fn spawn_launch(job: &Path, out: &Path, log: &Path) -> Child {
+    let f = std::fs::File::create(log).unwrap();
+    launch(job, out)
+        .stdout(f.try_clone().unwrap())
+        .stderr(f)
+        .stdin(Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+/// Waits (polling) until `cond` holds; panics with `what` and the job log
+/// after a generous hang guard.
+fn wait_for(what: &str, log: &Path, mut cond: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !cond() {
+        if start.elapsed() > Duration::from_secs(240) {
+            panic!(
+                "timed out waiting for {what}; job log:\n{}",
+                std::fs::read_to_string(log).unwrap_or_default()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// The job's metrics.csv as (header, rows), or empty before it exists.
+fn job_csv(run: &Path, job: &str) -> (Vec<String>, Vec<Vec<f64>>) {
+    let path = run.join("jobs").join(job).join("metrics.csv");
+    if !path.exists() || std::fs::read_to_string(&path).unwrap().lines().count() < 2 {
+        return (Vec::new(), Vec::new());
+    }
+    read_csv(&path)
+}
+
+fn last(csv: &(Vec<String>, Vec<Vec<f64>>), name: &str) -> Option<f64> {
+    if csv.1.is_empty() {
+        return None;
+    }
+    column(csv, name).last().copied()
+}
+
+/// Pids by role and id, from `pedigree top --once --json`.
+fn processes(job: &str) -> Vec<(String, u64, u32)> {
+    let out = succeed(pedigree().args(["top", "--job", job, "--once", "--json"]));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            (
+                r["role"].as_str().unwrap().to_string(),
+                r["id"].as_u64().unwrap(),
+                r["pid"].as_u64().unwrap() as u32,
+            )
+        })
+        .collect()
+}
+
+fn alive(pid: u32) -> bool {
+    Path::new(&format!("/proc/{pid}")).exists()
+        && !std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            .unwrap_or_default()
+            .contains(") Z ")
+}
+
+fn services(job: &str) -> String {
+    let out = succeed(pedigree().args(["ipc", "ls", "--job", job]));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+#[test]
+fn a_child_job_runs_as_a_graph_and_its_checkpoint_names_both_parents() {
+    let dir = tempfile::tempdir().unwrap();
+    let job = child_job(dir.path(), "g-child", 3, "");
+    let runs = dir.path().join("runs");
+    let out = succeed(&mut launch(&job, &runs));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("2 expert(s), 2 sim actor(s)"), "{stderr}");
+    let job_dir = runs.join("g-child").join("jobs").join("g-child");
+    let manifest: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(job_dir.join("checkpoints").join("latest.json")).unwrap(),
+    )
+    .unwrap();
+    let ckpt = job_dir
+        .join("checkpoints")
+        .join(manifest["file"].as_str().unwrap_or("ckpt_000003.json"));
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&ckpt).unwrap()).unwrap();
+    assert_eq!(m["provenance"]["iteration"], 3);
+    let parents = m["provenance"]["parents"].as_array().unwrap();
+    assert_eq!(parents.len(), 2, "{m}");
+    for (p, name) in parents.iter().zip(["pflat", "prough"]) {
+        let pm: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(
+                dir.path()
+                    .join("runs")
+                    .join(name)
+                    .join("checkpoints")
+                    .join("ckpt_000001.json"),
+            )
+            .unwrap(),
+        )
+        .unwrap();
+        assert_eq!(p, &pm["weights"]["sha256"]);
+    }
+    let csv = read_csv(&job_dir.join("metrics.csv"));
+    // Every env is on a parent's terrain: the experts labelled every sample.
+    assert_eq!(column(&csv, "labelled_fraction"), [1.0, 1.0, 1.0]);
+    assert_eq!(column(&csv, "envs"), [8.0, 8.0, 8.0]);
+    assert!(column(&csv, "loss/bc_mu")
+        .iter()
+        .all(|x| x.is_finite() && *x > 0.0));
+    for f in [
+        "launcher-0.csv",
+        "learner-0.csv",
+        "sim-0.csv",
+        "sim-1.csv",
+        "expert-0.csv",
+        "expert-1.csv",
+    ] {
+        assert!(job_dir.join("metrics").join(f).exists(), "{f}");
+    }
+    assert_eq!(services("g-child"), "", "iceoryx2 services left behind");
+}
+
+#[test]
+fn a_running_job_survives_a_killed_sim_takes_attached_ones_and_stops_cleanly() {
+    let dir = tempfile::tempdir().unwrap();
+    let job = child_job(dir.path(), "g-life", 1_000_000, "");
+    let runs = dir.path().join("runs");
+    let run = runs.join("g-life");
+    let log = dir.path().join("launch.log");
+    let mut launcher = spawn_launch(&job, &runs, &log);
+    let iteration = || last(&job_csv(&run, "g-life"), "iteration").unwrap_or(0.0);
+    wait_for("the first iterations", &log, || iteration() >= 3.0);
+
+    // kill -9 one sim actor mid-iteration.
+    let mut procs = Vec::new();
+    wait_for("both sims in `top`", &log, || {
+        procs = processes("g-life");
+        procs.iter().filter(|p| p.0 == "sim").count() == 2
+    });
+    let victim = procs.iter().find(|p| p.0 == "sim" && p.1 == 1).unwrap().2;
+    let before = iteration();
+    unsafe { libc_kill(victim, 9) };
+    wait_for("the launcher to restart sim 1", &log, || {
+        std::fs::read_to_string(&log)
+            .unwrap()
+            .contains("restarting sim 1")
+    });
+    let membership = run.join("jobs").join("g-life").join("membership.log");
+    wait_for(
+        "the restarted sim to join and training to go on",
+        &log,
+        || {
+            std::fs::read_to_string(&membership)
+                .unwrap()
+                .matches("joined")
+                .count()
+                >= 3
+                && last(&job_csv(&run, "g-life"), "envs") == Some(8.0)
+                && iteration() > before + 3.0
+        },
+    );
+    let csv = job_csv(&run, "g-life");
+    for c in [
+        "loss/surrogate",
+        "loss/value",
+        "loss/bc_mu",
+        "reward/mean_step",
+    ] {
+        assert!(column(&csv, c).iter().all(|x| x.is_finite()), "NaN in {c}");
+    }
+
+    // Attach a third sim actor (4 rough envs): the env count rises to 12.
+    let mut attached = pedigree()
+        .args([
+            "sim",
+            "--job",
+            "g-life",
+            "--id",
+            "9",
+            "--envs",
+            "4",
+            "--terrain",
+            "rough",
+        ])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for("the attached sim to count", &log, || {
+        last(&job_csv(&run, "g-life"), "envs") == Some(12.0)
+    });
+    // Detach it (SIGTERM): back to 8.
+    unsafe { libc_kill(attached.id(), 15) };
+    assert!(attached.wait().unwrap().success());
+    wait_for("the detached sim to leave", &log, || {
+        last(&job_csv(&run, "g-life"), "envs") == Some(8.0)
+    });
+
+    // SIGTERM to the launcher: a final checkpoint, every process gone, no
+    // iceoryx2 resources left.
+    let pids: Vec<u32> = processes("g-life").iter().map(|p| p.2).collect();
+    assert!(pids.len() >= 6, "{pids:?}");
+    unsafe { libc_kill(launcher.id(), 15) };
+    let status = launcher.wait().unwrap();
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(status.success(), "{text}");
+    assert!(text.contains("writing a checkpoint"), "{text}");
+    let latest = run
+        .join("jobs")
+        .join("g-life")
+        .join("checkpoints")
+        .join("latest.json");
+    assert!(latest.exists());
+    for pid in pids {
+        assert!(!alive(pid), "process {pid} outlived the launcher");
+    }
+    assert_eq!(services("g-life"), "", "iceoryx2 services left behind");
+    let membership = std::fs::read_to_string(&membership).unwrap();
+    for event in ["joined", "left", "dropped", "gone"] {
+        assert!(membership.contains(event), "no `{event}` in\n{membership}");
+    }
+}
+
+#[test]
+fn a_sim_with_another_layout_is_refused_naming_both_hashes() {
+    let dir = tempfile::tempdir().unwrap();
+    // The tiny job (one sim actor by default) with an endless budget.
+    let job = with_iterations(tiny_job(dir.path(), "g-layout", ""), 1_000_000);
+    let runs = dir.path().join("runs");
+    let log = dir.path().join("launch.log");
+    let mut launcher = spawn_launch(&job, &runs, &log);
+    let run = runs.join("g-layout");
+    wait_for("the job to train", &log, || {
+        last(&job_csv(&run, "g-layout"), "iteration").unwrap_or(0.0) >= 1.0
+    });
+    let env = dir.path().join("other.toml");
+    std::fs::write(&env, "[obs]\nscan_nx = 5\nscan_ny = 5\n").unwrap();
+    let err = fail(
+        pedigree()
+            .args(["sim", "--job", "g-layout", "--envs", "2", "--env"])
+            .arg(&env),
+    );
+    unsafe { libc_kill(launcher.id(), 15) };
+    launcher.wait().unwrap();
+    assert!(err.contains("layout mismatch"), "{err}");
+    let hashes: Vec<&str> = err
+        .split(|c: char| !c.is_ascii_hexdigit())
+        .filter(|w| w.len() == 16)
+        .collect();
+    assert!(hashes.len() >= 2 && hashes[0] != hashes[1], "{err}");
+    assert_eq!(services("g-layout"), "");
+}
+
+#[test]
+fn a_dead_expert_fails_the_job_with_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let job = child_job(dir.path(), "g-expert", 1_000_000, "restart_limit = 0");
+    let runs = dir.path().join("runs");
+    let run = runs.join("g-expert");
+    let log = dir.path().join("launch.log");
+    let mut launcher = spawn_launch(&job, &runs, &log);
+    wait_for("the first iterations", &log, || {
+        last(&job_csv(&run, "g-expert"), "iteration").unwrap_or(0.0) >= 2.0
+    });
+    let mut procs = Vec::new();
+    wait_for("expert 1 in `top`", &log, || {
+        procs = processes("g-expert");
+        procs.iter().any(|p| p.0 == "expert" && p.1 == 1)
+    });
+    let expert = procs
+        .iter()
+        .find(|p| p.0 == "expert" && p.1 == 1)
+        .unwrap()
+        .2;
+    unsafe { libc_kill(expert, 9) };
+    let status = launcher.wait().unwrap();
+    let text = std::fs::read_to_string(&log).unwrap();
+    assert!(!status.success(), "{text}");
+    assert!(
+        text.contains("expert(s) [1]") && text.contains("sent no labels"),
+        "{text}"
+    );
+    assert_eq!(services("g-expert"), "");
+}
+
+extern "C" {
+    #[link_name = "kill"]
+    fn libc_kill(pid: u32, sig: i32) -> i32;
+}
