@@ -9,5 +9,6 @@ pub mod ipc;
 pub mod launcher;
 pub mod learner;
 pub mod metrics;
+pub mod pingpong;
 pub mod sim;
 pub mod top;

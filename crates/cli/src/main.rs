@@ -3,6 +3,7 @@
 
 mod bench;
 mod bench_learn;
+mod bench_pipeline;
 mod graph;
 mod rollout;
 mod sim_env;
@@ -91,6 +92,22 @@ enum BenchCommand {
     Joints(bench::JointsArgs),
     /// Learner update samples/s and inference µs per batch of 64.
     Learn(bench_learn::LearnArgs),
+    /// The process graph against the in-process loop: env steps/s, their
+    /// ratio, batch round trip, and 1 → 2 sim actors scaling.
+    Pipeline(bench_pipeline::PipelineArgs),
+    /// The answering side of the pipeline benchmark's bare ping-pong.
+    #[command(hide = true)]
+    Pong {
+        /// Service namespace.
+        #[arg(long)]
+        tag: String,
+        /// Payload bytes.
+        #[arg(long)]
+        bytes: usize,
+        /// Work before each answer, µs.
+        #[arg(long, default_value_t = 0)]
+        busy_us: u64,
+    },
 }
 
 /// Arguments of `pedigree rollout`.
@@ -149,6 +166,17 @@ fn main() -> Result<()> {
             BenchCommand::Sim(args) => bench::sim(&args),
             BenchCommand::Joints(args) => bench::joints(&args),
             BenchCommand::Learn(args) => bench_learn::learn(&args),
+            BenchCommand::Pipeline(args) => bench_pipeline::pipeline(&args),
+            BenchCommand::Pong {
+                tag,
+                bytes,
+                busy_us,
+            } => pedigree_actors::pingpong::serve(
+                &tag,
+                bytes,
+                std::time::Duration::from_micros(busy_us),
+                std::time::Duration::from_secs(5),
+            ),
         },
         Command::Rollout(args) => rollout::run(&args),
         Command::Train(args) => train::train(&args),
