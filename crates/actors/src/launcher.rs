@@ -33,6 +33,10 @@ pub struct LaunchOptions {
     pub resume: Option<String>,
     /// Student device.
     pub device: String,
+    /// Override of `budget.iterations` for the learner.
+    pub iterations: Option<u64>,
+    /// Override of `budget.max_minutes` for the learner.
+    pub max_minutes: Option<f64>,
     /// The `pedigree` binary to spawn.
     pub binary: PathBuf,
 }
@@ -147,6 +151,12 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
     ];
     if let Some(r) = &opts.resume {
         learner_args.push(format!("--resume={r}"));
+    }
+    if let Some(i) = opts.iterations {
+        learner_args.push(format!("--iterations={i}"));
+    }
+    if let Some(m) = opts.max_minutes {
+        learner_args.push(format!("--max-minutes={m}"));
     }
     let mut procs = vec![Proc {
         role: Role::Learner,

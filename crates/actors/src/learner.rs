@@ -98,6 +98,10 @@ pub struct LearnerOptions {
     pub device: Device,
     /// Code revision (provenance).
     pub code_revision: String,
+    /// Override of `budget.iterations`.
+    pub iterations: Option<u64>,
+    /// Override of `budget.max_minutes`.
+    pub max_minutes: Option<f64>,
 }
 
 /// The attached sim actors as one vectorised env.
@@ -883,7 +887,16 @@ fn spawn_metrics(job: String, dir: PathBuf, figures: Arc<Mutex<Figures>>, stop: 
 /// Runs the learner of a job until its budget is spent or it is signalled;
 /// then tells the sim actors to stop.
 pub fn run(opts: &LearnerOptions, stop: Arc<AtomicBool>) -> Result<()> {
-    let cfg = TrainConfig::from_file(&opts.config)?;
+    let mut cfg = TrainConfig::from_file(&opts.config)?;
+    if let Some(i) = opts.iterations {
+        cfg.budget.iterations = i;
+    }
+    if let Some(m) = opts.max_minutes {
+        cfg.budget.max_minutes = Some(m);
+    }
+    cfg.validate()
+        .map_err(|e| e.in_file(&opts.config))
+        .context("after command-line overrides")?;
     pedigree_proto::ipc::check_job_name(&opts.job).map_err(|e| anyhow!(e))?;
     tch::set_num_threads(cfg.torch_threads as i32);
     std::fs::create_dir_all(&opts.dir).with_context(|| opts.dir.display().to_string())?;

@@ -43,15 +43,17 @@ pub struct PipelineArgs {
     json: bool,
 }
 
+/// A job of `sims` actors × B envs; in process, the same envs step on
+/// `sims` threads.
 fn job(args: &PipelineArgs, name: &str, hidden: &[usize], sims: usize) -> TrainConfig {
     let mut cfg = TrainConfig {
         name: name.into(),
         seed: 1,
-        threads: 1,
+        threads: sims,
         checkpoint_every: 1_000_000,
         ..TrainConfig::default()
     };
-    cfg.env.num_envs = args.envs;
+    cfg.env.num_envs = args.envs * sims;
     cfg.env.seed = 1;
     cfg.policy.actor_hidden = hidden.to_vec();
     cfg.policy.critic_hidden = hidden.to_vec();
@@ -79,7 +81,7 @@ fn rates(rows: &[(f64, f64, f64)]) -> (f64, f64) {
 fn in_process(args: &PipelineArgs, cfg: &TrainConfig) -> Result<Vec<(f64, f64, f64)>> {
     tch::set_num_threads(1);
     tch::manual_seed(cfg.seed as i64);
-    let env = SimEnv::new(cfg.env.clone(), 1)?;
+    let env = SimEnv::new(cfg.env.clone(), cfg.threads)?;
     let spec = env.spec();
     let policy = ActorCritic::new(&cfg.policy, spec.obs_dim, spec.action_dim, Device::Cpu);
     let mut runner = Runner::new(
@@ -199,11 +201,10 @@ fn graph(args: &PipelineArgs, cfg: &TrainConfig, dir: &Path, run: usize) -> Resu
 /// between messages about as long as the sim and the learner do
 /// (`sim_us`, `learner_us` per batch).
 fn floor(args: &PipelineArgs, sim_us: u64, learner_us: u64) -> Result<(f64, f64)> {
-    let probe = {
-        let mut e = pedigree_proto::EnvConfig::default();
-        e.num_envs = 1;
-        pedigree_sim::VecEnv::new(e)?
-    };
+    let probe = pedigree_sim::VecEnv::new(pedigree_proto::EnvConfig {
+        num_envs: 1,
+        ..pedigree_proto::EnvConfig::default()
+    })?;
     let bytes = pedigree_proto::ipc::BatchLayout {
         envs: args.envs,
         obs_dim: probe.obs_dim(),
@@ -239,25 +240,43 @@ pub fn pipeline(args: &PipelineArgs) -> Result<()> {
         bail!("--iterations, --warmup and --envs must be at least 1");
     }
     let dir = tempfile::tempdir()?;
-    let same = job(args, "bench-pipeline", &args.hidden, 1);
-    let (mut inproc_rows, mut graph_rows) = (Vec::new(), Vec::new());
-    let mut one = None;
-    for round in 0..args.rounds.max(1) {
-        eprintln!(
-            "round {}: in process, {} envs, policy {:?} …",
-            round + 1,
-            args.envs,
-            args.hidden
+    let mut pairs = Vec::new();
+    for actors in [1, 2] {
+        let cfg = job(
+            args,
+            &format!("bench-pipeline-{actors}"),
+            &args.hidden,
+            actors,
         );
-        inproc_rows.extend(in_process(args, &same)?);
-        eprintln!("round {}: process graph, 1 sim actor …", round + 1);
-        let run = graph(args, &same, dir.path(), round)?;
-        graph_rows.extend(run.rows.iter().copied());
-        one = Some(run);
+        let (mut inproc_rows, mut graph_rows) = (Vec::new(), Vec::new());
+        let mut last = None;
+        for round in 0..args.rounds.max(1) {
+            eprintln!(
+                "{actors} core(s), round {}: in process ({} envs on {actors} thread(s)), then as a graph ({actors} sim actor(s) × {}) …",
+                round + 1,
+                cfg.env.num_envs,
+                args.envs
+            );
+            inproc_rows.extend(in_process(args, &cfg)?);
+            let run = graph(args, &cfg, dir.path(), round)?;
+            graph_rows.extend(run.rows.iter().copied());
+            last = Some(run);
+        }
+        let last = last.expect("at least one round");
+        let (inproc, inproc_collect) = rates(&inproc_rows);
+        let (graph_steps, graph_collect) = rates(&graph_rows);
+        pairs.push(serde_json::json!({
+            "sim_actors": actors,
+            "envs": cfg.env.num_envs,
+            "in_process_steps_per_s": inproc,
+            "in_process_collect_steps_per_s": inproc_collect,
+            "graph_steps_per_s": graph_steps,
+            "graph_collect_steps_per_s": graph_collect,
+            "graph_over_in_process": graph_steps / inproc,
+            "rtt_p50_us": last.rtt_p50_us,
+            "rtt_p99_us": last.rtt_p99_us,
+        }));
     }
-    let one = one.expect("at least one round");
-    let (inproc, inproc_collect) = rates(&inproc_rows);
-    let (graph_steps, graph_collect) = rates(&graph_rows);
     eprintln!(
         "scaling: 1 and 2 sim actors × {} envs, policy {:?} …",
         args.envs, args.scaling_hidden
@@ -275,61 +294,59 @@ pub fn pipeline(args: &PipelineArgs) -> Result<()> {
         0,
     )?;
     eprintln!("bare iceoryx2 ping-pong …");
-    // Per-batch work of each side in the 1-actor graph: the sim's step, and
-    // the learner's share of a collection step.
-    let per_step_s = 1.0 / (graph_collect / args.envs as f64);
+    // Per-batch work of each side in the 1-actor graph: the sim's step and
+    // the learner's share of a collection step (about 4:1 here).
+    let collect = pairs[0]["graph_collect_steps_per_s"]
+        .as_f64()
+        .unwrap_or(1.0);
+    let per_step_s = args.envs as f64 / collect.max(1e-9);
     let sim_us = (1e6 * per_step_s * 0.8) as u64;
     let learner_us = (1e6 * per_step_s * 0.2) as u64;
     let (floor50, floor99) = floor(args, sim_us, learner_us)?;
-    let ratio = graph_steps / inproc;
     let scaling = small2.collect_steps_per_s / small1.collect_steps_per_s;
+    let report = serde_json::json!({
+        "envs_per_actor": args.envs,
+        "hidden": args.hidden,
+        "iterations": args.iterations,
+        "rounds": args.rounds,
+        "pairs": pairs,
+        "bare_pingpong_p50_us": floor50,
+        "bare_pingpong_p99_us": floor99,
+        "bare_pingpong_work_us": [sim_us, learner_us],
+        "scaling_hidden": args.scaling_hidden,
+        "one_actor_collect_steps_per_s": small1.collect_steps_per_s,
+        "two_actors_collect_steps_per_s": small2.collect_steps_per_s,
+        "two_over_one_actor": scaling,
+        "two_actor_rtt_p50_us": small2.rtt_p50_us,
+        "two_actor_rtt_p99_us": small2.rtt_p99_us,
+    });
     if args.json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&serde_json::json!({
-                "envs_per_actor": args.envs,
-                "hidden": args.hidden,
-                "iterations": args.iterations,
-                "in_process_steps_per_s": inproc,
-                "in_process_collect_steps_per_s": inproc_collect,
-                "graph_steps_per_s": graph_steps,
-                "graph_collect_steps_per_s": graph_collect,
-                "rounds": args.rounds,
-                "graph_over_in_process": ratio,
-                "rtt_p50_us": one.rtt_p50_us,
-                "rtt_p99_us": one.rtt_p99_us,
-                "scaling_hidden": args.scaling_hidden,
-                "one_actor_collect_steps_per_s": small1.collect_steps_per_s,
-                "two_actors_collect_steps_per_s": small2.collect_steps_per_s,
-                "two_over_one_actor": scaling,
-                "two_actor_rtt_p50_us": small2.rtt_p50_us,
-                "two_actor_rtt_p99_us": small2.rtt_p99_us,
-                "bare_pingpong_p50_us": floor50,
-                "bare_pingpong_p99_us": floor99,
-                "bare_pingpong_work_us": [sim_us, learner_us],
-            }))?
-        );
+        println!("{}", serde_json::to_string_pretty(&report)?);
         return Ok(());
     }
     println!(
-        "{} envs per actor, policy {:?}, {} measured iterations",
-        args.envs, args.hidden, args.iterations
+        "policy {:?}, {} envs per actor, {} measured iterations × {} rounds",
+        args.hidden, args.envs, args.iterations, args.rounds
     );
-    println!("  in process        {inproc:>8.0} env steps/s ({inproc_collect:.0} collecting)");
+    for p in &pairs {
+        let f = |k: &str| p[k].as_f64().unwrap_or(f64::NAN);
+        println!(
+            "  {} core(s), {} envs: in process {:.0} env steps/s, graph {:.0} → ratio {:.3} (goal ≥ 0.95); round trip p50 {:.1} µs, p99 {:.1} µs (goal p50 ≤ 20 µs)",
+            p["sim_actors"],
+            p["envs"],
+            f("in_process_steps_per_s"),
+            f("graph_steps_per_s"),
+            f("graph_over_in_process"),
+            f("rtt_p50_us"),
+            f("rtt_p99_us")
+        );
+    }
     println!(
-        "  process graph     {:>8.0} env steps/s ({:.0} collecting)  ratio {ratio:.3} (goal ≥ 0.95)",
-        graph_steps, graph_collect
+        "  bare ping-pong: p50 {floor50:.1} µs, p99 {floor99:.1} µs (iceoryx2 alone, the sides working {sim_us} / {learner_us} µs between messages)"
     );
     println!(
-        "  batch round trip  p50 {:.1} µs, p99 {:.1} µs (goal p50 ≤ 20 µs)",
-        one.rtt_p50_us, one.rtt_p99_us
-    );
-    println!(
-        "  bare ping-pong    p50 {floor50:.1} µs, p99 {floor99:.1} µs (iceoryx2 alone, sides working {sim_us} / {learner_us} µs between messages)"
-    );
-    println!(
-        "  1 → 2 sim actors  {:.0} → {:.0} env steps/s collecting (policy {:?})  {scaling:.2}× (goal ≥ 1.6×)",
-        small1.collect_steps_per_s, small2.collect_steps_per_s, args.scaling_hidden
+        "  1 → 2 sim actors (policy {:?}): {:.0} → {:.0} env steps/s collecting, {scaling:.2}× (goal ≥ 1.6×)",
+        args.scaling_hidden, small1.collect_steps_per_s, small2.collect_steps_per_s
     );
     Ok(())
 }

@@ -38,6 +38,12 @@ pub struct LaunchArgs {
     /// `cpu` or `cuda` for the learner.
     #[arg(long, default_value = "cpu")]
     device: String,
+    /// Override `budget.iterations`.
+    #[arg(long)]
+    iterations: Option<u64>,
+    /// Override `budget.max_minutes`.
+    #[arg(long)]
+    max_minutes: Option<f64>,
 }
 
 /// Arguments of `pedigree learn` (spawned by the launcher).
@@ -60,6 +66,12 @@ pub struct LearnArgs {
     /// `cpu` or `cuda`.
     #[arg(long, default_value = "cpu")]
     device: String,
+    /// Override `budget.iterations`.
+    #[arg(long)]
+    iterations: Option<u64>,
+    /// Override `budget.max_minutes`.
+    #[arg(long)]
+    max_minutes: Option<f64>,
 }
 
 /// Arguments of `pedigree sim`.
@@ -160,6 +172,8 @@ pub fn launch(args: &LaunchArgs) -> Result<i32> {
             out: args.out.clone(),
             resume: args.resume.clone(),
             device: args.device.clone(),
+            iterations: args.iterations,
+            max_minutes: args.max_minutes,
             binary: std::env::current_exe()?,
         },
         stop,
@@ -178,6 +192,8 @@ pub fn learn(args: &LearnArgs) -> Result<()> {
             resume: args.resume.clone(),
             device: crate::train::device(&args.device)?,
             code_revision: env!("PEDIGREE_GIT_REV").to_string(),
+            iterations: args.iterations,
+            max_minutes: args.max_minutes,
         },
         stop,
     )
