@@ -366,6 +366,30 @@ fn a_dead_expert_fails_the_job_with_a_clear_error() {
     assert_eq!(services("g-expert"), "");
 }
 
+#[test]
+fn a_missing_parent_fails_the_launch_at_once_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let job = child_job(dir.path(), "g-noparent", 3, "");
+    let text = std::fs::read_to_string(&job).unwrap();
+    let gone = dir
+        .path()
+        .join("runs")
+        .join("prough")
+        .join("checkpoints")
+        .join("latest.json");
+    std::fs::write(
+        &job,
+        text.replace(&gone.display().to_string(), "/nonexistent/ckpt.json"),
+    )
+    .unwrap();
+    let err = fail(&mut launch(&job, &dir.path().join("runs")));
+    assert!(
+        err.contains("experts[1]") && err.contains("/nonexistent/ckpt.json"),
+        "{err}"
+    );
+    assert_eq!(services("g-noparent"), "");
+}
+
 extern "C" {
     #[link_name = "kill"]
     fn libc_kill(pid: u32, sig: i32) -> i32;

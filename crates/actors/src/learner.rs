@@ -29,7 +29,7 @@ use pedigree_proto::ipc::{
     ActionHeader, ActionKind, BatchHeader, BatchKind, BatchLayout, LabelHeader, LabelLayout, Role,
     IPC_LAYOUT_VERSION, METRIC_COUNTERS,
 };
-use pedigree_proto::{TerrainGenome, TrainConfig};
+use pedigree_proto::{ObsLayout, TerrainGenome, TrainConfig};
 use tch::Device;
 
 use crate::ipc::{self, ActionService, Ipc, JobAttributes, LabelService, ObsService};
@@ -141,18 +141,12 @@ impl IpcEnv {
     fn new(
         job: &str,
         cfg: &TrainConfig,
+        layout: ObsLayout,
         config_path: &Path,
         dir: &Path,
         expect: usize,
         figures: Arc<Mutex<Figures>>,
     ) -> Result<IpcEnv> {
-        let probe = {
-            let mut e = cfg.env.clone();
-            e.num_envs = 1;
-            pedigree_sim::VecEnv::new(e)?
-        };
-        let layout = *probe.layout();
-        drop(probe);
         let node = ipc::node(&format!("pedigree-learner-{job}"))?;
         let cleaned = ipc::clean_dead_nodes();
         if cleaned > 0 {
@@ -409,6 +403,7 @@ impl IpcEnv {
             }
             if a.gone || !ipc::pid_alive(a.pid) || Instant::now() >= deadline {
                 a.gone = true;
+                a.awaiting_since = None;
                 return Ok(false);
             }
             let _ = self
@@ -549,6 +544,8 @@ impl VecEnvironment for IpcEnv {
         let rows = self.segments()[segment].clone();
         let a = &self.actors[segment];
         if a.gone {
+            // Reported as lost by the next `wait_step`.
+            self.actors[segment].awaiting_since = Some(Instant::now());
             return Ok(());
         }
         let service_us = ipc::monotonic_ns().saturating_sub(a.received_ns) as f64 / 1e3;
@@ -915,21 +912,34 @@ pub fn run(opts: &LearnerOptions, stop: Arc<AtomicBool>) -> Result<()> {
         figures.clone(),
         metrics_stop.clone(),
     );
-    let env = IpcEnv::new(
-        &opts.job,
-        &cfg,
-        &opts.config,
-        &opts.dir,
-        opts.expect_sims,
-        figures.clone(),
-    )?;
-    let spec = env.spec();
+    // The layout of these envs, from one throw-away env.
+    let layout = *pedigree_sim::VecEnv::new(pedigree_proto::EnvConfig {
+        num_envs: 1,
+        ..cfg.env.clone()
+    })?
+    .layout();
+    let spec = EnvSpec {
+        obs_dim: layout.obs_dim(),
+        action_dim: layout.action_dim(),
+        layout_hash: Some(format!("{:016x}", layout.hash())),
+    };
+    // Parents are checked before anything waits on the graph, so a missing
+    // or mismatched one fails at once.
     let mut parents = Vec::new();
     for (i, e) in cfg.experts.iter().enumerate() {
         let loaded = checkpoint::load(&e.checkpoint, &spec, Device::Cpu)
             .with_context(|| format!("{}: experts[{i}]", opts.config.display()))?;
         parents.push(loaded.manifest.weights.sha256.clone());
     }
+    let env = IpcEnv::new(
+        &opts.job,
+        &cfg,
+        layout,
+        &opts.config,
+        &opts.dir,
+        opts.expect_sims,
+        figures.clone(),
+    )?;
     let mut session = Session::open(&cfg, env, Vec::new(), parents, plan)?;
     let result = session.run(&stop, |rep| {
         if let Ok(mut f) = figures.lock() {
