@@ -129,6 +129,7 @@ pub struct IpcEnv {
     actor_timeout: Duration,
     figures: Arc<Mutex<Figures>>,
     membership_log: Option<std::fs::File>,
+    liveness_checked: Instant,
 }
 
 fn env_err(e: impl std::fmt::Display) -> LearnError {
@@ -217,6 +218,7 @@ impl IpcEnv {
             actor_timeout: Duration::from_secs_f64(cfg.graph.actor_timeout_s),
             figures,
             membership_log,
+            liveness_checked: Instant::now(),
         };
         let deadline = Instant::now() + Duration::from_secs_f64(cfg.graph.connect_timeout_s);
         // The experts subscribe first: a batch sent before an expert's
@@ -567,7 +569,6 @@ impl VecEnvironment for IpcEnv {
         out: EnvStepBuffers<'_>,
     ) -> Result<SegmentStep, LearnError> {
         let d = self.spec.obs_dim;
-        let mut last_check = Instant::now();
         loop {
             self.poll()?;
             let segments = self.segments();
@@ -595,8 +596,10 @@ impl VecEnvironment for IpcEnv {
                 self.record_figures(|f| f.steps += envs);
                 return Ok(SegmentStep::Stepped(k));
             }
-            if last_check.elapsed() >= Duration::from_millis(100) {
-                last_check = Instant::now();
+            // Across calls: with other actors answering, `wait_step`
+            // returns often, and a dead one must still be noticed.
+            if self.liveness_checked.elapsed() >= Duration::from_millis(100) {
+                self.liveness_checked = Instant::now();
                 for i in 0..self.actors.len() {
                     let a = &self.actors[i];
                     let Some(since) = a.awaiting_since else {

@@ -188,7 +188,7 @@ pub fn run(opts: &SimOptions, stop: Arc<AtomicBool>) -> Result<()> {
     let local_to_job: Vec<u32> = indices.iter().map(|&t| t as u32).collect();
     let mut seq: u64 = 0;
     let mut joined = false;
-    let mut last_hello = Instant::now() - Duration::from_secs(10);
+    let mut last_hello: Option<Instant> = None;
     let mut sent_at_ns = 0u64;
     let (mut resets, mut nan_resets, mut fetches) = (0u64, 0u64, 0u64);
     eprintln!(
@@ -201,10 +201,10 @@ pub fn run(opts: &SimOptions, stop: Arc<AtomicBool>) -> Result<()> {
             eprintln!("sim {}: signalled, leaving the job", opts.id);
             return Ok(());
         }
-        if !joined && last_hello.elapsed() >= Duration::from_millis(500) {
+        if !joined && last_hello.is_none_or(|t| t.elapsed() >= Duration::from_millis(500)) {
             // Repeated until the learner answers: it may not subscribe yet.
             send_empty(BatchKind::Hello, seq)?;
-            last_hello = Instant::now();
+            last_hello = Some(Instant::now());
         }
         metrics.counters[..6].copy_from_slice(&[
             b as f64,

@@ -109,7 +109,7 @@ pub fn run(job: &str, once: bool, json: bool, interval: Duration, collect: Durat
         .map_err(|e| anyhow!("metrics subscriber: {e:?}"))?;
     let mut rows: BTreeMap<(u32, u32, u32), (MetricsRecord, Instant)> = BTreeMap::new();
     let started = Instant::now();
-    let mut last_draw = Instant::now() - interval;
+    let mut last_draw: Option<Instant> = None;
     loop {
         while let Some(s) = sub
             .receive()
@@ -132,8 +132,8 @@ pub fn run(job: &str, once: bool, json: bool, interval: Duration, collect: Durat
                 }
                 return Ok(());
             }
-        } else if last_draw.elapsed() >= interval {
-            last_draw = Instant::now();
+        } else if last_draw.is_none_or(|t| t.elapsed() >= interval) {
+            last_draw = Some(Instant::now());
             let mut out = std::io::stdout().lock();
             // Home and clear-to-end: the table redraws in place.
             write!(out, "\x1b[H\x1b[2J{}", table(job, &rows))?;
