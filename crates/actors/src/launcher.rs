@@ -307,7 +307,9 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
         let alive = procs.iter().filter(|p| p.child.is_some()).count();
         metrics.counters[..2].copy_from_slice(&[alive as f64, total_restarts as f64]);
         metrics.tick();
+        metrics.wait_begin();
         std::thread::sleep(Duration::from_millis(50));
+        metrics.wait_end();
     };
     // The learner is done: the rest leave on its stop message; whoever
     // does not within a few seconds is terminated, then killed.

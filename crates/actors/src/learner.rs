@@ -48,6 +48,8 @@ struct Actor {
     /// The batch whose observations the student acts on next.
     latest: Option<ObsSample>,
     received_ns: u64,
+    /// Start of the learner's service-time figure for this batch.
+    serve_from_ns: u64,
     groups: Vec<u32>,
     distance: Vec<f32>,
     /// Seq of the obs acted on at each step of this iteration.
@@ -338,6 +340,7 @@ impl IpcEnv {
                     a.groups.copy_from_slice(sec.terrain);
                     a.distance.copy_from_slice(sec.distance);
                     a.received_ns = ipc::monotonic_ns();
+                    a.serve_from_ns = a.received_ns;
                     a.latest = Some(s);
                     a.awaiting_since = None;
                     a.ready = true;
@@ -444,6 +447,7 @@ impl IpcEnv {
                 _service: service,
                 latest: None,
                 received_ns: 0,
+                serve_from_ns: 0,
                 groups: vec![0; envs as usize],
                 distance: vec![0.0; envs as usize],
                 seq_at_step: Vec::new(),
@@ -550,7 +554,7 @@ impl VecEnvironment for IpcEnv {
             self.actors[segment].awaiting_since = Some(Instant::now());
             return Ok(());
         }
-        let service_us = ipc::monotonic_ns().saturating_sub(a.received_ns) as f64 / 1e3;
+        let service_us = ipc::monotonic_ns().saturating_sub(a.serve_from_ns) as f64 / 1e3;
         self.send(
             a,
             ActionKind::Act,
@@ -661,8 +665,13 @@ impl VecEnvironment for IpcEnv {
         }
         let added = self.total_envs() - origin.len();
         origin.extend(std::iter::repeat_n(None, added));
+        let now = ipc::monotonic_ns();
         for a in &mut self.actors {
             a.seq_at_step.clear();
+            // The batch to act on came before the update: the learner's own
+            // service-time figure counts from here, not across the update
+            // (the sim still subtracts the whole wait, `received_ns`).
+            a.serve_from_ns = now;
         }
         self.policy_version += 1;
         let (actors, envs) = (self.actors.len(), self.total_envs());

@@ -42,6 +42,18 @@ pub fn record_json(r: &MetricsRecord) -> serde_json::Value {
     })
 }
 
+/// Integers as they are, small values (learning rates) in scientific
+/// notation, the rest with 4 decimals.
+fn compact(v: f64) -> String {
+    if v.fract() == 0.0 {
+        format!("{v:.0}")
+    } else if v.abs() < 0.01 {
+        format!("{v:.2e}")
+    } else {
+        format!("{v:.4}")
+    }
+}
+
 fn table(job: &str, rows: &BTreeMap<(u32, u32, u32), (MetricsRecord, Instant)>) -> String {
     let mut out = format!(
         "pedigree top — job {job} — {} processes\n{:<9} {:>4} {:>8} {:>10} {:>9} {:>9} {:>6} {:>6} {:>8}  counters\n",
@@ -63,16 +75,7 @@ fn table(job: &str, rows: &BTreeMap<(u32, u32, u32), (MetricsRecord, Instant)>) 
                 role.counter_names()
                     .iter()
                     .zip(r.counters)
-                    .map(|(n, v)| {
-                        format!(
-                            "{n}={}",
-                            if v.fract() == 0.0 {
-                                format!("{v:.0}")
-                            } else {
-                                format!("{v:.4}")
-                            }
-                        )
-                    })
+                    .map(|(n, v)| format!("{n}={}", compact(v)))
                     .collect()
             })
             .unwrap_or_default();
