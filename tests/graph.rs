@@ -299,7 +299,13 @@ fn a_running_job_survives_a_killed_sim_takes_attached_ones_and_stops_cleanly() {
     }
     assert_eq!(services("g-life"), "", "iceoryx2 services left behind");
     let membership = std::fs::read_to_string(&membership).unwrap();
-    for event in ["joined", "left", "dropped", "gone"] {
+    for event in [
+        "joined",
+        "left",
+        "dropped",
+        "gone",
+        "continues the curricula",
+    ] {
         assert!(membership.contains(event), "no `{event}` in\n{membership}");
     }
 }
@@ -364,6 +370,43 @@ fn a_dead_expert_fails_the_job_with_a_clear_error() {
         "{text}"
     );
     assert_eq!(services("g-expert"), "");
+}
+
+#[test]
+fn a_graph_job_resumes_with_its_curricula() {
+    let dir = tempfile::tempdir().unwrap();
+    let job = child_job(dir.path(), "g-resume", 4, "");
+    let runs = dir.path().join("runs");
+    succeed(&mut launch(&job, &runs));
+    let ckpts = runs
+        .join("g-resume")
+        .join("jobs")
+        .join("g-resume")
+        .join("checkpoints");
+    let m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ckpts.join("ckpt_000004.json")).unwrap())
+            .unwrap();
+    let curricula = &m["train"]["env_state"]["env"]["curricula"];
+    for id in ["0", "1"] {
+        let d = curricula[id].as_array().unwrap_or_else(|| panic!("{m}"));
+        assert_eq!(d.len(), 4);
+        assert!(d.iter().all(|x| x.as_f64().unwrap() >= 0.5));
+    }
+    // Refused without --resume; continued with it.
+    let err = fail(&mut launch(&job, &runs));
+    assert!(err.contains("already holds checkpoints"), "{err}");
+    let out = succeed(launch(&job, &runs).args(["--resume", "--iterations", "6"]));
+    let text = String::from_utf8_lossy(&out.stderr);
+    assert!(text.contains("resuming g-resume at iteration 4"), "{text}");
+    assert_eq!(text.matches("continues the curricula").count(), 2, "{text}");
+    let csv = read_csv(
+        &runs
+            .join("g-resume")
+            .join("jobs")
+            .join("g-resume")
+            .join("metrics.csv"),
+    );
+    assert_eq!(column(&csv, "iteration"), [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
 }
 
 #[test]

@@ -132,6 +132,9 @@ pub struct IpcEnv {
     figures: Arc<Mutex<Figures>>,
     membership_log: Option<std::fs::File>,
     liveness_checked: Instant,
+    /// Curriculum distances by sim actor id: of actors that left (a
+    /// restarted incarnation continues from them) and from a checkpoint.
+    curricula: HashMap<u32, Vec<f32>>,
 }
 
 fn env_err(e: impl std::fmt::Display) -> LearnError {
@@ -221,6 +224,7 @@ impl IpcEnv {
             figures,
             membership_log,
             liveness_checked: Instant::now(),
+            curricula: HashMap::new(),
         };
         let deadline = Instant::now() + Duration::from_secs_f64(cfg.graph.connect_timeout_s);
         // The experts subscribe first: a batch sent before an expert's
@@ -396,7 +400,19 @@ impl IpcEnv {
     /// Sends `Restart` to actor `i` and waits for its fresh batch.
     fn restart_actor(&mut self, i: usize) -> Result<bool, LearnError> {
         let a = &self.actors[i];
-        self.send(a, ActionKind::Restart, &[])?;
+        let curriculum = match self.curricula.get(&a.id) {
+            Some(d) if d.len() == a.envs => self.curricula.remove(&a.id).unwrap_or_default(),
+            _ => Vec::new(),
+        };
+        let restored = !curriculum.is_empty();
+        let a = &self.actors[i];
+        self.send(a, ActionKind::Restart, &curriculum)?;
+        if restored {
+            let (id, pid) = (a.id, a.pid);
+            self.log(&format!(
+                "sim {id} (pid {pid}) continues the curricula of its predecessor"
+            ));
+        }
         self.actors[i].awaiting_since = Some(Instant::now());
         let deadline = Instant::now() + self.actor_timeout;
         loop {
@@ -641,6 +657,9 @@ impl VecEnvironment for IpcEnv {
             let dead = !ipc::pid_alive(a.pid);
             if a.gone || dead {
                 changed = true;
+                if a.latest.is_some() {
+                    self.curricula.insert(a.id, a.distance.clone());
+                }
                 dropped.push(format!(
                     "dropped sim {} (pid {}) at the iteration boundary ({})",
                     a.id,
@@ -789,13 +808,22 @@ impl VecEnvironment for IpcEnv {
     }
 
     fn state(&self) -> serde_json::Value {
-        // Curricula live in the sim actors and restart with them.
-        serde_json::json!({
-            "actors": self.actors.iter().map(|a| serde_json::json!({"id": a.id, "envs": a.envs})).collect::<Vec<_>>()
-        })
+        // The curricula live in the sim actors; the batches bring their
+        // distances, so a checkpoint keeps them by actor id.
+        let mut curricula = self.curricula.clone();
+        for a in &self.actors {
+            if a.latest.is_some() {
+                curricula.insert(a.id, a.distance.clone());
+            }
+        }
+        serde_json::json!({ "curricula": curricula })
     }
 
-    fn load_state(&mut self, _state: &serde_json::Value) -> Result<(), LearnError> {
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), LearnError> {
+        if let Some(c) = state.get("curricula") {
+            self.curricula = serde_json::from_value(c.clone())
+                .map_err(|e| LearnError::Env(format!("checkpoint env state `curricula`: {e}")))?;
+        }
         Ok(())
     }
 

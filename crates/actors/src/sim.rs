@@ -259,6 +259,21 @@ pub fn run(opts: &SimOptions, stop: Arc<AtomicBool>) -> Result<()> {
             }
             Some(ActionKind::Restart) => {
                 joined = true;
+                let curriculum = msg.payload();
+                if curriculum.len() == b {
+                    // A predecessor's (or a checkpoint's) curriculum distances.
+                    let mut snaps = env.snapshot();
+                    for (snap, &d) in snaps.iter_mut().zip(curriculum) {
+                        snap.distance = d;
+                    }
+                    env.restore(&snaps)?;
+                } else if !curriculum.is_empty() {
+                    bail!(
+                        "sim {}: {} curriculum distances for {b} envs",
+                        opts.id,
+                        curriculum.len()
+                    );
+                }
                 env.restart(h.epoch);
                 seq += 1;
                 let mut s = publisher
