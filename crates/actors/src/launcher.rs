@@ -269,7 +269,7 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
             }
             if status.success() {
                 eprintln!(
-                    "launcher: {} {} left the job ({})",
+                    "launcher: {} {} exited cleanly ({}): left the job, not restarted",
                     p.role.name(),
                     p.index,
                     describe(status)
