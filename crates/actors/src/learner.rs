@@ -952,12 +952,7 @@ pub fn run(opts: &LearnerOptions, stop: Arc<AtomicBool>) -> Result<()> {
         figures.clone(),
         metrics_stop.clone(),
     );
-    // The layout of these envs, from one throw-away env.
-    let layout = *pedigree_sim::VecEnv::new(pedigree_proto::EnvConfig {
-        num_envs: 1,
-        ..cfg.env.clone()
-    })?
-    .layout();
+    let layout = pedigree_sim::VecEnv::layout_of(&cfg.env)?;
     let spec = EnvSpec {
         obs_dim: layout.obs_dim(),
         action_dim: layout.action_dim(),

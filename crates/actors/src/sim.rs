@@ -8,13 +8,15 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
 use pedigree_proto::ipc::{
-    ActionKind, BatchHeader, BatchKind, BatchLayout, Role, IPC_LAYOUT_VERSION,
+    ActionKind, BatchHeader, BatchKind, BatchLayout, BatchSectionsMut, Role, IPC_LAYOUT_VERSION,
 };
 use pedigree_proto::{EnvConfig, TerrainGenome, TrainConfig};
 use pedigree_sim::{StepBuffers, VecEnv};
 
-use crate::ipc::{self, ActionService, ObsService};
+use crate::ipc::{self, ActionService, Ipc, ObsService};
 use crate::metrics::Reporter;
 
 /// What a sim actor is told on its command line.
@@ -83,6 +85,29 @@ fn actor_env(base: &EnvConfig, id: u32, envs: usize, terrains: &[usize]) -> Resu
     env.validate()
         .map_err(|e| anyhow!("sim actor {id}: env: {}", e.in_file("<sim actor env>")))?;
     Ok(env)
+}
+
+/// Loans one obs sample, lets `fill` write its sections in place, stamps
+/// the header (with the send time), sends it and wakes the readers.
+/// Returns the send time.
+fn publish_batch(
+    publisher: &Publisher<Ipc, [u8], BatchHeader>,
+    notifier: &Notifier<Ipc>,
+    layout: BatchLayout,
+    mut header: BatchHeader,
+    fill: impl FnOnce(BatchSectionsMut<'_>) -> Result<()>,
+) -> Result<u64> {
+    let mut s = publisher
+        .loan_slice(layout.bytes())
+        .map_err(|e| anyhow!("obs loan: {e:?}"))?;
+    fill(layout.split_mut(s.payload_mut()).map_err(|e| anyhow!(e))?)?;
+    header.sent_ns = ipc::monotonic_ns();
+    *s.user_header_mut() = header;
+    s.send().map_err(|e| anyhow!("obs send: {e:?}"))?;
+    notifier
+        .notify()
+        .map_err(|e| anyhow!("obs notify: {e:?}"))?;
+    Ok(header.sent_ns)
 }
 
 /// Runs a sim actor until the learner stops it, it is signalled, or the
@@ -172,18 +197,17 @@ pub fn run(opts: &SimOptions, stop: Arc<AtomicBool>) -> Result<()> {
         action_dim: a as u32,
         reserved: 0,
         policy_version,
-        sent_ns: ipc::monotonic_ns(),
+        sent_ns: 0,
+    };
+    let empty = BatchLayout {
+        envs: 0,
+        obs_dim: d,
     };
     let send_empty = |kind: BatchKind, seq: u64| -> Result<()> {
-        let mut s = publisher
-            .loan_slice(0)
-            .map_err(|e| anyhow!("obs loan: {e:?}"))?;
-        *s.user_header_mut() = header(kind, seq, 0);
-        s.send().map_err(|e| anyhow!("obs send: {e:?}"))?;
-        notifier
-            .notify()
-            .map_err(|e| anyhow!("obs notify: {e:?}"))?;
-        Ok(())
+        publish_batch(&publisher, &notifier, empty, header(kind, seq, 0), |_| {
+            Ok(())
+        })
+        .map(|_| ())
     };
     let local_to_job: Vec<u32> = indices.iter().map(|&t| t as u32).collect();
     let mut seq: u64 = 0;
@@ -276,11 +300,8 @@ pub fn run(opts: &SimOptions, stop: Arc<AtomicBool>) -> Result<()> {
                 }
                 env.restart(h.epoch);
                 seq += 1;
-                let mut s = publisher
-                    .loan_slice(batch.bytes())
-                    .map_err(|e| anyhow!("obs loan: {e:?}"))?;
-                {
-                    let sec = batch.split_mut(s.payload_mut()).map_err(|e| anyhow!(e))?;
+                let fresh = header(BatchKind::Fresh, seq, h.policy_version);
+                sent_at_ns = publish_batch(&publisher, &notifier, batch, fresh, |sec| {
                     env.observe(sec.obs)?;
                     sec.reward.fill(0.0);
                     sec.terminated.fill(0);
@@ -289,13 +310,8 @@ pub fn run(opts: &SimOptions, stop: Arc<AtomicBool>) -> Result<()> {
                         sec.terrain[i] = local_to_job[e.terrain_id() as usize];
                         sec.distance[i] = e.curriculum().distance();
                     }
-                }
-                *s.user_header_mut() = header(BatchKind::Fresh, seq, h.policy_version);
-                sent_at_ns = s.user_header().sent_ns;
-                s.send().map_err(|e| anyhow!("obs send: {e:?}"))?;
-                notifier
-                    .notify()
-                    .map_err(|e| anyhow!("obs notify: {e:?}"))?;
+                    Ok(())
+                })?;
             }
             Some(ActionKind::Act) => {
                 if h.seq != seq {
@@ -310,11 +326,9 @@ pub fn run(opts: &SimOptions, stop: Arc<AtomicBool>) -> Result<()> {
                     bail!("sim {}: {} actions for {b} envs × {a}", opts.id, acts.len());
                 }
                 seq += 1;
-                let mut s = publisher
-                    .loan_slice(batch.bytes())
-                    .map_err(|e| anyhow!("obs loan: {e:?}"))?;
-                {
-                    let sec = batch.split_mut(s.payload_mut()).map_err(|e| anyhow!(e))?;
+                let step = header(BatchKind::Step, seq, h.policy_version);
+                sent_at_ns = publish_batch(&publisher, &notifier, batch, step, |sec| {
+                    // The envs write their results straight into the sample.
                     let summary = env.step(
                         acts,
                         StepBuffers {
@@ -334,14 +348,8 @@ pub fn run(opts: &SimOptions, stop: Arc<AtomicBool>) -> Result<()> {
                     resets += summary.episodes_ended as u64;
                     nan_resets += summary.nan_resets as u64;
                     fetches += summary.fetches as u64;
-                }
-                drop(msg);
-                *s.user_header_mut() = header(BatchKind::Step, seq, h.policy_version);
-                sent_at_ns = s.user_header().sent_ns;
-                s.send().map_err(|e| anyhow!("obs send: {e:?}"))?;
-                notifier
-                    .notify()
-                    .map_err(|e| anyhow!("obs notify: {e:?}"))?;
+                    Ok(())
+                })?;
                 metrics.add_steps(b as f64);
             }
             None => bail!("sim {}: unknown action kind {}", opts.id, h.kind),

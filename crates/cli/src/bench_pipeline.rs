@@ -201,13 +201,10 @@ fn graph(args: &PipelineArgs, cfg: &TrainConfig, dir: &Path, run: usize) -> Resu
 /// between messages about as long as the sim and the learner do
 /// (`sim_us`, `learner_us` per batch).
 fn floor(args: &PipelineArgs, sim_us: u64, learner_us: u64) -> Result<(f64, f64)> {
-    let probe = pedigree_sim::VecEnv::new(pedigree_proto::EnvConfig {
-        num_envs: 1,
-        ..pedigree_proto::EnvConfig::default()
-    })?;
+    let layout = pedigree_sim::VecEnv::layout_of(&pedigree_proto::EnvConfig::default())?;
     let bytes = pedigree_proto::ipc::BatchLayout {
         envs: args.envs,
-        obs_dim: probe.obs_dim(),
+        obs_dim: layout.obs_dim(),
     }
     .bytes();
     let tag = format!("bench-pingpong-{}", std::process::id());

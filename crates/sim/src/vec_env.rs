@@ -125,6 +125,15 @@ impl VecEnv {
         VecEnv::with_model(cfg, model)
     }
 
+    /// The observation layout the envs of `cfg` have, without building any
+    /// (the robot is loaded for its joint count): what a learner declares to
+    /// the sim actors of its job.
+    pub fn layout_of(cfg: &EnvConfig) -> Result<ObsLayout, SimError> {
+        cfg.validate().map_err(|e| e.in_file("<config>"))?;
+        let model = RobotModel::load(&cfg.robot, cfg.physics.friction)?;
+        Ok(cfg.obs_layout(model.num_joints()))
+    }
+
     /// As [`VecEnv::new`] with an already loaded robot.
     pub fn with_model(cfg: EnvConfig, model: Arc<RobotModel>) -> Result<VecEnv, SimError> {
         let cfg = Arc::new(cfg);
