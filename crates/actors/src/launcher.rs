@@ -313,9 +313,11 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
     };
     // The learner is done: the rest leave on its stop message; whoever
     // does not within a few seconds is terminated, then killed.
-    let deadline = Instant::now() + Duration::from_secs(5);
+    let term_at = Instant::now() + Duration::from_secs(5);
+    let kill_at = term_at + Duration::from_secs(3);
     let mut termed = false;
     loop {
+        let now = Instant::now();
         let mut running = 0;
         for p in procs.iter_mut().skip(1) {
             if let Some(c) = p.child.as_mut() {
@@ -323,8 +325,10 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
                     p.child = None;
                 } else {
                     running += 1;
-                    if Instant::now() >= deadline {
-                        signal(c, if termed { libc::SIGKILL } else { libc::SIGTERM });
+                    if now >= kill_at {
+                        signal(c, libc::SIGKILL);
+                    } else if now >= term_at && !termed {
+                        signal(c, libc::SIGTERM);
                     }
                 }
             }
@@ -332,12 +336,7 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
         if running == 0 {
             break;
         }
-        if Instant::now() >= deadline {
-            if termed {
-                std::thread::sleep(Duration::from_millis(200));
-            }
-            termed = true;
-        }
+        termed |= now >= term_at;
         std::thread::sleep(Duration::from_millis(50));
     }
     drop(metrics);
