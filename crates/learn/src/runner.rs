@@ -208,6 +208,30 @@ impl IterationReport {
     }
 }
 
+/// What the student produced for the envs' current step, `[N, …]`; each
+/// segment writes its own rows.
+struct Acted {
+    nobs: Vec<f32>,
+    actions: Vec<f32>,
+    mu: Vec<f32>,
+    sigma: Vec<f32>,
+    values: Vec<f32>,
+    log_probs: Vec<f32>,
+}
+
+impl Acted {
+    fn new(n: usize, d: usize, a: usize) -> Acted {
+        Acted {
+            nobs: vec![0.0; n * d],
+            actions: vec![0.0; n * a],
+            mu: vec![0.0; n * a],
+            sigma: vec![0.0; n * a],
+            values: vec![0.0; n],
+            log_probs: vec![0.0; n],
+        }
+    }
+}
+
 /// Runner state that outlives iterations (checkpointed with the envs').
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 struct RunnerState {
@@ -389,28 +413,14 @@ impl<E: VecEnvironment> Runner<E> {
         let gamma = self.learner.cfg.gamma;
         let steps = self.storage.steps;
         let segments = self.env.segments();
-        let mut nobs = vec![0.0f32; n * d];
-        let mut actions = vec![0.0f32; n * a];
-        let mut mu = vec![0.0f32; n * a];
-        let mut sigma = vec![0.0f32; n * a];
-        let mut values = vec![0.0f32; n];
-        let mut log_probs = vec![0.0f32; n];
+        let mut acted = Acted::new(n, d, a);
         let mut reward_sum = 0.0f64;
         let mut done_steps = vec![0usize; segments.len()];
         let mut lost = vec![false; segments.len()];
         let mut pending = segments.len();
         self.storage.clear();
         for (k, rows) in segments.iter().enumerate() {
-            self.act(
-                rows.clone(),
-                &mut nobs,
-                &mut actions,
-                &mut mu,
-                &mut sigma,
-                &mut values,
-                &mut log_probs,
-            );
-            self.env.submit(k, &actions)?;
+            self.act_and_submit(k, rows.clone(), &mut acted)?;
         }
         while pending > 0 {
             let out = EnvStepBuffers {
@@ -419,7 +429,7 @@ impl<E: VecEnvironment> Runner<E> {
                 terminated: &mut self.terminated,
                 truncated: &mut self.truncated,
             };
-            let k = match self.env.wait_step(&actions, out)? {
+            let k = match self.env.wait_step(&acted.actions, out)? {
                 SegmentStep::Stepped(k) => k,
                 SegmentStep::Lost(k) => {
                     if !lost[k] && done_steps[k] < steps {
@@ -440,16 +450,16 @@ impl<E: VecEnvironment> Runner<E> {
                 done_steps[k],
                 r.start,
                 &StepRecord {
-                    obs: &nobs[rd.clone()],
+                    obs: &acted.nobs[rd.clone()],
                     raw_obs: &self.obs[rd.clone()],
-                    actions: &actions[ra.clone()],
+                    actions: &acted.actions[ra.clone()],
                     rewards: &self.reward[r.clone()],
                     terminated: &self.terminated[r.clone()],
                     truncated: &self.truncated[r.clone()],
-                    values: &values[r.clone()],
-                    log_probs: &log_probs[r.clone()],
-                    mu: &mu[ra.clone()],
-                    sigma: &sigma[ra],
+                    values: &acted.values[r.clone()],
+                    log_probs: &acted.log_probs[r.clone()],
+                    mu: &acted.mu[ra.clone()],
+                    sigma: &acted.sigma[ra],
                     groups: &self.groups[r.clone()],
                 },
                 gamma,
@@ -473,16 +483,7 @@ impl<E: VecEnvironment> Runner<E> {
             self.env.groups(&mut self.groups);
             done_steps[k] += 1;
             if done_steps[k] < steps {
-                self.act(
-                    r,
-                    &mut nobs,
-                    &mut actions,
-                    &mut mu,
-                    &mut sigma,
-                    &mut values,
-                    &mut log_probs,
-                );
-                self.env.submit(k, &actions)?;
+                self.act_and_submit(k, r, &mut acted)?;
             } else {
                 pending -= 1;
             }
@@ -555,19 +556,15 @@ impl<E: VecEnvironment> Runner<E> {
 
     /// Runs the student on the rows `rows` of the current observations:
     /// updates the normaliser, samples actions with the runner's noise
-    /// stream, and writes actions, μ, σ, values, log-probabilities and the
-    /// normalised observations into those rows of the buffers.
-    #[allow(clippy::too_many_arguments)]
-    fn act(
+    /// stream, writes actions, μ, σ, values, log-probabilities and the
+    /// normalised observations into those rows of `out`, and hands the
+    /// actions of segment `segment` to the envs.
+    fn act_and_submit(
         &mut self,
+        segment: usize,
         rows: Range<usize>,
-        nobs: &mut [f32],
-        actions: &mut [f32],
-        mu: &mut [f32],
-        sigma: &mut [f32],
-        values: &mut [f32],
-        log_probs: &mut [f32],
-    ) {
+        out: &mut Acted,
+    ) -> Result<(), LearnError> {
         let (d, a) = (self.spec.obs_dim, self.spec.action_dim);
         let k = rows.len();
         let dev = self.learner.policy.device();
@@ -588,13 +585,14 @@ impl<E: VecEnvironment> Runner<E> {
                 .view([k as i64, a as i64])
                 .to_device(dev);
             let act = &dist.mean + &dist.std * eps;
-            to_vec(&dist.log_prob(&act), &mut log_probs[rv.clone()]);
-            to_vec(&p.value(&x), &mut values[rv]);
-            to_vec(&act, &mut actions[ra.clone()]);
-            to_vec(&dist.mean, &mut mu[ra.clone()]);
-            to_vec(&dist.std, &mut sigma[ra]);
-            to_vec(&x, &mut nobs[rows.start * d..rows.end * d]);
+            to_vec(&dist.log_prob(&act), &mut out.log_probs[rv.clone()]);
+            to_vec(&p.value(&x), &mut out.values[rv]);
+            to_vec(&act, &mut out.actions[ra.clone()]);
+            to_vec(&dist.mean, &mut out.mu[ra.clone()]);
+            to_vec(&dist.std, &mut out.sigma[ra]);
+            to_vec(&x, &mut out.nobs[rows.start * d..rows.end * d]);
         });
+        self.env.submit(segment, &out.actions)
     }
 
     /// DAgger relabelling: each parent labels, on the student's own states,
