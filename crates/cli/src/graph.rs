@@ -8,6 +8,8 @@ use anyhow::{anyhow, Result};
 use pedigree_actors::{expert, ipc, launcher, learner, sim, top};
 use pedigree_learn::session::stop_flag;
 
+use crate::train::RunArgs;
+
 fn parse_list(s: &str) -> Result<Vec<usize>, String> {
     if s.trim().is_empty() {
         return Ok(Vec::new());
@@ -32,18 +34,8 @@ pub struct LaunchArgs {
     /// Where run folders go: `<out>/<name>/jobs/<job>/`.
     #[arg(long, default_value = "runs")]
     out: PathBuf,
-    /// Continue from the job's latest checkpoint, or from the manifest given.
-    #[arg(long, num_args = 0..=1, default_missing_value = "latest")]
-    resume: Option<String>,
-    /// `cpu` or `cuda` for the learner.
-    #[arg(long, default_value = "cpu")]
-    device: String,
-    /// Override `budget.iterations`.
-    #[arg(long)]
-    iterations: Option<u64>,
-    /// Override `budget.max_minutes`.
-    #[arg(long)]
-    max_minutes: Option<f64>,
+    #[command(flatten)]
+    run: RunArgs,
 }
 
 /// Arguments of `pedigree learn` (spawned by the launcher).
@@ -60,18 +52,8 @@ pub struct LearnArgs {
     /// Sim actors to wait for before the first iteration.
     #[arg(long, default_value_t = 1)]
     expect_sims: usize,
-    /// As for `pedigree train`.
-    #[arg(long, num_args = 0..=1, default_missing_value = "latest")]
-    resume: Option<String>,
-    /// `cpu` or `cuda`.
-    #[arg(long, default_value = "cpu")]
-    device: String,
-    /// Override `budget.iterations`.
-    #[arg(long)]
-    iterations: Option<u64>,
-    /// Override `budget.max_minutes`.
-    #[arg(long)]
-    max_minutes: Option<f64>,
+    #[command(flatten)]
+    run: RunArgs,
 }
 
 /// Arguments of `pedigree sim`.
@@ -170,10 +152,10 @@ pub fn launch(args: &LaunchArgs) -> Result<i32> {
             config: args.config.clone(),
             job: args.job.clone(),
             out: args.out.clone(),
-            resume: args.resume.clone(),
-            device: args.device.clone(),
-            iterations: args.iterations,
-            max_minutes: args.max_minutes,
+            resume: args.run.resume.clone(),
+            device: args.run.device.clone(),
+            iterations: args.run.iterations,
+            max_minutes: args.run.max_minutes,
             binary: std::env::current_exe()?,
         },
         stop,
@@ -189,11 +171,11 @@ pub fn learn(args: &LearnArgs) -> Result<()> {
             config: args.config.clone(),
             dir: args.dir.clone(),
             expect_sims: args.expect_sims,
-            resume: args.resume.clone(),
-            device: crate::train::device(&args.device)?,
+            resume: args.run.resume.clone(),
+            device: crate::train::device(&args.run.device)?,
             code_revision: env!("PEDIGREE_GIT_REV").to_string(),
-            iterations: args.iterations,
-            max_minutes: args.max_minutes,
+            iterations: args.run.iterations,
+            max_minutes: args.run.max_minutes,
         },
         stop,
     )

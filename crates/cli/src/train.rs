@@ -21,18 +21,26 @@ pub struct TrainArgs {
     /// Where run folders go.
     #[arg(long, default_value = "runs")]
     out: PathBuf,
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+/// What every command that trains takes beside its job file (`train`,
+/// `launch`, `learn`).
+#[derive(clap::Args, Clone)]
+pub struct RunArgs {
     /// Continue the run from its latest checkpoint, or from the manifest given.
     #[arg(long, num_args = 0..=1, default_missing_value = "latest")]
-    resume: Option<String>,
+    pub resume: Option<String>,
     /// `cpu`, or `cuda` (refused when no GPU is visible).
     #[arg(long, default_value = "cpu")]
-    device: String,
+    pub device: String,
     /// Override `budget.iterations`.
     #[arg(long)]
-    iterations: Option<u64>,
+    pub iterations: Option<u64>,
     /// Override `budget.max_minutes`.
     #[arg(long)]
-    max_minutes: Option<f64>,
+    pub max_minutes: Option<f64>,
 }
 
 /// Arguments of `pedigree eval`.
@@ -82,20 +90,20 @@ pub fn device(name: &str) -> Result<Device> {
 /// `pedigree train`.
 pub fn train(args: &TrainArgs) -> Result<()> {
     let mut cfg = TrainConfig::from_file(&args.config)?;
-    if let Some(i) = args.iterations {
+    if let Some(i) = args.run.iterations {
         cfg.budget.iterations = i;
     }
-    if let Some(m) = args.max_minutes {
+    if let Some(m) = args.run.max_minutes {
         cfg.budget.max_minutes = Some(m);
     }
     cfg.validate()
         .map_err(|e| e.in_file(&args.config))
         .context("after command-line overrides")?;
-    let dev = device(&args.device)?;
+    let dev = device(&args.run.device)?;
     tch::set_num_threads(cfg.torch_threads as i32);
     let plan = SessionPlan::new(
         args.out.join(&cfg.name),
-        args.resume.as_deref(),
+        args.run.resume.as_deref(),
         dev,
         env!("PEDIGREE_GIT_REV"),
         &args.config,
