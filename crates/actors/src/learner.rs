@@ -591,6 +591,9 @@ impl VecEnvironment for IpcEnv {
         let d = self.spec.obs_dim;
         loop {
             self.poll()?;
+            // Labels are taken as they come, so many actors' worth of an
+            // iteration never overflows the labels queue.
+            self.drain_labels()?;
             let segments = self.segments();
             for (k, a) in self.actors.iter_mut().enumerate() {
                 if a.gone && a.awaiting_since.is_some() {
@@ -636,7 +639,6 @@ impl VecEnvironment for IpcEnv {
                     }
                 }
             }
-            self.drain_labels()?;
             let t = Instant::now();
             let _ = self
                 .obs_listener
