@@ -73,11 +73,7 @@ pub fn run(opts: &ExpertOptions, stop: Arc<AtomicBool>) -> Result<()> {
         .allocation_strategy(iceoryx2::prelude::AllocationStrategy::PowerOfTwo)
         .create()
         .map_err(|e| anyhow!("labels publisher: {e:?}"))?;
-    let notifier = labels
-        .event
-        .notifier_builder()
-        .create()
-        .map_err(|e| anyhow!("labels notifier: {e:?}"))?;
+    let notifier = ipc::notifier(&labels.event, "labels")?;
     let waitset = ipc::waitset()?;
     let _guard = waitset
         .attach_notification(&listener)
@@ -118,13 +114,9 @@ pub fn run(opts: &ExpertOptions, stop: Arc<AtomicBool>) -> Result<()> {
             .map_err(|e| anyhow!("obs receive: {e:?}"))?
         else {
             metrics.wait_begin();
-            let r = waitset.wait_and_process_once_with_timeout(
-                |_| iceoryx2::prelude::CallbackProgression::Stop,
-                Duration::from_millis(200),
-            );
+            let r = ipc::wait_once(&waitset, &listener, Duration::from_millis(200));
             metrics.wait_end();
-            r.map_err(|e| anyhow!("wait set: {e:?}"))?;
-            ipc::drain(&listener)?;
+            r?;
             continue;
         };
         let h = *sample.user_header();

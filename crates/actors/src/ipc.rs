@@ -20,6 +20,9 @@ use pedigree_proto::ipc::{
 /// port).
 pub type Ipc = ipc::Service;
 
+/// The factory of one stream's wake-up (event) service.
+pub type EventFactory = iceoryx2::service::port_factory::event::PortFactory<Ipc>;
+
 /// Most sim actors (obs publishers) one job takes.
 pub const MAX_SIM_ACTORS: usize = 64;
 /// Subscribers of the obs stream: the learner, the experts, spare.
@@ -230,7 +233,7 @@ pub struct ObsService {
     /// Pub/sub factory.
     pub pubsub: PubSubFactory<Ipc, [u8], BatchHeader>,
     /// Event factory.
-    pub event: iceoryx2::service::port_factory::event::PortFactory<Ipc>,
+    pub event: EventFactory,
     /// What the learner declared.
     pub attributes: JobAttributes,
 }
@@ -252,11 +255,7 @@ fn obs_builder(
         .enable_safe_overflow(true))
 }
 
-fn event_service(
-    node: &Node<Ipc>,
-    job: &str,
-    stream: &str,
-) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>> {
+fn event_service(node: &Node<Ipc>, job: &str, stream: &str) -> Result<EventFactory> {
     node.service_builder(&name_of(job, stream)?)
         .event()
         .max_notifiers(MAX_SIM_ACTORS + 4)
@@ -327,18 +326,12 @@ impl ObsService {
 
     /// The wake-up side.
     pub fn notifier(&self) -> Result<Notifier<Ipc>> {
-        self.event
-            .notifier_builder()
-            .create()
-            .map_err(|e| anyhow!("obs notifier: {e:?}"))
+        notifier(&self.event, "obs")
     }
 
     /// The waiting side.
     pub fn listener(&self) -> Result<Listener<Ipc>> {
-        self.event
-            .listener_builder()
-            .create()
-            .map_err(|e| anyhow!("obs listener: {e:?}"))
+        listener(&self.event, "obs")
     }
 }
 
@@ -347,7 +340,7 @@ pub struct ActionService {
     /// Pub/sub factory.
     pub pubsub: PubSubFactory<Ipc, [f32], ActionHeader>,
     /// Event factory.
-    pub event: iceoryx2::service::port_factory::event::PortFactory<Ipc>,
+    pub event: EventFactory,
 }
 
 impl ActionService {
@@ -376,7 +369,7 @@ pub struct LabelService {
     /// Pub/sub factory.
     pub pubsub: PubSubFactory<Ipc, [u8], LabelHeader>,
     /// Event factory.
-    pub event: iceoryx2::service::port_factory::event::PortFactory<Ipc>,
+    pub event: EventFactory,
 }
 
 impl LabelService {
@@ -422,6 +415,35 @@ pub fn check_version(what: &str, version: u32) -> Result<()> {
         bail!("{what}: IPC layout version {version}, this build speaks {IPC_LAYOUT_VERSION}");
     }
     Ok(())
+}
+
+/// A notifier of `event`; `what` names the stream in errors.
+pub fn notifier(event: &EventFactory, what: &str) -> Result<Notifier<Ipc>> {
+    event
+        .notifier_builder()
+        .create()
+        .map_err(|e| anyhow!("{what} notifier: {e:?}"))
+}
+
+/// A listener of `event`; `what` names the stream in errors.
+pub fn listener(event: &EventFactory, what: &str) -> Result<Listener<Ipc>> {
+    event
+        .listener_builder()
+        .create()
+        .map_err(|e| anyhow!("{what} listener: {e:?}"))
+}
+
+/// Sleeps on `waitset` (to which `listener` is attached) until a wake-up
+/// or `timeout`, then drains the listener; the caller loops on `receive`.
+pub fn wait_once(
+    waitset: &WaitSet<Ipc>,
+    listener: &Listener<Ipc>,
+    timeout: Duration,
+) -> Result<()> {
+    waitset
+        .wait_and_process_once_with_timeout(|_| CallbackProgression::Stop, timeout)
+        .map_err(|e| anyhow!("wait set: {e:?}"))?;
+    drain(listener)
 }
 
 /// Drains a listener's pending wake-ups (events coalesce; the caller then

@@ -186,11 +186,7 @@ impl IpcEnv {
             .buffer_size(256)
             .create()
             .map_err(|e| anyhow!("labels subscriber: {e:?}"))?;
-        let label_listener = labels
-            .event
-            .listener_builder()
-            .create()
-            .map_err(|e| anyhow!("labels listener: {e:?}"))?;
+        let label_listener = ipc::listener(&labels.event, "labels")?;
         let membership_log = OpenOptions::new()
             .create(true)
             .append(true)
@@ -367,7 +363,7 @@ impl IpcEnv {
                     };
                     let _ = s.send();
                 }
-                if let Ok(n) = service.event.notifier_builder().create() {
+                if let Ok(n) = ipc::notifier(&service.event, "action") {
                     let _ = n.notify();
                 }
             }
@@ -449,11 +445,8 @@ impl IpcEnv {
                 .initial_max_slice_len(envs as usize * self.spec.action_dim)
                 .create()
                 .map_err(|e| env_err(format!("action publisher for sim {id}: {e:?}")))?;
-            let notifier = service
-                .event
-                .notifier_builder()
-                .create()
-                .map_err(|e| env_err(format!("action notifier for sim {id}: {e:?}")))?;
+            let notifier =
+                ipc::notifier(&service.event, &format!("action (sim {id})")).map_err(env_err)?;
             self.actors.push(Actor {
                 id,
                 pid,

@@ -52,14 +52,8 @@ fn ends(node: &Node<Ipc>, tag: &str, send: &str, recv: &str, bytes: usize) -> Re
             .subscriber_builder()
             .create()
             .map_err(|e| anyhow!("{e:?}"))?,
-        notifier: se
-            .notifier_builder()
-            .create()
-            .map_err(|e| anyhow!("{e:?}"))?,
-        listener: re
-            .listener_builder()
-            .create()
-            .map_err(|e| anyhow!("{e:?}"))?,
+        notifier: ipc::notifier(&se, "ping-pong")?,
+        listener: ipc::listener(&re, "ping-pong")?,
     })
 }
 
@@ -87,10 +81,7 @@ impl Ends {
             if left.is_zero() {
                 return Ok(None);
             }
-            waitset
-                .wait_and_process_once_with_timeout(|_| CallbackProgression::Stop, left)
-                .map_err(|e| anyhow!("{e:?}"))?;
-            ipc::drain(&self.listener)?;
+            ipc::wait_once(waitset, &self.listener, left)?;
         }
     }
 }

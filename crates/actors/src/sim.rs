@@ -168,11 +168,7 @@ pub fn run(opts: &SimOptions, stop: Arc<AtomicBool>) -> Result<()> {
         .subscriber_builder()
         .create()
         .map_err(|e| anyhow!("action subscriber: {e:?}"))?;
-    let listener = actions
-        .event
-        .listener_builder()
-        .create()
-        .map_err(|e| anyhow!("action listener: {e:?}"))?;
+    let listener = ipc::listener(&actions.event, "action")?;
     let waitset = ipc::waitset()?;
     let _guard = waitset
         .attach_notification(&listener)
@@ -258,13 +254,9 @@ pub fn run(opts: &SimOptions, stop: Arc<AtomicBool>) -> Result<()> {
         }
         let Some(msg) = message else {
             metrics.wait_begin();
-            let r = waitset.wait_and_process_once_with_timeout(
-                |_| iceoryx2::prelude::CallbackProgression::Stop,
-                Duration::from_millis(200),
-            );
+            let r = ipc::wait_once(&waitset, &listener, Duration::from_millis(200));
             metrics.wait_end();
-            r.map_err(|e| anyhow!("wait set: {e:?}"))?;
-            ipc::drain(&listener)?;
+            r?;
             continue;
         };
         let h = *msg.user_header();
