@@ -4,6 +4,7 @@
 mod bench;
 mod bench_learn;
 mod bench_pipeline;
+mod evo_cmd;
 mod graph;
 mod rollout;
 mod sim_env;
@@ -26,6 +27,19 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The main job: evolve a pedigree with a manager and local workers
+    /// (configs/quickstart.toml); writes runs/<name>/ with the store,
+    /// blobs, job folders and report/.
+    Evolve(evo_cmd::EvolveArgs),
+    /// The evolution manager: pedigree, terrain pool, job queue and store;
+    /// answers workers over zenoh and never trains.
+    Manager(evo_cmd::ManagerArgs),
+    /// A compute worker: claims jobs from a manager, runs them, reports.
+    Worker(evo_cmd::WorkerArgs),
+    /// A run's species, jobs and leases, read from its store.
+    Status(evo_cmd::StatusArgs),
+    /// A run's pedigree as DOT, JSON or SVG.
+    Tree(evo_cmd::TreeArgs),
     /// Terrain tools.
     Terrain {
         #[command(subcommand)]
@@ -178,6 +192,14 @@ fn main() -> Result<()> {
                 std::time::Duration::from_secs(5),
             ),
         },
+        Command::Evolve(args) => {
+            let code = evo_cmd::evolve(&args)?;
+            std::process::exit(code);
+        }
+        Command::Manager(args) => evo_cmd::manager(&args),
+        Command::Worker(args) => evo_cmd::worker(&args),
+        Command::Status(args) => evo_cmd::status(&args),
+        Command::Tree(args) => evo_cmd::tree(&args),
         Command::Rollout(args) => rollout::run(&args),
         Command::Train(args) => train::train(&args),
         Command::Eval(args) => train::eval(&args),

@@ -48,8 +48,9 @@ pub struct RunArgs {
 pub struct EvalArgs {
     /// Checkpoint manifest, or a checkpoints folder (its latest.json).
     checkpoint: PathBuf,
-    /// Terrains to evaluate on, as kind:difficulty[:seed].
-    #[arg(long, num_args = 1.., required = true)]
+    /// Terrains to evaluate on, as kind:difficulty[:seed] (default: the
+    /// `terrains` of the `--env` file, which may carry full genomes).
+    #[arg(long, num_args = 1..)]
     terrains: Vec<TerrainGenome>,
     /// Envs per terrain.
     #[arg(long, default_value_t = 8)]
@@ -70,6 +71,9 @@ pub struct EvalArgs {
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
+    /// Write the JSON to this file (atomically) instead of stdout.
+    #[arg(long, requires = "json")]
+    out: Option<PathBuf>,
 }
 
 /// Resolves `--device`.
@@ -132,8 +136,12 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     if args.envs_per_terrain == 0 || args.episodes == 0 {
         bail!("--envs-per-terrain and --episodes must be at least 1");
     }
-    env_cfg.terrains = args.terrains.clone();
-    env_cfg.num_envs = args.terrains.len() * args.envs_per_terrain;
+    if !args.terrains.is_empty() {
+        env_cfg.terrains = args.terrains.clone();
+    } else if args.env.is_none() {
+        bail!("give --terrains, or an --env file whose `terrains` to evaluate on");
+    }
+    env_cfg.num_envs = env_cfg.terrains.len() * args.envs_per_terrain;
     env_cfg.seed = args.seed;
     env_cfg.validate().map_err(|e| e.in_file("<eval>"))?;
     let steps = env_cfg.episode_steps() as usize * args.episodes;
@@ -156,16 +164,17 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
                 })
             })
             .collect();
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&serde_json::json!({
-                "checkpoint": loaded.path,
-                "iteration": loaded.manifest.provenance.iteration,
-                "deterministic": !args.stochastic,
-                "mean_step_reward": mean_reward,
-                "terrains": rows,
-            }))?
-        );
+        let text = serde_json::to_string_pretty(&serde_json::json!({
+            "checkpoint": loaded.path,
+            "iteration": loaded.manifest.provenance.iteration,
+            "deterministic": !args.stochastic,
+            "mean_step_reward": mean_reward,
+            "terrains": rows,
+        }))?;
+        match &args.out {
+            Some(path) => pedigree_learn::checkpoint::write_atomic(path, text.as_bytes())?,
+            None => println!("{text}"),
+        }
         return Ok(());
     }
     println!(

@@ -1,0 +1,423 @@
+//! The evolution config (`configs/quickstart.toml`, `configs/paper.toml`):
+//! the initial terrain pool, the coevolution thresholds, the limits of the
+//! run, the evaluation budget, job leases, the control plane's endpoints and
+//! the training-job template every specialist and child starts from.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, bail, Context, Result};
+use pedigree_proto::{BlendSchedule, BudgetConfig, TerrainGenome, TrainConfig};
+use serde::{Deserialize, Serialize};
+
+/// The terrain pool and POET-style coevolution.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PoolConfig {
+    /// The gen-0 terrains; each gets a specialist.
+    pub terrains: Vec<TerrainGenome>,
+    /// Active terrains at most; the oldest admitted one is archived beyond.
+    pub max_active: usize,
+    /// A species whose score on a terrain reaches this (metres) has
+    /// mastered it: mutants of that terrain are proposed.
+    pub master_threshold: f64,
+    /// Mutants proposed per mastered terrain.
+    pub candidates: usize,
+    /// `TerrainGenome::mutate` step (difficulty moves by at most this).
+    pub mutation_step: f32,
+    /// Minimal criterion: a candidate is admitted only if some current
+    /// species scores within [mc_low, mc_high] on it.
+    pub mc_low: f64,
+    /// Upper end of the minimal criterion.
+    pub mc_high: f64,
+    /// Nearest neighbours (active and archived terrains) averaged for novelty.
+    pub novelty_k: usize,
+}
+
+impl Default for PoolConfig {
+    fn default() -> Self {
+        PoolConfig {
+            terrains: Vec::new(),
+            max_active: 8,
+            master_threshold: 3.0,
+            candidates: 4,
+            mutation_step: 0.2,
+            mc_low: 1.0,
+            mc_high: 6.0,
+            novelty_k: 3,
+        }
+    }
+}
+
+/// When the run ends: when no job is left to give under these limits.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LimitsConfig {
+    /// No child beyond this generation.
+    pub max_generations: u32,
+    /// Species in all (specialists and children).
+    pub max_species: usize,
+    /// Terrains admitted by mutation.
+    pub max_mutations: usize,
+}
+
+impl Default for LimitsConfig {
+    fn default() -> Self {
+        LimitsConfig {
+            max_generations: 3,
+            max_species: 12,
+            max_mutations: 4,
+        }
+    }
+}
+
+/// Choices of the default selection policy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PolicyChoices {
+    /// Train a specialist on every terrain admitted by mutation (otherwise
+    /// the best current species holds its niche, POET's transfer).
+    pub specialists_on_new_terrains: bool,
+}
+
+impl Default for PolicyChoices {
+    fn default() -> Self {
+        PolicyChoices {
+            specialists_on_new_terrains: true,
+        }
+    }
+}
+
+/// The evaluation budget: every species on every active terrain.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvaluationConfig {
+    /// Envs per terrain.
+    pub envs_per_terrain: usize,
+    /// Episodes per env (of the job template's `env.task.episode_s`).
+    pub episodes: usize,
+    /// Seed of the evaluation envs (the same for every species: a fair race).
+    pub seed: u64,
+    /// Score sampled actions rather than the policy mean.
+    pub stochastic: bool,
+}
+
+impl Default for EvaluationConfig {
+    fn default() -> Self {
+        EvaluationConfig {
+            envs_per_terrain: 8,
+            episodes: 3,
+            seed: 1000,
+            stochastic: false,
+        }
+    }
+}
+
+/// Job leases.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct JobsConfig {
+    /// A job that failed this many times is marked failed.
+    pub max_attempts: u32,
+    /// A lease without progress for this long expires (seconds).
+    pub lease_s: f64,
+    /// Workers report progress this often (seconds).
+    pub progress_s: f64,
+    /// Sim actors per training terrain.
+    pub sims_per_terrain: usize,
+    /// Envs per sim actor.
+    pub envs_per_sim: usize,
+}
+
+impl Default for JobsConfig {
+    fn default() -> Self {
+        JobsConfig {
+            max_attempts: 3,
+            lease_s: 120.0,
+            progress_s: 2.0,
+            sims_per_terrain: 1,
+            envs_per_sim: 32,
+        }
+    }
+}
+
+/// Where the manager listens and the workers connect.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControlConfig {
+    /// The manager's zenoh endpoint; loopback by default.
+    pub listen: String,
+    /// A zenoh config file (JSON5) for TLS and access control; its
+    /// endpoints are overridden by `listen`/`--connect`.
+    pub zenoh_config: Option<PathBuf>,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        ControlConfig {
+            listen: "tcp/127.0.0.1:7447".into(),
+            zenoh_config: None,
+        }
+    }
+}
+
+/// What differs between specialists and children.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainKindConfig {
+    /// The BC/RL blend.
+    pub schedule: BlendSchedule,
+    /// The job's budget.
+    pub budget: BudgetConfig,
+}
+
+/// A whole evolution run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvolveConfig {
+    /// Run name: `runs/<name>/`.
+    pub name: String,
+    /// Seed of the manager's choices (mutations) and of the jobs' seeds.
+    #[serde(default)]
+    pub seed: u64,
+    /// Local workers `pedigree evolve` starts.
+    #[serde(default = "default_workers")]
+    pub workers: usize,
+    /// The terrain pool.
+    #[serde(default)]
+    pub pool: PoolConfig,
+    /// Run limits.
+    #[serde(default)]
+    pub limits: LimitsConfig,
+    /// Selection policy choices.
+    #[serde(default)]
+    pub policy: PolicyChoices,
+    /// Evaluation budget.
+    #[serde(default)]
+    pub evaluation: EvaluationConfig,
+    /// Leases and job shape.
+    #[serde(default)]
+    pub jobs: JobsConfig,
+    /// Control plane.
+    #[serde(default)]
+    pub control: ControlConfig,
+    /// Gen-0 specialists.
+    pub specialist: TrainKindConfig,
+    /// Children.
+    pub child: TrainKindConfig,
+    /// The training-job template (a job file's fields; name, terrains,
+    /// experts, schedule, budget and graph are set per job).
+    #[serde(default)]
+    pub job: TrainConfig,
+}
+
+fn default_workers() -> usize {
+    2
+}
+
+impl EvolveConfig {
+    /// Reads and validates a config file; errors name the file and field.
+    pub fn from_file(path: &Path) -> Result<EvolveConfig> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading {}", path.display()))?;
+        let mut cfg = Self::from_toml_str(&text, path)?;
+        if let Some(z) = &mut cfg.control.zenoh_config {
+            if z.is_relative() {
+                *z = path.parent().unwrap_or(Path::new(".")).join(&*z);
+            }
+        }
+        if let Some(urdf) = &mut cfg.job.env.robot.urdf {
+            if urdf.is_relative() {
+                *urdf = path.parent().unwrap_or(Path::new(".")).join(&*urdf);
+            }
+        }
+        Ok(cfg)
+    }
+
+    /// Parses and validates TOML; `origin` names it in errors.
+    pub fn from_toml_str(text: &str, origin: &Path) -> Result<EvolveConfig> {
+        let cfg: EvolveConfig = toml::from_str(text)
+            .map_err(|e| anyhow!("{}: {}", origin.display(), e.to_string().trim_end()))?;
+        cfg.validate()
+            .map_err(|e| anyhow!("{}: {e}", origin.display()))?;
+        Ok(cfg)
+    }
+
+    /// Checks ranges and cross-field rules.
+    pub fn validate(&self) -> Result<()> {
+        pedigree_proto::ipc::check_job_name(&self.name).map_err(|e| anyhow!("name: {e}"))?;
+        let p = &self.pool;
+        if p.terrains.is_empty() {
+            bail!("pool.terrains: at least one gen-0 terrain is needed");
+        }
+        for (i, t) in p.terrains.iter().enumerate() {
+            t.validate(&format!("pool.terrains[{i}]"))
+                .map_err(|e| anyhow!("{}: {}", e.field, e.message))?;
+            if p.terrains[..i].contains(t) {
+                bail!("pool.terrains[{i}]: the same genome is listed twice");
+            }
+        }
+        if p.max_active < p.terrains.len() {
+            bail!(
+                "pool.max_active: {} is less than the {} gen-0 terrains",
+                p.max_active,
+                p.terrains.len()
+            );
+        }
+        if !(p.mc_low <= p.mc_high) {
+            bail!(
+                "pool.mc_low: {} must not exceed pool.mc_high {}",
+                p.mc_low,
+                p.mc_high
+            );
+        }
+        if !(0.0..=1.0).contains(&p.mutation_step) {
+            bail!("pool.mutation_step: {} is not in [0, 1]", p.mutation_step);
+        }
+        if p.candidates == 0 {
+            bail!("pool.candidates: must be at least 1");
+        }
+        if self.workers == 0 || self.workers > 64 {
+            bail!("workers: {} is not in 1..=64", self.workers);
+        }
+        let e = &self.evaluation;
+        if e.envs_per_terrain == 0 || e.episodes == 0 {
+            bail!("evaluation.envs_per_terrain and evaluation.episodes must be at least 1");
+        }
+        let j = &self.jobs;
+        if j.max_attempts == 0 {
+            bail!("jobs.max_attempts: must be at least 1");
+        }
+        if !(j.lease_s > 0.0) || !(j.progress_s > 0.0) || j.progress_s * 2.0 > j.lease_s {
+            bail!(
+                "jobs.lease_s ({}) must be positive and at least twice jobs.progress_s ({})",
+                j.lease_s,
+                j.progress_s
+            );
+        }
+        if j.sims_per_terrain == 0 || j.envs_per_sim == 0 {
+            bail!("jobs.sims_per_terrain and jobs.envs_per_sim must be at least 1");
+        }
+        if self.specialist.schedule.uses_bc() {
+            bail!("specialist.schedule: a gen-0 specialist has no parents, so its schedule must give L_BC no weight (kind = \"constant\", weight = 0)");
+        }
+        if self.limits.max_species < p.terrains.len() {
+            bail!(
+                "limits.max_species: {} leaves no room for the {} gen-0 specialists",
+                self.limits.max_species,
+                p.terrains.len()
+            );
+        }
+        // The template must make a valid job once the per-job fields are in.
+        let probe = self.train_config(
+            "probe",
+            0,
+            &p.terrains[..1],
+            &[],
+            &self.specialist,
+        );
+        probe.validate().map_err(|e| {
+            anyhow!(
+                "job.{}: {} (in the job template, once a specialist's fields are filled in)",
+                e.field,
+                e.message
+            )
+        })?;
+        Ok(())
+    }
+
+    /// The job file of one training job: the template with its name, seed,
+    /// terrains, parents (`(blob sha, terrain indices)`: the worker puts the
+    /// unpacked checkpoint's path in place of the sha), schedule, budget
+    /// and one sim group per terrain.
+    pub fn train_config(
+        &self,
+        name: &str,
+        seed: u64,
+        terrains: &[TerrainGenome],
+        parents: &[(String, Vec<usize>)],
+        kind: &TrainKindConfig,
+    ) -> TrainConfig {
+        let mut c = self.job.clone();
+        c.name = name.to_string();
+        c.seed = seed;
+        c.env.seed = seed;
+        c.env.terrains = terrains.to_vec();
+        c.env.num_envs = terrains.len() * self.jobs.sims_per_terrain * self.jobs.envs_per_sim;
+        c.schedule = kind.schedule;
+        c.budget = kind.budget.clone();
+        c.experts = parents
+            .iter()
+            .map(|(sha, t)| pedigree_proto::ExpertConfig {
+                checkpoint: PathBuf::from(sha),
+                terrains: t.clone(),
+            })
+            .collect();
+        c.graph.sims = (0..terrains.len())
+            .map(|t| pedigree_proto::SimGroupConfig {
+                count: self.jobs.sims_per_terrain,
+                envs: self.jobs.envs_per_sim,
+                terrains: vec![t],
+            })
+            .collect();
+        c
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINIMAL: &str = r#"
+name = "t"
+[[pool.terrains]]
+kind = "flat"
+difficulty = 0.0
+[[pool.terrains]]
+kind = "rough"
+difficulty = 0.5
+[specialist]
+schedule = { kind = "constant", weight = 0.0 }
+budget = { iterations = 3 }
+[child]
+schedule = { kind = "exp", lambda = 0.9 }
+budget = { iterations = 3 }
+"#;
+
+    #[test]
+    fn minimal_config_parses() {
+        let c = EvolveConfig::from_toml_str(MINIMAL, Path::new("t.toml")).unwrap();
+        assert_eq!(c.pool.terrains.len(), 2);
+        let job = c.train_config(
+            "s1",
+            4,
+            &c.pool.terrains,
+            &[("ab".into(), vec![0]), ("cd".into(), vec![1])],
+            &c.child,
+        );
+        job.validate().unwrap();
+        assert_eq!(job.env.num_envs, 64);
+        assert_eq!(job.graph.sims.len(), 2);
+        let text = toml::to_string(&job).unwrap();
+        let back = TrainConfig::from_toml_str(&text, "x").unwrap();
+        assert_eq!(back.experts[1].checkpoint, PathBuf::from("cd"));
+    }
+
+    #[test]
+    fn errors_name_the_field() {
+        let bad = MINIMAL.replace("name = \"t\"\n", "name = \"t\"\n[pool]\nmc_low = 9.0\n");
+        let err = EvolveConfig::from_toml_str(&bad, Path::new("t.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("t.toml") && err.contains("pool.mc_low"), "{err}");
+        let bad = MINIMAL.replace("weight = 0.0", "weight = 1.0");
+        let err = EvolveConfig::from_toml_str(&bad, Path::new("t.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("specialist.schedule"), "{err}");
+        let bad = MINIMAL.replace("difficulty = 0.5", "difficulty = 5.0");
+        let err = EvolveConfig::from_toml_str(&bad, Path::new("t.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("pool.terrains[1].difficulty"), "{err}");
+    }
+}

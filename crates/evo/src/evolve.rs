@@ -1,0 +1,265 @@
+//! `pedigree evolve`: the main job on one machine — a manager and N local
+//! workers as separate processes over zenoh on loopback, with a live
+//! display read from the store (generation, each worker's job and env
+//! steps/s).
+
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use crate::config::EvolveConfig;
+use crate::report::Snapshot;
+use crate::store::{self, JobState, Store};
+
+/// What `pedigree evolve` is told.
+#[derive(Debug, Clone)]
+pub struct EvolveOptions {
+    /// The evolution config.
+    pub config: PathBuf,
+    /// Where run folders go.
+    pub out: PathBuf,
+    /// Override of the config's `workers`.
+    pub workers: Option<usize>,
+    /// Override of `control.listen`.
+    pub listen: Option<String>,
+    /// The `pedigree` binary.
+    pub binary: PathBuf,
+}
+
+fn spawn(binary: &Path, args: &[String], log: &Path) -> Result<Child> {
+    let f = std::fs::File::options()
+        .create(true)
+        .append(true)
+        .open(log)
+        .with_context(|| log.display().to_string())?;
+    let mut cmd = Command::new(binary);
+    cmd.args(args)
+        .stdin(Stdio::null())
+        .stdout(f.try_clone()?)
+        .stderr(f);
+    // SAFETY: only async-signal-safe calls between fork and exec.
+    unsafe {
+        cmd.pre_exec(|| {
+            // Own group: a terminal's Ctrl-C reaches us, and we stop them in order.
+            libc::setpgid(0, 0);
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    cmd.spawn()
+        .with_context(|| format!("spawning {} {}", binary.display(), args.join(" ")))
+}
+
+fn term(child: &Child) {
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+}
+
+/// Runs the evolution; returns the manager's exit code.
+pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
+    let cfg = EvolveConfig::from_file(&opts.config)?;
+    let workers = opts.workers.unwrap_or(cfg.workers).max(1);
+    let listen = opts
+        .listen
+        .clone()
+        .unwrap_or_else(|| cfg.control.listen.clone());
+    let dir = opts.out.join(&cfg.name);
+    let logs = dir.join("logs");
+    std::fs::create_dir_all(&logs).with_context(|| logs.display().to_string())?;
+    let s = |x: &str| x.to_string();
+    let manager_args = vec![
+        s("manager"),
+        opts.config.display().to_string(),
+        s("--out"),
+        opts.out.display().to_string(),
+        s("--listen"),
+        listen.clone(),
+    ];
+    let mut manager = spawn(&opts.binary, &manager_args, &logs.join("manager.log"))?;
+    let mut children: Vec<(String, Child)> = Vec::new();
+    for i in 0..workers {
+        let id = format!("w{i}");
+        let mut args = vec![
+            s("worker"),
+            s("--run"),
+            cfg.name.clone(),
+            s("--connect"),
+            listen.clone(),
+            s("--dir"),
+            dir.join("workers").join(&id).display().to_string(),
+            s("--id"),
+            id.clone(),
+            s("--progress-s"),
+            cfg.jobs.progress_s.to_string(),
+        ];
+        if let Some(z) = &cfg.control.zenoh_config {
+            args.push(s("--zenoh-config"));
+            args.push(z.display().to_string());
+        }
+        let child = spawn(
+            &opts.binary,
+            &args,
+            &logs.join(format!("worker-{id}.log")),
+        )?;
+        children.push((id, child));
+    }
+    eprintln!(
+        "evolve: run {} in {} — manager + {workers} worker(s) on {listen}; logs in {}",
+        cfg.name,
+        dir.display(),
+        logs.display()
+    );
+    let display = Display::new(&cfg, workers);
+    let db = store::store_path(&dir);
+    let mut stopping_since: Option<Instant> = None;
+    let code = loop {
+        if let Some(status) = manager.try_wait()? {
+            break status.code().unwrap_or(1);
+        }
+        if stop.load(Ordering::Relaxed) && stopping_since.is_none() {
+            stopping_since = Some(Instant::now());
+            eprintln!("evolve: stopping; the run resumes with the same command");
+            term(&manager);
+            for (_, c) in &children {
+                term(c);
+            }
+        }
+        if let Ok(store) = Store::open_read_only(&db) {
+            if let Ok(snap) = Snapshot::read(&store) {
+                display.update(&snap);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(500));
+    };
+    if let Ok(store) = Store::open_read_only(&db) {
+        if let Ok(snap) = Snapshot::read(&store) {
+            display.update(&snap);
+        }
+    }
+    display.finish();
+    // Workers leave on `Done`; give them a moment, then stop the rest.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    for (id, c) in &mut children {
+        while c.try_wait()?.is_none() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        if c.try_wait()?.is_none() {
+            eprintln!("evolve: stopping worker {id}");
+            term(c);
+            let _ = c.wait();
+        }
+    }
+    if code == 0 {
+        if let Ok(store) = Store::open_read_only(&db) {
+            if let Ok(snap) = Snapshot::read(&store) {
+                eprint!("{}", crate::report::status_text(&snap));
+                if snap.complete {
+                    eprintln!("evolve: report in {}", dir.join("report").display());
+                }
+            }
+        }
+    } else {
+        eprintln!(
+            "evolve: the manager exited with status {code}; see {}",
+            logs.join("manager.log").display()
+        );
+    }
+    Ok(code)
+}
+
+struct Display {
+    multi: MultiProgress,
+    main: ProgressBar,
+    workers: Vec<ProgressBar>,
+    max_species: usize,
+}
+
+impl Display {
+    fn new(cfg: &EvolveConfig, workers: usize) -> Display {
+        let multi = MultiProgress::with_draw_target(ProgressDrawTarget::stderr_with_hz(4));
+        let main = multi.add(ProgressBar::new(cfg.limits.max_species as u64));
+        main.set_style(
+            ProgressStyle::with_template(
+                "{elapsed_precise} species {pos}/{len} [{bar:30}] {msg}",
+            )
+            .expect("static template")
+            .progress_chars("=> "),
+        );
+        let workers = (0..workers)
+            .map(|i| {
+                let b = multi.add(ProgressBar::new(1));
+                b.set_style(
+                    ProgressStyle::with_template("  {prefix:4} [{bar:24}] {msg}")
+                        .expect("static template")
+                        .progress_chars("=> "),
+                );
+                b.set_prefix(format!("w{i}"));
+                b.set_message("starting");
+                b
+            })
+            .collect();
+        Display {
+            multi,
+            main,
+            workers,
+            max_species: cfg.limits.max_species,
+        }
+    }
+
+    fn update(&self, snap: &Snapshot) {
+        let generation = snap.species.iter().map(|s| s.generation).max().unwrap_or(0);
+        let count = |s: JobState| snap.jobs.iter().filter(|j| j.state == s).count();
+        self.main.set_length(self.max_species as u64);
+        self.main.set_position(snap.species.len() as u64);
+        self.main.set_message(format!(
+            "generation {generation} · jobs {} done, {} running, {} queued, {} failed · ANNECS {}",
+            count(JobState::Done),
+            count(JobState::Leased),
+            count(JobState::Queued),
+            count(JobState::Failed),
+            snap.terrains.iter().filter(|t| t.admitted).count()
+        ));
+        for (i, bar) in self.workers.iter().enumerate() {
+            let id = format!("w{i}");
+            let job = snap.jobs.iter().find(|j| {
+                j.state == JobState::Leased && j.lease.as_ref().is_some_and(|l| l.worker == id)
+            });
+            match job {
+                Some(j) => {
+                    let p = j.lease.as_ref().and_then(|l| l.progress.clone());
+                    let (it, total, phase, sps) = p
+                        .map(|p| (p.iteration, p.iterations, p.phase, p.steps_per_s))
+                        .unwrap_or((0, 0, "starting".into(), 0.0));
+                    bar.set_length(total.max(1));
+                    bar.set_position(it);
+                    bar.set_message(format!(
+                        "job {} {} · {phase} {it}/{total} · {sps:.0} env steps/s",
+                        j.id,
+                        j.spec.kind()
+                    ));
+                }
+                None => {
+                    bar.set_length(1);
+                    bar.set_position(0);
+                    bar.set_message(if snap.complete { "done" } else { "idle" });
+                }
+            }
+        }
+    }
+
+    fn finish(&self) {
+        for b in &self.workers {
+            b.finish();
+        }
+        self.main.finish();
+        let _ = self.multi.clear();
+    }
+}

@@ -1,0 +1,911 @@
+//! `pedigree manager`: keeps the pedigree, the terrain pool and the job
+//! queue of one run, answers workers over zenoh, and never trains. All
+//! state is in the store; the in-memory view is reloaded after every change,
+//! so a killed manager restarts where it stood.
+
+use std::collections::{HashMap, HashSet};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context, Result};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::blob::{BlobError, BlobStore};
+use crate::config::EvolveConfig;
+use crate::control::{self, Keys};
+use crate::dag::Pedigree;
+use crate::msg::{
+    self, Ack, BlobReply, ClaimReply, ClaimRequest, EvalSpec, JobReport, JobSpec, Lease, Outcome,
+    ParentRef, Progress, SpeciesRef, TerrainRef, TrainSpec, Upload, MAX_BLOB_BYTES,
+    MAX_CONTROL_BYTES,
+};
+use crate::policy::{self, Action, DefaultPolicy, SelectionPolicy, State};
+use crate::store::{
+    self, Evaluation, Fence, Job, JobState, NewSpecies, Provenance, Species, Store, Terrain,
+    TerrainStatus,
+};
+
+/// What `pedigree manager` is told.
+#[derive(Debug, Clone)]
+pub struct ManagerOptions {
+    /// The evolution config.
+    pub config: PathBuf,
+    /// Where run folders go (`<out>/<name>/`).
+    pub out: PathBuf,
+    /// Override of `control.listen`.
+    pub listen: Option<String>,
+}
+
+/// The run folder of `cfg` under `out`.
+pub fn run_dir(out: &Path, cfg: &EvolveConfig) -> PathBuf {
+    out.join(&cfg.name)
+}
+
+/// The manager's state machine, apart from the wire.
+pub struct Manager {
+    cfg: EvolveConfig,
+    dir: PathBuf,
+    store: Store,
+    blobs: BlobStore,
+    policy: Box<dyn SelectionPolicy + Send>,
+    rng: ChaCha8Rng,
+    /// Workers whose liveliness token is up.
+    alive: HashSet<String>,
+    /// Until then, leases of workers not (yet) seen are not released.
+    grace_until: Instant,
+    /// Messages dropped as malformed or oversized.
+    pub malformed: u64,
+    complete: bool,
+    view: View,
+}
+
+#[derive(Default)]
+struct View {
+    dag: Pedigree,
+    species: Vec<Species>,
+    terrains: Vec<Terrain>,
+    scores: HashMap<(i64, i64), Evaluation>,
+    jobs: Vec<Job>,
+}
+
+impl Manager {
+    /// Opens (or resumes) the run of `cfg` in `dir`. A resumed run must have
+    /// been started with the same config (endpoints and worker count aside).
+    pub fn open(cfg: EvolveConfig, dir: &Path) -> Result<Manager> {
+        let mut store = Store::open(&store::store_path(dir))?;
+        let blobs = BlobStore::open(dir.join("blobs"))?;
+        let mut comparable = cfg.clone();
+        comparable.control = Default::default();
+        comparable.workers = 0;
+        let text = toml::to_string(&comparable).context("serialising the config")?;
+        match store.meta("config")? {
+            None => {
+                store.set_meta("config", &text)?;
+                store.set_meta("name", &cfg.name)?;
+                for g in &cfg.pool.terrains {
+                    store.insert_terrain(g, None, TerrainStatus::Active, 0)?;
+                }
+                store.event(&format!(
+                    "run {} started with {} gen-0 terrains",
+                    cfg.name,
+                    cfg.pool.terrains.len()
+                ))?;
+            }
+            Some(old) if old != text => bail!(
+                "run {} in {} was started with another config; give the run a new `name` (or move the folder away) to start afresh",
+                cfg.name,
+                dir.display()
+            ),
+            Some(_) => {
+                store.refresh_leases()?;
+                store.event("manager restarted; resuming from the store")?;
+            }
+        }
+        let lease_grace = Duration::from_secs_f64(cfg.jobs.lease_s.min(5.0));
+        let seed = cfg.seed;
+        let mut m = Manager {
+            cfg,
+            dir: dir.to_path_buf(),
+            store,
+            blobs,
+            policy: Box::new(DefaultPolicy),
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            alive: HashSet::new(),
+            grace_until: Instant::now() + lease_grace,
+            malformed: 0,
+            complete: false,
+            view: View::default(),
+        };
+        m.reload()?;
+        // Mutation draws continue where they stood, not from the seed again.
+        let drawn = m.view.terrains.iter().filter(|t| t.parent.is_some()).count();
+        m.rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(drawn as u64 * 7919));
+        m.plan()?;
+        Ok(m)
+    }
+
+    /// Replaces the selection policy (the default is [`DefaultPolicy`]).
+    pub fn set_policy(&mut self, policy: Box<dyn SelectionPolicy + Send>) {
+        self.policy = policy;
+    }
+
+    /// Whether the run is complete.
+    pub fn is_complete(&self) -> bool {
+        self.complete
+    }
+
+    /// The run folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    fn reload(&mut self) -> Result<()> {
+        let species = self.store.species()?;
+        let edges = self.store.edges()?;
+        let mut dag = Pedigree::new();
+        for s in &species {
+            let parents: Vec<i64> = edges
+                .iter()
+                .filter(|e| e.child == s.id)
+                .map(|e| e.parent)
+                .collect();
+            dag.insert(s.id, s.generation, &parents)
+                .map_err(|e| anyhow!("{}: the stored pedigree is broken: {e}", self.store.path().display()))?;
+        }
+        self.view = View {
+            dag,
+            species,
+            terrains: self.store.terrains()?,
+            scores: self
+                .store
+                .evaluations()?
+                .into_iter()
+                .map(|e| ((e.species, e.terrain), e))
+                .collect(),
+            jobs: self.store.jobs()?,
+        };
+        Ok(())
+    }
+
+    fn state(&self) -> State<'_> {
+        state_of(&self.cfg, &self.view)
+    }
+
+    fn terrain_ref(&self, id: i64) -> Result<TerrainRef> {
+        let t = self
+            .view
+            .terrains
+            .iter()
+            .find(|t| t.id == id)
+            .ok_or_else(|| anyhow!("terrain {id} is not in the store"))?;
+        Ok(TerrainRef {
+            id,
+            genome: t.genome,
+        })
+    }
+
+    fn species_ref(&self, id: i64) -> Result<SpeciesRef> {
+        let s = self
+            .view
+            .species
+            .iter()
+            .find(|s| s.id == id)
+            .ok_or_else(|| anyhow!("species {id} is not in the store"))?;
+        Ok(SpeciesRef {
+            id,
+            name: s.name.clone(),
+            blob: s.blob.clone(),
+        })
+    }
+
+    fn eval_spec(&self, species: Vec<SpeciesRef>, terrains: Vec<TerrainRef>) -> Result<EvalSpec> {
+        let e = &self.cfg.evaluation;
+        Ok(EvalSpec {
+            species,
+            terrains,
+            envs_per_terrain: e.envs_per_terrain,
+            episodes: e.episodes,
+            env_toml: toml::to_string(&self.cfg.job.env)?,
+            seed: e.seed,
+            stochastic: e.stochastic,
+        })
+    }
+
+    fn train_job(
+        &self,
+        terrains: Vec<i64>,
+        parents: Vec<(i64, Vec<i64>)>,
+        generation: u32,
+    ) -> Result<JobSpec> {
+        let job_no = self.view.jobs.len() as u64 + 1;
+        let name = format!("g{generation}-j{job_no}");
+        let kind = if parents.is_empty() {
+            &self.cfg.specialist
+        } else {
+            &self.cfg.child
+        };
+        let trefs: Vec<TerrainRef> = terrains
+            .iter()
+            .map(|&t| self.terrain_ref(t))
+            .collect::<Result<_>>()?;
+        let mut prefs = Vec::new();
+        let mut routing = Vec::new();
+        for (p, ts) in &parents {
+            let idx: Vec<usize> = ts
+                .iter()
+                .map(|t| terrains.iter().position(|x| x == t).expect("union holds it"))
+                .collect();
+            let sref = self.species_ref(*p)?;
+            routing.push((sref.blob.clone(), idx.clone()));
+            prefs.push(ParentRef {
+                species: sref,
+                terrains: idx,
+            });
+        }
+        let genomes: Vec<_> = trefs.iter().map(|t| t.genome).collect();
+        let job = self.cfg.train_config(
+            &name,
+            self.cfg.seed.wrapping_add(job_no),
+            &genomes,
+            &routing,
+            kind,
+        );
+        job.validate()
+            .map_err(|e| anyhow!("job {name}: {}: {}", e.field, e.message))?;
+        let active: Vec<TerrainRef> = self
+            .state()
+            .active()
+            .map(|t| TerrainRef {
+                id: t.id,
+                genome: t.genome,
+            })
+            .collect();
+        Ok(JobSpec::Train {
+            train: TrainSpec {
+                name,
+                generation,
+                terrains: trefs,
+                parents: prefs,
+                job_toml: toml::to_string(&job)?,
+            },
+            eval: self.eval_spec(Vec::new(), active)?,
+        })
+    }
+
+    /// Asks the policy for work until it has none, queueing each job; marks
+    /// the run complete when nothing is left to do or in flight.
+    pub fn plan(&mut self) -> Result<()> {
+        for _ in 0..1000 {
+            let action = self.policy.next(&state_of(&self.cfg, &self.view));
+            let Some(action) = action else { break };
+            match action {
+                Action::Specialist { terrain } => {
+                    let spec = self.train_job(vec![terrain], Vec::new(), 0)?;
+                    let id = self.store.insert_job(&spec)?;
+                    self.store.event(&format!(
+                        "job {id}: specialist on terrain {terrain}"
+                    ))?;
+                }
+                Action::Breed {
+                    parents,
+                    generation,
+                } => {
+                    let mut union: Vec<i64> =
+                        parents.iter().flat_map(|(_, t)| t.iter().copied()).collect();
+                    union.sort_unstable();
+                    union.dedup();
+                    let names: Vec<String> = parents.iter().map(|(p, _)| format!("s{p}")).collect();
+                    let spec = self.train_job(union.clone(), parents, generation)?;
+                    let id = self.store.insert_job(&spec)?;
+                    self.store.event(&format!(
+                        "job {id}: child of {} on terrains {union:?} (generation {generation})",
+                        names.join(" × ")
+                    ))?;
+                }
+                Action::Evaluate { species, terrain } => {
+                    let srefs = species
+                        .iter()
+                        .map(|&s| self.species_ref(s))
+                        .collect::<Result<_>>()?;
+                    let spec = self.eval_spec(srefs, vec![self.terrain_ref(terrain)?])?;
+                    let id = self.store.insert_job(&spec_eval(spec))?;
+                    self.store.event(&format!(
+                        "job {id}: evaluate species {species:?} on terrain {terrain}"
+                    ))?;
+                }
+                Action::Mutate { terrain } => self.propose_mutants(terrain)?,
+            }
+            self.reload()?;
+        }
+        let open = self
+            .view
+            .jobs
+            .iter()
+            .any(|j| matches!(j.state, JobState::Queued | JobState::Leased));
+        if !open && !self.complete {
+            let check = self.policy.next(&state_of(&self.cfg, &self.view));
+            if check.is_none() {
+                self.complete = true;
+                self.store.set_meta("complete", "1")?;
+                self.store.event("run complete")?;
+            }
+        }
+        Ok(())
+    }
+
+    fn propose_mutants(&mut self, terrain: i64) -> Result<()> {
+        let source = self.terrain_ref(terrain)?;
+        let existing: Vec<_> = self.view.terrains.iter().map(|t| t.genome).collect();
+        let mut candidates = Vec::new();
+        for _ in 0..self.cfg.pool.candidates * 10 {
+            if candidates.len() == self.cfg.pool.candidates {
+                break;
+            }
+            let g = source
+                .genome
+                .mutate(&mut self.rng, self.cfg.pool.mutation_step);
+            if !existing.contains(&g) && !candidates.contains(&g) {
+                candidates.push(g);
+            }
+        }
+        // The elites (niche holders) stand for the current population.
+        let holders: Vec<i64> = self.state().niches().keys().copied().collect();
+        let elites: Vec<SpeciesRef> = if holders.is_empty() {
+            self.view.species.iter().map(|s| s.id).collect::<Vec<_>>()
+        } else {
+            holders
+        }
+        .into_iter()
+        .map(|s| self.species_ref(s))
+        .collect::<Result<_>>()?;
+        let generation = self.view.dag.max_generation();
+        let base = self.eval_spec(elites.clone(), Vec::new())?;
+        let (job, ids) = self.store.insert_job_with_candidates(
+            terrain,
+            &candidates,
+            generation,
+            |ids| {
+                let mut spec = base.clone();
+                spec.terrains = ids
+                    .iter()
+                    .zip(&candidates)
+                    .map(|(&id, g)| TerrainRef { id, genome: *g })
+                    .collect();
+                spec_eval(spec)
+            },
+        )?;
+        self.store.event(&format!(
+            "job {job}: terrain {terrain} mastered; candidates {ids:?} evaluated by species {:?} for the minimal criterion",
+            elites.iter().map(|s| s.id).collect::<Vec<_>>()
+        ))?;
+        Ok(())
+    }
+
+    /// Settles the candidate terrains of a finished (or failed) evaluate job.
+    fn settle(&mut self, spec: &EvalSpec) -> Result<()> {
+        let candidates: Vec<i64> = spec
+            .terrains
+            .iter()
+            .filter(|t| {
+                self.view
+                    .terrains
+                    .iter()
+                    .any(|x| x.id == t.id && x.status == TerrainStatus::Candidate)
+            })
+            .map(|t| t.id)
+            .collect();
+        if candidates.is_empty() {
+            return Ok(());
+        }
+        let verdict = policy::admit(&self.cfg, &self.view.terrains, &candidates, &self.view.scores);
+        self.store
+            .settle_candidates(&candidates, verdict.admit, &verdict.archive)?;
+        let text = match verdict.admit {
+            Some((id, n)) => format!(
+                "terrain {id} admitted (novelty {n:.3}; {} of {} candidates passed the minimal criterion){}",
+                verdict.passed.len(),
+                candidates.len(),
+                if verdict.archive.is_empty() {
+                    String::new()
+                } else {
+                    format!("; archived {:?}", verdict.archive)
+                }
+            ),
+            None => format!(
+                "no candidate of {candidates:?} passed the minimal criterion [{}, {}]",
+                self.cfg.pool.mc_low, self.cfg.pool.mc_high
+            ),
+        };
+        self.store.event(&text)?;
+        Ok(())
+    }
+
+    /// A worker asks for a job.
+    pub fn claim(&mut self, req: &ClaimRequest) -> Result<ClaimReply> {
+        self.alive.insert(req.worker.clone());
+        if self.complete {
+            return Ok(ClaimReply::Done);
+        }
+        // A worker asking for work holds none: a lease still in its name is
+        // from before it restarted.
+        self.release_where(
+            |l| l.worker == req.worker,
+            "its worker restarted and asked for a new job",
+        )?;
+        if self.complete {
+            return Ok(ClaimReply::Done);
+        }
+        match self.store.grant_next(&req.worker)? {
+            Some((job, attempt, spec)) => {
+                self.store.event(&format!(
+                    "job {job} ({}) leased to {} on {} (attempt {attempt})",
+                    spec.kind(),
+                    req.worker,
+                    req.host
+                ))?;
+                self.reload()?;
+                Ok(ClaimReply::Job {
+                    lease: Lease {
+                        job,
+                        attempt,
+                        lease_s: self.cfg.jobs.lease_s,
+                    },
+                    spec,
+                })
+            }
+            None => Ok(ClaimReply::Wait { retry_s: 1.0 }),
+        }
+    }
+
+    /// A worker's progress refreshes its lease.
+    pub fn progress(&mut self, p: &Progress) -> Result<()> {
+        self.alive.insert(p.worker.clone());
+        self.store.touch_lease(p)?;
+        Ok(())
+    }
+
+    /// A worker uploads a checkpoint bundle.
+    pub fn upload(&mut self, u: &Upload) -> Ack {
+        if let Err(e) = crate::blob::check_bundle(&u.bytes) {
+            return Ack::Refused(format!("upload {}: {e:#}", u.sha256));
+        }
+        match self.blobs.put_expecting(&u.sha256, &u.bytes) {
+            Ok(()) => Ack::Accepted,
+            Err(e) => Ack::Refused(format!("{e:#}")),
+        }
+    }
+
+    /// A worker fetches a blob.
+    pub fn blob(&mut self, sha: &str) -> BlobReply {
+        match self.blobs.get(sha) {
+            Ok(bytes) => BlobReply::Found(bytes),
+            Err(BlobError::Corrupt { path, got }) => {
+                let moved = self.blobs.quarantine(sha).ok();
+                let text = format!(
+                    "blob {sha} is corrupt in the manager's store ({} hashes to {got}){}",
+                    path.display(),
+                    moved
+                        .map(|m| format!("; moved to {}", m.display()))
+                        .unwrap_or_default()
+                );
+                let _ = self.store.event(&text);
+                BlobReply::Missing(text)
+            }
+            Err(e) => BlobReply::Missing(e.to_string()),
+        }
+    }
+
+    /// A worker reports a result.
+    pub fn report(&mut self, r: &JobReport) -> Result<Ack> {
+        self.alive.insert(r.worker.clone());
+        let (job, attempt, worker) = (r.lease.job, r.lease.attempt, r.worker.as_str());
+        let fence = self.store.fence(job, attempt, worker)?;
+        match fence {
+            Fence::Refused(why) => {
+                self.store
+                    .event(&format!("refused a result: {why}"))?;
+                return Ok(Ack::Refused(why));
+            }
+            Fence::AlreadyCounted => return Ok(Ack::Accepted),
+            Fence::Current => {}
+        }
+        let spec = self
+            .view
+            .jobs
+            .iter()
+            .find(|j| j.id == job)
+            .map(|j| j.spec.clone())
+            .ok_or_else(|| anyhow!("job {job} vanished from the view"))?;
+        let verdict = match (&r.outcome, &spec) {
+            (Outcome::Failed { reason }, _) => Err(reason.clone()),
+            (
+                Outcome::Trained {
+                    blob,
+                    iterations,
+                    env_steps,
+                    train_s,
+                    scores,
+                },
+                JobSpec::Train { train, eval },
+            ) => self.accept_trained(job, attempt, worker, train, eval, blob, (*iterations, *env_steps, *train_s), scores),
+            (Outcome::Evaluated { scores }, JobSpec::Evaluate(eval)) => {
+                self.accept_evaluated(job, attempt, worker, eval, scores)
+            }
+            _ => Err(format!(
+                "a {} job cannot have that kind of outcome",
+                spec.kind()
+            )),
+        };
+        let ack = match verdict {
+            Ok(text) => {
+                self.store.event(&text)?;
+                Ack::Accepted
+            }
+            Err(reason) => {
+                let state = self.store.fail_attempt(
+                    job,
+                    attempt,
+                    &format!("{worker}: {reason}"),
+                    self.cfg.jobs.max_attempts,
+                )?;
+                self.store.event(&format!(
+                    "job {job} attempt {attempt} failed on {worker}: {reason}{}",
+                    if state == Some(JobState::Failed) {
+                        " — job failed for good"
+                    } else {
+                        ""
+                    }
+                ))?;
+                if state == Some(JobState::Failed) {
+                    if let JobSpec::Evaluate(e) = &spec {
+                        self.settle(e)?;
+                    }
+                }
+                Ack::Accepted
+            }
+        };
+        self.reload()?;
+        self.plan()?;
+        Ok(ack)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn accept_trained(
+        &mut self,
+        job: i64,
+        attempt: u32,
+        worker: &str,
+        train: &TrainSpec,
+        eval: &EvalSpec,
+        blob: &str,
+        (iterations, env_steps, train_s): (u64, u64, f64),
+        scores: &[msg::Score],
+    ) -> Result<String, String> {
+        if let Err(e) = self.blobs.get(blob) {
+            return Err(format!("its checkpoint was not uploaded intact: {e}"));
+        }
+        check_scores(&[0], eval, scores)?;
+        let schedule = toml::from_str::<pedigree_proto::TrainConfig>(&train.job_toml)
+            .map(|c| c.schedule)
+            .map_err(|e| format!("job file: {e}"))?;
+        let parents: Vec<(i64, Vec<i64>)> = train
+            .parents
+            .iter()
+            .map(|p| {
+                (
+                    p.species.id,
+                    p.terrains.iter().map(|&i| train.terrains[i].id).collect(),
+                )
+            })
+            .collect();
+        let parent_ids: Vec<i64> = parents.iter().map(|p| p.0).collect();
+        // The id is the store's; check the rest of the invariants first.
+        let next_id = self.view.species.iter().map(|s| s.id).max().unwrap_or(0) + 1;
+        self.view
+            .dag
+            .check_insert(next_id, &parent_ids)
+            .map_err(|e| e.to_string())?;
+        let new = NewSpecies {
+            generation: train.generation,
+            blob: blob.to_string(),
+            niche: train.terrains.iter().map(|t| t.id).collect(),
+            provenance: Provenance {
+                schedule,
+                iterations,
+                env_steps,
+                train_s,
+                worker: worker.to_string(),
+            },
+            parents,
+        };
+        let id = self
+            .store
+            .complete_train(job, attempt, worker, &new, scores)
+            .map_err(|e| format!("{e:#}"))?;
+        Ok(match id {
+            Some(id) => format!(
+                "job {job}: species s{id} (generation {}, parents {parent_ids:?}) joined the pedigree after {iterations} iterations",
+                train.generation
+            ),
+            None => format!("job {job}: duplicate result ignored"),
+        })
+    }
+
+    fn accept_evaluated(
+        &mut self,
+        job: i64,
+        attempt: u32,
+        worker: &str,
+        eval: &EvalSpec,
+        scores: &[msg::Score],
+    ) -> Result<String, String> {
+        let ids: Vec<i64> = eval.species.iter().map(|s| s.id).collect();
+        check_scores(&ids, eval, scores)?;
+        self.store
+            .complete_eval(job, attempt, worker, scores)
+            .map_err(|e| format!("{e:#}"))?;
+        self.reload().map_err(|e| format!("{e:#}"))?;
+        self.settle(eval).map_err(|e| format!("{e:#}"))?;
+        Ok(format!("job {job}: {} scores in", scores.len()))
+    }
+
+    /// A worker's liveliness token appeared.
+    pub fn worker_up(&mut self, id: &str) {
+        self.alive.insert(id.to_string());
+    }
+
+    /// A worker's liveliness token vanished: its leases are released.
+    pub fn worker_down(&mut self, id: &str) -> Result<()> {
+        self.alive.remove(id);
+        self.release_where(|l| l.worker == id, &format!("worker {id} vanished"))
+    }
+
+    fn release_where(&mut self, pred: impl Fn(&store::LeaseRow) -> bool, why: &str) -> Result<()> {
+        let victims: Vec<(i64, u32, String)> = self
+            .view
+            .jobs
+            .iter()
+            .filter(|j| j.state == JobState::Leased)
+            .filter_map(|j| j.lease.as_ref().map(|l| (j.id, l)))
+            .filter(|(_, l)| pred(l))
+            .map(|(id, l)| (id, l.attempt, l.worker.clone()))
+            .collect();
+        if victims.is_empty() {
+            return Ok(());
+        }
+        for (job, attempt, worker) in victims {
+            let state =
+                self.store
+                    .fail_attempt(job, attempt, why, self.cfg.jobs.max_attempts)?;
+            self.store.event(&format!(
+                "job {job} attempt {attempt} ({worker}) released: {why}; {}",
+                match state {
+                    Some(JobState::Failed) => "failed for good",
+                    _ => "queued again",
+                }
+            ))?;
+        }
+        self.reload()?;
+        self.plan()
+    }
+
+    /// Once a second: expire leases without progress, and (after the
+    /// start-up grace) release leases of workers not seen alive.
+    pub fn tick(&mut self) -> Result<()> {
+        let now = store::now();
+        let lease_s = self.cfg.jobs.lease_s;
+        self.release_where(
+            |l| now - l.last_seen > lease_s,
+            &format!("no progress for {lease_s} s"),
+        )?;
+        if Instant::now() >= self.grace_until {
+            let alive = self.alive.clone();
+            self.release_where(
+                |l| !alive.contains(&l.worker),
+                "its worker is not alive (not seen since the manager started)",
+            )?;
+        }
+        Ok(())
+    }
+
+    /// Workers currently alive.
+    pub fn alive(&self) -> usize {
+        self.alive.len()
+    }
+
+    /// Writes the report of the run.
+    pub fn write_report(&self) -> Result<PathBuf> {
+        crate::report::write(&self.dir, &self.store)
+    }
+}
+
+fn state_of<'a>(cfg: &'a EvolveConfig, v: &'a View) -> State<'a> {
+    State {
+        config: cfg,
+        dag: &v.dag,
+        species: &v.species,
+        terrains: &v.terrains,
+        scores: &v.scores,
+        jobs: &v.jobs,
+    }
+}
+
+fn spec_eval(spec: EvalSpec) -> JobSpec {
+    JobSpec::Evaluate(spec)
+}
+
+/// Every (species, terrain) of `eval` must be scored exactly once, and
+/// nothing else.
+fn check_scores(species: &[i64], eval: &EvalSpec, scores: &[msg::Score]) -> Result<(), String> {
+    let mut want: HashSet<(i64, i64)> = HashSet::new();
+    for &s in species {
+        for t in &eval.terrains {
+            want.insert((s, t.id));
+        }
+    }
+    for s in scores {
+        if !want.remove(&(s.species, s.terrain)) {
+            return Err(format!(
+                "score of species {} on terrain {} was not asked for (or came twice)",
+                s.species, s.terrain
+            ));
+        }
+    }
+    if let Some((s, t)) = want.iter().next() {
+        return Err(format!(
+            "the scores lack species {s} on terrain {t} ({} missing)",
+            want.len()
+        ));
+    }
+    Ok(())
+}
+
+/// Runs `pedigree manager` until the run is complete and its workers have
+/// gone (or `stop` is raised).
+pub fn run(opts: &ManagerOptions, stop: Arc<AtomicBool>) -> Result<()> {
+    let cfg = EvolveConfig::from_file(&opts.config)?;
+    let dir = run_dir(&opts.out, &cfg);
+    let listen = opts
+        .listen
+        .clone()
+        .unwrap_or_else(|| cfg.control.listen.clone());
+    let zcfg = control::session_config(cfg.control.zenoh_config.as_deref(), Some(&listen), None)?;
+    let mut manager = Manager::open(cfg.clone(), &dir)?;
+    eprintln!(
+        "manager: run {} in {}, listening on {listen}",
+        cfg.name,
+        dir.display()
+    );
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    rt.block_on(serve(&mut manager, &cfg.name, zcfg, &listen, stop))?;
+    if manager.is_complete() {
+        let report = manager.write_report()?;
+        eprintln!("manager: run complete; report in {}", report.display());
+    }
+    Ok(())
+}
+
+async fn serve(
+    m: &mut Manager,
+    run: &str,
+    zcfg: zenoh::Config,
+    listen: &str,
+    stop: Arc<AtomicBool>,
+) -> Result<()> {
+    let keys = Keys::new(run);
+    let session = control::open(zcfg, &format!("manager on {listen}")).await?;
+    let z = |e: zenoh::Error| anyhow!("zenoh: {e}");
+    let claim = session.declare_queryable(keys.claim()).await.map_err(z)?;
+    let report = session.declare_queryable(keys.report()).await.map_err(z)?;
+    let upload = session.declare_queryable(keys.upload()).await.map_err(z)?;
+    let blobs = session.declare_queryable(keys.blobs()).await.map_err(z)?;
+    let progress = session
+        .declare_subscriber(keys.all_progress())
+        .await
+        .map_err(z)?;
+    let workers = session
+        .liveliness()
+        .declare_subscriber(keys.workers())
+        .history(true)
+        .await
+        .map_err(z)?;
+    // Declared last: workers wait for it, so everything above is ready.
+    let _token = session
+        .liveliness()
+        .declare_token(keys.manager())
+        .await
+        .map_err(z)?;
+    let mut tick = tokio::time::interval(Duration::from_secs(1));
+    let mut complete_since: Option<Instant> = None;
+    let worker_prefix = format!("{}/", keys.worker(""));
+    let worker_prefix = worker_prefix.trim_end_matches('/').to_string() + "/";
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            eprintln!("manager: stopping (signal); the store holds the run");
+            break;
+        }
+        if m.is_complete() {
+            let since = *complete_since.get_or_insert_with(Instant::now);
+            // Linger so every worker hears `Done`, but not forever.
+            if m.alive() == 0 || since.elapsed() > Duration::from_secs(30) {
+                break;
+            }
+        }
+        tokio::select! {
+            q = claim.recv_async() => {
+                let Ok(q) = q else { break };
+                let reply = match decode_query::<ClaimRequest>(&q, MAX_CONTROL_BYTES) {
+                    Ok(req) => m.claim(&req)?,
+                    Err(e) => { m.dropped(&e); continue; }
+                };
+                let _ = q.reply(q.key_expr().clone(), msg::encode(&reply)).await;
+            }
+            q = report.recv_async() => {
+                let Ok(q) = q else { break };
+                let ack = match decode_query::<JobReport>(&q, MAX_CONTROL_BYTES) {
+                    Ok(r) => m.report(&r)?,
+                    Err(e) => { m.dropped(&e); continue; }
+                };
+                let _ = q.reply(q.key_expr().clone(), msg::encode(&ack)).await;
+            }
+            q = upload.recv_async() => {
+                let Ok(q) = q else { break };
+                let ack = match decode_query::<Upload>(&q, MAX_BLOB_BYTES) {
+                    Ok(u) => m.upload(&u),
+                    Err(e) => { m.dropped(&e); continue; }
+                };
+                let _ = q.reply(q.key_expr().clone(), msg::encode(&ack)).await;
+            }
+            q = blobs.recv_async() => {
+                let Ok(q) = q else { break };
+                let sha = q.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
+                let reply = m.blob(&sha);
+                let _ = q.reply(q.key_expr().clone(), msg::encode(&reply)).await;
+            }
+            s = progress.recv_async() => {
+                let Ok(s) = s else { break };
+                match msg::decode::<Progress>(&s.payload().to_bytes(), MAX_CONTROL_BYTES) {
+                    Ok(p) => m.progress(&p)?,
+                    Err(e) => m.dropped(&e.into()),
+                }
+            }
+            s = workers.recv_async() => {
+                let Ok(s) = s else { break };
+                let id = s.key_expr().as_str().strip_prefix(&worker_prefix).unwrap_or("").to_string();
+                match s.kind() {
+                    zenoh::sample::SampleKind::Put => m.worker_up(&id),
+                    zenoh::sample::SampleKind::Delete => m.worker_down(&id)?,
+                }
+            }
+            _ = tick.tick() => m.tick()?,
+        }
+    }
+    drop(_token);
+    session.close().await.map_err(z)?;
+    Ok(())
+}
+
+fn decode_query<T: serde::de::DeserializeOwned>(
+    q: &zenoh::query::Query,
+    limit: usize,
+) -> Result<T> {
+    let bytes = q
+        .payload()
+        .map(|p| p.to_bytes().into_owned())
+        .unwrap_or_default();
+    msg::decode(&bytes, limit).map_err(|e| anyhow!("query on {}: {e}", q.key_expr()))
+}
+
+impl Manager {
+    fn dropped(&mut self, e: &anyhow::Error) {
+        self.malformed += 1;
+        eprintln!("manager: dropped a message ({} so far): {e:#}", self.malformed);
+        let _ = self.store.set_meta("malformed", &self.malformed.to_string());
+    }
+}

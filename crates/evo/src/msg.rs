@@ -1,0 +1,427 @@
+//! The control plane's messages: serde structs encoded with bincode 2, each
+//! wrapped in an [`Envelope`] that carries the wire version. Decoding checks
+//! the size before anything else, so a malformed or oversized message is a
+//! counted [`WireError`], never a crash or an allocation bomb.
+
+use pedigree_proto::TerrainGenome;
+use serde::{de::DeserializeOwned, Deserialize, Serialize};
+
+/// Bumped whenever a message's meaning or layout changes.
+pub const WIRE_VERSION: u16 = 1;
+/// Largest control message (claims, offers, progress, results).
+pub const MAX_CONTROL_BYTES: usize = 4 << 20;
+/// Largest blob message (a checkpoint bundle).
+pub const MAX_BLOB_BYTES: usize = 256 << 20;
+
+/// Why a message was refused.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum WireError {
+    /// Over the size limit of its key.
+    #[error("message of {size} bytes is over the {limit}-byte limit")]
+    Oversized {
+        /// Its size.
+        size: usize,
+        /// The limit.
+        limit: usize,
+    },
+    /// Not a bincode encoding of the expected type.
+    #[error("malformed message: {0}")]
+    Malformed(String),
+    /// Encoded by another wire version.
+    #[error("message is wire version {got}, this build speaks {WIRE_VERSION}")]
+    Version {
+        /// The sender's version.
+        got: u16,
+    },
+}
+
+#[derive(Serialize, Deserialize)]
+struct Envelope<T> {
+    version: u16,
+    body: T,
+}
+
+fn bincode_config() -> impl bincode::config::Config {
+    bincode::config::standard().with_limit::<{ MAX_BLOB_BYTES }>()
+}
+
+/// Encodes `body` in a versioned envelope.
+pub fn encode<T: Serialize>(body: &T) -> Vec<u8> {
+    #[derive(Serialize)]
+    struct EnvelopeRef<'a, T> {
+        version: u16,
+        body: &'a T,
+    }
+    bincode::serde::encode_to_vec(
+        EnvelopeRef {
+            version: WIRE_VERSION,
+            body,
+        },
+        bincode_config(),
+    )
+    .expect("encoding to a Vec cannot fail")
+}
+
+/// Decodes a message of at most `limit` bytes; the version is checked
+/// first so an old peer gets a clear error rather than garbage.
+pub fn decode<T: DeserializeOwned>(bytes: &[u8], limit: usize) -> Result<T, WireError> {
+    if bytes.len() > limit {
+        return Err(WireError::Oversized {
+            size: bytes.len(),
+            limit,
+        });
+    }
+    let (version, _): (u16, usize) = bincode::serde::decode_from_slice(bytes, bincode_config())
+        .map_err(|e| WireError::Malformed(e.to_string()))?;
+    if version != WIRE_VERSION {
+        return Err(WireError::Version { got: version });
+    }
+    let (env, used): (Envelope<T>, usize) =
+        bincode::serde::decode_from_slice(bytes, bincode_config())
+            .map_err(|e| WireError::Malformed(e.to_string()))?;
+    if used != bytes.len() {
+        return Err(WireError::Malformed(format!(
+            "{} trailing bytes",
+            bytes.len() - used
+        )));
+    }
+    Ok(env.body)
+}
+
+/// A terrain of the pool as jobs see it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TerrainRef {
+    /// Its id in the store.
+    pub id: i64,
+    /// Its genome.
+    pub genome: TerrainGenome,
+}
+
+/// A species a job needs: its id, name and checkpoint blob.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SpeciesRef {
+    /// Its id in the store.
+    pub id: i64,
+    /// Its name (`s<id>`).
+    pub name: String,
+    /// sha256 of its checkpoint bundle.
+    pub blob: String,
+}
+
+/// A parent of a child job and the training terrains it relabels.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ParentRef {
+    /// The parent.
+    pub species: SpeciesRef,
+    /// Indices into the job's `terrains`.
+    pub terrains: Vec<usize>,
+}
+
+/// Train one species (a gen-0 specialist or a child), then evaluate it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainSpec {
+    /// The new species' name (the job folder and run name).
+    pub name: String,
+    /// Its generation.
+    pub generation: u32,
+    /// Training terrains (its niche).
+    pub terrains: Vec<TerrainRef>,
+    /// Parents (empty for a specialist).
+    pub parents: Vec<ParentRef>,
+    /// The whole job file as TOML (schedule included: bincode cannot carry
+    /// serde's tagged enums), with each expert's `checkpoint` set to its
+    /// parent's blob sha, which the worker replaces by the unpacked path.
+    pub job_toml: String,
+}
+
+/// Score some species on some terrains.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalSpec {
+    /// Who to score (a train job's own product is scored without being listed).
+    pub species: Vec<SpeciesRef>,
+    /// On what.
+    pub terrains: Vec<TerrainRef>,
+    /// Envs per terrain.
+    pub envs_per_terrain: usize,
+    /// Episodes per env.
+    pub episodes: usize,
+    /// The env config (everything but terrains and env count), as TOML.
+    pub env_toml: String,
+    /// Seed of the evaluation envs.
+    pub seed: u64,
+    /// Sample actions instead of taking the policy mean.
+    pub stochastic: bool,
+}
+
+/// What a job does.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum JobSpec {
+    /// Train a species, then score it with `eval`.
+    Train {
+        /// What to train.
+        train: TrainSpec,
+        /// How to score the product (its `species` is empty).
+        eval: EvalSpec,
+    },
+    /// Score species on terrains (new terrains, or candidate mutants for
+    /// the minimal criterion).
+    Evaluate(EvalSpec),
+}
+
+impl JobSpec {
+    /// `specialist`, `child` or `evaluate`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            JobSpec::Train { train, .. } if train.parents.is_empty() => "specialist",
+            JobSpec::Train { .. } => "child",
+            JobSpec::Evaluate(_) => "evaluate",
+        }
+    }
+
+    /// Every blob a worker must fetch before starting.
+    pub fn blobs(&self) -> Vec<String> {
+        match self {
+            JobSpec::Train { train, .. } => train
+                .parents
+                .iter()
+                .map(|p| p.species.blob.clone())
+                .collect(),
+            JobSpec::Evaluate(e) => e.species.iter().map(|s| s.blob.clone()).collect(),
+        }
+    }
+}
+
+/// Worker → manager (query `claim`): give me a job.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ClaimRequest {
+    /// The worker's id (also its liveliness token's last chunk).
+    pub worker: String,
+    /// Its host name, for the status display.
+    pub host: String,
+}
+
+/// A granted lease: the job, fenced by its attempt counter.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Lease {
+    /// Job id.
+    pub job: i64,
+    /// Attempt number (1-based); results must carry it.
+    pub attempt: u32,
+    /// Seconds without progress after which the lease expires.
+    pub lease_s: f64,
+}
+
+/// Manager → worker: the answer to a claim.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum ClaimReply {
+    /// Run this.
+    Job {
+        /// The lease.
+        lease: Lease,
+        /// The work.
+        spec: JobSpec,
+    },
+    /// Nothing to hand out now: ask again after this many seconds.
+    Wait {
+        /// Seconds.
+        retry_s: f64,
+    },
+    /// The run is complete: exit.
+    Done,
+}
+
+/// Worker → manager (put on `progress/<worker>`): still alive, this far.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    /// Who.
+    pub worker: String,
+    /// Job id.
+    pub job: i64,
+    /// Lease attempt.
+    pub attempt: u32,
+    /// `fetch`, `train`, `eval` or `upload`.
+    pub phase: String,
+    /// Learner iterations done (train phase).
+    pub iteration: u64,
+    /// Iterations planned.
+    pub iterations: u64,
+    /// Env steps per second of the last iteration.
+    pub steps_per_s: f64,
+}
+
+/// One score.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Score {
+    /// Species id (0 for a train job's own product, not yet in the store).
+    pub species: i64,
+    /// Terrain id.
+    pub terrain: i64,
+    /// Median curriculum distance reached, metres.
+    pub score: f64,
+    /// Treats fetched per episode.
+    pub treats_per_episode: f64,
+    /// Episodes scored.
+    pub episodes: u64,
+}
+
+/// What a job produced.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Outcome {
+    /// A trained species (its blob already uploaded) and its scores.
+    Trained {
+        /// sha256 of the uploaded checkpoint bundle.
+        blob: String,
+        /// Learner iterations done.
+        iterations: u64,
+        /// Env steps consumed.
+        env_steps: u64,
+        /// Wall-clock seconds of training.
+        train_s: f64,
+        /// Scores of the product.
+        scores: Vec<Score>,
+    },
+    /// Scores of an evaluate job.
+    Evaluated {
+        /// Scores.
+        scores: Vec<Score>,
+    },
+    /// The job failed on this worker.
+    Failed {
+        /// Why, for the job's record.
+        reason: String,
+    },
+}
+
+/// Worker → manager (query `report`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobReport {
+    /// Who.
+    pub worker: String,
+    /// The lease it worked under.
+    pub lease: Lease,
+    /// The product.
+    pub outcome: Outcome,
+}
+
+/// Manager → worker: what became of a report or an upload.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Ack {
+    /// Counted (or already counted: a duplicate of an accepted report).
+    Accepted,
+    /// Not counted, and why (stale lease, unknown job, bad blob…).
+    Refused(String),
+}
+
+/// Worker → manager (query `upload`): a checkpoint bundle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Upload {
+    /// The sha256 the worker computed.
+    pub sha256: String,
+    /// The bundle.
+    #[serde(with = "serde_bytes_vec")]
+    pub bytes: Vec<u8>,
+}
+
+/// Manager → worker (query `blob/<sha>`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum BlobReply {
+    /// The bytes (the worker verifies them again).
+    Found(#[serde(with = "serde_bytes_vec")] Vec<u8>),
+    /// Not there, or corrupt in the manager's store.
+    Missing(String),
+}
+
+/// Bytes as one bincode byte string, not a sequence of varints.
+mod serde_bytes_vec {
+    use serde::{Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &[u8], s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_bytes(v)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<u8>, D::Error> {
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = Vec<u8>;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("bytes")
+            }
+            fn visit_bytes<E: serde::de::Error>(self, v: &[u8]) -> Result<Vec<u8>, E> {
+                Ok(v.to_vec())
+            }
+            fn visit_byte_buf<E: serde::de::Error>(self, v: Vec<u8>) -> Result<Vec<u8>, E> {
+                Ok(v)
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut a: A) -> Result<Vec<u8>, A::Error> {
+                let mut out = Vec::new();
+                while let Some(b) = a.next_element()? {
+                    out.push(b);
+                }
+                Ok(out)
+            }
+        }
+        d.deserialize_byte_buf(V)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn messages_round_trip() {
+        let r = JobReport {
+            worker: "w1".into(),
+            lease: Lease {
+                job: 3,
+                attempt: 2,
+                lease_s: 60.0,
+            },
+            outcome: Outcome::Failed {
+                reason: "x".into(),
+            },
+        };
+        let bytes = encode(&r);
+        assert_eq!(decode::<JobReport>(&bytes, MAX_CONTROL_BYTES).unwrap(), r);
+        let u = Upload {
+            sha256: "ab".into(),
+            bytes: vec![7; 1000],
+        };
+        let bytes = encode(&u);
+        assert!(bytes.len() < 1100, "bytes are packed: {}", bytes.len());
+        assert_eq!(decode::<Upload>(&bytes, MAX_BLOB_BYTES).unwrap(), u);
+    }
+
+    #[test]
+    fn bad_messages_are_errors() {
+        let bytes = encode(&ClaimRequest {
+            worker: "w".into(),
+            host: "h".into(),
+        });
+        assert!(matches!(
+            decode::<ClaimRequest>(&bytes, 3),
+            Err(WireError::Oversized { .. })
+        ));
+        assert!(matches!(
+            decode::<ClaimRequest>(&bytes[..bytes.len() - 1], MAX_CONTROL_BYTES),
+            Err(WireError::Malformed(_))
+        ));
+        assert!(matches!(
+            decode::<ClaimRequest>(&[0xff, 0xff, 0xff], MAX_CONTROL_BYTES),
+            Err(WireError::Malformed(_))
+        ));
+        let mut other = encode(&ClaimRequest {
+            worker: "w".into(),
+            host: "h".into(),
+        });
+        other[0] = 9;
+        assert_eq!(
+            decode::<ClaimRequest>(&other, MAX_CONTROL_BYTES),
+            Err(WireError::Version { got: 9 })
+        );
+        // A huge claimed length must not allocate it.
+        let mut huge = vec![1u8];
+        huge.extend_from_slice(&[0xfd, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x7f]);
+        assert!(decode::<ClaimRequest>(&huge, MAX_CONTROL_BYTES).is_err());
+    }
+}

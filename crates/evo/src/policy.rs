@@ -1,0 +1,376 @@
+//! The evolutionary MDP: given the state (pedigree, score matrix, terrain
+//! pool, jobs in flight), a [`SelectionPolicy`] picks the next job. The
+//! niche rules and the minimal criterion live here too, as plain functions
+//! of the state, so the manager only applies their verdicts.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+
+use pedigree_proto::TerrainGenome;
+
+use crate::config::EvolveConfig;
+use crate::dag::Pedigree;
+use crate::msg::JobSpec;
+use crate::store::{Evaluation, Job, JobState, Species, Terrain, TerrainStatus};
+
+/// Everything a policy may look at.
+pub struct State<'a> {
+    /// The run's config.
+    pub config: &'a EvolveConfig,
+    /// The DAG.
+    pub dag: &'a Pedigree,
+    /// Species by id.
+    pub species: &'a [Species],
+    /// Every terrain (any status).
+    pub terrains: &'a [Terrain],
+    /// The score matrix.
+    pub scores: &'a HashMap<(i64, i64), Evaluation>,
+    /// Every job (any state).
+    pub jobs: &'a [Job],
+}
+
+/// What to do next.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Action {
+    /// Train a pure-RL specialist on one terrain.
+    Specialist {
+        /// The terrain.
+        terrain: i64,
+    },
+    /// Breed a child of two parents on the union of their niches; each
+    /// terrain is relabelled by the parent named with it.
+    Breed {
+        /// `(parent, terrains it relabels)`, two entries.
+        parents: Vec<(i64, Vec<i64>)>,
+        /// Child generation.
+        generation: u32,
+    },
+    /// Score `species` on `terrain`.
+    Evaluate {
+        /// Who.
+        species: Vec<i64>,
+        /// Where.
+        terrain: i64,
+    },
+    /// Propose mutants of a mastered terrain and evaluate them for the
+    /// minimal criterion.
+    Mutate {
+        /// The mastered terrain.
+        terrain: i64,
+    },
+}
+
+/// Chooses the next job; `None` means nothing to start now (the run is
+/// complete when nothing is in flight either).
+pub trait SelectionPolicy {
+    /// The next action given `state`.
+    fn next(&mut self, state: &State) -> Option<Action>;
+}
+
+impl State<'_> {
+    /// Terrains in the pool.
+    pub fn active(&self) -> impl Iterator<Item = &Terrain> {
+        self.terrains
+            .iter()
+            .filter(|t| t.status == TerrainStatus::Active)
+    }
+
+    fn open_jobs(&self) -> impl Iterator<Item = &Job> {
+        self.jobs
+            .iter()
+            .filter(|j| matches!(j.state, JobState::Queued | JobState::Leased))
+    }
+
+    /// Jobs ever made (including failed ones, so a failing target is not
+    /// retried forever).
+    fn tried(&self) -> impl Iterator<Item = &Job> {
+        self.jobs.iter().filter(|j| j.state != JobState::Done)
+    }
+
+    /// Species plus train jobs in flight.
+    pub fn species_planned(&self) -> usize {
+        self.species.len()
+            + self
+                .open_jobs()
+                .filter(|j| matches!(j.spec, JobSpec::Train { .. }))
+                .count()
+    }
+
+    /// The niche holders: for every active terrain, the species that scores
+    /// best on it, as species → terrains. Ties go to a species trained on
+    /// that terrain, then to the older one.
+    pub fn niches(&self) -> BTreeMap<i64, Vec<i64>> {
+        let mut out: BTreeMap<i64, Vec<i64>> = BTreeMap::new();
+        for t in self.active() {
+            if let Some(id) = best_on(self.species, self.scores, t.id) {
+                out.entry(id).or_default().push(t.id);
+            }
+        }
+        out
+    }
+
+    /// Pairs (species, active terrain) with no score and no job for it.
+    pub fn missing_evaluations(&self) -> BTreeMap<i64, Vec<i64>> {
+        let mut covered: BTreeSet<(i64, i64)> = BTreeSet::new();
+        for j in self.tried() {
+            match &j.spec {
+                JobSpec::Evaluate(e) => {
+                    for s in &e.species {
+                        for t in &e.terrains {
+                            covered.insert((s.id, t.id));
+                        }
+                    }
+                }
+                JobSpec::Train { .. } => {}
+            }
+        }
+        let mut out: BTreeMap<i64, Vec<i64>> = BTreeMap::new();
+        for t in self.active() {
+            for s in self.species {
+                if !self.scores.contains_key(&(s.id, t.id)) && !covered.contains(&(s.id, t.id)) {
+                    out.entry(t.id).or_default().push(s.id);
+                }
+            }
+        }
+        out
+    }
+
+    fn has_specialist_job(&self, terrain: i64) -> bool {
+        let trained = self
+            .species
+            .iter()
+            .any(|s| s.generation == 0 && s.niche == [terrain]);
+        trained
+            || self.tried().any(|j| match &j.spec {
+                JobSpec::Train { train, .. } => {
+                    train.parents.is_empty()
+                        && train.terrains.len() == 1
+                        && train.terrains[0].id == terrain
+                }
+                _ => false,
+            })
+    }
+
+    fn breeding_tried(&self, a: i64, b: i64) -> bool {
+        self.dag.has_child_of(a, b)
+            || self.tried().any(|j| match &j.spec {
+                JobSpec::Train { train, .. } => {
+                    let mut ps: Vec<i64> = train.parents.iter().map(|p| p.species.id).collect();
+                    ps.sort_unstable();
+                    ps == [a.min(b), a.max(b)]
+                }
+                _ => false,
+            })
+    }
+
+    fn candidates_pending(&self) -> bool {
+        self.terrains
+            .iter()
+            .any(|t| t.status == TerrainStatus::Candidate)
+    }
+
+    /// Terrains admitted by mutation so far.
+    pub fn admitted(&self) -> usize {
+        self.terrains.iter().filter(|t| t.admitted).count()
+    }
+}
+
+/// The default policy, in order of priority:
+///
+/// 1. a specialist for every gen-0 terrain (and, with
+///    `policy.specialists_on_new_terrains`, every admitted one) that has
+///    none, while `limits.max_species` allows;
+/// 2. the missing cells of the score matrix (every species on every active
+///    terrain), one evaluate job per terrain;
+/// 3. with the matrix complete: a mutation round when a species has
+///    mastered (`pool.master_threshold`) a terrain not yet mutated, one
+///    round at a time, up to `limits.max_mutations` admissions;
+/// 4. with the matrix complete: a child of the two niche holders with the
+///    largest union of niches (then the highest summed score), never the
+///    same pair twice, up to `limits.max_generations` and `max_species`.
+///
+/// A child joins the tree whatever its scores; it becomes a parent by
+/// holding a niche (being the best on some active terrain).
+#[derive(Debug, Default)]
+pub struct DefaultPolicy;
+
+impl SelectionPolicy for DefaultPolicy {
+    fn next(&mut self, s: &State) -> Option<Action> {
+        let cfg = s.config;
+        let room = s.species_planned() < cfg.limits.max_species;
+        if room {
+            for t in s.active() {
+                let wants = t.parent.is_none() || cfg.policy.specialists_on_new_terrains;
+                if wants && !s.has_specialist_job(t.id) {
+                    return Some(Action::Specialist { terrain: t.id });
+                }
+            }
+        }
+        if let Some((&terrain, species)) = s.missing_evaluations().iter().next() {
+            return Some(Action::Evaluate {
+                species: species.clone(),
+                terrain,
+            });
+        }
+        // Niches are only meaningful once every open score is in.
+        let evaluating = s
+            .open_jobs()
+            .any(|j| matches!(j.spec, JobSpec::Evaluate(_)));
+        if evaluating {
+            return None;
+        }
+        if !s.candidates_pending() && s.admitted() < cfg.limits.max_mutations {
+            for t in s.active() {
+                if t.mutated {
+                    continue;
+                }
+                let mastered = s.species.iter().any(|sp| {
+                    s.scores
+                        .get(&(sp.id, t.id))
+                        .is_some_and(|e| e.score >= cfg.pool.master_threshold)
+                });
+                if mastered {
+                    return Some(Action::Mutate { terrain: t.id });
+                }
+            }
+        }
+        if !room {
+            return None;
+        }
+        let niches = s.niches();
+        let holders: Vec<(&i64, &Vec<i64>)> = niches.iter().collect();
+        let mut best: Option<((usize, f64), Action)> = None;
+        for (i, (a, na)) in holders.iter().enumerate() {
+            for (b, nb) in &holders[i + 1..] {
+                let gen_a = s.species.iter().find(|x| x.id == **a)?.generation;
+                let gen_b = s.species.iter().find(|x| x.id == **b)?.generation;
+                let generation = gen_a.max(gen_b) + 1;
+                if generation > cfg.limits.max_generations || s.breeding_tried(**a, **b) {
+                    continue;
+                }
+                let union = na.len() + nb.len();
+                let total: f64 = na
+                    .iter()
+                    .map(|t| s.scores[&(**a, *t)].score)
+                    .chain(nb.iter().map(|t| s.scores[&(**b, *t)].score))
+                    .sum();
+                let key = (union, total);
+                if best.as_ref().is_none_or(|(k, _)| key > *k) {
+                    best = Some((
+                        key,
+                        Action::Breed {
+                            parents: vec![(**a, (*na).clone()), (**b, (*nb).clone())],
+                            generation,
+                        },
+                    ));
+                }
+            }
+        }
+        best.map(|(_, a)| a)
+    }
+}
+
+/// The species best on `terrain` (ties: trained on it, then older).
+pub fn best_on(
+    species: &[Species],
+    scores: &HashMap<(i64, i64), Evaluation>,
+    terrain: i64,
+) -> Option<i64> {
+    species
+        .iter()
+        .filter_map(|s| {
+            scores
+                .get(&(s.id, terrain))
+                .map(|e| (e.score, s.niche.contains(&terrain), -s.id))
+        })
+        .max_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)))
+        .map(|(_, _, id)| -id)
+}
+
+/// Novelty of `genome`: mean genome distance to its `k` nearest
+/// neighbours among `others` (POET's novelty over the pool and archive).
+pub fn novelty(genome: &TerrainGenome, others: &[TerrainGenome], k: usize) -> f64 {
+    let mut d: Vec<f64> = others.iter().map(|o| genome.distance(o) as f64).collect();
+    if d.is_empty() {
+        return 0.0;
+    }
+    d.sort_by(|a, b| a.total_cmp(b));
+    let k = k.clamp(1, d.len());
+    d[..k].iter().sum::<f64>() / k as f64
+}
+
+/// The verdict of a mutation round.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Admission {
+    /// The admitted candidate and its novelty, if any passed.
+    pub admit: Option<(i64, f64)>,
+    /// Candidates that passed the minimal criterion.
+    pub passed: Vec<i64>,
+    /// Active terrains to archive so the pool stays within its cap.
+    pub archive: Vec<i64>,
+}
+
+/// Applies the minimal criterion (some species scores within
+/// [`mc_low`, `mc_high`] on the candidate) and ranks the survivors by
+/// novelty against every non-candidate terrain (active, archived,
+/// rejected ones excluded).
+pub fn admit(
+    cfg: &EvolveConfig,
+    terrains: &[Terrain],
+    candidates: &[i64],
+    scores: &HashMap<(i64, i64), Evaluation>,
+) -> Admission {
+    let pool: Vec<TerrainGenome> = terrains
+        .iter()
+        .filter(|t| matches!(t.status, TerrainStatus::Active | TerrainStatus::Archived))
+        .map(|t| t.genome)
+        .collect();
+    let mut passed = Vec::new();
+    let mut admit: Option<(i64, f64)> = None;
+    for &c in candidates {
+        let Some(t) = terrains.iter().find(|t| t.id == c) else {
+            continue;
+        };
+        let mc = scores
+            .values()
+            .any(|e| e.terrain == c && e.score >= cfg.pool.mc_low && e.score <= cfg.pool.mc_high);
+        if !mc {
+            continue;
+        }
+        passed.push(c);
+        let n = novelty(&t.genome, &pool, cfg.pool.novelty_k);
+        if admit.is_none_or(|(_, best)| n > best) {
+            admit = Some((c, n));
+        }
+    }
+    let mut archive = Vec::new();
+    if admit.is_some() {
+        let mut active: Vec<&Terrain> = terrains
+            .iter()
+            .filter(|t| t.status == TerrainStatus::Active)
+            .collect();
+        active.sort_by_key(|t| t.id);
+        let over = (active.len() + 1).saturating_sub(cfg.pool.max_active);
+        archive = active.iter().take(over).map(|t| t.id).collect();
+    }
+    Admission {
+        admit,
+        passed,
+        archive,
+    }
+}
+
+/// ANNECS per generation: admitted terrains (those that passed the minimal
+/// criterion) created at or before each generation, cumulative.
+pub fn annecs(terrains: &[Terrain], max_generation: u32) -> Vec<(u32, usize)> {
+    (0..=max_generation)
+        .map(|g| {
+            (
+                g,
+                terrains
+                    .iter()
+                    .filter(|t| t.admitted && t.generation <= g)
+                    .count(),
+            )
+        })
+        .collect()
+}

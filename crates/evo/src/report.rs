@@ -1,0 +1,571 @@
+//! `runs/<name>/report/`: the pedigree as DOT and SVG (nodes coloured by
+//! generation, labelled with niche and union score), the score matrix as
+//! CSV and a PNG heatmap, ANNECS per generation, and `summary.md`. Also
+//! the renderings behind `pedigree tree` and `pedigree status`.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, Context, Result};
+use plotters::prelude::*;
+
+use crate::policy::annecs;
+use crate::store::{Edge, Evaluation, Job, JobState, Species, Store, Terrain, TerrainStatus};
+
+/// Everything a report shows, read from the store once.
+pub struct Snapshot {
+    /// Species.
+    pub species: Vec<Species>,
+    /// Edges.
+    pub edges: Vec<Edge>,
+    /// Terrains (any status).
+    pub terrains: Vec<Terrain>,
+    /// Scores by (species, terrain).
+    pub scores: HashMap<(i64, i64), Evaluation>,
+    /// Jobs.
+    pub jobs: Vec<Job>,
+    /// Event log.
+    pub events: Vec<(f64, String)>,
+    /// Run name.
+    pub name: String,
+    /// Whether the manager marked it complete.
+    pub complete: bool,
+}
+
+impl Snapshot {
+    /// Reads the store.
+    pub fn read(store: &Store) -> Result<Snapshot> {
+        Ok(Snapshot {
+            species: store.species()?,
+            edges: store.edges()?,
+            terrains: store.terrains()?,
+            scores: store
+                .evaluations()?
+                .into_iter()
+                .map(|e| ((e.species, e.terrain), e))
+                .collect(),
+            jobs: store.jobs()?,
+            events: store.events()?,
+            name: store.meta("name")?.unwrap_or_default(),
+            complete: store.meta("complete")?.is_some(),
+        })
+    }
+
+    /// Terrains shown in the matrix: active ones, then archived.
+    pub fn matrix_terrains(&self) -> Vec<&Terrain> {
+        let mut v: Vec<&Terrain> = self
+            .terrains
+            .iter()
+            .filter(|t| t.status == TerrainStatus::Active)
+            .collect();
+        v.extend(
+            self.terrains
+                .iter()
+                .filter(|t| t.status == TerrainStatus::Archived),
+        );
+        v
+    }
+
+    /// Mean score over the active terrains (the union of the pool); `None`
+    /// until every one is scored.
+    pub fn union_score(&self, species: i64) -> Option<f64> {
+        let active: Vec<i64> = self
+            .terrains
+            .iter()
+            .filter(|t| t.status == TerrainStatus::Active)
+            .map(|t| t.id)
+            .collect();
+        let s: Option<Vec<f64>> = active
+            .iter()
+            .map(|t| self.scores.get(&(species, *t)).map(|e| e.score))
+            .collect();
+        s.filter(|v| !v.is_empty())
+            .map(|v| v.iter().sum::<f64>() / v.len() as f64)
+    }
+
+    /// The best species on each active terrain.
+    pub fn best_per_terrain(&self) -> Vec<(&Terrain, Option<(i64, f64)>)> {
+        self.terrains
+            .iter()
+            .filter(|t| t.status == TerrainStatus::Active)
+            .map(|t| {
+                let best = crate::policy::best_on(&self.species, &self.scores, t.id)
+                    .map(|s| (s, self.scores[&(s, t.id)].score));
+                (t, best)
+            })
+            .collect()
+    }
+
+    fn label(&self, terrain: i64) -> String {
+        self.terrains
+            .iter()
+            .find(|t| t.id == terrain)
+            .map(|t| format!("t{}:{}", t.id, short(&t.genome)))
+            .unwrap_or_else(|| format!("t{terrain}"))
+    }
+
+    fn max_generation(&self) -> u32 {
+        self.species.iter().map(|s| s.generation).max().unwrap_or(0)
+    }
+}
+
+fn short(g: &pedigree_proto::TerrainGenome) -> String {
+    format!("{}:{:.2}", g.kind.name(), g.difficulty)
+}
+
+/// Colours by generation (colour-blind friendly, Okabe–Ito).
+const GENERATION_COLOURS: [&str; 8] = [
+    "#E69F00", "#56B4E9", "#009E73", "#F0E442", "#0072B2", "#D55E00", "#CC79A7", "#999999",
+];
+
+fn colour(generation: u32) -> &'static str {
+    GENERATION_COLOURS[generation as usize % GENERATION_COLOURS.len()]
+}
+
+fn node_label(snap: &Snapshot, s: &Species) -> (String, String, String) {
+    let niche: Vec<String> = s.niche.iter().map(|t| snap.label(*t)).collect();
+    let union = snap
+        .union_score(s.id)
+        .map(|u| format!("union {u:.2} m"))
+        .unwrap_or_else(|| "union –".into());
+    (
+        format!("{} (gen {})", s.name, s.generation),
+        niche.join(", "),
+        union,
+    )
+}
+
+/// The pedigree in Graphviz DOT.
+pub fn dot(snap: &Snapshot) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "digraph pedigree {{");
+    let _ = writeln!(out, "  rankdir=TB;");
+    let _ = writeln!(out, "  node [shape=box, style=\"rounded,filled\", fontname=\"DejaVu Sans\"];");
+    for s in &snap.species {
+        let (a, b, c) = node_label(snap, s);
+        let _ = writeln!(
+            out,
+            "  {} [label=\"{}\\n{}\\n{}\", fillcolor=\"{}\"];",
+            s.name,
+            esc(&a),
+            esc(&b),
+            esc(&c),
+            colour(s.generation)
+        );
+    }
+    for e in &snap.edges {
+        let labels: Vec<String> = e.terrains.iter().map(|t| format!("t{t}")).collect();
+        let _ = writeln!(
+            out,
+            "  s{} -> s{} [label=\"{}\"];",
+            e.parent,
+            e.child,
+            esc(&labels.join(","))
+        );
+    }
+    let _ = writeln!(out, "}}");
+    out
+}
+
+fn esc(s: &str) -> String {
+    s.replace('\\', "\\\\").replace('"', "\\\"")
+}
+
+fn xml(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+/// The pedigree as a standalone SVG: one row per generation, edges from
+/// parents down to children.
+pub fn svg(snap: &Snapshot) -> String {
+    let (w_node, h_node, gap_x, gap_y, margin) = (230.0, 62.0, 30.0, 70.0, 20.0);
+    let mut rows: BTreeMap<u32, Vec<&Species>> = BTreeMap::new();
+    for s in &snap.species {
+        rows.entry(s.generation).or_default().push(s);
+    }
+    let widest = rows.values().map(|r| r.len()).max().unwrap_or(1).max(1) as f64;
+    let width = margin * 2.0 + widest * w_node + (widest - 1.0) * gap_x;
+    let height = margin * 2.0 + 30.0 + rows.len().max(1) as f64 * (h_node + gap_y);
+    let mut pos: HashMap<i64, (f64, f64)> = HashMap::new();
+    for (row, (_, members)) in rows.iter().enumerate() {
+        let n = members.len() as f64;
+        let row_w = n * w_node + (n - 1.0) * gap_x;
+        let x0 = (width - row_w) / 2.0;
+        for (i, s) in members.iter().enumerate() {
+            pos.insert(
+                s.id,
+                (
+                    x0 + i as f64 * (w_node + gap_x),
+                    margin + 30.0 + row as f64 * (h_node + gap_y),
+                ),
+            );
+        }
+    }
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{width:.0}" height="{height:.0}" viewBox="0 0 {width:.0} {height:.0}" font-family="DejaVu Sans, sans-serif">"#
+    );
+    let _ = writeln!(out, r#"<rect width="100%" height="100%" fill="white"/>"#);
+    let _ = writeln!(
+        out,
+        r#"<text x="{margin}" y="{}" font-size="16" font-weight="bold">pedigree of {}: {} species</text>"#,
+        margin + 12.0,
+        xml(&snap.name),
+        snap.species.len()
+    );
+    for e in &snap.edges {
+        let (Some(&(px, py)), Some(&(cx, cy))) = (pos.get(&e.parent), pos.get(&e.child)) else {
+            continue;
+        };
+        let (x1, y1, x2, y2) = (px + w_node / 2.0, py + h_node, cx + w_node / 2.0, cy);
+        let my = (y1 + y2) / 2.0;
+        let _ = writeln!(
+            out,
+            r##"<path d="M{x1:.1},{y1:.1} C{x1:.1},{my:.1} {x2:.1},{my:.1} {x2:.1},{y2:.1}" fill="none" stroke="#555" stroke-width="1.5" marker-end="url(#arrow)"/>"##
+        );
+    }
+    let _ = writeln!(
+        out,
+        r##"<defs><marker id="arrow" viewBox="0 0 10 10" refX="10" refY="5" markerWidth="7" markerHeight="7" orient="auto"><path d="M0,0 L10,5 L0,10 z" fill="#555"/></marker></defs>"##
+    );
+    for s in &snap.species {
+        let (x, y) = pos[&s.id];
+        let (a, b, c) = node_label(snap, s);
+        let _ = writeln!(
+            out,
+            r##"<g><title>{}</title><rect x="{x:.1}" y="{y:.1}" width="{w_node}" height="{h_node}" rx="8" fill="{}" stroke="#333"/>"##,
+            xml(&format!("{} blob {}", s.name, s.blob)),
+            colour(s.generation)
+        );
+        for (i, (text, size)) in [(a, 13), (b, 11), (c, 11)].iter().enumerate() {
+            let _ = writeln!(
+                out,
+                r#"<text x="{:.1}" y="{:.1}" font-size="{size}" text-anchor="middle">{}</text>"#,
+                x + w_node / 2.0,
+                y + 18.0 + i as f64 * 17.0,
+                xml(text)
+            );
+        }
+        let _ = writeln!(out, "</g>");
+    }
+    let _ = writeln!(out, "</svg>");
+    out
+}
+
+/// The pedigree as JSON (species with parents, scores and provenance).
+pub fn json(snap: &Snapshot) -> serde_json::Value {
+    let species: Vec<_> = snap
+        .species
+        .iter()
+        .map(|s| {
+            let parents: Vec<_> = snap
+                .edges
+                .iter()
+                .filter(|e| e.child == s.id)
+                .map(|e| serde_json::json!({"species": e.parent, "terrains": e.terrains}))
+                .collect();
+            let scores: BTreeMap<String, f64> = snap
+                .scores
+                .values()
+                .filter(|e| e.species == s.id)
+                .map(|e| (format!("t{}", e.terrain), e.score))
+                .collect();
+            serde_json::json!({
+                "id": s.id,
+                "name": s.name,
+                "generation": s.generation,
+                "blob": s.blob,
+                "niche": s.niche,
+                "parents": parents,
+                "scores": scores,
+                "union_score": snap.union_score(s.id),
+                "provenance": s.provenance,
+            })
+        })
+        .collect();
+    let terrains: Vec<_> = snap
+        .terrains
+        .iter()
+        .map(|t| {
+            serde_json::json!({
+                "id": t.id,
+                "genome": t.genome,
+                "label": t.genome.to_string(),
+                "parent": t.parent,
+                "status": t.status,
+                "generation": t.generation,
+                "admitted": t.admitted,
+                "novelty": t.novelty,
+            })
+        })
+        .collect();
+    serde_json::json!({"run": snap.name, "complete": snap.complete, "species": species, "terrains": terrains})
+}
+
+/// The score matrix as CSV: one row per species, one column per terrain
+/// (active, then archived), then the union score.
+pub fn scores_csv(snap: &Snapshot) -> String {
+    let ts = snap.matrix_terrains();
+    let mut out = String::from("species,generation");
+    for t in &ts {
+        let _ = write!(out, ",{}", snap.label(t.id));
+    }
+    out.push_str(",union\n");
+    for s in &snap.species {
+        let _ = write!(out, "{},{}", s.name, s.generation);
+        for t in &ts {
+            match snap.scores.get(&(s.id, t.id)) {
+                Some(e) => {
+                    let _ = write!(out, ",{:.4}", e.score);
+                }
+                None => out.push(','),
+            }
+        }
+        match snap.union_score(s.id) {
+            Some(u) => {
+                let _ = writeln!(out, ",{u:.4}");
+            }
+            None => out.push_str(",\n"),
+        }
+    }
+    out
+}
+
+static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+
+fn register_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+}
+
+/// The score matrix as a PNG heatmap (viridis-like ramp, values printed).
+pub fn heatmap_png(snap: &Snapshot, path: &Path) -> Result<()> {
+    register_font();
+    let ts = snap.matrix_terrains();
+    let (cell_w, cell_h, left, top) = (120u32, 34u32, 150u32, 70u32);
+    let w = left + cell_w * ts.len().max(1) as u32 + 20;
+    let h = top + cell_h * snap.species.len().max(1) as u32 + 50;
+    let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
+    let err = |e: String| anyhow!("{}: {e}", path.display());
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    let (lo, hi) = snap
+        .scores
+        .values()
+        .map(|e| e.score)
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(x), b.max(x)));
+    let span = if hi > lo { hi - lo } else { 1.0 };
+    let title = ("sans-serif", 18).into_font();
+    root.draw(&Text::new(
+        format!("score matrix of {} (median distance, m)", snap.name),
+        (10, 10),
+        title,
+    ))
+    .map_err(|e| err(e.to_string()))?;
+    let small = ("sans-serif", 12).into_font();
+    for (j, t) in ts.iter().enumerate() {
+        let x = (left + j as u32 * cell_w) as i32;
+        let label = snap.label(t.id)
+            + if t.status == TerrainStatus::Archived {
+                " (arch.)"
+            } else {
+                ""
+            };
+        root.draw(&Text::new(label, (x + 4, top as i32 - 22), small.clone()))
+            .map_err(|e| err(e.to_string()))?;
+    }
+    for (i, s) in snap.species.iter().enumerate() {
+        let y = (top + i as u32 * cell_h) as i32;
+        root.draw(&Text::new(
+            format!("{} (gen {})", s.name, s.generation),
+            (10, y + 10),
+            small.clone(),
+        ))
+        .map_err(|e| err(e.to_string()))?;
+        for (j, t) in ts.iter().enumerate() {
+            let x = (left + j as u32 * cell_w) as i32;
+            let cell = [(x, y), (x + cell_w as i32 - 2, y + cell_h as i32 - 2)];
+            match snap.scores.get(&(s.id, t.id)) {
+                Some(e) => {
+                    let f = ((e.score - lo) / span).clamp(0.0, 1.0);
+                    let c = ramp(f);
+                    root.draw(&Rectangle::new(cell, c.filled()))
+                        .map_err(|e| err(e.to_string()))?;
+                    let ink = if f > 0.6 { BLACK } else { WHITE };
+                    root.draw(&Text::new(
+                        format!("{:.2}", e.score),
+                        (x + 40, y + 10),
+                        small.clone().color(&ink),
+                    ))
+                    .map_err(|e| err(e.to_string()))?;
+                }
+                None => {
+                    root.draw(&Rectangle::new(cell, RGBColor(230, 230, 230).filled()))
+                        .map_err(|e| err(e.to_string()))?;
+                }
+            }
+        }
+    }
+    root.draw(&Text::new(
+        format!("colour: {lo:.2} m (dark) to {hi:.2} m (light); grey = not scored"),
+        (10, h as i32 - 30),
+        small,
+    ))
+    .map_err(|e| err(e.to_string()))?;
+    root.present().map_err(|e| err(e.to_string()))?;
+    Ok(())
+}
+
+/// A dark-purple → teal → yellow ramp (viridis' endpoints).
+fn ramp(f: f64) -> RGBColor {
+    let stops = [(68.0, 1.0, 84.0), (33.0, 145.0, 140.0), (253.0, 231.0, 37.0)];
+    let (a, b, t) = if f < 0.5 {
+        (stops[0], stops[1], f * 2.0)
+    } else {
+        (stops[1], stops[2], (f - 0.5) * 2.0)
+    };
+    let mix = |x: f64, y: f64| (x + (y - x) * t).round() as u8;
+    RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
+}
+
+/// `summary.md`.
+pub fn summary(snap: &Snapshot) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "# Evolution run `{}`\n", snap.name);
+    let done = snap.jobs.iter().filter(|j| j.state == JobState::Done).count();
+    let failed: Vec<&Job> = snap.jobs.iter().filter(|j| j.state == JobState::Failed).collect();
+    let _ = writeln!(
+        out,
+        "{} — {} species over {} generation(s), {} terrains in the pool ({} active), {done} jobs done, {} failed.\n",
+        if snap.complete { "Complete" } else { "In progress" },
+        snap.species.len(),
+        snap.max_generation() + 1,
+        snap.terrains
+            .iter()
+            .filter(|t| matches!(t.status, TerrainStatus::Active | TerrainStatus::Archived))
+            .count(),
+        snap.terrains.iter().filter(|t| t.status == TerrainStatus::Active).count(),
+        failed.len()
+    );
+    let _ = writeln!(out, "Files: `pedigree.svg`, `pedigree.dot`, `scores.csv`, `scores.png`, `annecs.csv`.\n");
+    let _ = writeln!(out, "## Best species per terrain\n");
+    let _ = writeln!(out, "| terrain | best | score (m) |\n|---|---|---|");
+    for (t, best) in snap.best_per_terrain() {
+        match best {
+            Some((s, sc)) => {
+                let _ = writeln!(out, "| {} | s{s} | {sc:.2} |", snap.label(t.id));
+            }
+            None => {
+                let _ = writeln!(out, "| {} | – | – |", snap.label(t.id));
+            }
+        }
+    }
+    let _ = writeln!(out, "\n## Children against their parents (union of the pool)\n");
+    let _ = writeln!(out, "| child | parents | child union (m) | best parent union (m) | beats both |\n|---|---|---|---|---|");
+    for s in snap.species.iter().filter(|s| s.generation > 0) {
+        let parents: Vec<i64> = snap.edges.iter().filter(|e| e.child == s.id).map(|e| e.parent).collect();
+        let child = snap.union_score(s.id);
+        let best_parent = parents
+            .iter()
+            .filter_map(|p| snap.union_score(*p))
+            .fold(None::<f64>, |a, x| Some(a.map_or(x, |a| a.max(x))));
+        let fmt = |v: Option<f64>| v.map(|v| format!("{v:.2}")).unwrap_or_else(|| "–".into());
+        let beats = match (child, best_parent) {
+            (Some(c), Some(p)) => if c > p { "yes" } else { "no" },
+            _ => "–",
+        };
+        let names: Vec<String> = parents.iter().map(|p| format!("s{p}")).collect();
+        let _ = writeln!(out, "| {} | {} | {} | {} | {beats} |", s.name, names.join(" × "), fmt(child), fmt(best_parent));
+    }
+    let _ = writeln!(out, "\n## ANNECS (admitted terrains passing the minimal criterion, cumulative)\n");
+    let _ = writeln!(out, "| generation | ANNECS |\n|---|---|");
+    for (g, n) in annecs(&snap.terrains, snap.max_generation()) {
+        let _ = writeln!(out, "| {g} | {n} |");
+    }
+    if !failed.is_empty() {
+        let _ = writeln!(out, "\n## Failed jobs\n");
+        for j in failed {
+            let _ = writeln!(out, "- job {} ({}): {}", j.id, j.spec.kind(), j.failures.join("; "));
+        }
+    }
+    let _ = writeln!(out, "\n## Event log\n");
+    for (_, e) in &snap.events {
+        let _ = writeln!(out, "- {e}");
+    }
+    out
+}
+
+/// Writes `<run>/report/` and returns its path.
+pub fn write(run_dir: &Path, store: &Store) -> Result<PathBuf> {
+    let snap = Snapshot::read(store)?;
+    let dir = run_dir.join("report");
+    std::fs::create_dir_all(&dir).with_context(|| dir.display().to_string())?;
+    let put = |name: &str, text: String| -> Result<()> {
+        let p = dir.join(name);
+        std::fs::write(&p, text).with_context(|| p.display().to_string())
+    };
+    put("pedigree.dot", dot(&snap))?;
+    put("pedigree.svg", svg(&snap))?;
+    put("pedigree.json", serde_json::to_string_pretty(&json(&snap))?)?;
+    put("scores.csv", scores_csv(&snap))?;
+    let mut a = String::from("generation,annecs\n");
+    for (g, n) in annecs(&snap.terrains, snap.max_generation()) {
+        let _ = writeln!(a, "{g},{n}");
+    }
+    put("annecs.csv", a)?;
+    put("summary.md", summary(&snap))?;
+    heatmap_png(&snap, &dir.join("scores.png"))?;
+    Ok(dir)
+}
+
+/// `pedigree status`: a few lines on the run and its jobs.
+pub fn status_text(snap: &Snapshot) -> String {
+    let mut out = String::new();
+    let count = |s: JobState| snap.jobs.iter().filter(|j| j.state == s).count();
+    let _ = writeln!(
+        out,
+        "run {}: {} — {} species, generation {}, {} active terrains, ANNECS {}",
+        snap.name,
+        if snap.complete { "complete" } else { "running or stopped" },
+        snap.species.len(),
+        snap.max_generation(),
+        snap.terrains.iter().filter(|t| t.status == TerrainStatus::Active).count(),
+        snap.terrains.iter().filter(|t| t.admitted).count()
+    );
+    let _ = writeln!(
+        out,
+        "jobs: {} queued, {} leased, {} done, {} failed",
+        count(JobState::Queued),
+        count(JobState::Leased),
+        count(JobState::Done),
+        count(JobState::Failed)
+    );
+    for j in &snap.jobs {
+        let detail = match (&j.lease, j.state) {
+            (Some(l), JobState::Leased) => match &l.progress {
+                Some(p) => format!(
+                    "{} attempt {}: {} {}/{} it, {:.0} env steps/s",
+                    l.worker, l.attempt, p.phase, p.iteration, p.iterations, p.steps_per_s
+                ),
+                None => format!("{} attempt {}: starting", l.worker, l.attempt),
+            },
+            (_, JobState::Failed) => j.failures.last().cloned().unwrap_or_default(),
+            _ => String::new(),
+        };
+        let _ = writeln!(
+            out,
+            "  job {:>3} {:<10} {:<7} {}",
+            j.id,
+            j.spec.kind(),
+            format!("{:?}", j.state).to_lowercase(),
+            detail
+        );
+    }
+    out
+}

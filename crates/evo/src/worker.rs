@@ -1,0 +1,577 @@
+//! `pedigree worker`: one compute instance. It waits for the manager's
+//! liveliness token, claims a job, fetches (and verifies) the parents'
+//! blobs, runs the job's process graph through `pedigree launch`, scores the
+//! product with `pedigree eval`, uploads the checkpoint and reports, while
+//! publishing progress that keeps its lease alive. Its own liveliness token
+//! tells the manager when it is gone.
+
+use std::io::{BufRead, Read, Seek, SeekFrom};
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context, Result};
+use pedigree_learn::checkpoint::sha256_hex;
+
+use crate::blob::{self, BlobError, BlobStore};
+use crate::control::{self, Keys};
+use crate::msg::{
+    self, Ack, BlobReply, ClaimReply, ClaimRequest, EvalSpec, JobReport, JobSpec, Lease, Outcome,
+    Progress, Score, TrainSpec, Upload, MAX_BLOB_BYTES, MAX_CONTROL_BYTES,
+};
+
+/// What `pedigree worker` is told.
+#[derive(Debug, Clone)]
+pub struct WorkerOptions {
+    /// The run's name (its key prefix).
+    pub run: String,
+    /// The manager's endpoint.
+    pub connect: String,
+    /// A zenoh config file (TLS, access control).
+    pub zenoh_config: Option<PathBuf>,
+    /// This worker's folder: blob cache, job folders, logs.
+    pub dir: PathBuf,
+    /// Worker id (default: `<host>-<pid>`).
+    pub id: Option<String>,
+    /// Exit after this many jobs.
+    pub max_jobs: Option<usize>,
+    /// Give up when no manager is seen for this long (seconds).
+    pub manager_timeout_s: f64,
+    /// Seconds between progress messages.
+    pub progress_s: f64,
+    /// The `pedigree` binary to spawn.
+    pub binary: PathBuf,
+}
+
+struct Worker {
+    opts: WorkerOptions,
+    id: String,
+    keys: Keys,
+    session: zenoh::Session,
+    cache: BlobStore,
+    stop: Arc<AtomicBool>,
+    progress: Arc<Mutex<Option<Progress>>>,
+}
+
+fn log(id: &str, text: &str) {
+    eprintln!("worker {id}: {text}");
+}
+
+/// Runs the worker until the manager says the run is done, `max_jobs` are
+/// done, or `stop` is raised.
+pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
+    let id = opts
+        .id
+        .clone()
+        .unwrap_or_else(|| format!("{}-{}", control::host_name(), std::process::id()));
+    if id.is_empty() || !id.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_') {
+        bail!("--id `{id}`: use letters, digits, `-` and `_`");
+    }
+    std::fs::create_dir_all(&opts.dir).with_context(|| opts.dir.display().to_string())?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    rt.block_on(async move {
+        let zcfg = control::session_config(opts.zenoh_config.as_deref(), None, Some(&opts.connect))?;
+        let session = control::open(zcfg, &format!("worker {id} → {}", opts.connect)).await?;
+        let keys = Keys::new(&opts.run);
+        let _token = session
+            .liveliness()
+            .declare_token(keys.worker(&id))
+            .await
+            .map_err(|e| anyhow!("zenoh: {e}"))?;
+        let cache = BlobStore::open(opts.dir.join("cache"))?;
+        let mut w = Worker {
+            opts,
+            id,
+            keys,
+            session,
+            cache,
+            stop,
+            progress: Arc::new(Mutex::new(None)),
+        };
+        let publisher = w.spawn_progress();
+        let result = w.main_loop().await;
+        publisher.abort();
+        let _ = w.session.close().await;
+        result
+    })
+}
+
+impl Worker {
+    fn spawn_progress(&self) -> tokio::task::JoinHandle<()> {
+        let session = self.session.clone();
+        let key = self.keys.progress(&self.id);
+        let state = self.progress.clone();
+        let every = Duration::from_secs_f64(self.opts.progress_s);
+        tokio::spawn(async move {
+            loop {
+                tokio::time::sleep(every).await;
+                let msg = state.lock().unwrap().clone();
+                if let Some(p) = msg {
+                    let _ = session.put(&key, msg::encode(&p)).await;
+                }
+            }
+        })
+    }
+
+    fn set_progress(&self, lease: &Lease, phase: &str, iteration: u64, iterations: u64, sps: f64) {
+        *self.progress.lock().unwrap() = Some(Progress {
+            worker: self.id.clone(),
+            job: lease.job,
+            attempt: lease.attempt,
+            phase: phase.into(),
+            iteration,
+            iterations,
+            steps_per_s: sps,
+        });
+    }
+
+    async fn wait_for_manager(&self) -> Result<()> {
+        let start = Instant::now();
+        let mut said = false;
+        loop {
+            if self.stop.load(Ordering::Relaxed) {
+                bail!("stopped while waiting for the manager");
+            }
+            let replies = self
+                .session
+                .liveliness()
+                .get(self.keys.manager())
+                .timeout(Duration::from_secs(1))
+                .await
+                .map_err(|e| anyhow!("zenoh: {e}"))?;
+            if let Ok(r) = replies.recv_async().await {
+                if r.result().is_ok() {
+                    return Ok(());
+                }
+            }
+            if start.elapsed().as_secs_f64() > self.opts.manager_timeout_s {
+                bail!(
+                    "no manager of run {} answered at {} for {:.0} s",
+                    self.opts.run,
+                    self.opts.connect,
+                    self.opts.manager_timeout_s
+                );
+            }
+            if !said {
+                log(&self.id, &format!("waiting for the manager at {}", self.opts.connect));
+                said = true;
+            }
+            tokio::time::sleep(Duration::from_millis(500)).await;
+        }
+    }
+
+    /// One query with one reply; `None` when nobody answered in time.
+    async fn ask(&self, key: &str, payload: Vec<u8>, timeout: Duration) -> Result<Option<Vec<u8>>> {
+        let replies = self
+            .session
+            .get(key)
+            .payload(payload)
+            .timeout(timeout)
+            .await
+            .map_err(|e| anyhow!("zenoh query {key}: {e}"))?;
+        while let Ok(r) = replies.recv_async().await {
+            if let Ok(sample) = r.result() {
+                return Ok(Some(sample.payload().to_bytes().into_owned()));
+            }
+        }
+        Ok(None)
+    }
+
+    async fn main_loop(&mut self) -> Result<()> {
+        let mut done = 0usize;
+        loop {
+            if self.stop.load(Ordering::Relaxed) {
+                log(&self.id, "stopping (signal)");
+                return Ok(());
+            }
+            self.wait_for_manager().await?;
+            let req = ClaimRequest {
+                worker: self.id.clone(),
+                host: control::host_name(),
+            };
+            let Some(bytes) = self
+                .ask(&self.keys.claim(), msg::encode(&req), Duration::from_secs(10))
+                .await?
+            else {
+                continue;
+            };
+            match msg::decode::<ClaimReply>(&bytes, MAX_CONTROL_BYTES) {
+                Err(e) => log(&self.id, &format!("dropped a malformed claim reply: {e}")),
+                Ok(ClaimReply::Done) => {
+                    log(&self.id, "the run is complete");
+                    return Ok(());
+                }
+                Ok(ClaimReply::Wait { retry_s }) => {
+                    tokio::time::sleep(Duration::from_secs_f64(retry_s.clamp(0.1, 30.0))).await;
+                }
+                Ok(ClaimReply::Job { lease, spec }) => {
+                    log(
+                        &self.id,
+                        &format!("job {} ({}) attempt {}", lease.job, spec.kind(), lease.attempt),
+                    );
+                    self.set_progress(&lease, "fetch", 0, 0, 0.0);
+                    let outcome = match self.execute(&lease, &spec).await {
+                        Ok(o) => o,
+                        Err(e) => {
+                            log(&self.id, &format!("job {} failed: {e:#}", lease.job));
+                            Outcome::Failed {
+                                reason: format!("{e:#}"),
+                            }
+                        }
+                    };
+                    self.send_report(&lease, outcome).await?;
+                    *self.progress.lock().unwrap() = None;
+                    done += 1;
+                    if self.opts.max_jobs.is_some_and(|m| done >= m) {
+                        log(&self.id, &format!("{done} job(s) done (--max-jobs)"));
+                        return Ok(());
+                    }
+                }
+            }
+        }
+    }
+
+    async fn send_report(&self, lease: &Lease, outcome: Outcome) -> Result<()> {
+        let report = JobReport {
+            worker: self.id.clone(),
+            lease: lease.clone(),
+            outcome,
+        };
+        // The manager may be restarting: keep trying while the lease could
+        // still be honoured.
+        let patience = Instant::now();
+        loop {
+            if let Some(bytes) = self
+                .ask(&self.keys.report(), msg::encode(&report), Duration::from_secs(20))
+                .await?
+            {
+                match msg::decode::<Ack>(&bytes, MAX_CONTROL_BYTES) {
+                    Ok(Ack::Accepted) => return Ok(()),
+                    Ok(Ack::Refused(why)) => {
+                        log(&self.id, &format!("the manager refused job {}'s result: {why}", lease.job));
+                        return Ok(());
+                    }
+                    Err(e) => log(&self.id, &format!("malformed ack: {e}")),
+                }
+            }
+            if patience.elapsed().as_secs_f64() > self.opts.manager_timeout_s {
+                log(&self.id, &format!("gave up reporting job {}: no manager", lease.job));
+                return Ok(());
+            }
+            if self.stop.load(Ordering::Relaxed) {
+                return Ok(());
+            }
+            let _ = self.wait_for_manager().await;
+        }
+    }
+
+    /// A verified copy of blob `sha`: from the cache, else from the manager.
+    async fn fetch(&self, sha: &str) -> Result<Vec<u8>> {
+        match self.cache.get(sha) {
+            Ok(b) => return Ok(b),
+            Err(BlobError::Missing { .. }) => {}
+            Err(e @ BlobError::Corrupt { .. }) => {
+                log(&self.id, &format!("refusing cached {e}; fetching a good copy from the manager"));
+                self.cache.quarantine(sha)?;
+            }
+            Err(e) => return Err(e.into()),
+        }
+        for attempt in 1..=2 {
+            let bytes = self
+                .ask(&self.keys.blob(sha), Vec::new(), Duration::from_secs(120))
+                .await?
+                .ok_or_else(|| anyhow!("blob {sha}: the manager did not answer"))?;
+            match msg::decode::<BlobReply>(&bytes, MAX_BLOB_BYTES)? {
+                BlobReply::Missing(why) => bail!("parent blob {sha}: {why}"),
+                BlobReply::Found(b) => {
+                    let got = sha256_hex(&b);
+                    if got == sha {
+                        self.cache.put(&b)?;
+                        return Ok(b);
+                    }
+                    log(
+                        &self.id,
+                        &format!("refusing blob {sha} from the manager: its bytes hash to {got} (try {attempt} of 2)"),
+                    );
+                }
+            }
+        }
+        bail!("blob {sha} arrived corrupt twice (sha256 mismatch)")
+    }
+
+    async fn unpacked(&self, sha: &str) -> Result<PathBuf> {
+        let bytes = self.fetch(sha).await?;
+        blob::unpack_checkpoint(&bytes, &self.opts.dir.join("parents").join(sha))
+            .with_context(|| format!("unpacking blob {sha}"))
+    }
+
+    async fn execute(&self, lease: &Lease, spec: &JobSpec) -> Result<Outcome> {
+        match spec {
+            JobSpec::Train { train, eval } => self.train(lease, train, eval).await,
+            JobSpec::Evaluate(eval) => {
+                let mut scores = Vec::new();
+                for (i, s) in eval.species.iter().enumerate() {
+                    self.set_progress(lease, "eval", i as u64, eval.species.len() as u64, 0.0);
+                    let manifest = self.unpacked(&s.blob).await?;
+                    scores.extend(self.evaluate(lease, &manifest, s.id, eval).await?);
+                }
+                Ok(Outcome::Evaluated { scores })
+            }
+        }
+    }
+
+    fn job_dir(&self, lease: &Lease) -> PathBuf {
+        self.opts
+            .dir
+            .join("jobs")
+            .join(format!("j{}a{}", lease.job, lease.attempt))
+    }
+
+    async fn train(&self, lease: &Lease, train: &TrainSpec, eval: &EvalSpec) -> Result<Outcome> {
+        let mut table: toml::Table =
+            toml::from_str(&train.job_toml).context("the job's TOML from the manager")?;
+        let mut manifests = Vec::new();
+        for p in &train.parents {
+            manifests.push(self.unpacked(&p.species.blob).await?);
+        }
+        if let Some(toml::Value::Array(experts)) = table.get_mut("experts") {
+            if experts.len() != manifests.len() {
+                bail!("the job names {} experts but {} parents", experts.len(), manifests.len());
+            }
+            for (e, m) in experts.iter_mut().zip(&manifests) {
+                if let toml::Value::Table(t) = e {
+                    t.insert("checkpoint".into(), toml::Value::String(m.display().to_string()));
+                }
+            }
+        }
+        let iterations = table
+            .get("budget")
+            .and_then(|b| b.get("iterations"))
+            .and_then(|i| i.as_integer())
+            .unwrap_or(0) as u64;
+        let dir = self.job_dir(lease);
+        std::fs::create_dir_all(&dir).with_context(|| dir.display().to_string())?;
+        let job_file = dir.join(format!("{}.toml", train.name));
+        std::fs::write(&job_file, toml::to_string(&table)?)
+            .with_context(|| job_file.display().to_string())?;
+        let job_name = format!("{}-j{}a{}", self.opts.run, lease.job, lease.attempt);
+        let log_path = dir.join("launch.log");
+        let started = Instant::now();
+        let mut child = spawn_logged(
+            Command::new(&self.opts.binary)
+                .arg("launch")
+                .arg(&job_file)
+                .arg("--out")
+                .arg(&dir)
+                .arg("--job")
+                .arg(&job_name),
+            &log_path,
+            libc::SIGTERM,
+        )?;
+        // The launcher's layout: <out>/<name>/jobs/<job>/ holds the learner's run.
+        let run_dir = dir.join(&train.name).join("jobs").join(&job_name);
+        let metrics = run_dir.join("metrics.csv");
+        let status = loop {
+            if let Some(status) = child.try_wait()? {
+                break status;
+            }
+            if self.stop.load(Ordering::Relaxed) {
+                // SAFETY: signalling our own child.
+                unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+                let _ = child.wait();
+                bail!("the worker was stopped");
+            }
+            let (it, sps) = last_iteration(&metrics).unwrap_or((0, 0.0));
+            self.set_progress(lease, "train", it, iterations, sps);
+            tokio::time::sleep(Duration::from_millis(500)).await;
+        };
+        let train_s = started.elapsed().as_secs_f64();
+        if !status.success() {
+            bail!(
+                "pedigree launch exited with {status}; the end of {}:\n{}",
+                log_path.display(),
+                tail(&log_path, 12)
+            );
+        }
+        let ckpt = run_dir.join("checkpoints").join("latest.json");
+        let manifest = pedigree_learn::checkpoint::read_manifest(&ckpt)
+            .context("the trained checkpoint")?;
+        self.set_progress(lease, "eval", iterations, iterations, 0.0);
+        let scores = self.evaluate(lease, &ckpt, 0, eval).await?;
+        self.set_progress(lease, "upload", iterations, iterations, 0.0);
+        let bytes = blob::pack_checkpoint(&ckpt)?;
+        let sha = self.cache.put(&bytes)?;
+        let up = Upload {
+            sha256: sha.clone(),
+            bytes,
+        };
+        let reply = self
+            .ask(&self.keys.upload(), msg::encode(&up), Duration::from_secs(120))
+            .await?
+            .ok_or_else(|| anyhow!("upload of {sha}: the manager did not answer"))?;
+        match msg::decode::<Ack>(&reply, MAX_CONTROL_BYTES)? {
+            Ack::Accepted => {}
+            Ack::Refused(why) => bail!("the manager refused the checkpoint: {why}"),
+        }
+        Ok(Outcome::Trained {
+            blob: sha,
+            iterations: manifest.provenance.iteration,
+            env_steps: manifest.provenance.env_steps,
+            train_s,
+            scores,
+        })
+    }
+
+    /// Scores one checkpoint with `pedigree eval` on the spec's terrains.
+    async fn evaluate(
+        &self,
+        lease: &Lease,
+        manifest: &Path,
+        species: i64,
+        eval: &EvalSpec,
+    ) -> Result<Vec<Score>> {
+        let dir = self.job_dir(lease);
+        std::fs::create_dir_all(&dir).with_context(|| dir.display().to_string())?;
+        let mut env: toml::Table = toml::from_str(&eval.env_toml).context("the job's env TOML")?;
+        let terrains: Vec<toml::Value> = eval
+            .terrains
+            .iter()
+            .map(|t| toml::Value::try_from(t.genome))
+            .collect::<Result<_, _>>()?;
+        env.insert("terrains".into(), toml::Value::Array(terrains));
+        let env_file = dir.join(format!("eval-env-{species}.toml"));
+        std::fs::write(&env_file, toml::to_string(&env)?)
+            .with_context(|| env_file.display().to_string())?;
+        let log_path = dir.join(format!("eval-{species}.log"));
+        let out_path = dir.join(format!("eval-{species}.json"));
+        let mut cmd = Command::new(&self.opts.binary);
+        cmd.arg("eval")
+            .arg(manifest)
+            .arg("--env")
+            .arg(&env_file)
+            .arg("--envs-per-terrain")
+            .arg(eval.envs_per_terrain.to_string())
+            .arg("--episodes")
+            .arg(eval.episodes.to_string())
+            .arg("--seed")
+            .arg(eval.seed.to_string())
+            .arg("--json")
+            .arg("--out")
+            .arg(&out_path);
+        if eval.stochastic {
+            cmd.arg("--stochastic");
+        }
+        let mut child = spawn_logged(&mut cmd, &log_path, libc::SIGKILL)?;
+        let status = loop {
+            if let Some(s) = child.try_wait()? {
+                break s;
+            }
+            if self.stop.load(Ordering::Relaxed) {
+                let _ = child.kill();
+                bail!("the worker was stopped");
+            }
+            tokio::time::sleep(Duration::from_millis(200)).await;
+        };
+        if !status.success() {
+            bail!(
+                "pedigree eval exited with {status}; the end of {}:\n{}",
+                log_path.display(),
+                tail(&log_path, 12)
+            );
+        }
+        let text = std::fs::read_to_string(&out_path).with_context(|| out_path.display().to_string())?;
+        let v: serde_json::Value = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not JSON", out_path.display()))?;
+        let rows = v["terrains"]
+            .as_array()
+            .ok_or_else(|| anyhow!("{}: no `terrains` array", out_path.display()))?;
+        if rows.len() != eval.terrains.len() {
+            bail!(
+                "{}: {} terrain rows for {} terrains",
+                out_path.display(),
+                rows.len(),
+                eval.terrains.len()
+            );
+        }
+        let num = |r: &serde_json::Value, k: &str| -> Result<f64> {
+            r[k].as_f64()
+                .ok_or_else(|| anyhow!("{}: `{k}` is not a number", out_path.display()))
+        };
+        eval.terrains
+            .iter()
+            .zip(rows)
+            .map(|(t, r)| {
+                Ok(Score {
+                    species,
+                    terrain: t.id,
+                    score: num(r, "median_distance")?,
+                    treats_per_episode: num(r, "treats_per_episode")?,
+                    episodes: num(r, "episodes")? as u64,
+                })
+            })
+            .collect()
+    }
+}
+
+/// Spawns `cmd` with stdout and stderr appended to `log`, in its own
+/// process group, getting `death_signal` if the worker dies.
+fn spawn_logged(cmd: &mut Command, log: &Path, death_signal: i32) -> Result<Child> {
+    let f = std::fs::File::options()
+        .create(true)
+        .append(true)
+        .open(log)
+        .with_context(|| log.display().to_string())?;
+    cmd.stdin(Stdio::null()).stdout(f.try_clone()?).stderr(f);
+    // SAFETY: only async-signal-safe calls between fork and exec.
+    unsafe {
+        cmd.pre_exec(move || {
+            libc::setpgid(0, 0);
+            if libc::prctl(libc::PR_SET_PDEATHSIG, death_signal) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    cmd.spawn().with_context(|| format!("spawning {cmd:?}"))
+}
+
+/// The iteration and env steps/s of the last row of a learner's metrics.csv.
+fn last_iteration(path: &Path) -> Option<(u64, f64)> {
+    let f = std::fs::File::open(path).ok()?;
+    let mut header = String::new();
+    std::io::BufReader::new(&f).read_line(&mut header).ok()?;
+    let cols: Vec<&str> = header.trim_end().split(',').collect();
+    let it = cols.iter().position(|c| *c == "iteration")?;
+    let sps = cols.iter().position(|c| *c == "perf/steps_per_s");
+    let last = tail_text(path, 4096)?;
+    let line = last.lines().rev().find(|l| !l.is_empty() && !l.starts_with("iteration"))?;
+    let fields: Vec<&str> = line.split(',').collect();
+    let iteration = fields.get(it)?.parse().ok()?;
+    let steps = sps
+        .and_then(|i| fields.get(i))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0.0);
+    Some((iteration, steps))
+}
+
+fn tail_text(path: &Path, bytes: u64) -> Option<String> {
+    let mut f = std::fs::File::open(path).ok()?;
+    let len = f.metadata().ok()?.len();
+    f.seek(SeekFrom::Start(len.saturating_sub(bytes))).ok()?;
+    let mut s = String::new();
+    f.read_to_string(&mut s).ok()?;
+    Some(s)
+}
+
+/// The last `n` lines of a log file.
+fn tail(path: &Path, n: usize) -> String {
+    let text = tail_text(path, 16 * 1024).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(n)..].join("\n")
+}
