@@ -1,0 +1,502 @@
+//! The evolution as real processes: a manager and workers over zenoh on
+//! loopback, each a `pedigree` process, with kills and corrupt blobs.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use common::{pedigree, succeed};
+use serde_json::Value;
+
+/// These tests each run a whole evolution: one at a time on a small machine.
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// A child process killed when the test ends, pass or fail.
+struct Proc {
+    child: Child,
+    log: PathBuf,
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Proc {
+    fn kill9(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    /// Waits for exit (hang guard only) and returns the status.
+    fn wait(&mut self, what: &str) -> std::process::ExitStatus {
+        let start = Instant::now();
+        loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                return s;
+            }
+            if start.elapsed() > Duration::from_secs(600) {
+                panic!("{what} did not exit; log:\n{}", read(&self.log));
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+}
+
+fn read(p: &Path) -> String {
+    std::fs::read_to_string(p).unwrap_or_default()
+}
+
+fn spawn(args: &[&str], log: &Path) -> Proc {
+    let f = std::fs::File::create(log).unwrap();
+    let child = pedigree()
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(f.try_clone().unwrap())
+        .stderr(f)
+        .spawn()
+        .unwrap();
+    Proc {
+        child,
+        log: log.to_path_buf(),
+    }
+}
+
+struct Run {
+    dir: tempfile::TempDir,
+    name: String,
+    port: u16,
+    config: PathBuf,
+}
+
+impl Run {
+    /// A tiny evolution: two gen-0 terrains, tiny networks, a handful of
+    /// iterations; `extra` is TOML spliced into the top of the file.
+    fn new(name: &str, port: u16, iterations: u64, limits: &str, extra: &str) -> Run {
+        let dir = tempfile::tempdir().unwrap();
+        let config = dir.path().join(format!("{name}.toml"));
+        std::fs::write(
+            &config,
+            format!(
+                r#"
+name = "{name}"
+seed = 1
+{extra}
+[control]
+listen = "tcp/127.0.0.1:{port}"
+[pool]
+master_threshold = 0.0
+candidates = 2
+mc_low = 0.0
+mc_high = 100.0
+max_active = 4
+[[pool.terrains]]
+kind = "flat"
+difficulty = 0.0
+[[pool.terrains]]
+kind = "rough"
+difficulty = 0.5
+[limits]
+max_generations = 1
+{limits}
+[policy]
+specialists_on_new_terrains = false
+[evaluation]
+envs_per_terrain = 2
+episodes = 1
+[jobs]
+lease_s = 30
+progress_s = 0.5
+envs_per_sim = 4
+max_attempts = 2
+[specialist]
+schedule = {{ kind = "constant", weight = 0.0 }}
+budget = {{ iterations = {iterations} }}
+[child]
+schedule = {{ kind = "exp", lambda = 0.9 }}
+budget = {{ iterations = {iterations} }}
+[job]
+threads = 1
+checkpoint_every = 1000
+[job.env.task]
+episode_s = 1.0
+[job.policy]
+actor_hidden = [16]
+critic_hidden = [16]
+[job.ppo]
+steps_per_env = 4
+epochs = 1
+minibatches = 2
+"#
+            ),
+        )
+        .unwrap();
+        Run {
+            dir,
+            name: name.into(),
+            port,
+            config,
+        }
+    }
+
+    fn out(&self) -> PathBuf {
+        self.dir.path().join("runs")
+    }
+
+    fn run_dir(&self) -> PathBuf {
+        self.out().join(&self.name)
+    }
+
+    fn manager(&self, log: &str) -> Proc {
+        spawn(
+            &[
+                "manager",
+                self.config.to_str().unwrap(),
+                "--out",
+                self.out().to_str().unwrap(),
+            ],
+            &self.dir.path().join(log),
+        )
+    }
+
+    fn worker(&self, id: &str, extra: &[&str]) -> Proc {
+        let endpoint = format!("tcp/127.0.0.1:{}", self.port);
+        let wdir = self.dir.path().join("workers").join(id);
+        let mut args = vec![
+            "worker",
+            "--run",
+            &self.name,
+            "--connect",
+            &endpoint,
+            "--id",
+            id,
+            "--dir",
+            wdir.to_str().unwrap(),
+            "--progress-s",
+            "0.5",
+        ];
+        args.extend_from_slice(extra);
+        spawn(&args, &self.dir.path().join(format!("worker-{id}.log")))
+    }
+
+    fn worker_dir(&self, id: &str) -> PathBuf {
+        self.dir.path().join("workers").join(id)
+    }
+
+    /// `pedigree status --json`, or `None` before the store exists.
+    fn status(&self) -> Option<Value> {
+        let out = pedigree()
+            .arg("status")
+            .arg(self.run_dir())
+            .arg("--json")
+            .output()
+            .unwrap();
+        if !out.status.success() {
+            return None;
+        }
+        serde_json::from_slice(&out.stdout).ok()
+    }
+
+    /// Polls the status until `pred` holds (hang guard: 10 minutes).
+    fn wait_for(&self, what: &str, pred: impl Fn(&Value) -> bool) -> Value {
+        let start = Instant::now();
+        loop {
+            if let Some(s) = self.status() {
+                if pred(&s) {
+                    return s;
+                }
+            }
+            if start.elapsed() > Duration::from_secs(600) {
+                panic!(
+                    "timed out waiting for {what}; status: {:?}",
+                    self.status()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+}
+
+fn species(s: &Value) -> &Vec<Value> {
+    s["species"].as_array().unwrap()
+}
+
+fn jobs(s: &Value) -> &Vec<Value> {
+    s["jobs"].as_array().unwrap()
+}
+
+/// Every species scored on every active terrain.
+fn matrix_complete(s: &Value) -> bool {
+    let active: Vec<String> = s["terrains"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|t| t["status"] == "active")
+        .map(|t| format!("t{}", t["id"]))
+        .collect();
+    species(s)
+        .iter()
+        .all(|sp| active.iter().all(|t| sp["scores"].get(t).is_some()))
+}
+
+#[test]
+fn a_tiny_evolution_completes_with_a_manager_and_two_workers() {
+    let _g = serial();
+    let run = Run::new("tiny", 17501, 3, "max_species = 3\nmax_mutations = 1", "");
+    let mut manager = run.manager("manager.log");
+    let mut w0 = run.worker("w0", &[]);
+    let mut w1 = run.worker("w1", &[]);
+    let status = manager.wait("the manager");
+    assert!(status.success(), "{}", read(&manager.log));
+    assert!(w0.wait("w0").success(), "{}", read(&w0.log));
+    assert!(w1.wait("w1").success(), "{}", read(&w1.log));
+    let s = run.status().unwrap();
+    assert_eq!(s["complete"], true);
+    let sp = species(&s);
+    assert!(sp.len() >= 3, "{s:#}");
+    // A child with both specialists as parents, each relabelling its terrain.
+    let child = sp.iter().find(|x| x["generation"] == 1).expect("a child");
+    let parents = child["parents"].as_array().unwrap();
+    assert_eq!(parents.len(), 2);
+    assert!(matrix_complete(&s), "{s:#}");
+    // One terrain mutation was admitted under the minimal criterion.
+    let admitted: Vec<_> = s["terrains"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|t| t["admitted"] == true)
+        .collect();
+    assert_eq!(admitted.len(), 1, "{s:#}");
+    // Both workers did work.
+    let by: std::collections::HashSet<_> = jobs(&s)
+        .iter()
+        .map(|j| j["worker"].as_str().unwrap_or("").to_string())
+        .collect();
+    assert!(by.contains("w0") && by.contains("w1"), "{by:?}");
+    // The report.
+    let report = run.run_dir().join("report");
+    for f in [
+        "pedigree.svg",
+        "pedigree.dot",
+        "scores.csv",
+        "scores.png",
+        "annecs.csv",
+        "summary.md",
+    ] {
+        let p = report.join(f);
+        assert!(p.metadata().map(|m| m.len() > 0).unwrap_or(false), "{p:?}");
+    }
+    let png = png::Decoder::new(std::fs::File::open(report.join("scores.png")).unwrap())
+        .read_info()
+        .unwrap();
+    assert!(png.info().width > 100 && png.info().height > 100);
+    let csv = read(&report.join("scores.csv"));
+    assert_eq!(csv.lines().count(), sp.len() + 1, "{csv}");
+    let dot = succeed(pedigree().arg("tree").arg(run.run_dir()).args(["--format", "dot"]));
+    let dot = String::from_utf8_lossy(&dot.stdout);
+    assert!(dot.contains(&format!("-> {}", child["name"].as_str().unwrap())), "{dot}");
+    let svg = succeed(pedigree().arg("tree").arg(run.run_dir()).args(["--format", "svg"]));
+    assert!(String::from_utf8_lossy(&svg.stdout).starts_with("<svg"));
+    // Every blob in the store verifies.
+    for x in sp {
+        let blob = run.run_dir().join("blobs").join(x["blob"].as_str().unwrap());
+        let bytes = std::fs::read(&blob).unwrap();
+        use sha2::Digest;
+        let got: String = sha2::Sha256::digest(&bytes)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        assert_eq!(got, x["blob"].as_str().unwrap());
+    }
+}
+
+#[test]
+fn a_killed_worker_s_job_is_requeued_and_finished_by_the_other() {
+    let _g = serial();
+    let run = Run::new("killw", 17502, 400, "max_species = 3\nmax_mutations = 0", "");
+    let mut manager = run.manager("manager.log");
+    let mut w0 = run.worker("w0", &[]);
+    // w0 gets going on a job before w1 exists.
+    let s = run.wait_for("w0 to train", |s| {
+        jobs(s).iter().any(|j| j["state"] == "leased" && j["worker"] == "w0")
+    });
+    let victim = jobs(&s)
+        .iter()
+        .find(|j| j["state"] == "leased" && j["worker"] == "w0")
+        .unwrap()["id"]
+        .as_i64()
+        .unwrap();
+    // Mid-training: its learner has written some iterations.
+    let metrics_glob = run.worker_dir("w0").join("jobs");
+    let start = Instant::now();
+    while !has_metrics_rows(&metrics_glob) {
+        assert!(start.elapsed() < Duration::from_secs(300), "w0 never trained");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    w0.kill9();
+    let mut w1 = run.worker("w1", &[]);
+    assert!(manager.wait("the manager").success(), "{}", read(&manager.log));
+    assert!(w1.wait("w1").success(), "{}", read(&w1.log));
+    let s = run.status().unwrap();
+    assert_eq!(s["complete"], true, "{s:#}");
+    assert_eq!(species(&s).len(), 3, "two specialists and one child: {s:#}");
+    let j = jobs(&s).iter().find(|j| j["id"] == victim).unwrap();
+    assert_eq!(j["state"], "done", "{j:#}");
+    assert_eq!(j["worker"], "w1");
+    assert_eq!(j["attempt"], 2, "{j:#}");
+    assert!(
+        j["failures"][0].as_str().unwrap().contains("w0"),
+        "{j:#}"
+    );
+    assert!(jobs(&s).iter().all(|j| j["state"] == "done"), "{s:#}");
+    // w0's job graph died with it (its launcher got SIGTERM through
+    // PDEATHSIG): no iceoryx2 services of the run are left.
+    let job = format!("killw-j{victim}a1");
+    let ls = succeed(pedigree().args(["ipc", "ls", "--job", &job]));
+    let ls = String::from_utf8_lossy(&ls.stdout);
+    assert!(!ls.contains(&job), "{ls}");
+}
+
+fn has_metrics_rows(dir: &Path) -> bool {
+    fn walk(d: &Path) -> bool {
+        let Ok(rd) = std::fs::read_dir(d) else {
+            return false;
+        };
+        for e in rd.flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                if walk(&p) {
+                    return true;
+                }
+            } else if p.file_name().is_some_and(|n| n == "metrics.csv")
+                && read(&p).lines().count() >= 3
+            {
+                return true;
+            }
+        }
+        false
+    }
+    walk(dir)
+}
+
+#[test]
+fn a_killed_manager_resumes_from_the_store_with_nothing_lost_or_run_twice() {
+    let _g = serial();
+    let run = Run::new("killm", 17503, 20, "max_species = 3\nmax_mutations = 1", "");
+    let mut manager = run.manager("manager.log");
+    let mut w0 = run.worker("w0", &[]);
+    let mut w1 = run.worker("w1", &[]);
+    let before = run.wait_for("a first species", |s| !species(s).is_empty());
+    manager.kill9();
+    let first: Vec<String> = species(&before)
+        .iter()
+        .map(|s| s["blob"].as_str().unwrap().to_string())
+        .collect();
+    std::thread::sleep(Duration::from_millis(500));
+    let mut manager = run.manager("manager2.log");
+    assert!(manager.wait("the manager").success(), "{}", read(&manager.log));
+    assert!(w0.wait("w0").success(), "{}", read(&w0.log));
+    assert!(w1.wait("w1").success(), "{}", read(&w1.log));
+    let s = run.status().unwrap();
+    assert_eq!(s["complete"], true, "{s:#}");
+    let sp = species(&s);
+    assert_eq!(sp.len(), 3, "{s:#}");
+    for b in &first {
+        assert!(sp.iter().any(|x| x["blob"] == b.as_str()), "species {b} lost");
+    }
+    assert!(matrix_complete(&s), "{s:#}");
+    // Each job counted once: one species per train job, every job done.
+    let trains = jobs(&s)
+        .iter()
+        .filter(|j| j["kind"] != "evaluate")
+        .count();
+    assert_eq!(trains, 3, "{s:#}");
+    assert!(jobs(&s).iter().all(|j| j["state"] == "done"), "{s:#}");
+    assert!(read(&manager.log).contains("manager:"), "{}", read(&manager.log));
+}
+
+#[test]
+fn a_corrupt_blob_is_refused_and_replaced_or_fails_the_job_with_that_reason() {
+    let _g = serial();
+    // 1. A corrupt copy in the worker's cache: refused, a good copy fetched.
+    let run = Run::new("cache", 17504, 3, "max_species = 3\nmax_mutations = 0", "");
+    let mut manager = run.manager("manager.log");
+    let mut w = run.worker("w0", &["--max-jobs", "2"]);
+    assert!(w.wait("w0").success(), "{}", read(&w.log));
+    let s = run.status().unwrap();
+    assert_eq!(species(&s).len(), 2, "{s:#}");
+    let sha = species(&s)[0]["blob"].as_str().unwrap().to_string();
+    let cached = run.worker_dir("w0").join("cache").join(&sha);
+    flip_a_byte(&cached);
+    let mut w = run.worker("w0", &[]);
+    assert!(manager.wait("the manager").success(), "{}", read(&manager.log));
+    assert!(w.wait("w0").success(), "{}", read(&w.log));
+    let log = read(&w.log);
+    assert!(
+        log.contains("refusing cached blob") && log.contains(&sha),
+        "{log}"
+    );
+    let s = run.status().unwrap();
+    assert_eq!(species(&s).len(), 3, "the child was trained: {s:#}");
+
+    // 2. A corrupt copy in the manager's store: the job fails with that reason.
+    let run = Run::new("store", 17505, 3, "max_species = 3\nmax_mutations = 0", "");
+    let mut manager = run.manager("manager.log");
+    let mut w = run.worker("w0", &["--max-jobs", "2"]);
+    assert!(w.wait("w0").success(), "{}", read(&w.log));
+    let s = run.status().unwrap();
+    let sha = species(&s)[0]["blob"].as_str().unwrap().to_string();
+    flip_a_byte(&run.run_dir().join("blobs").join(&sha));
+    // A fresh worker has no cached copy.
+    let mut w = run.worker("w1", &[]);
+    assert!(manager.wait("the manager").success(), "{}", read(&manager.log));
+    assert!(w.wait("w1").success(), "{}", read(&w.log));
+    let s = run.status().unwrap();
+    let child = jobs(&s).iter().find(|j| j["kind"] == "child").unwrap();
+    assert_eq!(child["state"], "failed", "{s:#}");
+    let reasons = child["failures"].to_string();
+    assert!(
+        reasons.contains("corrupt") && reasons.contains(&sha),
+        "{reasons}"
+    );
+    assert_eq!(species(&s).len(), 2);
+    // The bad bytes are kept aside, not served again.
+    assert!(run
+        .run_dir()
+        .join("blobs")
+        .join(format!("{sha}.corrupt"))
+        .exists());
+    let summary = read(&run.run_dir().join("report").join("summary.md"));
+    assert!(summary.contains("Failed jobs"), "{summary}");
+}
+
+fn flip_a_byte(p: &Path) {
+    let mut bytes = std::fs::read(p).unwrap();
+    let i = bytes.len() / 2;
+    bytes[i] ^= 0x40;
+    std::fs::write(p, bytes).unwrap();
+}
+
+#[test]
+fn bad_configs_are_refused_naming_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("bad.toml");
+    std::fs::write(
+        &p,
+        "name = \"bad\"\n[[pool.terrains]]\nkind = \"flat\"\ndifficulty = 0.0\n[specialist]\nschedule = { kind = \"constant\", weight = 0.5 }\nbudget = { iterations = 3 }\n[child]\nschedule = { kind = \"exp\", lambda = 0.9 }\nbudget = { iterations = 3 }\n",
+    )
+    .unwrap();
+    let err = common::fail(pedigree().arg("manager").arg(&p).arg("--out").arg(dir.path()));
+    assert!(err.contains("bad.toml") && err.contains("specialist.schedule"), "{err}");
+    let err = common::fail(pedigree().arg("status").arg(dir.path().join("nope")));
+    assert!(err.contains("nope"), "{err}");
+}
