@@ -216,10 +216,7 @@ minibatches = 2
                 }
             }
             if start.elapsed() > Duration::from_secs(600) {
-                panic!(
-                    "timed out waiting for {what}; status: {:?}",
-                    self.status()
-                );
+                panic!("timed out waiting for {what}; status: {:?}", self.status());
             }
             std::thread::sleep(Duration::from_millis(200));
         }
@@ -301,14 +298,30 @@ fn a_tiny_evolution_completes_with_a_manager_and_two_workers() {
     assert!(png.info().width > 100 && png.info().height > 100);
     let csv = read(&report.join("scores.csv"));
     assert_eq!(csv.lines().count(), sp.len() + 1, "{csv}");
-    let dot = succeed(pedigree().arg("tree").arg(run.run_dir()).args(["--format", "dot"]));
+    let dot = succeed(
+        pedigree()
+            .arg("tree")
+            .arg(run.run_dir())
+            .args(["--format", "dot"]),
+    );
     let dot = String::from_utf8_lossy(&dot.stdout);
-    assert!(dot.contains(&format!("-> {}", child["name"].as_str().unwrap())), "{dot}");
-    let svg = succeed(pedigree().arg("tree").arg(run.run_dir()).args(["--format", "svg"]));
+    assert!(
+        dot.contains(&format!("-> {}", child["name"].as_str().unwrap())),
+        "{dot}"
+    );
+    let svg = succeed(
+        pedigree()
+            .arg("tree")
+            .arg(run.run_dir())
+            .args(["--format", "svg"]),
+    );
     assert!(String::from_utf8_lossy(&svg.stdout).starts_with("<svg"));
     // Every blob in the store verifies.
     for x in sp {
-        let blob = run.run_dir().join("blobs").join(x["blob"].as_str().unwrap());
+        let blob = run
+            .run_dir()
+            .join("blobs")
+            .join(x["blob"].as_str().unwrap());
         let bytes = std::fs::read(&blob).unwrap();
         use sha2::Digest;
         let got: String = sha2::Sha256::digest(&bytes)
@@ -322,12 +335,20 @@ fn a_tiny_evolution_completes_with_a_manager_and_two_workers() {
 #[test]
 fn a_killed_worker_s_job_is_requeued_and_finished_by_the_other() {
     let _g = serial();
-    let run = Run::new("killw", 17502, 400, "max_species = 3\nmax_mutations = 0", "");
+    let run = Run::new(
+        "killw",
+        17502,
+        400,
+        "max_species = 3\nmax_mutations = 0",
+        "",
+    );
     let mut manager = run.manager("manager.log");
     let mut w0 = run.worker("w0", &[]);
     // w0 gets going on a job before w1 exists.
     let s = run.wait_for("w0 to train", |s| {
-        jobs(s).iter().any(|j| j["state"] == "leased" && j["worker"] == "w0")
+        jobs(s)
+            .iter()
+            .any(|j| j["state"] == "leased" && j["worker"] == "w0")
     });
     let victim = jobs(&s)
         .iter()
@@ -339,12 +360,19 @@ fn a_killed_worker_s_job_is_requeued_and_finished_by_the_other() {
     let metrics_glob = run.worker_dir("w0").join("jobs");
     let start = Instant::now();
     while !has_metrics_rows(&metrics_glob) {
-        assert!(start.elapsed() < Duration::from_secs(300), "w0 never trained");
+        assert!(
+            start.elapsed() < Duration::from_secs(300),
+            "w0 never trained"
+        );
         std::thread::sleep(Duration::from_millis(100));
     }
     w0.kill9();
     let mut w1 = run.worker("w1", &[]);
-    assert!(manager.wait("the manager").success(), "{}", read(&manager.log));
+    assert!(
+        manager.wait("the manager").success(),
+        "{}",
+        read(&manager.log)
+    );
     assert!(w1.wait("w1").success(), "{}", read(&w1.log));
     let s = run.status().unwrap();
     assert_eq!(s["complete"], true, "{s:#}");
@@ -353,10 +381,7 @@ fn a_killed_worker_s_job_is_requeued_and_finished_by_the_other() {
     assert_eq!(j["state"], "done", "{j:#}");
     assert_eq!(j["worker"], "w1");
     assert_eq!(j["attempt"], 2, "{j:#}");
-    assert!(
-        j["failures"][0].as_str().unwrap().contains("w0"),
-        "{j:#}"
-    );
+    assert!(j["failures"][0].as_str().unwrap().contains("w0"), "{j:#}");
     assert!(jobs(&s).iter().all(|j| j["state"] == "done"), "{s:#}");
     // w0's job graph died with it (its launcher got SIGTERM through
     // PDEATHSIG): no iceoryx2 services of the run are left.
@@ -403,7 +428,11 @@ fn a_killed_manager_resumes_from_the_store_with_nothing_lost_or_run_twice() {
         .collect();
     std::thread::sleep(Duration::from_millis(500));
     let mut manager = run.manager("manager2.log");
-    assert!(manager.wait("the manager").success(), "{}", read(&manager.log));
+    assert!(
+        manager.wait("the manager").success(),
+        "{}",
+        read(&manager.log)
+    );
     assert!(w0.wait("w0").success(), "{}", read(&w0.log));
     assert!(w1.wait("w1").success(), "{}", read(&w1.log));
     let s = run.status().unwrap();
@@ -411,17 +440,21 @@ fn a_killed_manager_resumes_from_the_store_with_nothing_lost_or_run_twice() {
     let sp = species(&s);
     assert_eq!(sp.len(), 3, "{s:#}");
     for b in &first {
-        assert!(sp.iter().any(|x| x["blob"] == b.as_str()), "species {b} lost");
+        assert!(
+            sp.iter().any(|x| x["blob"] == b.as_str()),
+            "species {b} lost"
+        );
     }
     assert!(matrix_complete(&s), "{s:#}");
     // Each job counted once: one species per train job, every job done.
-    let trains = jobs(&s)
-        .iter()
-        .filter(|j| j["kind"] != "evaluate")
-        .count();
+    let trains = jobs(&s).iter().filter(|j| j["kind"] != "evaluate").count();
     assert_eq!(trains, 3, "{s:#}");
     assert!(jobs(&s).iter().all(|j| j["state"] == "done"), "{s:#}");
-    assert!(read(&manager.log).contains("manager:"), "{}", read(&manager.log));
+    assert!(
+        read(&manager.log).contains("manager:"),
+        "{}",
+        read(&manager.log)
+    );
 }
 
 #[test]
@@ -438,7 +471,11 @@ fn a_corrupt_blob_is_refused_and_replaced_or_fails_the_job_with_that_reason() {
     let cached = run.worker_dir("w0").join("cache").join(&sha);
     flip_a_byte(&cached);
     let mut w = run.worker("w0", &[]);
-    assert!(manager.wait("the manager").success(), "{}", read(&manager.log));
+    assert!(
+        manager.wait("the manager").success(),
+        "{}",
+        read(&manager.log)
+    );
     assert!(w.wait("w0").success(), "{}", read(&w.log));
     let log = read(&w.log);
     assert!(
@@ -458,7 +495,11 @@ fn a_corrupt_blob_is_refused_and_replaced_or_fails_the_job_with_that_reason() {
     flip_a_byte(&run.run_dir().join("blobs").join(&sha));
     // A fresh worker has no cached copy.
     let mut w = run.worker("w1", &[]);
-    assert!(manager.wait("the manager").success(), "{}", read(&manager.log));
+    assert!(
+        manager.wait("the manager").success(),
+        "{}",
+        read(&manager.log)
+    );
     assert!(w.wait("w1").success(), "{}", read(&w.log));
     let s = run.status().unwrap();
     let child = jobs(&s).iter().find(|j| j["kind"] == "child").unwrap();
@@ -495,8 +536,17 @@ fn bad_configs_are_refused_naming_the_field() {
         "name = \"bad\"\n[[pool.terrains]]\nkind = \"flat\"\ndifficulty = 0.0\n[specialist]\nschedule = { kind = \"constant\", weight = 0.5 }\nbudget = { iterations = 3 }\n[child]\nschedule = { kind = \"exp\", lambda = 0.9 }\nbudget = { iterations = 3 }\n",
     )
     .unwrap();
-    let err = common::fail(pedigree().arg("manager").arg(&p).arg("--out").arg(dir.path()));
-    assert!(err.contains("bad.toml") && err.contains("specialist.schedule"), "{err}");
+    let err = common::fail(
+        pedigree()
+            .arg("manager")
+            .arg(&p)
+            .arg("--out")
+            .arg(dir.path()),
+    );
+    assert!(
+        err.contains("bad.toml") && err.contains("specialist.schedule"),
+        "{err}"
+    );
     let err = common::fail(pedigree().arg("status").arg(dir.path().join("nope")));
     assert!(err.contains("nope"), "{err}");
 }

@@ -217,8 +217,8 @@ fn default_workers() -> usize {
 impl EvolveConfig {
     /// Reads and validates a config file; errors name the file and field.
     pub fn from_file(path: &Path) -> Result<EvolveConfig> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("reading {}", path.display()))?;
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
         let mut cfg = Self::from_toml_str(&text, path)?;
         if let Some(z) = &mut cfg.control.zenoh_config {
             if z.is_relative() {
@@ -308,13 +308,7 @@ impl EvolveConfig {
             );
         }
         // The template must make a valid job once the per-job fields are in.
-        let probe = self.train_config(
-            "probe",
-            0,
-            &p.terrains[..1],
-            &[],
-            &self.specialist,
-        );
+        let probe = self.train_config("probe", 0, &p.terrains[..1], &[], &self.specialist);
         probe.validate().map_err(|e| {
             anyhow!(
                 "job.{}: {} (in the job template, once a specialist's fields are filled in)",
@@ -408,7 +402,10 @@ budget = { iterations = 3 }
         let err = EvolveConfig::from_toml_str(&bad, Path::new("t.toml"))
             .unwrap_err()
             .to_string();
-        assert!(err.contains("t.toml") && err.contains("pool.mc_low"), "{err}");
+        assert!(
+            err.contains("t.toml") && err.contains("pool.mc_low"),
+            "{err}"
+        );
         let bad = MINIMAL.replace("weight = 0.0", "weight = 1.0");
         let err = EvolveConfig::from_toml_str(&bad, Path::new("t.toml"))
             .unwrap_err()

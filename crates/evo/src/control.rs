@@ -71,8 +71,9 @@ pub fn session_config(
     connect: Option<&str>,
 ) -> Result<zenoh::Config> {
     let mut c = match base {
-        Some(p) => zenoh::Config::from_file(p)
-            .map_err(|e| anyhow!("zenoh config {}: {e}", p.display()))?,
+        Some(p) => {
+            zenoh::Config::from_file(p).map_err(|e| anyhow!("zenoh config {}: {e}", p.display()))?
+        }
         None => zenoh::Config::default(),
     };
     let set = |c: &mut zenoh::Config, k: &str, v: String| {

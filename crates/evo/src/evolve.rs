@@ -104,11 +104,7 @@ pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
             args.push(s("--zenoh-config"));
             args.push(z.display().to_string());
         }
-        let child = spawn(
-            &opts.binary,
-            &args,
-            &logs.join(format!("worker-{id}.log")),
-        )?;
+        let child = spawn(&opts.binary, &args, &logs.join(format!("worker-{id}.log")))?;
         children.push((id, child));
     }
     eprintln!(
@@ -187,11 +183,9 @@ impl Display {
         let multi = MultiProgress::with_draw_target(ProgressDrawTarget::stderr_with_hz(4));
         let main = multi.add(ProgressBar::new(cfg.limits.max_species as u64));
         main.set_style(
-            ProgressStyle::with_template(
-                "{elapsed_precise} species {pos}/{len} [{bar:30}] {msg}",
-            )
-            .expect("static template")
-            .progress_chars("=> "),
+            ProgressStyle::with_template("{elapsed_precise} species {pos}/{len} [{bar:30}] {msg}")
+                .expect("static template")
+                .progress_chars("=> "),
         );
         let workers = (0..workers)
             .map(|i| {

@@ -121,7 +121,12 @@ impl Manager {
         };
         m.reload()?;
         // Mutation draws continue where they stood, not from the seed again.
-        let drawn = m.view.terrains.iter().filter(|t| t.parent.is_some()).count();
+        let drawn = m
+            .view
+            .terrains
+            .iter()
+            .filter(|t| t.parent.is_some())
+            .count();
         m.rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(drawn as u64 * 7919));
         m.plan()?;
         Ok(m)
@@ -152,8 +157,12 @@ impl Manager {
                 .filter(|e| e.child == s.id)
                 .map(|e| e.parent)
                 .collect();
-            dag.insert(s.id, s.generation, &parents)
-                .map_err(|e| anyhow!("{}: the stored pedigree is broken: {e}", self.store.path().display()))?;
+            dag.insert(s.id, s.generation, &parents).map_err(|e| {
+                anyhow!(
+                    "{}: the stored pedigree is broken: {e}",
+                    self.store.path().display()
+                )
+            })?;
         }
         self.view = View {
             dag,
@@ -236,7 +245,12 @@ impl Manager {
         for (p, ts) in &parents {
             let idx: Vec<usize> = ts
                 .iter()
-                .map(|t| terrains.iter().position(|x| x == t).expect("union holds it"))
+                .map(|t| {
+                    terrains
+                        .iter()
+                        .position(|x| x == t)
+                        .expect("union holds it")
+                })
                 .collect();
             let sref = self.species_ref(*p)?;
             routing.push((sref.blob.clone(), idx.clone()));
@@ -285,16 +299,17 @@ impl Manager {
                 Action::Specialist { terrain } => {
                     let spec = self.train_job(vec![terrain], Vec::new(), 0)?;
                     let id = self.store.insert_job(&spec)?;
-                    self.store.event(&format!(
-                        "job {id}: specialist on terrain {terrain}"
-                    ))?;
+                    self.store
+                        .event(&format!("job {id}: specialist on terrain {terrain}"))?;
                 }
                 Action::Breed {
                     parents,
                     generation,
                 } => {
-                    let mut union: Vec<i64> =
-                        parents.iter().flat_map(|(_, t)| t.iter().copied()).collect();
+                    let mut union: Vec<i64> = parents
+                        .iter()
+                        .flat_map(|(_, t)| t.iter().copied())
+                        .collect();
                     union.sort_unstable();
                     union.dedup();
                     let names: Vec<String> = parents.iter().map(|(p, _)| format!("s{p}")).collect();
@@ -363,20 +378,17 @@ impl Manager {
         .collect::<Result<_>>()?;
         let generation = self.view.dag.max_generation();
         let base = self.eval_spec(elites.clone(), Vec::new())?;
-        let (job, ids) = self.store.insert_job_with_candidates(
-            terrain,
-            &candidates,
-            generation,
-            |ids| {
-                let mut spec = base.clone();
-                spec.terrains = ids
-                    .iter()
-                    .zip(&candidates)
-                    .map(|(&id, g)| TerrainRef { id, genome: *g })
-                    .collect();
-                spec_eval(spec)
-            },
-        )?;
+        let (job, ids) =
+            self.store
+                .insert_job_with_candidates(terrain, &candidates, generation, |ids| {
+                    let mut spec = base.clone();
+                    spec.terrains = ids
+                        .iter()
+                        .zip(&candidates)
+                        .map(|(&id, g)| TerrainRef { id, genome: *g })
+                        .collect();
+                    spec_eval(spec)
+                })?;
         self.store.event(&format!(
             "job {job}: terrain {terrain} mastered; candidates {ids:?} evaluated by species {:?} for the minimal criterion",
             elites.iter().map(|s| s.id).collect::<Vec<_>>()
@@ -400,7 +412,12 @@ impl Manager {
         if candidates.is_empty() {
             return Ok(());
         }
-        let verdict = policy::admit(&self.cfg, &self.view.terrains, &candidates, &self.view.scores);
+        let verdict = policy::admit(
+            &self.cfg,
+            &self.view.terrains,
+            &candidates,
+            &self.view.scores,
+        );
         self.store
             .settle_candidates(&candidates, verdict.admit, &verdict.archive)?;
         let text = match verdict.admit {
@@ -505,8 +522,7 @@ impl Manager {
         let fence = self.store.fence(job, attempt, worker)?;
         match fence {
             Fence::Refused(why) => {
-                self.store
-                    .event(&format!("refused a result: {why}"))?;
+                self.store.event(&format!("refused a result: {why}"))?;
                 return Ok(Ack::Refused(why));
             }
             Fence::AlreadyCounted => return Ok(Ack::Accepted),
@@ -530,7 +546,16 @@ impl Manager {
                     scores,
                 },
                 JobSpec::Train { train, eval },
-            ) => self.accept_trained(job, attempt, worker, train, eval, blob, (*iterations, *env_steps, *train_s), scores),
+            ) => self.accept_trained(
+                job,
+                attempt,
+                worker,
+                train,
+                eval,
+                blob,
+                (*iterations, *env_steps, *train_s),
+                scores,
+            ),
             (Outcome::Evaluated { scores }, JobSpec::Evaluate(eval)) => {
                 self.accept_evaluated(job, attempt, worker, eval, scores)
             }
@@ -677,9 +702,9 @@ impl Manager {
             return Ok(());
         }
         for (job, attempt, worker) in victims {
-            let state =
-                self.store
-                    .fail_attempt(job, attempt, why, self.cfg.jobs.max_attempts)?;
+            let state = self
+                .store
+                .fail_attempt(job, attempt, why, self.cfg.jobs.max_attempts)?;
             self.store.event(&format!(
                 "job {job} attempt {attempt} ({worker}) released: {why}; {}",
                 match state {
@@ -905,7 +930,12 @@ fn decode_query<T: serde::de::DeserializeOwned>(
 impl Manager {
     fn dropped(&mut self, e: &anyhow::Error) {
         self.malformed += 1;
-        eprintln!("manager: dropped a message ({} so far): {e:#}", self.malformed);
-        let _ = self.store.set_meta("malformed", &self.malformed.to_string());
+        eprintln!(
+            "manager: dropped a message ({} so far): {e:#}",
+            self.malformed
+        );
+        let _ = self
+            .store
+            .set_meta("malformed", &self.malformed.to_string());
     }
 }

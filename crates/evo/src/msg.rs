@@ -352,7 +352,10 @@ mod serde_bytes_vec {
             fn visit_byte_buf<E: serde::de::Error>(self, v: Vec<u8>) -> Result<Vec<u8>, E> {
                 Ok(v)
             }
-            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut a: A) -> Result<Vec<u8>, A::Error> {
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut a: A,
+            ) -> Result<Vec<u8>, A::Error> {
                 let mut out = Vec::new();
                 while let Some(b) = a.next_element()? {
                     out.push(b);
@@ -377,9 +380,7 @@ mod tests {
                 attempt: 2,
                 lease_s: 60.0,
             },
-            outcome: Outcome::Failed {
-                reason: "x".into(),
-            },
+            outcome: Outcome::Failed { reason: "x".into() },
         };
         let bytes = encode(&r);
         assert_eq!(decode::<JobReport>(&bytes, MAX_CONTROL_BYTES).unwrap(), r);

@@ -374,3 +374,250 @@ pub fn annecs(terrains: &[Terrain], max_generation: u32) -> Vec<(u32, usize)> {
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::store::Provenance;
+    use pedigree_proto::{BlendSchedule, TerrainKind};
+
+    fn cfg() -> EvolveConfig {
+        EvolveConfig::from_toml_str(
+            r#"
+name = "t"
+[pool]
+master_threshold = 2.0
+mc_low = 1.0
+mc_high = 3.0
+max_active = 3
+[[pool.terrains]]
+kind = "flat"
+difficulty = 0.0
+[[pool.terrains]]
+kind = "rough"
+difficulty = 0.5
+[limits]
+max_species = 4
+max_mutations = 1
+max_generations = 1
+[specialist]
+schedule = { kind = "constant", weight = 0.0 }
+budget = { iterations = 3 }
+[child]
+schedule = { kind = "exp", lambda = 0.9 }
+budget = { iterations = 3 }
+"#,
+            std::path::Path::new("t.toml"),
+        )
+        .unwrap()
+    }
+
+    fn terrain(id: i64, kind: TerrainKind, d: f32, status: TerrainStatus) -> Terrain {
+        Terrain {
+            id,
+            genome: TerrainGenome::new(kind, d, 0),
+            parent: None,
+            status,
+            generation: 0,
+            novelty: None,
+            admitted: false,
+            mutated: false,
+            created_at: 0.0,
+        }
+    }
+
+    fn species(id: i64, niche: Vec<i64>) -> Species {
+        Species {
+            id,
+            name: format!("s{id}"),
+            generation: 0,
+            blob: String::new(),
+            niche,
+            provenance: Provenance {
+                schedule: BlendSchedule::Constant { weight: 0.0 },
+                iterations: 0,
+                env_steps: 0,
+                train_s: 0.0,
+                worker: String::new(),
+            },
+            job: id,
+            created_at: 0.0,
+        }
+    }
+
+    fn scores(rows: &[(i64, i64, f64)]) -> HashMap<(i64, i64), Evaluation> {
+        rows.iter()
+            .map(|&(s, t, score)| {
+                (
+                    (s, t),
+                    Evaluation {
+                        species: s,
+                        terrain: t,
+                        score,
+                        treats_per_episode: 0.0,
+                        episodes: 1,
+                    },
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_default_policy_goes_specialists_then_scores_then_children() {
+        let c = cfg();
+        let dag = {
+            let mut d = Pedigree::new();
+            d.insert(1, 0, &[]).unwrap();
+            d.insert(2, 0, &[]).unwrap();
+            d
+        };
+        let ts = vec![
+            terrain(1, TerrainKind::Flat, 0.0, TerrainStatus::Active),
+            terrain(2, TerrainKind::Rough, 0.5, TerrainStatus::Active),
+        ];
+        let none = HashMap::new();
+        let empty: Vec<Species> = Vec::new();
+        let mut p = DefaultPolicy;
+        let st = State {
+            config: &c,
+            dag: &Pedigree::new(),
+            species: &empty,
+            terrains: &ts,
+            scores: &none,
+            jobs: &[],
+        };
+        assert_eq!(p.next(&st), Some(Action::Specialist { terrain: 1 }));
+        let sp = vec![species(1, vec![1]), species(2, vec![2])];
+        let partial = scores(&[(1, 1, 1.5), (1, 2, 1.0), (2, 2, 1.2)]);
+        let st = State {
+            config: &c,
+            dag: &dag,
+            species: &sp,
+            terrains: &ts,
+            scores: &partial,
+            jobs: &[],
+        };
+        assert_eq!(
+            p.next(&st),
+            Some(Action::Evaluate {
+                species: vec![2],
+                terrain: 1
+            })
+        );
+        // Matrix complete, nobody mastered anything (threshold 2): breed the
+        // two niche holders, each relabelling the terrain it is best on.
+        let full = scores(&[(1, 1, 1.5), (1, 2, 1.0), (2, 1, 0.5), (2, 2, 1.2)]);
+        let st = State {
+            config: &c,
+            dag: &dag,
+            species: &sp,
+            terrains: &ts,
+            scores: &full,
+            jobs: &[],
+        };
+        assert_eq!(
+            p.next(&st),
+            Some(Action::Breed {
+                parents: vec![(1, vec![1]), (2, vec![2])],
+                generation: 1
+            })
+        );
+        // Mastery (2.5 ≥ 2) comes first.
+        let mastered = scores(&[(1, 1, 2.5), (1, 2, 1.0), (2, 1, 0.5), (2, 2, 1.2)]);
+        let st = State {
+            config: &c,
+            dag: &dag,
+            species: &sp,
+            terrains: &ts,
+            scores: &mastered,
+            jobs: &[],
+        };
+        assert_eq!(p.next(&st), Some(Action::Mutate { terrain: 1 }));
+        // Once bred, the same pair is not bred again and the run is done.
+        let mut dag2 = dag.clone();
+        dag2.insert(3, 1, &[1, 2]).unwrap();
+        let mut sp3 = sp.clone();
+        let mut child = species(3, vec![1, 2]);
+        child.generation = 1;
+        sp3.push(child);
+        let s3 = scores(&[
+            (1, 1, 1.5),
+            (1, 2, 1.0),
+            (2, 1, 0.5),
+            (2, 2, 1.2),
+            (3, 1, 0.6),
+            (3, 2, 0.7),
+        ]);
+        let st = State {
+            config: &c,
+            dag: &dag2,
+            species: &sp3,
+            terrains: &ts,
+            scores: &s3,
+            jobs: &[],
+        };
+        assert_eq!(p.next(&st), None);
+    }
+
+    #[test]
+    fn ties_go_to_the_specialist_of_the_terrain() {
+        let sp = vec![species(1, vec![1]), species(2, vec![2])];
+        let s = scores(&[(1, 1, 1.0), (1, 2, 1.0), (2, 1, 1.0), (2, 2, 1.0)]);
+        assert_eq!(best_on(&sp, &s, 1), Some(1));
+        assert_eq!(best_on(&sp, &s, 2), Some(2));
+        assert_eq!(best_on(&sp, &s, 3), None);
+    }
+
+    #[test]
+    fn admission_needs_the_minimal_criterion_and_prefers_novelty() {
+        let c = cfg();
+        let ts = vec![
+            terrain(1, TerrainKind::Flat, 0.0, TerrainStatus::Active),
+            terrain(2, TerrainKind::Rough, 0.5, TerrainStatus::Active),
+            terrain(3, TerrainKind::Rough, 0.6, TerrainStatus::Active),
+            // Candidates: too hard, trivial, near the pool, far from it.
+            terrain(4, TerrainKind::Rough, 0.9, TerrainStatus::Candidate),
+            terrain(5, TerrainKind::Flat, 0.1, TerrainStatus::Candidate),
+            terrain(6, TerrainKind::Rough, 0.55, TerrainStatus::Candidate),
+            terrain(7, TerrainKind::StairsUp, 0.3, TerrainStatus::Candidate),
+        ];
+        let s = scores(&[
+            (1, 4, 0.5),
+            (1, 5, 3.5),
+            (1, 6, 1.5),
+            (1, 7, 1.1),
+            (2, 7, 0.5),
+        ]);
+        let v = admit(&c, &ts, &[4, 5, 6, 7], &s);
+        assert_eq!(v.passed, vec![6, 7]);
+        assert_eq!(v.admit.map(|a| a.0), Some(7));
+        // Pool cap 3: the oldest active terrain goes to the archive.
+        assert_eq!(v.archive, vec![1]);
+        let none = admit(&c, &ts, &[4, 5], &s);
+        assert_eq!(none.admit, None);
+        assert!(none.archive.is_empty());
+    }
+
+    #[test]
+    fn annecs_counts_admitted_terrains_by_generation() {
+        let mut a = terrain(3, TerrainKind::Flat, 0.2, TerrainStatus::Active);
+        a.admitted = true;
+        let mut b = terrain(4, TerrainKind::Flat, 0.4, TerrainStatus::Archived);
+        b.admitted = true;
+        b.generation = 2;
+        let c = terrain(5, TerrainKind::Flat, 0.6, TerrainStatus::Rejected);
+        assert_eq!(annecs(&[a, b, c], 2), vec![(0, 1), (1, 1), (2, 2)]);
+    }
+
+    #[test]
+    fn novelty_is_the_mean_distance_to_the_nearest() {
+        let g = TerrainGenome::new(TerrainKind::Flat, 0.0, 0);
+        let others = [
+            TerrainGenome::new(TerrainKind::Flat, 0.5, 0),
+            TerrainGenome::new(TerrainKind::Flat, 0.1, 0),
+            TerrainGenome::new(TerrainKind::Rough, 0.0, 0),
+        ];
+        assert!((novelty(&g, &others, 2) - 0.3).abs() < 1e-6);
+        assert_eq!(novelty(&g, &[], 3), 0.0);
+    }
+}

@@ -141,7 +141,10 @@ pub fn dot(snap: &Snapshot) -> String {
     let mut out = String::new();
     let _ = writeln!(out, "digraph pedigree {{");
     let _ = writeln!(out, "  rankdir=TB;");
-    let _ = writeln!(out, "  node [shape=box, style=\"rounded,filled\", fontname=\"DejaVu Sans\"];");
+    let _ = writeln!(
+        out,
+        "  node [shape=box, style=\"rounded,filled\", fontname=\"DejaVu Sans\"];"
+    );
     for s in &snap.species {
         let (a, b, c) = node_label(snap, s);
         let _ = writeln!(
@@ -359,7 +362,9 @@ pub fn heatmap_png(snap: &Snapshot, path: &Path) -> Result<()> {
         .scores
         .values()
         .map(|e| e.score)
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(x), b.max(x)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+            (a.min(x), b.max(x))
+        });
     let span = if hi > lo { hi - lo } else { 1.0 };
     let title = ("sans-serif", 18).into_font();
     root.draw(&Text::new(
@@ -424,7 +429,11 @@ pub fn heatmap_png(snap: &Snapshot, path: &Path) -> Result<()> {
 
 /// A dark-purple → teal → yellow ramp (viridis' endpoints).
 fn ramp(f: f64) -> RGBColor {
-    let stops = [(68.0, 1.0, 84.0), (33.0, 145.0, 140.0), (253.0, 231.0, 37.0)];
+    let stops = [
+        (68.0, 1.0, 84.0),
+        (33.0, 145.0, 140.0),
+        (253.0, 231.0, 37.0),
+    ];
     let (a, b, t) = if f < 0.5 {
         (stops[0], stops[1], f * 2.0)
     } else {
@@ -438,8 +447,16 @@ fn ramp(f: f64) -> RGBColor {
 pub fn summary(snap: &Snapshot) -> String {
     let mut out = String::new();
     let _ = writeln!(out, "# Evolution run `{}`\n", snap.name);
-    let done = snap.jobs.iter().filter(|j| j.state == JobState::Done).count();
-    let failed: Vec<&Job> = snap.jobs.iter().filter(|j| j.state == JobState::Failed).collect();
+    let done = snap
+        .jobs
+        .iter()
+        .filter(|j| j.state == JobState::Done)
+        .count();
+    let failed: Vec<&Job> = snap
+        .jobs
+        .iter()
+        .filter(|j| j.state == JobState::Failed)
+        .collect();
     let _ = writeln!(
         out,
         "{} — {} species over {} generation(s), {} terrains in the pool ({} active), {done} jobs done, {} failed.\n",
@@ -453,7 +470,10 @@ pub fn summary(snap: &Snapshot) -> String {
         snap.terrains.iter().filter(|t| t.status == TerrainStatus::Active).count(),
         failed.len()
     );
-    let _ = writeln!(out, "Files: `pedigree.svg`, `pedigree.dot`, `scores.csv`, `scores.png`, `annecs.csv`.\n");
+    let _ = writeln!(
+        out,
+        "Files: `pedigree.svg`, `pedigree.dot`, `scores.csv`, `scores.png`, `annecs.csv`.\n"
+    );
     let _ = writeln!(out, "## Best species per terrain\n");
     let _ = writeln!(out, "| terrain | best | score (m) |\n|---|---|---|");
     for (t, best) in snap.best_per_terrain() {
@@ -466,10 +486,18 @@ pub fn summary(snap: &Snapshot) -> String {
             }
         }
     }
-    let _ = writeln!(out, "\n## Children against their parents (union of the pool)\n");
+    let _ = writeln!(
+        out,
+        "\n## Children against their parents (union of the pool)\n"
+    );
     let _ = writeln!(out, "| child | parents | child union (m) | best parent union (m) | beats both |\n|---|---|---|---|---|");
     for s in snap.species.iter().filter(|s| s.generation > 0) {
-        let parents: Vec<i64> = snap.edges.iter().filter(|e| e.child == s.id).map(|e| e.parent).collect();
+        let parents: Vec<i64> = snap
+            .edges
+            .iter()
+            .filter(|e| e.child == s.id)
+            .map(|e| e.parent)
+            .collect();
         let child = snap.union_score(s.id);
         let best_parent = parents
             .iter()
@@ -477,13 +505,29 @@ pub fn summary(snap: &Snapshot) -> String {
             .fold(None::<f64>, |a, x| Some(a.map_or(x, |a| a.max(x))));
         let fmt = |v: Option<f64>| v.map(|v| format!("{v:.2}")).unwrap_or_else(|| "–".into());
         let beats = match (child, best_parent) {
-            (Some(c), Some(p)) => if c > p { "yes" } else { "no" },
+            (Some(c), Some(p)) => {
+                if c > p {
+                    "yes"
+                } else {
+                    "no"
+                }
+            }
             _ => "–",
         };
         let names: Vec<String> = parents.iter().map(|p| format!("s{p}")).collect();
-        let _ = writeln!(out, "| {} | {} | {} | {} | {beats} |", s.name, names.join(" × "), fmt(child), fmt(best_parent));
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} | {beats} |",
+            s.name,
+            names.join(" × "),
+            fmt(child),
+            fmt(best_parent)
+        );
     }
-    let _ = writeln!(out, "\n## ANNECS (admitted terrains passing the minimal criterion, cumulative)\n");
+    let _ = writeln!(
+        out,
+        "\n## ANNECS (admitted terrains passing the minimal criterion, cumulative)\n"
+    );
     let _ = writeln!(out, "| generation | ANNECS |\n|---|---|");
     for (g, n) in annecs(&snap.terrains, snap.max_generation()) {
         let _ = writeln!(out, "| {g} | {n} |");
@@ -491,7 +535,13 @@ pub fn summary(snap: &Snapshot) -> String {
     if !failed.is_empty() {
         let _ = writeln!(out, "\n## Failed jobs\n");
         for j in failed {
-            let _ = writeln!(out, "- job {} ({}): {}", j.id, j.spec.kind(), j.failures.join("; "));
+            let _ = writeln!(
+                out,
+                "- job {} ({}): {}",
+                j.id,
+                j.spec.kind(),
+                j.failures.join("; ")
+            );
         }
     }
     let _ = writeln!(out, "\n## Event log\n");
@@ -532,10 +582,17 @@ pub fn status_text(snap: &Snapshot) -> String {
         out,
         "run {}: {} — {} species, generation {}, {} active terrains, ANNECS {}",
         snap.name,
-        if snap.complete { "complete" } else { "running or stopped" },
+        if snap.complete {
+            "complete"
+        } else {
+            "running or stopped"
+        },
         snap.species.len(),
         snap.max_generation(),
-        snap.terrains.iter().filter(|t| t.status == TerrainStatus::Active).count(),
+        snap.terrains
+            .iter()
+            .filter(|t| t.status == TerrainStatus::Active)
+            .count(),
         snap.terrains.iter().filter(|t| t.admitted).count()
     );
     let _ = writeln!(

@@ -573,9 +573,9 @@ impl Store {
 
     /// All edges.
     pub fn edges(&self) -> Result<Vec<Edge>> {
-        let mut st = self
-            .conn
-            .prepare("SELECT parent, child, schedule, terrains FROM edges ORDER BY child, parent")?;
+        let mut st = self.conn.prepare(
+            "SELECT parent, child, schedule, terrains FROM edges ORDER BY child, parent",
+        )?;
         let rows = st.query_map([], |r| {
             Ok((
                 r.get::<_, i64>(0)?,
@@ -691,13 +691,15 @@ impl Store {
                 (la, lw, lg, ls, lp),
             ) = row?;
             let lease = match (la, lw, lg, ls) {
-                (Some(attempt), Some(worker), Some(granted_at), Some(last_seen)) => Some(LeaseRow {
-                    attempt,
-                    worker,
-                    granted_at,
-                    last_seen,
-                    progress: lp.map(|p| unjson(&p, "lease progress")).transpose()?,
-                }),
+                (Some(attempt), Some(worker), Some(granted_at), Some(last_seen)) => {
+                    Some(LeaseRow {
+                        attempt,
+                        worker,
+                        granted_at,
+                        last_seen,
+                        progress: lp.map(|p| unjson(&p, "lease progress")).transpose()?,
+                    })
+                }
                 _ => None,
             };
             out.push(Job {
@@ -850,7 +852,12 @@ impl Store {
         for (parent, terrains) in &species.parents {
             tx.execute(
                 "INSERT INTO edges (parent, child, schedule, terrains) VALUES (?1, ?2, ?3, ?4)",
-                params![parent, id, json(&species.provenance.schedule), json(terrains)],
+                params![
+                    parent,
+                    id,
+                    json(&species.provenance.schedule),
+                    json(terrains)
+                ],
             )
             .with_context(|| format!("edge {parent} → {id}"))?;
         }
@@ -978,5 +985,228 @@ pub fn store_path(run_dir: &Path) -> PathBuf {
 
 /// Opens the run folder's store read-only, naming the run in errors.
 pub fn open_run(run_dir: &Path) -> Result<Store> {
-    Store::open_read_only(&store_path(run_dir)).map_err(|e| anyhow!("run {}: {e:#}", run_dir.display()))
+    Store::open_read_only(&store_path(run_dir))
+        .map_err(|e| anyhow!("run {}: {e:#}", run_dir.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::msg::{EvalSpec, TerrainRef};
+    use pedigree_proto::TerrainKind;
+
+    fn eval_job() -> JobSpec {
+        JobSpec::Evaluate(EvalSpec {
+            species: Vec::new(),
+            terrains: vec![TerrainRef {
+                id: 1,
+                genome: TerrainGenome::new(TerrainKind::Flat, 0.0, 0),
+            }],
+            envs_per_terrain: 1,
+            episodes: 1,
+            env_toml: String::new(),
+            seed: 0,
+            stochastic: false,
+        })
+    }
+
+    fn provenance() -> Provenance {
+        Provenance {
+            schedule: BlendSchedule::Constant { weight: 0.0 },
+            iterations: 1,
+            env_steps: 1,
+            train_s: 1.0,
+            worker: "w".into(),
+        }
+    }
+
+    /// A store with one terrain and `n` gen-0 species (one job each).
+    fn store_with(n: usize) -> (tempfile::TempDir, Store) {
+        let dir = tempfile::tempdir().unwrap();
+        let mut s = Store::open(&dir.path().join("p.db")).unwrap();
+        s.insert_terrain(
+            &TerrainGenome::new(TerrainKind::Flat, 0.0, 0),
+            None,
+            TerrainStatus::Active,
+            0,
+        )
+        .unwrap();
+        for _ in 0..n {
+            let job = s.insert_job(&eval_job()).unwrap();
+            let (j, a, _) = s.grant_next("w").unwrap().unwrap();
+            assert_eq!(j, job);
+            s.complete_train(
+                job,
+                a,
+                "w",
+                &NewSpecies {
+                    generation: 0,
+                    blob: "b".into(),
+                    niche: vec![1],
+                    provenance: provenance(),
+                    parents: Vec::new(),
+                },
+                &[],
+            )
+            .unwrap()
+            .unwrap();
+        }
+        (dir, s)
+    }
+
+    #[test]
+    fn no_cycle_can_be_inserted() {
+        let (_d, s) = store_with(2);
+        // An edge from the younger to the older species would close a
+        // cycle once the older one has the younger as an ancestor.
+        let err = s
+            .conn
+            .execute(
+                "INSERT INTO edges (parent, child, schedule, terrains) VALUES (2, 1, '{}', '[]')",
+                [],
+            )
+            .unwrap_err();
+        assert!(err.to_string().contains("CHECK"), "{err}");
+        s.conn
+            .execute(
+                "INSERT INTO edges (parent, child, schedule, terrains) VALUES (1, 2, '{}', '[]')",
+                [],
+            )
+            .unwrap();
+    }
+
+    #[test]
+    fn parents_must_exist() {
+        let (_d, mut s) = store_with(1);
+        let job = s.insert_job(&eval_job()).unwrap();
+        let (_, a, _) = s.grant_next("w").unwrap().unwrap();
+        let err = s
+            .complete_train(
+                job,
+                a,
+                "w",
+                &NewSpecies {
+                    generation: 1,
+                    blob: "b".into(),
+                    niche: vec![1],
+                    provenance: provenance(),
+                    parents: vec![(1, vec![1]), (9, vec![1])],
+                },
+                &[],
+            )
+            .unwrap_err();
+        assert!(format!("{err:#}").contains("9"), "{err:#}");
+        // All or nothing: no species, the job still leased.
+        assert_eq!(s.species().unwrap().len(), 1);
+        assert_eq!(s.jobs().unwrap().last().unwrap().state, JobState::Leased);
+    }
+
+    #[test]
+    fn one_species_per_job_and_unique_names() {
+        let (_d, s) = store_with(1);
+        let err = s
+            .conn
+            .execute(
+                "INSERT INTO species (name, generation, blob, niche, provenance, job, created_at) VALUES ('s9', 0, 'b', '[]', '{}', 1, 0)",
+                [],
+            )
+            .unwrap_err();
+        assert!(err.to_string().contains("UNIQUE"), "{err}");
+        let job = s.conn.execute("INSERT INTO jobs (kind, spec, state, created_at) VALUES ('evaluate', '{}', 'queued', 0)", []).unwrap();
+        assert_eq!(job, 1);
+        let err = s
+            .conn
+            .execute(
+                "INSERT INTO species (name, generation, blob, niche, provenance, job, created_at) VALUES ('s1', 0, 'b', '[]', '{}', 2, 0)",
+                [],
+            )
+            .unwrap_err();
+        assert!(err.to_string().contains("UNIQUE"), "{err}");
+    }
+
+    #[test]
+    fn scores_need_a_species_and_a_terrain() {
+        let (_d, mut s) = store_with(1);
+        let job = s.insert_job(&eval_job()).unwrap();
+        let (_, a, _) = s.grant_next("w").unwrap().unwrap();
+        let score = |species, terrain| Score {
+            species,
+            terrain,
+            score: 1.0,
+            treats_per_episode: 0.0,
+            episodes: 1,
+        };
+        assert!(s.complete_eval(job, a, "w", &[score(1, 7)]).is_err());
+        assert!(s.complete_eval(job, a, "w", &[score(5, 1)]).is_err());
+        assert!(s.evaluations().unwrap().is_empty());
+        let mut nan = score(1, 1);
+        nan.score = f64::NAN;
+        assert!(s.complete_eval(job, a, "w", &[nan]).is_err());
+        assert!(s.complete_eval(job, a, "w", &[score(1, 1)]).unwrap());
+        assert_eq!(s.evaluations().unwrap().len(), 1);
+    }
+
+    #[test]
+    fn results_are_fenced_by_the_lease_attempt() {
+        let (_d, mut s) = store_with(0);
+        let job = s.insert_job(&eval_job()).unwrap();
+        let (_, a1, _) = s.grant_next("w1").unwrap().unwrap();
+        assert_eq!(a1, 1);
+        // w1 freezes; its lease is released and w2 gets attempt 2.
+        assert_eq!(
+            s.fail_attempt(job, a1, "no progress", 3).unwrap(),
+            Some(JobState::Queued)
+        );
+        let (_, a2, _) = s.grant_next("w2").unwrap().unwrap();
+        assert_eq!(a2, 2);
+        // w1 comes back with its stale result: refused.
+        assert!(matches!(s.fence(job, a1, "w1").unwrap(), Fence::Refused(_)));
+        assert!(s.complete_eval(job, a1, "w1", &[]).is_err());
+        // w2's result counts once; its duplicate is acknowledged, not counted.
+        assert_eq!(s.fence(job, a2, "w2").unwrap(), Fence::Current);
+        assert!(s.complete_eval(job, a2, "w2", &[]).unwrap());
+        assert_eq!(s.fence(job, a2, "w2").unwrap(), Fence::AlreadyCounted);
+        assert!(!s.complete_eval(job, a2, "w2", &[]).unwrap());
+        // A failure report for a done job changes nothing.
+        assert_eq!(s.fail_attempt(job, a2, "late", 3).unwrap(), None);
+        assert_eq!(s.jobs().unwrap()[0].state, JobState::Done);
+        assert!(matches!(s.fence(99, 1, "w2").unwrap(), Fence::Refused(_)));
+    }
+
+    #[test]
+    fn a_job_failing_max_attempts_times_is_failed_with_its_reasons() {
+        let (_d, mut s) = store_with(0);
+        let job = s.insert_job(&eval_job()).unwrap();
+        for i in 1..=2 {
+            let (_, a, _) = s.grant_next("w").unwrap().unwrap();
+            assert_eq!(a, i);
+            s.fail_attempt(job, a, &format!("boom {i}"), 2).unwrap();
+        }
+        let j = &s.jobs().unwrap()[0];
+        assert_eq!(j.state, JobState::Failed);
+        assert_eq!(j.failures, vec!["attempt 1: boom 1", "attempt 2: boom 2"]);
+        assert!(s.grant_next("w").unwrap().is_none());
+    }
+
+    #[test]
+    fn a_newer_schema_is_refused_and_reopening_keeps_everything() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.db");
+        {
+            let mut s = Store::open(&path).unwrap();
+            s.set_meta("name", "x").unwrap();
+        }
+        let s = Store::open(&path).unwrap();
+        assert_eq!(s.meta("name").unwrap().as_deref(), Some("x"));
+        s.conn
+            .pragma_update(None, "user_version", SCHEMA_VERSION + 1)
+            .unwrap();
+        drop(s);
+        let err = Store::open(&path).err().unwrap();
+        assert!(format!("{err:#}").contains("newer"), "{err:#}");
+        let err = Store::open_read_only(&dir.path().join("missing.db"))
+            .err()
+            .unwrap();
+        assert!(format!("{err:#}").contains("missing.db"), "{err:#}");
+    }
 }

@@ -67,7 +67,11 @@ pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
         .id
         .clone()
         .unwrap_or_else(|| format!("{}-{}", control::host_name(), std::process::id()));
-    if id.is_empty() || !id.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_') {
+    if id.is_empty()
+        || !id
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
+    {
         bail!("--id `{id}`: use letters, digits, `-` and `_`");
     }
     std::fs::create_dir_all(&opts.dir).with_context(|| opts.dir.display().to_string())?;
@@ -76,7 +80,8 @@ pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
         .enable_all()
         .build()?;
     rt.block_on(async move {
-        let zcfg = control::session_config(opts.zenoh_config.as_deref(), None, Some(&opts.connect))?;
+        let zcfg =
+            control::session_config(opts.zenoh_config.as_deref(), None, Some(&opts.connect))?;
         let session = control::open(zcfg, &format!("worker {id} → {}", opts.connect)).await?;
         let keys = Keys::new(&opts.run);
         let _token = session
@@ -159,7 +164,10 @@ impl Worker {
                 );
             }
             if !said {
-                log(&self.id, &format!("waiting for the manager at {}", self.opts.connect));
+                log(
+                    &self.id,
+                    &format!("waiting for the manager at {}", self.opts.connect),
+                );
                 said = true;
             }
             tokio::time::sleep(Duration::from_millis(500)).await;
@@ -196,7 +204,11 @@ impl Worker {
                 host: control::host_name(),
             };
             let Some(bytes) = self
-                .ask(&self.keys.claim(), msg::encode(&req), Duration::from_secs(10))
+                .ask(
+                    &self.keys.claim(),
+                    msg::encode(&req),
+                    Duration::from_secs(10),
+                )
                 .await?
             else {
                 continue;
@@ -213,7 +225,12 @@ impl Worker {
                 Ok(ClaimReply::Job { lease, spec }) => {
                     log(
                         &self.id,
-                        &format!("job {} ({}) attempt {}", lease.job, spec.kind(), lease.attempt),
+                        &format!(
+                            "job {} ({}) attempt {}",
+                            lease.job,
+                            spec.kind(),
+                            lease.attempt
+                        ),
                     );
                     self.set_progress(&lease, "fetch", 0, 0, 0.0);
                     let outcome = match self.execute(&lease, &spec).await {
@@ -248,20 +265,30 @@ impl Worker {
         let patience = Instant::now();
         loop {
             if let Some(bytes) = self
-                .ask(&self.keys.report(), msg::encode(&report), Duration::from_secs(20))
+                .ask(
+                    &self.keys.report(),
+                    msg::encode(&report),
+                    Duration::from_secs(20),
+                )
                 .await?
             {
                 match msg::decode::<Ack>(&bytes, MAX_CONTROL_BYTES) {
                     Ok(Ack::Accepted) => return Ok(()),
                     Ok(Ack::Refused(why)) => {
-                        log(&self.id, &format!("the manager refused job {}'s result: {why}", lease.job));
+                        log(
+                            &self.id,
+                            &format!("the manager refused job {}'s result: {why}", lease.job),
+                        );
                         return Ok(());
                     }
                     Err(e) => log(&self.id, &format!("malformed ack: {e}")),
                 }
             }
             if patience.elapsed().as_secs_f64() > self.opts.manager_timeout_s {
-                log(&self.id, &format!("gave up reporting job {}: no manager", lease.job));
+                log(
+                    &self.id,
+                    &format!("gave up reporting job {}: no manager", lease.job),
+                );
                 return Ok(());
             }
             if self.stop.load(Ordering::Relaxed) {
@@ -277,7 +304,10 @@ impl Worker {
             Ok(b) => return Ok(b),
             Err(BlobError::Missing { .. }) => {}
             Err(e @ BlobError::Corrupt { .. }) => {
-                log(&self.id, &format!("refusing cached {e}; fetching a good copy from the manager"));
+                log(
+                    &self.id,
+                    &format!("refusing cached {e}; fetching a good copy from the manager"),
+                );
                 self.cache.quarantine(sha)?;
             }
             Err(e) => return Err(e.into()),
@@ -342,11 +372,18 @@ impl Worker {
         }
         if let Some(toml::Value::Array(experts)) = table.get_mut("experts") {
             if experts.len() != manifests.len() {
-                bail!("the job names {} experts but {} parents", experts.len(), manifests.len());
+                bail!(
+                    "the job names {} experts but {} parents",
+                    experts.len(),
+                    manifests.len()
+                );
             }
             for (e, m) in experts.iter_mut().zip(&manifests) {
                 if let toml::Value::Table(t) = e {
-                    t.insert("checkpoint".into(), toml::Value::String(m.display().to_string()));
+                    t.insert(
+                        "checkpoint".into(),
+                        toml::Value::String(m.display().to_string()),
+                    );
                 }
             }
         }
@@ -400,8 +437,8 @@ impl Worker {
             );
         }
         let ckpt = run_dir.join("checkpoints").join("latest.json");
-        let manifest = pedigree_learn::checkpoint::read_manifest(&ckpt)
-            .context("the trained checkpoint")?;
+        let manifest =
+            pedigree_learn::checkpoint::read_manifest(&ckpt).context("the trained checkpoint")?;
         self.set_progress(lease, "eval", iterations, iterations, 0.0);
         let scores = self.evaluate(lease, &ckpt, 0, eval).await?;
         self.set_progress(lease, "upload", iterations, iterations, 0.0);
@@ -412,7 +449,11 @@ impl Worker {
             bytes,
         };
         let reply = self
-            .ask(&self.keys.upload(), msg::encode(&up), Duration::from_secs(120))
+            .ask(
+                &self.keys.upload(),
+                msg::encode(&up),
+                Duration::from_secs(120),
+            )
             .await?
             .ok_or_else(|| anyhow!("upload of {sha}: the manager did not answer"))?;
         match msg::decode::<Ack>(&reply, MAX_CONTROL_BYTES)? {
@@ -485,7 +526,8 @@ impl Worker {
                 tail(&log_path, 12)
             );
         }
-        let text = std::fs::read_to_string(&out_path).with_context(|| out_path.display().to_string())?;
+        let text =
+            std::fs::read_to_string(&out_path).with_context(|| out_path.display().to_string())?;
         let v: serde_json::Value = serde_json::from_str(&text)
             .with_context(|| format!("{}: not JSON", out_path.display()))?;
         let rows = v["terrains"]
@@ -550,7 +592,10 @@ fn last_iteration(path: &Path) -> Option<(u64, f64)> {
     let it = cols.iter().position(|c| *c == "iteration")?;
     let sps = cols.iter().position(|c| *c == "perf/steps_per_s");
     let last = tail_text(path, 4096)?;
-    let line = last.lines().rev().find(|l| !l.is_empty() && !l.starts_with("iteration"))?;
+    let line = last
+        .lines()
+        .rev()
+        .find(|l| !l.is_empty() && !l.starts_with("iteration"))?;
     let fields: Vec<&str> = line.split(',').collect();
     let iteration = fields.get(it)?.parse().ok()?;
     let steps = sps
