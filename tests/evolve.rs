@@ -114,7 +114,8 @@ specialists_on_new_terrains = false
 envs_per_terrain = 2
 episodes = 1
 [jobs]
-lease_s = 30
+# Shorter than most jobs: only progress keeps a lease alive.
+lease_s = 5
 progress_s = 0.5
 envs_per_sim = 4
 max_attempts = 2
@@ -248,7 +249,7 @@ fn matrix_complete(s: &Value) -> bool {
 #[test]
 fn a_tiny_evolution_completes_with_a_manager_and_two_workers() {
     let _g = serial();
-    let run = Run::new("tiny", 17501, 3, "max_species = 3\nmax_mutations = 1", "");
+    let run = Run::new("tiny", 17501, 400, "max_species = 3\nmax_mutations = 1", "");
     let mut manager = run.manager("manager.log");
     let mut w0 = run.worker("w0", &[]);
     let mut w1 = run.worker("w1", &[]);
@@ -265,6 +266,13 @@ fn a_tiny_evolution_completes_with_a_manager_and_two_workers() {
     let parents = child["parents"].as_array().unwrap();
     assert_eq!(parents.len(), 2);
     assert!(matrix_complete(&s), "{s:#}");
+    // Progress kept every lease alive: nothing failed, nothing ran twice.
+    assert!(
+        jobs(&s)
+            .iter()
+            .all(|j| j["attempt"] == 1 && j["state"] == "done"),
+        "{s:#}"
+    );
     // One terrain mutation was admitted under the minimal criterion.
     let admitted: Vec<_> = s["terrains"]
         .as_array()

@@ -132,7 +132,7 @@ pub fn manager(args: &ManagerArgs) -> Result<()> {
 
 /// `pedigree worker`.
 pub fn worker(args: &WorkerArgs) -> Result<()> {
-    if !(args.progress_s > 0.0) {
+    if !args.progress_s.is_finite() || args.progress_s <= 0.0 {
         bail!("--progress-s must be positive");
     }
     let stop = stop_flag()?;

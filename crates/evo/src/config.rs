@@ -263,7 +263,7 @@ impl EvolveConfig {
                 p.terrains.len()
             );
         }
-        if !(p.mc_low <= p.mc_high) {
+        if p.mc_low.is_nan() || p.mc_high.is_nan() || p.mc_low > p.mc_high {
             bail!(
                 "pool.mc_low: {} must not exceed pool.mc_high {}",
                 p.mc_low,
@@ -287,7 +287,8 @@ impl EvolveConfig {
         if j.max_attempts == 0 {
             bail!("jobs.max_attempts: must be at least 1");
         }
-        if !(j.lease_s > 0.0) || !(j.progress_s > 0.0) || j.progress_s * 2.0 > j.lease_s {
+        let positive = |x: f64| x.is_finite() && x > 0.0;
+        if !positive(j.lease_s) || !positive(j.progress_s) || j.progress_s * 2.0 > j.lease_s {
             bail!(
                 "jobs.lease_s ({}) must be positive and at least twice jobs.progress_s ({})",
                 j.lease_s,

@@ -470,7 +470,7 @@ impl Manager {
                         attempt,
                         lease_s: self.cfg.jobs.lease_s,
                     },
-                    spec,
+                    spec: Box::new(spec),
                 })
             }
             None => Ok(ClaimReply::Wait { retry_s: 1.0 }),
@@ -480,7 +480,20 @@ impl Manager {
     /// A worker's progress refreshes its lease.
     pub fn progress(&mut self, p: &Progress) -> Result<()> {
         self.alive.insert(p.worker.clone());
-        self.store.touch_lease(p)?;
+        if self.store.touch_lease(p)? {
+            // The view must see it too: lease expiry is judged from it.
+            let now = store::now();
+            if let Some(l) = self
+                .view
+                .jobs
+                .iter_mut()
+                .find(|j| j.id == p.job)
+                .and_then(|j| j.lease.as_mut())
+            {
+                l.last_seen = now;
+                l.progress = Some(p.clone());
+            }
+        }
         Ok(())
     }
 

@@ -219,7 +219,7 @@ pub enum ClaimReply {
         /// The lease.
         lease: Lease,
         /// The work.
-        spec: JobSpec,
+        spec: Box<JobSpec>,
     },
     /// Nothing to hand out now: ask again after this many seconds.
     Wait {
