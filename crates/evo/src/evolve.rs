@@ -123,9 +123,17 @@ pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
         if stop.load(Ordering::Relaxed) && stopping_since.is_none() {
             stopping_since = Some(Instant::now());
             eprintln!("evolve: stopping; the run resumes with the same command");
-            term(&manager);
+            // Workers first, so they can give their jobs back to the manager.
             for (_, c) in &children {
                 term(c);
+            }
+        }
+        if let Some(since) = stopping_since {
+            let workers_gone = children
+                .iter_mut()
+                .all(|(_, c)| c.try_wait().ok().flatten().is_some());
+            if workers_gone || since.elapsed() > Duration::from_secs(15) {
+                term(&manager);
             }
         }
         if let Ok(store) = Store::open_read_only(&db) {

@@ -548,6 +548,15 @@ impl Manager {
             .find(|j| j.id == job)
             .map(|j| j.spec.clone())
             .ok_or_else(|| anyhow!("job {job} vanished from the view"))?;
+        if let Outcome::Abandoned { reason } = &r.outcome {
+            if self.store.release_attempt(job, attempt)? {
+                self.store.event(&format!(
+                    "job {job} attempt {attempt} given back by {worker} ({reason}); queued again"
+                ))?;
+            }
+            self.reload()?;
+            return Ok(Ack::Accepted);
+        }
         let verdict = match (&r.outcome, &spec) {
             (Outcome::Failed { reason }, _) => Err(reason.clone()),
             (
@@ -626,8 +635,7 @@ impl Manager {
             return Err(format!("its checkpoint was not uploaded intact: {e}"));
         }
         check_scores(&[0], eval, scores)?;
-        let schedule = toml::from_str::<pedigree_proto::TrainConfig>(&train.job_toml)
-            .map(|c| c.schedule)
+        let job_file = toml::from_str::<pedigree_proto::TrainConfig>(&train.job_toml)
             .map_err(|e| format!("job file: {e}"))?;
         let parents: Vec<(i64, Vec<i64>)> = train
             .parents
@@ -651,7 +659,8 @@ impl Manager {
             blob: blob.to_string(),
             niche: train.terrains.iter().map(|t| t.id).collect(),
             provenance: Provenance {
-                schedule,
+                schedule: job_file.schedule,
+                budget: job_file.budget,
                 iterations,
                 env_steps,
                 train_s,

@@ -290,6 +290,12 @@ pub enum Outcome {
         /// Why, for the job's record.
         reason: String,
     },
+    /// The worker was told to stop: the job goes back to the queue without
+    /// counting as a failed attempt.
+    Abandoned {
+        /// Why.
+        reason: String,
+    },
 }
 
 /// Worker → manager (query `report`).

@@ -435,6 +435,7 @@ budget = { iterations = 3 }
             niche,
             provenance: Provenance {
                 schedule: BlendSchedule::Constant { weight: 0.0 },
+                budget: Default::default(),
                 iterations: 0,
                 env_steps: 0,
                 train_s: 0.0,

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use anyhow::{anyhow, bail, Context, Result};
-use pedigree_proto::{BlendSchedule, TerrainGenome};
+use pedigree_proto::{BlendSchedule, BudgetConfig, TerrainGenome};
 use rusqlite::{params, Connection, OpenFlags, OptionalExtension, Transaction};
 use serde::{Deserialize, Serialize};
 
@@ -160,8 +160,10 @@ pub struct Terrain {
 /// Where a species came from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Provenance {
-    /// The BC/RL blend it trained with.
+    /// The BC/RL blend it trained with (λ for `exp`).
     pub schedule: BlendSchedule,
+    /// The job's budget.
+    pub budget: BudgetConfig,
     /// Learner iterations done.
     pub iterations: u64,
     /// Env steps consumed.
@@ -814,6 +816,22 @@ impl Store {
         Ok(Some(new))
     }
 
+    /// Puts the job of a live lease `(job, attempt)` back in the queue
+    /// without counting a failure (its worker was stopped on purpose).
+    /// Returns false when that lease was not live.
+    pub fn release_attempt(&mut self, job: i64, attempt: u32) -> Result<bool> {
+        let tx = self.conn.transaction()?;
+        let n = tx.execute(
+            "UPDATE jobs SET state = 'queued' WHERE id = ?1 AND state = 'leased' AND attempt = ?2",
+            params![job, attempt],
+        )?;
+        if n == 1 {
+            tx.execute("DELETE FROM leases WHERE job = ?1", [job])?;
+        }
+        tx.commit()?;
+        Ok(n == 1)
+    }
+
     /// Counts a train job's result: the species, its edges and its scores,
     /// and the job done — all or nothing. Returns the new species' id, or
     /// `Ok(None)` when this attempt's result was already counted.
@@ -1013,6 +1031,7 @@ mod tests {
     fn provenance() -> Provenance {
         Provenance {
             schedule: BlendSchedule::Constant { weight: 0.0 },
+            budget: BudgetConfig::default(),
             iterations: 1,
             env_steps: 1,
             train_s: 1.0,

@@ -141,7 +141,8 @@ impl Worker {
         let mut said = false;
         loop {
             if self.stop.load(Ordering::Relaxed) {
-                bail!("stopped while waiting for the manager");
+                // The caller sees the flag and leaves.
+                return Ok(());
             }
             let replies = self
                 .session
@@ -199,6 +200,9 @@ impl Worker {
                 return Ok(());
             }
             self.wait_for_manager().await?;
+            if self.stop.load(Ordering::Relaxed) {
+                continue;
+            }
             let req = ClaimRequest {
                 worker: self.id.clone(),
                 host: control::host_name(),
@@ -235,6 +239,15 @@ impl Worker {
                     self.set_progress(&lease, "fetch", 0, 0, 0.0);
                     let outcome = match self.execute(&lease, &spec).await {
                         Ok(o) => o,
+                        Err(_) if self.stop.load(Ordering::Relaxed) => {
+                            log(
+                                &self.id,
+                                &format!("giving job {} back (stopped)", lease.job),
+                            );
+                            Outcome::Abandoned {
+                                reason: "its worker was stopped".into(),
+                            }
+                        }
                         Err(e) => {
                             log(&self.id, &format!("job {} failed: {e:#}", lease.job));
                             Outcome::Failed {
@@ -244,6 +257,10 @@ impl Worker {
                     };
                     self.send_report(&lease, outcome).await?;
                     *self.progress.lock().unwrap() = None;
+                    if self.stop.load(Ordering::Relaxed) {
+                        log(&self.id, "stopping (signal)");
+                        return Ok(());
+                    }
                     done += 1;
                     if self.opts.max_jobs.is_some_and(|m| done >= m) {
                         log(&self.id, &format!("{done} job(s) done (--max-jobs)"));
@@ -292,6 +309,7 @@ impl Worker {
                 return Ok(());
             }
             if self.stop.load(Ordering::Relaxed) {
+                // One try only: the lease expires on its own otherwise.
                 return Ok(());
             }
             let _ = self.wait_for_manager().await;
