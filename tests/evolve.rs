@@ -558,3 +558,52 @@ fn bad_configs_are_refused_naming_the_field() {
     let err = common::fail(pedigree().arg("status").arg(dir.path().join("nope")));
     assert!(err.contains("nope"), "{err}");
 }
+
+#[test]
+fn evolve_stopped_with_sigterm_gives_jobs_back_and_resumes_to_completion() {
+    let _g = serial();
+    let run = Run::new(
+        "stopgo",
+        17506,
+        400,
+        "max_species = 3\nmax_mutations = 0",
+        "workers = 2",
+    );
+    let evolve = |log: &str| {
+        spawn(
+            &[
+                "evolve",
+                run.config.to_str().unwrap(),
+                "--out",
+                run.out().to_str().unwrap(),
+            ],
+            &run.dir.path().join(log),
+        )
+    };
+    let mut first = evolve("evolve1.log");
+    run.wait_for("a job in training", |s| {
+        jobs(s).iter().any(|j| {
+            j["state"] == "leased" && j["worker"].as_str().is_some_and(|w| w.starts_with('w'))
+        })
+    });
+    std::thread::sleep(Duration::from_millis(1500));
+    succeed(
+        std::process::Command::new("kill")
+            .arg("-TERM")
+            .arg(first.child.id().to_string()),
+    );
+    first.wait("evolve after SIGTERM");
+    let s = run.status().unwrap();
+    assert_eq!(s["complete"], false, "{s:#}");
+    // Given back, not failed: no job is leased or carries a failure.
+    for j in jobs(&s) {
+        assert_ne!(j["state"], "leased", "{s:#}");
+        assert!(j["failures"].as_array().unwrap().is_empty(), "{s:#}");
+    }
+    let mut second = evolve("evolve2.log");
+    assert!(second.wait("evolve").success(), "{}", read(&second.log));
+    let s = run.status().unwrap();
+    assert_eq!(s["complete"], true, "{s:#}");
+    assert_eq!(species(&s).len(), 3, "{s:#}");
+    assert!(run.run_dir().join("report").join("summary.md").exists());
+}

@@ -879,8 +879,10 @@ async fn serve(
         }
         if m.is_complete() {
             let since = *complete_since.get_or_insert_with(Instant::now);
-            // Linger so every worker hears `Done`, but not forever.
-            if m.alive() == 0 || since.elapsed() > Duration::from_secs(30) {
+            // Linger so every worker (even one still connecting) hears
+            // `Done`, but not forever.
+            let quiet = m.alive() == 0 && since.elapsed() > Duration::from_secs(3);
+            if quiet || since.elapsed() > Duration::from_secs(30) {
                 break;
             }
         }

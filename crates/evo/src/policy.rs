@@ -168,6 +168,80 @@ impl State<'_> {
             .any(|t| t.status == TerrainStatus::Candidate)
     }
 
+    /// A species' niche for breeding: the active terrains it trained on or
+    /// holds (is best on).
+    pub fn breeding_niche(&self, species: &Species, held: &BTreeMap<i64, Vec<i64>>) -> Vec<i64> {
+        let active: BTreeSet<i64> = self.active().map(|t| t.id).collect();
+        let mut n: BTreeSet<i64> = species
+            .niche
+            .iter()
+            .copied()
+            .filter(|t| active.contains(t))
+            .collect();
+        n.extend(held.get(&species.id).into_iter().flatten().copied());
+        n.into_iter().collect()
+    }
+
+    /// The best pair to breed, if any: both parents must be complementary
+    /// (each the better of the two on some terrain of the union of their
+    /// niches, which the child trains on, each terrain relabelled by the
+    /// better parent). Ranked by niche holders among the two, then the size
+    /// of the union, then the summed score of the better parent on it.
+    pub fn best_pair(&self) -> Option<Action> {
+        let cfg = self.config;
+        let held = self.niches();
+        let score = |s: i64, t: i64| self.scores.get(&(s, t)).map(|e| e.score);
+        let mut best: Option<((usize, usize, f64, i64), Action)> = None;
+        for (i, a) in self.species.iter().enumerate() {
+            for b in &self.species[i + 1..] {
+                let generation = a.generation.max(b.generation) + 1;
+                if generation > cfg.limits.max_generations || self.breeding_tried(a.id, b.id) {
+                    continue;
+                }
+                let na = self.breeding_niche(a, &held);
+                let nb = self.breeding_niche(b, &held);
+                if na == nb {
+                    continue;
+                }
+                let union: BTreeSet<i64> = na.iter().chain(&nb).copied().collect();
+                // Each terrain goes to the better parent (ties: the one
+                // trained on it, then the older).
+                let (mut ta, mut tb, mut total) = (Vec::new(), Vec::new(), 0.0);
+                let mut complete = true;
+                for &t in &union {
+                    let (Some(sa), Some(sb)) = (score(a.id, t), score(b.id, t)) else {
+                        complete = false;
+                        break;
+                    };
+                    let a_wins =
+                        (sa, a.niche.contains(&t), -a.id) > (sb, b.niche.contains(&t), -b.id);
+                    if a_wins {
+                        ta.push(t);
+                        total += sa;
+                    } else {
+                        tb.push(t);
+                        total += sb;
+                    }
+                }
+                if !complete || ta.is_empty() || tb.is_empty() {
+                    continue;
+                }
+                let holders = [a.id, b.id].iter().filter(|x| held.contains_key(x)).count();
+                let key = (holders, union.len(), total, -(a.id + b.id));
+                if best.as_ref().is_none_or(|(k, _)| key > *k) {
+                    best = Some((
+                        key,
+                        Action::Breed {
+                            parents: vec![(a.id, ta), (b.id, tb)],
+                            generation,
+                        },
+                    ));
+                }
+            }
+        }
+        best.map(|(_, a)| a)
+    }
+
     /// Terrains admitted by mutation so far.
     pub fn admitted(&self) -> usize {
         self.terrains.iter().filter(|t| t.admitted).count()
@@ -184,9 +258,11 @@ impl State<'_> {
 /// 3. with the matrix complete: a mutation round when a species has
 ///    mastered (`pool.master_threshold`) a terrain not yet mutated, one
 ///    round at a time, up to `limits.max_mutations` admissions;
-/// 4. with the matrix complete: a child of the two niche holders with the
-///    largest union of niches (then the highest summed score), never the
-///    same pair twice, up to `limits.max_generations` and `max_species`.
+/// 4. with the matrix complete: a child of the best complementary pair
+///    ([`State::best_pair`]: niche holders first, then the largest union of
+///    niches), trained on that union with each terrain relabelled by the
+///    parent better on it; never the same pair twice, up to
+///    `limits.max_generations` and `max_species`.
 ///
 /// A child joins the tree whatever its scores; it becomes a parent by
 /// holding a niche (being the best on some active terrain).
@@ -236,36 +312,7 @@ impl SelectionPolicy for DefaultPolicy {
         if !room {
             return None;
         }
-        let niches = s.niches();
-        let holders: Vec<(&i64, &Vec<i64>)> = niches.iter().collect();
-        let mut best: Option<((usize, f64), Action)> = None;
-        for (i, (a, na)) in holders.iter().enumerate() {
-            for (b, nb) in &holders[i + 1..] {
-                let gen_a = s.species.iter().find(|x| x.id == **a)?.generation;
-                let gen_b = s.species.iter().find(|x| x.id == **b)?.generation;
-                let generation = gen_a.max(gen_b) + 1;
-                if generation > cfg.limits.max_generations || s.breeding_tried(**a, **b) {
-                    continue;
-                }
-                let union = na.len() + nb.len();
-                let total: f64 = na
-                    .iter()
-                    .map(|t| s.scores[&(**a, *t)].score)
-                    .chain(nb.iter().map(|t| s.scores[&(**b, *t)].score))
-                    .sum();
-                let key = (union, total);
-                if best.as_ref().is_none_or(|(k, _)| key > *k) {
-                    best = Some((
-                        key,
-                        Action::Breed {
-                            parents: vec![(**a, (*na).clone()), (**b, (*nb).clone())],
-                            generation,
-                        },
-                    ));
-                }
-            }
-        }
-        best.map(|(_, a)| a)
+        s.best_pair()
     }
 }
 
@@ -558,6 +605,57 @@ budget = { iterations = 3 }
             jobs: &[],
         };
         assert_eq!(p.next(&st), None);
+    }
+
+    #[test]
+    fn a_dominant_species_leaves_complementary_pairs_to_breed() {
+        let mut c = cfg();
+        c.limits.max_generations = 2;
+        c.limits.max_species = 9;
+        let ts = vec![
+            terrain(1, TerrainKind::Flat, 0.0, TerrainStatus::Active),
+            terrain(2, TerrainKind::Rough, 0.5, TerrainStatus::Active),
+        ];
+        let mut dag = Pedigree::new();
+        for i in 1..=3 {
+            dag.insert(i, 0, &[]).unwrap();
+        }
+        dag.insert(4, 1, &[1, 2]).unwrap();
+        let mut child = species(4, vec![1, 2]);
+        child.generation = 1;
+        let sp = vec![
+            species(1, vec![1]),
+            species(2, vec![2]),
+            species(3, vec![2]),
+            child,
+        ];
+        // s3 is best everywhere; s1 beats the child on flat, the child beats
+        // s1 on rough.
+        let sc = scores(&[
+            (1, 1, 1.0),
+            (1, 2, 0.5),
+            (2, 1, 0.5),
+            (2, 2, 0.6),
+            (3, 1, 2.0),
+            (3, 2, 2.0),
+            (4, 1, 0.75),
+            (4, 2, 0.75),
+        ]);
+        let st = State {
+            config: &c,
+            dag: &dag,
+            species: &sp,
+            terrains: &ts,
+            scores: &sc,
+            jobs: &[],
+        };
+        assert_eq!(
+            st.best_pair(),
+            Some(Action::Breed {
+                parents: vec![(1, vec![1]), (4, vec![2])],
+                generation: 2
+            })
+        );
     }
 
     #[test]

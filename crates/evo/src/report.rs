@@ -110,8 +110,17 @@ impl Snapshot {
     }
 }
 
+/// `kind:difficulty`, plus the knobs a mutant changed (noise in metres,
+/// feature scale) so siblings are told apart.
 fn short(g: &pedigree_proto::TerrainGenome) -> String {
-    format!("{}:{:.2}", g.kind.name(), g.difficulty)
+    let mut s = format!("{}:{:.2}", g.kind.name(), g.difficulty);
+    if g.params.noise > 0.0005 {
+        s += &format!(" n{:.3}", g.params.noise);
+    }
+    if (g.params.feature_scale - 1.0).abs() > 0.005 {
+        s += &format!(" ×{:.2}", g.params.feature_scale);
+    }
+    s
 }
 
 /// Colours by generation (colour-blind friendly, Okabe–Ito).

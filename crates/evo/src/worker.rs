@@ -457,9 +457,10 @@ impl Worker {
         let ckpt = run_dir.join("checkpoints").join("latest.json");
         let manifest =
             pedigree_learn::checkpoint::read_manifest(&ckpt).context("the trained checkpoint")?;
-        self.set_progress(lease, "eval", iterations, iterations, 0.0);
+        let done = manifest.provenance.iteration;
+        self.set_progress(lease, "eval", done, iterations, 0.0);
         let scores = self.evaluate(lease, &ckpt, 0, eval).await?;
-        self.set_progress(lease, "upload", iterations, iterations, 0.0);
+        self.set_progress(lease, "upload", done, iterations, 0.0);
         let bytes = blob::pack_checkpoint(&ckpt)?;
         let sha = self.cache.put(&bytes)?;
         let up = Upload {
