@@ -74,7 +74,11 @@ pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
     {
         bail!("--id `{id}`: use letters, digits, `-` and `_`");
     }
+    let mut opts = opts;
     std::fs::create_dir_all(&opts.dir).with_context(|| opts.dir.display().to_string())?;
+    // Job files name unpacked parents by path; relative paths would be
+    // taken from the job file's folder.
+    opts.dir = std::fs::canonicalize(&opts.dir).with_context(|| opts.dir.display().to_string())?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
