@@ -305,6 +305,7 @@ impl Manager {
                 Action::Breed {
                     parents,
                     generation,
+                    routing,
                 } => {
                     let mut union: Vec<i64> = parents
                         .iter()
@@ -316,8 +317,12 @@ impl Manager {
                     let spec = self.train_job(union.clone(), parents, generation)?;
                     let id = self.store.insert_job(&spec)?;
                     self.store.event(&format!(
-                        "job {id}: child of {} on terrains {union:?} (generation {generation})",
-                        names.join(" × ")
+                        "job {id}: child of {} on terrains {union:?} (generation {generation}; {})",
+                        names.join(" × "),
+                        match routing {
+                            policy::Routing::BestParent => "each terrain relabelled by the better parent",
+                            policy::Routing::Specialist => "no complementary pair: each terrain relabelled by the parent trained on it",
+                        }
                     ))?;
                 }
                 Action::Evaluate { species, terrain } => {

@@ -43,6 +43,8 @@ pub enum Action {
         parents: Vec<(i64, Vec<i64>)>,
         /// Child generation.
         generation: u32,
+        /// How terrains were given to the parents.
+        routing: Routing,
     },
     /// Score `species` on `terrain`.
     Evaluate {
@@ -57,6 +59,18 @@ pub enum Action {
         /// The mastered terrain.
         terrain: i64,
     },
+}
+
+/// Which parent relabels a terrain of a child's union.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Routing {
+    /// The parent that scores better on it (the rule, used whenever
+    /// some pair is complementary under it).
+    BestParent,
+    /// The parent that trained on it, when only one did (else the better):
+    /// the fallback when one species dominates every other pair, which weak
+    /// early specialists often do.
+    Specialist,
 }
 
 /// Chooses the next job; `None` means nothing to start now (the run is
@@ -188,6 +202,11 @@ impl State<'_> {
     /// better parent). Ranked by niche holders among the two, then the size
     /// of the union, then the summed score of the better parent on it.
     pub fn best_pair(&self) -> Option<Action> {
+        self.best_pair_by(Routing::BestParent)
+            .or_else(|| self.best_pair_by(Routing::Specialist))
+    }
+
+    fn best_pair_by(&self, routing: Routing) -> Option<Action> {
         let cfg = self.config;
         let held = self.niches();
         let score = |s: i64, t: i64| self.scores.get(&(s, t)).map(|e| e.score);
@@ -213,8 +232,11 @@ impl State<'_> {
                         complete = false;
                         break;
                     };
-                    let a_wins =
-                        (sa, a.niche.contains(&t), -a.id) > (sb, b.niche.contains(&t), -b.id);
+                    let (ka, kb) = (a.niche.contains(&t), b.niche.contains(&t));
+                    let a_wins = match routing {
+                        Routing::Specialist if ka != kb => ka,
+                        _ => (sa, ka, -a.id) > (sb, kb, -b.id),
+                    };
                     if a_wins {
                         ta.push(t);
                         total += sa;
@@ -234,6 +256,7 @@ impl State<'_> {
                         Action::Breed {
                             parents: vec![(a.id, ta), (b.id, tb)],
                             generation,
+                            routing,
                         },
                     ));
                 }
@@ -261,7 +284,9 @@ impl State<'_> {
 /// 4. with the matrix complete: a child of the best complementary pair
 ///    ([`State::best_pair`]: niche holders first, then the largest union of
 ///    niches), trained on that union with each terrain relabelled by the
-///    parent better on it; never the same pair twice, up to
+///    parent better on it (or, when one species dominates every pair, by
+///    the parent trained on it: [`Routing::Specialist`]); never the same
+///    pair twice, up to
 ///    `limits.max_generations` and `max_species`.
 ///
 /// A child joins the tree whatever its scores; it becomes a parent by
@@ -567,7 +592,8 @@ budget = { iterations = 3 }
             p.next(&st),
             Some(Action::Breed {
                 parents: vec![(1, vec![1]), (2, vec![2])],
-                generation: 1
+                generation: 1,
+                routing: Routing::BestParent,
             })
         );
         // Mastery (2.5 ≥ 2) comes first.
@@ -653,7 +679,38 @@ budget = { iterations = 3 }
             st.best_pair(),
             Some(Action::Breed {
                 parents: vec![(1, vec![1]), (4, vec![2])],
-                generation: 2
+                generation: 2,
+                routing: Routing::BestParent,
+            })
+        );
+    }
+
+    #[test]
+    fn when_one_species_dominates_each_specialist_relabels_its_own_terrain() {
+        let c = cfg();
+        let ts = vec![
+            terrain(1, TerrainKind::Flat, 0.0, TerrainStatus::Active),
+            terrain(2, TerrainKind::Rough, 0.5, TerrainStatus::Active),
+        ];
+        let mut dag = Pedigree::new();
+        dag.insert(1, 0, &[]).unwrap();
+        dag.insert(2, 0, &[]).unwrap();
+        let sp = vec![species(1, vec![1]), species(2, vec![2])];
+        let sc = scores(&[(1, 1, 0.5), (1, 2, 0.5), (2, 1, 1.0), (2, 2, 1.25)]);
+        let st = State {
+            config: &c,
+            dag: &dag,
+            species: &sp,
+            terrains: &ts,
+            scores: &sc,
+            jobs: &[],
+        };
+        assert_eq!(
+            st.best_pair(),
+            Some(Action::Breed {
+                parents: vec![(1, vec![1]), (2, vec![2])],
+                generation: 1,
+                routing: Routing::Specialist
             })
         );
     }
