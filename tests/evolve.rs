@@ -607,3 +607,120 @@ fn evolve_stopped_with_sigterm_gives_jobs_back_and_resumes_to_completion() {
     assert_eq!(species(&s).len(), 3, "{s:#}");
     assert!(run.run_dir().join("report").join("summary.md").exists());
 }
+
+#[test]
+fn over_mutual_tls_only_certified_workers_get_jobs() {
+    let _g = serial();
+    let tmp = tempfile::tempdir().unwrap();
+    let certs = tmp.path().join("certs");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    succeed(
+        std::process::Command::new(root.join("launch/make-certs"))
+            .arg(&certs)
+            .arg("127.0.0.1"),
+    );
+    // An intruder: signed by the same CA, but not CN=pedigree-worker.
+    let ssl = |args: &[&str]| {
+        succeed(
+            std::process::Command::new("openssl")
+                .args(args)
+                .current_dir(&certs),
+        );
+    };
+    ssl(&[
+        "req",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-subj",
+        "/CN=intruder",
+        "-keyout",
+        "intruder.key",
+        "-out",
+        "intruder.csr",
+    ]);
+    ssl(&[
+        "x509",
+        "-req",
+        "-in",
+        "intruder.csr",
+        "-CA",
+        "ca.pem",
+        "-CAkey",
+        "ca.key",
+        "-CAcreateserial",
+        "-days",
+        "2",
+        "-out",
+        "intruder.pem",
+    ]);
+    let with_certs = |file: &str, out: &str, key: &str| -> PathBuf {
+        let text = read(&root.join("configs/zenoh").join(file))
+            .replace("certs/", &format!("{}/", certs.display()))
+            .replace("worker.key", &format!("{key}.key"))
+            .replace("worker.pem", &format!("{key}.pem"));
+        let p = tmp.path().join(out);
+        std::fs::write(&p, text).unwrap();
+        p
+    };
+    let manager_z = with_certs("manager-tls.json5", "manager.json5", "worker");
+    let worker_z = with_certs("worker-tls.json5", "worker.json5", "worker");
+    let intruder_z = with_certs("worker-tls.json5", "intruder.json5", "intruder");
+    let run = Run::new("tls", 17507, 300, "max_species = 2\nmax_mutations = 0", "");
+    let text = read(&run.config).replace(
+        "listen = \"tcp/127.0.0.1:17507\"",
+        &format!(
+            "listen = \"tls/127.0.0.1:17507\"\nzenoh_config = \"{}\"",
+            manager_z.display()
+        ),
+    );
+    std::fs::write(&run.config, text).unwrap();
+    let mut manager = run.manager("manager.log");
+    let endpoint = "tls/127.0.0.1:17507";
+    let worker = |id: &str, z: &Path, extra: &[&str]| {
+        let dir = run.worker_dir(id);
+        let mut args = vec![
+            "worker",
+            "--run",
+            "tls",
+            "--connect",
+            endpoint,
+            "--id",
+            id,
+            "--dir",
+            dir.to_str().unwrap(),
+            "--zenoh-config",
+            z.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        spawn(&args, &run.dir.path().join(format!("worker-{id}.log")))
+    };
+    let mut w = worker("w0", &worker_z, &[]);
+    run.wait_for("w0 to hold a job over TLS", |s| {
+        jobs(s)
+            .iter()
+            .any(|j| j["state"] == "leased" && j["worker"] == "w0")
+    });
+    // The access control hides the running manager from the intruder.
+    let mut intruder = worker("intruder", &intruder_z, &["--manager-timeout-s", "4"]);
+    assert!(!intruder.wait("intruder").success());
+    assert!(
+        read(&intruder.log).contains("no manager"),
+        "{}",
+        read(&intruder.log)
+    );
+    assert!(
+        manager.child.try_wait().unwrap().is_none(),
+        "the manager was up all along"
+    );
+    assert!(
+        manager.wait("the manager").success(),
+        "{}",
+        read(&manager.log)
+    );
+    assert!(w.wait("w0").success(), "{}", read(&w.log));
+    let s = run.status().unwrap();
+    assert_eq!(s["complete"], true, "{s:#}");
+    assert_eq!(species(&s).len(), 2);
+    assert!(jobs(&s).iter().all(|j| j["worker"] == "w0"), "{s:#}");
+}

@@ -292,6 +292,9 @@ impl Manager {
     /// Asks the policy for work until it has none, queueing each job; marks
     /// the run complete when nothing is left to do or in flight.
     pub fn plan(&mut self) -> Result<()> {
+        // Candidate rounds whose job ended by any path (a result, a lease
+        // that ran out, a restart in between) get their verdict first.
+        self.settle_orphans()?;
         for _ in 0..1000 {
             let action = self.policy.next(&state_of(&self.cfg, &self.view));
             let Some(action) = action else { break };
@@ -401,8 +404,29 @@ impl Manager {
         Ok(())
     }
 
+    /// Candidates whose evaluate job ended while the manager was down
+    /// (its scores are in, its verdict is not) are settled now.
+    fn settle_orphans(&mut self) -> Result<()> {
+        let ended: Vec<EvalSpec> = self
+            .view
+            .jobs
+            .iter()
+            .filter(|j| matches!(j.state, JobState::Done | JobState::Failed))
+            .filter_map(|j| match &j.spec {
+                JobSpec::Evaluate(e) => Some(e.clone()),
+                _ => None,
+            })
+            .collect();
+        for e in ended {
+            if self.settle(&e)? {
+                self.reload()?;
+            }
+        }
+        Ok(())
+    }
+
     /// Settles the candidate terrains of a finished (or failed) evaluate job.
-    fn settle(&mut self, spec: &EvalSpec) -> Result<()> {
+    fn settle(&mut self, spec: &EvalSpec) -> Result<bool> {
         let candidates: Vec<i64> = spec
             .terrains
             .iter()
@@ -415,7 +439,7 @@ impl Manager {
             .map(|t| t.id)
             .collect();
         if candidates.is_empty() {
-            return Ok(());
+            return Ok(false);
         }
         let verdict = policy::admit(
             &self.cfg,
@@ -442,7 +466,7 @@ impl Manager {
             ),
         };
         self.store.event(&text)?;
-        Ok(())
+        Ok(true)
     }
 
     /// A worker asks for a job.
@@ -611,11 +635,6 @@ impl Manager {
                         ""
                     }
                 ))?;
-                if state == Some(JobState::Failed) {
-                    if let JobSpec::Evaluate(e) = &spec {
-                        self.settle(e)?;
-                    }
-                }
                 Ack::Accepted
             }
         };
