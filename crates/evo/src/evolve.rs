@@ -3,9 +3,8 @@
 //! display read from the store (generation, each worker's job and env
 //! steps/s).
 
-use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -14,6 +13,7 @@ use anyhow::{Context, Result};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::config::EvolveConfig;
+use crate::proc::{spawn_logged, terminate};
 use crate::report::Snapshot;
 use crate::store::{self, JobState, Store};
 
@@ -33,34 +33,7 @@ pub struct EvolveOptions {
 }
 
 fn spawn(binary: &Path, args: &[String], log: &Path) -> Result<Child> {
-    let f = std::fs::File::options()
-        .create(true)
-        .append(true)
-        .open(log)
-        .with_context(|| log.display().to_string())?;
-    let mut cmd = Command::new(binary);
-    cmd.args(args)
-        .stdin(Stdio::null())
-        .stdout(f.try_clone()?)
-        .stderr(f);
-    // SAFETY: only async-signal-safe calls between fork and exec.
-    unsafe {
-        cmd.pre_exec(|| {
-            // Own group: a terminal's Ctrl-C reaches us, and we stop them in order.
-            libc::setpgid(0, 0);
-            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
-                return Err(std::io::Error::last_os_error());
-            }
-            Ok(())
-        });
-    }
-    cmd.spawn()
-        .with_context(|| format!("spawning {} {}", binary.display(), args.join(" ")))
-}
-
-fn term(child: &Child) {
-    // SAFETY: signalling our own child.
-    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+    spawn_logged(Command::new(binary).args(args), log, libc::SIGTERM)
 }
 
 /// Runs the evolution; returns the manager's exit code.
@@ -125,7 +98,7 @@ pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
             eprintln!("evolve: stopping; the run resumes with the same command");
             // Workers first, so they can give their jobs back to the manager.
             for (_, c) in &children {
-                term(c);
+                terminate(c);
             }
         }
         if let Some(since) = stopping_since {
@@ -133,7 +106,7 @@ pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
                 .iter_mut()
                 .all(|(_, c)| c.try_wait().ok().flatten().is_some());
             if workers_gone || since.elapsed() > Duration::from_secs(15) {
-                term(&manager);
+                terminate(&manager);
             }
         }
         if let Ok(store) = Store::open_read_only(&db) {
@@ -157,7 +130,7 @@ pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
         }
         if c.try_wait()?.is_none() {
             eprintln!("evolve: stopping worker {id}");
-            term(c);
+            terminate(c);
             let _ = c.wait();
         }
     }
@@ -171,9 +144,13 @@ pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
             }
         }
     } else {
+        let log = logs.join("manager.log");
+        let text = std::fs::read_to_string(&log).unwrap_or_default();
+        let lines: Vec<&str> = text.lines().collect();
         eprintln!(
-            "evolve: the manager exited with status {code}; see {}",
-            logs.join("manager.log").display()
+            "evolve: the manager exited with status {code}; the end of {}:\n{}",
+            log.display(),
+            lines[lines.len().saturating_sub(8)..].join("\n")
         );
     }
     Ok(code)

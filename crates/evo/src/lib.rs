@@ -11,6 +11,7 @@ pub mod evolve;
 pub mod manager;
 pub mod msg;
 pub mod policy;
+pub mod proc;
 pub mod report;
 pub mod store;
 pub mod worker;

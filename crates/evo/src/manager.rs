@@ -104,6 +104,10 @@ impl Manager {
                 store.event("manager restarted; resuming from the store")?;
             }
         }
+        let malformed = store
+            .meta("malformed")?
+            .and_then(|m| m.parse().ok())
+            .unwrap_or(0);
         let lease_grace = Duration::from_secs_f64(cfg.jobs.lease_s.min(5.0));
         let seed = cfg.seed;
         let mut m = Manager {
@@ -115,7 +119,7 @@ impl Manager {
             rng: ChaCha8Rng::seed_from_u64(seed),
             alive: HashSet::new(),
             grace_until: Instant::now() + lease_grace,
-            malformed: 0,
+            malformed,
             complete: false,
             view: View::default(),
         };

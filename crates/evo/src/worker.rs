@@ -6,9 +6,8 @@
 //! tells the manager when it is gone.
 
 use std::io::{BufRead, Read, Seek, SeekFrom};
-use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -22,6 +21,7 @@ use crate::msg::{
     self, Ack, BlobReply, ClaimReply, ClaimRequest, EvalSpec, JobReport, JobSpec, Lease, Outcome,
     Progress, Score, TrainSpec, Upload, MAX_BLOB_BYTES, MAX_CONTROL_BYTES,
 };
+use crate::proc::{spawn_logged, terminate};
 
 /// What `pedigree worker` is told.
 #[derive(Debug, Clone)]
@@ -63,10 +63,14 @@ fn log(id: &str, text: &str) {
 /// Runs the worker until the manager says the run is done, `max_jobs` are
 /// done, or `stop` is raised.
 pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
-    let id = opts
-        .id
-        .clone()
-        .unwrap_or_else(|| format!("{}-{}", control::host_name(), std::process::id()));
+    let id = opts.id.clone().unwrap_or_else(|| {
+        // Key expressions take no dots or slashes: `node1.lab` → `node1-lab`.
+        let host: String = control::host_name()
+            .chars()
+            .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
+            .collect();
+        format!("{host}-{}", std::process::id())
+    });
     if id.is_empty()
         || !id
             .bytes()
@@ -441,8 +445,7 @@ impl Worker {
                 break status;
             }
             if self.stop.load(Ordering::Relaxed) {
-                // SAFETY: signalling our own child.
-                unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+                terminate(&child);
                 let _ = child.wait();
                 bail!("the worker was stopped");
             }
@@ -471,14 +474,24 @@ impl Worker {
             sha256: sha.clone(),
             bytes,
         };
-        let reply = self
-            .ask(
-                &self.keys.upload(),
-                msg::encode(&up),
-                Duration::from_secs(120),
-            )
-            .await?
-            .ok_or_else(|| anyhow!("upload of {sha}: the manager did not answer"))?;
+        // A manager that is restarting gets the upload when it is back: the
+        // trained checkpoint is too dear to drop.
+        let patience = Instant::now();
+        let reply = loop {
+            let bytes = msg::encode(&up);
+            if let Some(r) = self
+                .ask(&self.keys.upload(), bytes, Duration::from_secs(120))
+                .await?
+            {
+                break r;
+            }
+            if self.stop.load(Ordering::Relaxed)
+                || patience.elapsed().as_secs_f64() > self.opts.manager_timeout_s
+            {
+                bail!("upload of {sha}: the manager did not answer");
+            }
+            self.wait_for_manager().await?;
+        };
         match msg::decode::<Ack>(&reply, MAX_CONTROL_BYTES)? {
             Ack::Accepted => {}
             Ack::Refused(why) => bail!("the manager refused the checkpoint: {why}"),
@@ -582,28 +595,6 @@ impl Worker {
             })
             .collect()
     }
-}
-
-/// Spawns `cmd` with stdout and stderr appended to `log`, in its own
-/// process group, getting `death_signal` if the worker dies.
-fn spawn_logged(cmd: &mut Command, log: &Path, death_signal: i32) -> Result<Child> {
-    let f = std::fs::File::options()
-        .create(true)
-        .append(true)
-        .open(log)
-        .with_context(|| log.display().to_string())?;
-    cmd.stdin(Stdio::null()).stdout(f.try_clone()?).stderr(f);
-    // SAFETY: only async-signal-safe calls between fork and exec.
-    unsafe {
-        cmd.pre_exec(move || {
-            libc::setpgid(0, 0);
-            if libc::prctl(libc::PR_SET_PDEATHSIG, death_signal) != 0 {
-                return Err(std::io::Error::last_os_error());
-            }
-            Ok(())
-        });
-    }
-    cmd.spawn().with_context(|| format!("spawning {cmd:?}"))
 }
 
 /// The iteration and env steps/s of the last row of a learner's metrics.csv.
