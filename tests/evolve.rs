@@ -724,3 +724,65 @@ fn over_mutual_tls_only_certified_workers_get_jobs() {
     assert_eq!(species(&s).len(), 2);
     assert!(jobs(&s).iter().all(|j| j["worker"] == "w0"), "{s:#}");
 }
+
+#[test]
+fn a_worker_frozen_past_its_lease_has_its_late_result_refused() {
+    let _g = serial();
+    let run = Run::new(
+        "frozen",
+        17508,
+        300,
+        "max_species = 2\nmax_mutations = 0",
+        "",
+    );
+    let mut manager = run.manager("manager.log");
+    let mut w0 = run.worker("w0", &["--max-jobs", "1"]);
+    let s = run.wait_for("w0 to train", |s| {
+        jobs(s)
+            .iter()
+            .any(|j| j["state"] == "leased" && j["worker"] == "w0")
+    });
+    let victim = jobs(&s)
+        .iter()
+        .find(|j| j["state"] == "leased" && j["worker"] == "w0")
+        .unwrap()["id"]
+        .clone();
+    let signal = |sig: &str| {
+        succeed(
+            std::process::Command::new("kill")
+                .arg(sig)
+                .arg(w0.child.id().to_string()),
+        );
+    };
+    signal("-STOP");
+    // No progress for longer than lease_s (5 s): the lease is released and
+    // another worker takes the job as attempt 2.
+    let mut w1 = run.worker("w1", &[]);
+    run.wait_for("attempt 2 to be granted", |s| {
+        jobs(s)
+            .iter()
+            .any(|j| j["id"] == victim && j["attempt"] == 2)
+    });
+    signal("-CONT");
+    assert!(w0.wait("w0").success(), "{}", read(&w0.log));
+    assert!(
+        manager.wait("the manager").success(),
+        "{}",
+        read(&manager.log)
+    );
+    assert!(w1.wait("w1").success(), "{}", read(&w1.log));
+    let log = read(&w0.log);
+    assert!(
+        log.contains("refused") && (log.contains("stale") || log.contains("not leased")),
+        "{log}"
+    );
+    let s = run.status().unwrap();
+    assert_eq!(s["complete"], true, "{s:#}");
+    assert_eq!(
+        species(&s).len(),
+        2,
+        "the late result made no species: {s:#}"
+    );
+    let j = jobs(&s).iter().find(|j| j["id"] == victim).unwrap();
+    assert_eq!(j["worker"], "w1", "{j:#}");
+}
