@@ -157,6 +157,8 @@ pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
 }
 
 struct Display {
+    /// Events of the run's log already printed.
+    shown: std::cell::Cell<usize>,
     multi: MultiProgress,
     main: ProgressBar,
     workers: Vec<ProgressBar>,
@@ -186,6 +188,7 @@ impl Display {
             })
             .collect();
         Display {
+            shown: std::cell::Cell::new(0),
             multi,
             main,
             workers,
@@ -194,6 +197,17 @@ impl Display {
     }
 
     fn update(&self, snap: &Snapshot) {
+        // The run's event log streams above the bars (or to a log file,
+        // where the bars hide themselves).
+        let hidden = self.multi.is_hidden();
+        for (_, text) in snap.events.iter().skip(self.shown.get()) {
+            if hidden {
+                eprintln!("evolve: {text}");
+            } else {
+                let _ = self.multi.println(text);
+            }
+        }
+        self.shown.set(snap.events.len());
         let generation = snap.species.iter().map(|s| s.generation).max().unwrap_or(0);
         let count = |s: JobState| snap.jobs.iter().filter(|j| j.state == s).count();
         self.main.set_length(self.max_species as u64);

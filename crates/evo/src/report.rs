@@ -133,7 +133,12 @@ fn colour(generation: u32) -> &'static str {
 }
 
 fn node_label(snap: &Snapshot, s: &Species) -> (String, String, String) {
-    let niche: Vec<String> = s.niche.iter().map(|t| snap.label(*t)).collect();
+    let mut niche: Vec<String> = s.niche.iter().map(|t| snap.label(*t)).collect();
+    // A node holds about 34 characters a line: long niches show terrain ids
+    // (the score matrix names them).
+    if niche.join(", ").chars().count() > 34 {
+        niche = s.niche.iter().map(|t| format!("t{t}")).collect();
+    }
     let union = snap
         .union_score(s.id)
         .map(|u| format!("union {u:.2} m"))
