@@ -232,6 +232,24 @@ fn jobs(s: &Value) -> &Vec<Value> {
     s["jobs"].as_array().unwrap()
 }
 
+/// The id of a job leased to `worker`, if any.
+fn leased_to(s: &Value, worker: &str) -> Option<i64> {
+    jobs(s)
+        .iter()
+        .find(|j| j["state"] == "leased" && j["worker"] == worker)
+        .and_then(|j| j["id"].as_i64())
+}
+
+impl Run {
+    /// Waits until `worker` holds a job; returns its id.
+    fn wait_for_lease(&self, worker: &str) -> i64 {
+        let s = self.wait_for(&format!("{worker} to hold a job"), |s| {
+            leased_to(s, worker).is_some()
+        });
+        leased_to(&s, worker).unwrap()
+    }
+}
+
 /// Every species scored on every active terrain.
 fn matrix_complete(s: &Value) -> bool {
     let active: Vec<String> = s["terrains"]
@@ -353,17 +371,7 @@ fn a_killed_worker_s_job_is_requeued_and_finished_by_the_other() {
     let mut manager = run.manager("manager.log");
     let mut w0 = run.worker("w0", &[]);
     // w0 gets going on a job before w1 exists.
-    let s = run.wait_for("w0 to train", |s| {
-        jobs(s)
-            .iter()
-            .any(|j| j["state"] == "leased" && j["worker"] == "w0")
-    });
-    let victim = jobs(&s)
-        .iter()
-        .find(|j| j["state"] == "leased" && j["worker"] == "w0")
-        .unwrap()["id"]
-        .as_i64()
-        .unwrap();
+    let victim = run.wait_for_lease("w0");
     // Mid-training: its learner has written some iterations.
     let metrics_glob = run.worker_dir("w0").join("jobs");
     let start = Instant::now();
@@ -696,11 +704,7 @@ fn over_mutual_tls_only_certified_workers_get_jobs() {
         spawn(&args, &run.dir.path().join(format!("worker-{id}.log")))
     };
     let mut w = worker("w0", &worker_z, &[]);
-    run.wait_for("w0 to hold a job over TLS", |s| {
-        jobs(s)
-            .iter()
-            .any(|j| j["state"] == "leased" && j["worker"] == "w0")
-    });
+    run.wait_for_lease("w0");
     // The access control hides the running manager from the intruder.
     let mut intruder = worker("intruder", &intruder_z, &["--manager-timeout-s", "4"]);
     assert!(!intruder.wait("intruder").success());
@@ -737,16 +741,7 @@ fn a_worker_frozen_past_its_lease_has_its_late_result_refused() {
     );
     let mut manager = run.manager("manager.log");
     let mut w0 = run.worker("w0", &["--max-jobs", "1"]);
-    let s = run.wait_for("w0 to train", |s| {
-        jobs(s)
-            .iter()
-            .any(|j| j["state"] == "leased" && j["worker"] == "w0")
-    });
-    let victim = jobs(&s)
-        .iter()
-        .find(|j| j["state"] == "leased" && j["worker"] == "w0")
-        .unwrap()["id"]
-        .clone();
+    let victim = run.wait_for_lease("w0");
     let signal = |sig: &str| {
         succeed(
             std::process::Command::new("kill")
