@@ -132,18 +132,15 @@ impl BlobStore {
 struct Bundle {
     manifest_json: String,
     weights_file: String,
-    #[serde(with = "serde_bytes_owned")]
+    #[serde(with = "crate::msg::bytes_field")]
     weights: Vec<u8>,
 }
 
-mod serde_bytes_owned {
-    pub fn serialize<S: serde::Serializer>(v: &[u8], s: S) -> Result<S::Ok, S::Error> {
-        s.serialize_bytes(v)
-    }
-    pub fn deserialize<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<u8>, D::Error> {
-        let b: &[u8] = serde::Deserialize::deserialize(d)?;
-        Ok(b.to_vec())
-    }
+fn decode_bundle(bytes: &[u8]) -> Result<Bundle> {
+    let (bundle, _): (Bundle, usize) =
+        bincode::serde::decode_from_slice(bytes, bincode::config::standard())
+            .context("not a checkpoint bundle")?;
+    Ok(bundle)
 }
 
 /// Bundles the checkpoint at `manifest` (a `.json` or a folder holding
@@ -182,9 +179,7 @@ pub fn pack_checkpoint(manifest: &Path) -> Result<Vec<u8>> {
 /// Checks that `bytes` decode as a checkpoint bundle whose manifest names
 /// weights that hash as it says.
 pub fn check_bundle(bytes: &[u8]) -> Result<()> {
-    let (bundle, _): (Bundle, usize) =
-        bincode::serde::decode_from_slice(bytes, bincode::config::standard())
-            .context("not a checkpoint bundle")?;
+    let bundle = decode_bundle(bytes)?;
     let m: pedigree_learn::Manifest =
         serde_json::from_str(&bundle.manifest_json).context("bundle manifest")?;
     if sha256_hex(&bundle.weights) != m.weights.sha256 {
@@ -196,9 +191,7 @@ pub fn check_bundle(bytes: &[u8]) -> Result<()> {
 /// Unpacks blob bytes into `dir` (`policy.json` and its weights file) and
 /// returns the manifest's path. Unpacking the same blob again is a no-op.
 pub fn unpack_checkpoint(bytes: &[u8], dir: &Path) -> Result<PathBuf> {
-    let (bundle, _): (Bundle, usize) =
-        bincode::serde::decode_from_slice(bytes, bincode::config::standard())
-            .context("blob is not a checkpoint bundle")?;
+    let bundle = decode_bundle(bytes)?;
     if bundle.weights_file.contains('/') || bundle.weights_file.starts_with('.') {
         bail!(
             "checkpoint bundle names weights file `{}`",

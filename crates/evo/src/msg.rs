@@ -324,7 +324,7 @@ pub struct Upload {
     /// The sha256 the worker computed.
     pub sha256: String,
     /// The bundle.
-    #[serde(with = "serde_bytes_vec")]
+    #[serde(with = "bytes_field")]
     pub bytes: Vec<u8>,
 }
 
@@ -332,13 +332,14 @@ pub struct Upload {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum BlobReply {
     /// The bytes (the worker verifies them again).
-    Found(#[serde(with = "serde_bytes_vec")] Vec<u8>),
+    Found(#[serde(with = "bytes_field")] Vec<u8>),
     /// Not there, or corrupt in the manager's store.
     Missing(String),
 }
 
-/// Bytes as one bincode byte string, not a sequence of varints.
-mod serde_bytes_vec {
+/// Bytes as one bincode byte string, not a sequence of varints (for
+/// `#[serde(with = "…")]` on `Vec<u8>` fields; blob bundles use it too).
+pub(crate) mod bytes_field {
     use serde::{Deserializer, Serializer};
 
     pub fn serialize<S: Serializer>(v: &[u8], s: S) -> Result<S::Ok, S::Error> {

@@ -518,6 +518,24 @@ budget = { iterations = 3 }
         }
     }
 
+    /// A state with no jobs in flight.
+    fn state<'a>(
+        config: &'a EvolveConfig,
+        dag: &'a Pedigree,
+        species: &'a [Species],
+        terrains: &'a [Terrain],
+        scores: &'a HashMap<(i64, i64), Evaluation>,
+    ) -> State<'a> {
+        State {
+            config,
+            dag,
+            species,
+            terrains,
+            scores,
+            jobs: &[],
+        }
+    }
+
     fn scores(rows: &[(i64, i64, f64)]) -> HashMap<(i64, i64), Evaluation> {
         rows.iter()
             .map(|&(s, t, score)| {
@@ -551,25 +569,12 @@ budget = { iterations = 3 }
         let none = HashMap::new();
         let empty: Vec<Species> = Vec::new();
         let mut p = DefaultPolicy;
-        let st = State {
-            config: &c,
-            dag: &Pedigree::new(),
-            species: &empty,
-            terrains: &ts,
-            scores: &none,
-            jobs: &[],
-        };
+        let no_dag = Pedigree::new();
+        let st = state(&c, &no_dag, &empty, &ts, &none);
         assert_eq!(p.next(&st), Some(Action::Specialist { terrain: 1 }));
         let sp = vec![species(1, vec![1]), species(2, vec![2])];
         let partial = scores(&[(1, 1, 1.5), (1, 2, 1.0), (2, 2, 1.2)]);
-        let st = State {
-            config: &c,
-            dag: &dag,
-            species: &sp,
-            terrains: &ts,
-            scores: &partial,
-            jobs: &[],
-        };
+        let st = state(&c, &dag, &sp, &ts, &partial);
         assert_eq!(
             p.next(&st),
             Some(Action::Evaluate {
@@ -580,14 +585,7 @@ budget = { iterations = 3 }
         // Matrix complete, nobody mastered anything (threshold 2): breed the
         // two niche holders, each relabelling the terrain it is best on.
         let full = scores(&[(1, 1, 1.5), (1, 2, 1.0), (2, 1, 0.5), (2, 2, 1.2)]);
-        let st = State {
-            config: &c,
-            dag: &dag,
-            species: &sp,
-            terrains: &ts,
-            scores: &full,
-            jobs: &[],
-        };
+        let st = state(&c, &dag, &sp, &ts, &full);
         assert_eq!(
             p.next(&st),
             Some(Action::Breed {
@@ -598,14 +596,7 @@ budget = { iterations = 3 }
         );
         // Mastery (2.5 ≥ 2) comes first.
         let mastered = scores(&[(1, 1, 2.5), (1, 2, 1.0), (2, 1, 0.5), (2, 2, 1.2)]);
-        let st = State {
-            config: &c,
-            dag: &dag,
-            species: &sp,
-            terrains: &ts,
-            scores: &mastered,
-            jobs: &[],
-        };
+        let st = state(&c, &dag, &sp, &ts, &mastered);
         assert_eq!(p.next(&st), Some(Action::Mutate { terrain: 1 }));
         // Once bred, the same pair is not bred again and the run is done.
         let mut dag2 = dag.clone();
@@ -622,14 +613,7 @@ budget = { iterations = 3 }
             (3, 1, 0.6),
             (3, 2, 0.7),
         ]);
-        let st = State {
-            config: &c,
-            dag: &dag2,
-            species: &sp3,
-            terrains: &ts,
-            scores: &s3,
-            jobs: &[],
-        };
+        let st = state(&c, &dag2, &sp3, &ts, &s3);
         assert_eq!(p.next(&st), None);
     }
 
@@ -667,14 +651,7 @@ budget = { iterations = 3 }
             (4, 1, 0.75),
             (4, 2, 0.75),
         ]);
-        let st = State {
-            config: &c,
-            dag: &dag,
-            species: &sp,
-            terrains: &ts,
-            scores: &sc,
-            jobs: &[],
-        };
+        let st = state(&c, &dag, &sp, &ts, &sc);
         assert_eq!(
             st.best_pair(),
             Some(Action::Breed {
@@ -697,14 +674,7 @@ budget = { iterations = 3 }
         dag.insert(2, 0, &[]).unwrap();
         let sp = vec![species(1, vec![1]), species(2, vec![2])];
         let sc = scores(&[(1, 1, 0.5), (1, 2, 0.5), (2, 1, 1.0), (2, 2, 1.25)]);
-        let st = State {
-            config: &c,
-            dag: &dag,
-            species: &sp,
-            terrains: &ts,
-            scores: &sc,
-            jobs: &[],
-        };
+        let st = state(&c, &dag, &sp, &ts, &sc);
         assert_eq!(
             st.best_pair(),
             Some(Action::Breed {
