@@ -1,4 +1,4 @@
-//! `pedigree evolve | manager | worker | status | tree`: the evolution's
+//! `pedigree evolve | sweep | manager | worker | status | tree`: the evolution's
 //! command line; the work lives in `pedigree-evo`.
 
 use std::path::PathBuf;
@@ -24,6 +24,25 @@ pub struct EvolveArgs {
     listen: Option<String>,
 }
 
+/// Arguments of `pedigree sweep`.
+#[derive(clap::Args)]
+pub struct SweepArgs {
+    /// Sweep config (e.g. configs/sweeps/quick.toml).
+    config: PathBuf,
+    /// Where run folders go.
+    #[arg(long, default_value = "runs")]
+    out: PathBuf,
+    /// Local workers (default: the config's `workers`).
+    #[arg(long)]
+    workers: Option<usize>,
+    /// The manager's zenoh endpoint (default: the config's `control.listen`).
+    #[arg(long)]
+    listen: Option<String>,
+    /// Only (re)write the report from the run's store; train nothing.
+    #[arg(long)]
+    report: bool,
+}
+
 /// Arguments of `pedigree manager`.
 #[derive(clap::Args)]
 pub struct ManagerArgs {
@@ -36,6 +55,9 @@ pub struct ManagerArgs {
     /// other hosts (default: the config's `control.listen`, loopback).
     #[arg(long)]
     listen: Option<String>,
+    /// CONFIG is a sweep (as `pedigree sweep` starts it).
+    #[arg(long)]
+    sweep: bool,
 }
 
 /// Arguments of `pedigree worker`.
@@ -112,6 +134,31 @@ pub fn evolve(args: &EvolveArgs) -> Result<i32> {
             workers: args.workers,
             listen: args.listen.clone(),
             binary: std::env::current_exe()?,
+            sweep: false,
+        },
+        stop,
+    )
+}
+
+/// `pedigree sweep`.
+pub fn sweep(args: &SweepArgs) -> Result<i32> {
+    if args.report {
+        let cfg = pedigree_evo::sweep::SweepConfig::from_file(&args.config)?;
+        let dir = args.out.join(&cfg.name);
+        let store = store::open_run(&dir)?;
+        let report = pedigree_evo::sweep_report::write(&dir, &store, &cfg)?;
+        eprintln!("sweep: report written to {}", report.display());
+        return Ok(0);
+    }
+    let stop = stop_flag()?;
+    evolve::run(
+        &evolve::EvolveOptions {
+            config: args.config.clone(),
+            out: args.out.clone(),
+            workers: args.workers,
+            listen: args.listen.clone(),
+            binary: std::env::current_exe()?,
+            sweep: true,
         },
         stop,
     )
@@ -125,6 +172,7 @@ pub fn manager(args: &ManagerArgs) -> Result<()> {
             config: args.config.clone(),
             out: args.out.clone(),
             listen: args.listen.clone(),
+            sweep: args.sweep,
         },
         stop,
     )

@@ -31,6 +31,11 @@ enum Command {
     /// (configs/quickstart.toml); writes runs/<name>/ with the store,
     /// blobs, job folders and report/.
     Evolve(evo_cmd::EvolveArgs),
+    /// PG-1's experiment: BC→RL transition sweeps and baselines for
+    /// families of two parents, spread over a manager and local workers;
+    /// writes runs/<name>/report/ (figures, tables, summary.md). Rerunning
+    /// resumes with the runs that are missing.
+    Sweep(evo_cmd::SweepArgs),
     /// The evolution manager: pedigree, terrain pool, job queue and store;
     /// answers workers over zenoh and never trains.
     Manager(evo_cmd::ManagerArgs),
@@ -194,6 +199,10 @@ fn main() -> Result<()> {
         },
         Command::Evolve(args) => {
             let code = evo_cmd::evolve(&args)?;
+            std::process::exit(code);
+        }
+        Command::Sweep(args) => {
+            let code = evo_cmd::sweep(&args)?;
             std::process::exit(code);
         }
         Command::Manager(args) => evo_cmd::manager(&args),

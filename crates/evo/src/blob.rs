@@ -188,6 +188,17 @@ pub fn check_bundle(bytes: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// Checks that `bytes` are a learner's `metrics.csv`: UTF-8 text whose
+/// header starts with `iteration`.
+pub fn check_training_log(bytes: &[u8]) -> Result<()> {
+    let text = std::str::from_utf8(bytes).context("a training log must be UTF-8 text")?;
+    let header = text.lines().next().unwrap_or_default();
+    if !header.starts_with("iteration,") {
+        bail!("a training log's header starts with `iteration,`; this one is `{header}`");
+    }
+    Ok(())
+}
+
 /// Unpacks blob bytes into `dir` (`policy.json` and its weights file) and
 /// returns the manifest's path. Unpacking the same blob again is a no-op.
 pub fn unpack_checkpoint(bytes: &[u8], dir: &Path) -> Result<PathBuf> {

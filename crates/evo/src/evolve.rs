@@ -30,6 +30,8 @@ pub struct EvolveOptions {
     pub listen: Option<String>,
     /// The `pedigree` binary.
     pub binary: PathBuf,
+    /// `config` is a sweep (`pedigree sweep`).
+    pub sweep: bool,
 }
 
 fn spawn(binary: &Path, args: &[String], log: &Path) -> Result<Child> {
@@ -38,7 +40,12 @@ fn spawn(binary: &Path, args: &[String], log: &Path) -> Result<Child> {
 
 /// Runs the evolution; returns the manager's exit code.
 pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
-    let cfg = EvolveConfig::from_file(&opts.config)?;
+    let cfg = if opts.sweep {
+        crate::sweep::SweepConfig::from_file(&opts.config)?.evolve_config()?
+    } else {
+        EvolveConfig::from_file(&opts.config)?
+    };
+    let what = if opts.sweep { "sweep" } else { "evolve" };
     let workers = opts.workers.unwrap_or(cfg.workers).max(1);
     let listen = opts
         .listen
@@ -48,7 +55,7 @@ pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
     let logs = dir.join("logs");
     std::fs::create_dir_all(&logs).with_context(|| logs.display().to_string())?;
     let s = |x: &str| x.to_string();
-    let manager_args = vec![
+    let mut manager_args = vec![
         s("manager"),
         opts.config.display().to_string(),
         s("--out"),
@@ -56,6 +63,9 @@ pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
         s("--listen"),
         listen.clone(),
     ];
+    if opts.sweep {
+        manager_args.push(s("--sweep"));
+    }
     let mut manager = spawn(&opts.binary, &manager_args, &logs.join("manager.log"))?;
     let mut children: Vec<(String, Child)> = Vec::new();
     for i in 0..workers {
@@ -81,7 +91,7 @@ pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
         children.push((id, child));
     }
     eprintln!(
-        "evolve: run {} in {} — manager + {workers} worker(s) on {listen}; logs in {}",
+        "{what}: run {} in {} — manager + {workers} worker(s) on {listen}; logs in {}",
         cfg.name,
         dir.display(),
         logs.display()
@@ -95,7 +105,7 @@ pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
         }
         if stop.load(Ordering::Relaxed) && stopping_since.is_none() {
             stopping_since = Some(Instant::now());
-            eprintln!("evolve: stopping; the run resumes with the same command");
+            eprintln!("{what}: stopping; the run resumes with the same command");
             // Workers first, so they can give their jobs back to the manager.
             for (_, c) in &children {
                 terminate(c);
@@ -129,7 +139,7 @@ pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
             std::thread::sleep(Duration::from_millis(100));
         }
         if c.try_wait()?.is_none() {
-            eprintln!("evolve: stopping worker {id}");
+            eprintln!("{what}: stopping worker {id}");
             terminate(c);
             let _ = c.wait();
         }
@@ -139,7 +149,7 @@ pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
             if let Ok(snap) = Snapshot::read(&store) {
                 eprint!("{}", crate::report::status_text(&snap));
                 if snap.complete {
-                    eprintln!("evolve: report in {}", dir.join("report").display());
+                    eprintln!("{what}: report in {}", dir.join("report").display());
                 }
             }
         }
@@ -148,7 +158,7 @@ pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
         let text = std::fs::read_to_string(&log).unwrap_or_default();
         let lines: Vec<&str> = text.lines().collect();
         eprintln!(
-            "evolve: the manager exited with status {code}; the end of {}:\n{}",
+            "{what}: the manager exited with status {code}; the end of {}:\n{}",
             log.display(),
             lines[lines.len().saturating_sub(8)..].join("\n")
         );

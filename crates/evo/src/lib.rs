@@ -14,6 +14,8 @@ pub mod policy;
 pub mod proc;
 pub mod report;
 pub mod store;
+pub mod sweep;
+pub mod sweep_report;
 pub mod worker;
 
 pub use config::EvolveConfig;

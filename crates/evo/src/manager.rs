@@ -18,11 +18,11 @@ use crate::config::EvolveConfig;
 use crate::control::{self, Keys};
 use crate::dag::Pedigree;
 use crate::msg::{
-    self, Ack, BlobReply, ClaimReply, ClaimRequest, EvalSpec, JobReport, JobSpec, Lease, Outcome,
-    ParentRef, Progress, SpeciesRef, TerrainRef, TrainSpec, Upload, MAX_BLOB_BYTES,
+    self, Ack, BlobKind, BlobReply, ClaimReply, ClaimRequest, EvalSpec, JobReport, JobSpec, Lease,
+    Outcome, ParentRef, Progress, SpeciesRef, TerrainRef, TrainSpec, Upload, MAX_BLOB_BYTES,
     MAX_CONTROL_BYTES,
 };
-use crate::policy::{self, Action, DefaultPolicy, SelectionPolicy, State};
+use crate::policy::{self, Action, DefaultPolicy, RunPlan, SelectionPolicy, State};
 use crate::store::{
     self, Evaluation, Fence, Job, JobState, NewSpecies, Provenance, Species, Store, Terrain,
     TerrainStatus,
@@ -37,11 +37,35 @@ pub struct ManagerOptions {
     pub out: PathBuf,
     /// Override of `control.listen`.
     pub listen: Option<String>,
+    /// `config` is a sweep (`pedigree sweep`), not an evolution.
+    pub sweep: bool,
 }
 
 /// The run folder of `cfg` under `out`.
 pub fn run_dir(out: &Path, cfg: &EvolveConfig) -> PathBuf {
     out.join(&cfg.name)
+}
+
+/// What a run other than the default evolution brings to
+/// [`Manager::open_with`].
+pub struct RunSetup {
+    /// Chooses the jobs.
+    pub policy: Box<dyn SelectionPolicy + Send>,
+    /// Config text beyond the [`EvolveConfig`] that must match on resume.
+    pub extra_config: Option<String>,
+    /// Species trained elsewhere, added at the first start.
+    pub imports: Vec<Import>,
+}
+
+/// A species to add from a checkpoint.
+#[derive(Debug, Clone)]
+pub struct Import {
+    /// Its job's name.
+    pub name: String,
+    /// The checkpoint manifest.
+    pub checkpoint: PathBuf,
+    /// The terrains it is a specialist of (in the pool).
+    pub niche: Vec<pedigree_proto::TerrainGenome>,
 }
 
 /// The manager's state machine, apart from the wire.
@@ -75,7 +99,32 @@ impl Manager {
     /// Opens (or resumes) the run of `cfg` in `dir`. A resumed run must have
     /// been started with the same config (endpoints and worker count aside).
     pub fn open(cfg: EvolveConfig, dir: &Path) -> Result<Manager> {
+        Manager::open_with(
+            cfg,
+            dir,
+            RunSetup {
+                policy: Box::new(DefaultPolicy),
+                extra_config: None,
+                imports: Vec::new(),
+            },
+        )
+    }
+
+    /// Opens (or resumes) a run with its own policy, config and imported
+    /// species (a sweep). The extra config must match on resume too.
+    pub fn open_with(cfg: EvolveConfig, dir: &Path, setup: RunSetup) -> Result<Manager> {
         let mut store = Store::open(&store::store_path(dir))?;
+        if let Some(extra) = &setup.extra_config {
+            match store.meta("run_config")? {
+                None => store.set_meta("run_config", extra)?,
+                Some(old) if &old != extra => bail!(
+                    "run {} in {} was started with another config; give the run a new `name` (or move the folder away) to start afresh",
+                    cfg.name,
+                    dir.display()
+                ),
+                Some(_) => {}
+            }
+        }
         let blobs = BlobStore::open(dir.join("blobs"))?;
         let mut comparable = cfg.clone();
         comparable.control = Default::default();
@@ -115,7 +164,7 @@ impl Manager {
             dir: dir.to_path_buf(),
             store,
             blobs,
-            policy: Box::new(DefaultPolicy),
+            policy: setup.policy,
             rng: ChaCha8Rng::seed_from_u64(seed),
             alive: HashSet::new(),
             grace_until: Instant::now() + lease_grace,
@@ -132,8 +181,73 @@ impl Manager {
             .filter(|t| t.parent.is_some())
             .count();
         m.rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(drawn as u64 * 7919));
+        for import in &setup.imports {
+            m.import(import)?;
+        }
         m.plan()?;
         Ok(m)
+    }
+
+    /// Adds a species from a checkpoint trained elsewhere, once: a job of
+    /// the same name means it is in already.
+    fn import(&mut self, import: &Import) -> Result<()> {
+        let named =
+            |j: &Job| matches!(&j.spec, JobSpec::Train { train, .. } if train.name == import.name);
+        if self.view.jobs.iter().any(named) {
+            return Ok(());
+        }
+        let what = format!(
+            "{} (checkpoint {})",
+            import.name,
+            import.checkpoint.display()
+        );
+        let manifest = pedigree_learn::checkpoint::read_manifest(&import.checkpoint)
+            .with_context(|| what.clone())?;
+        let bytes =
+            crate::blob::pack_checkpoint(&import.checkpoint).with_context(|| what.clone())?;
+        let blob = self.blobs.put(&bytes)?;
+        let mut terrains = Vec::new();
+        for g in &import.niche {
+            let t = self
+                .view
+                .terrains
+                .iter()
+                .find(|t| t.genome == *g)
+                .ok_or_else(|| anyhow!("{what}: niche terrain {g} is not in the pool"))?;
+            terrains.push(TerrainRef {
+                id: t.id,
+                genome: t.genome,
+            });
+        }
+        let spec = JobSpec::Train {
+            train: TrainSpec {
+                name: import.name.clone(),
+                generation: 0,
+                terrains: terrains.clone(),
+                parents: Vec::new(),
+                job_toml: format!("# imported from {}\n", import.checkpoint.display()),
+            },
+            eval: self.eval_spec(Vec::new(), Vec::new())?,
+        };
+        let new = NewSpecies {
+            generation: 0,
+            blob,
+            niche: terrains.iter().map(|t| t.id).collect(),
+            provenance: Provenance {
+                schedule: pedigree_proto::BlendSchedule::Constant { weight: 0.0 },
+                budget: Default::default(),
+                iterations: manifest.provenance.iteration,
+                env_steps: manifest.provenance.env_steps,
+                train_s: 0.0,
+                worker: "import".into(),
+                log: None,
+            },
+            parents: Vec::new(),
+        };
+        let id = self.store.import_species(&spec, &new)?;
+        self.store
+            .event(&format!("species s{id}: {what} imported"))?;
+        self.reload()
     }
 
     /// Replaces the selection policy (the default is [`DefaultPolicy`]).
@@ -234,28 +348,44 @@ impl Manager {
         generation: u32,
     ) -> Result<JobSpec> {
         let job_no = self.view.jobs.len() as u64 + 1;
-        let name = format!("g{generation}-j{job_no}");
         let kind = if parents.is_empty() {
             &self.cfg.specialist
         } else {
             &self.cfg.child
         };
+        let eval_terrains = self.state().active().map(|t| t.id).collect();
+        self.run_job(&RunPlan {
+            name: format!("g{generation}-j{job_no}"),
+            terrains,
+            parents,
+            generation,
+            seed: self.cfg.seed.wrapping_add(job_no),
+            kind: kind.clone(),
+            init_from: None,
+            eval_terrains,
+        })
+    }
+
+    /// The job of one training run: its job file (the template filled in,
+    /// each parent named by its blob) and the evaluation of its product.
+    fn run_job(&self, plan: &RunPlan) -> Result<JobSpec> {
+        let terrains = &plan.terrains;
         let trefs: Vec<TerrainRef> = terrains
             .iter()
             .map(|&t| self.terrain_ref(t))
             .collect::<Result<_>>()?;
         let mut prefs = Vec::new();
         let mut routing = Vec::new();
-        for (p, ts) in &parents {
+        for (p, ts) in &plan.parents {
             let idx: Vec<usize> = ts
                 .iter()
                 .map(|t| {
                     terrains
                         .iter()
                         .position(|x| x == t)
-                        .expect("union holds it")
+                        .ok_or_else(|| anyhow!("parent s{p} relabels terrain {t}, which is not among the run's terrains {terrains:?}"))
                 })
-                .collect();
+                .collect::<Result<_>>()?;
             let sref = self.species_ref(*p)?;
             routing.push((sref.blob.clone(), idx.clone()));
             prefs.push(ParentRef {
@@ -264,32 +394,31 @@ impl Manager {
             });
         }
         let genomes: Vec<_> = trefs.iter().map(|t| t.genome).collect();
-        let job = self.cfg.train_config(
-            &name,
-            self.cfg.seed.wrapping_add(job_no),
-            &genomes,
-            &routing,
-            kind,
-        );
+        let mut job = self
+            .cfg
+            .train_config(&plan.name, plan.seed, &genomes, &routing, &plan.kind);
+        if let Some(from) = plan.init_from {
+            if !plan.parents.iter().any(|(p, _)| *p == from) {
+                bail!("run {}: init_from s{from} must be one of its parents (workers fetch only parents' blobs)", plan.name);
+            }
+            job.init_from = Some(PathBuf::from(self.species_ref(from)?.blob));
+        }
         job.validate()
-            .map_err(|e| anyhow!("job {name}: {}: {}", e.field, e.message))?;
-        let active: Vec<TerrainRef> = self
-            .state()
-            .active()
-            .map(|t| TerrainRef {
-                id: t.id,
-                genome: t.genome,
-            })
-            .collect();
+            .map_err(|e| anyhow!("job {}: {}: {}", plan.name, e.field, e.message))?;
+        let eval: Vec<TerrainRef> = plan
+            .eval_terrains
+            .iter()
+            .map(|&t| self.terrain_ref(t))
+            .collect::<Result<_>>()?;
         Ok(JobSpec::Train {
             train: TrainSpec {
-                name,
-                generation,
+                name: plan.name.clone(),
+                generation: plan.generation,
                 terrains: trefs,
                 parents: prefs,
                 job_toml: toml::to_string(&job)?,
             },
-            eval: self.eval_spec(Vec::new(), active)?,
+            eval: self.eval_spec(Vec::new(), eval)?,
         })
     }
 
@@ -344,6 +473,27 @@ impl Manager {
                     ))?;
                 }
                 Action::Mutate { terrain } => self.propose_mutants(terrain)?,
+                Action::Run(plan) => {
+                    let spec = self.run_job(&plan)?;
+                    let id = self.store.insert_job(&spec)?;
+                    self.store.event(&format!(
+                        "job {id}: {} on terrains {:?}{}",
+                        plan.name,
+                        plan.terrains,
+                        if plan.parents.is_empty() {
+                            String::new()
+                        } else {
+                            format!(
+                                ", parents {}",
+                                plan.parents
+                                    .iter()
+                                    .map(|(p, _)| format!("s{p}"))
+                                    .collect::<Vec<_>>()
+                                    .join(" × ")
+                            )
+                        }
+                    ))?;
+                }
             }
             self.reload()?;
         }
@@ -532,7 +682,11 @@ impl Manager {
 
     /// A worker uploads a checkpoint bundle.
     pub fn upload(&mut self, u: &Upload) -> Ack {
-        if let Err(e) = crate::blob::check_bundle(&u.bytes) {
+        let checked = match u.kind {
+            BlobKind::Checkpoint => crate::blob::check_bundle(&u.bytes),
+            BlobKind::TrainingLog => crate::blob::check_training_log(&u.bytes),
+        };
+        if let Err(e) = checked {
             return Ack::Refused(format!("upload {}: {e:#}", u.sha256));
         }
         match self.blobs.put_expecting(&u.sha256, &u.bytes) {
@@ -598,6 +752,7 @@ impl Manager {
                     iterations,
                     env_steps,
                     train_s,
+                    log,
                     scores,
                 },
                 JobSpec::Train { train, eval },
@@ -607,7 +762,7 @@ impl Manager {
                 worker,
                 train,
                 eval,
-                blob,
+                (blob, log.as_deref()),
                 (*iterations, *env_steps, *train_s),
                 scores,
             ),
@@ -655,12 +810,17 @@ impl Manager {
         worker: &str,
         train: &TrainSpec,
         eval: &EvalSpec,
-        blob: &str,
+        (blob, log): (&str, Option<&str>),
         (iterations, env_steps, train_s): (u64, u64, f64),
         scores: &[msg::Score],
     ) -> Result<String, String> {
         if let Err(e) = self.blobs.get(blob) {
             return Err(format!("its checkpoint was not uploaded intact: {e}"));
+        }
+        if let Some(log) = log {
+            if let Err(e) = self.blobs.get(log) {
+                return Err(format!("its training log was not uploaded intact: {e}"));
+            }
         }
         check_scores(&[0], eval, scores)?;
         let job_file = toml::from_str::<pedigree_proto::TrainConfig>(&train.job_toml)
@@ -693,6 +853,7 @@ impl Manager {
                 env_steps,
                 train_s,
                 worker: worker.to_string(),
+                log: log.map(str::to_string),
             },
             parents,
         };
@@ -841,14 +1002,27 @@ fn check_scores(species: &[i64], eval: &EvalSpec, scores: &[msg::Score]) -> Resu
 /// Runs `pedigree manager` until the run is complete and its workers have
 /// gone (or `stop` is raised).
 pub fn run(opts: &ManagerOptions, stop: Arc<AtomicBool>) -> Result<()> {
-    let cfg = EvolveConfig::from_file(&opts.config)?;
+    let sweep = if opts.sweep {
+        Some(crate::sweep::SweepConfig::from_file(&opts.config)?)
+    } else {
+        None
+    };
+    let cfg = match &sweep {
+        Some(s) => s
+            .evolve_config()
+            .with_context(|| format!("{}: as a run of the manager", opts.config.display()))?,
+        None => EvolveConfig::from_file(&opts.config)?,
+    };
     let dir = run_dir(&opts.out, &cfg);
     let listen = opts
         .listen
         .clone()
         .unwrap_or_else(|| cfg.control.listen.clone());
     let zcfg = control::session_config(cfg.control.zenoh_config.as_deref(), Some(&listen), None)?;
-    let mut manager = Manager::open(cfg.clone(), &dir)?;
+    let mut manager = match &sweep {
+        Some(s) => Manager::open_with(cfg.clone(), &dir, s.setup()?)?,
+        None => Manager::open(cfg.clone(), &dir)?,
+    };
     eprintln!(
         "manager: run {} in {}, listening on {listen}",
         cfg.name,
@@ -860,7 +1034,10 @@ pub fn run(opts: &ManagerOptions, stop: Arc<AtomicBool>) -> Result<()> {
         .build()?;
     rt.block_on(serve(&mut manager, &cfg.name, zcfg, &listen, stop))?;
     if manager.is_complete() {
-        let report = manager.write_report()?;
+        let report = match &sweep {
+            Some(s) => crate::sweep_report::write(&dir, &manager.store, s)?,
+            None => manager.write_report()?,
+        };
         eprintln!("manager: run complete; report in {}", report.display());
     }
     Ok(())

@@ -7,7 +7,7 @@ use pedigree_proto::TerrainGenome;
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
 /// Bumped whenever a message's meaning or layout changes.
-pub const WIRE_VERSION: u16 = 1;
+pub const WIRE_VERSION: u16 = 2;
 /// Largest control message (claims, offers, progress, results).
 pub const MAX_CONTROL_BYTES: usize = 4 << 20;
 /// Largest blob message (a checkpoint bundle).
@@ -277,6 +277,9 @@ pub enum Outcome {
         env_steps: u64,
         /// Wall-clock seconds of training.
         train_s: f64,
+        /// sha256 of the uploaded training log (the learner's
+        /// `metrics.csv`: the curves a sweep's report draws).
+        log: Option<String>,
         /// Scores of the product.
         scores: Vec<Score>,
     },
@@ -318,9 +321,20 @@ pub enum Ack {
     Refused(String),
 }
 
-/// Worker → manager (query `upload`): a checkpoint bundle.
+/// What an upload carries; the manager checks each kind's format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum BlobKind {
+    /// A checkpoint bundle ([`crate::blob::pack_checkpoint`]).
+    Checkpoint,
+    /// A learner's `metrics.csv`.
+    TrainingLog,
+}
+
+/// Worker → manager (query `upload`): a checkpoint bundle or training log.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Upload {
+    /// What it is.
+    pub kind: BlobKind,
     /// The sha256 the worker computed.
     pub sha256: String,
     /// The bundle.
@@ -392,6 +406,7 @@ mod tests {
         let bytes = encode(&r);
         assert_eq!(decode::<JobReport>(&bytes, MAX_CONTROL_BYTES).unwrap(), r);
         let u = Upload {
+            kind: BlobKind::TrainingLog,
             sha256: "ab".into(),
             bytes: vec![7; 1000],
         };

@@ -59,6 +59,30 @@ pub enum Action {
         /// The mastered terrain.
         terrain: i64,
     },
+    /// Train one prescribed run (a sweep's parent or child): its own name,
+    /// seed, schedule, budget and evaluation terrains.
+    Run(RunPlan),
+}
+
+/// One prescribed training run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunPlan {
+    /// Job and run name (unique in the run).
+    pub name: String,
+    /// Training terrains, in env order.
+    pub terrains: Vec<i64>,
+    /// `(parent, terrains it relabels)`; empty for a specialist.
+    pub parents: Vec<(i64, Vec<i64>)>,
+    /// Generation of the product.
+    pub generation: u32,
+    /// Learner and env seed.
+    pub seed: u64,
+    /// BC/RL blend and budget.
+    pub kind: crate::config::TrainKindConfig,
+    /// Start from this species' weights (pure RL from a parent).
+    pub init_from: Option<i64>,
+    /// Terrains the product is scored on.
+    pub eval_terrains: Vec<i64>,
 }
 
 /// Which parent relabels a terrain of a child's union.
@@ -512,6 +536,7 @@ budget = { iterations = 3 }
                 env_steps: 0,
                 train_s: 0.0,
                 worker: String::new(),
+                log: None,
             },
             job: id,
             created_at: 0.0,

@@ -355,7 +355,8 @@ pub fn scores_csv(snap: &Snapshot) -> String {
 
 static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 
-fn register_font() {
+/// Registers the embedded DejaVu Sans as plotters' `sans-serif`, once.
+pub(crate) fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
@@ -567,6 +568,11 @@ pub fn summary(snap: &Snapshot) -> String {
 
 /// Writes `<run>/report/` and returns its path.
 pub fn write(run_dir: &Path, store: &Store) -> Result<PathBuf> {
+    write_files(run_dir, store, "summary.md")
+}
+
+/// Writes the pedigree's report files, its summary under `summary_name`.
+pub fn write_files(run_dir: &Path, store: &Store, summary_name: &str) -> Result<PathBuf> {
     let snap = Snapshot::read(store)?;
     let dir = run_dir.join("report");
     std::fs::create_dir_all(&dir).with_context(|| dir.display().to_string())?;
@@ -583,7 +589,7 @@ pub fn write(run_dir: &Path, store: &Store) -> Result<PathBuf> {
         let _ = writeln!(a, "{g},{n}");
     }
     put("annecs.csv", a)?;
-    put("summary.md", summary(&snap))?;
+    put(summary_name, summary(&snap))?;
     heatmap_png(&snap, &dir.join("scores.png"))?;
     Ok(dir)
 }

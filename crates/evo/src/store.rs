@@ -172,6 +172,9 @@ pub struct Provenance {
     pub train_s: f64,
     /// The worker that trained it.
     pub worker: String,
+    /// sha256 of its training log blob (`metrics.csv`), when uploaded.
+    #[serde(default)]
+    pub log: Option<String>,
 }
 
 /// A species row.
@@ -850,41 +853,30 @@ impl Store {
             Fence::Refused(why) => bail!(why),
         }
         let t = now();
-        tx.execute(
-            "INSERT INTO species (name, generation, blob, niche, provenance, job, created_at)
-             VALUES ('pending', ?1, ?2, ?3, ?4, ?5, ?6)",
-            params![
-                species.generation,
-                species.blob,
-                json(&species.niche),
-                json(&species.provenance),
-                job,
-                t
-            ],
-        )?;
-        let id = tx.last_insert_rowid();
-        tx.execute(
-            "UPDATE species SET name = ?2 WHERE id = ?1",
-            params![id, format!("s{id}")],
-        )?;
-        for (parent, terrains) in &species.parents {
-            tx.execute(
-                "INSERT INTO edges (parent, child, schedule, terrains) VALUES (?1, ?2, ?3, ?4)",
-                params![
-                    parent,
-                    id,
-                    json(&species.provenance.schedule),
-                    json(terrains)
-                ],
-            )
-            .with_context(|| format!("edge {parent} → {id}"))?;
-        }
+        let id = insert_species(&tx, job, species, t)?;
         for s in scores {
             insert_score(&tx, id, s, job, t)?;
         }
         finish_job(&tx, job, attempt, worker, t)?;
         tx.commit()?;
         Ok(Some(id))
+    }
+
+    /// Adds a species trained elsewhere (a sweep's given parent checkpoint)
+    /// with a job that records it, done at once — all or nothing. Returns
+    /// the species' id.
+    pub fn import_species(&mut self, spec: &JobSpec, species: &NewSpecies) -> Result<i64> {
+        let tx = self.conn.transaction()?;
+        let t = now();
+        tx.execute(
+            "INSERT INTO jobs (kind, spec, state, attempt, done_attempt, done_worker, created_at, finished_at)
+             VALUES (?1, ?2, 'done', 1, 1, 'import', ?3, ?3)",
+            params![spec.kind(), json(spec), t],
+        )?;
+        let job = tx.last_insert_rowid();
+        let id = insert_species(&tx, job, species, t)?;
+        tx.commit()?;
+        Ok(id)
     }
 
     /// Counts an evaluate job's result. Returns false when this attempt's
@@ -996,6 +988,45 @@ fn fence(conn: &Connection, job: i64, attempt: u32, worker: &str) -> Result<Fenc
     }
 }
 
+/// Inserts a species named `s<id>` made by `job`, with its parent edges.
+fn insert_species(
+    tx: &rusqlite::Transaction<'_>,
+    job: i64,
+    species: &NewSpecies,
+    t: f64,
+) -> Result<i64> {
+    tx.execute(
+        "INSERT INTO species (name, generation, blob, niche, provenance, job, created_at)
+         VALUES ('pending', ?1, ?2, ?3, ?4, ?5, ?6)",
+        params![
+            species.generation,
+            species.blob,
+            json(&species.niche),
+            json(&species.provenance),
+            job,
+            t
+        ],
+    )?;
+    let id = tx.last_insert_rowid();
+    tx.execute(
+        "UPDATE species SET name = ?2 WHERE id = ?1",
+        params![id, format!("s{id}")],
+    )?;
+    for (parent, terrains) in &species.parents {
+        tx.execute(
+            "INSERT INTO edges (parent, child, schedule, terrains) VALUES (?1, ?2, ?3, ?4)",
+            params![
+                parent,
+                id,
+                json(&species.provenance.schedule),
+                json(terrains)
+            ],
+        )
+        .with_context(|| format!("edge {parent} → {id}"))?;
+    }
+    Ok(id)
+}
+
 /// The store of run folder `dir`.
 pub fn store_path(run_dir: &Path) -> PathBuf {
     run_dir.join("pedigree.db")
@@ -1036,6 +1067,7 @@ mod tests {
             env_steps: 1,
             train_s: 1.0,
             worker: "w".into(),
+            log: None,
         }
     }
 

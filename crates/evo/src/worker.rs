@@ -18,8 +18,8 @@ use pedigree_learn::checkpoint::sha256_hex;
 use crate::blob::{self, BlobError, BlobStore};
 use crate::control::{self, Keys};
 use crate::msg::{
-    self, Ack, BlobReply, ClaimReply, ClaimRequest, EvalSpec, JobReport, JobSpec, Lease, Outcome,
-    Progress, Score, TrainSpec, Upload, MAX_BLOB_BYTES, MAX_CONTROL_BYTES,
+    self, Ack, BlobKind, BlobReply, ClaimReply, ClaimRequest, EvalSpec, JobReport, JobSpec, Lease,
+    Outcome, Progress, Score, TrainSpec, Upload, MAX_BLOB_BYTES, MAX_CONTROL_BYTES,
 };
 use crate::proc::{spawn_logged, terminate};
 
@@ -413,6 +413,18 @@ impl Worker {
                 }
             }
         }
+        // A warm start names a parent's blob; the worker puts its unpacked
+        // manifest in its place, as for the experts.
+        if let Some(toml::Value::String(sha)) = table.get("init_from").cloned() {
+            if !blob::is_sha256(&sha) {
+                bail!("init_from `{sha}` is not a blob sha256");
+            }
+            let manifest = self.unpacked(&sha).await?;
+            table.insert(
+                "init_from".into(),
+                toml::Value::String(manifest.display().to_string()),
+            );
+        }
         let iterations = table
             .get("budget")
             .and_then(|b| b.get("iterations"))
@@ -468,14 +480,39 @@ impl Worker {
         self.set_progress(lease, "eval", done, iterations, 0.0);
         let scores = self.evaluate(lease, &ckpt, 0, eval).await?;
         self.set_progress(lease, "upload", done, iterations, 0.0);
-        let bytes = blob::pack_checkpoint(&ckpt)?;
+        // The log first: a result names only blobs the manager holds.
+        let log = match std::fs::read(&metrics) {
+            Ok(bytes) => Some(self.upload(BlobKind::TrainingLog, bytes).await?),
+            Err(e) => {
+                log(
+                    &self.id,
+                    &format!("no training log to upload ({}: {e})", metrics.display()),
+                );
+                None
+            }
+        };
+        let sha = self
+            .upload(BlobKind::Checkpoint, blob::pack_checkpoint(&ckpt)?)
+            .await?;
+        Ok(Outcome::Trained {
+            blob: sha,
+            iterations: manifest.provenance.iteration,
+            env_steps: manifest.provenance.env_steps,
+            train_s,
+            log,
+            scores,
+        })
+    }
+
+    /// Caches and uploads one blob, waiting for a manager that is
+    /// restarting (a trained checkpoint is too dear to drop); returns its sha.
+    async fn upload(&self, kind: BlobKind, bytes: Vec<u8>) -> Result<String> {
         let sha = self.cache.put(&bytes)?;
         let up = Upload {
+            kind,
             sha256: sha.clone(),
             bytes,
         };
-        // A manager that is restarting gets the upload when it is back: the
-        // trained checkpoint is too dear to drop.
         let patience = Instant::now();
         let reply = loop {
             let bytes = msg::encode(&up);
@@ -493,16 +530,9 @@ impl Worker {
             self.wait_for_manager().await?;
         };
         match msg::decode::<Ack>(&reply, MAX_CONTROL_BYTES)? {
-            Ack::Accepted => {}
-            Ack::Refused(why) => bail!("the manager refused the checkpoint: {why}"),
+            Ack::Accepted => Ok(sha),
+            Ack::Refused(why) => bail!("the manager refused the {kind:?} upload: {why}"),
         }
-        Ok(Outcome::Trained {
-            blob: sha,
-            iterations: manifest.provenance.iteration,
-            env_steps: manifest.provenance.env_steps,
-            train_s,
-            scores,
-        })
     }
 
     /// Scores one checkpoint with `pedigree eval` on the spec's terrains.

@@ -51,6 +51,7 @@ fn bad_messages_are_dropped_and_counted_and_stale_results_refused() {
         config: config.clone(),
         out: dir.path().to_path_buf(),
         listen: None,
+        sweep: false,
     };
     let manager = {
         let stop = stop.clone();
@@ -131,6 +132,7 @@ fn bad_messages_are_dropped_and_counted_and_stale_results_refused() {
         ));
         // An upload whose bytes do not match its hash is refused.
         let up = msg::Upload {
+            kind: msg::BlobKind::Checkpoint,
             sha256: "0".repeat(64),
             bytes: vec![1, 2, 3],
         };

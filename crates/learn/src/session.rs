@@ -129,7 +129,28 @@ impl<E: VecEnvironment> Session<E> {
         let (runner, elapsed0) = match &plan.resume_from {
             None => {
                 tch::manual_seed(cfg.seed as i64);
-                let policy = ActorCritic::new(&cfg.policy, spec.obs_dim, spec.action_dim, dev);
+                let policy = match &cfg.init_from {
+                    None => ActorCritic::new(&cfg.policy, spec.obs_dim, spec.action_dim, dev),
+                    Some(path) => {
+                        let loaded = checkpoint::load(path, &spec, dev).map_err(|e| {
+                            LearnError::Invalid(format!("init_from {}: {e}", path.display()))
+                        })?;
+                        if loaded.manifest.policy != cfg.policy {
+                            return Err(LearnError::Invalid(format!(
+                                "init_from {}: the checkpoint's [policy] differs from {}'s",
+                                path.display(),
+                                plan.config_path.display()
+                            )));
+                        }
+                        eprintln!(
+                            "{}: starting from the weights of {} (iteration {})",
+                            cfg.name,
+                            path.display(),
+                            loaded.manifest.provenance.iteration
+                        );
+                        loaded.policy
+                    }
+                };
                 let learner = Learner::new(policy, cfg.ppo.clone());
                 (Runner::new(env, learner, experts, runner_cfg)?, 0.0)
             }

@@ -204,6 +204,45 @@ impl BlendSchedule {
         }
     }
 
+    /// The transition point: the first iteration whose `w_i` is below 0.5
+    /// (where RL takes over). `None` when BC never gives way (constant ≥ 0.5,
+    /// or λ = 1); `Some(0)` for a schedule that starts below 0.5.
+    pub fn transition(&self) -> Option<u64> {
+        match *self {
+            BlendSchedule::Exp { lambda } => {
+                if lambda >= 1.0 {
+                    None
+                } else if lambda <= 0.0 {
+                    Some(1)
+                } else {
+                    // λ^i < 0.5 ⇔ i > ln 0.5 / ln λ; step past float ties.
+                    let bound = 0.5f64.ln() / lambda.ln();
+                    let mut i = bound.floor().max(0.0) as u64;
+                    while self.weight(i) >= 0.5 {
+                        i += 1;
+                    }
+                    while i > 0 && self.weight(i - 1) < 0.5 {
+                        i -= 1;
+                    }
+                    Some(i)
+                }
+            }
+            BlendSchedule::Constant { weight } => (weight < 0.5).then_some(0),
+            BlendSchedule::Step { k } => Some(k),
+            // 1 − i/k < 0.5 ⇔ i > k/2.
+            BlendSchedule::Linear { k } => Some(if k == 0 { 0 } else { k / 2 + 1 }),
+        }
+    }
+
+    /// The `exp` schedule whose transition point is `iteration` (≥ 1):
+    /// λ = 0.5^(1/(t − ½)) puts λ^(t−1) above one half and λ^t below.
+    pub fn exp_with_transition(iteration: u64) -> BlendSchedule {
+        let t = iteration.max(1) as f64;
+        BlendSchedule::Exp {
+            lambda: 0.5f64.powf(1.0 / (t - 0.5)),
+        }
+    }
+
     fn validate(&self) -> Result<(), FieldError> {
         match *self {
             BlendSchedule::Exp { lambda } => check_range("schedule.lambda", lambda, 0.0, 1.0),
@@ -341,6 +380,11 @@ pub struct TrainConfig {
     pub budget: BudgetConfig,
     /// Parents for BC (empty for a gen-0 specialist).
     pub experts: Vec<ExpertConfig>,
+    /// Start the student from this checkpoint's weights and observation
+    /// statistics (fresh optimiser, iteration 0) instead of a random
+    /// initialisation: e.g. pure RL from a parent. Its `[policy]` must
+    /// match this job's.
+    pub init_from: Option<PathBuf>,
     /// The process graph (`pedigree launch`).
     pub graph: GraphConfig,
 }
@@ -359,6 +403,7 @@ impl Default for TrainConfig {
             schedule: BlendSchedule::default(),
             budget: BudgetConfig::default(),
             experts: Vec::new(),
+            init_from: None,
             graph: GraphConfig::default(),
         }
     }
@@ -375,6 +420,9 @@ impl TrainConfig {
         }
         for e in &mut cfg.experts {
             resolve_beside(path, &mut e.checkpoint);
+        }
+        if let Some(init) = &mut cfg.init_from {
+            resolve_beside(path, init);
         }
         Ok(cfg)
     }
@@ -565,6 +613,33 @@ mod tests {
         let l = BlendSchedule::Linear { k: 4 };
         let w: Vec<f64> = (0..6).map(|i| l.weight(i)).collect();
         assert_eq!(w, [1.0, 0.75, 0.5, 0.25, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn transition_points_are_where_the_weight_first_drops_below_half() {
+        let brute = |s: &BlendSchedule| (0..100_000u64).find(|&i| s.weight(i) < 0.5);
+        let mut schedules = vec![
+            BlendSchedule::Constant { weight: 1.0 },
+            BlendSchedule::Constant { weight: 0.5 },
+            BlendSchedule::Constant { weight: 0.0 },
+            BlendSchedule::Exp { lambda: 1.0 },
+            BlendSchedule::Exp { lambda: 0.5 },
+            BlendSchedule::Exp { lambda: 0.99 },
+            BlendSchedule::Step { k: 0 },
+            BlendSchedule::Step { k: 37 },
+            BlendSchedule::Linear { k: 0 },
+            BlendSchedule::Linear { k: 1 },
+            BlendSchedule::Linear { k: 4 },
+            BlendSchedule::Linear { k: 101 },
+        ];
+        for t in [1, 2, 3, 10, 17, 200, 999, 1000, 5000] {
+            let s = BlendSchedule::exp_with_transition(t);
+            assert_eq!(s.transition(), Some(t), "{s:?}");
+            schedules.push(s);
+        }
+        for s in schedules {
+            assert_eq!(s.transition(), brute(&s), "{s:?}");
+        }
     }
 
     #[test]

@@ -1,0 +1,1067 @@
+//! A sweep's report (`runs/<name>/report/`), read from the run's store and
+//! the children's training logs: per family the Fig. 2 analogue (terrain
+//! score, BC loss and reward against iteration, transitions shaded from
+//! black = best to white = worst by final union score, pure BC purple,
+//! pure RL blue), the Fig. 3 analogue (transition point against final
+//! union score), a table of parents, best and median child and baselines,
+//! and `summary.md`, which states whether each of the paper's claims holds
+//! with the numbers behind it. The pedigree files of the evolution's report
+//! are written beside them.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, Context, Result};
+use plotters::prelude::*;
+
+use crate::blob::BlobStore;
+use crate::report::{self, Snapshot};
+use crate::store::{JobState, Store};
+use crate::sweep::{Arm, Named, SweepConfig, Variant};
+
+/// One curve of a training log.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Curve {
+    /// Iterations completed.
+    pub iteration: Vec<f64>,
+    /// The envs' headline score (median curriculum distance over terrains).
+    pub score: Vec<f64>,
+    /// BC loss on the means (`loss/bc_mu`).
+    pub bc_loss: Vec<f64>,
+    /// Mean per-step reward.
+    pub reward: Vec<f64>,
+    /// `w_i`.
+    pub bc_weight: Vec<f64>,
+}
+
+impl Curve {
+    /// Parses a learner's `metrics.csv`; `what` names it in errors.
+    pub fn parse(text: &str, what: &str) -> Result<Curve> {
+        let mut lines = text.lines();
+        let header: Vec<&str> = lines
+            .next()
+            .ok_or_else(|| anyhow!("{what}: empty training log"))?
+            .split(',')
+            .collect();
+        let col = |name: &str| {
+            header
+                .iter()
+                .position(|h| *h == name)
+                .ok_or_else(|| anyhow!("{what}: no `{name}` column"))
+        };
+        let cols = [
+            col("iteration")?,
+            col("score")?,
+            col("loss/bc_mu")?,
+            col("reward/mean_step")?,
+            col("bc_weight")?,
+        ];
+        let mut c = Curve::default();
+        for (n, line) in lines.enumerate() {
+            let fields: Vec<&str> = line.split(',').collect();
+            let get = |i: usize| -> Result<f64> {
+                let f = fields.get(i).copied().unwrap_or("");
+                if f.is_empty() {
+                    return Ok(f64::NAN);
+                }
+                f.parse::<f64>()
+                    .map_err(|e| anyhow!("{what}: row {}: `{f}`: {e}", n + 2))
+            };
+            c.iteration.push(get(cols[0])?);
+            c.score.push(get(cols[1])?);
+            c.bc_loss.push(get(cols[2])?);
+            c.reward.push(get(cols[3])?);
+            c.bc_weight.push(get(cols[4])?);
+        }
+        Ok(c)
+    }
+
+    fn metric(&self, m: Metric) -> &[f64] {
+        match m {
+            Metric::Score => &self.score,
+            Metric::BcLoss => &self.bc_loss,
+            Metric::Reward => &self.reward,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Metric {
+    Score,
+    BcLoss,
+    Reward,
+}
+
+impl Metric {
+    fn title(self) -> &'static str {
+        match self {
+            Metric::Score => "terrain score (median d, m)",
+            Metric::BcLoss => "BC loss (means)",
+            Metric::Reward => "reward per step",
+        }
+    }
+}
+
+/// Mean and spread of a value over seeds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stat {
+    /// Mean.
+    pub mean: f64,
+    /// Sample standard deviation (0 for one seed).
+    pub sd: f64,
+    /// Seeds.
+    pub n: usize,
+}
+
+impl Stat {
+    fn of(xs: &[f64]) -> Option<Stat> {
+        if xs.is_empty() {
+            return None;
+        }
+        let n = xs.len();
+        let mean = xs.iter().sum::<f64>() / n as f64;
+        let sd = if n > 1 {
+            (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
+        } else {
+            0.0
+        };
+        Some(Stat { mean, sd, n })
+    }
+
+    fn text(s: Option<Stat>) -> String {
+        match s {
+            Some(s) if s.n > 1 => format!("{:.3} ± {:.3}", s.mean, s.sd),
+            Some(s) => format!("{:.3}", s.mean),
+            None => "—".into(),
+        }
+    }
+}
+
+/// One arm of a family over its seeds.
+#[derive(Debug, Clone)]
+pub struct ArmResult {
+    /// The arm.
+    pub arm: Arm,
+    /// Per seed: scores on each family terrain (None = not scored).
+    pub scores: Vec<Vec<Option<f64>>>,
+    /// Per seed: union score (mean over the family's terrains), when
+    /// every terrain is scored.
+    pub unions: Vec<f64>,
+    /// Per seed: training curve.
+    pub curves: Vec<Curve>,
+    /// Runs not done, with their state.
+    pub missing: Vec<(String, String)>,
+}
+
+impl ArmResult {
+    /// Union score over seeds.
+    pub fn union(&self) -> Option<Stat> {
+        Stat::of(&self.unions)
+    }
+
+    /// Score on terrain `t` over seeds.
+    pub fn terrain(&self, t: usize) -> Option<Stat> {
+        let xs: Vec<f64> = self.scores.iter().filter_map(|s| s[t]).collect();
+        Stat::of(&xs)
+    }
+
+    /// The mean curve over seeds of `m`, cut to the shortest seed.
+    fn mean_curve(&self, m: Metric) -> Vec<(f64, f64)> {
+        let Some(len) = self.curves.iter().map(|c| c.iteration.len()).min() else {
+            return Vec::new();
+        };
+        (0..len)
+            .filter_map(|i| {
+                let xs: Vec<f64> = self
+                    .curves
+                    .iter()
+                    .map(|c| c.metric(m)[i])
+                    .filter(|x| x.is_finite())
+                    .collect();
+                (!xs.is_empty()).then(|| {
+                    (
+                        self.curves[0].iteration[i],
+                        xs.iter().sum::<f64>() / xs.len() as f64,
+                    )
+                })
+            })
+            .collect()
+    }
+}
+
+/// A parent's scores.
+#[derive(Debug, Clone)]
+pub struct ParentResult {
+    /// Its run name.
+    pub name: String,
+    /// Its species name.
+    pub species: Option<String>,
+    /// Scores on each family terrain.
+    pub scores: Vec<Option<f64>>,
+    /// Union score.
+    pub union: Option<f64>,
+}
+
+/// Everything a family's figures, table and claims are made of.
+#[derive(Debug, Clone)]
+pub struct FamilyResult {
+    /// Family name.
+    pub name: String,
+    /// Terrain labels, in the union's order.
+    pub terrains: Vec<String>,
+    /// The two parents.
+    pub parents: Vec<ParentResult>,
+    /// Every arm.
+    pub arms: Vec<ArmResult>,
+}
+
+impl FamilyResult {
+    /// The BC→RL arms with a union score, best first (ties by label).
+    pub fn ranked(&self) -> Vec<&ArmResult> {
+        let mut v: Vec<&ArmResult> = self
+            .arms
+            .iter()
+            .filter(|a| a.arm.variant == Variant::Transition && a.union().is_some())
+            .collect();
+        v.sort_by(|a, b| {
+            let (x, y) = (a.union().unwrap().mean, b.union().unwrap().mean);
+            y.total_cmp(&x).then_with(|| a.arm.label.cmp(&b.arm.label))
+        });
+        v
+    }
+
+    fn arm(&self, v: Variant) -> Option<&ArmResult> {
+        self.arms.iter().find(|a| a.arm.variant == v)
+    }
+
+    /// Rank of `label` among the transitions as a grey level: 0 = best
+    /// (black) … 1 = worst (white).
+    fn shade(&self, label: &str) -> Option<f64> {
+        let r = self.ranked();
+        let i = r.iter().position(|a| a.arm.label == label)?;
+        Some(if r.len() > 1 {
+            i as f64 / (r.len() - 1) as f64
+        } else {
+            0.0
+        })
+    }
+}
+
+/// Reads every family's results from the store and the training logs.
+pub fn collect(run_dir: &Path, store: &Store, cfg: &SweepConfig) -> Result<Vec<FamilyResult>> {
+    let snap = Snapshot::read(store)?;
+    let blobs = BlobStore::open(run_dir.join("blobs"))?;
+    let named = Named::new(&snap.jobs, &snap.species);
+    let terrain_id = |g: &pedigree_proto::TerrainGenome| {
+        snap.terrains.iter().find(|t| t.genome == *g).map(|t| t.id)
+    };
+    let parents = cfg.parents();
+    let runs = cfg.runs();
+    let mut out = Vec::new();
+    for (f, fam) in cfg.families.iter().enumerate() {
+        let genomes = cfg.family_terrains(f);
+        let ids: Vec<Option<i64>> = genomes.iter().map(terrain_id).collect();
+        let scores_of = |species: i64| -> Vec<Option<f64>> {
+            ids.iter()
+                .map(|t| t.and_then(|t| snap.scores.get(&(species, t)).map(|e| e.score)))
+                .collect()
+        };
+        let union = |s: &[Option<f64>]| -> Option<f64> {
+            let xs: Option<Vec<f64>> = s.iter().copied().collect();
+            xs.map(|xs| xs.iter().sum::<f64>() / xs.len() as f64)
+        };
+        let parent_results = (0..2)
+            .map(|k| {
+                let p = &parents[cfg.parent_of(f, k)];
+                let sp = named.species(&p.name);
+                let scores = sp.map(|s| scores_of(s.id)).unwrap_or(vec![None; ids.len()]);
+                ParentResult {
+                    name: p.name.clone(),
+                    species: sp.map(|s| s.name.clone()),
+                    union: union(&scores),
+                    scores,
+                }
+            })
+            .collect();
+        let mut arms: Vec<ArmResult> = Vec::new();
+        for arm in cfg.arms() {
+            let mut r = ArmResult {
+                arm: arm.clone(),
+                scores: Vec::new(),
+                unions: Vec::new(),
+                curves: Vec::new(),
+                missing: Vec::new(),
+            };
+            for run in runs
+                .iter()
+                .filter(|x| x.family == f && x.arm.label == arm.label)
+            {
+                let Some(s) = named.species(&run.name) else {
+                    let state = match named.state(&run.name) {
+                        None => "not started".to_string(),
+                        Some(JobState::Failed) => "failed".to_string(),
+                        Some(s) => format!("{s:?}").to_lowercase(),
+                    };
+                    r.missing.push((run.name.clone(), state));
+                    continue;
+                };
+                let sc = scores_of(s.id);
+                if let Some(u) = union(&sc) {
+                    r.unions.push(u);
+                }
+                r.scores.push(sc);
+                if let Some(log) = &s.provenance.log {
+                    let bytes = blobs
+                        .get(log)
+                        .with_context(|| format!("training log of {}", run.name))?;
+                    let text = String::from_utf8_lossy(&bytes);
+                    r.curves.push(Curve::parse(
+                        &text,
+                        &format!("training log of {}", run.name),
+                    )?);
+                }
+            }
+            arms.push(r);
+        }
+        out.push(FamilyResult {
+            name: fam.name.clone(),
+            terrains: genomes
+                .iter()
+                .map(|g| format!("{}:{:.2}", g.kind.name(), g.difficulty))
+                .collect(),
+            parents: parent_results,
+            arms,
+        });
+    }
+    Ok(out)
+}
+
+fn rank_colour(shade: f64) -> RGBColor {
+    let v = (shade.clamp(0.0, 1.0) * 255.0).round() as u8;
+    RGBColor(v, v, v)
+}
+
+const PURE_BC: RGBColor = RGBColor(140, 30, 180);
+const PURE_RL: RGBColor = RGBColor(20, 70, 230);
+const PURE_RL_PARENT: RGBColor = RGBColor(60, 170, 255);
+/// Mid grey, so both black (best) and white (worst) curves show.
+const PANEL: RGBColor = RGBColor(168, 174, 184);
+
+fn arm_colour(fam: &FamilyResult, a: &ArmResult) -> RGBColor {
+    match a.arm.variant {
+        Variant::Transition => rank_colour(fam.shade(&a.arm.label).unwrap_or(0.5)),
+        Variant::PureBc => PURE_BC,
+        Variant::PureRl => PURE_RL,
+        Variant::PureRlFrom(_) => PURE_RL_PARENT,
+    }
+}
+
+/// A centred moving average over `w` points either side.
+fn smooth(points: &[(f64, f64)], w: usize) -> Vec<(f64, f64)> {
+    (0..points.len())
+        .map(|i| {
+            let lo = i.saturating_sub(w);
+            let hi = (i + w + 1).min(points.len());
+            let ys = &points[lo..hi];
+            (
+                points[i].0,
+                ys.iter().map(|p| p.1).sum::<f64>() / ys.len() as f64,
+            )
+        })
+        .collect()
+}
+
+fn range_of(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = values
+        .filter(|x| x.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+            (a.min(x), b.max(x))
+        });
+    if !lo.is_finite() {
+        return (0.0, 1.0);
+    }
+    let pad = ((hi - lo) * 0.05).max(1e-6);
+    (lo - pad, hi + pad)
+}
+
+/// Draws order: worst transition first so the best lies on top; baselines last.
+fn draw_order(fam: &FamilyResult) -> Vec<&ArmResult> {
+    let mut v: Vec<&ArmResult> = fam.arms.iter().filter(|a| !a.curves.is_empty()).collect();
+    v.sort_by(|a, b| {
+        let key = |x: &ArmResult| match x.arm.variant {
+            Variant::Transition => -fam.shade(&x.arm.label).unwrap_or(0.5),
+            _ => 1.0,
+        };
+        key(a).total_cmp(&key(b))
+    });
+    v
+}
+
+/// The Fig. 2 analogue: three panels against iteration.
+pub fn fig2_png(fam: &FamilyResult, path: &Path) -> Result<()> {
+    report::register_font();
+    let err = |e: String| anyhow!("{}: {e}", path.display());
+    let root = BitMapBackend::new(path, (1500, 520)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    let (top, bottom) = root.split_vertically(470);
+    let panels = top.split_evenly((1, 3));
+    let max_it = fam
+        .arms
+        .iter()
+        .flat_map(|a| a.curves.iter())
+        .filter_map(|c| c.iteration.last().copied())
+        .fold(1.0f64, f64::max);
+    for (panel, m) in panels
+        .iter()
+        .zip([Metric::Score, Metric::BcLoss, Metric::Reward])
+    {
+        let curves: Vec<(&ArmResult, Vec<(f64, f64)>)> = draw_order(fam)
+            .into_iter()
+            .map(|a| {
+                let c = a.mean_curve(m);
+                let w = (c.len() / 60).max(1);
+                (a, smooth(&c, w))
+            })
+            .collect();
+        let (lo, hi) = range_of(curves.iter().flat_map(|(_, c)| c.iter().map(|p| p.1)));
+        let mut chart = ChartBuilder::on(panel)
+            .caption(format!("{} — {}", fam.name, m.title()), ("sans-serif", 16))
+            .margin(12)
+            .x_label_area_size(34)
+            .y_label_area_size(56)
+            .build_cartesian_2d(0f64..max_it, lo..hi)
+            .map_err(|e| err(e.to_string()))?;
+        chart
+            .plotting_area()
+            .fill(&PANEL)
+            .map_err(|e| err(e.to_string()))?;
+        chart
+            .configure_mesh()
+            .x_desc("iteration")
+            .light_line_style(PANEL.mix(0.0))
+            .bold_line_style(RGBColor(150, 156, 166))
+            .label_style(("sans-serif", 12))
+            .draw()
+            .map_err(|e| err(e.to_string()))?;
+        for (a, pts) in &curves {
+            let colour = arm_colour(fam, a);
+            let width = if a.arm.variant == Variant::Transition {
+                1
+            } else {
+                2
+            };
+            chart
+                .draw_series(LineSeries::new(
+                    pts.iter().copied(),
+                    colour.stroke_width(width),
+                ))
+                .map_err(|e| err(e.to_string()))?;
+        }
+    }
+    legend(&bottom, fam).map_err(|e| err(e.to_string()))?;
+    root.present().map_err(|e| err(e.to_string()))?;
+    Ok(())
+}
+
+fn legend<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    fam: &FamilyResult,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let font = ("sans-serif", 13).into_font();
+    let mut x = 20;
+    let mut item =
+        |label: String, colour: RGBColor| -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+            area.draw(&Rectangle::new([(x, 18), (x + 26, 30)], colour.filled()))?;
+            area.draw(&Rectangle::new(
+                [(x, 18), (x + 26, 30)],
+                BLACK.stroke_width(1),
+            ))?;
+            area.draw(&Text::new(label.clone(), (x + 32, 17), font.clone()))?;
+            x += 40 + 8 * label.len() as i32;
+            Ok(())
+        };
+    let r = fam.ranked();
+    if let Some(b) = r.first() {
+        item(
+            format!("best transition ({})", b.arm.label),
+            rank_colour(0.0),
+        )?;
+    }
+    if r.len() > 1 {
+        item(
+            format!("worst transition ({})", r.last().unwrap().arm.label),
+            rank_colour(1.0),
+        )?;
+    }
+    item("pure BC".into(), PURE_BC)?;
+    item("pure RL (scratch)".into(), PURE_RL)?;
+    if fam
+        .arms
+        .iter()
+        .any(|a| matches!(a.arm.variant, Variant::PureRlFrom(_)))
+    {
+        item("pure RL (from a parent)".into(), PURE_RL_PARENT)?;
+    }
+    Ok(())
+}
+
+/// The Fig. 3 analogue: transition point against final union score.
+pub fn fig3_png(fam: &FamilyResult, path: &Path) -> Result<()> {
+    report::register_font();
+    let err = |e: String| anyhow!("{}: {e}", path.display());
+    let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    let (top, bottom) = root.split_vertically(550);
+    let points: Vec<(&ArmResult, f64, Stat, f64, f64)> = fam
+        .ranked()
+        .into_iter()
+        .filter_map(|a| {
+            let t = a.arm.schedule.transition()? as f64;
+            let u = a.union()?;
+            let (lo, hi) = a
+                .unions
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &x| {
+                    (l.min(x), h.max(x))
+                });
+            Some((a, t.max(1.0), u, lo, hi))
+        })
+        .collect();
+    let baselines: Vec<(String, f64, RGBColor)> = fam
+        .arms
+        .iter()
+        .filter(|a| a.arm.variant != Variant::Transition)
+        .filter_map(|a| {
+            a.union()
+                .map(|u| (a.arm.label.clone(), u.mean, arm_colour(fam, a)))
+        })
+        .chain(
+            fam.parents
+                .iter()
+                .filter_map(|p| p.union.map(|u| (p.name.clone(), u, RGBColor(30, 140, 60)))),
+        )
+        .collect();
+    let (x_lo, x_hi) = points.iter().fold((f64::INFINITY, 1.0f64), |(l, h), p| {
+        (l.min(p.1), h.max(p.1))
+    });
+    let (x_lo, x_hi) = (if x_lo.is_finite() { x_lo / 1.5 } else { 1.0 }, x_hi * 1.5);
+    let (y_lo, y_hi) = range_of(
+        points
+            .iter()
+            .flat_map(|p| [p.3, p.4])
+            .chain(baselines.iter().map(|b| b.1)),
+    );
+    let mut chart = ChartBuilder::on(&top)
+        .caption(
+            format!(
+                "{} — transition point vs final union score (mean over seeds, bars: min–max)",
+                fam.name
+            ),
+            ("sans-serif", 16),
+        )
+        .margin(14)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d((x_lo..x_hi).log_scale(), y_lo..y_hi)
+        .map_err(|e| err(e.to_string()))?;
+    chart
+        .plotting_area()
+        .fill(&PANEL)
+        .map_err(|e| err(e.to_string()))?;
+    chart
+        .configure_mesh()
+        .x_desc("transition point: first iteration with w_i < 0.5 (log)")
+        .y_desc("union score (median d, m)")
+        .light_line_style(PANEL.mix(0.0))
+        .bold_line_style(RGBColor(150, 156, 166))
+        .label_style(("sans-serif", 12))
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+    for (label, y, colour) in &baselines {
+        chart
+            .draw_series(DashedLineSeries::new(
+                [(x_lo, *y), (x_hi, *y)],
+                8,
+                5,
+                colour.stroke_width(2),
+            ))
+            .map_err(|e| err(e.to_string()))?;
+        chart
+            .draw_series(std::iter::once(Text::new(
+                format!("{label} {y:.2}"),
+                (x_lo * 1.05, *y),
+                ("sans-serif", 12).into_font().color(colour),
+            )))
+            .map_err(|e| err(e.to_string()))?;
+    }
+    for (a, x, u, lo, hi) in &points {
+        let c = rank_colour(fam.shade(&a.arm.label).unwrap_or(0.5));
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(*x, *lo), (*x, *hi)],
+                BLACK.stroke_width(1),
+            )))
+            .map_err(|e| err(e.to_string()))?;
+        chart
+            .draw_series([
+                Circle::new((*x, u.mean), 7, c.filled()),
+                Circle::new((*x, u.mean), 7, BLACK.stroke_width(1)),
+            ])
+            .map_err(|e| err(e.to_string()))?;
+    }
+    legend(&bottom, fam).map_err(|e| err(e.to_string()))?;
+    root.present().map_err(|e| err(e.to_string()))?;
+    Ok(())
+}
+
+/// The CSV behind Fig. 2: one row per run and iteration.
+pub fn fig2_csv(fam: &FamilyResult) -> String {
+    let mut out =
+        String::from("family,arm,kind,seed_index,iteration,bc_weight,score,bc_loss,reward\n");
+    for a in &fam.arms {
+        for (k, c) in a.curves.iter().enumerate() {
+            for i in 0..c.iteration.len() {
+                let _ = writeln!(
+                    out,
+                    "{},{},{},{k},{},{},{},{},{}",
+                    fam.name,
+                    a.arm.label,
+                    kind_name(a.arm.variant),
+                    c.iteration[i],
+                    c.bc_weight[i],
+                    c.score[i],
+                    c.bc_loss[i],
+                    c.reward[i]
+                );
+            }
+        }
+    }
+    out
+}
+
+fn kind_name(v: Variant) -> String {
+    match v {
+        Variant::Transition => "transition".into(),
+        Variant::PureBc => "pure_bc".into(),
+        Variant::PureRl => "pure_rl".into(),
+        Variant::PureRlFrom(p) => format!("pure_rl_from_p{p}"),
+    }
+}
+
+/// The CSV behind Fig. 3: one row per arm.
+pub fn fig3_csv(fam: &FamilyResult) -> String {
+    let mut out =
+        String::from("family,arm,kind,transition,rank,union_mean,union_sd,seeds,union_per_seed\n");
+    let ranked: Vec<String> = fam.ranked().iter().map(|a| a.arm.label.clone()).collect();
+    for a in &fam.arms {
+        let u = a.union();
+        let _ = writeln!(
+            out,
+            "{},{},{},{},{},{},{},{},{}",
+            fam.name,
+            a.arm.label,
+            kind_name(a.arm.variant),
+            a.arm
+                .schedule
+                .transition()
+                .map(|t| t.to_string())
+                .unwrap_or_default(),
+            ranked
+                .iter()
+                .position(|l| *l == a.arm.label)
+                .map(|r| (r + 1).to_string())
+                .unwrap_or_default(),
+            u.map(|u| format!("{:.3}", u.mean)).unwrap_or_default(),
+            u.map(|u| format!("{:.3}", u.sd)).unwrap_or_default(),
+            u.map(|u| u.n).unwrap_or(0),
+            a.unions
+                .iter()
+                .map(|x| format!("{x:.3}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        );
+    }
+    out
+}
+
+/// One row of a family's table.
+#[derive(Debug, Clone)]
+pub struct TableRow {
+    /// Who: `parent p0 (…)`, `best BC→RL (…)`, …
+    pub who: String,
+    /// Per terrain.
+    pub terrains: Vec<Option<Stat>>,
+    /// Union.
+    pub union: Option<Stat>,
+}
+
+/// The table: each parent, the best and median BC→RL child, pure BC and
+/// pure RL.
+pub fn table(fam: &FamilyResult) -> Vec<TableRow> {
+    let mut rows = Vec::new();
+    for (k, p) in fam.parents.iter().enumerate() {
+        rows.push(TableRow {
+            who: format!(
+                "parent p{k} ({}{})",
+                p.name,
+                p.species
+                    .as_ref()
+                    .map(|s| format!(", {s}"))
+                    .unwrap_or_default()
+            ),
+            terrains: p
+                .scores
+                .iter()
+                .map(|s| {
+                    s.map(|x| Stat {
+                        mean: x,
+                        sd: 0.0,
+                        n: 1,
+                    })
+                })
+                .collect(),
+            union: p.union.map(|x| Stat {
+                mean: x,
+                sd: 0.0,
+                n: 1,
+            }),
+        });
+    }
+    let arm_row = |who: String, a: &ArmResult| TableRow {
+        who,
+        terrains: (0..fam.terrains.len()).map(|t| a.terrain(t)).collect(),
+        union: a.union(),
+    };
+    let ranked = fam.ranked();
+    if let Some(b) = ranked.first() {
+        rows.push(arm_row(format!("best BC→RL ({})", b.arm.label), b));
+    }
+    if !ranked.is_empty() {
+        let m = ranked[(ranked.len() - 1) / 2];
+        rows.push(arm_row(format!("median BC→RL ({})", m.arm.label), m));
+    }
+    for a in &fam.arms {
+        let who = match a.arm.variant {
+            Variant::Transition => continue,
+            Variant::PureBc => "pure BC".to_string(),
+            Variant::PureRl => "pure RL (scratch)".to_string(),
+            Variant::PureRlFrom(p) => format!("pure RL (from p{p})"),
+        };
+        rows.push(arm_row(who, a));
+    }
+    rows
+}
+
+/// The table as CSV (mean, sd, seeds per column).
+pub fn table_csv(fam: &FamilyResult, rows: &[TableRow]) -> String {
+    let mut out = String::from("family,who");
+    for t in fam
+        .terrains
+        .iter()
+        .chain(std::iter::once(&"union".to_string()))
+    {
+        let _ = write!(out, ",{t} mean,{t} sd,{t} seeds");
+    }
+    out.push('\n');
+    for r in rows {
+        let _ = write!(out, "{},\"{}\"", fam.name, r.who);
+        for s in r.terrains.iter().chain(std::iter::once(&r.union)) {
+            match s {
+                Some(s) => {
+                    let _ = write!(out, ",{:.3},{:.3},{}", s.mean, s.sd, s.n);
+                }
+                None => out.push_str(",,,0"),
+            }
+        }
+        out.push('\n');
+    }
+    out
+}
+
+/// A claim's verdict.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    /// It holds on this sweep.
+    Holds,
+    /// It does not.
+    DoesNotHold,
+    /// The sweep lacks the runs to say.
+    Untested,
+}
+
+impl Verdict {
+    fn text(self) -> &'static str {
+        match self {
+            Verdict::Holds => "**holds**",
+            Verdict::DoesNotHold => "**does not hold**",
+            Verdict::Untested => "**cannot be tested**",
+        }
+    }
+}
+
+/// The paper's three claims on one family, with the numbers.
+pub fn claims(fam: &FamilyResult, early: u64) -> Vec<(Verdict, String)> {
+    let mut out = Vec::new();
+    let ranked = fam.ranked();
+    // (1) The best BC→RL child beats both parents on the union.
+    let parents: Option<Vec<f64>> = fam.parents.iter().map(|p| p.union).collect();
+    out.push(match (ranked.first(), parents) {
+        (Some(b), Some(p)) => {
+            let u = b.union().unwrap().mean;
+            let best_parent = p.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            (
+                if u > best_parent {
+                    Verdict::Holds
+                } else {
+                    Verdict::DoesNotHold
+                },
+                format!(
+                    "(1) the best BC→RL child beats both parents on the union: best child {} scores {u:.3} on the union, the parents {} and {} (best {best_parent:.3}).",
+                    b.arm.label,
+                    fmt3(p[0]),
+                    fmt3(p[1])
+                ),
+            )
+        }
+        _ => (
+            Verdict::Untested,
+            "(1) the best BC→RL child beats both parents: no child or parent has a union score.".into(),
+        ),
+    });
+    // (2) Early transitions beat late ones, pure BC and pure RL.
+    let mean_of = |xs: &[&ArmResult]| -> Option<f64> {
+        let v: Vec<f64> = xs
+            .iter()
+            .filter_map(|a| a.union().map(|u| u.mean))
+            .collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    };
+    let (e, l): (Vec<&ArmResult>, Vec<&ArmResult>) = ranked
+        .iter()
+        .partition(|a| a.arm.schedule.transition().is_some_and(|t| t <= early));
+    let bc = fam
+        .arm(Variant::PureBc)
+        .and_then(|a| a.union())
+        .map(|u| u.mean);
+    let rls: Vec<(String, f64)> = fam
+        .arms
+        .iter()
+        .filter(|a| matches!(a.arm.variant, Variant::PureRl | Variant::PureRlFrom(_)))
+        .filter_map(|a| a.union().map(|u| (a.arm.label.clone(), u.mean)))
+        .collect();
+    out.push(match (mean_of(&e), mean_of(&l), bc, rls.is_empty()) {
+        (Some(me), Some(ml), Some(bc), false) => {
+            let beats_rl = rls.iter().all(|(_, r)| me > *r);
+            let holds = me > ml && me > bc && beats_rl;
+            (
+                if holds { Verdict::Holds } else { Verdict::DoesNotHold },
+                format!(
+                    "(2) early transitions (≤ {early} iterations: {}) beat late ones, pure BC and pure RL: early mean {me:.3} vs late mean {ml:.3} ({}), pure BC {bc:.3}, {}.",
+                    labels(&e),
+                    labels(&l),
+                    rls.iter()
+                        .map(|(n, r)| format!("{n} {r:.3}"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+            )
+        }
+        _ => (
+            Verdict::Untested,
+            format!(
+                "(2) early transitions beat late ones, pure BC and pure RL: needs scored early (≤ {early}) and late transitions and both baselines; early: {}; late: {}.",
+                labels(&e),
+                labels(&l)
+            ),
+        ),
+    });
+    // (3) Pure BC's BC loss falls while pure RL's rises.
+    let trend = |a: Option<&ArmResult>| -> Option<(f64, f64)> {
+        let c = a?.mean_curve(Metric::BcLoss);
+        if c.len() < 4 {
+            return None;
+        }
+        let k = (c.len() / 10).max(1);
+        let mean = |s: &[(f64, f64)]| s.iter().map(|p| p.1).sum::<f64>() / s.len() as f64;
+        Some((mean(&c[..k]), mean(&c[c.len() - k..])))
+    };
+    out.push(
+        match (trend(fam.arm(Variant::PureBc)), trend(fam.arm(Variant::PureRl))) {
+            (Some((b0, b1)), Some((r0, r1))) => (
+                if b1 < b0 && r1 > r0 {
+                    Verdict::Holds
+                } else {
+                    Verdict::DoesNotHold
+                },
+                format!(
+                    "(3) pure BC's BC loss falls while pure RL's rises (mean of the first vs last tenth of iterations): pure BC {b0:.3} → {b1:.3} ({}), pure RL {r0:.3} → {r1:.3} ({}).",
+                    if b1 < b0 { "falls" } else { "does not fall" },
+                    if r1 > r0 { "rises" } else { "does not rise" }
+                ),
+            ),
+            _ => (
+                Verdict::Untested,
+                "(3) pure BC's BC loss falls while pure RL's rises: a baseline's training log is missing.".into(),
+            ),
+        },
+    );
+    out
+}
+
+fn fmt3(x: f64) -> String {
+    format!("{x:.3}")
+}
+
+fn labels(xs: &[&ArmResult]) -> String {
+    if xs.is_empty() {
+        return "none".into();
+    }
+    xs.iter()
+        .map(|a| a.arm.label.clone())
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// `summary.md`.
+pub fn summary(cfg: &SweepConfig, families: &[FamilyResult], snap: &Snapshot) -> String {
+    let mut out = String::new();
+    let _ = writeln!(out, "# Sweep {}\n", cfg.name);
+    let runs = cfg.runs();
+    let done = families
+        .iter()
+        .flat_map(|f| f.arms.iter())
+        .map(|a| a.scores.len())
+        .sum::<usize>();
+    let b = cfg.child_budget(2);
+    let _ = writeln!(
+        out,
+        "{} of {} children trained ({} arms × {} seed(s) × {} famil{}); every child {} iterations = {} env steps (2-terrain families). Scores: median curriculum distance (m) over {} envs × {} episodes per terrain, policy {}; union = mean over the family's terrains.{}\n",
+        done,
+        runs.len(),
+        cfg.arms().len(),
+        cfg.seeds.len(),
+        cfg.families.len(),
+        if cfg.families.len() == 1 { "y" } else { "ies" },
+        b.iterations,
+        b.env_steps.unwrap_or(0),
+        cfg.evaluation.envs_per_terrain,
+        cfg.evaluation.episodes,
+        if cfg.evaluation.stochastic { "samples" } else { "mean" },
+        if snap.complete { "" } else { " **The sweep is not complete: the figures show the runs done so far.**" }
+    );
+    for fam in families {
+        let _ = writeln!(out, "## Family {}\n", fam.name);
+        let _ = writeln!(
+            out,
+            "Figures: `fig2_{0}.png` (CSV `fig2_{0}.csv`), `fig3_{0}.png` (CSV `fig3_{0}.csv`); table `table_{0}.csv`.\n",
+            fam.name
+        );
+        let rows = table(fam);
+        let _ = write!(out, "| who |");
+        for t in &fam.terrains {
+            let _ = write!(out, " {t} |");
+        }
+        let _ = writeln!(out, " union |");
+        let _ = writeln!(out, "|---|{}---|", "---|".repeat(fam.terrains.len()));
+        for r in &rows {
+            let _ = write!(out, "| {} |", r.who);
+            for s in r.terrains.iter().chain(std::iter::once(&r.union)) {
+                let _ = write!(out, " {} |", Stat::text(*s));
+            }
+            out.push('\n');
+        }
+        let _ = writeln!(
+            out,
+            "\n(mean ± sample sd over seeds where there is more than one seed)\n"
+        );
+        let _ = writeln!(out, "Claims of the paper, on this sweep:\n");
+        for (v, text) in claims(fam, cfg.report.early_transition) {
+            let _ = writeln!(out, "- {} — {text}", v.text());
+        }
+        let ranked = fam.ranked();
+        let _ = writeln!(out, "\nTransitions by final union score (best first):\n");
+        for (i, a) in ranked.iter().enumerate() {
+            let _ = writeln!(
+                out,
+                "{}. {} (transition at iteration {}): {}",
+                i + 1,
+                a.arm.label,
+                a.arm
+                    .schedule
+                    .transition()
+                    .map(|t| t.to_string())
+                    .unwrap_or("—".into()),
+                Stat::text(a.union())
+            );
+        }
+        let missing: Vec<String> = fam
+            .arms
+            .iter()
+            .flat_map(|a| a.missing.iter())
+            .map(|(n, s)| format!("{n} ({s})"))
+            .collect();
+        if !missing.is_empty() {
+            let _ = writeln!(out, "\nRuns without a result: {}.", missing.join(", "));
+        }
+        out.push('\n');
+    }
+    let failed: Vec<String> = snap
+        .jobs
+        .iter()
+        .filter(|j| j.state == JobState::Failed)
+        .map(|j| {
+            format!(
+                "- job {} ({}): {}",
+                j.id,
+                j.spec.kind(),
+                j.failures.last().cloned().unwrap_or_default()
+            )
+        })
+        .collect();
+    if !failed.is_empty() {
+        let _ = writeln!(out, "## Failed jobs\n\n{}\n", failed.join("\n"));
+    }
+    let _ = writeln!(
+        out,
+        "The pedigree of the sweep's species: `pedigree.svg`, its scores `scores.csv` / `scores.png`, its event log `pedigree.md`."
+    );
+    out
+}
+
+/// Writes the sweep's report into `<run>/report/` and returns its path.
+pub fn write(run_dir: &Path, store: &Store, cfg: &SweepConfig) -> Result<PathBuf> {
+    let dir = report::write_files(run_dir, store, "pedigree.md")?;
+    let families = collect(run_dir, store, cfg)?;
+    let snap = Snapshot::read(store)?;
+    let put = |name: &str, text: String| -> Result<()> {
+        let p = dir.join(name);
+        std::fs::write(&p, text).with_context(|| p.display().to_string())
+    };
+    for fam in &families {
+        put(&format!("fig2_{}.csv", fam.name), fig2_csv(fam))?;
+        put(&format!("fig3_{}.csv", fam.name), fig3_csv(fam))?;
+        put(
+            &format!("table_{}.csv", fam.name),
+            table_csv(fam, &table(fam)),
+        )?;
+        fig2_png(fam, &dir.join(format!("fig2_{}.png", fam.name)))?;
+        fig3_png(fam, &dir.join(format!("fig3_{}.png", fam.name)))?;
+    }
+    put("summary.md", summary(cfg, &families, &snap))?;
+    let mut by_family: BTreeMap<String, serde_json::Value> = BTreeMap::new();
+    for fam in &families {
+        by_family.insert(
+            fam.name.clone(),
+            serde_json::json!({
+                "terrains": fam.terrains,
+                "claims": claims(fam, cfg.report.early_transition)
+                    .iter()
+                    .map(|(v, t)| serde_json::json!({"verdict": format!("{v:?}"), "text": t}))
+                    .collect::<Vec<_>>(),
+            }),
+        );
+    }
+    put("sweep.json", serde_json::to_string_pretty(&by_family)?)?;
+    Ok(dir)
+}
