@@ -195,11 +195,7 @@ impl IpcEnv {
         let mut env = IpcEnv {
             job: job.to_string(),
             node,
-            spec: EnvSpec {
-                obs_dim: layout.obs_dim(),
-                action_dim: layout.action_dim(),
-                layout_hash: Some(format!("{:016x}", layout.hash())),
-            },
+            spec: EnvSpec::of_layout(&layout),
             layout_hash: layout.hash(),
             obs_sub,
             obs_listener,
@@ -948,11 +944,7 @@ pub fn run(opts: &LearnerOptions, stop: Arc<AtomicBool>) -> Result<()> {
         metrics_stop.clone(),
     );
     let layout = pedigree_sim::VecEnv::layout_of(&cfg.env)?;
-    let spec = EnvSpec {
-        obs_dim: layout.obs_dim(),
-        action_dim: layout.action_dim(),
-        layout_hash: Some(format!("{:016x}", layout.hash())),
-    };
+    let spec = EnvSpec::of_layout(&layout);
     // Parents are checked before anything waits on the graph, so a missing
     // or mismatched one fails at once.
     let mut parents = Vec::new();

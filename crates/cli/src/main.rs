@@ -6,6 +6,7 @@ mod bench_learn;
 mod bench_pipeline;
 mod evo_cmd;
 mod graph;
+mod record;
 mod rollout;
 mod sim_env;
 mod terrain_cmd;
@@ -63,6 +64,9 @@ enum Command {
     Train(train::TrainArgs),
     /// Evaluate a checkpoint: terrain score and treats per episode per terrain.
     Eval(train::EvalArgs),
+    /// Record episodes of a checkpoint (or several side by side) on a
+    /// terrain: episode.json and a self-contained index.html player.
+    Record(record::RecordArgs),
     /// Run a job as a process graph (learner, experts, sim actors) and
     /// supervise it; exits with the learner's status.
     Launch(graph::LaunchArgs),
@@ -212,6 +216,7 @@ fn main() -> Result<()> {
         Command::Rollout(args) => rollout::run(&args),
         Command::Train(args) => train::train(&args),
         Command::Eval(args) => train::eval(&args),
+        Command::Record(args) => record::run(&args),
         Command::Launch(args) => {
             let code = graph::launch(&args)?;
             std::process::exit(code);

@@ -3,7 +3,7 @@
 
 use pedigree_learn::runner::{EnvStepBuffers, VecEnvironment};
 use pedigree_learn::{EnvSpec, LearnError};
-use pedigree_proto::{EnvConfig, ObsLayout};
+use pedigree_proto::EnvConfig;
 use pedigree_sim::{EnvSnapshot, StepBuffers, VecEnv};
 
 /// A local `VecEnv` with its terrain-id buffer.
@@ -11,15 +11,6 @@ pub struct SimEnv {
     /// The envs.
     pub env: VecEnv,
     terrain_id: Vec<u32>,
-}
-
-/// The spec every checkpoint of this robot and observation layout carries.
-pub fn spec_of(layout: &ObsLayout) -> EnvSpec {
-    EnvSpec {
-        obs_dim: layout.obs_dim(),
-        action_dim: layout.action_dim(),
-        layout_hash: Some(format!("{:016x}", layout.hash())),
-    }
 }
 
 impl SimEnv {
@@ -41,7 +32,7 @@ impl VecEnvironment for SimEnv {
     }
 
     fn spec(&self) -> EnvSpec {
-        spec_of(self.env.layout())
+        EnvSpec::of_layout(self.env.layout())
     }
 
     fn observe(&mut self, obs: &mut [f32]) -> Result<(), LearnError> {

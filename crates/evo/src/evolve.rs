@@ -96,7 +96,7 @@ pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
         dir.display(),
         logs.display()
     );
-    let display = Display::new(&cfg, workers);
+    let display = Display::new(&cfg, workers, what);
     let db = store::store_path(&dir);
     let mut stopping_since: Option<Instant> = None;
     let code = loop {
@@ -167,6 +167,8 @@ pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
 }
 
 struct Display {
+    /// `evolve` or `sweep`, before each plain event line.
+    what: &'static str,
     /// Events of the run's log already printed.
     shown: std::cell::Cell<usize>,
     multi: MultiProgress,
@@ -176,7 +178,7 @@ struct Display {
 }
 
 impl Display {
-    fn new(cfg: &EvolveConfig, workers: usize) -> Display {
+    fn new(cfg: &EvolveConfig, workers: usize, what: &'static str) -> Display {
         let multi = MultiProgress::with_draw_target(ProgressDrawTarget::stderr_with_hz(4));
         let main = multi.add(ProgressBar::new(cfg.limits.max_species as u64));
         main.set_style(
@@ -198,6 +200,7 @@ impl Display {
             })
             .collect();
         Display {
+            what,
             shown: std::cell::Cell::new(0),
             multi,
             main,
@@ -212,7 +215,7 @@ impl Display {
         let hidden = self.multi.is_hidden();
         for (_, text) in snap.events.iter().skip(self.shown.get()) {
             if hidden {
-                eprintln!("evolve: {text}");
+                eprintln!("{}: {text}", self.what);
             } else {
                 let _ = self.multi.println(text);
             }

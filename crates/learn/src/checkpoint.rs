@@ -41,6 +41,17 @@ pub struct EnvSpec {
     pub layout_hash: Option<String>,
 }
 
+impl EnvSpec {
+    /// The spec of envs with this observation layout (the pup's).
+    pub fn of_layout(layout: &pedigree_proto::ObsLayout) -> EnvSpec {
+        EnvSpec {
+            obs_dim: layout.obs_dim(),
+            action_dim: layout.action_dim(),
+            layout_hash: Some(format!("{:016x}", layout.hash())),
+        }
+    }
+}
+
 /// One tensor file next to the manifest.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct FileRef {

@@ -241,6 +241,42 @@ impl PupEnv {
         &self.robot
     }
 
+    /// Every link's world pose (position x, y, z and quaternion x, y, z,
+    /// w), in the robot model's link order.
+    pub fn link_poses(&self) -> Vec<[f32; 7]> {
+        self.robot
+            .bodies
+            .iter()
+            .map(|&b| {
+                let rb = &self.world.bodies[b];
+                let t = rb.translation();
+                let r = rb.rotation();
+                [t.x, t.y, t.z, r.x, r.y, r.z, r.w]
+            })
+            .collect()
+    }
+
+    /// Links (model order) with a collider in contact with the terrain.
+    pub fn link_contacts(&self) -> Vec<usize> {
+        let mut out: Vec<usize> = self
+            .robot
+            .colliders
+            .iter()
+            .filter(|&&c| {
+                self.world
+                    .narrow_phase
+                    .contact_pair(c, self.terrain_collider)
+                    .is_some_and(|p| p.has_any_active_contact())
+            })
+            .filter_map(|&c| {
+                let body = self.world.colliders[c].parent()?;
+                self.robot.bodies.iter().position(|&b| b == body)
+            })
+            .collect();
+        out.dedup();
+        out
+    }
+
     /// Joint angles of the last step.
     pub fn joint_positions(&self) -> &[f32] {
         &self.state.q

@@ -16,6 +16,6 @@ pub mod vec_env;
 pub use curriculum::Curriculum;
 pub use env::{EnvSnapshot, EnvStats, PupEnv, RewardTerms, StepInfo};
 pub use error::SimError;
-pub use robot::{RobotHandles, RobotModel};
+pub use robot::{LinkVisuals, RobotHandles, RobotModel, Visual, VisualShape};
 pub use terrain::{generate, HeightMap};
 pub use vec_env::{StepBuffers, StepOutputs, StepSummary, TerrainScore, VecEnv};

@@ -1,0 +1,81 @@
+//! `pedigree record`: episodes of one or more policies on one terrain,
+//! written as `episode.json` and a self-contained `index.html` player.
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Result};
+use pedigree_proto::TerrainGenome;
+use pedigree_viewer::{env_for, record, write_page, Policy};
+
+/// Arguments of `pedigree record`.
+#[derive(clap::Args)]
+pub struct RecordArgs {
+    /// Checkpoint manifest (or its folder's latest.json); none: the zero
+    /// policy (the default stance held by the joint controllers).
+    checkpoint: Option<PathBuf>,
+    /// The terrain, as kind:difficulty[:seed].
+    #[arg(long)]
+    terrain: TerrainGenome,
+    /// Simulated seconds (episodes restart inside it after a fall or time-out).
+    #[arg(long, default_value_t = 20.0)]
+    seconds: f32,
+    /// Output folder (episode.json, index.html).
+    #[arg(long, default_value = "runs/record")]
+    out: PathBuf,
+    /// Record these checkpoints side by side in one page (e.g. parent and
+    /// child), on the same terrain and seed.
+    #[arg(long, num_args = 1..)]
+    compare: Vec<PathBuf>,
+    /// Env seed (the same for every episode).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Sample actions instead of taking the policy mean.
+    #[arg(long)]
+    stochastic: bool,
+    /// Env config TOML (default: the embedded default); its terrains,
+    /// env count and seed are replaced.
+    #[arg(long)]
+    env: Option<PathBuf>,
+}
+
+/// `pedigree record`.
+pub fn run(args: &RecordArgs) -> Result<()> {
+    let base = crate::load_config(args.env.as_ref())?;
+    let cfg = env_for(&base, args.terrain, args.seed)?;
+    let mut paths: Vec<&PathBuf> = args.checkpoint.iter().collect();
+    paths.extend(&args.compare);
+    if args.checkpoint.is_none() && args.compare.len() == 1 {
+        bail!("--compare takes two or more checkpoints (or give one as CHECKPOINT)");
+    }
+    let policies: Vec<Policy> = if paths.is_empty() {
+        vec![Policy::Zero]
+    } else {
+        paths
+            .iter()
+            .map(|p| Policy::load(p, &cfg, args.stochastic))
+            .collect::<Result<_>>()?
+    };
+    tch::set_num_threads(1);
+    let file = record(&cfg, &policies, args.seconds)?;
+    let page = write_page(&args.out, &file)?;
+    let e = &file.episodes[0];
+    println!(
+        "recorded {} episode(s) × {} frames ({} s) on {}; fetches {}, resets {} → {}",
+        file.episodes.len(),
+        e.frames,
+        args.seconds,
+        file.terrain.genome,
+        file.episodes
+            .iter()
+            .map(|e| e.fetches.len().to_string())
+            .collect::<Vec<_>>()
+            .join("/"),
+        file.episodes
+            .iter()
+            .map(|e| (e.resets.len() - 1).to_string())
+            .collect::<Vec<_>>()
+            .join("/"),
+        page.display()
+    );
+    Ok(())
+}
