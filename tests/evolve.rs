@@ -324,6 +324,28 @@ fn a_tiny_evolution_completes_with_a_manager_and_two_workers() {
     assert!(png.info().width > 100 && png.info().height > 100);
     let csv = read(&report.join("scores.csv"));
     assert_eq!(csv.lines().count(), sp.len() + 1, "{csv}");
+    // The best species of each active terrain was recorded, and linked.
+    let summary = read(&report.join("summary.md"));
+    let links: Vec<&str> = summary
+        .split("](")
+        .skip(1)
+        .filter_map(|x| x.split(')').next())
+        .filter(|x| x.starts_with("episodes/"))
+        .collect();
+    let active = s["terrains"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|t| t["status"] == "active")
+        .count();
+    assert_eq!(links.len(), active, "{summary}");
+    for l in links {
+        assert!(report.join(l).exists(), "{l}");
+        assert!(
+            report.join(l).with_file_name("episode.json").exists(),
+            "{l}"
+        );
+    }
     let dot = succeed(
         pedigree()
             .arg("tree")

@@ -183,6 +183,16 @@ early_transition = 2
     }
     check_png(&report.join("fig2_fr.png"));
     check_png(&report.join("fig3_fr.png"));
+    // A recorded episode of the best species on each terrain, linked.
+    let summary = std::fs::read_to_string(report.join("summary.md")).unwrap();
+    let links: Vec<&str> = summary
+        .split("](")
+        .skip(1)
+        .filter_map(|x| x.split(')').next())
+        .filter(|x| x.starts_with("episodes/"))
+        .collect();
+    assert_eq!(links.len(), 2, "{summary}");
+    assert!(links.iter().all(|l| report.join(l).exists()), "{links:?}");
 
     // Every child trained for the same budget: 6 iterations, on both
     // terrains, with the parents' labels (2 + 8 train jobs, all done).

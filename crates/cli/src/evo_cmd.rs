@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Result};
+use anyhow::{anyhow, bail, Result};
 use pedigree_evo::report::{self, Snapshot};
 use pedigree_evo::{evolve, manager, store, worker};
 use pedigree_learn::session::stop_flag;
@@ -38,7 +38,8 @@ pub struct SweepArgs {
     /// The manager's zenoh endpoint (default: the config's `control.listen`).
     #[arg(long)]
     listen: Option<String>,
-    /// Only (re)write the report from the run's store; train nothing.
+    /// Only (re)write the report from the run's store (recording the best
+    /// species' episodes it lacks); train nothing.
     #[arg(long)]
     report: bool,
 }
@@ -119,7 +120,8 @@ pub struct TreeArgs {
     /// Output format.
     #[arg(long, value_enum, default_value = "dot")]
     format: TreeFormat,
-    /// Also (re)write the run's report/ folder.
+    /// Also (re)write the run's report/ folder, recording the episodes of
+    /// the best species it lacks.
     #[arg(long)]
     report: bool,
 }
@@ -146,6 +148,7 @@ pub fn sweep(args: &SweepArgs) -> Result<i32> {
         let cfg = pedigree_evo::sweep::SweepConfig::from_file(&args.config)?;
         let dir = args.out.join(&cfg.name);
         let store = store::open_run(&dir)?;
+        record_missing(&dir, &store, &cfg.job.env)?;
         let report = pedigree_evo::sweep_report::write(&dir, &store, &cfg)?;
         eprintln!("sweep: report written to {}", report.display());
         return Ok(0);
@@ -235,6 +238,19 @@ pub fn status(args: &StatusArgs) -> Result<()> {
     Ok(())
 }
 
+/// Records the best species' episodes the report does not have yet.
+fn record_missing(
+    run: &std::path::Path,
+    store: &store::Store,
+    env: &pedigree_proto::EnvConfig,
+) -> Result<()> {
+    let binary = std::env::current_exe()?;
+    for problem in report::record_best(run, store, env, &binary, 10.0)? {
+        eprintln!("warning: {problem}");
+    }
+    Ok(())
+}
+
 /// `pedigree tree`.
 pub fn tree(args: &TreeArgs) -> Result<()> {
     let store = store::open_run(&args.run)?;
@@ -245,6 +261,12 @@ pub fn tree(args: &TreeArgs) -> Result<()> {
         TreeFormat::Json => println!("{}", serde_json::to_string_pretty(&report::json(&snap))?),
     }
     if args.report {
+        let text = store
+            .meta("config")?
+            .ok_or_else(|| anyhow!("{}: the store holds no config", args.run.display()))?;
+        let cfg: pedigree_evo::EvolveConfig = toml::from_str(&text)
+            .map_err(|e| anyhow!("{}: the stored config: {e}", args.run.display()))?;
+        record_missing(&args.run, &store, &cfg.job.env)?;
         let dir = report::write(&args.run, &store)?;
         eprintln!("report written to {}", dir.display());
     }

@@ -13,9 +13,10 @@ pub struct RecordArgs {
     /// Checkpoint manifest (or its folder's latest.json); none: the zero
     /// policy (the default stance held by the joint controllers).
     checkpoint: Option<PathBuf>,
-    /// The terrain, as kind:difficulty[:seed].
+    /// The terrain, as kind:difficulty[:seed] (default: the --env file's
+    /// one terrain, with all its knobs).
     #[arg(long)]
-    terrain: TerrainGenome,
+    terrain: Option<TerrainGenome>,
     /// Simulated seconds (episodes restart inside it after a fall or time-out).
     #[arg(long, default_value_t = 20.0)]
     seconds: f32,
@@ -41,7 +42,12 @@ pub struct RecordArgs {
 /// `pedigree record`.
 pub fn run(args: &RecordArgs) -> Result<()> {
     let base = crate::load_config(args.env.as_ref())?;
-    let cfg = env_for(&base, args.terrain, args.seed)?;
+    let terrain = match (args.terrain, base.terrains.as_slice()) {
+        (Some(t), _) => t,
+        (None, [t]) if args.env.is_some() => *t,
+        (None, _) => bail!("give --terrain, or an --env file that lists exactly one terrain"),
+    };
+    let cfg = env_for(&base, terrain, args.seed)?;
     let mut paths: Vec<&PathBuf> = args.checkpoint.iter().collect();
     paths.extend(&args.compare);
     if args.checkpoint.is_none() && args.compare.len() == 1 {

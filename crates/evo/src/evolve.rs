@@ -156,14 +156,28 @@ pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
     } else {
         let log = logs.join("manager.log");
         let text = std::fs::read_to_string(&log).unwrap_or_default();
-        let lines: Vec<&str> = text.lines().collect();
         eprintln!(
-            "{what}: the manager exited with status {code}; the end of {}:\n{}",
+            "{what}: the manager exited with status {code}; from {}:\n{}",
             log.display(),
-            lines[lines.len().saturating_sub(8)..].join("\n")
+            error_of(&text)
         );
     }
     Ok(code)
+}
+
+/// The error a process's log ends with (its last `Error:` and the lines
+/// after it, without a backtrace), else its last lines.
+fn error_of(log: &str) -> String {
+    let lines: Vec<&str> = log.lines().collect();
+    match lines.iter().rposition(|l| l.starts_with("Error: ")) {
+        Some(i) => lines[i..]
+            .iter()
+            .take_while(|l| !l.trim_start().starts_with("Stack backtrace:"))
+            .copied()
+            .collect::<Vec<_>>()
+            .join("\n"),
+        None => lines[lines.len().saturating_sub(8)..].join("\n"),
+    }
 }
 
 struct Display {
@@ -267,5 +281,16 @@ impl Display {
         }
         self.main.finish();
         let _ = self.multi.clear();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_managers_error_is_found_above_its_backtrace() {
+        let log = "manager: run x\nError: run x in runs/x was started with another config\n\nCaused by:\n    y\n\nStack backtrace:\n   0: foo\n   1: bar\n";
+        let e = super::error_of(log);
+        assert!(e.starts_with("Error: run x") && e.contains("Caused by") && !e.contains("foo"), "{e}");
+        assert_eq!(super::error_of("a\nb"), "a\nb");
     }
 }

@@ -1034,6 +1034,12 @@ pub fn run(opts: &ManagerOptions, stop: Arc<AtomicBool>) -> Result<()> {
         .build()?;
     rt.block_on(serve(&mut manager, &cfg.name, zcfg, &listen, stop))?;
     if manager.is_complete() {
+        let binary = std::env::current_exe()?;
+        for problem in
+            crate::report::record_best(&dir, &manager.store, &cfg.job.env, &binary, 10.0)?
+        {
+            eprintln!("manager: {problem}");
+        }
         let report = match &sweep {
             Some(s) => crate::sweep_report::write(&dir, &manager.store, s)?,
             None => manager.write_report()?,

@@ -7,7 +7,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use anyhow::{anyhow, Context, Result};
+use anyhow::{anyhow, bail, Context, Result};
 use plotters::prelude::*;
 
 use crate::policy::annecs;
@@ -458,8 +458,31 @@ fn ramp(f: f64) -> RGBColor {
     RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
 }
 
-/// `summary.md`.
-pub fn summary(snap: &Snapshot) -> String {
+/// The best species of each active terrain, with a link to its recorded
+/// episode where `report` holds one.
+pub fn best_table(snap: &Snapshot, report: &Path) -> String {
+    let mut out = String::from("| terrain | best | score (m) | watch it |\n|---|---|---|---|\n");
+    for (t, best) in snap.best_per_terrain() {
+        match best {
+            Some((s, sc)) => {
+                let page = episode_dir(report, t.id, s).join("index.html");
+                let watch = if page.exists() {
+                    format!("[episode](episodes/t{}-s{s}/index.html)", t.id)
+                } else {
+                    "–".into()
+                };
+                let _ = writeln!(out, "| {} | s{s} | {sc:.2} | {watch} |", snap.label(t.id));
+            }
+            None => {
+                let _ = writeln!(out, "| {} | – | – | – |", snap.label(t.id));
+            }
+        }
+    }
+    out
+}
+
+/// `summary.md`; `report` is the folder it goes in (for episode links).
+pub fn summary(snap: &Snapshot, report: &Path) -> String {
     let mut out = String::new();
     let _ = writeln!(out, "# Evolution run `{}`\n", snap.name);
     let done = snap
@@ -490,17 +513,7 @@ pub fn summary(snap: &Snapshot) -> String {
         "Files: `pedigree.svg`, `pedigree.dot`, `scores.csv`, `scores.png`, `annecs.csv`.\n"
     );
     let _ = writeln!(out, "## Best species per terrain\n");
-    let _ = writeln!(out, "| terrain | best | score (m) |\n|---|---|---|");
-    for (t, best) in snap.best_per_terrain() {
-        match best {
-            Some((s, sc)) => {
-                let _ = writeln!(out, "| {} | s{s} | {sc:.2} |", snap.label(t.id));
-            }
-            None => {
-                let _ = writeln!(out, "| {} | – | – |", snap.label(t.id));
-            }
-        }
-    }
+    out.push_str(&best_table(snap, report));
     let _ = writeln!(
         out,
         "\n## Children against their parents (union of the pool)\n"
@@ -566,6 +579,76 @@ pub fn summary(snap: &Snapshot) -> String {
     out
 }
 
+/// The folder of the recorded episode of `species` on `terrain`.
+pub fn episode_dir(report: &Path, terrain: i64, species: i64) -> PathBuf {
+    report
+        .join("episodes")
+        .join(format!("t{terrain}-s{species}"))
+}
+
+/// Records an episode (`seconds` long, policy mean, env seed 0) of the best
+/// species on each active terrain with `pedigree record`, into
+/// `report/episodes/t<terrain>-s<species>/`; episodes already there are
+/// kept. `env` is the job template's env config. Returns one line per
+/// episode that could not be recorded: a missing recording never stops a
+/// report.
+pub fn record_best(
+    run_dir: &Path,
+    store: &Store,
+    env: &pedigree_proto::EnvConfig,
+    binary: &Path,
+    seconds: f32,
+) -> Result<Vec<String>> {
+    let snap = Snapshot::read(store)?;
+    let blobs = crate::blob::BlobStore::open(run_dir.join("blobs"))?;
+    let report = run_dir.join("report");
+    let mut problems = Vec::new();
+    for (t, best) in snap.best_per_terrain() {
+        let Some((s, _)) = best else { continue };
+        let out = episode_dir(&report, t.id, s);
+        if out.join("index.html").exists() {
+            continue;
+        }
+        let what = format!("episode of s{s} on {}", snap.label(t.id));
+        let attempt = || -> Result<()> {
+            let species = snap
+                .species
+                .iter()
+                .find(|x| x.id == s)
+                .ok_or_else(|| anyhow!("no species s{s}"))?;
+            let tmp = tempfile::tempdir()?;
+            let manifest = crate::blob::unpack_checkpoint(&blobs.get(&species.blob)?, tmp.path())?;
+            let mut cfg = env.clone();
+            cfg.terrains = vec![t.genome];
+            let env_file = tmp.path().join("env.toml");
+            std::fs::write(&env_file, toml::to_string(&cfg)?)?;
+            let done = std::process::Command::new(binary)
+                .arg("record")
+                .arg(&manifest)
+                .arg("--env")
+                .arg(&env_file)
+                .arg("--seconds")
+                .arg(seconds.to_string())
+                .arg("--out")
+                .arg(&out)
+                .output()
+                .with_context(|| format!("starting {}", binary.display()))?;
+            if !done.status.success() {
+                bail!(
+                    "pedigree record exited with {}: {}",
+                    done.status,
+                    String::from_utf8_lossy(&done.stderr).trim()
+                );
+            }
+            Ok(())
+        };
+        if let Err(e) = attempt() {
+            problems.push(format!("{what}: {e:#}"));
+        }
+    }
+    Ok(problems)
+}
+
 /// Writes `<run>/report/` and returns its path.
 pub fn write(run_dir: &Path, store: &Store) -> Result<PathBuf> {
     write_files(run_dir, store, "summary.md")
@@ -589,7 +672,7 @@ pub fn write_files(run_dir: &Path, store: &Store, summary_name: &str) -> Result<
         let _ = writeln!(a, "{g},{n}");
     }
     put("annecs.csv", a)?;
-    put(summary_name, summary(&snap))?;
+    put(summary_name, summary(&snap, &dir))?;
     heatmap_png(&snap, &dir.join("scores.png"))?;
     Ok(dir)
 }

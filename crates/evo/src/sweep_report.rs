@@ -924,7 +924,12 @@ fn labels(xs: &[&ArmResult]) -> String {
 }
 
 /// `summary.md`.
-pub fn summary(cfg: &SweepConfig, families: &[FamilyResult], snap: &Snapshot) -> String {
+pub fn summary(
+    cfg: &SweepConfig,
+    families: &[FamilyResult],
+    snap: &Snapshot,
+    report_dir: &Path,
+) -> String {
     let mut out = String::new();
     let _ = writeln!(out, "# Sweep {}\n", cfg.name);
     let runs = cfg.runs();
@@ -1022,9 +1027,11 @@ pub fn summary(cfg: &SweepConfig, families: &[FamilyResult], snap: &Snapshot) ->
     if !failed.is_empty() {
         let _ = writeln!(out, "## Failed jobs\n\n{}\n", failed.join("\n"));
     }
+    let _ = writeln!(out, "## Watch the best species walk\n");
+    out.push_str(&report::best_table(snap, report_dir));
     let _ = writeln!(
         out,
-        "The pedigree of the sweep's species: `pedigree.svg`, its scores `scores.csv` / `scores.png`, its event log `pedigree.md`."
+        "\nThe pedigree of the sweep's species: `pedigree.svg`, its scores `scores.csv` / `scores.png`, its event log `pedigree.md`."
     );
     out
 }
@@ -1048,7 +1055,7 @@ pub fn write(run_dir: &Path, store: &Store, cfg: &SweepConfig) -> Result<PathBuf
         fig2_png(fam, &dir.join(format!("fig2_{}.png", fam.name)))?;
         fig3_png(fam, &dir.join(format!("fig3_{}.png", fam.name)))?;
     }
-    put("summary.md", summary(cfg, &families, &snap))?;
+    put("summary.md", summary(cfg, &families, &snap, &dir))?;
     let mut by_family: BTreeMap<String, serde_json::Value> = BTreeMap::new();
     for fam in &families {
         by_family.insert(
