@@ -290,7 +290,10 @@ mod tests {
     fn the_managers_error_is_found_above_its_backtrace() {
         let log = "manager: run x\nError: run x in runs/x was started with another config\n\nCaused by:\n    y\n\nStack backtrace:\n   0: foo\n   1: bar\n";
         let e = super::error_of(log);
-        assert!(e.starts_with("Error: run x") && e.contains("Caused by") && !e.contains("foo"), "{e}");
+        assert!(
+            e.starts_with("Error: run x") && e.contains("Caused by") && !e.contains("foo"),
+            "{e}"
+        );
         assert_eq!(super::error_of("a\nb"), "a\nb");
     }
 }

@@ -390,7 +390,11 @@ impl SweepConfig {
         if self.budget.env_steps == 0 {
             bail!("budget.env_steps: must be positive");
         }
-        let iterations = self.child_budget(2).iterations;
+        // The shortest child (the family with the most terrains) sets the bar.
+        let iterations = (0..self.families.len())
+            .map(|f| self.child_budget(self.family_terrains(f).len()).iterations)
+            .min()
+            .unwrap_or(0);
         let late: Vec<String> = self
             .arms()
             .iter()

@@ -345,6 +345,7 @@ fn rank_colour(shade: f64) -> RGBColor {
 const PURE_BC: RGBColor = RGBColor(140, 30, 180);
 const PURE_RL: RGBColor = RGBColor(20, 70, 230);
 const PURE_RL_PARENT: RGBColor = RGBColor(60, 170, 255);
+const PARENT_COLOURS: [RGBColor; 2] = [RGBColor(20, 120, 50), RGBColor(120, 200, 60)];
 /// Mid grey, so both black (best) and white (worst) curves show.
 const PANEL: RGBColor = RGBColor(168, 174, 184);
 
@@ -439,6 +440,7 @@ pub fn fig2_png(fam: &FamilyResult, path: &Path) -> Result<()> {
         chart
             .configure_mesh()
             .x_desc("iteration")
+            .x_label_formatter(&|x| format!("{x:.0}"))
             .light_line_style(PANEL.mix(0.0))
             .bold_line_style(RGBColor(150, 156, 166))
             .label_style(("sans-serif", 12))
@@ -459,49 +461,64 @@ pub fn fig2_png(fam: &FamilyResult, path: &Path) -> Result<()> {
                 .map_err(|e| err(e.to_string()))?;
         }
     }
-    legend(&bottom, fam).map_err(|e| err(e.to_string()))?;
+    legend(&bottom, &legend_items(fam)).map_err(|e| err(e.to_string()))?;
     root.present().map_err(|e| err(e.to_string()))?;
     Ok(())
 }
 
-fn legend<DB: DrawingBackend>(
-    area: &DrawingArea<DB, plotters::coord::Shift>,
-    fam: &FamilyResult,
-) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
-    let font = ("sans-serif", 13).into_font();
-    let mut x = 20;
-    let mut item =
-        |label: String, colour: RGBColor| -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
-            area.draw(&Rectangle::new([(x, 18), (x + 26, 30)], colour.filled()))?;
-            area.draw(&Rectangle::new(
-                [(x, 18), (x + 26, 30)],
-                BLACK.stroke_width(1),
-            ))?;
-            area.draw(&Text::new(label.clone(), (x + 32, 17), font.clone()))?;
-            x += 40 + 8 * label.len() as i32;
-            Ok(())
-        };
+/// The legend's entries: the best and worst transition, the baselines.
+fn legend_items(fam: &FamilyResult) -> Vec<(String, RGBColor)> {
+    let mut items = Vec::new();
     let r = fam.ranked();
     if let Some(b) = r.first() {
-        item(
+        items.push((
             format!("best transition ({})", b.arm.label),
             rank_colour(0.0),
-        )?;
+        ));
     }
     if r.len() > 1 {
-        item(
-            format!("worst transition ({})", r.last().unwrap().arm.label),
+        let w = r.last().expect("two or more");
+        items.push((
+            format!("worst transition ({})", w.arm.label),
             rank_colour(1.0),
-        )?;
+        ));
     }
-    item("pure BC".into(), PURE_BC)?;
-    item("pure RL (scratch)".into(), PURE_RL)?;
+    items.push(("pure BC".into(), PURE_BC));
+    items.push(("pure RL (scratch)".into(), PURE_RL));
     if fam
         .arms
         .iter()
         .any(|a| matches!(a.arm.variant, Variant::PureRlFrom(_)))
     {
-        item("pure RL (from a parent)".into(), PURE_RL_PARENT)?;
+        items.push(("pure RL (from a parent)".into(), PURE_RL_PARENT));
+    }
+    items
+}
+
+/// Colour swatches with labels, in rows that wrap at the area's width.
+fn legend<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    items: &[(String, RGBColor)],
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let font = ("sans-serif", 13).into_font();
+    let width = area.dim_in_pixel().0 as i32;
+    let (mut x, mut y) = (20, 8);
+    for (label, colour) in items {
+        let w = 44 + 7 * label.chars().count() as i32;
+        if x + w > width && x > 20 {
+            x = 20;
+            y += 20;
+        }
+        area.draw(&Rectangle::new(
+            [(x, y + 1), (x + 26, y + 13)],
+            colour.filled(),
+        ))?;
+        area.draw(&Rectangle::new(
+            [(x, y + 1), (x + 26, y + 13)],
+            BLACK.stroke_width(1),
+        ))?;
+        area.draw(&Text::new(label.clone(), (x + 32, y), font.clone()))?;
+        x += w + 12;
     }
     Ok(())
 }
@@ -510,9 +527,9 @@ fn legend<DB: DrawingBackend>(
 pub fn fig3_png(fam: &FamilyResult, path: &Path) -> Result<()> {
     report::register_font();
     let err = |e: String| anyhow!("{}: {e}", path.display());
-    let root = BitMapBackend::new(path, (900, 600)).into_drawing_area();
+    let root = BitMapBackend::new(path, (1000, 640)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-    let (top, bottom) = root.split_vertically(550);
+    let (top, bottom) = root.split_vertically(570);
     let points: Vec<(&ArmResult, f64, Stat, f64, f64)> = fam
         .ranked()
         .into_iter()
@@ -533,14 +550,18 @@ pub fn fig3_png(fam: &FamilyResult, path: &Path) -> Result<()> {
         .iter()
         .filter(|a| a.arm.variant != Variant::Transition)
         .filter_map(|a| {
-            a.union()
-                .map(|u| (a.arm.label.clone(), u.mean, arm_colour(fam, a)))
+            let name = match a.arm.variant {
+                Variant::PureBc => "pure BC".to_string(),
+                Variant::PureRl => "pure RL (scratch)".to_string(),
+                Variant::PureRlFrom(p) => format!("pure RL (from p{p})"),
+                Variant::Transition => unreachable!("filtered out"),
+            };
+            a.union().map(|u| (name, u.mean, arm_colour(fam, a)))
         })
-        .chain(
-            fam.parents
-                .iter()
-                .filter_map(|p| p.union.map(|u| (p.name.clone(), u, RGBColor(30, 140, 60)))),
-        )
+        .chain(fam.parents.iter().enumerate().filter_map(|(k, p)| {
+            p.union
+                .map(|u| (format!("parent p{k}"), u, PARENT_COLOURS[k % 2]))
+        }))
         .collect();
     let (x_lo, x_hi) = points.iter().fold((f64::INFINITY, 1.0f64), |(l, h), p| {
         (l.min(p.1), h.max(p.1))
@@ -572,13 +593,15 @@ pub fn fig3_png(fam: &FamilyResult, path: &Path) -> Result<()> {
     chart
         .configure_mesh()
         .x_desc("transition point: first iteration with w_i < 0.5 (log)")
+        .x_label_formatter(&|x| format!("{x:.0}"))
         .y_desc("union score (median d, m)")
         .light_line_style(PANEL.mix(0.0))
         .bold_line_style(RGBColor(150, 156, 166))
         .label_style(("sans-serif", 12))
         .draw()
         .map_err(|e| err(e.to_string()))?;
-    for (label, y, colour) in &baselines {
+    // Baselines as dashed lines, named in the legend.
+    for (_, y, colour) in &baselines {
         chart
             .draw_series(DashedLineSeries::new(
                 [(x_lo, *y), (x_hi, *y)],
@@ -586,13 +609,6 @@ pub fn fig3_png(fam: &FamilyResult, path: &Path) -> Result<()> {
                 5,
                 colour.stroke_width(2),
             ))
-            .map_err(|e| err(e.to_string()))?;
-        chart
-            .draw_series(std::iter::once(Text::new(
-                format!("{label} {y:.2}"),
-                (x_lo * 1.05, *y),
-                ("sans-serif", 12).into_font().color(colour),
-            )))
             .map_err(|e| err(e.to_string()))?;
     }
     for (a, x, u, lo, hi) in &points {
@@ -610,7 +626,16 @@ pub fn fig3_png(fam: &FamilyResult, path: &Path) -> Result<()> {
             ])
             .map_err(|e| err(e.to_string()))?;
     }
-    legend(&bottom, fam).map_err(|e| err(e.to_string()))?;
+    let mut items: Vec<(String, RGBColor)> = legend_items(fam)
+        .into_iter()
+        .filter(|(l, _)| l.contains("transition"))
+        .collect();
+    items.extend(
+        baselines
+            .iter()
+            .map(|(l, y, c)| (format!("{l} (dashed) {y:.3}"), *c)),
+    );
+    legend(&bottom, &items).map_err(|e| err(e.to_string()))?;
     root.present().map_err(|e| err(e.to_string()))?;
     Ok(())
 }
@@ -938,25 +963,44 @@ pub fn summary(
         .flat_map(|f| f.arms.iter())
         .map(|a| a.scores.len())
         .sum::<usize>();
-    let b = cfg.child_budget(2);
     let _ = writeln!(
         out,
-        "{} of {} children trained ({} arms × {} seed(s) × {} famil{}); every child {} iterations = {} env steps (2-terrain families). Scores: median curriculum distance (m) over {} envs × {} episodes per terrain, policy {}; union = mean over the family's terrains.{}\n",
+        "{} of {} children trained ({} arms × {} seed(s) × {} famil{}); every child {} env steps. Scores: median curriculum distance (m) over {} envs × {} episodes per terrain, policy {}; union = mean over the family's terrains.{}\n",
         done,
         runs.len(),
         cfg.arms().len(),
         cfg.seeds.len(),
         cfg.families.len(),
         if cfg.families.len() == 1 { "y" } else { "ies" },
-        b.iterations,
-        b.env_steps.unwrap_or(0),
+        cfg.budget.env_steps,
         cfg.evaluation.envs_per_terrain,
         cfg.evaluation.episodes,
         if cfg.evaluation.stochastic { "samples" } else { "mean" },
         if snap.complete { "" } else { " **The sweep is not complete: the figures show the runs done so far.**" }
     );
-    for fam in families {
+    for (f, fam) in families.iter().enumerate() {
         let _ = writeln!(out, "## Family {}\n", fam.name);
+        let b = cfg.child_budget(fam.terrains.len());
+        let parents: Vec<String> = fam
+            .parents
+            .iter()
+            .enumerate()
+            .map(|(k, p)| {
+                let how = match &cfg.families[f].parents[k].checkpoint {
+                    Some(c) => format!("from {}", c.display()),
+                    None => "trained by the sweep".into(),
+                };
+                format!("p{k} = {} ({how})", p.name)
+            })
+            .collect();
+        let _ = writeln!(
+            out,
+            "Parents: {}. Each child: {} iterations ({} env steps) on {}, each terrain relabelled by the parent whose niche it is.\n",
+            parents.join(", "),
+            b.iterations,
+            b.env_steps.unwrap_or(0),
+            fam.terrains.join(" + ")
+        );
         let _ = writeln!(
             out,
             "Figures: `fig2_{0}.png` (CSV `fig2_{0}.csv`), `fig3_{0}.png` (CSV `fig3_{0}.csv`); table `table_{0}.csv`.\n",
