@@ -8,7 +8,7 @@ use std::process::{Child, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use common::{pedigree, succeed};
+use common::{episode_links, pedigree, succeed};
 use serde_json::Value;
 
 /// These tests each run a whole evolution: one at a time on a small machine.
@@ -326,12 +326,7 @@ fn a_tiny_evolution_completes_with_a_manager_and_two_workers() {
     assert_eq!(csv.lines().count(), sp.len() + 1, "{csv}");
     // The best species of each active terrain was recorded, and linked.
     let summary = read(&report.join("summary.md"));
-    let links: Vec<&str> = summary
-        .split("](")
-        .skip(1)
-        .filter_map(|x| x.split(')').next())
-        .filter(|x| x.starts_with("episodes/"))
-        .collect();
+    let links = episode_links(&summary);
     let active = s["terrains"]
         .as_array()
         .unwrap()
@@ -340,9 +335,9 @@ fn a_tiny_evolution_completes_with_a_manager_and_two_workers() {
         .count();
     assert_eq!(links.len(), active, "{summary}");
     for l in links {
-        assert!(report.join(l).exists(), "{l}");
+        assert!(report.join(&l).exists(), "{l}");
         assert!(
-            report.join(l).with_file_name("episode.json").exists(),
+            report.join(&l).with_file_name("episode.json").exists(),
             "{l}"
         );
     }

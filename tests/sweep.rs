@@ -10,7 +10,7 @@ use std::process::Stdio;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use common::{fail, pedigree, succeed};
+use common::{episode_links, fail, pedigree, png_rgb, succeed};
 use serde_json::Value;
 
 /// Each test runs a whole sweep: one at a time on a small machine.
@@ -113,19 +113,9 @@ fn split_csv(line: &str) -> Vec<String> {
 
 /// A PNG that decodes, is a real picture and is not one flat colour.
 fn check_png(path: &Path) {
-    let file = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
-        .read_info()
-        .unwrap();
-    let mut buf = vec![0; reader.output_buffer_size()];
-    let info = reader.next_frame(&mut buf).unwrap();
-    assert!(
-        info.width >= 400 && info.height >= 300,
-        "{}",
-        path.display()
-    );
-    let px = &buf[..info.buffer_size()];
-    let distinct: std::collections::HashSet<&[u8]> = px.chunks(3).collect();
+    let (w, h, px) = png_rgb(path);
+    assert!(w >= 400 && h >= 300, "{}", path.display());
+    let distinct: std::collections::HashSet<&[u8; 3]> = px.iter().collect();
     assert!(distinct.len() > 20, "{} is nearly blank", path.display());
 }
 
@@ -185,12 +175,7 @@ early_transition = 2
     check_png(&report.join("fig3_fr.png"));
     // A recorded episode of the best species on each terrain, linked.
     let summary = std::fs::read_to_string(report.join("summary.md")).unwrap();
-    let links: Vec<&str> = summary
-        .split("](")
-        .skip(1)
-        .filter_map(|x| x.split(')').next())
-        .filter(|x| x.starts_with("episodes/"))
-        .collect();
+    let links = episode_links(&summary);
     assert_eq!(links.len(), 2, "{summary}");
     assert!(links.iter().all(|l| report.join(l).exists()), "{links:?}");
 

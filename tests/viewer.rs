@@ -7,7 +7,7 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use common::{fail, pedigree, succeed, tiny_job, train};
+use common::{fail, pedigree, png_rgb, succeed, tiny_job, train};
 
 /// The player's screenshot script (Playwright driving Debian's chromium).
 fn screenshot_script() -> PathBuf {
@@ -29,22 +29,6 @@ fn screenshots(page: &Path, prefix: &Path) -> serde_json::Value {
     );
     let line = String::from_utf8_lossy(&out.stdout);
     serde_json::from_str(line.trim()).unwrap_or_else(|e| panic!("{e}: {line}"))
-}
-
-/// RGB pixels of a PNG.
-fn pixels(path: &Path) -> (u32, u32, Vec<[u8; 3]>) {
-    let file = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
-        .read_info()
-        .unwrap();
-    let mut buf = vec![0; reader.output_buffer_size()];
-    let info = reader.next_frame(&mut buf).unwrap();
-    let step = info.color_type.samples();
-    let px = buf[..info.buffer_size()]
-        .chunks(step)
-        .map(|c| [c[0], c[1], c[2]])
-        .collect();
-    (info.width, info.height, px)
 }
 
 /// Pixels of the robot's base: the player draws it orange (#ff6a00), which
@@ -105,8 +89,8 @@ fn a_recorded_checkpoint_plays_in_headless_chromium_and_shows_the_robot() {
     let shot = screenshots(&page, &dir.path().join("shot"));
     assert_eq!(shot["frames"], 201);
     assert_eq!(shot["frame_shown"], serde_json::json!([0, 100]));
-    let (w, h, first) = pixels(&dir.path().join("shot-0.png"));
-    let (_, _, middle) = pixels(&dir.path().join("shot-1.png"));
+    let (w, h, first) = png_rgb(&dir.path().join("shot-0.png"));
+    let (_, _, middle) = png_rgb(&dir.path().join("shot-1.png"));
     assert_eq!((w, h), (1280, 720));
     for (name, px) in [("frame 0", &first), ("frame 100", &middle)] {
         let n = base_pixels(px, 0, w, w);
@@ -151,7 +135,7 @@ fn two_checkpoints_play_side_by_side() {
     assert_eq!(p0, p1);
     let shot = screenshots(&out.join("index.html"), &dir.path().join("cmp"));
     assert_eq!(shot["episodes"], 2);
-    let (w, _, px) = pixels(&dir.path().join("cmp-1.png"));
+    let (w, _, px) = png_rgb(&dir.path().join("cmp-1.png"));
     for (side, (x0, x1)) in [("left", (0, w / 2)), ("right", (w / 2, w))] {
         let n = base_pixels(&px, x0, x1, w);
         assert!(n > 1000, "{side} panel: only {n} base-coloured pixels");

@@ -100,3 +100,30 @@ pub fn column(csv: &(Vec<String>, Vec<Vec<f64>>), name: &str) -> Vec<f64> {
         .unwrap_or_else(|| panic!("no column {name}"));
     csv.1.iter().map(|r| r[i]).collect()
 }
+
+/// The `episodes/…` links of a report's `summary.md`.
+pub fn episode_links(summary: &str) -> Vec<String> {
+    summary
+        .split("](")
+        .skip(1)
+        .filter_map(|x| x.split(')').next())
+        .filter(|x| x.starts_with("episodes/"))
+        .map(str::to_string)
+        .collect()
+}
+
+/// A PNG's size and RGB pixels.
+pub fn png_rgb(path: &Path) -> (u32, u32, Vec<[u8; 3]>) {
+    let file = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut reader = png::Decoder::new(std::io::BufReader::new(file))
+        .read_info()
+        .unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    let step = info.color_type.samples();
+    let px = buf[..info.buffer_size()]
+        .chunks(step)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect();
+    (info.width, info.height, px)
+}

@@ -214,6 +214,25 @@ fn default_workers() -> usize {
     2
 }
 
+/// A relative `path` taken from the folder of the config file `origin`.
+pub(crate) fn beside(origin: &Path, path: &mut PathBuf) {
+    if path.is_relative() {
+        *path = origin.parent().unwrap_or(Path::new(".")).join(&*path);
+    }
+}
+
+/// Parses TOML and checks it; errors start with `origin`.
+pub(crate) fn parse_checked<T: serde::de::DeserializeOwned>(
+    text: &str,
+    origin: &Path,
+    check: impl FnOnce(&T) -> Result<()>,
+) -> Result<T> {
+    let cfg: T = toml::from_str(text)
+        .map_err(|e| anyhow!("{}: {}", origin.display(), e.to_string().trim_end()))?;
+    check(&cfg).map_err(|e| anyhow!("{}: {e}", origin.display()))?;
+    Ok(cfg)
+}
+
 impl EvolveConfig {
     /// Reads and validates a config file; errors name the file and field.
     pub fn from_file(path: &Path) -> Result<EvolveConfig> {
@@ -221,25 +240,17 @@ impl EvolveConfig {
             std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
         let mut cfg = Self::from_toml_str(&text, path)?;
         if let Some(z) = &mut cfg.control.zenoh_config {
-            if z.is_relative() {
-                *z = path.parent().unwrap_or(Path::new(".")).join(&*z);
-            }
+            beside(path, z);
         }
         if let Some(urdf) = &mut cfg.job.env.robot.urdf {
-            if urdf.is_relative() {
-                *urdf = path.parent().unwrap_or(Path::new(".")).join(&*urdf);
-            }
+            beside(path, urdf);
         }
         Ok(cfg)
     }
 
     /// Parses and validates TOML; `origin` names it in errors.
     pub fn from_toml_str(text: &str, origin: &Path) -> Result<EvolveConfig> {
-        let cfg: EvolveConfig = toml::from_str(text)
-            .map_err(|e| anyhow!("{}: {}", origin.display(), e.to_string().trim_end()))?;
-        cfg.validate()
-            .map_err(|e| anyhow!("{}: {e}", origin.display()))?;
-        Ok(cfg)
+        parse_checked(text, origin, EvolveConfig::validate)
     }
 
     /// Checks ranges and cross-field rules.

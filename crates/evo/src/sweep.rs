@@ -17,8 +17,8 @@ use pedigree_proto::{BlendSchedule, BudgetConfig, TerrainGenome, TrainConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{
-    ControlConfig, EvaluationConfig, EvolveConfig, JobsConfig, LimitsConfig, PolicyChoices,
-    PoolConfig, TrainKindConfig,
+    beside, parse_checked, ControlConfig, EvaluationConfig, EvolveConfig, JobsConfig, LimitsConfig,
+    PolicyChoices, PoolConfig, TrainKindConfig,
 };
 use crate::manager::{Import, RunSetup};
 use crate::msg::JobSpec;
@@ -277,34 +277,25 @@ impl SweepConfig {
         let text =
             std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
         let mut cfg = Self::from_toml_str(&text, path)?;
-        let beside = |p: &mut PathBuf| {
-            if p.is_relative() {
-                *p = path.parent().unwrap_or(Path::new(".")).join(&*p);
-            }
-        };
         for f in &mut cfg.families {
             for p in &mut f.parents {
                 if let Some(c) = &mut p.checkpoint {
-                    beside(c);
+                    beside(path, c);
                 }
             }
         }
         if let Some(z) = &mut cfg.control.zenoh_config {
-            beside(z);
+            beside(path, z);
         }
         if let Some(u) = &mut cfg.job.env.robot.urdf {
-            beside(u);
+            beside(path, u);
         }
         Ok(cfg)
     }
 
     /// Parses and validates TOML; `origin` names it in errors.
     pub fn from_toml_str(text: &str, origin: &Path) -> Result<SweepConfig> {
-        let cfg: SweepConfig = toml::from_str(text)
-            .map_err(|e| anyhow!("{}: {}", origin.display(), e.to_string().trim_end()))?;
-        cfg.validate()
-            .map_err(|e| anyhow!("{}: {e}", origin.display()))?;
-        Ok(cfg)
+        parse_checked(text, origin, SweepConfig::validate)
     }
 
     /// Checks the sweep's own fields; the evolution config it makes checks
