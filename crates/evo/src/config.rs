@@ -221,6 +221,17 @@ pub(crate) fn beside(origin: &Path, path: &mut PathBuf) {
     }
 }
 
+/// The paths every run config holds (zenoh config, URDF), taken from the
+/// folder of `origin`.
+pub(crate) fn resolve_run_paths(origin: &Path, control: &mut ControlConfig, job: &mut TrainConfig) {
+    if let Some(z) = &mut control.zenoh_config {
+        beside(origin, z);
+    }
+    if let Some(urdf) = &mut job.env.robot.urdf {
+        beside(origin, urdf);
+    }
+}
+
 /// Parses TOML and checks it; errors start with `origin`.
 pub(crate) fn parse_checked<T: serde::de::DeserializeOwned>(
     text: &str,
@@ -239,12 +250,7 @@ impl EvolveConfig {
         let text =
             std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
         let mut cfg = Self::from_toml_str(&text, path)?;
-        if let Some(z) = &mut cfg.control.zenoh_config {
-            beside(path, z);
-        }
-        if let Some(urdf) = &mut cfg.job.env.robot.urdf {
-            beside(path, urdf);
-        }
+        resolve_run_paths(path, &mut cfg.control, &mut cfg.job);
         Ok(cfg)
     }
 

@@ -17,8 +17,8 @@ use pedigree_proto::{BlendSchedule, BudgetConfig, TerrainGenome, TrainConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{
-    beside, parse_checked, ControlConfig, EvaluationConfig, EvolveConfig, JobsConfig, LimitsConfig,
-    PolicyChoices, PoolConfig, TrainKindConfig,
+    beside, parse_checked, resolve_run_paths, ControlConfig, EvaluationConfig, EvolveConfig,
+    JobsConfig, LimitsConfig, PolicyChoices, PoolConfig, TrainKindConfig,
 };
 use crate::manager::{Import, RunSetup};
 use crate::msg::JobSpec;
@@ -284,12 +284,7 @@ impl SweepConfig {
                 }
             }
         }
-        if let Some(z) = &mut cfg.control.zenoh_config {
-            beside(path, z);
-        }
-        if let Some(u) = &mut cfg.job.env.robot.urdf {
-            beside(path, u);
-        }
+        resolve_run_paths(path, &mut cfg.control, &mut cfg.job);
         Ok(cfg)
     }
 

@@ -312,14 +312,20 @@ pub fn collect(run_dir: &Path, store: &Store, cfg: &SweepConfig) -> Result<Vec<F
                 }
                 r.scores.push(sc);
                 if let Some(log) = &s.provenance.log {
-                    let bytes = blobs
+                    // An unreadable log costs its curve, not the report.
+                    let what = format!("training log of {} (blob {log})", run.name);
+                    let curve = blobs
                         .get(log)
-                        .with_context(|| format!("training log of {}", run.name))?;
-                    let text = String::from_utf8_lossy(&bytes);
-                    r.curves.push(Curve::parse(
-                        &text,
-                        &format!("training log of {}", run.name),
-                    )?);
+                        .map_err(anyhow::Error::from)
+                        .and_then(|bytes| Curve::parse(&String::from_utf8_lossy(&bytes), &what));
+                    match curve {
+                        Ok(c) => r.curves.push(c),
+                        Err(e) => {
+                            eprintln!("warning: {e:#}");
+                            r.missing
+                                .push((run.name.clone(), format!("{what} unreadable")));
+                        }
+                    }
                 }
             }
             arms.push(r);
