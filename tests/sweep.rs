@@ -10,7 +10,7 @@ use std::process::Stdio;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use common::{episode_links, fail, pedigree, png_rgb, succeed};
+use common::{episode_links, fail, pedigree, png_rgb, succeed, train};
 use serde_json::Value;
 
 /// Each test runs a whole sweep: one at a time on a small machine.
@@ -322,7 +322,7 @@ minibatches = 2
         )
         .unwrap();
         let runs = dir.path().join("parents");
-        succeed(pedigree().arg("train").arg(&job).arg("--out").arg(&runs));
+        succeed(&mut train(&job, &runs));
         parents.push(find_checkpoint(&runs.join(name)));
     }
     let family = format!(
