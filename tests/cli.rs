@@ -216,10 +216,12 @@ print(n)
                     "--terrains",
                     "flat:0",
                     "rough:0.3",
-                    "--envs-per-terrain",
+                    "--rungs",
+                    "3",
+                    "--envs-per-rung",
                     "2",
-                    "--episodes",
-                    "1",
+                    "--max-distance",
+                    "3",
                     "--json",
                 ])
                 .args(extra),
@@ -227,11 +229,49 @@ print(n)
         String::from_utf8(out.stdout).unwrap()
     };
     let a = eval(&[]);
-    assert!(
-        a.contains("\"terrain\": \"rough:0.3") && a.contains("treats_per_episode"),
-        "{a}"
+    let v: serde_json::Value = serde_json::from_str(&a).unwrap();
+    let rows = v["terrains"].as_array().unwrap();
+    assert_eq!(rows.len(), 2, "{a}");
+    for r in rows {
+        // d* with its interval for the mean, and for sampled actions beside it.
+        let (d, lo, hi) = (
+            r["score"]["d_star"].as_f64().unwrap(),
+            r["score"]["lo"].as_f64().unwrap(),
+            r["score"]["hi"].as_f64().unwrap(),
+        );
+        assert!(lo <= d && d <= hi && (0.5..=3.0).contains(&d), "{r}");
+        assert_eq!(r["actions"], "mean");
+        assert!(r["sampled"]["d_star"].is_f64(), "{r}");
+        assert_eq!(r["ladder_mean"]["curve"].as_array().unwrap().len(), 3);
+        assert_eq!(r["episodes"], 6);
+    }
+    assert!(a.contains("\"terrain\": \"rough:0.3"), "{a}");
+    assert_eq!(a, eval(&[]), "eval is deterministic for a seed");
+    assert_ne!(
+        a,
+        eval(&["--seed", "7"]),
+        "another seed meets other episodes"
     );
-    assert_eq!(a, eval(&[]), "policy-mean eval is deterministic");
+
+    // Bad arguments are named.
+    for (args, words) in [
+        (&["--rungs", "0"][..], "--rungs"),
+        (&["--max-distance", "500"][..], "--max-distance"),
+        (&["--protocol", "median"][..], "--protocol"),
+        (
+            &["--protocol", "saturate", "--patience", "0"][..],
+            "--patience",
+        ),
+    ] {
+        let err = fail(
+            pedigree()
+                .arg("eval")
+                .arg(&parent)
+                .args(["--terrains", "flat:0"])
+                .args(args),
+        );
+        assert!(err.contains(words), "{args:?}: {err}");
+    }
 
     // An env whose observation layout differs is refused by the checkpoint.
     let other = dir.path().join("other_env.toml");

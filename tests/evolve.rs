@@ -111,8 +111,9 @@ max_generations = 1
 [policy]
 specialists_on_new_terrains = false
 [evaluation]
-envs_per_terrain = 2
-episodes = 1
+rungs = 2
+envs_per_rung = 1
+max_distance = 2.0
 [jobs]
 # Shorter than most jobs: only progress keeps a lease alive.
 lease_s = 5

@@ -34,8 +34,9 @@ seed = 3
 [control]
 listen = "tcp/127.0.0.1:{port}"
 [evaluation]
-envs_per_terrain = 2
-episodes = 1
+rungs = 2
+envs_per_rung = 1
+max_distance = 2.0
 [jobs]
 lease_s = 30
 progress_s = 0.5
@@ -223,15 +224,26 @@ early_transition = 2
         let cells: Vec<&str> = line.trim_matches('|').split('|').map(str::trim).collect();
         for (k, col) in ["flat:0.00", "rough:0.50", "union"].iter().enumerate() {
             let mean = &row[&format!("{col} mean")];
-            let cell = cells[k + 1];
+            // A censored d* carries its bound (≥ or ≤) before the number.
+            let cell = cells[k + 1].trim_start_matches(['≥', '≤', ' ']);
             assert!(
                 cell.starts_with(mean.as_str()),
                 "{who} {col}: summary says {cell}, CSV {mean}"
             );
+            let (lo, hi) = (&row[&format!("{col} lo")], &row[&format!("{col} hi")]);
+            let interval = format!(
+                "[{:.2}, {:.2}]",
+                lo.parse::<f64>().unwrap(),
+                hi.parse::<f64>().unwrap()
+            );
+            assert!(
+                cell.ends_with(&interval),
+                "{who} {col}: {cell} vs interval {interval}"
+            );
             if row[&format!("{col} seeds")] == "2" {
                 let sd = &row[&format!("{col} sd")];
                 assert!(
-                    cell.ends_with(&format!("± {sd}")),
+                    cell.contains(&format!("± {sd} [")),
                     "{who} {col}: {cell} vs sd {sd}"
                 );
             }
@@ -241,10 +253,20 @@ early_transition = 2
     for r in csv(&report.join("fig3_fr.csv")) {
         if r["kind"] == "transition" {
             let line = format!(
-                "{}. {} (transition at iteration {}): {}",
-                r["rank"], r["arm"], r["transition"], r["union_mean"]
+                "{}. {} (transition at iteration {}): ",
+                r["rank"], r["arm"], r["transition"]
             );
-            assert!(summary.contains(&line), "{line} not in summary:\n{summary}");
+            let entry = summary
+                .lines()
+                .find(|l| l.starts_with(&line))
+                .unwrap_or_else(|| panic!("{line} not in summary:\n{summary}"));
+            assert!(
+                entry[line.len()..]
+                    .trim_start_matches(['≥', '≤', ' '])
+                    .starts_with(&r["union_mean"]),
+                "{entry} vs {}",
+                r["union_mean"]
+            );
         }
     }
     // Each claim has a verdict; with both baselines and early (≤ 2) and
@@ -253,11 +275,15 @@ early_transition = 2
         serde_json::from_str(&std::fs::read_to_string(report.join("sweep.json")).unwrap()).unwrap();
     let claims = claims["fr"]["claims"].as_array().unwrap();
     assert_eq!(claims.len(), 3);
-    for c in claims {
-        assert!(
-            c["verdict"] == "Holds" || c["verdict"] == "DoesNotHold",
-            "{c}"
-        );
+    for (i, c) in claims.iter().enumerate() {
+        // (1) and (2) compare scores: shown only when the intervals
+        // separate; (3) is a trend of the BC loss.
+        let allowed: &[&str] = if i < 2 {
+            &["Shown", "NotShown"]
+        } else {
+            &["Holds", "DoesNotHold"]
+        };
+        assert!(allowed.contains(&c["verdict"].as_str().unwrap()), "{c}");
         let text = c["text"].as_str().unwrap();
         assert!(summary.contains(text), "{text}");
     }

@@ -2,8 +2,10 @@
 //! the library crates.
 
 mod bench;
+mod bench_curve;
 mod bench_learn;
 mod bench_pipeline;
+mod eval;
 mod evo_cmd;
 mod graph;
 mod record;
@@ -62,8 +64,8 @@ enum Command {
     /// Train a policy (PPO, optionally distilled from parents) on a job file;
     /// writes runs/<name>/ with checkpoints, metrics.csv and TensorBoard events.
     Train(train::TrainArgs),
-    /// Evaluate a checkpoint: terrain score and treats per episode per terrain.
-    Eval(train::EvalArgs),
+    /// Score a checkpoint: d* (the treat distance fetched with probability ½) with its 95% interval, per terrain.
+    Eval(eval::EvalArgs),
     /// Record episodes of a checkpoint (or several side by side) on a
     /// terrain: episode.json and a self-contained index.html player.
     Record(record::RecordArgs),
@@ -115,6 +117,8 @@ enum BenchCommand {
     Joints(bench::JointsArgs),
     /// Learner update samples/s and inference µs per batch of 64.
     Learn(bench_learn::LearnArgs),
+    /// Train a job for a few minutes per seed: time to 3 m and 5 m, σ, lr, KL, and d* at the end.
+    LearnCurve(bench_curve::LearnCurveArgs),
     /// The process graph against the in-process loop: env steps/s, their
     /// ratio, batch round trip, and 1 → 2 sim actors scaling.
     Pipeline(bench_pipeline::PipelineArgs),
@@ -189,6 +193,7 @@ fn main() -> Result<()> {
             BenchCommand::Sim(args) => bench::sim(&args),
             BenchCommand::Joints(args) => bench::joints(&args),
             BenchCommand::Learn(args) => bench_learn::learn(&args),
+            BenchCommand::LearnCurve(args) => bench_curve::learn_curve(&args),
             BenchCommand::Pipeline(args) => bench_pipeline::pipeline(&args),
             BenchCommand::Pong {
                 tag,
@@ -215,7 +220,7 @@ fn main() -> Result<()> {
         Command::Tree(args) => evo_cmd::tree(&args),
         Command::Rollout(args) => rollout::run(&args),
         Command::Train(args) => train::train(&args),
-        Command::Eval(args) => train::eval(&args),
+        Command::Eval(args) => eval::eval(&args),
         Command::Record(args) => record::run(&args),
         Command::Launch(args) => {
             let code = graph::launch(&args)?;

@@ -87,25 +87,31 @@ impl Default for PolicyChoices {
     }
 }
 
-/// The evaluation budget: every species on every active terrain.
+/// The evaluation budget: every species on every active terrain, scored by
+/// d\* on the ladder (`pedigree eval`'s default protocol).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EvaluationConfig {
-    /// Envs per terrain.
-    pub envs_per_terrain: usize,
-    /// Episodes per env (of the job template's `env.task.episode_s`).
-    pub episodes: usize,
+    /// Ladder rungs, evenly spaced from the curriculum's d_min to `max_distance`.
+    pub rungs: usize,
+    /// Envs (one episode each, of `env.task.episode_s`) per rung.
+    pub envs_per_rung: usize,
+    /// The longest treat distance scored, m: past the training curriculum's
+    /// d_max so that the best species is not scored at a cap.
+    pub max_distance: f32,
     /// Seed of the evaluation envs (the same for every species: a fair race).
     pub seed: u64,
-    /// Score sampled actions rather than the policy mean.
+    /// Score sampled actions only, instead of the policy mean (the
+    /// headline) and sampled actions.
     pub stochastic: bool,
 }
 
 impl Default for EvaluationConfig {
     fn default() -> Self {
         EvaluationConfig {
-            envs_per_terrain: 8,
-            episodes: 3,
+            rungs: 16,
+            envs_per_rung: 8,
+            max_distance: 20.0,
             seed: 1000,
             stochastic: false,
         }
@@ -297,8 +303,14 @@ impl EvolveConfig {
             bail!("workers: {} is not in 1..=64", self.workers);
         }
         let e = &self.evaluation;
-        if e.envs_per_terrain == 0 || e.episodes == 0 {
-            bail!("evaluation.envs_per_terrain and evaluation.episodes must be at least 1");
+        if e.rungs == 0 || e.envs_per_rung == 0 {
+            bail!("evaluation.rungs and evaluation.envs_per_rung must be at least 1");
+        }
+        if !(e.max_distance.is_finite() && e.max_distance > 0.0 && e.max_distance <= 98.0) {
+            bail!(
+                "evaluation.max_distance: {} m is not in (0, 98]",
+                e.max_distance
+            );
         }
         let j = &self.jobs;
         if j.max_attempts == 0 {

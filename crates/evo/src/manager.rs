@@ -333,8 +333,9 @@ impl Manager {
         Ok(EvalSpec {
             species,
             terrains,
-            envs_per_terrain: e.envs_per_terrain,
-            episodes: e.episodes,
+            rungs: e.rungs,
+            envs_per_rung: e.envs_per_rung,
+            max_distance: e.max_distance,
             env_toml: toml::to_string(&self.cfg.job.env)?,
             seed: e.seed,
             stochastic: e.stochastic,

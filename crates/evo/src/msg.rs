@@ -3,11 +3,11 @@
 //! the size before anything else, so a malformed or oversized message is a
 //! counted [`WireError`], never a crash or an allocation bomb.
 
-use pedigree_proto::TerrainGenome;
+use pedigree_proto::{ScoreInterval, TerrainGenome};
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
 /// Bumped whenever a message's meaning or layout changes.
-pub const WIRE_VERSION: u16 = 2;
+pub const WIRE_VERSION: u16 = 3;
 /// Largest control message (claims, offers, progress, results).
 pub const MAX_CONTROL_BYTES: usize = 4 << 20;
 /// Largest blob message (a checkpoint bundle).
@@ -141,15 +141,17 @@ pub struct EvalSpec {
     pub species: Vec<SpeciesRef>,
     /// On what.
     pub terrains: Vec<TerrainRef>,
-    /// Envs per terrain.
-    pub envs_per_terrain: usize,
-    /// Episodes per env.
-    pub episodes: usize,
+    /// Ladder rungs (from the curriculum's d_min to `max_distance`).
+    pub rungs: usize,
+    /// Envs (one episode each) per rung.
+    pub envs_per_rung: usize,
+    /// The longest treat distance scored, m.
+    pub max_distance: f32,
     /// The env config (everything but terrains and env count), as TOML.
     pub env_toml: String,
     /// Seed of the evaluation envs.
     pub seed: u64,
-    /// Sample actions instead of taking the policy mean.
+    /// Score sampled actions only, instead of the policy mean and samples.
     pub stochastic: bool,
 }
 
@@ -256,8 +258,12 @@ pub struct Score {
     pub species: i64,
     /// Terrain id.
     pub terrain: i64,
-    /// Median curriculum distance reached, metres.
-    pub score: f64,
+    /// d\*, the treat distance fetched with probability ½, with its 95%
+    /// interval, metres (of the policy mean unless the evaluation scores
+    /// sampled actions).
+    pub score: ScoreInterval,
+    /// d\* with sampled actions, when both were scored.
+    pub sampled: Option<ScoreInterval>,
     /// Treats fetched per episode.
     pub treats_per_episode: f64,
     /// Episodes scored.

@@ -566,13 +566,7 @@ budget = { iterations = 3 }
             .map(|&(s, t, score)| {
                 (
                     (s, t),
-                    Evaluation {
-                        species: s,
-                        terrain: t,
-                        score,
-                        treats_per_episode: 0.0,
-                        episodes: 1,
-                    },
+                    Evaluation::new(s, t, pedigree_proto::ScoreInterval::exact(score)),
                 )
             })
             .collect()

@@ -8,6 +8,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, Context, Result};
+use pedigree_proto::{ScoreInterval, Verdict};
 use plotters::prelude::*;
 
 use crate::policy::annecs;
@@ -67,31 +68,33 @@ impl Snapshot {
         v
     }
 
-    /// Mean score over the active terrains (the union of the pool); `None`
+    /// Mean d\* over the active terrains (the union of the pool); `None`
     /// until every one is scored.
     pub fn union_score(&self, species: i64) -> Option<f64> {
-        let active: Vec<i64> = self
+        self.union_interval(species).map(|u| u.d_star)
+    }
+
+    /// The union's d\* with its interval (the mean of the terrains' ends:
+    /// never narrower than the truth); `None` until every active terrain is
+    /// scored.
+    pub fn union_interval(&self, species: i64) -> Option<ScoreInterval> {
+        let s: Option<Vec<ScoreInterval>> = self
             .terrains
             .iter()
             .filter(|t| t.status == TerrainStatus::Active)
-            .map(|t| t.id)
+            .map(|t| self.scores.get(&(species, t.id)).map(|e| e.interval))
             .collect();
-        let s: Option<Vec<f64>> = active
-            .iter()
-            .map(|t| self.scores.get(&(species, *t)).map(|e| e.score))
-            .collect();
-        s.filter(|v| !v.is_empty())
-            .map(|v| v.iter().sum::<f64>() / v.len() as f64)
+        ScoreInterval::mean_of(&s?)
     }
 
     /// The best species on each active terrain.
-    pub fn best_per_terrain(&self) -> Vec<(&Terrain, Option<(i64, f64)>)> {
+    pub fn best_per_terrain(&self) -> Vec<(&Terrain, Option<(i64, ScoreInterval)>)> {
         self.terrains
             .iter()
             .filter(|t| t.status == TerrainStatus::Active)
             .map(|t| {
                 let best = crate::policy::best_on(&self.species, &self.scores, t.id)
-                    .map(|s| (s, self.scores[&(s, t.id)].score));
+                    .map(|s| (s, self.scores[&(s, t.id)].interval));
                 (t, best)
             })
             .collect()
@@ -286,11 +289,11 @@ pub fn json(snap: &Snapshot) -> serde_json::Value {
                 .filter(|e| e.child == s.id)
                 .map(|e| serde_json::json!({"species": e.parent, "terrains": e.terrains}))
                 .collect();
-            let scores: BTreeMap<String, f64> = snap
+            let scores: BTreeMap<String, ScoreInterval> = snap
                 .scores
                 .values()
                 .filter(|e| e.species == s.id)
-                .map(|e| (format!("t{}", e.terrain), e.score))
+                .map(|e| (format!("t{}", e.terrain), e.interval))
                 .collect();
             serde_json::json!({
                 "id": s.id,
@@ -300,7 +303,7 @@ pub fn json(snap: &Snapshot) -> serde_json::Value {
                 "niche": s.niche,
                 "parents": parents,
                 "scores": scores,
-                "union_score": snap.union_score(s.id),
+                "union_score": snap.union_interval(s.id),
                 "provenance": s.provenance,
             })
         })
@@ -324,31 +327,29 @@ pub fn json(snap: &Snapshot) -> serde_json::Value {
     serde_json::json!({"run": snap.name, "complete": snap.complete, "species": species, "terrains": terrains})
 }
 
-/// The score matrix as CSV: one row per species, one column per terrain
-/// (active, then archived), then the union score.
+/// The score matrix as CSV: one row per species; per terrain (active, then
+/// archived) and for the union, d\* and its 95% interval's ends, m.
 pub fn scores_csv(snap: &Snapshot) -> String {
     let ts = snap.matrix_terrains();
     let mut out = String::from("species,generation");
     for t in &ts {
-        let _ = write!(out, ",{}", snap.label(t.id));
+        let l = snap.label(t.id);
+        let _ = write!(out, ",{l},{l} lo,{l} hi");
     }
-    out.push_str(",union\n");
+    out.push_str(",union,union lo,union hi\n");
+    let cells = |out: &mut String, i: Option<ScoreInterval>| match i {
+        Some(i) => {
+            let _ = write!(out, ",{:.4},{:.4},{:.4}", i.d_star, i.lo, i.hi);
+        }
+        None => out.push_str(",,,"),
+    };
     for s in &snap.species {
         let _ = write!(out, "{},{}", s.name, s.generation);
         for t in &ts {
-            match snap.scores.get(&(s.id, t.id)) {
-                Some(e) => {
-                    let _ = write!(out, ",{:.4}", e.score);
-                }
-                None => out.push(','),
-            }
+            cells(&mut out, snap.scores.get(&(s.id, t.id)).map(|e| e.interval));
         }
-        match snap.union_score(s.id) {
-            Some(u) => {
-                let _ = writeln!(out, ",{u:.4}");
-            }
-            None => out.push_str(",\n"),
-        }
+        cells(&mut out, snap.union_interval(s.id));
+        out.push('\n');
     }
     out
 }
@@ -383,7 +384,7 @@ pub fn heatmap_png(snap: &Snapshot, path: &Path) -> Result<()> {
     let span = if hi > lo { hi - lo } else { 1.0 };
     let title = ("sans-serif", 18).into_font();
     root.draw(&Text::new(
-        format!("score matrix of {} (median distance, m)", snap.name),
+        format!("score matrix of {} (d*, m: fetched with P = ½)", snap.name),
         (10, 10),
         title,
     ))
@@ -461,7 +462,7 @@ fn ramp(f: f64) -> RGBColor {
 /// The best species of each active terrain, with a link to its recorded
 /// episode where `report` holds one.
 pub fn best_table(snap: &Snapshot, report: &Path) -> String {
-    let mut out = String::from("| terrain | best | score (m) | watch it |\n|---|---|---|---|\n");
+    let mut out = String::from("| terrain | best | d* (m) [95%] | watch it |\n|---|---|---|---|\n");
     for (t, best) in snap.best_per_terrain() {
         match best {
             Some((s, sc)) => {
@@ -471,7 +472,7 @@ pub fn best_table(snap: &Snapshot, report: &Path) -> String {
                 } else {
                     "–".into()
                 };
-                let _ = writeln!(out, "| {} | s{s} | {sc:.2} | {watch} |", snap.label(t.id));
+                let _ = writeln!(out, "| {} | s{s} | {sc} | {watch} |", snap.label(t.id));
             }
             None => {
                 let _ = writeln!(out, "| {} | – | – | – |", snap.label(t.id));
@@ -518,7 +519,11 @@ pub fn summary(snap: &Snapshot, report: &Path) -> String {
         out,
         "\n## Children against their parents (union of the pool)\n"
     );
-    let _ = writeln!(out, "| child | parents | child union (m) | best parent union (m) | beats both |\n|---|---|---|---|---|");
+    let _ = writeln!(
+        out,
+        "d* in m with its 95% interval; a child is *shown* to beat its parents only when its interval lies above both of theirs.\n"
+    );
+    let _ = writeln!(out, "| child | parents | child union d* | parents' union d* | beats both |\n|---|---|---|---|---|");
     for s in snap.species.iter().filter(|s| s.generation > 0) {
         let parents: Vec<i64> = snap
             .edges
@@ -526,20 +531,11 @@ pub fn summary(snap: &Snapshot, report: &Path) -> String {
             .filter(|e| e.child == s.id)
             .map(|e| e.parent)
             .collect();
-        let child = snap.union_score(s.id);
-        let best_parent = parents
-            .iter()
-            .filter_map(|p| snap.union_score(*p))
-            .fold(None::<f64>, |a, x| Some(a.map_or(x, |a| a.max(x))));
-        let fmt = |v: Option<f64>| v.map(|v| format!("{v:.2}")).unwrap_or_else(|| "–".into());
-        let beats = match (child, best_parent) {
-            (Some(c), Some(p)) => {
-                if c > p {
-                    "yes"
-                } else {
-                    "no"
-                }
-            }
+        let child = snap.union_interval(s.id);
+        let of_parents: Option<Vec<ScoreInterval>> =
+            parents.iter().map(|p| snap.union_interval(*p)).collect();
+        let beats = match (&child, &of_parents) {
+            (Some(c), Some(p)) => Verdict::above_all(c, p).words(),
             _ => "–",
         };
         let names: Vec<String> = parents.iter().map(|p| format!("s{p}")).collect();
@@ -548,8 +544,15 @@ pub fn summary(snap: &Snapshot, report: &Path) -> String {
             "| {} | {} | {} | {} | {beats} |",
             s.name,
             names.join(" × "),
-            fmt(child),
-            fmt(best_parent)
+            child.map_or_else(|| "–".to_string(), |c| c.to_string()),
+            of_parents.map_or_else(
+                || "–".to_string(),
+                |p| p
+                    .iter()
+                    .map(|x| x.to_string())
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            ),
         );
     }
     let _ = writeln!(
@@ -706,6 +709,17 @@ pub fn status_text(snap: &Snapshot) -> String {
         count(JobState::Done),
         count(JobState::Failed)
     );
+    for s in &snap.species {
+        let union = snap.union_interval(s.id).map_or_else(
+            || "not scored on every active terrain".into(),
+            |u| u.to_string(),
+        );
+        let _ = writeln!(
+            out,
+            "  species {:<12} gen {}  union d* (m) {union}",
+            s.name, s.generation
+        );
+    }
     for j in &snap.jobs {
         let detail = match (&j.lease, j.state) {
             (Some(l), JobState::Leased) => match &l.progress {

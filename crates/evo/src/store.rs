@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use anyhow::{anyhow, bail, Context, Result};
-use pedigree_proto::{BlendSchedule, BudgetConfig, TerrainGenome};
+use pedigree_proto::{BlendSchedule, BudgetConfig, Censoring, ScoreInterval, TerrainGenome};
 use rusqlite::{params, Connection, OpenFlags, OptionalExtension, Transaction};
 use serde::{Deserialize, Serialize};
 
@@ -17,7 +17,7 @@ use crate::msg::{JobSpec, Progress, Score};
 
 /// The schema this build writes. Older stores are migrated forward at open;
 /// a newer one is refused.
-pub const SCHEMA_VERSION: u32 = 1;
+pub const SCHEMA_VERSION: u32 = 2;
 
 /// Seconds since the Unix epoch.
 pub fn now() -> f64 {
@@ -28,7 +28,8 @@ pub fn now() -> f64 {
 }
 
 /// Migrations, the i-th taking schema i to i + 1.
-const MIGRATIONS: &[&str] = &[r#"
+const MIGRATIONS: &[&str] = &[
+    r#"
 CREATE TABLE meta (
     key   TEXT PRIMARY KEY,
     value TEXT NOT NULL
@@ -98,7 +99,18 @@ CREATE TABLE events (
     at    REAL NOT NULL,
     text  TEXT NOT NULL
 );
-"#];
+"#,
+    // Scores became d* with a 95% interval (issue 14). Rows of schema 1 hold
+    // the old median curriculum distance and no interval: they read back as
+    // exact scores.
+    r#"
+ALTER TABLE evaluations ADD COLUMN lo REAL;
+ALTER TABLE evaluations ADD COLUMN hi REAL;
+ALTER TABLE evaluations ADD COLUMN censored TEXT NOT NULL DEFAULT 'none'
+    CHECK (censored IN ('none', 'below', 'above'));
+ALTER TABLE evaluations ADD COLUMN sampled TEXT;
+"#,
+];
 
 /// A terrain's place in the pool.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -218,12 +230,32 @@ pub struct Evaluation {
     pub species: i64,
     /// Terrain.
     pub terrain: i64,
-    /// Median curriculum distance, metres.
+    /// d\*, metres: `interval.d_star`, what niches, mastery and the minimal
+    /// criterion compare.
     pub score: f64,
+    /// d\* with its 95% interval.
+    pub interval: ScoreInterval,
+    /// d\* with sampled actions, when scored.
+    pub sampled: Option<ScoreInterval>,
     /// Treats per episode.
     pub treats_per_episode: f64,
     /// Episodes.
     pub episodes: u64,
+}
+
+impl Evaluation {
+    /// A row from its headline interval.
+    pub fn new(species: i64, terrain: i64, interval: ScoreInterval) -> Evaluation {
+        Evaluation {
+            species,
+            terrain,
+            score: interval.d_star,
+            interval,
+            sampled: None,
+            treats_per_episode: 0.0,
+            episodes: 0,
+        }
+    }
 }
 
 /// A job's state.
@@ -605,18 +637,47 @@ impl Store {
     /// All evaluations.
     pub fn evaluations(&self) -> Result<Vec<Evaluation>> {
         let mut st = self.conn.prepare(
-            "SELECT species, terrain, score, treats_per_episode, episodes FROM evaluations ORDER BY species, terrain",
+            "SELECT species, terrain, score, treats_per_episode, episodes, lo, hi, censored, sampled
+             FROM evaluations ORDER BY species, terrain",
         )?;
         let rows = st.query_map([], |r| {
-            Ok(Evaluation {
-                species: r.get(0)?,
-                terrain: r.get(1)?,
-                score: r.get(2)?,
-                treats_per_episode: r.get(3)?,
-                episodes: r.get::<_, i64>(4)? as u64,
-            })
+            let score: f64 = r.get(2)?;
+            let censored: String = r.get(7)?;
+            let sampled: Option<String> = r.get(8)?;
+            Ok((
+                Evaluation {
+                    species: r.get(0)?,
+                    terrain: r.get(1)?,
+                    score,
+                    interval: ScoreInterval {
+                        d_star: score,
+                        lo: r.get::<_, Option<f64>>(5)?.unwrap_or(score),
+                        hi: r.get::<_, Option<f64>>(6)?.unwrap_or(score),
+                        censored: Censoring::None,
+                    },
+                    sampled: None,
+                    treats_per_episode: r.get(3)?,
+                    episodes: r.get::<_, i64>(4)? as u64,
+                },
+                censored,
+                sampled,
+            ))
         })?;
-        Ok(rows.collect::<Result<_, _>>()?)
+        let mut out = Vec::new();
+        for row in rows {
+            let (mut e, censored, sampled) = row?;
+            e.interval.censored = parse_censoring(&censored)?;
+            if let Some(text) = sampled {
+                e.sampled = Some(serde_json::from_str(&text).with_context(|| {
+                    format!(
+                        "evaluation of species {} on terrain {}: sampled score `{text}`",
+                        e.species, e.terrain
+                    )
+                })?);
+            }
+            out.push(e);
+        }
+        Ok(out)
     }
 
     // ---- jobs and leases --------------------------------------------------
@@ -918,20 +979,57 @@ fn insert_terrain(
     Ok(tx.last_insert_rowid())
 }
 
+fn parse_censoring(s: &str) -> Result<Censoring> {
+    Ok(match s {
+        "none" => Censoring::None,
+        "below" => Censoring::Below,
+        "above" => Censoring::Above,
+        _ => bail!("unknown censoring `{s}` in the evaluations table"),
+    })
+}
+
+fn censoring_str(c: Censoring) -> &'static str {
+    match c {
+        Censoring::None => "none",
+        Censoring::Below => "below",
+        Censoring::Above => "above",
+    }
+}
+
 fn insert_score(tx: &Transaction, species: i64, s: &Score, job: i64, t: f64) -> Result<()> {
-    if !s.score.is_finite() || !s.treats_per_episode.is_finite() {
+    let finite = |i: &ScoreInterval| {
+        i.d_star.is_finite() && i.lo.is_finite() && i.hi.is_finite() && i.lo <= i.hi
+    };
+    if !finite(&s.score)
+        || !s.sampled.as_ref().is_none_or(finite)
+        || !s.treats_per_episode.is_finite()
+    {
         bail!(
             "score of species {species} on terrain {} is not finite",
             s.terrain
         );
     }
     tx.execute(
-        "INSERT INTO evaluations (species, terrain, score, treats_per_episode, episodes, job, created_at)
-         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)
+        "INSERT INTO evaluations (species, terrain, score, treats_per_episode, episodes, job, created_at,
+                                  lo, hi, censored, sampled)
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)
          ON CONFLICT(species, terrain) DO UPDATE SET score = excluded.score,
            treats_per_episode = excluded.treats_per_episode, episodes = excluded.episodes,
-           job = excluded.job, created_at = excluded.created_at",
-        params![species, s.terrain, s.score, s.treats_per_episode, s.episodes as i64, job, t],
+           job = excluded.job, created_at = excluded.created_at, lo = excluded.lo,
+           hi = excluded.hi, censored = excluded.censored, sampled = excluded.sampled",
+        params![
+            species,
+            s.terrain,
+            s.score.d_star,
+            s.treats_per_episode,
+            s.episodes as i64,
+            job,
+            t,
+            s.score.lo,
+            s.score.hi,
+            censoring_str(s.score.censored),
+            s.sampled.as_ref().map(json),
+        ],
     )
     .with_context(|| format!("score of species {species} on terrain {}", s.terrain))?;
     Ok(())
@@ -1051,8 +1149,9 @@ mod tests {
                 id: 1,
                 genome: TerrainGenome::new(TerrainKind::Flat, 0.0, 0),
             }],
-            envs_per_terrain: 1,
-            episodes: 1,
+            rungs: 1,
+            envs_per_rung: 1,
+            max_distance: 2.0,
             env_toml: String::new(),
             seed: 0,
             stochastic: false,
@@ -1176,6 +1275,63 @@ mod tests {
     }
 
     #[test]
+    fn a_schema_1_store_keeps_its_scores_as_exact_intervals() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("old.db");
+        {
+            let c = Connection::open(&path).unwrap();
+            c.execute_batch(MIGRATIONS[0]).unwrap();
+            c.execute_batch(
+                "INSERT INTO terrains (id, genome, label, status, generation, created_at)
+                   VALUES (1, '{}', 'flat:0', 'active', 0, 0);
+                 INSERT INTO jobs (id, kind, spec, state, created_at) VALUES (1, 'evaluate', '{}', 'done', 0);
+                 INSERT INTO species (id, name, generation, blob, niche, provenance, job, created_at)
+                   VALUES (1, 's1', 0, 'x', '[]', '{}', 1, 0);
+                 INSERT INTO evaluations (species, terrain, score, treats_per_episode, episodes, job, created_at)
+                   VALUES (1, 1, 1.5, 0.25, 16, 1, 0);
+                 PRAGMA user_version = 1;",
+            )
+            .unwrap();
+        }
+        let s = Store::open(&path).unwrap();
+        assert_eq!(s.schema_version().unwrap(), SCHEMA_VERSION);
+        let e = &s.evaluations().unwrap()[0];
+        assert_eq!((e.score, e.treats_per_episode, e.episodes), (1.5, 0.25, 16));
+        assert_eq!(e.interval, ScoreInterval::exact(1.5));
+        assert_eq!(e.sampled, None);
+    }
+
+    #[test]
+    fn a_score_keeps_its_interval_censoring_and_sampled_twin() {
+        let (_d, mut s) = store_with(1);
+        let job = s.insert_job(&eval_job()).unwrap();
+        let (_, a, _) = s.grant_next("w").unwrap().unwrap();
+        let top = ScoreInterval {
+            d_star: 20.0,
+            lo: 18.5,
+            hi: 20.0,
+            censored: Censoring::Above,
+        };
+        let sampled = ScoreInterval {
+            d_star: 12.0,
+            lo: 10.0,
+            hi: 13.5,
+            censored: Censoring::None,
+        };
+        let score = Score {
+            species: 1,
+            terrain: 1,
+            score: top,
+            sampled: Some(sampled),
+            treats_per_episode: 1.5,
+            episodes: 80,
+        };
+        assert!(s.complete_eval(job, a, "w", &[score]).unwrap());
+        let e = &s.evaluations().unwrap()[0];
+        assert_eq!((e.score, e.interval, e.sampled), (20.0, top, Some(sampled)));
+    }
+
+    #[test]
     fn scores_need_a_species_and_a_terrain() {
         let (_d, mut s) = store_with(1);
         let job = s.insert_job(&eval_job()).unwrap();
@@ -1183,7 +1339,8 @@ mod tests {
         let score = |species, terrain| Score {
             species,
             terrain,
-            score: 1.0,
+            score: ScoreInterval::exact(1.0),
+            sampled: None,
             treats_per_episode: 0.0,
             episodes: 1,
         };
@@ -1191,8 +1348,11 @@ mod tests {
         assert!(s.complete_eval(job, a, "w", &[score(5, 1)]).is_err());
         assert!(s.evaluations().unwrap().is_empty());
         let mut nan = score(1, 1);
-        nan.score = f64::NAN;
+        nan.score.d_star = f64::NAN;
         assert!(s.complete_eval(job, a, "w", &[nan]).is_err());
+        let mut backwards = score(1, 1);
+        backwards.score.lo = 2.0;
+        assert!(s.complete_eval(job, a, "w", &[backwards]).is_err());
         assert!(s.complete_eval(job, a, "w", &[score(1, 1)]).unwrap());
         assert_eq!(s.evaluations().unwrap().len(), 1);
     }

@@ -15,6 +15,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, Context, Result};
 use plotters::prelude::*;
 
+use pedigree_proto::{Censoring, ScoreInterval};
+
 use crate::blob::BlobStore;
 use crate::report::{self, Snapshot};
 use crate::store::{JobState, Store};
@@ -96,7 +98,7 @@ enum Metric {
 impl Metric {
     fn title(self) -> &'static str {
         match self {
-            Metric::Score => "terrain score (median d, m)",
+            Metric::Score => "training curriculum's median d (m; the paper's curve, not d*)",
             Metric::BcLoss => "BC loss (means)",
             Metric::Reward => "reward per step",
         }
@@ -106,33 +108,52 @@ impl Metric {
 /// Mean and spread of a value over seeds.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Stat {
-    /// Mean.
+    /// Mean of d\* over seeds.
     pub mean: f64,
     /// Sample standard deviation (0 for one seed).
     pub sd: f64,
     /// Seeds.
     pub n: usize,
+    /// The seeds' 95% intervals averaged end by end (for one seed, its own).
+    pub interval: ScoreInterval,
 }
 
 impl Stat {
-    fn of(xs: &[f64]) -> Option<Stat> {
-        if xs.is_empty() {
-            return None;
-        }
+    fn of(xs: &[ScoreInterval]) -> Option<Stat> {
+        let interval = ScoreInterval::mean_of(xs)?;
         let n = xs.len();
-        let mean = xs.iter().sum::<f64>() / n as f64;
+        let mean = interval.d_star;
         let sd = if n > 1 {
-            (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
+            (xs.iter().map(|x| (x.d_star - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
         } else {
             0.0
         };
-        Some(Stat { mean, sd, n })
+        Some(Stat {
+            mean,
+            sd,
+            n,
+            interval,
+        })
     }
 
+    /// `5.210 [4.60, 5.90]`, `≥ 20.000 [19.10, 20.00]` when censored, with
+    /// `± sd` after the mean for several seeds.
     fn text(s: Option<Stat>) -> String {
         match s {
-            Some(s) if s.n > 1 => format!("{:.3} ± {:.3}", s.mean, s.sd),
-            Some(s) => format!("{:.3}", s.mean),
+            Some(s) => {
+                let sd = if s.n > 1 {
+                    format!(" ± {:.3}", s.sd)
+                } else {
+                    String::new()
+                };
+                format!(
+                    "{}{:.3}{sd} [{:.2}, {:.2}]",
+                    s.interval.censored.prefix(),
+                    s.mean,
+                    s.interval.lo,
+                    s.interval.hi
+                )
+            }
             None => "—".into(),
         }
     }
@@ -143,11 +164,11 @@ impl Stat {
 pub struct ArmResult {
     /// The arm.
     pub arm: Arm,
-    /// Per seed: scores on each family terrain (None = not scored).
-    pub scores: Vec<Vec<Option<f64>>>,
+    /// Per seed: d\* on each family terrain (None = not scored).
+    pub scores: Vec<Vec<Option<ScoreInterval>>>,
     /// Per seed: union score (mean over the family's terrains), when
     /// every terrain is scored.
-    pub unions: Vec<f64>,
+    pub unions: Vec<ScoreInterval>,
     /// Per seed: training curve.
     pub curves: Vec<Curve>,
     /// Runs not done, with their state.
@@ -162,7 +183,7 @@ impl ArmResult {
 
     /// Score on terrain `t` over seeds.
     pub fn terrain(&self, t: usize) -> Option<Stat> {
-        let xs: Vec<f64> = self.scores.iter().filter_map(|s| s[t]).collect();
+        let xs: Vec<ScoreInterval> = self.scores.iter().filter_map(|s| s[t]).collect();
         Stat::of(&xs)
     }
 
@@ -197,10 +218,10 @@ pub struct ParentResult {
     pub name: String,
     /// Its species name.
     pub species: Option<String>,
-    /// Scores on each family terrain.
-    pub scores: Vec<Option<f64>>,
+    /// d\* on each family terrain.
+    pub scores: Vec<Option<ScoreInterval>>,
     /// Union score.
-    pub union: Option<f64>,
+    pub union: Option<ScoreInterval>,
 }
 
 /// Everything a family's figures, table and claims are made of.
@@ -262,14 +283,14 @@ pub fn collect(run_dir: &Path, store: &Store, cfg: &SweepConfig) -> Result<Vec<F
     for (f, fam) in cfg.families.iter().enumerate() {
         let genomes = cfg.family_terrains(f);
         let ids: Vec<Option<i64>> = genomes.iter().map(terrain_id).collect();
-        let scores_of = |species: i64| -> Vec<Option<f64>> {
+        let scores_of = |species: i64| -> Vec<Option<ScoreInterval>> {
             ids.iter()
-                .map(|t| t.and_then(|t| snap.scores.get(&(species, t)).map(|e| e.score)))
+                .map(|t| t.and_then(|t| snap.scores.get(&(species, t)).map(|e| e.interval)))
                 .collect()
         };
-        let union = |s: &[Option<f64>]| -> Option<f64> {
-            let xs: Option<Vec<f64>> = s.iter().copied().collect();
-            xs.map(|xs| xs.iter().sum::<f64>() / xs.len() as f64)
+        let union = |s: &[Option<ScoreInterval>]| -> Option<ScoreInterval> {
+            let xs: Option<Vec<ScoreInterval>> = s.iter().copied().collect();
+            xs.and_then(|xs| ScoreInterval::mean_of(&xs))
         };
         let parent_results = (0..2)
             .map(|k| {
@@ -542,13 +563,7 @@ pub fn fig3_png(fam: &FamilyResult, path: &Path) -> Result<()> {
         .filter_map(|a| {
             let t = a.arm.schedule.transition()? as f64;
             let u = a.union()?;
-            let (lo, hi) = a
-                .unions
-                .iter()
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &x| {
-                    (l.min(x), h.max(x))
-                });
-            Some((a, t.max(1.0), u, lo, hi))
+            Some((a, t.max(1.0), u, u.interval.lo, u.interval.hi))
         })
         .collect();
     let baselines: Vec<(String, f64, RGBColor)> = fam
@@ -566,7 +581,7 @@ pub fn fig3_png(fam: &FamilyResult, path: &Path) -> Result<()> {
         })
         .chain(fam.parents.iter().enumerate().filter_map(|(k, p)| {
             p.union
-                .map(|u| (format!("parent p{k}"), u, PARENT_COLOURS[k % 2]))
+                .map(|u| (format!("parent p{k}"), u.d_star, PARENT_COLOURS[k % 2]))
         }))
         .collect();
     let (x_lo, x_hi) = points.iter().fold((f64::INFINITY, 1.0f64), |(l, h), p| {
@@ -582,7 +597,7 @@ pub fn fig3_png(fam: &FamilyResult, path: &Path) -> Result<()> {
     let mut chart = ChartBuilder::on(&top)
         .caption(
             format!(
-                "{} — transition point vs final union score (mean over seeds, bars: min–max)",
+                "{} — transition point vs final union d* (mean over seeds, bars: 95% interval)",
                 fam.name
             ),
             ("sans-serif", 16),
@@ -600,7 +615,7 @@ pub fn fig3_png(fam: &FamilyResult, path: &Path) -> Result<()> {
         .configure_mesh()
         .x_desc("transition point: first iteration with w_i < 0.5 (log)")
         .x_label_formatter(&|x| format!("{x:.0}"))
-        .y_desc("union score (median d, m)")
+        .y_desc("union d* (m): distance fetched with P = ½")
         .light_line_style(PANEL.mix(0.0))
         .bold_line_style(RGBColor(150, 156, 166))
         .label_style(("sans-serif", 12))
@@ -683,13 +698,13 @@ fn kind_name(v: Variant) -> String {
 /// The CSV behind Fig. 3: one row per arm.
 pub fn fig3_csv(fam: &FamilyResult) -> String {
     let mut out =
-        String::from("family,arm,kind,transition,rank,union_mean,union_sd,seeds,union_per_seed\n");
+        String::from("family,arm,kind,transition,rank,union_mean,union_sd,seeds,union_lo,union_hi,union_per_seed\n");
     let ranked: Vec<String> = fam.ranked().iter().map(|a| a.arm.label.clone()).collect();
     for a in &fam.arms {
         let u = a.union();
         let _ = writeln!(
             out,
-            "{},{},{},{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{},{},{},{}",
             fam.name,
             a.arm.label,
             kind_name(a.arm.variant),
@@ -706,9 +721,13 @@ pub fn fig3_csv(fam: &FamilyResult) -> String {
             u.map(|u| format!("{:.3}", u.mean)).unwrap_or_default(),
             u.map(|u| format!("{:.3}", u.sd)).unwrap_or_default(),
             u.map(|u| u.n).unwrap_or(0),
+            u.map(|u| format!("{:.3}", u.interval.lo))
+                .unwrap_or_default(),
+            u.map(|u| format!("{:.3}", u.interval.hi))
+                .unwrap_or_default(),
             a.unions
                 .iter()
-                .map(|x| format!("{x:.3}"))
+                .map(|x| format!("{:.3}", x.d_star))
                 .collect::<Vec<_>>()
                 .join(" ")
         );
@@ -744,19 +763,9 @@ pub fn table(fam: &FamilyResult) -> Vec<TableRow> {
             terrains: p
                 .scores
                 .iter()
-                .map(|s| {
-                    s.map(|x| Stat {
-                        mean: x,
-                        sd: 0.0,
-                        n: 1,
-                    })
-                })
+                .map(|s| s.and_then(|x| Stat::of(&[x])))
                 .collect(),
-            union: p.union.map(|x| Stat {
-                mean: x,
-                sd: 0.0,
-                n: 1,
-            }),
+            union: p.union.and_then(|x| Stat::of(&[x])),
         });
     }
     let arm_row = |who: String, a: &ArmResult| TableRow {
@@ -792,7 +801,7 @@ pub fn table_csv(fam: &FamilyResult, rows: &[TableRow]) -> String {
         .iter()
         .chain(std::iter::once(&"union".to_string()))
     {
-        let _ = write!(out, ",{t} mean,{t} sd,{t} seeds");
+        let _ = write!(out, ",{t} mean,{t} sd,{t} seeds,{t} lo,{t} hi,{t} censored");
     }
     out.push('\n');
     for r in rows {
@@ -800,9 +809,18 @@ pub fn table_csv(fam: &FamilyResult, rows: &[TableRow]) -> String {
         for s in r.terrains.iter().chain(std::iter::once(&r.union)) {
             match s {
                 Some(s) => {
-                    let _ = write!(out, ",{:.3},{:.3},{}", s.mean, s.sd, s.n);
+                    let _ = write!(
+                        out,
+                        ",{:.3},{:.3},{},{:.3},{:.3},{}",
+                        s.mean,
+                        s.sd,
+                        s.n,
+                        s.interval.lo,
+                        s.interval.hi,
+                        censored_name(s.interval.censored)
+                    );
                 }
-                None => out.push_str(",,,0"),
+                None => out.push_str(",,,0,,,"),
             }
         }
         out.push('\n');
@@ -813,9 +831,13 @@ pub fn table_csv(fam: &FamilyResult, rows: &[TableRow]) -> String {
 /// A claim's verdict.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Verdict {
-    /// It holds on this sweep.
+    /// A score comparison whose 95% intervals separate in the claimed direction.
+    Shown,
+    /// A score comparison whose intervals overlap or point the other way.
+    NotShown,
+    /// A claim about a trend (not a score) that holds on this sweep.
     Holds,
-    /// It does not.
+    /// A trend that does not.
     DoesNotHold,
     /// The sweep lacks the runs to say.
     Untested,
@@ -824,34 +846,46 @@ pub enum Verdict {
 impl Verdict {
     fn text(self) -> &'static str {
         match self {
+            Verdict::Shown => "**shown**",
+            Verdict::NotShown => "**not shown**",
             Verdict::Holds => "**holds**",
             Verdict::DoesNotHold => "**does not hold**",
             Verdict::Untested => "**cannot be tested**",
         }
     }
+
+    fn of(v: pedigree_proto::Verdict) -> Verdict {
+        match v {
+            pedigree_proto::Verdict::Shown => Verdict::Shown,
+            pedigree_proto::Verdict::NotShown => Verdict::NotShown,
+        }
+    }
 }
 
-/// The paper's three claims on one family, with the numbers.
+/// How a CSV names a censoring.
+fn censored_name(c: Censoring) -> &'static str {
+    match c {
+        Censoring::None => "",
+        Censoring::Below => "below",
+        Censoring::Above => "above",
+    }
+}
+
+/// The paper's three claims on one family, with the numbers. A score
+/// comparison is *shown* only when the 95% intervals separate.
 pub fn claims(fam: &FamilyResult, early: u64) -> Vec<(Verdict, String)> {
     let mut out = Vec::new();
     let ranked = fam.ranked();
     // (1) The best BC→RL child beats both parents on the union.
-    let parents: Option<Vec<f64>> = fam.parents.iter().map(|p| p.union).collect();
+    let parents: Option<Vec<ScoreInterval>> = fam.parents.iter().map(|p| p.union).collect();
     out.push(match (ranked.first(), parents) {
         (Some(b), Some(p)) => {
-            let u = b.union().unwrap().mean;
-            let best_parent = p.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let u = b.union().expect("ranked arms have a union").interval;
             (
-                if u > best_parent {
-                    Verdict::Holds
-                } else {
-                    Verdict::DoesNotHold
-                },
+                Verdict::of(pedigree_proto::Verdict::above_all(&u, &p)),
                 format!(
-                    "(1) the best BC→RL child beats both parents on the union: best child {} scores {u:.3} on the union, the parents {} and {} (best {best_parent:.3}).",
-                    b.arm.label,
-                    fmt3(p[0]),
-                    fmt3(p[1])
+                    "(1) the best BC→RL child beats both parents on the union: best child {} scores {u} on the union, the parents {} and {}.",
+                    b.arm.label, p[0], p[1]
                 ),
             )
         }
@@ -861,12 +895,12 @@ pub fn claims(fam: &FamilyResult, early: u64) -> Vec<(Verdict, String)> {
         ),
     });
     // (2) Early transitions beat late ones, pure BC and pure RL.
-    let mean_of = |xs: &[&ArmResult]| -> Option<f64> {
-        let v: Vec<f64> = xs
+    let mean_of = |xs: &[&ArmResult]| -> Option<ScoreInterval> {
+        let v: Vec<ScoreInterval> = xs
             .iter()
-            .filter_map(|a| a.union().map(|u| u.mean))
+            .filter_map(|a| a.union().map(|u| u.interval))
             .collect();
-        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        ScoreInterval::mean_of(&v)
     };
     let (e, l): (Vec<&ArmResult>, Vec<&ArmResult>) = ranked
         .iter()
@@ -874,25 +908,25 @@ pub fn claims(fam: &FamilyResult, early: u64) -> Vec<(Verdict, String)> {
     let bc = fam
         .arm(Variant::PureBc)
         .and_then(|a| a.union())
-        .map(|u| u.mean);
-    let rls: Vec<(String, f64)> = fam
+        .map(|u| u.interval);
+    let rls: Vec<(String, ScoreInterval)> = fam
         .arms
         .iter()
         .filter(|a| matches!(a.arm.variant, Variant::PureRl | Variant::PureRlFrom(_)))
-        .filter_map(|a| a.union().map(|u| (a.arm.label.clone(), u.mean)))
+        .filter_map(|a| a.union().map(|u| (a.arm.label.clone(), u.interval)))
         .collect();
     out.push(match (mean_of(&e), mean_of(&l), bc, rls.is_empty()) {
         (Some(me), Some(ml), Some(bc), false) => {
-            let beats_rl = rls.iter().all(|(_, r)| me > *r);
-            let holds = me > ml && me > bc && beats_rl;
+            let mut others = vec![ml, bc];
+            others.extend(rls.iter().map(|(_, r)| *r));
             (
-                if holds { Verdict::Holds } else { Verdict::DoesNotHold },
+                Verdict::of(pedigree_proto::Verdict::above_all(&me, &others)),
                 format!(
-                    "(2) early transitions (≤ {early} iterations: {}) beat late ones, pure BC and pure RL: early mean {me:.3} vs late mean {ml:.3} ({}), pure BC {bc:.3}, {}.",
+                    "(2) early transitions (≤ {early} iterations: {}) beat late ones, pure BC and pure RL: early mean {me} vs late mean {ml} ({}), pure BC {bc}, {}.",
                     labels(&e),
                     labels(&l),
                     rls.iter()
-                        .map(|(n, r)| format!("{n} {r:.3}"))
+                        .map(|(n, r)| format!("{n} {r}"))
                         .collect::<Vec<_>>()
                         .join(", ")
                 ),
@@ -940,10 +974,6 @@ pub fn claims(fam: &FamilyResult, early: u64) -> Vec<(Verdict, String)> {
     out
 }
 
-fn fmt3(x: f64) -> String {
-    format!("{x:.3}")
-}
-
 fn labels(xs: &[&ArmResult]) -> String {
     if xs.is_empty() {
         return "none".into();
@@ -971,7 +1001,7 @@ pub fn summary(
         .sum::<usize>();
     let _ = writeln!(
         out,
-        "{} of {} children trained ({} arms × {} seed(s) × {} famil{}); every child {} env steps. Scores: median curriculum distance (m) over {} envs × {} episodes per terrain, policy {}; union = mean over the family's terrains.{}\n",
+        "{} of {} children trained ({} arms × {} seed(s) × {} famil{}); every child {} env steps. Scores: d* (m), the treat distance fetched with probability ½, from a ladder of {} rungs up to {} m × {} episodes each per terrain, {}, with 95% intervals; union = mean over the family's terrains (its interval: the mean of the ends). A comparison is *shown* only when the intervals separate.{}\n",
         done,
         runs.len(),
         cfg.arms().len(),
@@ -979,9 +1009,10 @@ pub fn summary(
         cfg.families.len(),
         if cfg.families.len() == 1 { "y" } else { "ies" },
         cfg.budget.env_steps,
-        cfg.evaluation.envs_per_terrain,
-        cfg.evaluation.episodes,
-        if cfg.evaluation.stochastic { "samples" } else { "mean" },
+        cfg.evaluation.rungs,
+        cfg.evaluation.max_distance,
+        cfg.evaluation.envs_per_rung,
+        if cfg.evaluation.stochastic { "sampled actions" } else { "policy mean" },
         if snap.complete { "" } else { " **The sweep is not complete: the figures show the runs done so far.**" }
     );
     for (f, fam) in families.iter().enumerate() {
@@ -1028,7 +1059,7 @@ pub fn summary(
         }
         let _ = writeln!(
             out,
-            "\n(mean ± sample sd over seeds where there is more than one seed)\n"
+            "\n(d* in m: mean over seeds, ± sample sd where there is more than one seed, [95% interval]; ≥ / ≤: beyond the ladder's last / first rung)\n"
         );
         let _ = writeln!(out, "Claims of the paper, on this sweep:\n");
         for (v, text) in claims(fam, cfg.report.early_transition) {
@@ -1121,4 +1152,110 @@ pub fn write(run_dir: &Path, store: &Store, cfg: &SweepConfig) -> Result<PathBuf
     }
     put("sweep.json", serde_json::to_string_pretty(&by_family)?)?;
     Ok(dir)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pedigree_proto::BlendSchedule;
+
+    fn s(d: f64, half: f64) -> ScoreInterval {
+        ScoreInterval {
+            d_star: d,
+            lo: d - half,
+            hi: d + half,
+            censored: Censoring::None,
+        }
+    }
+
+    fn arm(
+        label: &str,
+        variant: Variant,
+        schedule: BlendSchedule,
+        union: ScoreInterval,
+    ) -> ArmResult {
+        ArmResult {
+            arm: Arm {
+                label: label.into(),
+                variant,
+                schedule,
+            },
+            scores: vec![vec![Some(union)]],
+            unions: vec![union],
+            curves: Vec::new(),
+            missing: Vec::new(),
+        }
+    }
+
+    /// A one-terrain family: parents at 3 and 4 m (±0.5), an early and a
+    /// late transition, pure BC and pure RL with the given unions.
+    fn family(early: ScoreInterval, late: ScoreInterval) -> FamilyResult {
+        let parent = |name: &str, u: ScoreInterval| ParentResult {
+            name: name.into(),
+            species: None,
+            scores: vec![Some(u)],
+            union: Some(u),
+        };
+        FamilyResult {
+            name: "f".into(),
+            terrains: vec!["flat:0.00".into()],
+            parents: vec![parent("p0", s(3.0, 0.5)), parent("p1", s(4.0, 0.5))],
+            arms: vec![
+                arm(
+                    "exp-t5",
+                    Variant::Transition,
+                    BlendSchedule::Step { k: 5 },
+                    early,
+                ),
+                arm(
+                    "step-100",
+                    Variant::Transition,
+                    BlendSchedule::Step { k: 100 },
+                    late,
+                ),
+                arm(
+                    "bc",
+                    Variant::PureBc,
+                    BlendSchedule::Constant { weight: 1.0 },
+                    s(2.0, 0.5),
+                ),
+                arm(
+                    "rl",
+                    Variant::PureRl,
+                    BlendSchedule::Constant { weight: 0.0 },
+                    s(2.5, 0.5),
+                ),
+            ],
+        }
+    }
+
+    #[test]
+    fn a_child_beats_its_parents_only_when_the_intervals_separate() {
+        let shown = claims(&family(s(5.0, 0.4), s(3.0, 0.4)), 10);
+        assert_eq!(shown[0].0, Verdict::Shown, "{}", shown[0].1);
+        assert!(shown[0].1.contains("5.00 [4.60, 5.40]"), "{}", shown[0].1);
+        // Higher on the point estimate, but the interval reaches p1's.
+        let overlapping = claims(&family(s(4.8, 0.4), s(3.0, 0.4)), 10);
+        assert_eq!(overlapping[0].0, Verdict::NotShown, "{}", overlapping[0].1);
+    }
+
+    #[test]
+    fn early_transitions_must_clear_late_ones_and_both_baselines() {
+        let shown = claims(&family(s(5.0, 0.4), s(3.0, 0.4)), 10);
+        assert_eq!(shown[1].0, Verdict::Shown, "{}", shown[1].1);
+        let close = claims(&family(s(5.0, 0.4), s(4.5, 0.4)), 10);
+        assert_eq!(close[1].0, Verdict::NotShown, "{}", close[1].1);
+        // Without training logs, claim (3) cannot be judged.
+        assert_eq!(close[2].0, Verdict::Untested);
+    }
+
+    #[test]
+    fn table_cells_carry_the_interval_and_the_censoring() {
+        let mut top = s(20.0, 0.0);
+        top.lo = 18.0;
+        top.censored = Censoring::Above;
+        assert_eq!(Stat::text(Stat::of(&[top])), "≥ 20.000 [18.00, 20.00]");
+        let two = Stat::of(&[s(2.0, 0.5), s(4.0, 0.5)]).unwrap();
+        assert_eq!(Stat::text(Some(two)), "3.000 ± 1.414 [2.50, 3.50]");
+    }
 }

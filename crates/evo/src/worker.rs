@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
 use pedigree_learn::checkpoint::sha256_hex;
+use pedigree_proto::TerrainEval;
 
 use crate::blob::{self, BlobError, BlobStore};
 use crate::control::{self, Keys};
@@ -562,17 +563,19 @@ impl Worker {
             .arg(manifest)
             .arg("--env")
             .arg(&env_file)
-            .arg("--envs-per-terrain")
-            .arg(eval.envs_per_terrain.to_string())
-            .arg("--episodes")
-            .arg(eval.episodes.to_string())
+            .arg("--rungs")
+            .arg(eval.rungs.to_string())
+            .arg("--envs-per-rung")
+            .arg(eval.envs_per_rung.to_string())
+            .arg("--max-distance")
+            .arg(eval.max_distance.to_string())
             .arg("--seed")
             .arg(eval.seed.to_string())
             .arg("--json")
             .arg("--out")
             .arg(&out_path);
         if eval.stochastic {
-            cmd.arg("--stochastic");
+            cmd.args(["--actions", "sampled"]);
         }
         let mut child = spawn_logged(&mut cmd, &log_path, libc::SIGKILL)?;
         let status = loop {
@@ -594,11 +597,13 @@ impl Worker {
         }
         let text =
             std::fs::read_to_string(&out_path).with_context(|| out_path.display().to_string())?;
-        let v: serde_json::Value = serde_json::from_str(&text)
-            .with_context(|| format!("{}: not JSON", out_path.display()))?;
-        let rows = v["terrains"]
-            .as_array()
-            .ok_or_else(|| anyhow!("{}: no `terrains` array", out_path.display()))?;
+        #[derive(serde::Deserialize)]
+        struct EvalFile {
+            terrains: Vec<TerrainEval>,
+        }
+        let rows = serde_json::from_str::<EvalFile>(&text)
+            .with_context(|| format!("{}: not the JSON of `pedigree eval`", out_path.display()))?
+            .terrains;
         if rows.len() != eval.terrains.len() {
             bail!(
                 "{}: {} terrain rows for {} terrains",
@@ -607,23 +612,19 @@ impl Worker {
                 eval.terrains.len()
             );
         }
-        let num = |r: &serde_json::Value, k: &str| -> Result<f64> {
-            r[k].as_f64()
-                .ok_or_else(|| anyhow!("{}: `{k}` is not a number", out_path.display()))
-        };
-        eval.terrains
+        Ok(eval
+            .terrains
             .iter()
             .zip(rows)
-            .map(|(t, r)| {
-                Ok(Score {
-                    species,
-                    terrain: t.id,
-                    score: num(r, "median_distance")?,
-                    treats_per_episode: num(r, "treats_per_episode")?,
-                    episodes: num(r, "episodes")? as u64,
-                })
+            .map(|(t, r)| Score {
+                species,
+                terrain: t.id,
+                score: r.score,
+                sampled: r.sampled,
+                treats_per_episode: r.treats_per_episode,
+                episodes: r.episodes,
             })
-            .collect()
+            .collect())
     }
 }
 

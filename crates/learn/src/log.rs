@@ -111,3 +111,55 @@ impl RunLog {
         self.tb.flush()
     }
 }
+
+/// A run's `metrics.csv` read back: its columns by name, one value per
+/// iteration (empty or unparsable cells read as NaN).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Metrics {
+    columns: Vec<String>,
+    rows: Vec<Vec<f64>>,
+}
+
+impl Metrics {
+    /// Reads `path` (a `metrics.csv` written by [`RunLog`]).
+    pub fn read(path: &Path) -> Result<Metrics, LearnError> {
+        let text = std::fs::read_to_string(path).map_err(|e| LearnError::io(path, e))?;
+        let mut lines = text.lines();
+        let columns: Vec<String> = lines
+            .next()
+            .ok_or_else(|| LearnError::Invalid(format!("{}: empty", path.display())))?
+            .split(',')
+            .map(str::to_string)
+            .collect();
+        let rows = lines
+            .filter(|l| !l.is_empty())
+            .map(|l| {
+                l.split(',')
+                    .map(|x| x.parse().unwrap_or(f64::NAN))
+                    .collect()
+            })
+            .collect();
+        Ok(Metrics { columns, rows })
+    }
+
+    /// Iterations logged.
+    pub fn len(&self) -> usize {
+        self.rows.len()
+    }
+
+    /// True when no iteration was logged.
+    pub fn is_empty(&self) -> bool {
+        self.rows.is_empty()
+    }
+
+    /// The column `name`, one value per iteration; `None` if the log has no such column.
+    pub fn column(&self, name: &str) -> Option<Vec<f64>> {
+        let i = self.columns.iter().position(|c| c == name)?;
+        Some(
+            self.rows
+                .iter()
+                .map(|r| r.get(i).copied().unwrap_or(f64::NAN))
+                .collect(),
+        )
+    }
+}

@@ -1,5 +1,6 @@
 //! pedigree's contracts: the config schema and its validation, the terrain
-//! genome, and the observation layout (with the hash every process checks).
+//! genome, the observation layout (with the hash every process checks) and
+//! the terrain score with its interval.
 //!
 //! This crate depends on nothing of pedigree's; everything else depends on it.
 
@@ -7,6 +8,7 @@ pub mod config;
 pub mod error;
 pub mod ipc;
 pub mod obs;
+pub mod score;
 pub mod terrain;
 pub mod train;
 
@@ -16,6 +18,7 @@ pub use config::{
 };
 pub use error::ConfigError;
 pub use obs::{ObsField, ObsLayout};
+pub use score::{Censoring, ScoreInterval, TerrainEval, Verdict};
 pub use terrain::{TerrainGenome, TerrainKind, TerrainParams};
 pub use train::{
     Activation, BlendSchedule, BudgetConfig, ExpertConfig, GraphConfig, LrSchedule, PolicyConfig,

@@ -34,6 +34,9 @@ pub enum SimError {
         /// The length required.
         expected: usize,
     },
+    /// A scoring protocol was asked for something it cannot do.
+    #[error("scoring: {0}")]
+    Scoring(String),
     /// Writing a picture failed.
     #[error("writing {file}: {message}")]
     Image {

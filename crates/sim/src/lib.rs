@@ -8,14 +8,18 @@
 pub mod curriculum;
 pub mod env;
 pub mod error;
+pub mod ladder;
 pub mod render;
 pub mod robot;
+pub mod score;
 pub mod terrain;
 pub mod vec_env;
 
 pub use curriculum::Curriculum;
 pub use env::{EnvSnapshot, EnvStats, PupEnv, RewardTerms, StepInfo};
 pub use error::SimError;
+pub use ladder::{BatchPolicy, LadderPlan, SaturateScore};
 pub use robot::{LinkVisuals, RobotHandles, RobotModel, Visual, VisualShape};
+pub use score::{EpisodeOutcome, LadderScore, RungPoint};
 pub use terrain::{generate, HeightMap};
 pub use vec_env::{StepBuffers, StepOutputs, StepSummary, TerrainScore, VecEnv};

@@ -1,0 +1,253 @@
+//! `pedigree bench learn-curve`: how fast a job learns on this machine.
+//! Each seed trains the job in process (`pedigree train`, the whole machine
+//! to itself) for a wall-clock budget; the bench reads its training log
+//! (time until the training curriculum's median d first reaches 3 m and
+//! 5 m, σ, learning rate, KL) and scores its last checkpoint by d* on the
+//! ladder, policy mean and sampled actions.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::{bail, Context, Result};
+use pedigree_learn::log::Metrics;
+use pedigree_proto::{TerrainEval, TrainConfig};
+use serde::Serialize;
+
+/// Arguments of `pedigree bench learn-curve`.
+#[derive(clap::Args)]
+pub struct LearnCurveArgs {
+    /// Job file (TOML) to train.
+    job: PathBuf,
+    /// Seeds 1..=N, one run each, one after another.
+    #[arg(long, default_value_t = 3)]
+    seeds: u64,
+    /// Wall-clock minutes per run.
+    #[arg(long, default_value_t = 4.0)]
+    minutes: f64,
+    /// Where the runs go (`<out>/<job name>-s<seed>/`); must not hold them yet.
+    #[arg(long, default_value = "runs/bench-curve")]
+    out: PathBuf,
+    /// Seed of the scoring envs (the same for every run).
+    #[arg(long, default_value_t = 1000)]
+    eval_seed: u64,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+/// What one seed's run showed.
+#[derive(Debug, Serialize)]
+struct SeedResult {
+    seed: u64,
+    run: PathBuf,
+    iterations: usize,
+    env_steps: f64,
+    minutes: f64,
+    /// Minutes until the training curriculum's median d first reached 3 m / 5 m.
+    minutes_to_3m: Option<f64>,
+    minutes_to_5m: Option<f64>,
+    std_first: f64,
+    std_last: f64,
+    /// Share of iterations whose learning rate sat at the adaptive rule's floor.
+    lr_at_floor: f64,
+    lr_median_last_half: f64,
+    kl_median_last_half: f64,
+    /// d* per terrain of the last checkpoint (policy mean, with sampled beside it).
+    scores: Vec<TerrainEval>,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.retain(|x| x.is_finite());
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    pedigree_sim::score::quantile(&v, 0.5)
+}
+
+/// The job file of one seed: the job with its name, learner seed and env seed set.
+fn seeded_job(job: &Path, seed: u64) -> Result<(String, String)> {
+    let text = std::fs::read_to_string(job).with_context(|| job.display().to_string())?;
+    let mut t: toml::Table = toml::from_str(&text).with_context(|| job.display().to_string())?;
+    let base = t
+        .get("name")
+        .and_then(|n| n.as_str())
+        .unwrap_or("job")
+        .to_string();
+    let name = format!("{base}-s{seed}");
+    t.insert("name".into(), name.clone().into());
+    t.insert("seed".into(), (seed as i64).into());
+    let env = t
+        .entry("env")
+        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+    match env.as_table_mut() {
+        Some(e) => {
+            e.insert("seed".into(), (seed as i64).into());
+        }
+        None => bail!("{}: `env` is not a table", job.display()),
+    }
+    Ok((name, toml::to_string(&t)?))
+}
+
+fn summarise(run: &Path, seed: u64, minutes: f64, scores: Vec<TerrainEval>) -> Result<SeedResult> {
+    let m = Metrics::read(&run.join("metrics.csv"))?;
+    let col = |name: &str| {
+        m.column(name)
+            .with_context(|| format!("{}: no `{name}` column", run.join("metrics.csv").display()))
+    };
+    let (collect, update) = (col("perf/collect_s")?, col("perf/update_s")?);
+    let mut t = 0.0;
+    let elapsed: Vec<f64> = collect
+        .iter()
+        .zip(&update)
+        .map(|(c, u)| {
+            t += (c + u) / 60.0;
+            t
+        })
+        .collect();
+    let score = col("score")?;
+    let reach = |d: f64| score.iter().position(|&s| s >= d).map(|i| elapsed[i]);
+    let std = col("policy/mean_std")?;
+    let lr = col("learning_rate")?;
+    let kl = col("kl")?;
+    let half = m.len() / 2;
+    Ok(SeedResult {
+        seed,
+        run: run.to_path_buf(),
+        iterations: m.len(),
+        env_steps: col("env_steps")?.last().copied().unwrap_or(0.0),
+        minutes: elapsed.last().copied().unwrap_or(minutes),
+        minutes_to_3m: reach(3.0),
+        minutes_to_5m: reach(5.0),
+        std_first: std.first().copied().unwrap_or(f64::NAN),
+        std_last: std.last().copied().unwrap_or(f64::NAN),
+        lr_at_floor: lr.iter().filter(|&&x| x <= 1.01e-5).count() as f64 / m.len().max(1) as f64,
+        lr_median_last_half: median(lr[half..].to_vec()),
+        kl_median_last_half: median(kl[half..].to_vec()),
+        scores,
+    })
+}
+
+/// `pedigree bench learn-curve`.
+pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
+    if args.seeds == 0 || !(args.minutes > 0.0) {
+        bail!("--seeds must be at least 1 and --minutes positive");
+    }
+    let cfg = TrainConfig::from_file(&args.job)?;
+    std::fs::create_dir_all(&args.out).with_context(|| args.out.display().to_string())?;
+    let exe = std::env::current_exe()?;
+    let mut results = Vec::new();
+    for seed in 1..=args.seeds {
+        let (name, text) = seeded_job(&args.job, seed)?;
+        let run = args.out.join(&name);
+        if run.exists() {
+            bail!(
+                "{} exists: give another --out, or remove it to measure again",
+                run.display()
+            );
+        }
+        let file = args.out.join(format!("{name}.toml"));
+        std::fs::write(&file, text).with_context(|| file.display().to_string())?;
+        eprintln!(
+            "learn-curve: seed {seed}: training {name} for {} min",
+            args.minutes
+        );
+        let status = Command::new(&exe)
+            .arg("train")
+            .arg(&file)
+            .arg("--out")
+            .arg(&args.out)
+            .arg("--max-minutes")
+            .arg(args.minutes.to_string())
+            .stdout(std::process::Stdio::null())
+            .status()
+            .context("starting pedigree train")?;
+        if !status.success() {
+            bail!("pedigree train {} exited with {status}", file.display());
+        }
+        eprintln!("learn-curve: seed {seed}: scoring {}", run.display());
+        let scores =
+            crate::eval::ladder_of_checkpoint(&run.join("checkpoints"), &cfg.env, args.eval_seed)?;
+        results.push(summarise(&run, seed, args.minutes, scores)?);
+    }
+    let per_terrain: Vec<serde_json::Value> = cfg
+        .env
+        .terrains
+        .iter()
+        .enumerate()
+        .map(|(t, g)| {
+            serde_json::json!({
+                "terrain": g.to_string(),
+                "median_d_star_mean": median(results.iter().map(|r| r.scores[t].score.d_star).collect()),
+                "median_d_star_sampled": median(results.iter().filter_map(|r| r.scores[t].sampled.map(|s| s.d_star)).collect()),
+            })
+        })
+        .collect();
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "job": args.job,
+                "minutes": args.minutes,
+                "seeds": results,
+                "median_over_seeds": per_terrain,
+            }))?
+        );
+        return Ok(());
+    }
+    println!(
+        "{}: {} seed(s) × {} min on this machine; d* (m) [95%] of the last checkpoint by the ladder",
+        args.job.display(),
+        args.seeds,
+        args.minutes
+    );
+    println!(
+        "{:>4} {:>6} {:>9} {:>7} {:>7} {:>13} {:>9} {:>9} {:<26} {:<26}",
+        "seed",
+        "iters",
+        "steps",
+        "to 3 m",
+        "to 5 m",
+        "σ first→last",
+        "lr floor",
+        "kl",
+        "d* mean",
+        "d* sampled"
+    );
+    let opt = |x: Option<f64>| x.map_or_else(|| "–".into(), |m| format!("{m:.1}"));
+    for r in &results {
+        for (t, s) in r.scores.iter().enumerate() {
+            let head = if t == 0 {
+                format!(
+                    "{:>4} {:>6} {:>9.0} {:>7} {:>7} {:>6.3}→{:<6.3} {:>8.0}% {:>9.4}",
+                    r.seed,
+                    r.iterations,
+                    r.env_steps,
+                    opt(r.minutes_to_3m),
+                    opt(r.minutes_to_5m),
+                    r.std_first,
+                    r.std_last,
+                    100.0 * r.lr_at_floor,
+                    r.kl_median_last_half
+                )
+            } else {
+                " ".repeat(78)
+            };
+            println!(
+                "{head} {:<26} {:<26} {}",
+                s.score.to_string(),
+                s.sampled.map_or_else(|| "–".into(), |x| x.to_string()),
+                s.terrain
+            );
+        }
+    }
+    for v in &per_terrain {
+        println!(
+            "median over seeds on {}: d* mean {:.2} m, sampled {:.2} m",
+            v["terrain"].as_str().unwrap_or(""),
+            v["median_d_star_mean"].as_f64().unwrap_or(f64::NAN),
+            v["median_d_star_sampled"].as_f64().unwrap_or(f64::NAN)
+        );
+    }
+    Ok(())
+}

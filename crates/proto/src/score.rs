@@ -1,0 +1,206 @@
+//! The terrain score as it travels between processes and into the store:
+//! **d\***, the treat distance a policy fetches from with probability ½
+//! (where PG-1's eq.-1 curriculum saturates), with a 95% interval, and the
+//! rule that decides when one score is *shown* to beat another.
+
+use std::fmt;
+
+use serde::{Deserialize, Serialize};
+
+/// Whether d\* lies inside the distances that were tried, or beyond them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Censoring {
+    /// The success curve crosses ½ inside the tried distances.
+    #[default]
+    None,
+    /// Even the shortest distance is fetched less often than not: d\* ≤ the value.
+    Below,
+    /// Even the longest distance is fetched more often than not: d\* ≥ the value.
+    Above,
+}
+
+impl Censoring {
+    /// The prefix a printed score carries: `≤ `, `≥ ` or nothing.
+    pub fn prefix(self) -> &'static str {
+        match self {
+            Censoring::None => "",
+            Censoring::Below => "≤ ",
+            Censoring::Above => "≥ ",
+        }
+    }
+}
+
+/// d\* in metres with its 95% interval `[lo, hi]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ScoreInterval {
+    /// The point estimate, m.
+    pub d_star: f64,
+    /// Lower end of the 95% interval, m.
+    pub lo: f64,
+    /// Upper end of the 95% interval, m.
+    pub hi: f64,
+    /// Whether the point estimate sits at an end of the tried distances.
+    #[serde(default)]
+    pub censored: Censoring,
+}
+
+impl ScoreInterval {
+    /// A score known exactly (no interval): `lo = hi = d_star`.
+    pub fn exact(d_star: f64) -> ScoreInterval {
+        ScoreInterval {
+            d_star,
+            lo: d_star,
+            hi: d_star,
+            censored: Censoring::None,
+        }
+    }
+
+    /// True when this score is *shown* to be higher than `other`: the
+    /// intervals separate (this one's lower end above the other's upper end).
+    pub fn shown_above(&self, other: &ScoreInterval) -> bool {
+        self.lo > other.hi
+    }
+
+    /// The mean of several scores (a union of terrains). Its interval is the
+    /// mean of the ends, which is what it would be if the terrains' errors
+    /// were perfectly correlated: never narrower than the truth.
+    pub fn mean_of(scores: &[ScoreInterval]) -> Option<ScoreInterval> {
+        if scores.is_empty() {
+            return None;
+        }
+        let n = scores.len() as f64;
+        let avg = |f: fn(&ScoreInterval) -> f64| scores.iter().map(f).sum::<f64>() / n;
+        let censored = if scores.iter().any(|s| s.censored == Censoring::Above) {
+            Censoring::Above
+        } else if scores.iter().all(|s| s.censored == Censoring::Below) {
+            Censoring::Below
+        } else {
+            Censoring::None
+        };
+        Some(ScoreInterval {
+            d_star: avg(|s| s.d_star),
+            lo: avg(|s| s.lo),
+            hi: avg(|s| s.hi),
+            censored,
+        })
+    }
+}
+
+impl fmt::Display for ScoreInterval {
+    /// `5.20 [4.61, 5.83]`, or `≥ 20.00 [18.40, 20.00]` when censored.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{}{:.2} [{:.2}, {:.2}]",
+            self.censored.prefix(),
+            self.d_star,
+            self.lo,
+            self.hi
+        )
+    }
+}
+
+/// The headline of `pedigree eval --json` for one terrain: what the
+/// evolution stores. The JSON also carries each protocol's details (the
+/// success curve, the saturating run) beside it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TerrainEval {
+    /// The terrain, as `kind:difficulty:seed`.
+    pub terrain: String,
+    /// d\* of the headline actions (the policy mean unless only sampled
+    /// actions were scored).
+    pub score: ScoreInterval,
+    /// Which actions `score` is of: `mean` or `sampled`.
+    pub actions: String,
+    /// Treats per episode of the headline actions.
+    pub treats_per_episode: f64,
+    /// Mean episode return of the headline actions (none for saturate).
+    #[serde(default)]
+    pub mean_return: Option<f64>,
+    /// Episodes behind `score`.
+    pub episodes: u64,
+    /// d\* with sampled actions, when the headline is the mean and both were scored.
+    #[serde(default)]
+    pub sampled: Option<ScoreInterval>,
+}
+
+/// The verdict on "A scores higher than B".
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Verdict {
+    /// The intervals separate in the claimed direction.
+    Shown,
+    /// They overlap (or point the other way).
+    NotShown,
+}
+
+impl Verdict {
+    /// `shown` when `a` is shown above every one of `bs`.
+    pub fn above_all(a: &ScoreInterval, bs: &[ScoreInterval]) -> Verdict {
+        if !bs.is_empty() && bs.iter().all(|b| a.shown_above(b)) {
+            Verdict::Shown
+        } else {
+            Verdict::NotShown
+        }
+    }
+
+    /// The words a report prints.
+    pub fn words(self) -> &'static str {
+        match self {
+            Verdict::Shown => "shown",
+            Verdict::NotShown => "not shown",
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn s(d: f64, lo: f64, hi: f64) -> ScoreInterval {
+        ScoreInterval {
+            d_star: d,
+            lo,
+            hi,
+            censored: Censoring::None,
+        }
+    }
+
+    #[test]
+    fn a_claim_is_shown_only_when_the_intervals_separate() {
+        let child = s(6.0, 5.2, 6.8);
+        let apart = s(4.0, 3.1, 5.0);
+        let touching = s(4.4, 3.6, 5.2);
+        let overlapping = s(5.0, 4.0, 5.9);
+        assert!(child.shown_above(&apart));
+        assert!(!child.shown_above(&touching), "equal ends do not separate");
+        assert!(!child.shown_above(&overlapping));
+        assert!(!apart.shown_above(&child), "the direction matters");
+        assert_eq!(Verdict::above_all(&child, &[apart]), Verdict::Shown);
+        assert_eq!(
+            Verdict::above_all(&child, &[apart, overlapping]),
+            Verdict::NotShown,
+            "a child must be shown above both parents"
+        );
+        assert_eq!(Verdict::above_all(&child, &[]), Verdict::NotShown);
+    }
+
+    #[test]
+    fn censored_scores_print_as_bounds() {
+        let mut top = s(20.0, 18.5, 20.0);
+        top.censored = Censoring::Above;
+        assert_eq!(top.to_string(), "≥ 20.00 [18.50, 20.00]");
+        let mut bottom = s(0.5, 0.5, 0.5);
+        bottom.censored = Censoring::Below;
+        assert_eq!(bottom.to_string(), "≤ 0.50 [0.50, 0.50]");
+        assert_eq!(s(5.2, 4.61, 5.83).to_string(), "5.20 [4.61, 5.83]");
+    }
+
+    #[test]
+    fn a_union_averages_points_and_ends() {
+        let u = ScoreInterval::mean_of(&[s(2.0, 1.0, 3.0), s(4.0, 3.0, 7.0)]).unwrap();
+        assert_eq!((u.d_star, u.lo, u.hi), (3.0, 2.0, 5.0));
+        assert!(ScoreInterval::mean_of(&[]).is_none());
+    }
+}
