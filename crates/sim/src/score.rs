@@ -4,14 +4,17 @@
 //!
 //! PG-1 scores a policy by the distance its eq.-1 curriculum saturates at.
 //! That walk rises while P(fetch | d) > ½ and falls below it, so it settles
-//! at d\* = the crossing of the success curve with ½. Here the curve is a
-//! logistic in d constrained to fall (a monotone curve with two
-//! parameters), fitted by maximum likelihood to the rungs' success counts,
-//! and d\* is where it crosses ½. With 5–10 episodes per rung a free
-//! monotone fit (pool-adjacent-violators) jumped by metres on one rung's
-//! noise; two parameters use every rung. Its interval comes from curves
-//! refitted to rates drawn from each rung's posterior. Pure arithmetic: no
-//! physics here.
+//! at d\* = the crossing of the success curve with ½. Here the curve is fitted
+//! as the monotone (non-increasing) least-squares curve through the rungs'
+//! success rates (pool-adjacent-violators), and d\* is where the fitted
+//! curve, joined linearly between rungs, crosses ½. Its interval comes from
+//! curves drawn from each rung's posterior and made monotone the same way.
+//!
+//! Real success curves are a plateau below 1 (the policy falls or misses at
+//! any distance now and then) ending in a cliff where its reach ends. A
+//! two-parameter logistic cannot bend that way: on a flat specialist it put
+//! d\* at 5.3 m where the saturating curriculum settled at 9.3 m; the free
+//! monotone fit gave 8.6 m. Pure arithmetic: no physics here.
 
 use pedigree_proto::{Censoring, ScoreInterval};
 use rand::{Rng, SeedableRng};
@@ -67,116 +70,52 @@ pub struct LadderScore {
     pub episodes: u32,
 }
 
-/// A success curve `P(fetch | d) = 1 / (1 + exp(−(α + β·(d − centre)/scale)))`
-/// with β ≤ 0: monotone non-increasing in d.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct LogisticCurve {
-    alpha: f64,
-    beta: f64,
-    centre: f64,
-    scale: f64,
-}
-
-impl LogisticCurve {
-    /// P(fetch) at distance `d`.
-    pub fn at(&self, d: f64) -> f64 {
-        let eta = self.alpha + self.beta * (d - self.centre) / self.scale;
-        1.0 / (1.0 + (-eta).exp())
-    }
-
-    /// The weighted maximum-likelihood fit to success rates `y` (in [0, 1])
-    /// at `distances` with weights `w` (episodes), by Newton's method,
-    /// constrained to β ≤ 0. Rates strictly inside (0, 1) keep the optimum
-    /// finite.
-    pub fn fit(distances: &[f64], y: &[f64], w: &[f64]) -> LogisticCurve {
-        let total: f64 = w.iter().sum();
-        let centre = distances.iter().zip(w).map(|(d, w)| d * w).sum::<f64>() / total;
-        let var = distances
-            .iter()
-            .zip(w)
-            .map(|(d, w)| w * (d - centre).powi(2))
-            .sum::<f64>()
-            / total;
-        let scale = var.sqrt().max(1e-6);
-        let x: Vec<f64> = distances.iter().map(|d| (d - centre) / scale).collect();
-        let mean = y.iter().zip(w).map(|(y, w)| y * w).sum::<f64>() / total;
-        let logit = |p: f64| (p / (1.0 - p)).ln();
-        let mut curve = LogisticCurve {
-            alpha: logit(mean.clamp(1e-6, 1.0 - 1e-6)),
-            beta: 0.0,
-            centre,
-            scale,
-        };
-        let nll = |c: &LogisticCurve| -> f64 {
-            x.iter()
-                .zip(y)
-                .zip(w)
-                .map(|((&x, &y), &w)| {
-                    let eta = c.alpha + c.beta * x;
-                    // −[y·log p + (1−y)·log(1−p)] = log(1 + e^η) − y·η
-                    w * (softplus(eta) - y * eta)
-                })
-                .sum()
-        };
-        for _ in 0..100 {
-            let (mut g0, mut g1, mut h00, mut h01, mut h11) = (0.0, 0.0, 0.0, 0.0, 0.0);
-            for ((&x, &y), &w) in x.iter().zip(y).zip(w) {
-                let p = 1.0 / (1.0 + (-(curve.alpha + curve.beta * x)).exp());
-                let r = w * (y - p);
-                let v = w * p * (1.0 - p) + 1e-12;
-                g0 += r;
-                g1 += r * x;
-                h00 += v;
-                h01 += v * x;
-                h11 += v * x * x;
-            }
-            let det = h00 * h11 - h01 * h01;
-            if det.abs() < 1e-18 {
+/// The non-increasing least-squares fit of `y` with weights `w`
+/// (pool-adjacent-violators).
+pub fn fit_non_increasing(y: &[f64], w: &[f64]) -> Vec<f64> {
+    assert_eq!(y.len(), w.len());
+    // Blocks of (mean, weight, length), merged while a later block is higher.
+    let mut blocks: Vec<(f64, f64, usize)> = Vec::with_capacity(y.len());
+    for (&v, &wt) in y.iter().zip(w) {
+        blocks.push((v, wt, 1));
+        while blocks.len() > 1 {
+            let (m2, w2, n2) = blocks[blocks.len() - 1];
+            let (m1, w1, n1) = blocks[blocks.len() - 2];
+            if m2 <= m1 {
                 break;
             }
-            let step = [(h11 * g0 - h01 * g1) / det, (h00 * g1 - h01 * g0) / det];
-            // Damped Newton: halve the step until the likelihood does not get worse.
-            let before = nll(&curve);
-            let mut t = 1.0;
-            let mut next = curve;
-            for _ in 0..30 {
-                next.alpha = curve.alpha + t * step[0];
-                next.beta = (curve.beta + t * step[1]).min(0.0);
-                if nll(&next) <= before + 1e-12 {
-                    break;
-                }
-                t *= 0.5;
-            }
-            let moved = (next.alpha - curve.alpha).abs() + (next.beta - curve.beta).abs();
-            curve = next;
-            if moved < 1e-10 {
-                break;
-            }
+            blocks.truncate(blocks.len() - 2);
+            let wt = w1 + w2;
+            let mean = if wt > 0.0 {
+                (m1 * w1 + m2 * w2) / wt
+            } else {
+                0.5 * (m1 + m2)
+            };
+            blocks.push((mean, wt, n1 + n2));
         }
-        curve
     }
-
-    /// Where the curve crosses ½ within `[first, last]`, or the end it lies
-    /// beyond, with its censoring.
-    pub fn crossing(&self, first: f64, last: f64) -> (f64, Censoring) {
-        if self.at(first) < 0.5 {
-            return (first, Censoring::Below);
-        }
-        if self.at(last) >= 0.5 {
-            return (last, Censoring::Above);
-        }
-        // α + β·(d − centre)/scale = 0, with β < 0 here.
-        let d = self.centre - self.alpha * self.scale / self.beta;
-        (d.clamp(first, last), Censoring::None)
-    }
+    blocks
+        .into_iter()
+        .flat_map(|(m, _, n)| std::iter::repeat_n(m, n))
+        .collect()
 }
 
-fn softplus(x: f64) -> f64 {
-    if x > 30.0 {
-        x
-    } else {
-        x.exp().ln_1p()
+/// Where a non-increasing curve `p` over increasing `distances` crosses ½,
+/// joining rungs linearly. Below the first rung or beyond the last, the end
+/// rung is returned with its censoring.
+pub fn crossing(distances: &[f64], p: &[f64]) -> (f64, Censoring) {
+    assert!(!distances.is_empty() && distances.len() == p.len());
+    if p[0] < 0.5 {
+        return (distances[0], Censoring::Below);
     }
+    for k in 1..p.len() {
+        if p[k] < 0.5 {
+            let (d0, d1, p0, p1) = (distances[k - 1], distances[k], p[k - 1], p[k]);
+            let t = (p0 - 0.5) / (p0 - p1);
+            return (d0 + t * (d1 - d0), Censoring::None);
+        }
+    }
+    (distances[distances.len() - 1], Censoring::Above)
 }
 
 /// Successes and trials per rung, rungs in increasing distance.
@@ -197,10 +136,19 @@ fn tally(outcomes: &[EpisodeOutcome]) -> Vec<(f64, u32, u32)> {
     rungs
 }
 
+fn point_estimate(rungs: &[(f64, u32, u32)]) -> (f64, Censoring, Vec<f64>) {
+    let d: Vec<f64> = rungs.iter().map(|r| r.0).collect();
+    let y: Vec<f64> = rungs.iter().map(|r| r.2 as f64 / r.1 as f64).collect();
+    let w: Vec<f64> = rungs.iter().map(|r| r.1 as f64).collect();
+    let fit = fit_non_increasing(&y, &w);
+    let (x, c) = crossing(&d, &fit);
+    (x, c, fit)
+}
+
 /// d\* of `outcomes` (one episode per env, several envs per rung) with a 95%
-/// interval from `resamples` draws of the success curve (each rung's rate
-/// from its posterior, then the monotone logistic refitted), seeded by
-/// `seed`. `None` when there are no outcomes.
+/// interval from `resamples` draws of the success curve (each rung from its
+/// posterior, then made monotone), seeded by `seed`. `None` when there are
+/// no outcomes.
 pub fn ladder_score(
     outcomes: &[EpisodeOutcome],
     resamples: usize,
@@ -210,35 +158,28 @@ pub fn ladder_score(
         return None;
     }
     let rungs = tally(outcomes);
+    let (d_star, censored, fit) = point_estimate(&rungs);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut draws = Vec::with_capacity(resamples);
     let d: Vec<f64> = rungs.iter().map(|r| r.0).collect();
     let w: Vec<f64> = rungs.iter().map(|r| r.1 as f64).collect();
-    let (first, last) = (d[0], d[d.len() - 1]);
-    // The point estimate fits each rung's posterior mean (s + ½)/(n + 1):
-    // never exactly 0 or 1, so the fit stays finite when the rungs separate.
-    let y: Vec<f64> = rungs
-        .iter()
-        .map(|r| (r.2 as f64 + 0.5) / (r.1 as f64 + 1.0))
-        .collect();
-    let curve = LogisticCurve::fit(&d, &y, &w);
-    let (d_star, censored) = curve.crossing(first, last);
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     // Each rung's P(fetch) is drawn from its Jeffreys posterior
-    // Beta(s + ½, f + ½): five fetches in five episodes do not make a rung
-    // certain, and with rungs a metre or more apart a plain bootstrap
-    // collapses to nothing between two clean rungs.
+    // Beta(s + ½, f + ½) rather than resampled around p̂: five fetches in
+    // five episodes do not make a rung certain, and with rungs a metre or
+    // more apart a plain bootstrap collapses to nothing between two clean
+    // rungs and misses the truth there.
     let posteriors: Vec<Beta<f64>> = rungs
         .iter()
         .map(|r| {
             Beta::new(r.2 as f64 + 0.5, (r.1 - r.2) as f64 + 0.5).expect("positive parameters")
         })
         .collect();
-    let mut draws = Vec::with_capacity(resamples);
     let mut p = vec![0.0; rungs.len()];
     for _ in 0..resamples {
         for (x, post) in p.iter_mut().zip(&posteriors) {
-            *x = post.sample(&mut rng).clamp(1e-6, 1.0 - 1e-6);
+            *x = post.sample(&mut rng);
         }
-        draws.push(LogisticCurve::fit(&d, &p, &w).crossing(first, last).0);
+        draws.push(crossing(&d, &fit_non_increasing(&p, &w)).0);
     }
     let (lo, hi) = if draws.is_empty() {
         (d_star, d_star)
@@ -256,15 +197,20 @@ pub fn ladder_score(
         },
         curve: rungs
             .iter()
-            .map(|&(distance, episodes, successes)| RungPoint {
+            .zip(fit)
+            .map(|(&(distance, episodes, successes), fitted)| RungPoint {
                 distance,
                 episodes,
                 successes,
-                fitted: curve.at(distance),
+                fitted,
             })
             .collect(),
         treats_per_episode: outcomes.iter().map(|o| o.fetches as f64).sum::<f64>() / n,
-        mean_return: outcomes.iter().map(|o| o.episode_return as f64).sum::<f64>() / n,
+        mean_return: outcomes
+            .iter()
+            .map(|o| o.episode_return as f64)
+            .sum::<f64>()
+            / n,
         episodes: outcomes.len() as u32,
     })
 }
@@ -352,19 +298,20 @@ mod tests {
     }
 
     #[test]
-    fn the_logistic_fit_recovers_a_known_curve_and_stays_monotone() {
-        let d: Vec<f64> = (0..10).map(|i| i as f64).collect();
-        let truth = logistic(4.0, 1.0);
-        let y: Vec<f64> = d.iter().map(|&x| truth(x)).collect();
-        let fit = LogisticCurve::fit(&d, &y, &[10.0; 10]);
-        for &x in &d {
-            assert!((fit.at(x) - truth(x)).abs() < 1e-6, "at {x}");
-        }
-        let (c, censored) = fit.crossing(0.0, 9.0);
-        assert!((c - 4.0).abs() < 1e-6 && censored == Censoring::None, "{c}");
-        // Rising data cannot make a rising curve: β is held at 0.
-        let rising = LogisticCurve::fit(&[1.0, 2.0, 3.0], &[0.1, 0.5, 0.9], &[5.0; 3]);
-        assert!((rising.at(1.0) - rising.at(3.0)).abs() < 1e-9);
+    fn pool_adjacent_violators_gives_the_monotone_least_squares_fit() {
+        let fit = fit_non_increasing(&[1.0, 0.5, 0.75, 0.0], &[1.0, 1.0, 1.0, 1.0]);
+        assert_eq!(fit, vec![1.0, 0.625, 0.625, 0.0]);
+        let weighted = fit_non_increasing(&[0.2, 0.8], &[3.0, 1.0]);
+        assert!((weighted[0] - 0.35).abs() < 1e-12 && weighted[0] == weighted[1]);
+        let already = [0.9, 0.9, 0.4, 0.1];
+        assert_eq!(fit_non_increasing(&already, &[1.0; 4]), already.to_vec());
+    }
+
+    #[test]
+    fn the_crossing_is_interpolated_between_rungs() {
+        let (d, c) = crossing(&[1.0, 2.0, 3.0], &[1.0, 0.75, 0.25]);
+        assert_eq!(c, Censoring::None);
+        assert!((d - 2.5).abs() < 1e-12, "{d}");
     }
 
     #[test]
