@@ -65,7 +65,7 @@ pub struct EvalArgs {
     envs_per_rung: usize,
     /// The longest treat distance scored, m (both protocols): beyond the
     /// training curriculum's d_max, on a map grown to hold it.
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = 40.0)]
     max_distance: f32,
     /// Saturate: envs per terrain.
     #[arg(long, default_value_t = 16)]

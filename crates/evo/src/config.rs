@@ -111,7 +111,7 @@ impl Default for EvaluationConfig {
         EvaluationConfig {
             rungs: 16,
             envs_per_rung: 8,
-            max_distance: 20.0,
+            max_distance: 40.0,
             seed: 1000,
             stochastic: false,
         }

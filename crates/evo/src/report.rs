@@ -74,9 +74,9 @@ impl Snapshot {
         self.union_interval(species).map(|u| u.d_star)
     }
 
-    /// The union's d\* with its interval (the mean of the terrains' ends:
-    /// never narrower than the truth); `None` until every active terrain is
-    /// scored.
+    /// The union's d\* with its interval (the terrains' independent errors
+    /// in quadrature, [`ScoreInterval::mean_of`]); `None` until every active
+    /// terrain is scored.
     pub fn union_interval(&self, species: i64) -> Option<ScoreInterval> {
         let s: Option<Vec<ScoreInterval>> = self
             .terrains

@@ -114,7 +114,8 @@ pub struct Stat {
     pub sd: f64,
     /// Seeds.
     pub n: usize,
-    /// The seeds' 95% intervals averaged end by end (for one seed, its own).
+    /// The interval of the mean over seeds (errors in quadrature, see
+    /// [`ScoreInterval::mean_of`]; for one seed, its own).
     pub interval: ScoreInterval,
 }
 
@@ -1001,7 +1002,7 @@ pub fn summary(
         .sum::<usize>();
     let _ = writeln!(
         out,
-        "{} of {} children trained ({} arms × {} seed(s) × {} famil{}); every child {} env steps. Scores: d* (m), the treat distance fetched with probability ½, from a ladder of {} rungs up to {} m × {} episodes each per terrain, {}, with 95% intervals; union = mean over the family's terrains (its interval: the mean of the ends). A comparison is *shown* only when the intervals separate.{}\n",
+        "{} of {} children trained ({} arms × {} seed(s) × {} famil{}); every child {} env steps. Scores: d* (m), the treat distance fetched with probability ½, from a ladder of {} rungs up to {} m × {} episodes each per terrain, {}, with 95% intervals; union = mean over the family's terrains (their independent errors in quadrature). A comparison is *shown* only when the intervals separate.{}\n",
         done,
         runs.len(),
         cfg.arms().len(),
@@ -1256,6 +1257,6 @@ mod tests {
         top.censored = Censoring::Above;
         assert_eq!(Stat::text(Stat::of(&[top])), "≥ 20.000 [18.00, 20.00]");
         let two = Stat::of(&[s(2.0, 0.5), s(4.0, 0.5)]).unwrap();
-        assert_eq!(Stat::text(Some(two)), "3.000 ± 1.414 [2.50, 3.50]");
+        assert_eq!(Stat::text(Some(two)), "3.000 ± 1.414 [2.65, 3.35]");
     }
 }

@@ -62,15 +62,20 @@ impl ScoreInterval {
         self.lo > other.hi
     }
 
-    /// The mean of several scores (a union of terrains). Its interval is the
-    /// mean of the ends, which is what it would be if the terrains' errors
-    /// were perfectly correlated: never narrower than the truth.
+    /// The mean of several independently measured scores (a union of
+    /// terrains, or seeds). Each terrain is scored by its own episodes, so
+    /// the errors add in quadrature, each side of the interval on its own:
+    /// `lo = mean − √Σ(dᵢ − loᵢ)² / n`, `hi = mean + √Σ(hiᵢ − dᵢ)² / n`.
     pub fn mean_of(scores: &[ScoreInterval]) -> Option<ScoreInterval> {
         if scores.is_empty() {
             return None;
         }
         let n = scores.len() as f64;
         let avg = |f: fn(&ScoreInterval) -> f64| scores.iter().map(f).sum::<f64>() / n;
+        let spread = |f: fn(&ScoreInterval) -> f64| {
+            scores.iter().map(|s| f(s).powi(2)).sum::<f64>().sqrt() / n
+        };
+        let d_star = avg(|s| s.d_star);
         let censored = if scores.iter().any(|s| s.censored == Censoring::Above) {
             Censoring::Above
         } else if scores.iter().all(|s| s.censored == Censoring::Below) {
@@ -79,9 +84,9 @@ impl ScoreInterval {
             Censoring::None
         };
         Some(ScoreInterval {
-            d_star: avg(|s| s.d_star),
-            lo: avg(|s| s.lo),
-            hi: avg(|s| s.hi),
+            d_star,
+            lo: d_star - spread(|s| s.d_star - s.lo),
+            hi: d_star + spread(|s| s.hi - s.d_star),
             censored,
         })
     }
@@ -198,9 +203,14 @@ mod tests {
     }
 
     #[test]
-    fn a_union_averages_points_and_ends() {
+    fn a_union_averages_points_and_adds_independent_errors_in_quadrature() {
         let u = ScoreInterval::mean_of(&[s(2.0, 1.0, 3.0), s(4.0, 3.0, 7.0)]).unwrap();
-        assert_eq!((u.d_star, u.lo, u.hi), (3.0, 2.0, 5.0));
+        assert_eq!(u.d_star, 3.0);
+        assert!((u.lo - (3.0 - 2f64.sqrt() / 2.0)).abs() < 1e-12, "{u}");
+        assert!((u.hi - (3.0 + 10f64.sqrt() / 2.0)).abs() < 1e-12, "{u}");
+        // One score is its own union.
+        let one = s(5.0, 4.0, 6.5);
+        assert_eq!(ScoreInterval::mean_of(&[one]), Some(one));
         assert!(ScoreInterval::mean_of(&[]).is_none());
     }
 }

@@ -47,7 +47,7 @@ impl Default for LadderPlan {
     fn default() -> Self {
         LadderPlan {
             min: 0.5,
-            max: 20.0,
+            max: 40.0,
             rungs: 16,
             envs_per_rung: 8,
         }
