@@ -130,7 +130,7 @@ fn summarise(run: &Path, seed: u64, minutes: f64, scores: Vec<TerrainEval>) -> R
 
 /// `pedigree bench learn-curve`.
 pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
-    if args.seeds == 0 || !(args.minutes > 0.0) {
+    if args.seeds == 0 || !args.minutes.is_finite() || args.minutes <= 0.0 {
         bail!("--seeds must be at least 1 and --minutes positive");
     }
     let cfg = TrainConfig::from_file(&args.job)?;

@@ -12,9 +12,9 @@
 //!
 //! Real success curves are a plateau below 1 (the policy falls or misses at
 //! any distance now and then) ending in a cliff where its reach ends. A
-//! two-parameter logistic cannot bend that way: on a flat specialist it put
-//! d\* at 5.3 m where the saturating curriculum settled at 9.3 m; the free
-//! monotone fit gave 8.6 m. Pure arithmetic: no physics here.
+//! two-parameter logistic cannot bend that way: on a flat specialist
+//! (ladder to 20 m) it put d\* at 5.3 m where the saturating curriculum
+//! settled at 9.3 m; the free monotone fit gave 8.6 m. Pure arithmetic: no physics here.
 
 use pedigree_proto::{Censoring, ScoreInterval};
 use rand::{Rng, SeedableRng};
