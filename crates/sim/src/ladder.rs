@@ -143,20 +143,26 @@ pub fn run_episodes(
         })
         .collect();
     let mut active: Vec<usize> = (0..n).collect();
+    // Observations of the running envs, packed in `active` order. Each step
+    // writes an env's next observation straight into its packed slot of the
+    // next round, so no observation is computed twice.
     let mut obs = vec![0.0f32; n * d];
+    let mut next = vec![0.0f32; n * d];
     let mut actions = vec![0.0f32; n * a];
-    let mut scratch = vec![0.0f32; d];
+    for (j, &i) in active.iter().enumerate() {
+        env.envs()[i].write_obs(&mut obs[j * d..(j + 1) * d]);
+    }
     while !active.is_empty() {
         let k = active.len();
-        for (j, &i) in active.iter().enumerate() {
-            env.envs()[i].write_obs(&mut obs[j * d..(j + 1) * d]);
-        }
         policy.act(&obs[..k * d], &mut actions[..k * a]);
         let mut still = Vec::with_capacity(k);
         for (j, &i) in active.iter().enumerate() {
-            let info = env
-                .env_mut(i)
-                .step(&actions[j * a..(j + 1) * a], &mut scratch);
+            // An env that ends here leaves its slot to the next one that runs on.
+            let slot = still.len();
+            let info = env.env_mut(i).step(
+                &actions[j * a..(j + 1) * a],
+                &mut next[slot * d..(slot + 1) * d],
+            );
             let o = &mut outcomes[i];
             o.steps += 1;
             o.fetches += info.fetched as u32;
@@ -165,6 +171,7 @@ pub fn run_episodes(
                 still.push(i);
             }
         }
+        std::mem::swap(&mut obs, &mut next);
         active = still;
     }
     Ok(outcomes)
