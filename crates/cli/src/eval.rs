@@ -149,12 +149,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     } else if args.env.is_none() {
         bail!("give --terrains, or an --env file whose `terrains` to evaluate on");
     }
-    let plan = LadderPlan {
-        min: env_cfg.task.curriculum.d_min.max(0.1),
-        max: args.max_distance,
-        rungs: args.rungs,
-        envs_per_rung: args.envs_per_rung,
-    };
+    let plan = args.ladder_plan(&env_cfg);
     if !(args.max_distance.is_finite() && args.max_distance <= 98.0) {
         bail!(
             "--max-distance {}: at most 98 m (the scoring map must hold it)",
@@ -281,12 +276,7 @@ pub fn ladder_of_checkpoint(
     seed: u64,
 ) -> Result<Vec<TerrainEval>> {
     let args = EvalArgs::defaults_for(checkpoint, seed);
-    let plan = LadderPlan {
-        min: env_cfg.task.curriculum.d_min.max(0.1),
-        max: args.max_distance,
-        rungs: args.rungs,
-        envs_per_rung: args.envs_per_rung,
-    };
+    let plan = args.ladder_plan(env_cfg);
     let layout = VecEnv::layout_of(env_cfg)?;
     let spec = pedigree_learn::EnvSpec::of_layout(&layout);
     let loaded = checkpoint::load(checkpoint, &spec, Device::Cpu)
@@ -300,6 +290,17 @@ pub fn ladder_of_checkpoint(
 }
 
 impl EvalArgs {
+    /// The ladder these arguments ask for on `env_cfg`: from its curriculum's
+    /// d_min (at least 0.1 m) to `--max-distance`.
+    fn ladder_plan(&self, env_cfg: &EnvConfig) -> LadderPlan {
+        LadderPlan {
+            min: env_cfg.task.curriculum.d_min.max(0.1),
+            max: self.max_distance,
+            rungs: self.rungs,
+            envs_per_rung: self.envs_per_rung,
+        }
+    }
+
     /// The defaults of `pedigree eval CHECKPOINT` (ladder, both actions).
     fn defaults_for(checkpoint: &std::path::Path, seed: u64) -> EvalArgs {
         use clap::Parser;

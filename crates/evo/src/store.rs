@@ -666,7 +666,9 @@ impl Store {
         let mut out = Vec::new();
         for row in rows {
             let (mut e, censored, sampled) = row?;
-            e.interval.censored = parse_censoring(&censored)?;
+            e.interval.censored = Censoring::from_name(&censored).ok_or_else(|| {
+                anyhow!("unknown censoring `{censored}` in the evaluations table")
+            })?;
             if let Some(text) = sampled {
                 e.sampled = Some(serde_json::from_str(&text).with_context(|| {
                     format!(
@@ -979,23 +981,6 @@ fn insert_terrain(
     Ok(tx.last_insert_rowid())
 }
 
-fn parse_censoring(s: &str) -> Result<Censoring> {
-    Ok(match s {
-        "none" => Censoring::None,
-        "below" => Censoring::Below,
-        "above" => Censoring::Above,
-        _ => bail!("unknown censoring `{s}` in the evaluations table"),
-    })
-}
-
-fn censoring_str(c: Censoring) -> &'static str {
-    match c {
-        Censoring::None => "none",
-        Censoring::Below => "below",
-        Censoring::Above => "above",
-    }
-}
-
 fn insert_score(tx: &Transaction, species: i64, s: &Score, job: i64, t: f64) -> Result<()> {
     let finite = |i: &ScoreInterval| {
         i.d_star.is_finite() && i.lo.is_finite() && i.hi.is_finite() && i.lo <= i.hi
@@ -1027,7 +1012,7 @@ fn insert_score(tx: &Transaction, species: i64, s: &Score, job: i64, t: f64) -> 
             t,
             s.score.lo,
             s.score.hi,
-            censoring_str(s.score.censored),
+            s.score.censored.name(),
             s.sampled.as_ref().map(json),
         ],
     )

@@ -863,12 +863,12 @@ impl Verdict {
     }
 }
 
-/// How a CSV names a censoring.
+/// How the table's CSV names a censoring: empty for none.
 fn censored_name(c: Censoring) -> &'static str {
-    match c {
-        Censoring::None => "",
-        Censoring::Below => "below",
-        Censoring::Above => "above",
+    if c == Censoring::None {
+        ""
+    } else {
+        c.name()
     }
 }
 

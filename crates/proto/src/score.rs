@@ -21,6 +21,22 @@ pub enum Censoring {
 }
 
 impl Censoring {
+    /// Its name in files and the store: `none`, `below` or `above` (as serde writes it).
+    pub fn name(self) -> &'static str {
+        match self {
+            Censoring::None => "none",
+            Censoring::Below => "below",
+            Censoring::Above => "above",
+        }
+    }
+
+    /// The censoring called `name` (see [`Censoring::name`]).
+    pub fn from_name(name: &str) -> Option<Censoring> {
+        [Censoring::None, Censoring::Below, Censoring::Above]
+            .into_iter()
+            .find(|c| c.name() == name)
+    }
+
     /// The prefix a printed score carries: `≤ `, `≥ ` or nothing.
     pub fn prefix(self) -> &'static str {
         match self {
@@ -189,6 +205,28 @@ mod tests {
             "a child must be shown above both parents"
         );
         assert_eq!(Verdict::above_all(&child, &[]), Verdict::NotShown);
+    }
+
+    #[test]
+    fn censoring_names_round_trip_and_match_serde() {
+        for c in [Censoring::None, Censoring::Below, Censoring::Above] {
+            assert_eq!(Censoring::from_name(c.name()), Some(c));
+            assert_eq!(serde_name(c), c.name());
+        }
+        assert_eq!(Censoring::from_name("sideways"), None);
+    }
+
+    /// What serde writes for `c` (through TOML, which this crate has).
+    fn serde_name(c: Censoring) -> String {
+        #[derive(Serialize)]
+        struct W {
+            c: Censoring,
+        }
+        let t = toml::to_string(&W { c }).unwrap();
+        t.trim()
+            .trim_start_matches("c = ")
+            .trim_matches('"')
+            .to_string()
     }
 
     #[test]

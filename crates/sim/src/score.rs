@@ -181,20 +181,9 @@ pub fn ladder_score(
         }
         draws.push(crossing(&d, &fit_non_increasing(&p, &w)).0);
     }
-    let (lo, hi) = if draws.is_empty() {
-        (d_star, d_star)
-    } else {
-        draws.sort_by(f64::total_cmp);
-        (quantile(&draws, 0.025), quantile(&draws, 0.975))
-    };
     let n = outcomes.len() as f64;
     Some(LadderScore {
-        score: ScoreInterval {
-            d_star,
-            lo: lo.min(d_star),
-            hi: hi.max(d_star),
-            censored,
-        },
+        score: interval_of(d_star, censored, draws),
         curve: rungs
             .iter()
             .zip(fit)
@@ -246,18 +235,24 @@ pub fn median_with_interval(values: &[f64], resamples: usize, seed: u64) -> Opti
         }
         draws.push(median(&mut sample));
     }
-    draws.sort_by(f64::total_cmp);
+    Some(interval_of(d_star, Censoring::None, draws))
+}
+
+/// `d_star` with the 95% percentile interval of `draws` (widened to hold
+/// `d_star`; no draws: the point itself).
+fn interval_of(d_star: f64, censored: Censoring, mut draws: Vec<f64>) -> ScoreInterval {
     let (lo, hi) = if draws.is_empty() {
         (d_star, d_star)
     } else {
+        draws.sort_by(f64::total_cmp);
         (quantile(&draws, 0.025), quantile(&draws, 0.975))
     };
-    Some(ScoreInterval {
+    ScoreInterval {
         d_star,
         lo: lo.min(d_star),
         hi: hi.max(d_star),
-        censored: Censoring::None,
-    })
+        censored,
+    }
 }
 
 #[cfg(test)]
