@@ -42,6 +42,27 @@ fn terrain_render_refuses_a_bad_genome_clearly() {
 }
 
 #[test]
+fn a_sim_with_more_lanes_than_envs_is_refused_before_it_joins() {
+    for (envs, lanes) in [("2", "3"), ("2", "0")] {
+        let err = fail(pedigree().args([
+            "sim",
+            "--job",
+            "no-such-job",
+            "--envs",
+            envs,
+            "--lanes",
+            lanes,
+            "--connect-timeout",
+            "0.1",
+        ]));
+        assert!(
+            err.contains(&format!("{lanes} lanes for {envs} envs")),
+            "{err}"
+        );
+    }
+}
+
+#[test]
 fn bench_sim_json_prints_its_figures() {
     let out = succeed(pedigree().args([
         "bench",

@@ -152,7 +152,8 @@ fn services(job: &str) -> String {
 #[test]
 fn a_child_job_runs_as_a_graph_and_its_checkpoint_names_both_parents() {
     let dir = tempfile::tempdir().unwrap();
-    let job = child_job(dir.path(), "g-child", 3, "");
+    // Two lanes per sim actor: four actors of 2 envs join, ids 0..=3.
+    let job = child_job(dir.path(), "g-child", 3, "lanes = 2");
     let runs = dir.path().join("runs");
     let out = succeed(&mut launch(&job, &runs));
     let stderr = String::from_utf8_lossy(&out.stderr);
@@ -191,11 +192,20 @@ fn a_child_job_runs_as_a_graph_and_its_checkpoint_names_both_parents() {
     assert!(column(&csv, "loss/bc_mu")
         .iter()
         .all(|x| x.is_finite() && *x > 0.0));
+    let membership = std::fs::read_to_string(job_dir.join("membership.log")).unwrap();
+    for id in 0..4 {
+        assert!(
+            membership.contains(&format!("sim {id} (pid")) && membership.contains("with 2 envs"),
+            "lane {id} did not join with 2 envs:\n{membership}"
+        );
+    }
+    assert!(membership.contains("4 actors, 8 envs"), "{membership}");
     for f in [
         "launcher-0.csv",
         "learner-0.csv",
+        // One metrics file per sim process, named by its first lane.
         "sim-0.csv",
-        "sim-1.csv",
+        "sim-2.csv",
         "expert-0.csv",
         "expert-1.csv",
     ] {
@@ -253,7 +263,8 @@ fn a_running_job_survives_a_killed_sim_takes_attached_ones_and_stops_cleanly() {
         assert!(column(&csv, c).iter().all(|x| x.is_finite()), "NaN in {c}");
     }
 
-    // Attach a third sim actor (4 rough envs): the env count rises to 12.
+    // Attach a third sim actor (4 rough envs in two lanes, ids 9 and 10):
+    // the env count rises to 12.
     let mut attached = pedigree()
         .args([
             "sim",
@@ -263,6 +274,8 @@ fn a_running_job_survives_a_killed_sim_takes_attached_ones_and_stops_cleanly() {
             "9",
             "--envs",
             "4",
+            "--lanes",
+            "2",
             "--terrain",
             "rough",
         ])
@@ -272,7 +285,7 @@ fn a_running_job_survives_a_killed_sim_takes_attached_ones_and_stops_cleanly() {
     wait_for("the attached sim to count", &log, || {
         last(&job_csv(&run, "g-life"), "envs") == Some(12.0)
     });
-    // Detach it (SIGTERM): back to 8.
+    // Detach it (SIGTERM): both lanes say bye, back to 8.
     unsafe { libc_kill(attached.id(), 15) };
     assert!(attached.wait().unwrap().success());
     wait_for("the detached sim to leave", &log, || {

@@ -145,7 +145,8 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
         s("--dir"),
         job_dir.display().to_string(),
         s("--expect-sims"),
-        sims.len().to_string(),
+        // Each lane joins as an actor of its own.
+        sims.iter().map(|p| p.lanes).sum::<usize>().to_string(),
         s("--device"),
         opts.device.clone(),
     ];
@@ -206,6 +207,8 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
                 plan.id.to_string(),
                 s("--envs"),
                 plan.envs.to_string(),
+                s("--lanes"),
+                plan.lanes.to_string(),
                 s("--terrain-index"),
                 terrains.join(","),
                 s("--config"),

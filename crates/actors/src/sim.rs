@@ -1,6 +1,11 @@
 //! `pedigree sim`: a sim actor. It owns `B` envs on one thread; each control
 //! step it writes the batch straight into a loaned obs sample, publishes it,
 //! and waits (on a wait set, not spinning) for that step's actions.
+//!
+//! With `lanes` > 1 the envs are split into that many lanes, each joining the
+//! job as an actor of its own (ids `id`, `id + 1`, …). The learner serves each
+//! batch as it arrives, so while it computes one lane's actions this thread
+//! steps another: sim and learner overlap instead of taking turns.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -8,10 +13,13 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
+use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use pedigree_proto::ipc::{
-    ActionKind, BatchHeader, BatchKind, BatchLayout, BatchSectionsMut, Role, IPC_LAYOUT_VERSION,
+    ActionHeader, ActionKind, BatchHeader, BatchKind, BatchLayout, BatchSectionsMut, Role,
+    IPC_LAYOUT_VERSION,
 };
 use pedigree_proto::{EnvConfig, TerrainGenome, TrainConfig};
 use pedigree_sim::{StepBuffers, VecEnv};
@@ -28,6 +36,9 @@ pub struct SimOptions {
     pub id: u32,
     /// Envs `B`.
     pub envs: usize,
+    /// Lanes the envs are split into (1: no overlap); lane `k` joins as
+    /// actor `id + k`.
+    pub lanes: usize,
     /// Indices into the job's `env.terrains` (empty: all).
     pub terrain_indices: Vec<usize>,
     /// Terrains by kind name (`rough`) or genome (`rough:0.5`), matched
@@ -110,10 +121,194 @@ fn publish_batch(
     Ok(header.sent_ns)
 }
 
+/// Envs of lane `k` when `envs` are split into `lanes` (the first ones get
+/// the remainder).
+fn lane_envs(envs: usize, lanes: usize, k: usize) -> usize {
+    envs / lanes + usize::from(k < envs % lanes)
+}
+
+/// One lane of a sim actor: its envs, its actor id and its action stream.
+struct Lane {
+    id: u32,
+    env: VecEnv,
+    batch: BatchLayout,
+    /// Lane terrain index → job terrain index.
+    local_to_job: Vec<u32>,
+    subscriber: Subscriber<Ipc, [f32], ActionHeader>,
+    /// Kept alive for the subscriber and the lane's listener.
+    _actions: ActionService,
+    seq: u64,
+    joined: bool,
+    last_hello: Option<Instant>,
+    sent_at_ns: u64,
+    /// Told to stop (or to leave) by the learner.
+    done: bool,
+}
+
+/// What every lane shares: the obs stream, the batch header fields and the
+/// counters the actor reports.
+struct Shared<'a> {
+    opts: &'a SimOptions,
+    pid: u32,
+    layout_hash: u64,
+    obs_dim: usize,
+    action_dim: usize,
+    publisher: Publisher<Ipc, [u8], BatchHeader>,
+    notifier: Notifier<Ipc>,
+    resets: u64,
+    nan_resets: u64,
+    fetches: u64,
+}
+
+impl Shared<'_> {
+    fn header(&self, lane: &Lane, kind: BatchKind, policy_version: u64) -> BatchHeader {
+        BatchHeader {
+            layout_version: IPC_LAYOUT_VERSION,
+            kind: kind as u32,
+            layout_hash: self.layout_hash,
+            actor_id: lane.id,
+            pid: self.pid,
+            seq: lane.seq,
+            envs: lane.batch.envs as u32,
+            obs_dim: self.obs_dim as u32,
+            action_dim: self.action_dim as u32,
+            reserved: 0,
+            policy_version,
+            sent_ns: 0,
+        }
+    }
+
+    fn send_empty(&self, lane: &Lane, kind: BatchKind) -> Result<()> {
+        let empty = BatchLayout {
+            envs: 0,
+            obs_dim: self.obs_dim,
+        };
+        // `envs` stays the lane's: a hello tells the learner the lane's size.
+        let h = self.header(lane, kind, 0);
+        publish_batch(&self.publisher, &self.notifier, empty, h, |_| Ok(())).map(|_| ())
+    }
+
+    /// Handles one action message for `lane`. Returns whether it was a step
+    /// (for the steps/s figure) and its round trip, µs.
+    fn handle(&mut self, lane: &mut Lane, h: ActionHeader, payload: &[f32]) -> Result<Option<f64>> {
+        let id = lane.id;
+        let b = lane.batch.envs;
+        let a = self.action_dim;
+        ipc::check_version("action message", h.layout_version)?;
+        match ActionKind::from_u32(h.kind) {
+            Some(ActionKind::Stop) => {
+                eprintln!("sim {id}: stopped by the learner");
+                lane.done = true;
+                Ok(None)
+            }
+            Some(ActionKind::Refuse) => {
+                bail!(
+                    "sim {id}: refused by the learner of job {} (see its log)",
+                    self.opts.job
+                );
+            }
+            Some(ActionKind::Restart) => {
+                lane.joined = true;
+                if payload.len() == b {
+                    // A predecessor's (or a checkpoint's) curriculum distances.
+                    let mut snaps = lane.env.snapshot();
+                    for (snap, &d) in snaps.iter_mut().zip(payload) {
+                        snap.distance = d;
+                    }
+                    lane.env.restore(&snaps)?;
+                } else if !payload.is_empty() {
+                    bail!(
+                        "sim {id}: {} curriculum distances for {b} envs",
+                        payload.len()
+                    );
+                }
+                lane.env.restart(h.epoch);
+                lane.seq += 1;
+                let fresh = self.header(lane, BatchKind::Fresh, h.policy_version);
+                let (env, local_to_job, batch) = (&mut lane.env, &lane.local_to_job, lane.batch);
+                lane.sent_at_ns =
+                    publish_batch(&self.publisher, &self.notifier, batch, fresh, |sec| {
+                        env.observe(sec.obs)?;
+                        sec.reward.fill(0.0);
+                        sec.terminated.fill(0);
+                        sec.truncated.fill(0);
+                        for (i, e) in env.envs().iter().enumerate() {
+                            sec.terrain[i] = local_to_job[e.terrain_id() as usize];
+                            sec.distance[i] = e.curriculum().distance();
+                        }
+                        Ok(())
+                    })?;
+                Ok(None)
+            }
+            Some(ActionKind::Act) => {
+                if h.seq != lane.seq {
+                    // An answer to a batch before a restart: stale.
+                    return Ok(None);
+                }
+                let now = ipc::monotonic_ns();
+                let rtt = now
+                    .saturating_sub(lane.sent_at_ns)
+                    .saturating_sub(h.service_ns);
+                if payload.len() != b * a {
+                    bail!("sim {id}: {} actions for {b} envs × {a}", payload.len());
+                }
+                lane.seq += 1;
+                let step = self.header(lane, BatchKind::Step, h.policy_version);
+                let (env, local_to_job, batch) = (&mut lane.env, &lane.local_to_job, lane.batch);
+                let mut summary = None;
+                lane.sent_at_ns =
+                    publish_batch(&self.publisher, &self.notifier, batch, step, |sec| {
+                        // The envs write their results straight into the sample.
+                        summary = Some(env.step(
+                            payload,
+                            StepBuffers {
+                                obs: sec.obs,
+                                reward: sec.reward,
+                                done: sec.terminated,
+                                truncated: sec.truncated,
+                                terrain_id: sec.terrain,
+                            },
+                        )?);
+                        for t in sec.terrain.iter_mut() {
+                            *t = local_to_job[*t as usize];
+                        }
+                        for (i, e) in env.envs().iter().enumerate() {
+                            sec.distance[i] = e.curriculum().distance();
+                        }
+                        Ok(())
+                    })?;
+                if let Some(s) = summary {
+                    self.resets += s.episodes_ended as u64;
+                    self.nan_resets += s.nan_resets as u64;
+                    self.fetches += s.fetches as u64;
+                }
+                Ok(Some(rtt as f64 / 1e3))
+            }
+            None => bail!("sim {id}: unknown action kind {}", h.kind),
+        }
+    }
+}
+
 /// Runs a sim actor until the learner stops it, it is signalled, or the
 /// learner goes away.
 pub fn run(opts: &SimOptions, stop: Arc<AtomicBool>) -> Result<()> {
     let pid = std::process::id();
+    if opts.lanes == 0 || opts.lanes > opts.envs {
+        bail!(
+            "sim actor {}: {} lanes for {} envs (each lane needs at least one env)",
+            opts.id,
+            opts.lanes,
+            opts.envs
+        );
+    }
+    let last_id = opts.id.checked_add(opts.lanes as u32 - 1).ok_or_else(|| {
+        anyhow!(
+            "sim actor {}: ids {}..+{} overflow",
+            opts.id,
+            opts.id,
+            opts.lanes
+        )
+    })?;
     let node = ipc::node(&format!("pedigree-sim-{}-{}", opts.job, opts.id))?;
     ipc::clean_dead_nodes();
     let obs_service = ObsService::open(&node, &opts.job, opts.connect_timeout)?;
@@ -148,31 +343,72 @@ pub fn run(opts: &SimOptions, stop: Arc<AtomicBool>) -> Result<()> {
             );
         }
     }
-    let env_cfg = actor_env(terrain_base, opts.id, opts.envs, &indices)?;
-    let mut env = VecEnv::new(env_cfg)?;
-    env.set_threads(1);
-    let (b, d, a) = (env.num_envs(), env.obs_dim(), env.action_dim());
-    let layout_hash = env.layout().hash();
-    // Refused at connect: a different layout never sends a batch.
-    attrs.check(&opts.job, layout_hash, d, a)?;
-
-    let batch = BatchLayout {
-        envs: b,
-        obs_dim: d,
-    };
-    let publisher = obs_service.publisher(batch.bytes())?;
-    let notifier = obs_service.notifier()?;
-    let actions = ActionService::open(&node, &opts.job, opts.id, pid)?;
-    let subscriber = actions
-        .pubsub
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow!("action subscriber: {e:?}"))?;
-    let listener = ipc::listener(&actions.event, "action")?;
     let waitset = ipc::waitset()?;
-    let _guard = waitset
-        .attach_notification(&listener)
-        .map_err(|e| anyhow!("wait set: {e:?}"))?;
+    let mut lanes = Vec::with_capacity(opts.lanes);
+    // Apart from the lanes: the wait set's guards borrow them.
+    let mut listeners: Vec<Listener<Ipc>> = Vec::with_capacity(opts.lanes);
+    let mut dims = None;
+    for k in 0..opts.lanes {
+        let id = opts.id + k as u32;
+        let env_cfg = actor_env(
+            terrain_base,
+            id,
+            lane_envs(opts.envs, opts.lanes, k),
+            &indices,
+        )?;
+        let mut env = VecEnv::new(env_cfg)?;
+        env.set_threads(1);
+        let (b, d, a) = (env.num_envs(), env.obs_dim(), env.action_dim());
+        let layout_hash = env.layout().hash();
+        // Refused at connect: a different layout never sends a batch.
+        attrs.check(&opts.job, layout_hash, d, a)?;
+        dims = Some((layout_hash, d, a));
+        let actions = ActionService::open(&node, &opts.job, id, pid)?;
+        let subscriber = actions
+            .pubsub
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow!("action subscriber: {e:?}"))?;
+        listeners.push(ipc::listener(&actions.event, "action")?);
+        lanes.push(Lane {
+            id,
+            env,
+            batch: BatchLayout {
+                envs: b,
+                obs_dim: d,
+            },
+            local_to_job: indices.iter().map(|&t| t as u32).collect(),
+            subscriber,
+            _actions: actions,
+            seq: 0,
+            joined: false,
+            last_hello: None,
+            sent_at_ns: 0,
+            done: false,
+        });
+    }
+    let (layout_hash, d, a) = dims.expect("at least one lane");
+    let _guards = listeners
+        .iter()
+        .map(|l| {
+            waitset
+                .attach_notification(l)
+                .map_err(|e| anyhow!("wait set: {e:?}"))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let largest = lanes.iter().map(|l| l.batch.bytes()).max().unwrap_or(0);
+    let mut shared = Shared {
+        opts,
+        pid,
+        layout_hash,
+        obs_dim: d,
+        action_dim: a,
+        publisher: obs_service.publisher(largest)?,
+        notifier: obs_service.notifier()?,
+        resets: 0,
+        nan_resets: 0,
+        fetches: 0,
+    };
     let mut metrics = Reporter::new(
         &node,
         &opts.job,
@@ -180,171 +416,104 @@ pub fn run(opts: &SimOptions, stop: Arc<AtomicBool>) -> Result<()> {
         opts.id,
         opts.metrics_dir.as_deref(),
     )?;
-
-    let header = |kind: BatchKind, seq: u64, policy_version: u64| BatchHeader {
-        layout_version: IPC_LAYOUT_VERSION,
-        kind: kind as u32,
-        layout_hash,
-        actor_id: opts.id,
-        pid,
-        seq,
-        envs: b as u32,
-        obs_dim: d as u32,
-        action_dim: a as u32,
-        reserved: 0,
-        policy_version,
-        sent_ns: 0,
+    let ids = if opts.lanes == 1 {
+        format!("{}", opts.id)
+    } else {
+        format!("{}..={last_id} ({} lanes)", opts.id, opts.lanes)
     };
-    let empty = BatchLayout {
-        envs: 0,
-        obs_dim: d,
-    };
-    let send_empty = |kind: BatchKind, seq: u64| -> Result<()> {
-        publish_batch(&publisher, &notifier, empty, header(kind, seq, 0), |_| {
-            Ok(())
-        })
-        .map(|_| ())
-    };
-    let local_to_job: Vec<u32> = indices.iter().map(|&t| t as u32).collect();
-    let mut seq: u64 = 0;
-    let mut joined = false;
-    let mut last_hello: Option<Instant> = None;
-    let mut sent_at_ns = 0u64;
-    let (mut resets, mut nan_resets, mut fetches) = (0u64, 0u64, 0u64);
     eprintln!(
-        "sim {} (pid {pid}): {b} envs on {:?}, joining job {}",
-        opts.id, indices, opts.job
+        "sim {ids} (pid {pid}): {} envs on {:?}, joining job {}",
+        opts.envs, indices, opts.job
     );
     loop {
         if stop.load(Ordering::Relaxed) {
-            send_empty(BatchKind::Bye, seq)?;
-            eprintln!("sim {}: signalled, leaving the job", opts.id);
+            for lane in lanes.iter().filter(|l| !l.done) {
+                shared.send_empty(lane, BatchKind::Bye)?;
+            }
+            eprintln!("sim {ids}: signalled, leaving the job");
             return Ok(());
         }
-        if !joined && last_hello.is_none_or(|t| t.elapsed() >= Duration::from_millis(500)) {
-            // Repeated until the learner answers: it may not subscribe yet.
-            send_empty(BatchKind::Hello, seq)?;
-            last_hello = Some(Instant::now());
+        if lanes.iter().all(|l| l.done) {
+            return Ok(());
         }
+        for lane in lanes.iter_mut() {
+            if !lane.joined
+                && lane
+                    .last_hello
+                    .is_none_or(|t| t.elapsed() >= Duration::from_millis(500))
+            {
+                // Repeated until the learner answers: it may not subscribe yet.
+                shared.send_empty(lane, BatchKind::Hello)?;
+                lane.last_hello = Some(Instant::now());
+            }
+        }
+        let envs = opts.envs as f64;
+        let mean_d = lanes
+            .iter()
+            .flat_map(|l| l.env.envs())
+            .map(|e| e.curriculum().distance() as f64)
+            .sum::<f64>()
+            / envs;
         metrics.counters[..6].copy_from_slice(&[
-            b as f64,
-            resets as f64,
-            nan_resets as f64,
-            fetches as f64,
-            env.envs()
-                .iter()
-                .map(|e| e.curriculum().distance() as f64)
-                .sum::<f64>()
-                / b as f64,
-            seq as f64,
+            envs,
+            shared.resets as f64,
+            shared.nan_resets as f64,
+            shared.fetches as f64,
+            mean_d,
+            lanes.iter().map(|l| l.seq).sum::<u64>() as f64,
         ]);
         if metrics.tick() && !ipc::pid_alive(attrs.learner_pid) {
-            bail!(
-                "sim {}: the learner (pid {}) is gone",
-                opts.id,
-                attrs.learner_pid
-            );
+            bail!("sim {ids}: the learner (pid {}) is gone", attrs.learner_pid);
         }
-        let mut message = None;
-        while let Some(s) = subscriber
-            .receive()
-            .map_err(|e| anyhow!("action receive: {e:?}"))?
-        {
-            message = Some(s);
+        let mut handled = false;
+        for lane in lanes.iter_mut().filter(|l| !l.done) {
+            // Only the newest message counts: an older one was overtaken.
+            let mut message = None;
+            while let Some(s) = lane
+                .subscriber
+                .receive()
+                .map_err(|e| anyhow!("action receive: {e:?}"))?
+            {
+                message = Some(s);
+            }
+            let Some(msg) = message else { continue };
+            handled = true;
+            if let Some(rtt_us) = shared.handle(lane, *msg.user_header(), msg.payload())? {
+                metrics.add_rtt_us(rtt_us);
+                metrics.add_steps(lane.batch.envs as f64);
+            }
         }
-        let Some(msg) = message else {
+        if !handled {
             metrics.wait_begin();
-            let r = ipc::wait_once(&waitset, &listener, Duration::from_millis(200));
+            let r = waitset
+                .wait_and_process_once_with_timeout(
+                    |_| iceoryx2::prelude::CallbackProgression::Stop,
+                    Duration::from_millis(200),
+                )
+                .map_err(|e| anyhow!("wait set: {e:?}"));
             metrics.wait_end();
             r?;
-            continue;
-        };
-        let h = *msg.user_header();
-        ipc::check_version("action message", h.layout_version)?;
-        match ActionKind::from_u32(h.kind) {
-            Some(ActionKind::Stop) => {
-                eprintln!("sim {}: stopped by the learner", opts.id);
-                return Ok(());
+            for l in &listeners {
+                ipc::drain(l)?;
             }
-            Some(ActionKind::Refuse) => {
-                bail!(
-                    "sim {}: refused by the learner of job {} (see its log)",
-                    opts.id,
-                    opts.job
-                );
-            }
-            Some(ActionKind::Restart) => {
-                joined = true;
-                let curriculum = msg.payload();
-                if curriculum.len() == b {
-                    // A predecessor's (or a checkpoint's) curriculum distances.
-                    let mut snaps = env.snapshot();
-                    for (snap, &d) in snaps.iter_mut().zip(curriculum) {
-                        snap.distance = d;
-                    }
-                    env.restore(&snaps)?;
-                } else if !curriculum.is_empty() {
-                    bail!(
-                        "sim {}: {} curriculum distances for {b} envs",
-                        opts.id,
-                        curriculum.len()
-                    );
-                }
-                env.restart(h.epoch);
-                seq += 1;
-                let fresh = header(BatchKind::Fresh, seq, h.policy_version);
-                sent_at_ns = publish_batch(&publisher, &notifier, batch, fresh, |sec| {
-                    env.observe(sec.obs)?;
-                    sec.reward.fill(0.0);
-                    sec.terminated.fill(0);
-                    sec.truncated.fill(0);
-                    for (i, e) in env.envs().iter().enumerate() {
-                        sec.terrain[i] = local_to_job[e.terrain_id() as usize];
-                        sec.distance[i] = e.curriculum().distance();
-                    }
-                    Ok(())
-                })?;
-            }
-            Some(ActionKind::Act) => {
-                if h.seq != seq {
-                    // An answer to a batch before a restart: stale.
-                    continue;
-                }
-                let now = ipc::monotonic_ns();
-                let rtt = now.saturating_sub(sent_at_ns).saturating_sub(h.service_ns);
-                metrics.add_rtt_us(rtt as f64 / 1e3);
-                let acts = msg.payload();
-                if acts.len() != b * a {
-                    bail!("sim {}: {} actions for {b} envs × {a}", opts.id, acts.len());
-                }
-                seq += 1;
-                let step = header(BatchKind::Step, seq, h.policy_version);
-                sent_at_ns = publish_batch(&publisher, &notifier, batch, step, |sec| {
-                    // The envs write their results straight into the sample.
-                    let summary = env.step(
-                        acts,
-                        StepBuffers {
-                            obs: sec.obs,
-                            reward: sec.reward,
-                            done: sec.terminated,
-                            truncated: sec.truncated,
-                            terrain_id: sec.terrain,
-                        },
-                    )?;
-                    for t in sec.terrain.iter_mut() {
-                        *t = local_to_job[*t as usize];
-                    }
-                    for (i, e) in env.envs().iter().enumerate() {
-                        sec.distance[i] = e.curriculum().distance();
-                    }
-                    resets += summary.episodes_ended as u64;
-                    nan_resets += summary.nan_resets as u64;
-                    fetches += summary.fetches as u64;
-                    Ok(())
-                })?;
-                metrics.add_steps(b as f64);
-            }
-            None => bail!("sim {}: unknown action kind {}", opts.id, h.kind),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::lane_envs;
+
+    #[test]
+    fn lanes_share_every_env_and_the_first_take_the_remainder() {
+        for (envs, lanes) in [(32, 2), (33, 2), (7, 3), (5, 5), (9, 1)] {
+            let split: Vec<usize> = (0..lanes).map(|k| lane_envs(envs, lanes, k)).collect();
+            assert_eq!(split.iter().sum::<usize>(), envs, "{split:?}");
+            assert!(split.windows(2).all(|w| w[0] >= w[1] && w[0] - w[1] <= 1));
+        }
+        assert_eq!(
+            (0..2).map(|k| lane_envs(33, 2, k)).collect::<Vec<_>>(),
+            [17, 16]
+        );
     }
 }

@@ -38,6 +38,10 @@ pub struct PipelineArgs {
     /// Hidden sizes of the policy for the 1-vs-2-actor scaling runs.
     #[arg(long, default_value = "32", value_delimiter = ',')]
     scaling_hidden: Vec<usize>,
+    /// Lanes per sim actor in the graph runs (`graph.lanes`): 2 overlaps
+    /// the sim's stepping with the learner's serving.
+    #[arg(long, default_value_t = 1)]
+    lanes: usize,
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
@@ -64,6 +68,7 @@ fn job(args: &PipelineArgs, name: &str, hidden: &[usize], sims: usize) -> TrainC
             envs: args.envs,
             terrains: Vec::new(),
         }],
+        lanes: args.lanes,
         ..GraphConfig::default()
     };
     cfg
@@ -167,8 +172,8 @@ fn graph(args: &PipelineArgs, cfg: &TrainConfig, dir: &Path, run: usize) -> Resu
     let (_, collect_steps_per_s) = rates(&rows);
     // Every sim's per-second p50 and p99, pooled (medians of the windows).
     let (mut p50, mut p99) = (Vec::new(), Vec::new());
-    for s in 0..cfg.graph.sims[0].count {
-        let m = job_dir.join("metrics").join(format!("sim-{s}.csv"));
+    for plan in cfg.sim_actors() {
+        let m = job_dir.join("metrics").join(format!("sim-{}.csv", plan.id));
         p50.extend(
             csv_column(&m, "rtt_p50_us")?
                 .into_iter()

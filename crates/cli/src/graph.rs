@@ -68,6 +68,10 @@ pub struct SimArgs {
     /// Envs in this actor.
     #[arg(long, default_value_t = 32)]
     envs: usize,
+    /// Lanes the envs are split into, each joining as actor `id + k`: the
+    /// actor steps one lane while the learner serves another.
+    #[arg(long, default_value_t = 1)]
+    lanes: usize,
     /// Terrains by kind or genome (`rough`, `rough:0.5`), matched against the job's.
     #[arg(long, num_args = 1..)]
     terrain: Vec<String>,
@@ -192,6 +196,7 @@ pub fn sim(args: &SimArgs) -> Result<()> {
             job: args.job.clone(),
             id: args.id.unwrap_or_else(std::process::id),
             envs: args.envs,
+            lanes: args.lanes,
             terrain_indices: parse_list(&args.terrain_index)
                 .map_err(|e| anyhow!("--terrain-index: {e}"))?,
             terrain_names: args.terrain.clone(),

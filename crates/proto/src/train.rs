@@ -312,6 +312,11 @@ pub struct GraphConfig {
     /// Sim actor groups; empty means one actor holding `env.num_envs` envs
     /// on every terrain.
     pub sims: Vec<SimGroupConfig>,
+    /// Lanes per sim actor: its envs split into this many batches that join
+    /// as actors of their own (ids `id`, `id + 1`, …), so the sim steps one
+    /// lane while the learner serves another. 1: the actor and the learner
+    /// take turns.
+    pub lanes: usize,
     /// How long the learner waits at the end of an iteration for the
     /// experts' labels, s.
     pub label_timeout_s: f64,
@@ -331,6 +336,7 @@ impl Default for GraphConfig {
     fn default() -> Self {
         GraphConfig {
             sims: Vec::new(),
+            lanes: 1,
             label_timeout_s: 30.0,
             actor_timeout_s: 60.0,
             connect_timeout_s: 60.0,
@@ -343,10 +349,12 @@ impl Default for GraphConfig {
 /// One sim actor of the graph: its id, env count and terrain indices.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct SimActorPlan {
-    /// Actor id (0-based, in file order).
+    /// Actor id (0-based, in file order); its lanes take `id..id + lanes`.
     pub id: u32,
-    /// Envs `B`.
+    /// Envs `B`, over all lanes.
     pub envs: usize,
+    /// Lanes (`graph.lanes`).
+    pub lanes: usize,
     /// Indices into `env.terrains`.
     pub terrains: Vec<usize>,
 }
@@ -438,10 +446,12 @@ impl TrainConfig {
     /// The sim actors the graph spawns, ids in file order.
     pub fn sim_actors(&self) -> Vec<SimActorPlan> {
         let all: Vec<usize> = (0..self.env.terrains.len()).collect();
+        let lanes = self.graph.lanes;
         if self.graph.sims.is_empty() {
             return vec![SimActorPlan {
                 id: 0,
                 envs: self.env.num_envs,
+                lanes,
                 terrains: all,
             }];
         }
@@ -449,8 +459,9 @@ impl TrainConfig {
         for g in &self.graph.sims {
             for _ in 0..g.count {
                 out.push(SimActorPlan {
-                    id: out.len() as u32,
+                    id: (out.len() * lanes) as u32,
                     envs: g.envs,
+                    lanes,
                     terrains: if g.terrains.is_empty() {
                         all.clone()
                     } else {
@@ -566,9 +577,28 @@ impl TrainConfig {
             ));
         }
         let g = &self.graph;
+        check_range("graph.lanes", g.lanes, 1, 8)?;
+        if g.sims.is_empty() && g.lanes > self.env.num_envs {
+            return Err(bad(
+                "graph.lanes",
+                format!(
+                    "{} lanes but the one sim actor has env.num_envs = {} envs (a lane needs one)",
+                    g.lanes, self.env.num_envs
+                ),
+            ));
+        }
         for (i, sg) in g.sims.iter().enumerate() {
             check_range(&format!("graph.sims[{i}].count"), sg.count, 1, 256)?;
             check_range(&format!("graph.sims[{i}].envs"), sg.envs, 1, 65_536)?;
+            if g.lanes > sg.envs {
+                return Err(bad(
+                    &format!("graph.sims[{i}].envs"),
+                    format!(
+                        "{} envs cannot fill graph.lanes = {} lanes",
+                        sg.envs, g.lanes
+                    ),
+                ));
+            }
             for &t in &sg.terrains {
                 if t >= n {
                     return Err(bad(
@@ -685,5 +715,28 @@ mod tests {
         );
         assert!(err("[policy]\nactor_hidden = []").contains("policy.actor_hidden"));
         assert!(err("name = \"../x\"").contains("`name`"));
+    }
+
+    #[test]
+    fn lanes_take_consecutive_ids_and_must_fit_the_envs() {
+        let cfg = TrainConfig::from_toml_str(
+            "[graph]\nlanes = 2\n[[graph.sims]]\ncount = 3\nenvs = 4\n",
+            "job.toml",
+        )
+        .unwrap();
+        let plans = cfg.sim_actors();
+        let ids: Vec<u32> = plans.iter().map(|p| p.id).collect();
+        assert_eq!(ids, [0, 2, 4]);
+        assert!(plans.iter().all(|p| p.lanes == 2 && p.envs == 4));
+        let err = |text: &str| {
+            TrainConfig::from_toml_str(text, "job.toml")
+                .unwrap_err()
+                .to_string()
+        };
+        assert!(err("[graph]\nlanes = 0").contains("`graph.lanes`"));
+        assert!(err("[env]\nnum_envs = 2\n[graph]\nlanes = 3").contains("`graph.lanes`"));
+        assert!(
+            err("[graph]\nlanes = 3\n[[graph.sims]]\nenvs = 2\n").contains("`graph.sims[0].envs`")
+        );
     }
 }
