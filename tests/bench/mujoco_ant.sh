@@ -23,7 +23,7 @@ import json, sys
 ant, pool, pup = (json.loads(x) for x in sys.argv[1:4])
 a, e, p = ant["env_steps_per_s"], pool["env_steps_per_s"], pup["env_steps_per_s_per_core"]
 print(f"gymnasium Ant-v5 (MuJoCo, random actions):  {a:9.0f} env steps/s")
-print(f"EnvPool 1.2.5 Ant-v5, one thread:           {e:9.0f} env steps/s")
+print(f"EnvPool 1.2.5 Ant-v5, 16 envs, one thread: {e:9.0f} env steps/s")
 print(f"pedigree pup, rough:0.5, 16 envs, 1 core:    {p:9.0f} env steps/s "
       f"({pup['us_per_env_step']:.1f} µs per env step, {pup['physics_steps_per_s']:.0f} physics steps/s)")
 print(f"ratio pedigree / gymnasium: {p / a:.2f} (goal >= 2.5)")
