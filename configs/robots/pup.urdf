@@ -4,7 +4,7 @@
      Per leg: hip abduction (x axis), hip flexion (y), knee (y).
      Only the base box and the feet (spheres) collide: shins and thighs
      touching the ground is rare on these terrains and every extra contact
-     shape costs solver time (see README, performance). -->
+     shape costs solver time (see docs/performance.md). -->
 <robot name="pup">
   <link name="base">
     <inertial><origin xyz="0 0 0"/><mass value="6.0"/>

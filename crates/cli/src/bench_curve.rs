@@ -18,9 +18,13 @@ use serde::Serialize;
 pub struct LearnCurveArgs {
     /// Job file (TOML) to train.
     job: PathBuf,
-    /// Seeds 1..=N, one run each, one after another.
+    /// Seeds `first-seed..first-seed + N`, one run each, one after another.
     #[arg(long, default_value_t = 3)]
     seeds: u64,
+    /// The first seed (to add seeds to a measurement without rerunning
+    /// the ones already made).
+    #[arg(long, default_value_t = 1)]
+    first_seed: u64,
     /// Wall-clock minutes per run.
     #[arg(long, default_value_t = 4.0)]
     minutes: f64,
@@ -137,7 +141,7 @@ pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out).with_context(|| args.out.display().to_string())?;
     let exe = std::env::current_exe()?;
     let mut results = Vec::new();
-    for seed in 1..=args.seeds {
+    for seed in args.first_seed..args.first_seed.saturating_add(args.seeds) {
         let (name, text) = seeded_job(&args.job, seed)?;
         let run = args.out.join(&name);
         if run.exists() {

@@ -15,8 +15,8 @@ use crate::error::{
 use crate::obs::ObsLayout;
 use crate::terrain::{TerrainGenome, TerrainKind};
 
-/// How the robot's joints are simulated (see the README's performance
-/// section for the measurement behind the default).
+/// How the robot's joints are simulated (see docs/performance.md
+/// for the measurement behind the default).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum JointModel {
@@ -51,7 +51,7 @@ impl Default for PhysicsConfig {
             dt: 0.005,
             decimation: 4,
             // One substep of eight PGS iterations: as stable as four substeps
-            // for impulse joints and ~25% cheaper (README, performance).
+            // for impulse joints and ~25% cheaper (docs/performance.md).
             solver_iterations: 1,
             pgs_iterations: 8,
             joint_model: JointModel::Impulse,
