@@ -4,9 +4,10 @@
 use std::path::PathBuf;
 
 use anyhow::{anyhow, bail, Result};
-use pedigree_evo::report::{self, Snapshot};
+use pedigree_evo::snapshot::{self, Snapshot};
 use pedigree_evo::{evolve, manager, store, worker};
 use pedigree_learn::session::stop_flag;
+use pedigree_report::evolution as report;
 
 /// Arguments of `pedigree evolve`.
 #[derive(clap::Args)]
@@ -148,8 +149,8 @@ pub fn sweep(args: &SweepArgs) -> Result<i32> {
         let cfg = pedigree_evo::sweep::SweepConfig::from_file(&args.config)?;
         let dir = args.out.join(&cfg.name);
         let store = store::open_run(&dir)?;
-        record_missing(&dir, &store, &cfg.job.env)?;
-        let report = pedigree_evo::sweep_report::write(&dir, &store, &cfg)?;
+        record_missing(&dir, &store, &cfg.job.env, "warning")?;
+        let report = pedigree_report::sweep::write(&dir, &store, &cfg)?;
         eprintln!("sweep: report written to {}", report.display());
         return Ok(0);
     }
@@ -167,10 +168,11 @@ pub fn sweep(args: &SweepArgs) -> Result<i32> {
     )
 }
 
-/// `pedigree manager`.
+/// `pedigree manager`: runs the manager, then writes the report of a
+/// completed run (the sweep's or the evolution's).
 pub fn manager(args: &ManagerArgs) -> Result<()> {
     let stop = stop_flag()?;
-    manager::run(
+    let Some(dir) = manager::run(
         &manager::ManagerOptions {
             config: args.config.clone(),
             out: args.out.clone(),
@@ -178,7 +180,22 @@ pub fn manager(args: &ManagerArgs) -> Result<()> {
             sweep: args.sweep,
         },
         stop,
-    )
+    )?
+    else {
+        return Ok(());
+    };
+    let store = store::open_run(&dir)?;
+    let report = if args.sweep {
+        let cfg = pedigree_evo::sweep::SweepConfig::from_file(&args.config)?;
+        record_missing(&dir, &store, &cfg.job.env, "manager")?;
+        pedigree_report::sweep::write(&dir, &store, &cfg)?
+    } else {
+        let cfg = pedigree_evo::EvolveConfig::from_file(&args.config)?;
+        record_missing(&dir, &store, &cfg.job.env, "manager")?;
+        report::write(&dir, &store)?
+    };
+    eprintln!("manager: run complete; report in {}", report.display());
+    Ok(())
 }
 
 /// `pedigree worker`.
@@ -233,20 +250,22 @@ pub fn status(args: &StatusArgs) -> Result<()> {
         v["jobs"] = serde_json::Value::Array(jobs);
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
-        print!("{}", report::status_text(&snap));
+        print!("{}", snapshot::status_text(&snap));
     }
     Ok(())
 }
 
-/// Records the best species' episodes the report does not have yet.
+/// Records the best species' episodes the report does not have yet; a
+/// missing one is a warning (prefixed `who: `), never an error.
 fn record_missing(
     run: &std::path::Path,
     store: &store::Store,
     env: &pedigree_proto::EnvConfig,
+    who: &str,
 ) -> Result<()> {
     let binary = std::env::current_exe()?;
     for problem in report::record_best(run, store, env, &binary, 10.0)? {
-        eprintln!("warning: {problem}");
+        eprintln!("{who}: {problem}");
     }
     Ok(())
 }
@@ -266,7 +285,7 @@ pub fn tree(args: &TreeArgs) -> Result<()> {
             .ok_or_else(|| anyhow!("{}: the store holds no config", args.run.display()))?;
         let cfg: pedigree_evo::EvolveConfig = toml::from_str(&text)
             .map_err(|e| anyhow!("{}: the stored config: {e}", args.run.display()))?;
-        record_missing(&args.run, &store, &cfg.job.env)?;
+        record_missing(&args.run, &store, &cfg.job.env, "warning")?;
         let dir = report::write(&args.run, &store)?;
         eprintln!("report written to {}", dir.display());
     }

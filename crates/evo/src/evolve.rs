@@ -14,7 +14,7 @@ use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::config::EvolveConfig;
 use crate::proc::{spawn_logged, terminate};
-use crate::report::Snapshot;
+use crate::snapshot::Snapshot;
 use crate::store::{self, JobState, Store};
 
 /// What `pedigree evolve` is told.
@@ -147,7 +147,7 @@ pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
     if code == 0 {
         if let Ok(store) = Store::open_read_only(&db) {
             if let Ok(snap) = Snapshot::read(&store) {
-                eprint!("{}", crate::report::status_text(&snap));
+                eprint!("{}", crate::snapshot::status_text(&snap));
                 if snap.complete {
                     eprintln!("{what}: report in {}", dir.join("report").display());
                 }

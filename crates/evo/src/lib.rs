@@ -12,10 +12,9 @@ pub mod manager;
 pub mod msg;
 pub mod policy;
 pub mod proc;
-pub mod report;
+pub mod snapshot;
 pub mod store;
 pub mod sweep;
-pub mod sweep_report;
 pub mod worker;
 
 pub use config::EvolveConfig;

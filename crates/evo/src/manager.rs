@@ -952,11 +952,6 @@ impl Manager {
     pub fn alive(&self) -> usize {
         self.alive.len()
     }
-
-    /// Writes the report of the run.
-    pub fn write_report(&self) -> Result<PathBuf> {
-        crate::report::write(&self.dir, &self.store)
-    }
 }
 
 fn state_of<'a>(cfg: &'a EvolveConfig, v: &'a View) -> State<'a> {
@@ -1001,8 +996,9 @@ fn check_scores(species: &[i64], eval: &EvalSpec, scores: &[msg::Score]) -> Resu
 }
 
 /// Runs `pedigree manager` until the run is complete and its workers have
-/// gone (or `stop` is raised).
-pub fn run(opts: &ManagerOptions, stop: Arc<AtomicBool>) -> Result<()> {
+/// gone (or `stop` is raised). Returns the run folder if the run is
+/// complete: its report is the caller's (`pedigree-report`).
+pub fn run(opts: &ManagerOptions, stop: Arc<AtomicBool>) -> Result<Option<PathBuf>> {
     let sweep = if opts.sweep {
         Some(crate::sweep::SweepConfig::from_file(&opts.config)?)
     } else {
@@ -1034,20 +1030,7 @@ pub fn run(opts: &ManagerOptions, stop: Arc<AtomicBool>) -> Result<()> {
         .enable_all()
         .build()?;
     rt.block_on(serve(&mut manager, &cfg.name, zcfg, &listen, stop))?;
-    if manager.is_complete() {
-        let binary = std::env::current_exe()?;
-        for problem in
-            crate::report::record_best(&dir, &manager.store, &cfg.job.env, &binary, 10.0)?
-        {
-            eprintln!("manager: {problem}");
-        }
-        let report = match &sweep {
-            Some(s) => crate::sweep_report::write(&dir, &manager.store, s)?,
-            None => manager.write_report()?,
-        };
-        eprintln!("manager: run complete; report in {}", report.display());
-    }
-    Ok(())
+    Ok(manager.is_complete().then_some(dir))
 }
 
 async fn serve(

@@ -6,11 +6,14 @@ use pedigree_sim::{StepOutputs, StepSummary, VecEnv};
 
 /// A VecEnv with its outputs.
 pub struct Rollout {
+    /// The envs.
     pub env: VecEnv,
+    /// Their last step's outputs (observations of the first step at start).
     pub out: StepOutputs,
 }
 
 impl Rollout {
+    /// Builds the envs of `cfg` and observes them.
     pub fn new(cfg: EnvConfig) -> Rollout {
         let env = VecEnv::new(cfg).expect("valid config");
         let mut out = StepOutputs::for_env(&env);
@@ -18,6 +21,7 @@ impl Rollout {
         Rollout { env, out }
     }
 
+    /// Steps every env with `actions` (envs × action dim, row-major).
     pub fn step(&mut self, actions: &[f32]) -> StepSummary {
         self.env
             .step(actions, self.out.buffers())

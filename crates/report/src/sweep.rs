@@ -17,10 +17,13 @@ use plotters::prelude::*;
 
 use pedigree_proto::{Censoring, ScoreInterval};
 
-use crate::blob::BlobStore;
-use crate::report::{self, Snapshot};
-use crate::store::{JobState, Store};
-use crate::sweep::{Arm, Named, SweepConfig, Variant};
+use pedigree_evo::blob::BlobStore;
+use pedigree_evo::snapshot::Snapshot;
+use pedigree_evo::store::{JobState, Store};
+use pedigree_evo::sweep::{Arm, Named, SweepConfig, Variant};
+
+use crate::claims::claims;
+use crate::evolution as report;
 
 /// One curve of a training log.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -88,10 +91,14 @@ impl Curve {
     }
 }
 
+/// A curve of the training log.
 #[derive(Debug, Clone, Copy, PartialEq)]
-enum Metric {
+pub(crate) enum Metric {
+    /// The envs' headline score.
     Score,
+    /// `loss/bc_mu`.
     BcLoss,
+    /// Mean reward per step.
     Reward,
 }
 
@@ -189,7 +196,7 @@ impl ArmResult {
     }
 
     /// The mean curve over seeds of `m`, cut to the shortest seed.
-    fn mean_curve(&self, m: Metric) -> Vec<(f64, f64)> {
+    pub(crate) fn mean_curve(&self, m: Metric) -> Vec<(f64, f64)> {
         let Some(len) = self.curves.iter().map(|c| c.iteration.len()).min() else {
             return Vec::new();
         };
@@ -253,7 +260,8 @@ impl FamilyResult {
         v
     }
 
-    fn arm(&self, v: Variant) -> Option<&ArmResult> {
+    /// The first arm of variant `v`.
+    pub(crate) fn arm(&self, v: Variant) -> Option<&ArmResult> {
         self.arms.iter().find(|a| a.arm.variant == v)
     }
 
@@ -829,40 +837,6 @@ pub fn table_csv(fam: &FamilyResult, rows: &[TableRow]) -> String {
     out
 }
 
-/// A claim's verdict.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Verdict {
-    /// A score comparison whose 95% intervals separate in the claimed direction.
-    Shown,
-    /// A score comparison whose intervals overlap or point the other way.
-    NotShown,
-    /// A claim about a trend (not a score) that holds on this sweep.
-    Holds,
-    /// A trend that does not.
-    DoesNotHold,
-    /// The sweep lacks the runs to say.
-    Untested,
-}
-
-impl Verdict {
-    fn text(self) -> &'static str {
-        match self {
-            Verdict::Shown => "**shown**",
-            Verdict::NotShown => "**not shown**",
-            Verdict::Holds => "**holds**",
-            Verdict::DoesNotHold => "**does not hold**",
-            Verdict::Untested => "**cannot be tested**",
-        }
-    }
-
-    fn of(v: pedigree_proto::Verdict) -> Verdict {
-        match v {
-            pedigree_proto::Verdict::Shown => Verdict::Shown,
-            pedigree_proto::Verdict::NotShown => Verdict::NotShown,
-        }
-    }
-}
-
 /// How the table's CSV names a censoring: empty for none.
 fn censored_name(c: Censoring) -> &'static str {
     if c == Censoring::None {
@@ -870,119 +844,6 @@ fn censored_name(c: Censoring) -> &'static str {
     } else {
         c.name()
     }
-}
-
-/// The paper's three claims on one family, with the numbers. A score
-/// comparison is *shown* only when the 95% intervals separate.
-pub fn claims(fam: &FamilyResult, early: u64) -> Vec<(Verdict, String)> {
-    let mut out = Vec::new();
-    let ranked = fam.ranked();
-    // (1) The best BC→RL child beats both parents on the union.
-    let parents: Option<Vec<ScoreInterval>> = fam.parents.iter().map(|p| p.union).collect();
-    out.push(match (ranked.first(), parents) {
-        (Some(b), Some(p)) => {
-            let u = b.union().expect("ranked arms have a union").interval;
-            (
-                Verdict::of(pedigree_proto::Verdict::above_all(&u, &p)),
-                format!(
-                    "(1) the best BC→RL child beats both parents on the union: best child {} scores {u} on the union, the parents {} and {}.",
-                    b.arm.label, p[0], p[1]
-                ),
-            )
-        }
-        _ => (
-            Verdict::Untested,
-            "(1) the best BC→RL child beats both parents: no child or parent has a union score.".into(),
-        ),
-    });
-    // (2) Early transitions beat late ones, pure BC and pure RL.
-    let mean_of = |xs: &[&ArmResult]| -> Option<ScoreInterval> {
-        let v: Vec<ScoreInterval> = xs
-            .iter()
-            .filter_map(|a| a.union().map(|u| u.interval))
-            .collect();
-        ScoreInterval::mean_of(&v)
-    };
-    let (e, l): (Vec<&ArmResult>, Vec<&ArmResult>) = ranked
-        .iter()
-        .partition(|a| a.arm.schedule.transition().is_some_and(|t| t <= early));
-    let bc = fam
-        .arm(Variant::PureBc)
-        .and_then(|a| a.union())
-        .map(|u| u.interval);
-    let rls: Vec<(String, ScoreInterval)> = fam
-        .arms
-        .iter()
-        .filter(|a| matches!(a.arm.variant, Variant::PureRl | Variant::PureRlFrom(_)))
-        .filter_map(|a| a.union().map(|u| (a.arm.label.clone(), u.interval)))
-        .collect();
-    out.push(match (mean_of(&e), mean_of(&l), bc, rls.is_empty()) {
-        (Some(me), Some(ml), Some(bc), false) => {
-            let mut others = vec![ml, bc];
-            others.extend(rls.iter().map(|(_, r)| *r));
-            (
-                Verdict::of(pedigree_proto::Verdict::above_all(&me, &others)),
-                format!(
-                    "(2) early transitions (≤ {early} iterations: {}) beat late ones, pure BC and pure RL: early mean {me} vs late mean {ml} ({}), pure BC {bc}, {}.",
-                    labels(&e),
-                    labels(&l),
-                    rls.iter()
-                        .map(|(n, r)| format!("{n} {r}"))
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                ),
-            )
-        }
-        _ => (
-            Verdict::Untested,
-            format!(
-                "(2) early transitions beat late ones, pure BC and pure RL: needs scored early (≤ {early}) and late transitions and both baselines; early: {}; late: {}.",
-                labels(&e),
-                labels(&l)
-            ),
-        ),
-    });
-    // (3) Pure BC's BC loss falls while pure RL's rises.
-    let trend = |a: Option<&ArmResult>| -> Option<(f64, f64)> {
-        let c = a?.mean_curve(Metric::BcLoss);
-        if c.len() < 4 {
-            return None;
-        }
-        let k = (c.len() / 10).max(1);
-        let mean = |s: &[(f64, f64)]| s.iter().map(|p| p.1).sum::<f64>() / s.len() as f64;
-        Some((mean(&c[..k]), mean(&c[c.len() - k..])))
-    };
-    out.push(
-        match (trend(fam.arm(Variant::PureBc)), trend(fam.arm(Variant::PureRl))) {
-            (Some((b0, b1)), Some((r0, r1))) => (
-                if b1 < b0 && r1 > r0 {
-                    Verdict::Holds
-                } else {
-                    Verdict::DoesNotHold
-                },
-                format!(
-                    "(3) pure BC's BC loss falls while pure RL's rises (mean of the first vs last tenth of iterations): pure BC {b0:.3} → {b1:.3} ({}), pure RL {r0:.3} → {r1:.3} ({}).",
-                    if b1 < b0 { "falls" } else { "does not fall" },
-                    if r1 > r0 { "rises" } else { "does not rise" }
-                ),
-            ),
-            _ => (
-                Verdict::Untested,
-                "(3) pure BC's BC loss falls while pure RL's rises: a baseline's training log is missing.".into(),
-            ),
-        },
-    );
-    out
-}
-
-fn labels(xs: &[&ArmResult]) -> String {
-    if xs.is_empty() {
-        return "none".into();
-    }
-    xs.iter()
-        .map(|a| a.arm.label.clone())
-        .collect::<Vec<_>>()
-        .join(", ")
 }
 
 /// `summary.md`.
@@ -1155,12 +1016,14 @@ pub fn write(run_dir: &Path, store: &Store, cfg: &SweepConfig) -> Result<PathBuf
     Ok(dir)
 }
 
+/// Families and scores made up for the tests of this crate.
 #[cfg(test)]
-mod tests {
+pub(crate) mod fixtures {
     use super::*;
     use pedigree_proto::BlendSchedule;
 
-    fn s(d: f64, half: f64) -> ScoreInterval {
+    /// A score `d ± half`, uncensored.
+    pub fn s(d: f64, half: f64) -> ScoreInterval {
         ScoreInterval {
             d_star: d,
             lo: d - half,
@@ -1169,7 +1032,8 @@ mod tests {
         }
     }
 
-    fn arm(
+    /// An arm whose one terrain (and union) scores `union`.
+    pub fn arm(
         label: &str,
         variant: Variant,
         schedule: BlendSchedule,
@@ -1190,7 +1054,7 @@ mod tests {
 
     /// A one-terrain family: parents at 3 and 4 m (±0.5), an early and a
     /// late transition, pure BC and pure RL with the given unions.
-    fn family(early: ScoreInterval, late: ScoreInterval) -> FamilyResult {
+    pub fn family(early: ScoreInterval, late: ScoreInterval) -> FamilyResult {
         let parent = |name: &str, u: ScoreInterval| ParentResult {
             name: name.into(),
             species: None,
@@ -1229,26 +1093,12 @@ mod tests {
             ],
         }
     }
+}
 
-    #[test]
-    fn a_child_beats_its_parents_only_when_the_intervals_separate() {
-        let shown = claims(&family(s(5.0, 0.4), s(3.0, 0.4)), 10);
-        assert_eq!(shown[0].0, Verdict::Shown, "{}", shown[0].1);
-        assert!(shown[0].1.contains("5.00 [4.60, 5.40]"), "{}", shown[0].1);
-        // Higher on the point estimate, but the interval reaches p1's.
-        let overlapping = claims(&family(s(4.8, 0.4), s(3.0, 0.4)), 10);
-        assert_eq!(overlapping[0].0, Verdict::NotShown, "{}", overlapping[0].1);
-    }
-
-    #[test]
-    fn early_transitions_must_clear_late_ones_and_both_baselines() {
-        let shown = claims(&family(s(5.0, 0.4), s(3.0, 0.4)), 10);
-        assert_eq!(shown[1].0, Verdict::Shown, "{}", shown[1].1);
-        let close = claims(&family(s(5.0, 0.4), s(4.5, 0.4)), 10);
-        assert_eq!(close[1].0, Verdict::NotShown, "{}", close[1].1);
-        // Without training logs, claim (3) cannot be judged.
-        assert_eq!(close[2].0, Verdict::Untested);
-    }
+#[cfg(test)]
+mod tests {
+    use super::fixtures::s;
+    use super::*;
 
     #[test]
     fn table_cells_carry_the_interval_and_the_censoring() {

@@ -1,7 +1,8 @@
-//! `runs/<name>/report/`: the pedigree as DOT and SVG (nodes coloured by
-//! generation, labelled with niche and union score), the score matrix as
-//! CSV and a PNG heatmap, ANNECS per generation, and `summary.md`. Also
-//! the renderings behind `pedigree tree` and `pedigree status`.
+//! An evolution's `runs/<name>/report/`: the pedigree as DOT and SVG (nodes
+//! coloured by generation, labelled with niche and union score), the score
+//! matrix as CSV and a PNG heatmap, ANNECS per generation, `summary.md`, and
+//! the recorded episode of each terrain's best species. Also the renderings
+//! behind `pedigree tree`.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fmt::Write as _;
@@ -11,120 +12,9 @@ use anyhow::{anyhow, bail, Context, Result};
 use pedigree_proto::{ScoreInterval, Verdict};
 use plotters::prelude::*;
 
-use crate::policy::annecs;
-use crate::store::{Edge, Evaluation, Job, JobState, Species, Store, Terrain, TerrainStatus};
-
-/// Everything a report shows, read from the store once.
-pub struct Snapshot {
-    /// Species.
-    pub species: Vec<Species>,
-    /// Edges.
-    pub edges: Vec<Edge>,
-    /// Terrains (any status).
-    pub terrains: Vec<Terrain>,
-    /// Scores by (species, terrain).
-    pub scores: HashMap<(i64, i64), Evaluation>,
-    /// Jobs.
-    pub jobs: Vec<Job>,
-    /// Event log.
-    pub events: Vec<(f64, String)>,
-    /// Run name.
-    pub name: String,
-    /// Whether the manager marked it complete.
-    pub complete: bool,
-}
-
-impl Snapshot {
-    /// Reads the store.
-    pub fn read(store: &Store) -> Result<Snapshot> {
-        Ok(Snapshot {
-            species: store.species()?,
-            edges: store.edges()?,
-            terrains: store.terrains()?,
-            scores: store
-                .evaluations()?
-                .into_iter()
-                .map(|e| ((e.species, e.terrain), e))
-                .collect(),
-            jobs: store.jobs()?,
-            events: store.events()?,
-            name: store.meta("name")?.unwrap_or_default(),
-            complete: store.meta("complete")?.is_some(),
-        })
-    }
-
-    /// Terrains shown in the matrix: active ones, then archived.
-    pub fn matrix_terrains(&self) -> Vec<&Terrain> {
-        let mut v: Vec<&Terrain> = self
-            .terrains
-            .iter()
-            .filter(|t| t.status == TerrainStatus::Active)
-            .collect();
-        v.extend(
-            self.terrains
-                .iter()
-                .filter(|t| t.status == TerrainStatus::Archived),
-        );
-        v
-    }
-
-    /// Mean d\* over the active terrains (the union of the pool); `None`
-    /// until every one is scored.
-    pub fn union_score(&self, species: i64) -> Option<f64> {
-        self.union_interval(species).map(|u| u.d_star)
-    }
-
-    /// The union's d\* with its interval (the terrains' independent errors
-    /// in quadrature, [`ScoreInterval::mean_of`]); `None` until every active
-    /// terrain is scored.
-    pub fn union_interval(&self, species: i64) -> Option<ScoreInterval> {
-        let s: Option<Vec<ScoreInterval>> = self
-            .terrains
-            .iter()
-            .filter(|t| t.status == TerrainStatus::Active)
-            .map(|t| self.scores.get(&(species, t.id)).map(|e| e.interval))
-            .collect();
-        ScoreInterval::mean_of(&s?)
-    }
-
-    /// The best species on each active terrain.
-    pub fn best_per_terrain(&self) -> Vec<(&Terrain, Option<(i64, ScoreInterval)>)> {
-        self.terrains
-            .iter()
-            .filter(|t| t.status == TerrainStatus::Active)
-            .map(|t| {
-                let best = crate::policy::best_on(&self.species, &self.scores, t.id)
-                    .map(|s| (s, self.scores[&(s, t.id)].interval));
-                (t, best)
-            })
-            .collect()
-    }
-
-    fn label(&self, terrain: i64) -> String {
-        self.terrains
-            .iter()
-            .find(|t| t.id == terrain)
-            .map(|t| format!("t{}:{}", t.id, short(&t.genome)))
-            .unwrap_or_else(|| format!("t{terrain}"))
-    }
-
-    fn max_generation(&self) -> u32 {
-        self.species.iter().map(|s| s.generation).max().unwrap_or(0)
-    }
-}
-
-/// `kind:difficulty`, plus the knobs a mutant changed (noise in metres,
-/// feature scale) so siblings are told apart.
-fn short(g: &pedigree_proto::TerrainGenome) -> String {
-    let mut s = format!("{}:{:.2}", g.kind.name(), g.difficulty);
-    if g.params.noise > 0.0005 {
-        s += &format!(" n{:.3}", g.params.noise);
-    }
-    if (g.params.feature_scale - 1.0).abs() > 0.005 {
-        s += &format!(" ×{:.2}", g.params.feature_scale);
-    }
-    s
-}
+use pedigree_evo::policy::annecs;
+use pedigree_evo::snapshot::Snapshot;
+use pedigree_evo::store::{Job, JobState, Species, Store, TerrainStatus};
 
 /// Colours by generation (colour-blind friendly, Okabe–Ito).
 const GENERATION_COLOURS: [&str; 8] = [
@@ -357,7 +247,7 @@ pub fn scores_csv(snap: &Snapshot) -> String {
 static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 
 /// Registers the embedded DejaVu Sans as plotters' `sans-serif`, once.
-pub(crate) fn register_font() {
+pub fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
@@ -603,7 +493,7 @@ pub fn record_best(
     seconds: f32,
 ) -> Result<Vec<String>> {
     let snap = Snapshot::read(store)?;
-    let blobs = crate::blob::BlobStore::open(run_dir.join("blobs"))?;
+    let blobs = pedigree_evo::blob::BlobStore::open(run_dir.join("blobs"))?;
     let report = run_dir.join("report");
     let mut problems = Vec::new();
     for (t, best) in snap.best_per_terrain() {
@@ -620,7 +510,8 @@ pub fn record_best(
                 .find(|x| x.id == s)
                 .ok_or_else(|| anyhow!("no species s{s}"))?;
             let tmp = tempfile::tempdir()?;
-            let manifest = crate::blob::unpack_checkpoint(&blobs.get(&species.blob)?, tmp.path())?;
+            let manifest =
+                pedigree_evo::blob::unpack_checkpoint(&blobs.get(&species.blob)?, tmp.path())?;
             let mut cfg = env.clone();
             cfg.terrains = vec![t.genome];
             let env_file = tmp.path().join("env.toml");
@@ -678,68 +569,4 @@ pub fn write_files(run_dir: &Path, store: &Store, summary_name: &str) -> Result<
     put(summary_name, summary(&snap, &dir))?;
     heatmap_png(&snap, &dir.join("scores.png"))?;
     Ok(dir)
-}
-
-/// `pedigree status`: a few lines on the run and its jobs.
-pub fn status_text(snap: &Snapshot) -> String {
-    let mut out = String::new();
-    let count = |s: JobState| snap.jobs.iter().filter(|j| j.state == s).count();
-    let _ = writeln!(
-        out,
-        "run {}: {} — {} species, generation {}, {} active terrains, ANNECS {}",
-        snap.name,
-        if snap.complete {
-            "complete"
-        } else {
-            "running or stopped"
-        },
-        snap.species.len(),
-        snap.max_generation(),
-        snap.terrains
-            .iter()
-            .filter(|t| t.status == TerrainStatus::Active)
-            .count(),
-        snap.terrains.iter().filter(|t| t.admitted).count()
-    );
-    let _ = writeln!(
-        out,
-        "jobs: {} queued, {} leased, {} done, {} failed",
-        count(JobState::Queued),
-        count(JobState::Leased),
-        count(JobState::Done),
-        count(JobState::Failed)
-    );
-    for s in &snap.species {
-        let union = snap.union_interval(s.id).map_or_else(
-            || "not scored on every active terrain".into(),
-            |u| u.to_string(),
-        );
-        let _ = writeln!(
-            out,
-            "  species {:<12} gen {}  union d* (m) {union}",
-            s.name, s.generation
-        );
-    }
-    for j in &snap.jobs {
-        let detail = match (&j.lease, j.state) {
-            (Some(l), JobState::Leased) => match &l.progress {
-                Some(p) => format!(
-                    "{} attempt {}: {} {}/{} it, {:.0} env steps/s",
-                    l.worker, l.attempt, p.phase, p.iteration, p.iterations, p.steps_per_s
-                ),
-                None => format!("{} attempt {}: starting", l.worker, l.attempt),
-            },
-            (_, JobState::Failed) => j.failures.last().cloned().unwrap_or_default(),
-            _ => String::new(),
-        };
-        let _ = writeln!(
-            out,
-            "  job {:>3} {:<10} {:<7} {}",
-            j.id,
-            j.spec.kind(),
-            format!("{:?}", j.state).to_lowercase(),
-            detail
-        );
-    }
-    out
 }

@@ -1,0 +1,14 @@
+//! What a run leaves for a reader, read from its store (and, for a sweep,
+//! the children's training logs): never part of the control plane, so a
+//! figure can change without rebuilding the manager or the workers.
+//!
+//! * [`evolution`]: an evolution's `report/` (the pedigree as DOT / SVG /
+//!   JSON, the score matrix as CSV and heatmap, ANNECS, `summary.md`, the
+//!   best species' recorded episodes) and `pedigree tree`'s renderings.
+//! * [`sweep`]: a sweep's figures (Fig. 2 and Fig. 3 analogues), tables and
+//!   `summary.md`, with the pedigree files beside them.
+//! * [`claims`]: the paper's claims judged on one family, shown or not.
+
+pub mod claims;
+pub mod evolution;
+pub mod sweep;
