@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use anyhow::{bail, Context, Result};
-use pedigree_learn::log::Metrics;
+use pedigree_learn::log::{column, Metrics};
 use pedigree_proto::{TerrainEval, TrainConfig};
 use serde::Serialize;
 
@@ -95,11 +95,8 @@ fn seeded_job(job: &Path, seed: u64) -> Result<(String, String)> {
 
 fn summarise(run: &Path, seed: u64, minutes: f64, scores: Vec<TerrainEval>) -> Result<SeedResult> {
     let m = Metrics::read(&run.join("metrics.csv"))?;
-    let col = |name: &str| {
-        m.column(name)
-            .with_context(|| format!("{}: no `{name}` column", run.join("metrics.csv").display()))
-    };
-    let (collect, update) = (col("perf/collect_s")?, col("perf/update_s")?);
+    let col = |name: &str| m.require(name);
+    let (collect, update) = (col(column::COLLECT_S)?, col(column::UPDATE_S)?);
     let mut t = 0.0;
     let elapsed: Vec<f64> = collect
         .iter()
@@ -109,17 +106,17 @@ fn summarise(run: &Path, seed: u64, minutes: f64, scores: Vec<TerrainEval>) -> R
             t
         })
         .collect();
-    let score = col("score")?;
+    let score = col(column::SCORE)?;
     let reach = |d: f64| score.iter().position(|&s| s >= d).map(|i| elapsed[i]);
-    let std = col("policy/mean_std")?;
-    let lr = col("learning_rate")?;
-    let kl = col("kl")?;
+    let std = col(column::MEAN_STD)?;
+    let lr = col(column::LEARNING_RATE)?;
+    let kl = col(column::KL)?;
     let half = m.len() / 2;
     Ok(SeedResult {
         seed,
         run: run.to_path_buf(),
         iterations: m.len(),
-        env_steps: col("env_steps")?.last().copied().unwrap_or(0.0),
+        env_steps: col(column::ENV_STEPS)?.last().copied().unwrap_or(0.0),
         minutes: elapsed.last().copied().unwrap_or(minutes),
         minutes_to_3m: reach(3.0),
         minutes_to_5m: reach(5.0),

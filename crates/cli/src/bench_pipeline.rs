@@ -8,7 +8,8 @@
 use std::path::Path;
 use std::process::Command;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
+use pedigree_learn::log::{column, Metrics};
 use pedigree_learn::runner::VecEnvironment;
 use pedigree_learn::{ActorCritic, Learner, Runner, RunnerConfig};
 use pedigree_proto::{GraphConfig, SimGroupConfig, TrainConfig};
@@ -111,22 +112,9 @@ fn in_process(args: &PipelineArgs, cfg: &TrainConfig) -> Result<Vec<(f64, f64, f
     Ok(rows)
 }
 
-/// Column `name` of a CSV file.
+/// Column `name` of a `metrics.csv` (the learner's or a process's).
 fn csv_column(path: &Path, name: &str) -> Result<Vec<f64>> {
-    let text = std::fs::read_to_string(path).with_context(|| path.display().to_string())?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
-    let Some(i) = header.iter().position(|c| *c == name) else {
-        bail!("{}: no column {name}", path.display());
-    };
-    Ok(lines
-        .map(|l| {
-            l.split(',')
-                .nth(i)
-                .and_then(|x| x.parse().ok())
-                .unwrap_or(f64::NAN)
-        })
-        .collect())
+    Ok(Metrics::read(path)?.require(name)?)
 }
 
 struct GraphRun {
@@ -163,9 +151,9 @@ fn graph(args: &PipelineArgs, cfg: &TrainConfig, dir: &Path, run: usize) -> Resu
     let job_dir = out.join(&cfg.name).join("jobs").join(&job);
     let csv = job_dir.join("metrics.csv");
     let skip = args.warmup as usize;
-    let samples = csv_column(&csv, "env_steps")?;
-    let collect = csv_column(&csv, "perf/collect_s")?;
-    let update = csv_column(&csv, "perf/update_s")?;
+    let samples = csv_column(&csv, column::ENV_STEPS)?;
+    let collect = csv_column(&csv, column::COLLECT_S)?;
+    let update = csv_column(&csv, column::UPDATE_S)?;
     let rows: Vec<(f64, f64, f64)> = (skip..samples.len())
         .map(|i| (samples[i] - samples[i - 1].max(0.0), collect[i], update[i]))
         .collect();

@@ -5,7 +5,7 @@
 //! publishing progress that keeps its lease alive. Its own liveliness token
 //! tells the manager when it is gone.
 
-use std::io::{BufRead, Read, Seek, SeekFrom};
+use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
 use pedigree_learn::checkpoint::sha256_hex;
+use pedigree_learn::log::{column, Metrics};
 use pedigree_proto::TerrainEval;
 
 use crate::blob::{self, BlobError, BlobStore};
@@ -630,24 +631,14 @@ impl Worker {
 
 /// The iteration and env steps/s of the last row of a learner's metrics.csv.
 fn last_iteration(path: &Path) -> Option<(u64, f64)> {
-    let f = std::fs::File::open(path).ok()?;
-    let mut header = String::new();
-    std::io::BufReader::new(&f).read_line(&mut header).ok()?;
-    let cols: Vec<&str> = header.trim_end().split(',').collect();
-    let it = cols.iter().position(|c| *c == "iteration")?;
-    let sps = cols.iter().position(|c| *c == "perf/steps_per_s");
-    let last = tail_text(path, 4096)?;
-    let line = last
-        .lines()
-        .rev()
-        .find(|l| !l.is_empty() && !l.starts_with("iteration"))?;
-    let fields: Vec<&str> = line.split(',').collect();
-    let iteration = fields.get(it)?.parse().ok()?;
-    let steps = sps
-        .and_then(|i| fields.get(i))
-        .and_then(|v| v.parse().ok())
+    let m = Metrics::read_last(path)?;
+    let iteration = *m.column(column::ITERATION)?.last()?;
+    let steps = m
+        .column(column::STEPS_PER_S)
+        .and_then(|v| v.last().copied())
+        .filter(|x| x.is_finite())
         .unwrap_or(0.0);
-    Some((iteration, steps))
+    Some((iteration as u64, steps))
 }
 
 fn tail_text(path: &Path, bytes: u64) -> Option<String> {

@@ -112,10 +112,59 @@ impl RunLog {
     }
 }
 
+/// The names of `metrics.csv`'s fixed columns, as the runner writes them
+/// ([`crate::runner::IterationReport::scalars`]) and every reader asks
+/// for them. Env and process metrics add columns of their own after these.
+pub mod column {
+    /// Iterations completed.
+    pub const ITERATION: &str = "iteration";
+    /// Env steps collected so far.
+    pub const ENV_STEPS: &str = "env_steps";
+    /// Envs that took part in the iteration.
+    pub const ENVS: &str = "envs";
+    /// `w_i`, the BC weight.
+    pub const BC_WEIGHT: &str = "bc_weight";
+    /// BC loss on the parents' means.
+    pub const BC_MU_LOSS: &str = "loss/bc_mu";
+    /// BC loss on the parents' σ.
+    pub const BC_SIGMA_LOSS: &str = "loss/bc_sigma";
+    /// PPO's clipped surrogate loss.
+    pub const SURROGATE_LOSS: &str = "loss/surrogate";
+    /// Value loss.
+    pub const VALUE_LOSS: &str = "loss/value";
+    /// Policy entropy.
+    pub const ENTROPY: &str = "entropy";
+    /// Approximate KL of the update.
+    pub const KL: &str = "kl";
+    /// Learning rate in force.
+    pub const LEARNING_RATE: &str = "learning_rate";
+    /// Gradient norm before clipping.
+    pub const GRAD_NORM: &str = "grad_norm";
+    /// Mean σ of the policy.
+    pub const MEAN_STD: &str = "policy/mean_std";
+    /// Fraction of samples a parent labelled.
+    pub const LABELLED_FRACTION: &str = "labelled_fraction";
+    /// Mean reward per env step.
+    pub const MEAN_STEP_REWARD: &str = "reward/mean_step";
+    /// Mean return of the episodes that ended.
+    pub const MEAN_RETURN: &str = "episode/mean_return";
+    /// Mean length of the episodes that ended.
+    pub const MEAN_EPISODE_LENGTH: &str = "episode/mean_length";
+    /// Env steps per second (collection and update).
+    pub const STEPS_PER_S: &str = "perf/steps_per_s";
+    /// Seconds spent collecting.
+    pub const COLLECT_S: &str = "perf/collect_s";
+    /// Seconds spent in the update.
+    pub const UPDATE_S: &str = "perf/update_s";
+    /// The envs' headline score (median curriculum distance over terrains).
+    pub const SCORE: &str = "score";
+}
+
 /// A run's `metrics.csv` read back: its columns by name, one value per
-/// iteration (empty or unparsable cells read as NaN).
+/// iteration (empty cells read as NaN). The one reader of the format.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Metrics {
+    origin: String,
     columns: Vec<String>,
     rows: Vec<Vec<f64>>,
 }
@@ -124,22 +173,74 @@ impl Metrics {
     /// Reads `path` (a `metrics.csv` written by [`RunLog`]).
     pub fn read(path: &Path) -> Result<Metrics, LearnError> {
         let text = std::fs::read_to_string(path).map_err(|e| LearnError::io(path, e))?;
+        Metrics::parse(&text, &path.display().to_string())
+    }
+
+    /// Parses the text of a `metrics.csv`; `origin` names it in errors. A
+    /// cell that is neither empty nor a number is an error naming its row
+    /// and column.
+    pub fn parse(text: &str, origin: &str) -> Result<Metrics, LearnError> {
         let mut lines = text.lines();
         let columns: Vec<String> = lines
             .next()
-            .ok_or_else(|| LearnError::Invalid(format!("{}: empty", path.display())))?
+            .filter(|h| !h.is_empty())
+            .ok_or_else(|| LearnError::Invalid(format!("{origin}: empty training log")))?
             .split(',')
             .map(str::to_string)
             .collect();
-        let rows = lines
-            .filter(|l| !l.is_empty())
-            .map(|l| {
-                l.split(',')
-                    .map(|x| x.parse().unwrap_or(f64::NAN))
-                    .collect()
-            })
-            .collect();
-        Ok(Metrics { columns, rows })
+        let mut rows = Vec::new();
+        for (n, line) in lines.enumerate() {
+            if line.is_empty() {
+                continue;
+            }
+            let row = line
+                .split(',')
+                .enumerate()
+                .map(|(i, x)| {
+                    if x.is_empty() {
+                        return Ok(f64::NAN);
+                    }
+                    x.parse().map_err(|e| {
+                        let name = columns.get(i).map_or("?", String::as_str);
+                        LearnError::Invalid(format!(
+                            "{origin}: row {}, column `{name}`: `{x}`: {e}",
+                            n + 2
+                        ))
+                    })
+                })
+                .collect::<Result<Vec<f64>, LearnError>>()?;
+            rows.push(row);
+        }
+        Ok(Metrics {
+            origin: origin.to_string(),
+            columns,
+            rows,
+        })
+    }
+
+    /// The header and the last row of `path` only, read from the file's
+    /// end (a worker polls a growing log): `None` if it has no row yet or
+    /// cannot be read.
+    pub fn read_last(path: &Path) -> Option<Metrics> {
+        use std::io::{Read, Seek, SeekFrom};
+        let mut f = File::open(path).ok()?;
+        let mut header = String::new();
+        BufReader::new(&f).read_line(&mut header).ok()?;
+        let len = f.metadata().ok()?.len();
+        f.seek(SeekFrom::Start(len.saturating_sub(4096))).ok()?;
+        let mut tail = String::new();
+        f.read_to_string(&mut tail).ok()?;
+        // The last complete line that is not the header.
+        let last = tail
+            .lines()
+            .rev()
+            .find(|l| !l.is_empty() && *l != header.trim_end())?;
+        let m = Metrics::parse(
+            &format!("{}\n{last}\n", header.trim_end()),
+            &path.display().to_string(),
+        )
+        .ok()?;
+        (!m.is_empty()).then_some(m)
     }
 
     /// Iterations logged.
@@ -161,5 +262,51 @@ impl Metrics {
                 .map(|r| r.get(i).copied().unwrap_or(f64::NAN))
                 .collect(),
         )
+    }
+
+    /// The column `name`, or an error naming the log and the column.
+    pub fn require(&self, name: &str) -> Result<Vec<f64>, LearnError> {
+        self.column(name)
+            .ok_or_else(|| LearnError::Invalid(format!("{}: no `{name}` column", self.origin)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn metrics_read_columns_by_name_and_name_what_is_wrong() {
+        let m = Metrics::parse("iteration,score,kl\n1,0.5,\n2,1.0,0.01\n", "m.csv").unwrap();
+        assert_eq!(m.len(), 2);
+        assert_eq!(m.require(column::SCORE).unwrap(), [0.5, 1.0]);
+        assert!(m.require(column::KL).unwrap()[0].is_nan(), "empty cell");
+        let err = m.require(column::BC_MU_LOSS).unwrap_err().to_string();
+        assert!(
+            err.contains("m.csv") && err.contains("`loss/bc_mu`"),
+            "{err}"
+        );
+        let err = Metrics::parse("iteration,score\n1,x\n", "m.csv")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("row 2, column `score`: `x`"), "{err}");
+        assert!(Metrics::parse("", "m.csv").is_err());
+    }
+
+    #[test]
+    fn the_last_row_is_read_from_the_end_of_a_long_log() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("metrics.csv");
+        std::fs::write(&path, "iteration,perf/steps_per_s\n").unwrap();
+        assert!(Metrics::read_last(&path).is_none(), "no row yet");
+        let mut text = String::from("iteration,perf/steps_per_s\n");
+        for i in 1..=2000 {
+            text.push_str(&format!("{i},{}\n", 10 * i));
+        }
+        std::fs::write(&path, &text).unwrap();
+        let last = Metrics::read_last(&path).unwrap();
+        assert_eq!(last.len(), 1);
+        assert_eq!(last.require(column::ITERATION).unwrap(), [2000.0]);
+        assert_eq!(last.require(column::STEPS_PER_S).unwrap(), [20000.0]);
     }
 }

@@ -176,29 +176,30 @@ impl IterationReport {
 
     /// Every scalar as `(name, value)`, in a fixed order (CSV columns).
     pub fn scalars(&self) -> Vec<(String, f64)> {
+        use crate::log::column;
         let u = &self.update;
         let mut v: Vec<(String, f64)> = [
-            ("iteration", self.iteration as f64),
-            ("env_steps", self.env_steps as f64),
-            ("envs", self.envs as f64),
-            ("bc_weight", u.bc_weight),
-            ("loss/bc_mu", u.bc_mu),
-            ("loss/bc_sigma", u.bc_sigma),
-            ("loss/surrogate", u.surrogate),
-            ("loss/value", u.value),
-            ("entropy", u.entropy),
-            ("kl", u.kl),
-            ("learning_rate", u.learning_rate),
-            ("grad_norm", u.grad_norm),
-            ("policy/mean_std", u.mean_std),
-            ("labelled_fraction", u.labelled),
-            ("reward/mean_step", self.mean_reward),
-            ("episode/mean_return", self.mean_return),
-            ("episode/mean_length", self.mean_episode_length),
-            ("perf/steps_per_s", self.steps_per_s()),
-            ("perf/collect_s", self.collect_s),
-            ("perf/update_s", self.update_s),
-            ("score", self.score),
+            (column::ITERATION, self.iteration as f64),
+            (column::ENV_STEPS, self.env_steps as f64),
+            (column::ENVS, self.envs as f64),
+            (column::BC_WEIGHT, u.bc_weight),
+            (column::BC_MU_LOSS, u.bc_mu),
+            (column::BC_SIGMA_LOSS, u.bc_sigma),
+            (column::SURROGATE_LOSS, u.surrogate),
+            (column::VALUE_LOSS, u.value),
+            (column::ENTROPY, u.entropy),
+            (column::KL, u.kl),
+            (column::LEARNING_RATE, u.learning_rate),
+            (column::GRAD_NORM, u.grad_norm),
+            (column::MEAN_STD, u.mean_std),
+            (column::LABELLED_FRACTION, u.labelled),
+            (column::MEAN_STEP_REWARD, self.mean_reward),
+            (column::MEAN_RETURN, self.mean_return),
+            (column::MEAN_EPISODE_LENGTH, self.mean_episode_length),
+            (column::STEPS_PER_S, self.steps_per_s()),
+            (column::COLLECT_S, self.collect_s),
+            (column::UPDATE_S, self.update_s),
+            (column::SCORE, self.score),
         ]
         .into_iter()
         .map(|(k, x)| (k.to_string(), x))

@@ -15,6 +15,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{anyhow, Context, Result};
 use plotters::prelude::*;
 
+use pedigree_learn::log::{column, Metrics};
 use pedigree_proto::{Censoring, ScoreInterval};
 
 use pedigree_evo::blob::BlobStore;
@@ -43,43 +44,14 @@ pub struct Curve {
 impl Curve {
     /// Parses a learner's `metrics.csv`; `what` names it in errors.
     pub fn parse(text: &str, what: &str) -> Result<Curve> {
-        let mut lines = text.lines();
-        let header: Vec<&str> = lines
-            .next()
-            .ok_or_else(|| anyhow!("{what}: empty training log"))?
-            .split(',')
-            .collect();
-        let col = |name: &str| {
-            header
-                .iter()
-                .position(|h| *h == name)
-                .ok_or_else(|| anyhow!("{what}: no `{name}` column"))
-        };
-        let cols = [
-            col("iteration")?,
-            col("score")?,
-            col("loss/bc_mu")?,
-            col("reward/mean_step")?,
-            col("bc_weight")?,
-        ];
-        let mut c = Curve::default();
-        for (n, line) in lines.enumerate() {
-            let fields: Vec<&str> = line.split(',').collect();
-            let get = |i: usize| -> Result<f64> {
-                let f = fields.get(i).copied().unwrap_or("");
-                if f.is_empty() {
-                    return Ok(f64::NAN);
-                }
-                f.parse::<f64>()
-                    .map_err(|e| anyhow!("{what}: row {}: `{f}`: {e}", n + 2))
-            };
-            c.iteration.push(get(cols[0])?);
-            c.score.push(get(cols[1])?);
-            c.bc_loss.push(get(cols[2])?);
-            c.reward.push(get(cols[3])?);
-            c.bc_weight.push(get(cols[4])?);
-        }
-        Ok(c)
+        let m = Metrics::parse(text, what)?;
+        Ok(Curve {
+            iteration: m.require(column::ITERATION)?,
+            score: m.require(column::SCORE)?,
+            bc_loss: m.require(column::BC_MU_LOSS)?,
+            reward: m.require(column::MEAN_STEP_REWARD)?,
+            bc_weight: m.require(column::BC_WEIGHT)?,
+        })
     }
 
     fn metric(&self, m: Metric) -> &[f64] {
