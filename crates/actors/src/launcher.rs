@@ -14,6 +14,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
+use pedigree_learn::RunFolder;
 use pedigree_proto::ipc::{check_job_name, Role};
 use pedigree_proto::TrainConfig;
 
@@ -111,9 +112,10 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
     let cfg = TrainConfig::from_file(&opts.config)?;
     let job = opts.job.clone().unwrap_or_else(|| cfg.name.clone());
     check_job_name(&job).map_err(|e| anyhow!(e))?;
-    let job_dir = opts.out.join(&cfg.name).join("jobs").join(&job);
-    let logs = job_dir.join("logs");
-    let metrics_dir = job_dir.join("metrics");
+    let folder = RunFolder::of_graph_job(&opts.out, &cfg.name, &job);
+    let job_dir = folder.path();
+    let logs = folder.logs();
+    let metrics_dir = folder.process_metrics();
     for d in [&logs, &metrics_dir] {
         std::fs::create_dir_all(d).with_context(|| d.display().to_string())?;
     }

@@ -24,6 +24,7 @@ use iceoryx2::sample::Sample;
 use pedigree_learn::checkpoint;
 use pedigree_learn::runner::{EnvStepBuffers, SegmentStep, VecEnvironment};
 use pedigree_learn::session::{Session, SessionPlan};
+use pedigree_learn::RunFolder;
 use pedigree_learn::{EnvSpec, LearnError, RolloutStorage};
 use pedigree_proto::ipc::{
     ActionHeader, ActionKind, BatchHeader, BatchKind, BatchLayout, LabelHeader, LabelLayout, Role,
@@ -190,7 +191,7 @@ impl IpcEnv {
         let membership_log = OpenOptions::new()
             .create(true)
             .append(true)
-            .open(dir.join("membership.log"))
+            .open(RunFolder::new(dir).membership_log())
             .ok();
         let mut env = IpcEnv {
             job: job.to_string(),
@@ -939,7 +940,7 @@ pub fn run(opts: &LearnerOptions, stop: Arc<AtomicBool>) -> Result<()> {
     let metrics_stop = Arc::new(AtomicBool::new(false));
     spawn_metrics(
         opts.job.clone(),
-        opts.dir.join("metrics"),
+        RunFolder::new(&opts.dir).process_metrics(),
         figures.clone(),
         metrics_stop.clone(),
     );

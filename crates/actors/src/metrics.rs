@@ -114,7 +114,10 @@ impl Reporter {
         let csv = match csv_dir {
             Some(dir) => {
                 std::fs::create_dir_all(dir).with_context(|| dir.display().to_string())?;
-                let path = dir.join(format!("{}-{id}.csv", role.name()));
+                let path = dir.join(pedigree_learn::folder::process_metrics_file(
+                    role.name(),
+                    id,
+                ));
                 let fresh = !path.exists();
                 let mut f = OpenOptions::new()
                     .create(true)

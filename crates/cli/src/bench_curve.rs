@@ -10,6 +10,7 @@ use std::process::Command;
 
 use anyhow::{bail, Context, Result};
 use pedigree_learn::log::{column, Metrics};
+use pedigree_learn::RunFolder;
 use pedigree_proto::{TerrainEval, TrainConfig};
 use serde::Serialize;
 
@@ -94,7 +95,7 @@ fn seeded_job(job: &Path, seed: u64) -> Result<(String, String)> {
 }
 
 fn summarise(run: &Path, seed: u64, minutes: f64, scores: Vec<TerrainEval>) -> Result<SeedResult> {
-    let m = Metrics::read(&run.join("metrics.csv"))?;
+    let m = Metrics::read(&RunFolder::new(run).metrics_csv())?;
     let col = |name: &str| m.require(name);
     let (collect, update) = (col(column::COLLECT_S)?, col(column::UPDATE_S)?);
     let mut t = 0.0;
@@ -167,8 +168,11 @@ pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
             bail!("pedigree train {} exited with {status}", file.display());
         }
         eprintln!("learn-curve: seed {seed}: scoring {}", run.display());
-        let scores =
-            crate::eval::ladder_of_checkpoint(&run.join("checkpoints"), &cfg.env, args.eval_seed)?;
+        let scores = crate::eval::ladder_of_checkpoint(
+            &RunFolder::new(&run).checkpoints(),
+            &cfg.env,
+            args.eval_seed,
+        )?;
         results.push(summarise(&run, seed, args.minutes, scores)?);
     }
     let per_terrain: Vec<serde_json::Value> = cfg

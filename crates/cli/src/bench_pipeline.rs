@@ -11,7 +11,8 @@ use std::process::Command;
 use anyhow::{bail, Result};
 use pedigree_learn::log::{column, Metrics};
 use pedigree_learn::runner::VecEnvironment;
-use pedigree_learn::{ActorCritic, Learner, Runner, RunnerConfig};
+use pedigree_learn::{ActorCritic, Learner, RunFolder, Runner, RunnerConfig};
+use pedigree_proto::ipc::Role;
 use pedigree_proto::{GraphConfig, SimGroupConfig, TrainConfig};
 use tch::Device;
 
@@ -148,8 +149,8 @@ fn graph(args: &PipelineArgs, cfg: &TrainConfig, dir: &Path, run: usize) -> Resu
             std::fs::read_to_string(&log).unwrap_or_default()
         );
     }
-    let job_dir = out.join(&cfg.name).join("jobs").join(&job);
-    let csv = job_dir.join("metrics.csv");
+    let folder = RunFolder::of_graph_job(&out, &cfg.name, &job);
+    let csv = folder.metrics_csv();
     let skip = args.warmup as usize;
     let samples = csv_column(&csv, column::ENV_STEPS)?;
     let collect = csv_column(&csv, column::COLLECT_S)?;
@@ -161,7 +162,7 @@ fn graph(args: &PipelineArgs, cfg: &TrainConfig, dir: &Path, run: usize) -> Resu
     // Every sim's per-second p50 and p99, pooled (medians of the windows).
     let (mut p50, mut p99) = (Vec::new(), Vec::new());
     for plan in cfg.sim_actors() {
-        let m = job_dir.join("metrics").join(format!("sim-{}.csv", plan.id));
+        let m = folder.process_metrics_csv(Role::Sim.name(), plan.id);
         p50.extend(
             csv_column(&m, "rtt_p50_us")?
                 .into_iter()

@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 use anyhow::{anyhow, bail, Context, Result};
 use pedigree_learn::checkpoint::sha256_hex;
 use pedigree_learn::log::{column, Metrics};
+use pedigree_learn::RunFolder;
 use pedigree_proto::TerrainEval;
 
 use crate::blob::{self, BlobError, BlobStore};
@@ -451,9 +452,9 @@ impl Worker {
             &log_path,
             libc::SIGTERM,
         )?;
-        // The launcher's layout: <out>/<name>/jobs/<job>/ holds the learner's run.
-        let run_dir = dir.join(&train.name).join("jobs").join(&job_name);
-        let metrics = run_dir.join("metrics.csv");
+        // Where the launcher puts the learner's run.
+        let run_dir = RunFolder::of_graph_job(&dir, &train.name, &job_name);
+        let metrics = run_dir.metrics_csv();
         let status = loop {
             if let Some(status) = child.try_wait()? {
                 break status;
@@ -475,7 +476,7 @@ impl Worker {
                 tail(&log_path, 12)
             );
         }
-        let ckpt = run_dir.join("checkpoints").join("latest.json");
+        let ckpt = run_dir.latest_checkpoint();
         let manifest =
             pedigree_learn::checkpoint::read_manifest(&ckpt).context("the trained checkpoint")?;
         let done = manifest.provenance.iteration;

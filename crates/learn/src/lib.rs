@@ -9,6 +9,7 @@
 pub mod adam;
 pub mod checkpoint;
 pub mod error;
+pub mod folder;
 pub mod log;
 pub mod pendulum;
 pub mod policy;
@@ -20,6 +21,7 @@ pub mod tb;
 
 pub use checkpoint::{EnvSpec, Manifest};
 pub use error::LearnError;
+pub use folder::RunFolder;
 pub use policy::{ActorCritic, Dist};
 pub use ppo::{Learner, UpdateStats};
 pub use runner::{Expert, IterationReport, Runner, RunnerConfig, VecEnvironment};

@@ -6,6 +6,7 @@ use std::io::{BufRead, BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use crate::error::LearnError;
+use crate::folder::RunFolder;
 use crate::tb::EventWriter;
 
 /// CSV + TensorBoard writer for one run.
@@ -25,7 +26,8 @@ impl RunLog {
     /// empty.
     pub fn open(dir: &Path, resume_after: Option<u64>) -> Result<RunLog, LearnError> {
         std::fs::create_dir_all(dir).map_err(|e| LearnError::io(dir, e))?;
-        let csv_path = dir.join("metrics.csv");
+        let folder = RunFolder::new(dir);
+        let csv_path = folder.metrics_csv();
         let mut columns = None;
         if let (Some(keep), true) = (resume_after, csv_path.exists()) {
             let f = File::open(&csv_path).map_err(|e| LearnError::io(&csv_path, e))?;
@@ -61,7 +63,7 @@ impl RunLog {
             csv_path,
             header_written: columns.is_some(),
             columns,
-            tb: EventWriter::create(&dir.join("tb"))?,
+            tb: EventWriter::create(&folder.tensorboard())?,
         })
     }
 

@@ -15,6 +15,7 @@ use tch::Device;
 
 use crate::checkpoint;
 use crate::error::LearnError;
+use crate::folder::RunFolder;
 use crate::log::RunLog;
 use crate::policy::ActorCritic;
 use crate::ppo::Learner;
@@ -45,10 +46,10 @@ impl SessionPlan {
         code_revision: &str,
         config_path: &Path,
     ) -> Result<SessionPlan, LearnError> {
-        let ckpt_dir = run_dir.join("checkpoints");
+        let folder = RunFolder::new(&run_dir);
         let resume_from = match resume {
             None => {
-                if ckpt_dir.join("latest.json").exists() {
+                if folder.latest_checkpoint().exists() {
                     return Err(LearnError::Invalid(format!(
                         "{} already holds checkpoints: pass --resume to continue that run, or give the job another `name`",
                         run_dir.display()
@@ -56,7 +57,7 @@ impl SessionPlan {
                 }
                 None
             }
-            Some("latest") => Some(ckpt_dir.join("latest.json")),
+            Some("latest") => Some(folder.latest_checkpoint()),
             Some(p) => Some(PathBuf::from(p)),
         };
         Ok(SessionPlan {
@@ -202,12 +203,12 @@ impl<E: VecEnvironment> Session<E> {
     ) -> Result<SessionEnd, LearnError> {
         let cfg = &self.cfg;
         let run_dir = &self.plan.run_dir;
-        let ckpt_dir = run_dir.join("checkpoints");
+        let ckpt_dir = RunFolder::new(run_dir).checkpoints();
         let runner = &mut self.runner;
         std::fs::create_dir_all(run_dir).map_err(|e| LearnError::io(run_dir, e))?;
         let text = toml::to_string_pretty(cfg)
             .map_err(|e| LearnError::Invalid(format!("job config does not serialise: {e}")))?;
-        checkpoint::write_atomic(&run_dir.join("config.toml"), text.as_bytes())?;
+        checkpoint::write_atomic(&RunFolder::new(run_dir).config(), text.as_bytes())?;
         let resumed_at = self.plan.resume_from.as_ref().map(|_| runner.iteration());
         let mut log = RunLog::open(run_dir, resumed_at)?;
         let total = cfg.budget.iterations;
