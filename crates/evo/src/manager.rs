@@ -79,7 +79,7 @@ pub struct Manager {
     /// Workers whose liveliness token is up.
     alive: HashSet<String>,
     /// Until then, leases of workers not (yet) seen are not released.
-    grace_until: Instant,
+    grace_until: f64,
     /// Messages dropped as malformed or oversized.
     pub malformed: u64,
     complete: bool,
@@ -113,7 +113,19 @@ impl Manager {
     /// Opens (or resumes) a run with its own policy, config and imported
     /// species (a sweep). The extra config must match on resume too.
     pub fn open_with(cfg: EvolveConfig, dir: &Path, setup: RunSetup) -> Result<Manager> {
-        let mut store = Store::open(&store::store_path(dir))?;
+        Manager::open_with_clock(cfg, dir, setup, Arc::new(store::SystemClock))
+    }
+
+    /// [`Manager::open_with`] reading the time from `clock`: lease ages,
+    /// the start-up grace and the store's timestamps (tests drive a
+    /// [`store::ManualClock`]).
+    pub fn open_with_clock(
+        cfg: EvolveConfig,
+        dir: &Path,
+        setup: RunSetup,
+        clock: Arc<dyn store::Clock>,
+    ) -> Result<Manager> {
+        let mut store = Store::open_with_clock(&store::store_path(dir), clock)?;
         if let Some(extra) = &setup.extra_config {
             match store.meta("run_config")? {
                 None => store.set_meta("run_config", extra)?,
@@ -157,7 +169,7 @@ impl Manager {
             .meta("malformed")?
             .and_then(|m| m.parse().ok())
             .unwrap_or(0);
-        let lease_grace = Duration::from_secs_f64(cfg.jobs.lease_s.min(5.0));
+        let grace_until = store.now() + cfg.jobs.lease_s.min(5.0);
         let seed = cfg.seed;
         let mut m = Manager {
             cfg,
@@ -167,7 +179,7 @@ impl Manager {
             policy: setup.policy,
             rng: ChaCha8Rng::seed_from_u64(seed),
             alive: HashSet::new(),
-            grace_until: Instant::now() + lease_grace,
+            grace_until,
             malformed,
             complete: false,
             view: View::default(),
@@ -666,7 +678,7 @@ impl Manager {
         self.alive.insert(p.worker.clone());
         if self.store.touch_lease(p)? {
             // The view must see it too: lease expiry is judged from it.
-            let now = store::now();
+            let now = self.store.now();
             if let Some(l) = self
                 .view
                 .jobs
@@ -932,13 +944,13 @@ impl Manager {
     /// Once a second: expire leases without progress, and (after the
     /// start-up grace) release leases of workers not seen alive.
     pub fn tick(&mut self) -> Result<()> {
-        let now = store::now();
+        let now = self.store.now();
         let lease_s = self.cfg.jobs.lease_s;
         self.release_where(
             |l| now - l.last_seen > lease_s,
             &format!("no progress for {lease_s} s"),
         )?;
-        if Instant::now() >= self.grace_until {
+        if now >= self.grace_until {
             let alive = self.alive.clone();
             self.release_where(
                 |l| !alive.contains(&l.worker),
@@ -1156,5 +1168,213 @@ impl Manager {
         let _ = self
             .store
             .set_meta("malformed", &self.malformed.to_string());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The manager's lease, fencing and retry rules, driven directly with a
+    //! manual clock: no processes, no zenoh, milliseconds.
+    use super::*;
+    use crate::msg::{ClaimReply, ClaimRequest, JobReport, Outcome, Progress};
+    use crate::store::ManualClock;
+
+    const CONFIG: &str = r#"
+name = "unit"
+[[pool.terrains]]
+kind = "flat"
+difficulty = 0.0
+[[pool.terrains]]
+kind = "rough"
+difficulty = 0.5
+[jobs]
+lease_s = 60
+max_attempts = 2
+[specialist]
+schedule = { kind = "constant", weight = 0.0 }
+budget = { iterations = 3 }
+[child]
+schedule = { kind = "exp", lambda = 0.9 }
+budget = { iterations = 3 }
+"#;
+
+    struct Fixture {
+        _dir: tempfile::TempDir,
+        clock: Arc<ManualClock>,
+        m: Manager,
+    }
+
+    fn fixture() -> Fixture {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = EvolveConfig::from_toml_str(CONFIG, Path::new("unit.toml")).unwrap();
+        let clock = Arc::new(ManualClock::new(1_000_000.0));
+        let m = Manager::open_with_clock(
+            cfg,
+            dir.path(),
+            RunSetup {
+                policy: Box::new(DefaultPolicy),
+                extra_config: None,
+                imports: Vec::new(),
+            },
+            clock.clone(),
+        )
+        .unwrap();
+        Fixture {
+            _dir: dir,
+            clock,
+            m,
+        }
+    }
+
+    fn claim(m: &mut Manager, worker: &str) -> Lease {
+        let reply = m
+            .claim(&ClaimRequest {
+                worker: worker.into(),
+                host: "test".into(),
+            })
+            .unwrap();
+        match reply {
+            ClaimReply::Job { lease, .. } => lease,
+            other => panic!("{worker} got no job: {other:?}"),
+        }
+    }
+
+    fn progress(m: &mut Manager, worker: &str, lease: &Lease) {
+        m.progress(&Progress {
+            worker: worker.into(),
+            job: lease.job,
+            attempt: lease.attempt,
+            phase: "train".into(),
+            iteration: 1,
+            iterations: 3,
+            steps_per_s: 100.0,
+        })
+        .unwrap();
+    }
+
+    fn failed(worker: &str, lease: &Lease) -> JobReport {
+        JobReport {
+            worker: worker.into(),
+            lease: lease.clone(),
+            outcome: Outcome::Failed {
+                reason: format!("{worker} broke"),
+            },
+        }
+    }
+
+    fn job(m: &Manager, id: i64) -> Job {
+        m.store
+            .jobs()
+            .unwrap()
+            .into_iter()
+            .find(|j| j.id == id)
+            .unwrap()
+    }
+
+    #[test]
+    fn a_lease_without_progress_expires_and_the_job_goes_to_the_next_worker() {
+        let Fixture { clock, mut m, .. } = fixture();
+        let first = claim(&mut m, "w1");
+        assert_eq!(first.attempt, 1);
+        clock.advance(59.0);
+        m.tick().unwrap();
+        assert_eq!(job(&m, first.job).state, JobState::Leased, "not yet");
+        clock.advance(2.0);
+        m.tick().unwrap();
+        assert_eq!(job(&m, first.job).state, JobState::Queued);
+        let second = claim(&mut m, "w2");
+        assert_eq!((second.job, second.attempt), (first.job, 2));
+    }
+
+    #[test]
+    fn progress_keeps_a_lease_alive() {
+        let Fixture { clock, mut m, .. } = fixture();
+        let lease = claim(&mut m, "w1");
+        for _ in 0..5 {
+            clock.advance(50.0);
+            progress(&mut m, "w1", &lease);
+            m.tick().unwrap();
+        }
+        assert_eq!(job(&m, lease.job).state, JobState::Leased);
+        assert_eq!(job(&m, lease.job).attempt, 1);
+    }
+
+    #[test]
+    fn a_late_result_of_an_expired_lease_is_fenced_off() {
+        let Fixture { clock, mut m, .. } = fixture();
+        let old = claim(&mut m, "w1");
+        clock.advance(61.0);
+        m.tick().unwrap();
+        let new = claim(&mut m, "w2");
+        assert_eq!(new.job, old.job);
+        let ack = m.report(&failed("w1", &old)).unwrap();
+        assert!(matches!(ack, Ack::Refused(_)), "{ack:?}");
+        // The current holder's lease is untouched by the stale report, and
+        // only the expiry counts as a failed attempt.
+        let j = job(&m, new.job);
+        assert_eq!((j.state, j.attempt), (JobState::Leased, 2));
+        assert_eq!(j.failures, ["attempt 1: no progress for 60 s"]);
+    }
+
+    #[test]
+    fn a_job_is_retried_until_max_attempts_then_failed_with_every_reason() {
+        let Fixture { mut m, .. } = fixture();
+        let a1 = claim(&mut m, "w1");
+        assert_eq!(m.report(&failed("w1", &a1)).unwrap(), Ack::Accepted);
+        assert_eq!(job(&m, a1.job).state, JobState::Queued, "one retry left");
+        let a2 = claim(&mut m, "w2");
+        assert_eq!((a2.job, a2.attempt), (a1.job, 2));
+        assert_eq!(m.report(&failed("w2", &a2)).unwrap(), Ack::Accepted);
+        let j = job(&m, a1.job);
+        assert_eq!(j.state, JobState::Failed);
+        assert_eq!(j.failures.len(), 2, "{:?}", j.failures);
+        assert!(j.failures.iter().any(|f| f.contains("w1 broke")));
+        assert!(j.failures.iter().any(|f| f.contains("w2 broke")));
+        // A report for a job that failed for good is refused, not counted.
+        let ack = m.report(&failed("w2", &a2)).unwrap();
+        assert!(
+            matches!(&ack, Ack::Refused(why) if why.contains("failed for good")),
+            "{ack:?}"
+        );
+        assert_eq!(job(&m, a1.job).failures.len(), 2);
+    }
+
+    #[test]
+    fn a_worker_that_goes_away_or_asks_again_gives_its_lease_back() {
+        let Fixture { mut m, .. } = fixture();
+        let held = claim(&mut m, "w1");
+        m.worker_down("w1").unwrap();
+        let j = job(&m, held.job);
+        assert_eq!((j.state, j.failures.len()), (JobState::Queued, 1), "{j:?}");
+        // Restarted, w1 asks for work: the lease it held before is not its
+        // any more (each release counts as a failed attempt).
+        let again = claim(&mut m, "w1");
+        let fresh = claim(&mut m, "w1");
+        let j = job(&m, again.job);
+        assert_ne!(j.state, JobState::Leased);
+        assert!(
+            j.failures
+                .last()
+                .is_some_and(|f| f.contains("asked for a new job")),
+            "{:?}",
+            j.failures
+        );
+        assert_eq!(job(&m, fresh.job).state, JobState::Leased);
+    }
+
+    #[test]
+    fn leases_of_workers_never_seen_alive_are_kept_through_the_start_up_grace() {
+        let Fixture { clock, mut m, .. } = fixture();
+        let lease = claim(&mut m, "w1");
+        // As if the manager restarted: w1 is not (yet) known alive.
+        m.alive.clear();
+        clock.advance(4.0);
+        m.tick().unwrap();
+        assert_eq!(job(&m, lease.job).state, JobState::Leased, "in grace");
+        clock.advance(2.0);
+        progress(&mut m, "w1", &lease);
+        m.alive.clear();
+        m.tick().unwrap();
+        assert_eq!(job(&m, lease.job).state, JobState::Queued, "grace over");
     }
 }

@@ -27,6 +27,49 @@ pub fn now() -> f64 {
         .unwrap_or(0.0)
 }
 
+/// Where a store (and the manager over it) reads the time: every lease's
+/// age and every timestamp it writes. Tests drive a [`ManualClock`].
+pub trait Clock: Send + Sync + std::fmt::Debug {
+    /// Seconds since the Unix epoch.
+    fn now(&self) -> f64;
+}
+
+/// The system's clock.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SystemClock;
+
+impl Clock for SystemClock {
+    fn now(&self) -> f64 {
+        now()
+    }
+}
+
+/// A clock that moves only when told to.
+#[derive(Debug, Default)]
+pub struct ManualClock {
+    t: std::sync::Mutex<f64>,
+}
+
+impl ManualClock {
+    /// A clock standing at `t` s.
+    pub fn new(t: f64) -> ManualClock {
+        ManualClock {
+            t: std::sync::Mutex::new(t),
+        }
+    }
+
+    /// Moves the clock `s` seconds on.
+    pub fn advance(&self, s: f64) {
+        *self.t.lock().unwrap_or_else(|e| e.into_inner()) += s;
+    }
+}
+
+impl Clock for ManualClock {
+    fn now(&self) -> f64 {
+        *self.t.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
 /// Migrations, the i-th taking schema i to i + 1.
 const MIGRATIONS: &[&str] = &[
     r#"
@@ -361,6 +404,7 @@ pub struct NewSpecies {
 pub struct Store {
     conn: Connection,
     path: PathBuf,
+    clock: std::sync::Arc<dyn Clock>,
 }
 
 fn json<T: Serialize>(v: &T) -> String {
@@ -374,6 +418,11 @@ fn unjson<T: for<'de> Deserialize<'de>>(s: &str, what: &str) -> Result<T> {
 impl Store {
     /// Opens (creating and migrating) the store at `path` for writing.
     pub fn open(path: &Path) -> Result<Store> {
+        Store::open_with_clock(path, std::sync::Arc::new(SystemClock))
+    }
+
+    /// Opens (or creates) the store at `path`, reading the time from `clock`.
+    pub fn open_with_clock(path: &Path, clock: std::sync::Arc<dyn Clock>) -> Result<Store> {
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir).with_context(|| dir.display().to_string())?;
         }
@@ -385,6 +434,7 @@ impl Store {
         let mut store = Store {
             conn,
             path: path.to_path_buf(),
+            clock,
         };
         store.migrate()?;
         Ok(store)
@@ -404,6 +454,7 @@ impl Store {
         let store = Store {
             conn,
             path: path.to_path_buf(),
+            clock: std::sync::Arc::new(SystemClock),
         };
         let v = store.schema_version()?;
         if v != SCHEMA_VERSION {
@@ -413,6 +464,11 @@ impl Store {
             );
         }
         Ok(store)
+    }
+
+    /// The time by this store's clock, s since the Unix epoch.
+    pub fn now(&self) -> f64 {
+        self.clock.now()
     }
 
     /// The file.
@@ -465,7 +521,7 @@ impl Store {
     pub fn event(&mut self, text: &str) -> Result<()> {
         self.conn.execute(
             "INSERT INTO events (at, text) VALUES (?1, ?2)",
-            params![now(), text],
+            params![self.clock.now(), text],
         )?;
         Ok(())
     }
@@ -490,7 +546,8 @@ impl Store {
         generation: u32,
     ) -> Result<i64> {
         let tx = self.conn.transaction()?;
-        let id = insert_terrain(&tx, genome, parent, status, generation)?;
+        let t = self.clock.now();
+        let id = insert_terrain(&tx, genome, parent, status, generation, t)?;
         tx.commit()?;
         Ok(id)
     }
@@ -688,7 +745,7 @@ impl Store {
     pub fn insert_job(&mut self, spec: &JobSpec) -> Result<i64> {
         self.conn.execute(
             "INSERT INTO jobs (kind, spec, state, created_at) VALUES (?1, ?2, 'queued', ?3)",
-            params![spec.kind(), json(spec), now()],
+            params![spec.kind(), json(spec), self.clock.now()],
         )?;
         Ok(self.conn.last_insert_rowid())
     }
@@ -701,6 +758,7 @@ impl Store {
         generation: u32,
         make_spec: impl FnOnce(&[i64]) -> JobSpec,
     ) -> Result<(i64, Vec<i64>)> {
+        let t = self.clock.now();
         let tx = self.conn.transaction()?;
         let mut ids = Vec::new();
         for g in candidates {
@@ -710,13 +768,14 @@ impl Store {
                 Some(source),
                 TerrainStatus::Candidate,
                 generation,
+                t,
             )?);
         }
         tx.execute("UPDATE terrains SET mutated = 1 WHERE id = ?1", [source])?;
         let spec = make_spec(&ids);
         tx.execute(
             "INSERT INTO jobs (kind, spec, state, created_at) VALUES (?1, ?2, 'queued', ?3)",
-            params![spec.kind(), json(&spec), now()],
+            params![spec.kind(), json(&spec), t],
         )?;
         let job = tx.last_insert_rowid();
         tx.commit()?;
@@ -804,7 +863,7 @@ impl Store {
             "UPDATE jobs SET state = 'leased', attempt = ?2 WHERE id = ?1",
             params![id, attempt],
         )?;
-        let t = now();
+        let t = self.clock.now();
         tx.execute(
             "INSERT INTO leases (job, attempt, worker, granted_at, last_seen) VALUES (?1, ?2, ?3, ?4, ?4)
              ON CONFLICT(job) DO UPDATE SET attempt = excluded.attempt, worker = excluded.worker,
@@ -827,7 +886,7 @@ impl Store {
             "UPDATE leases SET last_seen = ?4, progress = ?5
              WHERE job = ?1 AND attempt = ?2 AND worker = ?3
                AND EXISTS (SELECT 1 FROM jobs WHERE id = ?1 AND state = 'leased')",
-            params![p.job, p.attempt, p.worker, now(), json(p)],
+            params![p.job, p.attempt, p.worker, self.clock.now(), json(p)],
         )?;
         Ok(n == 1)
     }
@@ -837,7 +896,7 @@ impl Store {
     pub fn refresh_leases(&mut self) -> Result<()> {
         self.conn.execute(
             "UPDATE leases SET last_seen = ?1 WHERE job IN (SELECT id FROM jobs WHERE state = 'leased')",
-            [now()],
+            [self.clock.now()],
         )?;
         Ok(())
     }
@@ -875,7 +934,7 @@ impl Store {
         };
         tx.execute(
             "UPDATE jobs SET state = ?2, failures = ?3, finished_at = CASE WHEN ?2 = 'failed' THEN ?4 ELSE NULL END WHERE id = ?1",
-            params![job, new.as_str(), json(&failures), now()],
+            params![job, new.as_str(), json(&failures), self.clock.now()],
         )?;
         tx.execute("DELETE FROM leases WHERE job = ?1", [job])?;
         tx.commit()?;
@@ -915,7 +974,7 @@ impl Store {
             Fence::AlreadyCounted => return Ok(None),
             Fence::Refused(why) => bail!(why),
         }
-        let t = now();
+        let t = self.clock.now();
         let id = insert_species(&tx, job, species, t)?;
         for s in scores {
             insert_score(&tx, id, s, job, t)?;
@@ -930,7 +989,7 @@ impl Store {
     /// the species' id.
     pub fn import_species(&mut self, spec: &JobSpec, species: &NewSpecies) -> Result<i64> {
         let tx = self.conn.transaction()?;
-        let t = now();
+        let t = self.clock.now();
         tx.execute(
             "INSERT INTO jobs (kind, spec, state, attempt, done_attempt, done_worker, created_at, finished_at)
              VALUES (?1, ?2, 'done', 1, 1, 'import', ?3, ?3)",
@@ -957,7 +1016,7 @@ impl Store {
             Fence::AlreadyCounted => return Ok(false),
             Fence::Refused(why) => bail!(why),
         }
-        let t = now();
+        let t = self.clock.now();
         for s in scores {
             insert_score(&tx, s.species, s, job, t)?;
         }
@@ -973,10 +1032,11 @@ fn insert_terrain(
     parent: Option<i64>,
     status: TerrainStatus,
     generation: u32,
+    t: f64,
 ) -> Result<i64> {
     tx.execute(
         "INSERT INTO terrains (genome, label, parent, status, generation, created_at) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
-        params![json(genome), genome.to_string(), parent, status.as_str(), generation, now()],
+        params![json(genome), genome.to_string(), parent, status.as_str(), generation, t],
     )?;
     Ok(tx.last_insert_rowid())
 }
