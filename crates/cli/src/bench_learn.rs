@@ -7,7 +7,7 @@
 use std::time::Instant;
 
 use anyhow::{bail, Result};
-use pedigree_learn::{ActorCritic, Learner, RolloutStorage};
+use pedigree_learn::{ActorCritic, Ppo, RolloutStorage};
 use pedigree_proto::{PolicyConfig, PpoConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -71,7 +71,7 @@ pub fn learn(args: &LearnArgs) -> Result<()> {
         minibatches: args.minibatches,
         ..PpoConfig::default()
     };
-    let mut learner = Learner::new(policy, ppo);
+    let mut learner = Ppo::new(policy, ppo);
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let mut storage = RolloutStorage::new(args.steps, args.envs, d, a);
     let mut fill = |v: &mut Vec<f32>, lo: f32, hi: f32| {

@@ -11,7 +11,7 @@ use std::process::Command;
 use anyhow::{bail, Result};
 use pedigree_learn::log::{column, Metrics};
 use pedigree_learn::runner::VecEnvironment;
-use pedigree_learn::{ActorCritic, Learner, RunFolder, Runner, RunnerConfig};
+use pedigree_learn::{ActorCritic, Ppo, RunFolder, Runner, RunnerConfig};
 use pedigree_proto::ipc::Role;
 use pedigree_proto::{GraphConfig, SimGroupConfig, TrainConfig};
 use tch::Device;
@@ -93,7 +93,7 @@ fn in_process(args: &PipelineArgs, cfg: &TrainConfig) -> Result<Vec<(f64, f64, f
     let policy = ActorCritic::new(&cfg.policy, spec.obs_dim, spec.action_dim, Device::Cpu);
     let mut runner = Runner::new(
         env,
-        Learner::new(policy, cfg.ppo.clone()),
+        Ppo::new(policy, cfg.ppo.clone()),
         Vec::new(),
         RunnerConfig {
             run: cfg.name.clone(),

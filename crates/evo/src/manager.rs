@@ -22,7 +22,7 @@ use crate::msg::{
     Outcome, ParentRef, Progress, SpeciesRef, TerrainRef, TrainSpec, Upload, MAX_BLOB_BYTES,
     MAX_CONTROL_BYTES,
 };
-use crate::policy::{self, Action, DefaultPolicy, RunPlan, SelectionPolicy, State};
+use crate::selection::{self, Action, DefaultPolicy, RunPlan, SelectionPolicy, State};
 use crate::store::{
     self, Evaluation, Fence, Job, JobState, NewSpecies, Provenance, Species, Store, Terrain,
     TerrainStatus,
@@ -469,8 +469,8 @@ impl Manager {
                         "job {id}: child of {} on terrains {union:?} (generation {generation}; {})",
                         names.join(" × "),
                         match routing {
-                            policy::Routing::BestParent => "each terrain relabelled by the better parent",
-                            policy::Routing::Specialist => "no complementary pair: each terrain relabelled by the parent trained on it",
+                            selection::Routing::BestParent => "each terrain relabelled by the better parent",
+                            selection::Routing::Specialist => "no complementary pair: each terrain relabelled by the parent trained on it",
                         }
                     ))?;
                 }
@@ -608,7 +608,7 @@ impl Manager {
         if candidates.is_empty() {
             return Ok(false);
         }
-        let verdict = policy::admit(
+        let verdict = selection::admit(
             &self.cfg,
             &self.view.terrains,
             &candidates,

@@ -90,7 +90,7 @@ impl Snapshot {
             .iter()
             .filter(|t| t.status == TerrainStatus::Active)
             .map(|t| {
-                let best = crate::policy::best_on(&self.species, &self.scores, t.id)
+                let best = crate::selection::best_on(&self.species, &self.scores, t.id)
                     .map(|s| (s, self.scores[&(s, t.id)].interval));
                 (t, best)
             })

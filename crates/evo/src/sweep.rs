@@ -22,7 +22,7 @@ use crate::config::{
 };
 use crate::manager::{Import, RunSetup};
 use crate::msg::JobSpec;
-use crate::policy::{Action, RunPlan, SelectionPolicy, State};
+use crate::selection::{Action, RunPlan, SelectionPolicy, State};
 use crate::store::{JobState, Species};
 
 /// One parent of a family.

@@ -22,7 +22,7 @@ use tch::{Device, Tensor};
 
 use crate::error::LearnError;
 use crate::policy::ActorCritic;
-use crate::ppo::Learner;
+use crate::ppo::Ppo;
 
 /// Bumped whenever the manifest or the tensor names change meaning.
 pub const FORMAT_VERSION: u32 = 1;
@@ -310,7 +310,7 @@ pub struct SaveRequest<'a> {
 /// Writes `<stem>.safetensors`, `<stem>.optim.safetensors` and `<stem>.json`
 /// (last) into `req.dir`, then points `latest.json` at it. Returns the
 /// manifest path.
-pub fn save(learner: &Learner, req: SaveRequest<'_>) -> Result<PathBuf, LearnError> {
+pub fn save(learner: &Ppo, req: SaveRequest<'_>) -> Result<PathBuf, LearnError> {
     std::fs::create_dir_all(req.dir).map_err(|e| LearnError::io(req.dir, e))?;
     let policy = &learner.policy;
     let mut named: Vec<(String, Tensor)> = policy.vs.variables().into_iter().collect();
@@ -468,7 +468,7 @@ fn assign(
 pub fn restore_training(
     manifest: &Manifest,
     path: &Path,
-    learner: &mut Learner,
+    learner: &mut Ppo,
 ) -> Result<TrainState, LearnError> {
     let Some(train) = manifest.train.clone() else {
         return Err(LearnError::Checkpoint {

@@ -23,6 +23,6 @@ pub use checkpoint::{EnvSpec, Manifest};
 pub use error::LearnError;
 pub use folder::RunFolder;
 pub use policy::{ActorCritic, Dist};
-pub use ppo::{Learner, UpdateStats};
+pub use ppo::{Ppo, UpdateStats};
 pub use runner::{Expert, IterationReport, Runner, RunnerConfig, VecEnvironment};
 pub use storage::RolloutStorage;

@@ -148,8 +148,10 @@ pub struct UpdateStats {
     pub labelled: f64,
 }
 
-/// The student, its optimiser and the learning-rate state.
-pub struct Learner {
+/// PPO with parental BC (rsl_rl's `PPO`): the student, its optimiser and
+/// the learning-rate state. Not the learner *process* (`pedigree learn`,
+/// `pedigree_actors::learner`), which runs one of these.
+pub struct Ppo {
     /// The policy being trained.
     pub policy: ActorCritic,
     /// Its optimiser.
@@ -164,11 +166,11 @@ fn tensor(data: &[f32], shape: &[i64], device: Device) -> Tensor {
     Tensor::from_slice(data).view(shape).to_device(device)
 }
 
-impl Learner {
-    /// A learner for `policy`.
-    pub fn new(policy: ActorCritic, cfg: PpoConfig) -> Learner {
+impl Ppo {
+    /// PPO for `policy`.
+    pub fn new(policy: ActorCritic, cfg: PpoConfig) -> Ppo {
         let adam = Adam::new(policy.trainable());
-        Learner {
+        Ppo {
             learning_rate: cfg.learning_rate,
             policy,
             adam,

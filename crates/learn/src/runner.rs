@@ -18,7 +18,7 @@ use tch::{Device, Kind, Tensor};
 use crate::checkpoint::{self, EnvSpec, Provenance, SaveRequest, TrainState};
 use crate::error::LearnError;
 use crate::policy::ActorCritic;
-use crate::ppo::{Learner, UpdateStats};
+use crate::ppo::{Ppo, UpdateStats};
 use crate::storage::{RolloutStorage, StepRecord};
 
 /// Buffers one env step writes into (`N` envs).
@@ -245,7 +245,7 @@ pub struct Runner<E: VecEnvironment> {
     /// The envs.
     pub env: E,
     /// The student and its optimiser.
-    pub learner: Learner,
+    pub learner: Ppo,
     experts: Vec<Expert>,
     storage: RolloutStorage,
     cfg: RunnerConfig,
@@ -276,7 +276,7 @@ impl<E: VecEnvironment> Runner<E> {
     /// the envs' spec.
     pub fn new(
         mut env: E,
-        learner: Learner,
+        learner: Ppo,
         experts: Vec<Expert>,
         cfg: RunnerConfig,
     ) -> Result<Runner<E>, LearnError> {

@@ -18,7 +18,7 @@ use crate::error::LearnError;
 use crate::folder::RunFolder;
 use crate::log::RunLog;
 use crate::policy::ActorCritic;
-use crate::ppo::Learner;
+use crate::ppo::Ppo;
 use crate::runner::{Expert, IterationReport, Runner, RunnerConfig, VecEnvironment};
 
 /// Where a session writes and what it starts from.
@@ -152,7 +152,7 @@ impl<E: VecEnvironment> Session<E> {
                         loaded.policy
                     }
                 };
-                let learner = Learner::new(policy, cfg.ppo.clone());
+                let learner = Ppo::new(policy, cfg.ppo.clone());
                 (Runner::new(env, learner, experts, runner_cfg)?, 0.0)
             }
             Some(path) => {
@@ -167,7 +167,7 @@ impl<E: VecEnvironment> Session<E> {
                     )));
                 }
                 let prov = loaded.manifest.provenance.clone();
-                let mut learner = Learner::new(loaded.policy, cfg.ppo.clone());
+                let mut learner = Ppo::new(loaded.policy, cfg.ppo.clone());
                 let train =
                     checkpoint::restore_training(&loaded.manifest, &loaded.path, &mut learner)?;
                 if train.ppo != cfg.ppo {

@@ -5,7 +5,7 @@ use pedigree_learn::checkpoint::{self, EnvSpec};
 use pedigree_learn::pendulum::{Pendulum, EPISODE_STEPS};
 use pedigree_learn::ppo::{loss_terms, Minibatch};
 use pedigree_learn::runner::{evaluate, VecEnvironment};
-use pedigree_learn::{ActorCritic, LearnError, Learner, RolloutStorage, Runner, RunnerConfig};
+use pedigree_learn::{ActorCritic, LearnError, Ppo, RolloutStorage, Runner, RunnerConfig};
 use pedigree_proto::{Activation, BlendSchedule, LrSchedule, PolicyConfig, PpoConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -128,7 +128,7 @@ fn pure_bc_makes_the_student_match_the_parents_mean_and_std() {
     let expert = ActorCritic::new(&tiny_policy(16, 0.35), d, a, Device::Cpu);
     tch::manual_seed(8);
     let student = ActorCritic::new(&tiny_policy(32, 1.0), d, a, Device::Cpu);
-    let mut learner = Learner::new(
+    let mut learner = Ppo::new(
         student,
         PpoConfig {
             steps_per_env: 1,
@@ -196,7 +196,7 @@ fn runner(
     let p = ActorCritic::new(policy, 3, 1, Device::Cpu);
     Runner::new(
         env,
-        Learner::new(p, ppo),
+        Ppo::new(p, ppo),
         Vec::new(),
         RunnerConfig {
             run: "test".into(),
@@ -289,7 +289,7 @@ fn resume_from_a_checkpoint_continues_bit_identically() {
     );
     assert_eq!((iteration, env_steps), (2, 2 * 8 * 4));
     let (manifest, path) = (loaded.manifest, loaded.path);
-    let mut learner = Learner::new(loaded.policy, ppo.clone());
+    let mut learner = Ppo::new(loaded.policy, ppo.clone());
     let train = checkpoint::restore_training(&manifest, &path, &mut learner).unwrap();
     let mut env = Pendulum::new(4, 5);
     env.reward_scale = 0.1;

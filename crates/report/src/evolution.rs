@@ -12,7 +12,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use pedigree_proto::{ScoreInterval, Verdict};
 use plotters::prelude::*;
 
-use pedigree_evo::policy::annecs;
+use pedigree_evo::selection::annecs;
 use pedigree_evo::snapshot::Snapshot;
 use pedigree_evo::store::{Job, JobState, Species, Store, TerrainStatus};
 
