@@ -188,8 +188,8 @@ impl Shared<'_> {
         publish_batch(&self.publisher, &self.notifier, empty, h, |_| Ok(())).map(|_| ())
     }
 
-    /// Handles one action message for `lane`. Returns whether it was a step
-    /// (for the steps/s figure) and its round trip, µs.
+    /// Handles one action message for `lane`. Returns the batch's round
+    /// trip (µs) when the message was a step's actions, `None` otherwise.
     fn handle(&mut self, lane: &mut Lane, h: ActionHeader, payload: &[f32]) -> Result<Option<f64>> {
         let id = lane.id;
         let b = lane.batch.envs;
