@@ -388,10 +388,11 @@ impl EvolveConfig {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    const MINIMAL: &str = r#"
+    /// The smallest valid evolution: two gen-0 terrains, 3-iteration jobs.
+    pub(crate) const MINIMAL: &str = r#"
 name = "t"
 [[pool.terrains]]
 kind = "flat"

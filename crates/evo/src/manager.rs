@@ -1179,24 +1179,14 @@ mod tests {
     use crate::msg::{ClaimReply, ClaimRequest, JobReport, Outcome, Progress};
     use crate::store::ManualClock;
 
-    const CONFIG: &str = r#"
-name = "unit"
-[[pool.terrains]]
-kind = "flat"
-difficulty = 0.0
-[[pool.terrains]]
-kind = "rough"
-difficulty = 0.5
-[jobs]
-lease_s = 60
-max_attempts = 2
-[specialist]
-schedule = { kind = "constant", weight = 0.0 }
-budget = { iterations = 3 }
-[child]
-schedule = { kind = "exp", lambda = 0.9 }
-budget = { iterations = 3 }
-"#;
+    /// The smallest evolution, with a short lease and two attempts a job.
+    fn config() -> EvolveConfig {
+        let text = format!(
+            "{}\n[jobs]\nlease_s = 60\nmax_attempts = 2\n",
+            crate::config::tests::MINIMAL
+        );
+        EvolveConfig::from_toml_str(&text, Path::new("unit.toml")).unwrap()
+    }
 
     struct Fixture {
         _dir: tempfile::TempDir,
@@ -1206,7 +1196,7 @@ budget = { iterations = 3 }
 
     fn fixture() -> Fixture {
         let dir = tempfile::tempdir().unwrap();
-        let cfg = EvolveConfig::from_toml_str(CONFIG, Path::new("unit.toml")).unwrap();
+        let cfg = config();
         let clock = Arc::new(ManualClock::new(1_000_000.0));
         let m = Manager::open_with_clock(
             cfg,
