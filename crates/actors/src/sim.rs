@@ -127,6 +127,15 @@ fn lane_envs(envs: usize, lanes: usize, k: usize) -> usize {
     envs / lanes + usize::from(k < envs % lanes)
 }
 
+/// Writes each env's job terrain index and curriculum distance into a
+/// batch's sections.
+fn label_rows(env: &VecEnv, local_to_job: &[u32], terrain: &mut [u32], distance: &mut [f32]) {
+    for (i, e) in env.envs().iter().enumerate() {
+        terrain[i] = local_to_job[e.terrain_id() as usize];
+        distance[i] = e.curriculum().distance();
+    }
+}
+
 /// One lane of a sim actor: its envs, its actor id and its action stream.
 struct Lane {
     id: u32,
@@ -232,10 +241,7 @@ impl Shared<'_> {
                         sec.reward.fill(0.0);
                         sec.terminated.fill(0);
                         sec.truncated.fill(0);
-                        for (i, e) in env.envs().iter().enumerate() {
-                            sec.terrain[i] = local_to_job[e.terrain_id() as usize];
-                            sec.distance[i] = e.curriculum().distance();
-                        }
+                        label_rows(env, local_to_job, sec.terrain, sec.distance);
                         Ok(())
                     })?;
                 Ok(None)
@@ -269,12 +275,7 @@ impl Shared<'_> {
                                 terrain_id: sec.terrain,
                             },
                         )?);
-                        for t in sec.terrain.iter_mut() {
-                            *t = local_to_job[*t as usize];
-                        }
-                        for (i, e) in env.envs().iter().enumerate() {
-                            sec.distance[i] = e.curriculum().distance();
-                        }
+                        label_rows(env, local_to_job, sec.terrain, sec.distance);
                         Ok(())
                     })?;
                 if let Some(s) = summary {

@@ -113,11 +113,6 @@ fn in_process(args: &PipelineArgs, cfg: &TrainConfig) -> Result<Vec<(f64, f64, f
     Ok(rows)
 }
 
-/// Column `name` of a `metrics.csv` (the learner's or a process's).
-fn csv_column(path: &Path, name: &str) -> Result<Vec<f64>> {
-    Ok(Metrics::read(path)?.require(name)?)
-}
-
 struct GraphRun {
     /// (samples, collect s, update s) per measured iteration.
     rows: Vec<(f64, f64, f64)>,
@@ -152,9 +147,10 @@ fn graph(args: &PipelineArgs, cfg: &TrainConfig, dir: &Path, run: usize) -> Resu
     let folder = RunFolder::of_graph_job(&out, &cfg.name, &job);
     let csv = folder.metrics_csv();
     let skip = args.warmup as usize;
-    let samples = csv_column(&csv, column::ENV_STEPS)?;
-    let collect = csv_column(&csv, column::COLLECT_S)?;
-    let update = csv_column(&csv, column::UPDATE_S)?;
+    let log = Metrics::read(&csv)?;
+    let samples = log.require(column::ENV_STEPS)?;
+    let collect = log.require(column::COLLECT_S)?;
+    let update = log.require(column::UPDATE_S)?;
     let rows: Vec<(f64, f64, f64)> = (skip..samples.len())
         .map(|i| (samples[i] - samples[i - 1].max(0.0), collect[i], update[i]))
         .collect();
@@ -162,14 +158,14 @@ fn graph(args: &PipelineArgs, cfg: &TrainConfig, dir: &Path, run: usize) -> Resu
     // Every sim's per-second p50 and p99, pooled (medians of the windows).
     let (mut p50, mut p99) = (Vec::new(), Vec::new());
     for plan in cfg.sim_actors() {
-        let m = folder.process_metrics_csv(Role::Sim.name(), plan.id);
+        let m = Metrics::read(&folder.process_metrics_csv(Role::Sim.name(), plan.id))?;
         p50.extend(
-            csv_column(&m, "rtt_p50_us")?
+            m.require("rtt_p50_us")?
                 .into_iter()
                 .filter(|x| x.is_finite()),
         );
         p99.extend(
-            csv_column(&m, "rtt_p99_us")?
+            m.require("rtt_p99_us")?
                 .into_iter()
                 .filter(|x| x.is_finite()),
         );

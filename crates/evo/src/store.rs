@@ -19,14 +19,6 @@ use crate::msg::{JobSpec, Progress, Score};
 /// a newer one is refused.
 pub const SCHEMA_VERSION: u32 = 2;
 
-/// Seconds since the Unix epoch.
-pub fn now() -> f64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_secs_f64())
-        .unwrap_or(0.0)
-}
-
 /// Where a store (and the manager over it) reads the time: every lease's
 /// age and every timestamp it writes. Tests drive a [`ManualClock`].
 pub trait Clock: Send + Sync + std::fmt::Debug {
@@ -40,7 +32,10 @@ pub struct SystemClock;
 
 impl Clock for SystemClock {
     fn now(&self) -> f64 {
-        now()
+        SystemTime::now()
+            .duration_since(UNIX_EPOCH)
+            .map(|d| d.as_secs_f64())
+            .unwrap_or(0.0)
     }
 }
 

@@ -203,12 +203,13 @@ impl<E: VecEnvironment> Session<E> {
     ) -> Result<SessionEnd, LearnError> {
         let cfg = &self.cfg;
         let run_dir = &self.plan.run_dir;
-        let ckpt_dir = RunFolder::new(run_dir).checkpoints();
+        let folder = RunFolder::new(run_dir);
+        let ckpt_dir = folder.checkpoints();
         let runner = &mut self.runner;
         std::fs::create_dir_all(run_dir).map_err(|e| LearnError::io(run_dir, e))?;
         let text = toml::to_string_pretty(cfg)
             .map_err(|e| LearnError::Invalid(format!("job config does not serialise: {e}")))?;
-        checkpoint::write_atomic(&RunFolder::new(run_dir).config(), text.as_bytes())?;
+        checkpoint::write_atomic(&folder.config(), text.as_bytes())?;
         let resumed_at = self.plan.resume_from.as_ref().map(|_| runner.iteration());
         let mut log = RunLog::open(run_dir, resumed_at)?;
         let total = cfg.budget.iterations;
