@@ -500,7 +500,7 @@ fn a_corrupt_blob_is_refused_and_replaced_or_fails_the_job_with_that_reason() {
     let mut w = run.worker("w0", &["--max-jobs", "2"]);
     assert!(w.wait("w0").success(), "{}", read(&w.log));
     let s = run.status().unwrap();
-    assert_eq!(species(&s).len(), 2, "{s:#}");
+    assert_eq!(species(&s).len(), 2, "{s:#}\n{}", read(&w.log));
     let sha = species(&s)[0]["blob"].as_str().unwrap().to_string();
     let cached = run.worker_dir("w0").join("cache").join(&sha);
     flip_a_byte(&cached);

@@ -5,6 +5,7 @@
 //! (children die with the launcher: `PR_SET_PDEATHSIG`) and no stale shared
 //! memory, and exits with the learner's status.
 
+use std::ffi::OsString;
 use std::fs::File;
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
@@ -15,6 +16,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, bail, Context, Result};
 use pedigree_learn::RunFolder;
+use pedigree_proto::commands::{
+    Command as _, ExpertArgs, LaunchArgs, LearnArgs, SimArgs, DEFAULT_CONNECT_TIMEOUT_S,
+};
 use pedigree_proto::ipc::{check_job_name, Role};
 use pedigree_proto::TrainConfig;
 
@@ -24,20 +28,8 @@ use crate::metrics::Reporter;
 /// What `pedigree launch` is told.
 #[derive(Debug, Clone)]
 pub struct LaunchOptions {
-    /// The job file.
-    pub config: PathBuf,
-    /// Job name (default: the file's `name`).
-    pub job: Option<String>,
-    /// Where run folders go (`<out>/<name>/jobs/<job>/`).
-    pub out: PathBuf,
-    /// `--resume` for the learner.
-    pub resume: Option<String>,
-    /// Student device.
-    pub device: String,
-    /// Override of `budget.iterations` for the learner.
-    pub iterations: Option<u64>,
-    /// Override of `budget.max_minutes` for the learner.
-    pub max_minutes: Option<f64>,
+    /// Its command line.
+    pub args: LaunchArgs,
     /// The `pedigree` binary to spawn.
     pub binary: PathBuf,
 }
@@ -45,7 +37,7 @@ pub struct LaunchOptions {
 struct Proc {
     role: Role,
     index: u32,
-    args: Vec<String>,
+    args: Vec<OsString>,
     log: Option<PathBuf>,
     child: Option<Child>,
     restarts: u32,
@@ -97,7 +89,7 @@ fn spawn(binary: &Path, p: &mut Proc, learner: bool) -> Result<()> {
     }
     let child = cmd
         .spawn()
-        .with_context(|| format!("spawning {} {}", binary.display(), p.args.join(" ")))?;
+        .with_context(|| format!("spawning {} {:?}", binary.display(), p.args))?;
     p.child = Some(child);
     Ok(())
 }
@@ -109,10 +101,11 @@ fn signal(child: &Child, sig: i32) {
 
 /// Runs the graph of `opts.config`; returns the learner's exit code.
 pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
-    let cfg = TrainConfig::from_file(&opts.config)?;
-    let job = opts.job.clone().unwrap_or_else(|| cfg.name.clone());
+    let args = &opts.args;
+    let cfg = TrainConfig::from_file(&args.config)?;
+    let job = args.job.clone().unwrap_or_else(|| cfg.name.clone());
     check_job_name(&job).map_err(|e| anyhow!(e))?;
-    let folder = RunFolder::of_graph_job(&opts.out, &cfg.name, &job);
+    let folder = RunFolder::of_graph_job(&args.out, &cfg.name, &job);
     let job_dir = folder.path();
     let logs = folder.logs();
     let metrics_dir = folder.process_metrics();
@@ -133,97 +126,66 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
             existing.join(", ")
         );
     }
-    let config = std::fs::canonicalize(&opts.config)
-        .with_context(|| opts.config.display().to_string())?
-        .display()
-        .to_string();
-    let s = |x: &str| x.to_string();
+    let config =
+        std::fs::canonicalize(&args.config).with_context(|| args.config.display().to_string())?;
     let sims = cfg.sim_actors();
-    let mut learner_args = vec![
-        s("learn"),
-        config.clone(),
-        s("--job"),
-        job.clone(),
-        s("--dir"),
-        job_dir.display().to_string(),
-        s("--expect-sims"),
+    let learner = LearnArgs {
+        config: config.clone(),
+        job: job.clone(),
+        dir: job_dir.to_path_buf(),
         // Each lane joins as an actor of its own.
-        sims.iter().map(|p| p.lanes).sum::<usize>().to_string(),
-        s("--device"),
-        opts.device.clone(),
-    ];
-    if let Some(r) = &opts.resume {
-        learner_args.push(format!("--resume={r}"));
-    }
-    if let Some(i) = opts.iterations {
-        learner_args.push(format!("--iterations={i}"));
-    }
-    if let Some(m) = opts.max_minutes {
-        learner_args.push(format!("--max-minutes={m}"));
-    }
-    let mut procs = vec![Proc {
-        role: Role::Learner,
-        index: 0,
-        args: learner_args,
-        log: None,
+        expect_sims: sims.iter().map(|p| p.lanes).sum(),
+        run: args.run.clone(),
+    };
+    let proc = |role, index, args, log| Proc {
+        role,
+        index,
+        args,
+        log,
         child: None,
         restarts: 0,
         restart_at: None,
         given_up: false,
-    }];
+    };
+    let mut procs = vec![proc(Role::Learner, 0, learner.argv(), None)];
+    let indices = |t: &[usize]| {
+        t.iter()
+            .map(|t| t.to_string())
+            .collect::<Vec<_>>()
+            .join(",")
+    };
     for (i, e) in cfg.experts.iter().enumerate() {
-        let terrains: Vec<String> = e.terrains.iter().map(|t| t.to_string()).collect();
-        procs.push(Proc {
-            role: Role::Expert,
+        let field = format!("experts[{i}].checkpoint");
+        let checkpoint = e
+            .checkpoint
+            .local(&field)
+            .map_err(|e| e.in_file(&args.config))?;
+        let expert = ExpertArgs {
+            job: job.clone(),
             index: i as u32,
-            args: vec![
-                s("expert"),
-                s("--job"),
-                job.clone(),
-                s("--index"),
-                i.to_string(),
-                s("--checkpoint"),
-                e.checkpoint.display().to_string(),
-                s("--terrains"),
-                terrains.join(","),
-                s("--metrics-dir"),
-                metrics_dir.display().to_string(),
-            ],
-            log: Some(logs.join(format!("expert-{i}.log"))),
-            child: None,
-            restarts: 0,
-            restart_at: None,
-            given_up: false,
-        });
+            checkpoint: checkpoint.to_path_buf(),
+            terrains: indices(&e.terrains),
+            metrics_dir: Some(metrics_dir.clone()),
+            connect_timeout: DEFAULT_CONNECT_TIMEOUT_S,
+        };
+        let log = logs.join(format!("expert-{i}.log"));
+        procs.push(proc(Role::Expert, i as u32, expert.argv(), Some(log)));
     }
     for plan in &sims {
-        let terrains: Vec<String> = plan.terrains.iter().map(|t| t.to_string()).collect();
-        procs.push(Proc {
-            role: Role::Sim,
-            index: plan.id,
-            args: vec![
-                s("sim"),
-                s("--job"),
-                job.clone(),
-                s("--id"),
-                plan.id.to_string(),
-                s("--envs"),
-                plan.envs.to_string(),
-                s("--lanes"),
-                plan.lanes.to_string(),
-                s("--terrain-index"),
-                terrains.join(","),
-                s("--config"),
-                config.clone(),
-                s("--metrics-dir"),
-                metrics_dir.display().to_string(),
-            ],
-            log: Some(logs.join(format!("sim-{}.log", plan.id))),
-            child: None,
-            restarts: 0,
-            restart_at: None,
-            given_up: false,
-        });
+        let sim = SimArgs {
+            job: job.clone(),
+            id: Some(plan.id),
+            envs: plan.envs,
+            lanes: plan.lanes,
+            terrain: Vec::new(),
+            terrain_index: indices(&plan.terrains),
+            config: Some(config.clone()),
+            env: None,
+            metrics_dir: Some(metrics_dir.clone()),
+            connect_timeout: DEFAULT_CONNECT_TIMEOUT_S,
+        };
+        let log = logs.join(format!("sim-{}.log", plan.id));
+        procs.push(proc(Role::Sim, plan.id, sim.argv(), Some(log)));
     }
     eprintln!(
         "launcher: job {job}: learner, {} expert(s), {} sim actor(s) → {} (logs in {})",

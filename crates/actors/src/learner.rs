@@ -950,7 +950,12 @@ pub fn run(opts: &LearnerOptions, stop: Arc<AtomicBool>) -> Result<()> {
     // or mismatched one fails at once.
     let mut parents = Vec::new();
     for (i, e) in cfg.experts.iter().enumerate() {
-        let loaded = checkpoint::load(&e.checkpoint, &spec, Device::Cpu)
+        let field = format!("experts[{i}].checkpoint");
+        let path = e
+            .checkpoint
+            .local(&field)
+            .map_err(|e| e.in_file(&opts.config))?;
+        let loaded = checkpoint::load(path, &spec, Device::Cpu)
             .with_context(|| format!("{}: experts[{i}]", opts.config.display()))?;
         parents.push(loaded.manifest.weights.sha256.clone());
     }

@@ -2,11 +2,10 @@
 //! by the ladder (default) or by a saturating curriculum run, for the policy
 //! mean and for sampled actions.
 
-use std::path::PathBuf;
-
 use anyhow::{bail, Context, Result};
 use pedigree_learn::checkpoint;
 use pedigree_learn::ActorCritic;
+use pedigree_proto::commands::{Actions, EvalArgs, Protocol};
 use pedigree_proto::{EnvConfig, TerrainEval, TerrainGenome};
 use pedigree_sim::ladder::{self, BatchPolicy, LadderPlan};
 use pedigree_sim::score::ladder_score;
@@ -15,78 +14,6 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use tch::{Device, Kind, Tensor};
-
-/// How the score is measured.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Protocol {
-    /// One episode per env from fixed treat distances; d* where the fitted
-    /// success curve crosses ½.
-    Ladder,
-    /// PG-1's procedure: the curriculum run until the median d stops rising.
-    Saturate,
-}
-
-/// Which actions are scored.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Actions {
-    /// The policy mean and sampled actions (the headline is the mean).
-    Both,
-    /// The policy mean only.
-    Mean,
-    /// Sampled actions only.
-    Sampled,
-}
-
-/// Arguments of `pedigree eval`.
-#[derive(clap::Args)]
-pub struct EvalArgs {
-    /// Checkpoint manifest, or a checkpoints folder (its latest.json).
-    checkpoint: PathBuf,
-    /// Terrains to evaluate on, as kind:difficulty[:seed] (default: the
-    /// `terrains` of the `--env` file, which may carry full genomes).
-    #[arg(long, num_args = 1..)]
-    terrains: Vec<TerrainGenome>,
-    /// Env config TOML for everything but terrains and env count (default:
-    /// the embedded default, which is what `pedigree train` jobs start from).
-    #[arg(long)]
-    env: Option<PathBuf>,
-    /// `ladder` (default) or `saturate`.
-    #[arg(long, value_enum, default_value_t = Protocol::Ladder)]
-    protocol: Protocol,
-    /// `both`, `mean` or `sampled`.
-    #[arg(long, value_enum, default_value_t = Actions::Both)]
-    actions: Actions,
-    /// Ladder: rungs, evenly spaced from the curriculum's d_min to `--max-distance`.
-    #[arg(long, default_value_t = 16)]
-    rungs: usize,
-    /// Ladder: envs (one episode each) per rung.
-    #[arg(long, default_value_t = 8)]
-    envs_per_rung: usize,
-    /// The longest treat distance scored, m (both protocols): beyond the
-    /// training curriculum's d_max, on a map grown to hold it.
-    #[arg(long, default_value_t = 40.0)]
-    max_distance: f32,
-    /// Saturate: envs per terrain.
-    #[arg(long, default_value_t = 16)]
-    envs: usize,
-    /// Saturate: stop when the median d has set no new high for this many
-    /// rounds (one round = one episode length of steps).
-    #[arg(long, default_value_t = 5)]
-    patience: usize,
-    /// Saturate: at most this many rounds.
-    #[arg(long, default_value_t = 60)]
-    max_rounds: usize,
-    /// Seed of the eval envs and of the sampled actions.
-    #[arg(long, default_value_t = 1000)]
-    seed: u64,
-    /// Print JSON instead of a table.
-    #[arg(long)]
-    json: bool,
-    /// Write the JSON to this file (atomically) instead of stdout.
-    #[arg(long, requires = "json")]
-    out: Option<PathBuf>,
-}
 
 /// A loaded policy as the protocols' batch policy: the mean action, or a
 /// sample from the Gaussian with its own seeded noise stream.
@@ -149,7 +76,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     } else if args.env.is_none() {
         bail!("give --terrains, or an --env file whose `terrains` to evaluate on");
     }
-    let plan = args.ladder_plan(&env_cfg);
+    let plan = ladder_plan(args, &env_cfg);
     if !(args.max_distance.is_finite() && args.max_distance <= 98.0) {
         bail!(
             "--max-distance {}: at most 98 m (the scoring map must hold it)",
@@ -275,8 +202,11 @@ pub fn ladder_of_checkpoint(
     env_cfg: &EnvConfig,
     seed: u64,
 ) -> Result<Vec<TerrainEval>> {
-    let args = EvalArgs::defaults_for(checkpoint, seed);
-    let plan = args.ladder_plan(env_cfg);
+    let args = EvalArgs {
+        seed,
+        ..EvalArgs::new(checkpoint)
+    };
+    let plan = ladder_plan(&args, env_cfg);
     let layout = VecEnv::layout_of(env_cfg)?;
     let spec = pedigree_learn::EnvSpec::of_layout(&layout);
     let loaded = checkpoint::load(checkpoint, &spec, Device::Cpu)
@@ -289,30 +219,14 @@ pub fn ladder_of_checkpoint(
     )
 }
 
-impl EvalArgs {
-    /// The ladder these arguments ask for on `env_cfg`: from its curriculum's
-    /// d_min (at least 0.1 m) to `--max-distance`.
-    fn ladder_plan(&self, env_cfg: &EnvConfig) -> LadderPlan {
-        LadderPlan {
-            min: env_cfg.task.curriculum.d_min.max(0.1),
-            max: self.max_distance,
-            rungs: self.rungs,
-            envs_per_rung: self.envs_per_rung,
-        }
-    }
-
-    /// The defaults of `pedigree eval CHECKPOINT` (ladder, both actions).
-    fn defaults_for(checkpoint: &std::path::Path, seed: u64) -> EvalArgs {
-        use clap::Parser;
-        #[derive(clap::Parser)]
-        struct Wrapper {
-            #[command(flatten)]
-            args: EvalArgs,
-        }
-        let mut args =
-            Wrapper::parse_from([std::ffi::OsStr::new("eval"), checkpoint.as_os_str()]).args;
-        args.seed = seed;
-        args
+/// The ladder `args` ask for on `env_cfg`: from its curriculum's d_min
+/// (at least 0.1 m) to `--max-distance`.
+fn ladder_plan(args: &EvalArgs, env_cfg: &EnvConfig) -> LadderPlan {
+    LadderPlan {
+        min: env_cfg.task.curriculum.d_min.max(0.1),
+        max: args.max_distance,
+        rungs: args.rungs,
+        envs_per_rung: args.envs_per_rung,
     }
 }
 

@@ -1,13 +1,18 @@
 //! `pedigree evolve | sweep | manager | worker | status | tree`: the evolution's
-//! command line; the work lives in `pedigree-evo`.
+//! command line; the work lives in `pedigree-runtime` (processes) and
+//! `pedigree-evo` (the evolution itself). Whether a config is an evolution
+//! or a sweep is decided here, once: [`run_definition`].
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, Result};
-use pedigree_evo::snapshot::{self, Snapshot};
-use pedigree_evo::{evolve, manager, store, worker};
+use pedigree_evo::sweep::SweepConfig;
+use pedigree_evo::{EvolveConfig, RunDefinition};
 use pedigree_learn::session::stop_flag;
+use pedigree_proto::commands::{ManagerArgs, WorkerArgs};
 use pedigree_report::evolution as report;
+use pedigree_runtime::snapshot::{self, Snapshot};
+use pedigree_runtime::{evolve, manager, store, worker};
 
 /// Arguments of `pedigree evolve`.
 #[derive(clap::Args)]
@@ -45,53 +50,6 @@ pub struct SweepArgs {
     report: bool,
 }
 
-/// Arguments of `pedigree manager`.
-#[derive(clap::Args)]
-pub struct ManagerArgs {
-    /// Evolution config; restarting with the same config resumes the run.
-    config: PathBuf,
-    /// Where run folders go.
-    #[arg(long, default_value = "runs")]
-    out: PathBuf,
-    /// zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 for workers on
-    /// other hosts (default: the config's `control.listen`, loopback).
-    #[arg(long)]
-    listen: Option<String>,
-    /// CONFIG is a sweep (as `pedigree sweep` starts it).
-    #[arg(long)]
-    sweep: bool,
-}
-
-/// Arguments of `pedigree worker`.
-#[derive(clap::Args)]
-pub struct WorkerArgs {
-    /// The run's name (the config's `name`).
-    #[arg(long)]
-    run: String,
-    /// The manager's zenoh endpoint.
-    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
-    connect: String,
-    /// A zenoh config file (JSON5) for TLS and access control.
-    #[arg(long)]
-    zenoh_config: Option<PathBuf>,
-    /// This worker's folder (blob cache, job folders); default
-    /// runs/<run>/workers/<id>.
-    #[arg(long)]
-    dir: Option<PathBuf>,
-    /// Worker id (default: <host>-<pid>).
-    #[arg(long)]
-    id: Option<String>,
-    /// Exit after this many jobs.
-    #[arg(long)]
-    max_jobs: Option<usize>,
-    /// Give up when no manager answers for this long, seconds.
-    #[arg(long, default_value_t = 600.0)]
-    manager_timeout_s: f64,
-    /// Seconds between progress messages (keep well under the lease).
-    #[arg(long, default_value_t = 2.0)]
-    progress_s: f64,
-}
-
 /// Arguments of `pedigree status`.
 #[derive(clap::Args)]
 pub struct StatusArgs {
@@ -127,26 +85,46 @@ pub struct TreeArgs {
     report: bool,
 }
 
-/// `pedigree evolve`.
-pub fn evolve(args: &EvolveArgs) -> Result<i32> {
+/// The run `config` defines: a sweep's (`sweep`) or an evolution's.
+fn run_definition(config: &Path, sweep: bool) -> Result<RunDefinition> {
+    if sweep {
+        SweepConfig::from_file(config)?.definition()
+    } else {
+        Ok(RunDefinition::evolution(EvolveConfig::from_file(config)?))
+    }
+}
+
+/// Starts the manager of `manager` and local workers, with a display.
+fn run_locally(manager: ManagerArgs, workers: Option<usize>, what: &'static str) -> Result<i32> {
+    let run = run_definition(&manager.config, manager.sweep)?;
     let stop = stop_flag()?;
     evolve::run(
+        &run.config,
         &evolve::EvolveOptions {
-            config: args.config.clone(),
-            out: args.out.clone(),
-            workers: args.workers,
-            listen: args.listen.clone(),
+            manager,
+            workers,
             binary: std::env::current_exe()?,
-            sweep: false,
+            what,
         },
         stop,
     )
 }
 
+/// `pedigree evolve`.
+pub fn evolve(args: &EvolveArgs) -> Result<i32> {
+    let manager = ManagerArgs {
+        config: args.config.clone(),
+        out: args.out.clone(),
+        listen: args.listen.clone(),
+        sweep: false,
+    };
+    run_locally(manager, args.workers, "evolve")
+}
+
 /// `pedigree sweep`.
 pub fn sweep(args: &SweepArgs) -> Result<i32> {
     if args.report {
-        let cfg = pedigree_evo::sweep::SweepConfig::from_file(&args.config)?;
+        let cfg = SweepConfig::from_file(&args.config)?;
         let dir = args.out.join(&cfg.name);
         let store = store::open_run(&dir)?;
         record_missing(&dir, &store, &cfg.job.env, "warning")?;
@@ -154,44 +132,33 @@ pub fn sweep(args: &SweepArgs) -> Result<i32> {
         eprintln!("sweep: report written to {}", report.display());
         return Ok(0);
     }
-    let stop = stop_flag()?;
-    evolve::run(
-        &evolve::EvolveOptions {
-            config: args.config.clone(),
-            out: args.out.clone(),
-            workers: args.workers,
-            listen: args.listen.clone(),
-            binary: std::env::current_exe()?,
-            sweep: true,
-        },
-        stop,
-    )
+    let manager = ManagerArgs {
+        config: args.config.clone(),
+        out: args.out.clone(),
+        listen: args.listen.clone(),
+        sweep: true,
+    };
+    run_locally(manager, args.workers, "sweep")
 }
 
 /// `pedigree manager`: runs the manager, then writes the report of a
 /// completed run (the sweep's or the evolution's).
 pub fn manager(args: &ManagerArgs) -> Result<()> {
+    let run = run_definition(&args.config, args.sweep)?;
+    let env = run.config.job.env.clone();
     let stop = stop_flag()?;
-    let Some(dir) = manager::run(
-        &manager::ManagerOptions {
-            config: args.config.clone(),
-            out: args.out.clone(),
-            listen: args.listen.clone(),
-            sweep: args.sweep,
-        },
-        stop,
-    )?
-    else {
+    let opts = manager::ManagerOptions {
+        out: args.out.clone(),
+        listen: args.listen.clone(),
+    };
+    let Some(dir) = manager::run(run, &opts, stop)? else {
         return Ok(());
     };
     let store = store::open_run(&dir)?;
+    record_missing(&dir, &store, &env, "manager")?;
     let report = if args.sweep {
-        let cfg = pedigree_evo::sweep::SweepConfig::from_file(&args.config)?;
-        record_missing(&dir, &store, &cfg.job.env, "manager")?;
-        pedigree_report::sweep::write(&dir, &store, &cfg)?
+        pedigree_report::sweep::write(&dir, &store, &SweepConfig::from_file(&args.config)?)?
     } else {
-        let cfg = pedigree_evo::EvolveConfig::from_file(&args.config)?;
-        record_missing(&dir, &store, &cfg.job.env, "manager")?;
         report::write(&dir, &store)?
     };
     eprintln!("manager: run complete; report in {}", report.display());
@@ -204,23 +171,17 @@ pub fn worker(args: &WorkerArgs) -> Result<()> {
         bail!("--progress-s must be positive");
     }
     let stop = stop_flag()?;
-    let id = args.id.clone();
     let dir = args.dir.clone().unwrap_or_else(|| {
         PathBuf::from("runs").join(&args.run).join("workers").join(
-            id.clone()
+            args.id
+                .clone()
                 .unwrap_or_else(|| format!("pid{}", std::process::id())),
         )
     });
     worker::run(
         worker::WorkerOptions {
-            run: args.run.clone(),
-            connect: args.connect.clone(),
-            zenoh_config: args.zenoh_config.clone(),
+            args: args.clone(),
             dir,
-            id,
-            max_jobs: args.max_jobs,
-            manager_timeout_s: args.manager_timeout_s,
-            progress_s: args.progress_s,
             binary: std::env::current_exe()?,
         },
         stop,
@@ -258,7 +219,7 @@ pub fn status(args: &StatusArgs) -> Result<()> {
 /// Records the best species' episodes the report does not have yet; a
 /// missing one is a warning (prefixed `who: `), never an error.
 fn record_missing(
-    run: &std::path::Path,
+    run: &Path,
     store: &store::Store,
     env: &pedigree_proto::EnvConfig,
     who: &str,
@@ -283,7 +244,7 @@ pub fn tree(args: &TreeArgs) -> Result<()> {
         let text = store
             .meta("config")?
             .ok_or_else(|| anyhow!("{}: the store holds no config", args.run.display()))?;
-        let cfg: pedigree_evo::EvolveConfig = toml::from_str(&text)
+        let cfg: EvolveConfig = toml::from_str(&text)
             .map_err(|e| anyhow!("{}: the stored config: {e}", args.run.display()))?;
         record_missing(&args.run, &store, &cfg.job.env, "warning")?;
         let dir = report::write(&args.run, &store)?;

@@ -1,14 +1,13 @@
 //! The process-graph subcommands: `launch`, `learn`, `sim`, `expert`, `top`
 //! and `ipc` (wiring only; the bodies are in `pedigree-actors`).
 
-use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{anyhow, Result};
 use pedigree_actors::{expert, ipc, launcher, learner, sim, top};
 use pedigree_learn::session::stop_flag;
 
-use crate::train::RunArgs;
+use pedigree_proto::commands::{ExpertArgs, LaunchArgs, LearnArgs, SimArgs};
 
 fn parse_list(s: &str) -> Result<Vec<usize>, String> {
     if s.trim().is_empty() {
@@ -21,98 +20,6 @@ fn parse_list(s: &str) -> Result<Vec<usize>, String> {
                 .map_err(|_| format!("`{x}` is not an index"))
         })
         .collect()
-}
-
-/// Arguments of `pedigree launch`.
-#[derive(clap::Args)]
-pub struct LaunchArgs {
-    /// Job file (TOML) with its `[graph]`.
-    config: PathBuf,
-    /// Job name for the services and the job folder (default: the file's `name`).
-    #[arg(long)]
-    job: Option<String>,
-    /// Where run folders go: `<out>/<name>/jobs/<job>/`.
-    #[arg(long, default_value = "runs")]
-    out: PathBuf,
-    #[command(flatten)]
-    run: RunArgs,
-}
-
-/// Arguments of `pedigree learn` (spawned by the launcher).
-#[derive(clap::Args)]
-pub struct LearnArgs {
-    /// Job file.
-    config: PathBuf,
-    /// Job name.
-    #[arg(long)]
-    job: String,
-    /// Job folder.
-    #[arg(long)]
-    dir: PathBuf,
-    /// Sim actors to wait for before the first iteration.
-    #[arg(long, default_value_t = 1)]
-    expect_sims: usize,
-    #[command(flatten)]
-    run: RunArgs,
-}
-
-/// Arguments of `pedigree sim`.
-#[derive(clap::Args)]
-pub struct SimArgs {
-    /// Job to join.
-    #[arg(long)]
-    job: String,
-    /// Actor id (default: this process's pid).
-    #[arg(long)]
-    id: Option<u32>,
-    /// Envs in this actor.
-    #[arg(long, default_value_t = 32)]
-    envs: usize,
-    /// Lanes the envs are split into, each joining as actor `id + k`: the
-    /// actor steps one lane while the learner serves another.
-    #[arg(long, default_value_t = 1)]
-    lanes: usize,
-    /// Terrains by kind or genome (`rough`, `rough:0.5`), matched against the job's.
-    #[arg(long, num_args = 1..)]
-    terrain: Vec<String>,
-    /// Terrains as indices into the job's `env.terrains`, comma-separated.
-    #[arg(long, default_value = "")]
-    terrain_index: String,
-    /// Job file (default: the one the running learner declares).
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Env file replacing the job's `[env]` (a different observation layout is refused).
-    #[arg(long)]
-    env: Option<PathBuf>,
-    /// Folder for this actor's metrics CSV (default: the job folder's metrics/).
-    #[arg(long)]
-    metrics_dir: Option<PathBuf>,
-    /// Seconds to wait for the job's learner.
-    #[arg(long, default_value_t = 60.0)]
-    connect_timeout: f64,
-}
-
-/// Arguments of `pedigree expert` (spawned by the launcher).
-#[derive(clap::Args)]
-pub struct ExpertArgs {
-    /// Job to serve.
-    #[arg(long)]
-    job: String,
-    /// Index in the job's `[[experts]]`.
-    #[arg(long)]
-    index: u32,
-    /// Parent checkpoint.
-    #[arg(long)]
-    checkpoint: PathBuf,
-    /// Job terrain indices it labels, comma-separated.
-    #[arg(long)]
-    terrains: String,
-    /// Folder for this actor's metrics CSV.
-    #[arg(long)]
-    metrics_dir: Option<PathBuf>,
-    /// Seconds to wait for the job's learner.
-    #[arg(long, default_value_t = 60.0)]
-    connect_timeout: f64,
 }
 
 /// Arguments of `pedigree top`.
@@ -153,13 +60,7 @@ pub fn launch(args: &LaunchArgs) -> Result<i32> {
     let stop = stop_flag()?;
     launcher::run(
         &launcher::LaunchOptions {
-            config: args.config.clone(),
-            job: args.job.clone(),
-            out: args.out.clone(),
-            resume: args.run.resume.clone(),
-            device: args.run.device.clone(),
-            iterations: args.run.iterations,
-            max_minutes: args.run.max_minutes,
+            args: args.clone(),
             binary: std::env::current_exe()?,
         },
         stop,

@@ -18,6 +18,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
+use pedigree_proto::commands;
 use pedigree_proto::{EnvConfig, JointModel, TerrainGenome};
 
 /// pedigree: evolve legged-robot locomotion policies by parental guidance.
@@ -41,9 +42,9 @@ enum Command {
     Sweep(evo_cmd::SweepArgs),
     /// The evolution manager: pedigree, terrain pool, job queue and store;
     /// answers workers over zenoh and never trains.
-    Manager(evo_cmd::ManagerArgs),
+    Manager(commands::ManagerArgs),
     /// A compute worker: claims jobs from a manager, runs them, reports.
-    Worker(evo_cmd::WorkerArgs),
+    Worker(commands::WorkerArgs),
     /// A run's species, jobs and leases, read from its store.
     Status(evo_cmd::StatusArgs),
     /// A run's pedigree as DOT, JSON or SVG.
@@ -65,19 +66,19 @@ enum Command {
     /// writes runs/<name>/ with checkpoints, metrics.csv and TensorBoard events.
     Train(train::TrainArgs),
     /// Score a checkpoint: d* (the treat distance fetched with probability ½) with its 95% interval, per terrain.
-    Eval(eval::EvalArgs),
+    Eval(commands::EvalArgs),
     /// Record episodes of a checkpoint (or several side by side) on a
     /// terrain: episode.json and a self-contained index.html player.
-    Record(record::RecordArgs),
+    Record(commands::RecordArgs),
     /// Run a job as a process graph (learner, experts, sim actors) and
     /// supervise it; exits with the learner's status.
-    Launch(graph::LaunchArgs),
+    Launch(commands::LaunchArgs),
     /// The learner process of a job (spawned by `launch`).
-    Learn(graph::LearnArgs),
+    Learn(commands::LearnArgs),
     /// A sim actor: B envs joining a running job (`launch/attach-sim`).
-    Sim(graph::SimArgs),
+    Sim(commands::SimArgs),
     /// An expert actor: one parent labelling its terrains (spawned by `launch`).
-    Expert(graph::ExpertArgs),
+    Expert(commands::ExpertArgs),
     /// Live table of a job's processes (steps/s, latency, CPU, memory, counters).
     Top(graph::TopArgs),
     /// iceoryx2 resources of jobs on this host.

@@ -4,40 +4,8 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Result};
-use pedigree_proto::TerrainGenome;
+use pedigree_proto::commands::RecordArgs;
 use pedigree_viewer::{env_for, record, write_page, Policy};
-
-/// Arguments of `pedigree record`.
-#[derive(clap::Args)]
-pub struct RecordArgs {
-    /// Checkpoint manifest (or its folder's latest.json); none: the zero
-    /// policy (the default stance held by the joint controllers).
-    checkpoint: Option<PathBuf>,
-    /// The terrain, as kind:difficulty[:seed] (default: the --env file's
-    /// one terrain, with all its knobs).
-    #[arg(long)]
-    terrain: Option<TerrainGenome>,
-    /// Simulated seconds (episodes restart inside it after a fall or time-out).
-    #[arg(long, default_value_t = 20.0)]
-    seconds: f32,
-    /// Output folder (episode.json, index.html).
-    #[arg(long, default_value = "runs/record")]
-    out: PathBuf,
-    /// Record these checkpoints side by side in one page (e.g. parent and
-    /// child), on the same terrain and seed.
-    #[arg(long, num_args = 1..)]
-    compare: Vec<PathBuf>,
-    /// Env seed (the same for every episode).
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Sample actions instead of taking the policy mean.
-    #[arg(long)]
-    stochastic: bool,
-    /// Env config TOML (default: the embedded default); its terrains,
-    /// env count and seed are replaced.
-    #[arg(long)]
-    env: Option<PathBuf>,
-}
 
 /// `pedigree record`.
 pub fn run(args: &RecordArgs) -> Result<()> {

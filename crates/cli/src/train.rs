@@ -8,6 +8,7 @@ use pedigree_learn::checkpoint;
 use pedigree_learn::runner::VecEnvironment;
 use pedigree_learn::session::{stop_flag, Session, SessionPlan};
 use pedigree_learn::Expert;
+use pedigree_proto::commands::RunArgs;
 use pedigree_proto::TrainConfig;
 use tch::Device;
 
@@ -23,24 +24,6 @@ pub struct TrainArgs {
     out: PathBuf,
     #[command(flatten)]
     run: RunArgs,
-}
-
-/// What every command that trains takes beside its job file (`train`,
-/// `launch`, `learn`).
-#[derive(clap::Args, Clone)]
-pub struct RunArgs {
-    /// Continue the run from its latest checkpoint, or from the manifest given.
-    #[arg(long, num_args = 0..=1, default_missing_value = "latest")]
-    pub resume: Option<String>,
-    /// `cpu`, or `cuda` (refused when no GPU is visible).
-    #[arg(long, default_value = "cpu")]
-    pub device: String,
-    /// Override `budget.iterations`.
-    #[arg(long)]
-    pub iterations: Option<u64>,
-    /// Override `budget.max_minutes`.
-    #[arg(long)]
-    pub max_minutes: Option<f64>,
 }
 
 /// Resolves `--device`.
@@ -83,7 +66,12 @@ pub fn train(args: &TrainArgs) -> Result<()> {
     let spec = env.spec();
     let mut experts = Vec::new();
     for (i, e) in cfg.experts.iter().enumerate() {
-        let loaded = checkpoint::load(&e.checkpoint, &spec, dev)
+        let field = format!("experts[{i}].checkpoint");
+        let path = e
+            .checkpoint
+            .local(&field)
+            .map_err(|e| e.in_file(&args.config))?;
+        let loaded = checkpoint::load(path, &spec, dev)
             .with_context(|| format!("{}: experts[{i}]", args.config.display()))?;
         experts.push(Expert {
             weights_sha256: loaded.manifest.weights.sha256.clone(),

@@ -372,7 +372,7 @@ impl EvolveConfig {
         c.experts = parents
             .iter()
             .map(|(sha, t)| pedigree_proto::ExpertConfig {
-                checkpoint: PathBuf::from(sha),
+                checkpoint: pedigree_proto::CheckpointRef::Blob { blob: sha.clone() },
                 terrains: t.clone(),
             })
             .collect();
@@ -387,12 +387,9 @@ impl EvolveConfig {
     }
 }
 
-#[cfg(test)]
-pub(crate) mod tests {
-    use super::*;
-
-    /// The smallest valid evolution: two gen-0 terrains, 3-iteration jobs.
-    pub(crate) const MINIMAL: &str = r#"
+/// The smallest valid evolution config: two gen-0 terrains, 3-iteration
+/// jobs (the tests of this crate and of the runtime start from it).
+pub const MINIMAL: &str = r#"
 name = "t"
 [[pool.terrains]]
 kind = "flat"
@@ -407,6 +404,10 @@ budget = { iterations = 3 }
 schedule = { kind = "exp", lambda = 0.9 }
 budget = { iterations = 3 }
 "#;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
 
     #[test]
     fn minimal_config_parses() {
@@ -424,7 +425,10 @@ budget = { iterations = 3 }
         assert_eq!(job.graph.sims.len(), 2);
         let text = toml::to_string(&job).unwrap();
         let back = TrainConfig::from_toml_str(&text, "x").unwrap();
-        assert_eq!(back.experts[1].checkpoint, PathBuf::from("cd"));
+        assert_eq!(
+            back.experts[1].checkpoint,
+            pedigree_proto::CheckpointRef::Blob { blob: "cd".into() }
+        );
     }
 
     #[test]

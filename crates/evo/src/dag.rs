@@ -9,33 +9,35 @@ use petgraph::algo::has_path_connecting;
 use petgraph::graph::{DiGraph, NodeIndex};
 use petgraph::Direction;
 
+use crate::ids::SpeciesId;
+
 /// A broken invariant.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DagError {
     /// The id is taken.
     #[error("species {0} is already in the pedigree")]
-    Duplicate(i64),
+    Duplicate(SpeciesId),
     /// An edge names a species that is not there.
     #[error("species {0} is not in the pedigree")]
-    Unknown(i64),
+    Unknown(SpeciesId),
     /// parent == child.
     #[error("species {0} cannot be its own parent")]
-    SelfEdge(i64),
+    SelfEdge(SpeciesId),
     /// The edge would close a cycle.
     #[error("edge {parent} → {child} would make a cycle")]
     Cycle {
         /// Parent.
-        parent: i64,
+        parent: SpeciesId,
         /// Child.
-        child: i64,
+        child: SpeciesId,
     },
     /// The same edge twice.
     #[error("edge {parent} → {child} is already there")]
     DuplicateEdge {
         /// Parent.
-        parent: i64,
+        parent: SpeciesId,
         /// Child.
-        child: i64,
+        child: SpeciesId,
     },
 }
 
@@ -43,7 +45,7 @@ pub enum DagError {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Node {
     /// Species id.
-    pub id: i64,
+    pub id: SpeciesId,
     /// Generation (0 for specialists).
     pub generation: u32,
 }
@@ -52,7 +54,7 @@ pub struct Node {
 #[derive(Debug, Default, Clone)]
 pub struct Pedigree {
     graph: DiGraph<Node, ()>,
-    index: HashMap<i64, NodeIndex>,
+    index: HashMap<SpeciesId, NodeIndex>,
 }
 
 impl Pedigree {
@@ -62,7 +64,7 @@ impl Pedigree {
     }
 
     /// Checks that `id` with `parents` could be inserted, without inserting.
-    pub fn check_insert(&self, id: i64, parents: &[i64]) -> Result<(), DagError> {
+    pub fn check_insert(&self, id: SpeciesId, parents: &[SpeciesId]) -> Result<(), DagError> {
         if self.index.contains_key(&id) {
             return Err(DagError::Duplicate(id));
         }
@@ -84,7 +86,12 @@ impl Pedigree {
     }
 
     /// Inserts a species with its parents (which must be present).
-    pub fn insert(&mut self, id: i64, generation: u32, parents: &[i64]) -> Result<(), DagError> {
+    pub fn insert(
+        &mut self,
+        id: SpeciesId,
+        generation: u32,
+        parents: &[SpeciesId],
+    ) -> Result<(), DagError> {
         self.check_insert(id, parents)?;
         let n = self.graph.add_node(Node { id, generation });
         self.index.insert(id, n);
@@ -96,7 +103,7 @@ impl Pedigree {
 
     /// Adds an edge between two present species, refusing one that would
     /// close a cycle (used when rebuilding from edges stored apart).
-    pub fn add_edge(&mut self, parent: i64, child: i64) -> Result<(), DagError> {
+    pub fn add_edge(&mut self, parent: SpeciesId, child: SpeciesId) -> Result<(), DagError> {
         if parent == child {
             return Err(DagError::SelfEdge(child));
         }
@@ -123,11 +130,11 @@ impl Pedigree {
     }
 
     /// The parents of `id`, ascending.
-    pub fn parents(&self, id: i64) -> Vec<i64> {
+    pub fn parents(&self, id: SpeciesId) -> Vec<SpeciesId> {
         let Some(&n) = self.index.get(&id) else {
             return Vec::new();
         };
-        let mut v: Vec<i64> = self
+        let mut v: Vec<SpeciesId> = self
             .graph
             .neighbors_directed(n, Direction::Incoming)
             .map(|m| self.graph[m].id)
@@ -137,7 +144,7 @@ impl Pedigree {
     }
 
     /// Whether a child of exactly `a` and `b` exists.
-    pub fn has_child_of(&self, a: i64, b: i64) -> bool {
+    pub fn has_child_of(&self, a: SpeciesId, b: SpeciesId) -> bool {
         let (Some(&na), Some(&nb)) = (self.index.get(&a), self.index.get(&b)) else {
             return false;
         };
@@ -173,12 +180,13 @@ impl Pedigree {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use SpeciesId as S;
 
     fn small() -> Pedigree {
         let mut p = Pedigree::new();
-        p.insert(1, 0, &[]).unwrap();
-        p.insert(2, 0, &[]).unwrap();
-        p.insert(3, 1, &[1, 2]).unwrap();
+        p.insert(S(1), 0, &[]).unwrap();
+        p.insert(S(2), 0, &[]).unwrap();
+        p.insert(S(3), 1, &[S(1), S(2)]).unwrap();
         p
     }
 
@@ -186,57 +194,60 @@ mod tests {
     fn no_cycle_can_be_inserted() {
         let mut p = small();
         assert_eq!(
-            p.add_edge(3, 1),
+            p.add_edge(S(3), S(1)),
             Err(DagError::Cycle {
-                parent: 3,
-                child: 1
+                parent: S(3),
+                child: S(1)
             })
         );
-        p.insert(4, 2, &[3]).unwrap();
+        p.insert(S(4), 2, &[S(3)]).unwrap();
         assert_eq!(
-            p.add_edge(4, 2),
+            p.add_edge(S(4), S(2)),
             Err(DagError::Cycle {
-                parent: 4,
-                child: 2
+                parent: S(4),
+                child: S(2)
             })
         );
         assert!(p.is_acyclic());
         // A legal extra edge is fine.
-        p.add_edge(1, 4).unwrap();
-        assert_eq!(p.parents(4), vec![1, 3]);
+        p.add_edge(S(1), S(4)).unwrap();
+        assert_eq!(p.parents(S(4)), vec![S(1), S(3)]);
     }
 
     #[test]
     fn parents_must_exist() {
         let mut p = small();
-        assert_eq!(p.insert(5, 1, &[1, 9]), Err(DagError::Unknown(9)));
+        assert_eq!(
+            p.insert(S(5), 1, &[S(1), S(9)]),
+            Err(DagError::Unknown(S(9)))
+        );
         assert_eq!(p.len(), 3, "nothing half-inserted");
-        assert_eq!(p.add_edge(9, 1), Err(DagError::Unknown(9)));
+        assert_eq!(p.add_edge(S(9), S(1)), Err(DagError::Unknown(S(9))));
     }
 
     #[test]
     fn ids_are_unique() {
         let mut p = small();
-        assert_eq!(p.insert(2, 0, &[]), Err(DagError::Duplicate(2)));
+        assert_eq!(p.insert(S(2), 0, &[]), Err(DagError::Duplicate(S(2))));
     }
 
     #[test]
     fn no_self_or_duplicate_edges() {
         let mut p = small();
-        assert_eq!(p.insert(5, 1, &[5]), Err(DagError::SelfEdge(5)));
-        assert_eq!(p.add_edge(3, 3), Err(DagError::SelfEdge(3)));
+        assert_eq!(p.insert(S(5), 1, &[S(5)]), Err(DagError::SelfEdge(S(5))));
+        assert_eq!(p.add_edge(S(3), S(3)), Err(DagError::SelfEdge(S(3))));
         assert_eq!(
-            p.insert(5, 1, &[1, 1]),
+            p.insert(S(5), 1, &[S(1), S(1)]),
             Err(DagError::DuplicateEdge {
-                parent: 1,
-                child: 5
+                parent: S(1),
+                child: S(5)
             })
         );
         assert_eq!(
-            p.add_edge(1, 3),
+            p.add_edge(S(1), S(3)),
             Err(DagError::DuplicateEdge {
-                parent: 1,
-                child: 3
+                parent: S(1),
+                child: S(3)
             })
         );
     }
@@ -244,9 +255,9 @@ mod tests {
     #[test]
     fn queries() {
         let p = small();
-        assert!(p.has_child_of(2, 1));
-        assert!(!p.has_child_of(1, 3));
+        assert!(p.has_child_of(S(2), S(1)));
+        assert!(!p.has_child_of(S(1), S(3)));
         assert_eq!(p.max_generation(), 1);
-        assert_eq!(p.parents(3), vec![1, 2]);
+        assert_eq!(p.parents(S(3)), vec![S(1), S(2)]);
     }
 }

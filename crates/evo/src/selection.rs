@@ -3,14 +3,15 @@
 //! niche rules and the minimal criterion live here too, as plain functions
 //! of the state, so the manager only applies their verdicts.
 
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::collections::{BTreeMap, BTreeSet};
 
 use pedigree_proto::TerrainGenome;
 
 use crate::config::EvolveConfig;
 use crate::dag::Pedigree;
-use crate::msg::JobSpec;
-use crate::store::{Evaluation, Job, JobState, Species, Terrain, TerrainStatus};
+use crate::ids::{SpeciesId, TerrainId};
+use crate::job::JobSpec;
+use crate::records::{Job, JobState, ScoreMatrix, Species, Terrain, TerrainStatus};
 
 /// Everything a policy may look at.
 pub struct State<'a> {
@@ -23,7 +24,7 @@ pub struct State<'a> {
     /// Every terrain (any status).
     pub terrains: &'a [Terrain],
     /// The score matrix.
-    pub scores: &'a HashMap<(i64, i64), Evaluation>,
+    pub scores: &'a ScoreMatrix,
     /// Every job (any state).
     pub jobs: &'a [Job],
 }
@@ -34,13 +35,13 @@ pub enum Action {
     /// Train a pure-RL specialist on one terrain.
     Specialist {
         /// The terrain.
-        terrain: i64,
+        terrain: TerrainId,
     },
     /// Breed a child of two parents on the union of their niches; each
     /// terrain is relabelled by the parent named with it.
     Breed {
         /// `(parent, terrains it relabels)`, two entries.
-        parents: Vec<(i64, Vec<i64>)>,
+        parents: Vec<(SpeciesId, Vec<TerrainId>)>,
         /// Child generation.
         generation: u32,
         /// How terrains were given to the parents.
@@ -49,15 +50,15 @@ pub enum Action {
     /// Score `species` on `terrain`.
     Evaluate {
         /// Who.
-        species: Vec<i64>,
+        species: Vec<SpeciesId>,
         /// Where.
-        terrain: i64,
+        terrain: TerrainId,
     },
     /// Propose mutants of a mastered terrain and evaluate them for the
     /// minimal criterion.
     Mutate {
         /// The mastered terrain.
-        terrain: i64,
+        terrain: TerrainId,
     },
     /// Train one prescribed run (a sweep's parent or child): its own name,
     /// seed, schedule, budget and evaluation terrains.
@@ -70,9 +71,9 @@ pub struct RunPlan {
     /// Job and run name (unique in the run).
     pub name: String,
     /// Training terrains, in env order.
-    pub terrains: Vec<i64>,
+    pub terrains: Vec<TerrainId>,
     /// `(parent, terrains it relabels)`; empty for a specialist.
-    pub parents: Vec<(i64, Vec<i64>)>,
+    pub parents: Vec<(SpeciesId, Vec<TerrainId>)>,
     /// Generation of the product.
     pub generation: u32,
     /// Learner and env seed.
@@ -80,9 +81,9 @@ pub struct RunPlan {
     /// BC/RL blend and budget.
     pub kind: crate::config::TrainKindConfig,
     /// Start from this species' weights (pure RL from a parent).
-    pub init_from: Option<i64>,
+    pub init_from: Option<SpeciesId>,
     /// Terrains the product is scored on.
-    pub eval_terrains: Vec<i64>,
+    pub eval_terrains: Vec<TerrainId>,
 }
 
 /// Which parent relabels a terrain of a child's union.
@@ -136,8 +137,8 @@ impl State<'_> {
     /// The niche holders: for every active terrain, the species that scores
     /// best on it, as species → terrains. Ties go to a species trained on
     /// that terrain, then to the older one.
-    pub fn niches(&self) -> BTreeMap<i64, Vec<i64>> {
-        let mut out: BTreeMap<i64, Vec<i64>> = BTreeMap::new();
+    pub fn niches(&self) -> BTreeMap<SpeciesId, Vec<TerrainId>> {
+        let mut out: BTreeMap<SpeciesId, Vec<TerrainId>> = BTreeMap::new();
         for t in self.active() {
             if let Some(id) = best_on(self.species, self.scores, t.id) {
                 out.entry(id).or_default().push(t.id);
@@ -147,8 +148,8 @@ impl State<'_> {
     }
 
     /// Pairs (species, active terrain) with no score and no job for it.
-    pub fn missing_evaluations(&self) -> BTreeMap<i64, Vec<i64>> {
-        let mut covered: BTreeSet<(i64, i64)> = BTreeSet::new();
+    pub fn missing_evaluations(&self) -> BTreeMap<TerrainId, Vec<SpeciesId>> {
+        let mut covered: BTreeSet<(SpeciesId, TerrainId)> = BTreeSet::new();
         for j in self.tried() {
             match &j.spec {
                 JobSpec::Evaluate(e) => {
@@ -161,7 +162,7 @@ impl State<'_> {
                 JobSpec::Train { .. } => {}
             }
         }
-        let mut out: BTreeMap<i64, Vec<i64>> = BTreeMap::new();
+        let mut out: BTreeMap<TerrainId, Vec<SpeciesId>> = BTreeMap::new();
         for t in self.active() {
             for s in self.species {
                 if !self.scores.contains_key(&(s.id, t.id)) && !covered.contains(&(s.id, t.id)) {
@@ -172,7 +173,7 @@ impl State<'_> {
         out
     }
 
-    fn has_specialist_job(&self, terrain: i64) -> bool {
+    fn has_specialist_job(&self, terrain: TerrainId) -> bool {
         let trained = self
             .species
             .iter()
@@ -188,11 +189,12 @@ impl State<'_> {
             })
     }
 
-    fn breeding_tried(&self, a: i64, b: i64) -> bool {
+    fn breeding_tried(&self, a: SpeciesId, b: SpeciesId) -> bool {
         self.dag.has_child_of(a, b)
             || self.tried().any(|j| match &j.spec {
                 JobSpec::Train { train, .. } => {
-                    let mut ps: Vec<i64> = train.parents.iter().map(|p| p.species.id).collect();
+                    let mut ps: Vec<SpeciesId> =
+                        train.parents.iter().map(|p| p.species.id).collect();
                     ps.sort_unstable();
                     ps == [a.min(b), a.max(b)]
                 }
@@ -208,9 +210,13 @@ impl State<'_> {
 
     /// A species' niche for breeding: the active terrains it trained on or
     /// holds (is best on).
-    pub fn breeding_niche(&self, species: &Species, held: &BTreeMap<i64, Vec<i64>>) -> Vec<i64> {
-        let active: BTreeSet<i64> = self.active().map(|t| t.id).collect();
-        let mut n: BTreeSet<i64> = species
+    pub fn breeding_niche(
+        &self,
+        species: &Species,
+        held: &BTreeMap<SpeciesId, Vec<TerrainId>>,
+    ) -> Vec<TerrainId> {
+        let active: BTreeSet<TerrainId> = self.active().map(|t| t.id).collect();
+        let mut n: BTreeSet<TerrainId> = species
             .niche
             .iter()
             .copied()
@@ -233,7 +239,7 @@ impl State<'_> {
     fn best_pair_by(&self, routing: Routing) -> Option<Action> {
         let cfg = self.config;
         let held = self.niches();
-        let score = |s: i64, t: i64| self.scores.get(&(s, t)).map(|e| e.score);
+        let score = |s: SpeciesId, t: TerrainId| self.scores.get(&(s, t)).map(|e| e.score);
         let mut best: Option<((usize, usize, f64, i64), Action)> = None;
         for (i, a) in self.species.iter().enumerate() {
             for b in &self.species[i + 1..] {
@@ -246,7 +252,7 @@ impl State<'_> {
                 if na == nb {
                     continue;
                 }
-                let union: BTreeSet<i64> = na.iter().chain(&nb).copied().collect();
+                let union: BTreeSet<TerrainId> = na.iter().chain(&nb).copied().collect();
                 // Each terrain goes to the better parent (ties: the one
                 // trained on it, then the older).
                 let (mut ta, mut tb, mut total) = (Vec::new(), Vec::new(), 0.0);
@@ -259,7 +265,7 @@ impl State<'_> {
                     let (ka, kb) = (a.niche.contains(&t), b.niche.contains(&t));
                     let a_wins = match routing {
                         Routing::Specialist if ka != kb => ka,
-                        _ => (sa, ka, -a.id) > (sb, kb, -b.id),
+                        _ => (sa, ka, -a.id.0) > (sb, kb, -b.id.0),
                     };
                     if a_wins {
                         ta.push(t);
@@ -273,7 +279,7 @@ impl State<'_> {
                     continue;
                 }
                 let holders = [a.id, b.id].iter().filter(|x| held.contains_key(x)).count();
-                let key = (holders, union.len(), total, -(a.id + b.id));
+                let key = (holders, union.len(), total, -(a.id.0 + b.id.0));
                 if best.as_ref().is_none_or(|(k, _)| key > *k) {
                     best = Some((
                         key,
@@ -366,20 +372,16 @@ impl SelectionPolicy for DefaultPolicy {
 }
 
 /// The species best on `terrain` (ties: trained on it, then older).
-pub fn best_on(
-    species: &[Species],
-    scores: &HashMap<(i64, i64), Evaluation>,
-    terrain: i64,
-) -> Option<i64> {
+pub fn best_on(species: &[Species], scores: &ScoreMatrix, terrain: TerrainId) -> Option<SpeciesId> {
     species
         .iter()
         .filter_map(|s| {
             scores
                 .get(&(s.id, terrain))
-                .map(|e| (e.score, s.niche.contains(&terrain), -s.id))
+                .map(|e| (e.score, s.niche.contains(&terrain), std::cmp::Reverse(s.id)))
         })
         .max_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)))
-        .map(|(_, _, id)| -id)
+        .map(|(_, _, id)| id.0)
 }
 
 /// Novelty of `genome`: mean genome distance to its `k` nearest
@@ -398,11 +400,11 @@ pub fn novelty(genome: &TerrainGenome, others: &[TerrainGenome], k: usize) -> f6
 #[derive(Debug, Clone, PartialEq)]
 pub struct Admission {
     /// The admitted candidate and its novelty, if any passed.
-    pub admit: Option<(i64, f64)>,
+    pub admit: Option<(TerrainId, f64)>,
     /// Candidates that passed the minimal criterion.
-    pub passed: Vec<i64>,
+    pub passed: Vec<TerrainId>,
     /// Active terrains to archive so the pool stays within its cap.
-    pub archive: Vec<i64>,
+    pub archive: Vec<TerrainId>,
 }
 
 /// Applies the minimal criterion (some species scores within
@@ -412,8 +414,8 @@ pub struct Admission {
 pub fn admit(
     cfg: &EvolveConfig,
     terrains: &[Terrain],
-    candidates: &[i64],
-    scores: &HashMap<(i64, i64), Evaluation>,
+    candidates: &[TerrainId],
+    scores: &ScoreMatrix,
 ) -> Admission {
     let pool: Vec<TerrainGenome> = terrains
         .iter()
@@ -421,7 +423,7 @@ pub fn admit(
         .map(|t| t.genome)
         .collect();
     let mut passed = Vec::new();
-    let mut admit: Option<(i64, f64)> = None;
+    let mut admit: Option<(TerrainId, f64)> = None;
     for &c in candidates {
         let Some(t) = terrains.iter().find(|t| t.id == c) else {
             continue;
@@ -474,8 +476,10 @@ pub fn annecs(terrains: &[Terrain], max_generation: u32) -> Vec<(u32, usize)> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::store::Provenance;
+    use crate::ids::{JobId, SpeciesId as S, TerrainId as T};
+    use crate::records::{Evaluation, Provenance};
     use pedigree_proto::{BlendSchedule, TerrainKind};
+    use std::collections::HashMap;
 
     fn cfg() -> EvolveConfig {
         EvolveConfig::from_toml_str(
@@ -510,7 +514,7 @@ budget = { iterations = 3 }
 
     fn terrain(id: i64, kind: TerrainKind, d: f32, status: TerrainStatus) -> Terrain {
         Terrain {
-            id,
+            id: T(id),
             genome: TerrainGenome::new(kind, d, 0),
             parent: None,
             status,
@@ -524,11 +528,11 @@ budget = { iterations = 3 }
 
     fn species(id: i64, niche: Vec<i64>) -> Species {
         Species {
-            id,
+            id: S(id),
             name: format!("s{id}"),
             generation: 0,
             blob: String::new(),
-            niche,
+            niche: niche.into_iter().map(T).collect(),
             provenance: Provenance {
                 schedule: BlendSchedule::Constant { weight: 0.0 },
                 budget: Default::default(),
@@ -538,7 +542,7 @@ budget = { iterations = 3 }
                 worker: String::new(),
                 log: None,
             },
-            job: id,
+            job: JobId(id),
             created_at: 0.0,
         }
     }
@@ -549,7 +553,7 @@ budget = { iterations = 3 }
         dag: &'a Pedigree,
         species: &'a [Species],
         terrains: &'a [Terrain],
-        scores: &'a HashMap<(i64, i64), Evaluation>,
+        scores: &'a ScoreMatrix,
     ) -> State<'a> {
         State {
             config,
@@ -561,12 +565,12 @@ budget = { iterations = 3 }
         }
     }
 
-    fn scores(rows: &[(i64, i64, f64)]) -> HashMap<(i64, i64), Evaluation> {
+    fn scores(rows: &[(i64, i64, f64)]) -> ScoreMatrix {
         rows.iter()
             .map(|&(s, t, score)| {
                 (
-                    (s, t),
-                    Evaluation::new(s, t, pedigree_proto::ScoreInterval::exact(score)),
+                    (S(s), T(t)),
+                    Evaluation::new(S(s), T(t), pedigree_proto::ScoreInterval::exact(score)),
                 )
             })
             .collect()
@@ -577,8 +581,8 @@ budget = { iterations = 3 }
         let c = cfg();
         let dag = {
             let mut d = Pedigree::new();
-            d.insert(1, 0, &[]).unwrap();
-            d.insert(2, 0, &[]).unwrap();
+            d.insert(S(1), 0, &[]).unwrap();
+            d.insert(S(2), 0, &[]).unwrap();
             d
         };
         let ts = vec![
@@ -590,15 +594,15 @@ budget = { iterations = 3 }
         let mut p = DefaultPolicy;
         let no_dag = Pedigree::new();
         let st = state(&c, &no_dag, &empty, &ts, &none);
-        assert_eq!(p.next(&st), Some(Action::Specialist { terrain: 1 }));
+        assert_eq!(p.next(&st), Some(Action::Specialist { terrain: T(1) }));
         let sp = vec![species(1, vec![1]), species(2, vec![2])];
         let partial = scores(&[(1, 1, 1.5), (1, 2, 1.0), (2, 2, 1.2)]);
         let st = state(&c, &dag, &sp, &ts, &partial);
         assert_eq!(
             p.next(&st),
             Some(Action::Evaluate {
-                species: vec![2],
-                terrain: 1
+                species: vec![S(2)],
+                terrain: T(1)
             })
         );
         // Matrix complete, nobody mastered anything (threshold 2): breed the
@@ -608,7 +612,7 @@ budget = { iterations = 3 }
         assert_eq!(
             p.next(&st),
             Some(Action::Breed {
-                parents: vec![(1, vec![1]), (2, vec![2])],
+                parents: vec![(S(1), vec![T(1)]), (S(2), vec![T(2)])],
                 generation: 1,
                 routing: Routing::BestParent,
             })
@@ -616,10 +620,10 @@ budget = { iterations = 3 }
         // Mastery (2.5 ≥ 2) comes first.
         let mastered = scores(&[(1, 1, 2.5), (1, 2, 1.0), (2, 1, 0.5), (2, 2, 1.2)]);
         let st = state(&c, &dag, &sp, &ts, &mastered);
-        assert_eq!(p.next(&st), Some(Action::Mutate { terrain: 1 }));
+        assert_eq!(p.next(&st), Some(Action::Mutate { terrain: T(1) }));
         // Once bred, the same pair is not bred again and the run is done.
         let mut dag2 = dag.clone();
-        dag2.insert(3, 1, &[1, 2]).unwrap();
+        dag2.insert(S(3), 1, &[S(1), S(2)]).unwrap();
         let mut sp3 = sp.clone();
         let mut child = species(3, vec![1, 2]);
         child.generation = 1;
@@ -647,9 +651,9 @@ budget = { iterations = 3 }
         ];
         let mut dag = Pedigree::new();
         for i in 1..=3 {
-            dag.insert(i, 0, &[]).unwrap();
+            dag.insert(S(i), 0, &[]).unwrap();
         }
-        dag.insert(4, 1, &[1, 2]).unwrap();
+        dag.insert(S(4), 1, &[S(1), S(2)]).unwrap();
         let mut child = species(4, vec![1, 2]);
         child.generation = 1;
         let sp = vec![
@@ -674,7 +678,7 @@ budget = { iterations = 3 }
         assert_eq!(
             st.best_pair(),
             Some(Action::Breed {
-                parents: vec![(1, vec![1]), (4, vec![2])],
+                parents: vec![(S(1), vec![T(1)]), (S(4), vec![T(2)])],
                 generation: 2,
                 routing: Routing::BestParent,
             })
@@ -689,15 +693,15 @@ budget = { iterations = 3 }
             terrain(2, TerrainKind::Rough, 0.5, TerrainStatus::Active),
         ];
         let mut dag = Pedigree::new();
-        dag.insert(1, 0, &[]).unwrap();
-        dag.insert(2, 0, &[]).unwrap();
+        dag.insert(S(1), 0, &[]).unwrap();
+        dag.insert(S(2), 0, &[]).unwrap();
         let sp = vec![species(1, vec![1]), species(2, vec![2])];
         let sc = scores(&[(1, 1, 0.5), (1, 2, 0.5), (2, 1, 1.0), (2, 2, 1.25)]);
         let st = state(&c, &dag, &sp, &ts, &sc);
         assert_eq!(
             st.best_pair(),
             Some(Action::Breed {
-                parents: vec![(1, vec![1]), (2, vec![2])],
+                parents: vec![(S(1), vec![T(1)]), (S(2), vec![T(2)])],
                 generation: 1,
                 routing: Routing::Specialist
             })
@@ -708,9 +712,9 @@ budget = { iterations = 3 }
     fn ties_go_to_the_specialist_of_the_terrain() {
         let sp = vec![species(1, vec![1]), species(2, vec![2])];
         let s = scores(&[(1, 1, 1.0), (1, 2, 1.0), (2, 1, 1.0), (2, 2, 1.0)]);
-        assert_eq!(best_on(&sp, &s, 1), Some(1));
-        assert_eq!(best_on(&sp, &s, 2), Some(2));
-        assert_eq!(best_on(&sp, &s, 3), None);
+        assert_eq!(best_on(&sp, &s, T(1)), Some(S(1)));
+        assert_eq!(best_on(&sp, &s, T(2)), Some(S(2)));
+        assert_eq!(best_on(&sp, &s, T(3)), None);
     }
 
     #[test]
@@ -733,12 +737,12 @@ budget = { iterations = 3 }
             (1, 7, 1.1),
             (2, 7, 0.5),
         ]);
-        let v = admit(&c, &ts, &[4, 5, 6, 7], &s);
-        assert_eq!(v.passed, vec![6, 7]);
-        assert_eq!(v.admit.map(|a| a.0), Some(7));
+        let v = admit(&c, &ts, &[T(4), T(5), T(6), T(7)], &s);
+        assert_eq!(v.passed, vec![T(6), T(7)]);
+        assert_eq!(v.admit.map(|a| a.0), Some(T(7)));
         // Pool cap 3: the oldest active terrain goes to the archive.
-        assert_eq!(v.archive, vec![1]);
-        let none = admit(&c, &ts, &[4, 5], &s);
+        assert_eq!(v.archive, vec![T(1)]);
+        let none = admit(&c, &ts, &[T(4), T(5)], &s);
         assert_eq!(none.admit, None);
         assert!(none.archive.is_empty());
     }

@@ -20,10 +20,11 @@ use crate::config::{
     beside, parse_checked, resolve_run_paths, ControlConfig, EvaluationConfig, EvolveConfig,
     JobsConfig, LimitsConfig, PolicyChoices, PoolConfig, TrainKindConfig,
 };
-use crate::manager::{Import, RunSetup};
-use crate::msg::JobSpec;
+use crate::ids::{JobId, SpeciesId, TerrainId};
+use crate::job::JobSpec;
+use crate::records::{JobState, Species};
+use crate::run::{Import, RunDefinition};
 use crate::selection::{Action, RunPlan, SelectionPolicy, State};
-use crate::store::{JobState, Species};
 
 /// One parent of a family.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -587,8 +588,9 @@ impl SweepConfig {
         Ok(toml::to_string(&c)?)
     }
 
-    /// The manager's set-up for this sweep.
-    pub fn setup(&self) -> Result<RunSetup> {
+    /// This sweep as a run of the manager: its evolution config, the
+    /// [`SweepPolicy`] and the parents given as checkpoints.
+    pub fn definition(&self) -> Result<RunDefinition> {
         let imports = self
             .parents()
             .into_iter()
@@ -600,7 +602,8 @@ impl SweepConfig {
                 })
             })
             .collect();
-        Ok(RunSetup {
+        Ok(RunDefinition {
+            config: self.evolve_config()?,
             policy: Box::new(SweepPolicy { cfg: self.clone() }),
             extra_config: Some(self.comparable_text()?),
             imports,
@@ -610,13 +613,13 @@ impl SweepConfig {
 
 /// The jobs and species of a run by the job's name.
 pub struct Named<'a> {
-    jobs: HashMap<&'a str, (i64, JobState)>,
-    species_of_job: HashMap<i64, &'a Species>,
+    jobs: HashMap<&'a str, (JobId, JobState)>,
+    species_of_job: HashMap<JobId, &'a Species>,
 }
 
 impl<'a> Named<'a> {
     /// Indexes `state`.
-    pub fn new(jobs: &'a [crate::store::Job], species: &'a [Species]) -> Named<'a> {
+    pub fn new(jobs: &'a [crate::records::Job], species: &'a [Species]) -> Named<'a> {
         let mut by_name = HashMap::new();
         for j in jobs {
             if let JobSpec::Train { train, .. } = &j.spec {
@@ -655,7 +658,7 @@ pub struct SweepPolicy {
 }
 
 impl SweepPolicy {
-    fn terrain_ids(state: &State, genomes: &[TerrainGenome]) -> Vec<i64> {
+    fn terrain_ids(state: &State, genomes: &[TerrainGenome]) -> Vec<TerrainId> {
         genomes
             .iter()
             .filter_map(|g| state.terrains.iter().find(|t| t.genome == *g).map(|t| t.id))
@@ -668,7 +671,7 @@ impl SelectionPolicy for SweepPolicy {
         let cfg = &self.cfg;
         let named = Named::new(state.jobs, state.species);
         let parents = cfg.parents();
-        let all: Vec<i64> = state.active().map(|t| t.id).collect();
+        let all: Vec<TerrainId> = state.active().map(|t| t.id).collect();
         for p in &parents {
             if p.config.checkpoint.is_none() && !named.tried(&p.name) {
                 let terrains = Self::terrain_ids(state, &p.config.terrains);
@@ -688,7 +691,7 @@ impl SelectionPolicy for SweepPolicy {
             }
         }
         // Parents scored on every terrain (a given checkpoint has no scores).
-        let mut evaluated: BTreeMap<(i64, i64), ()> = BTreeMap::new();
+        let mut evaluated: BTreeMap<(SpeciesId, TerrainId), ()> = BTreeMap::new();
         for j in state.jobs {
             if let JobSpec::Evaluate(e) = &j.spec {
                 for s in &e.species {
@@ -724,7 +727,7 @@ impl SelectionPolicy for SweepPolicy {
             };
             let genomes = cfg.family_terrains(run.family);
             let terrains = Self::terrain_ids(state, &genomes);
-            let routed: Vec<(i64, Vec<i64>)> = [a, b]
+            let routed: Vec<(SpeciesId, Vec<TerrainId>)> = [a, b]
                 .iter()
                 .zip(&family.parents)
                 .map(|(s, p)| (s.id, Self::terrain_ids(state, &p.terrains)))

@@ -132,7 +132,10 @@ impl<E: VecEnvironment> Session<E> {
                 tch::manual_seed(cfg.seed as i64);
                 let policy = match &cfg.init_from {
                     None => ActorCritic::new(&cfg.policy, spec.obs_dim, spec.action_dim, dev),
-                    Some(path) => {
+                    Some(from) => {
+                        let path = from.local("init_from").map_err(|e| {
+                            LearnError::Invalid(e.in_file(&plan.config_path).to_string())
+                        })?;
                         let loaded = checkpoint::load(path, &spec, dev).map_err(|e| {
                             LearnError::Invalid(format!("init_from {}: {e}", path.display()))
                         })?;

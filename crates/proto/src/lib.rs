@@ -4,6 +4,7 @@
 //!
 //! This crate depends on nothing of pedigree's; everything else depends on it.
 
+pub mod commands;
 pub mod config;
 pub mod error;
 pub mod ipc;
@@ -21,6 +22,6 @@ pub use obs::{ObsField, ObsLayout};
 pub use score::{Censoring, ScoreInterval, TerrainEval, Verdict};
 pub use terrain::{TerrainGenome, TerrainKind, TerrainParams};
 pub use train::{
-    Activation, BlendSchedule, BudgetConfig, ExpertConfig, GraphConfig, LrSchedule, PolicyConfig,
-    PpoConfig, SimActorPlan, SimGroupConfig, StdParam, TrainConfig,
+    Activation, BlendSchedule, BudgetConfig, CheckpointRef, ExpertConfig, GraphConfig, LrSchedule,
+    PolicyConfig, PpoConfig, SimActorPlan, SimGroupConfig, StdParam, TrainConfig,
 };

@@ -274,13 +274,61 @@ impl Default for BudgetConfig {
     }
 }
 
+/// Where a checkpoint is. In a job file it is a path (a manifest such as
+/// `…/ckpt_000100.json`, or its folder's `latest.json`); in the job an
+/// evolution's manager hands a worker it is a blob of the run's store,
+/// `{ blob = "<sha256>" }`, which the worker fetches, unpacks and replaces
+/// by the path before it launches the job.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum CheckpointRef {
+    /// A manifest (or a checkpoints folder's `latest.json`) on this host.
+    Path(PathBuf),
+    /// A checkpoint bundle in the run's blob store.
+    Blob {
+        /// Its sha256, hex.
+        blob: String,
+    },
+}
+
+impl CheckpointRef {
+    /// The manifest to load; a blob is an error naming `field` (only a
+    /// worker resolves blobs).
+    pub fn local(&self, field: &str) -> Result<&Path, FieldError> {
+        match self {
+            CheckpointRef::Path(p) => Ok(p),
+            CheckpointRef::Blob { blob } => Err(FieldError {
+                field: field.to_string(),
+                message: format!(
+                    "names blob {blob} of a run's store; only `pedigree worker` resolves blobs (give a manifest path)"
+                ),
+            }),
+        }
+    }
+}
+
+impl From<PathBuf> for CheckpointRef {
+    fn from(p: PathBuf) -> CheckpointRef {
+        CheckpointRef::Path(p)
+    }
+}
+
+impl std::fmt::Display for CheckpointRef {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CheckpointRef::Path(p) => write!(f, "{}", p.display()),
+            CheckpointRef::Blob { blob } => write!(f, "blob {blob}"),
+        }
+    }
+}
+
 /// One parent: a checkpoint and the terrains (indices into `env.terrains`)
 /// whose envs it labels.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ExpertConfig {
-    /// Checkpoint manifest (`…/ckpt_000100.json`) or its folder's `latest.json`.
-    pub checkpoint: PathBuf,
+    /// Its checkpoint.
+    pub checkpoint: CheckpointRef,
     /// Indices into `env.terrains` routed to this parent.
     pub terrains: Vec<usize>,
 }
@@ -392,7 +440,7 @@ pub struct TrainConfig {
     /// statistics (fresh optimiser, iteration 0) instead of a random
     /// initialisation: e.g. pure RL from a parent. Its `[policy]` must
     /// match this job's.
-    pub init_from: Option<PathBuf>,
+    pub init_from: Option<CheckpointRef>,
     /// The process graph (`pedigree launch`).
     pub graph: GraphConfig,
 }
@@ -426,11 +474,11 @@ impl TrainConfig {
         if let Some(urdf) = &mut cfg.env.robot.urdf {
             resolve_beside(path, urdf);
         }
-        for e in &mut cfg.experts {
-            resolve_beside(path, &mut e.checkpoint);
-        }
-        if let Some(init) = &mut cfg.init_from {
-            resolve_beside(path, init);
+        let refs = cfg.experts.iter_mut().map(|e| &mut e.checkpoint);
+        for r in refs.chain(cfg.init_from.as_mut()) {
+            if let CheckpointRef::Path(p) = r {
+                resolve_beside(path, p);
+            }
         }
         Ok(cfg)
     }
@@ -697,6 +745,49 @@ mod tests {
         .unwrap();
         assert_eq!(cfg.schedule, BlendSchedule::Exp { lambda: 0.95 });
         assert_eq!(cfg.routing(), vec![Some(0), None]);
+    }
+
+    #[test]
+    fn a_checkpoint_is_a_path_or_a_blob_and_only_a_path_loads() {
+        let text = r#"
+            [[env.terrains]]
+            kind = "flat"
+            difficulty = 0.0
+            [[env.terrains]]
+            kind = "rough"
+            difficulty = 0.5
+            [[experts]]
+            checkpoint = "a.json"
+            terrains = [0]
+            [[experts]]
+            checkpoint = { blob = "ab12" }
+            terrains = [1]
+            "#;
+        let cfg = TrainConfig::from_toml_str(text, "job.toml").unwrap();
+        assert_eq!(
+            cfg.experts[0].checkpoint,
+            CheckpointRef::Path("a.json".into())
+        );
+        let blob = &cfg.experts[1].checkpoint;
+        assert_eq!(
+            blob,
+            &CheckpointRef::Blob {
+                blob: "ab12".into()
+            }
+        );
+        assert_eq!(
+            cfg.experts[0].checkpoint.local("x").unwrap(),
+            Path::new("a.json")
+        );
+        let err = blob
+            .local("experts[1].checkpoint")
+            .unwrap_err()
+            .in_file("job.toml");
+        assert!(err.to_string().contains("experts[1].checkpoint"), "{err}");
+        assert!(err.to_string().contains("ab12"), "{err}");
+        // Both forms survive the trip through the text a manager sends.
+        let back = TrainConfig::from_toml_str(&toml::to_string(&cfg).unwrap(), "back").unwrap();
+        assert_eq!(back.experts, cfg.experts);
     }
 
     #[test]

@@ -12,9 +12,12 @@ use anyhow::{anyhow, bail, Context, Result};
 use pedigree_proto::{ScoreInterval, Verdict};
 use plotters::prelude::*;
 
+use pedigree_evo::ids::{SpeciesId, TerrainId};
+use pedigree_evo::records::{Job, JobState, Species, TerrainStatus};
 use pedigree_evo::selection::annecs;
-use pedigree_evo::snapshot::Snapshot;
-use pedigree_evo::store::{Job, JobState, Species, Store, TerrainStatus};
+use pedigree_proto::commands::{Command as _, RecordArgs};
+use pedigree_runtime::snapshot::Snapshot;
+use pedigree_runtime::store::Store;
 
 /// Colours by generation (colour-blind friendly, Okabe–Ito).
 const GENERATION_COLOURS: [&str; 8] = [
@@ -100,7 +103,7 @@ pub fn svg(snap: &Snapshot) -> String {
     let widest = rows.values().map(|r| r.len()).max().unwrap_or(1).max(1) as f64;
     let width = margin * 2.0 + widest * w_node + (widest - 1.0) * gap_x;
     let height = margin * 2.0 + 30.0 + rows.len().max(1) as f64 * (h_node + gap_y);
-    let mut pos: HashMap<i64, (f64, f64)> = HashMap::new();
+    let mut pos: HashMap<SpeciesId, (f64, f64)> = HashMap::new();
     for (row, (_, members)) in rows.iter().enumerate() {
         let n = members.len() as f64;
         let row_w = n * w_node + (n - 1.0) * gap_x;
@@ -415,7 +418,7 @@ pub fn summary(snap: &Snapshot, report: &Path) -> String {
     );
     let _ = writeln!(out, "| child | parents | child union d* | parents' union d* | beats both |\n|---|---|---|---|---|");
     for s in snap.species.iter().filter(|s| s.generation > 0) {
-        let parents: Vec<i64> = snap
+        let parents: Vec<SpeciesId> = snap
             .edges
             .iter()
             .filter(|e| e.child == s.id)
@@ -473,7 +476,7 @@ pub fn summary(snap: &Snapshot, report: &Path) -> String {
 }
 
 /// The folder of the recorded episode of `species` on `terrain`.
-pub fn episode_dir(report: &Path, terrain: i64, species: i64) -> PathBuf {
+pub fn episode_dir(report: &Path, terrain: TerrainId, species: SpeciesId) -> PathBuf {
     report
         .join("episodes")
         .join(format!("t{terrain}-s{species}"))
@@ -493,7 +496,7 @@ pub fn record_best(
     seconds: f32,
 ) -> Result<Vec<String>> {
     let snap = Snapshot::read(store)?;
-    let blobs = pedigree_evo::blob::BlobStore::open(run_dir.join("blobs"))?;
+    let blobs = pedigree_runtime::blob::BlobStore::open(run_dir.join("blobs"))?;
     let report = run_dir.join("report");
     let mut problems = Vec::new();
     for (t, best) in snap.best_per_terrain() {
@@ -511,20 +514,19 @@ pub fn record_best(
                 .ok_or_else(|| anyhow!("no species s{s}"))?;
             let tmp = tempfile::tempdir()?;
             let manifest =
-                pedigree_evo::blob::unpack_checkpoint(&blobs.get(&species.blob)?, tmp.path())?;
+                pedigree_runtime::blob::unpack_checkpoint(&blobs.get(&species.blob)?, tmp.path())?;
             let mut cfg = env.clone();
             cfg.terrains = vec![t.genome];
             let env_file = tmp.path().join("env.toml");
             std::fs::write(&env_file, toml::to_string(&cfg)?)?;
+            let args = RecordArgs {
+                env: Some(env_file),
+                seconds,
+                out: out.clone(),
+                ..RecordArgs::new(manifest)
+            };
             let done = std::process::Command::new(binary)
-                .arg("record")
-                .arg(&manifest)
-                .arg("--env")
-                .arg(&env_file)
-                .arg("--seconds")
-                .arg(seconds.to_string())
-                .arg("--out")
-                .arg(&out)
+                .args(args.argv())
                 .output()
                 .with_context(|| format!("starting {}", binary.display()))?;
             if !done.status.success() {

@@ -18,10 +18,12 @@ use plotters::prelude::*;
 use pedigree_learn::log::{column, Metrics};
 use pedigree_proto::{Censoring, ScoreInterval};
 
-use pedigree_evo::blob::BlobStore;
-use pedigree_evo::snapshot::Snapshot;
-use pedigree_evo::store::{JobState, Store};
+use pedigree_evo::ids::{SpeciesId, TerrainId};
+use pedigree_evo::records::JobState;
 use pedigree_evo::sweep::{Arm, Named, SweepConfig, Variant};
+use pedigree_runtime::blob::BlobStore;
+use pedigree_runtime::snapshot::Snapshot;
+use pedigree_runtime::store::Store;
 
 use crate::claims::claims;
 use crate::evolution as report;
@@ -263,8 +265,8 @@ pub fn collect(run_dir: &Path, store: &Store, cfg: &SweepConfig) -> Result<Vec<F
     let mut out = Vec::new();
     for (f, fam) in cfg.families.iter().enumerate() {
         let genomes = cfg.family_terrains(f);
-        let ids: Vec<Option<i64>> = genomes.iter().map(terrain_id).collect();
-        let scores_of = |species: i64| -> Vec<Option<ScoreInterval>> {
+        let ids: Vec<Option<TerrainId>> = genomes.iter().map(terrain_id).collect();
+        let scores_of = |species: SpeciesId| -> Vec<Option<ScoreInterval>> {
             ids.iter()
                 .map(|t| t.and_then(|t| snap.scores.get(&(species, t)).map(|e| e.interval)))
                 .collect()

@@ -3,7 +3,8 @@
 //! the size before anything else, so a malformed or oversized message is a
 //! counted [`WireError`], never a crash or an allocation bomb.
 
-use pedigree_proto::{ScoreInterval, TerrainGenome};
+use pedigree_evo::job::{JobSpec, Score};
+use pedigree_evo::JobId;
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
 /// Bumped whenever a message's meaning or layout changes.
@@ -88,111 +89,6 @@ pub fn decode<T: DeserializeOwned>(bytes: &[u8], limit: usize) -> Result<T, Wire
     Ok(env.body)
 }
 
-/// A terrain of the pool as jobs see it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct TerrainRef {
-    /// Its id in the store.
-    pub id: i64,
-    /// Its genome.
-    pub genome: TerrainGenome,
-}
-
-/// A species a job needs: its id, name and checkpoint blob.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct SpeciesRef {
-    /// Its id in the store.
-    pub id: i64,
-    /// Its name (`s<id>`).
-    pub name: String,
-    /// sha256 of its checkpoint bundle.
-    pub blob: String,
-}
-
-/// A parent of a child job and the training terrains it relabels.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ParentRef {
-    /// The parent.
-    pub species: SpeciesRef,
-    /// Indices into the job's `terrains`.
-    pub terrains: Vec<usize>,
-}
-
-/// Train one species (a gen-0 specialist or a child), then evaluate it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct TrainSpec {
-    /// The new species' name (the job folder and run name).
-    pub name: String,
-    /// Its generation.
-    pub generation: u32,
-    /// Training terrains (its niche).
-    pub terrains: Vec<TerrainRef>,
-    /// Parents (empty for a specialist).
-    pub parents: Vec<ParentRef>,
-    /// The whole job file as TOML (schedule included: bincode cannot carry
-    /// serde's tagged enums), with each expert's `checkpoint` set to its
-    /// parent's blob sha, which the worker replaces by the unpacked path.
-    pub job_toml: String,
-}
-
-/// Score some species on some terrains.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EvalSpec {
-    /// Who to score (a train job's own product is scored without being listed).
-    pub species: Vec<SpeciesRef>,
-    /// On what.
-    pub terrains: Vec<TerrainRef>,
-    /// Ladder rungs (from the curriculum's d_min to `max_distance`).
-    pub rungs: usize,
-    /// Envs (one episode each) per rung.
-    pub envs_per_rung: usize,
-    /// The longest treat distance scored, m.
-    pub max_distance: f32,
-    /// The env config (everything but terrains and env count), as TOML.
-    pub env_toml: String,
-    /// Seed of the evaluation envs.
-    pub seed: u64,
-    /// Score sampled actions only, instead of the policy mean and samples.
-    pub stochastic: bool,
-}
-
-/// What a job does.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub enum JobSpec {
-    /// Train a species, then score it with `eval`.
-    Train {
-        /// What to train.
-        train: TrainSpec,
-        /// How to score the product (its `species` is empty).
-        eval: EvalSpec,
-    },
-    /// Score species on terrains (new terrains, or candidate mutants for
-    /// the minimal criterion).
-    Evaluate(EvalSpec),
-}
-
-impl JobSpec {
-    /// `specialist`, `child` or `evaluate`.
-    pub fn kind(&self) -> &'static str {
-        match self {
-            JobSpec::Train { train, .. } if train.parents.is_empty() => "specialist",
-            JobSpec::Train { .. } => "child",
-            JobSpec::Evaluate(_) => "evaluate",
-        }
-    }
-
-    /// Every blob a worker must fetch before starting.
-    pub fn blobs(&self) -> Vec<String> {
-        match self {
-            JobSpec::Train { train, .. } => train
-                .parents
-                .iter()
-                .map(|p| p.species.blob.clone())
-                .collect(),
-            JobSpec::Evaluate(e) => e.species.iter().map(|s| s.blob.clone()).collect(),
-        }
-    }
-}
-
 /// Worker → manager (query `claim`): give me a job.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ClaimRequest {
@@ -206,7 +102,7 @@ pub struct ClaimRequest {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Lease {
     /// Job id.
-    pub job: i64,
+    pub job: JobId,
     /// Attempt number (1-based); results must carry it.
     pub attempt: u32,
     /// Seconds without progress after which the lease expires.
@@ -230,44 +126,6 @@ pub enum ClaimReply {
     },
     /// The run is complete: exit.
     Done,
-}
-
-/// Worker → manager (put on `progress/<worker>`): still alive, this far.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Progress {
-    /// Who.
-    pub worker: String,
-    /// Job id.
-    pub job: i64,
-    /// Lease attempt.
-    pub attempt: u32,
-    /// `fetch`, `train`, `eval` or `upload`.
-    pub phase: String,
-    /// Learner iterations done (train phase).
-    pub iteration: u64,
-    /// Iterations planned.
-    pub iterations: u64,
-    /// Env steps per second of the last iteration.
-    pub steps_per_s: f64,
-}
-
-/// One score.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Score {
-    /// Species id (0 for a train job's own product, not yet in the store).
-    pub species: i64,
-    /// Terrain id.
-    pub terrain: i64,
-    /// d\*, the treat distance fetched with probability ½, with its 95%
-    /// interval, metres (of the policy mean unless the evaluation scores
-    /// sampled actions).
-    pub score: ScoreInterval,
-    /// d\* with sampled actions, when both were scored.
-    pub sampled: Option<ScoreInterval>,
-    /// Treats fetched per episode.
-    pub treats_per_episode: f64,
-    /// Episodes scored.
-    pub episodes: u64,
 }
 
 /// What a job produced.
@@ -403,7 +261,7 @@ mod tests {
         let r = JobReport {
             worker: "w1".into(),
             lease: Lease {
-                job: 3,
+                job: JobId(3),
                 attempt: 2,
                 lease_s: 60.0,
             },

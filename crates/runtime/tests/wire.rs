@@ -6,10 +6,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use pedigree_evo::control::{self, Keys};
-use pedigree_evo::manager::{self, ManagerOptions};
-use pedigree_evo::msg::{self, Ack, ClaimReply, ClaimRequest, JobReport, Lease, Outcome};
-use pedigree_evo::store::{self, Store};
+use pedigree_evo::{EvolveConfig, RunDefinition};
+use pedigree_runtime::control::{self, Keys};
+use pedigree_runtime::manager::{self, ManagerOptions};
+use pedigree_runtime::store::{self, Store};
+use pedigree_runtime::wire::{self, Ack, ClaimReply, ClaimRequest, JobReport, Lease, Outcome};
 
 const CONFIG: &str = r#"
 name = "wire"
@@ -47,15 +48,14 @@ fn bad_messages_are_dropped_and_counted_and_stale_results_refused() {
     let config = dir.path().join("wire.toml");
     std::fs::write(&config, CONFIG).unwrap();
     let stop = Arc::new(AtomicBool::new(false));
+    let run = RunDefinition::evolution(EvolveConfig::from_file(&config).unwrap());
     let opts = ManagerOptions {
-        config: config.clone(),
         out: dir.path().to_path_buf(),
         listen: None,
-        sweep: false,
     };
     let manager = {
         let stop = stop.clone();
-        std::thread::spawn(move || manager::run(&opts, stop))
+        std::thread::spawn(move || manager::run(run, &opts, stop))
     };
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -82,7 +82,7 @@ fn bad_messages_are_dropped_and_counted_and_stale_results_refused() {
         }
         // Garbage, a truncated claim and an oversized progress message.
         assert_eq!(ask(&s, &keys.claim(), vec![0xff; 7]).await, None);
-        let good = msg::encode(&ClaimRequest {
+        let good = wire::encode(&ClaimRequest {
             worker: "w".into(),
             host: "h".into(),
         });
@@ -90,13 +90,13 @@ fn bad_messages_are_dropped_and_counted_and_stale_results_refused() {
             ask(&s, &keys.claim(), good[..good.len() - 1].to_vec()).await,
             None
         );
-        s.put(keys.progress("w"), vec![0u8; msg::MAX_CONTROL_BYTES + 1])
+        s.put(keys.progress("w"), vec![0u8; wire::MAX_CONTROL_BYTES + 1])
             .await
             .unwrap();
         // It still answers a good claim.
         let reply = ask(&s, &keys.claim(), good.clone()).await.expect("a reply");
         let ClaimReply::Job { lease, spec } =
-            msg::decode::<ClaimReply>(&reply, msg::MAX_CONTROL_BYTES).unwrap()
+            wire::decode::<ClaimReply>(&reply, wire::MAX_CONTROL_BYTES).unwrap()
         else {
             panic!("expected a job");
         };
@@ -111,41 +111,41 @@ fn bad_messages_are_dropped_and_counted_and_stale_results_refused() {
             },
             outcome: Outcome::Failed { reason: "x".into() },
         };
-        let ack = ask(&s, &keys.report(), msg::encode(&stale)).await.unwrap();
+        let ack = ask(&s, &keys.report(), wire::encode(&stale)).await.unwrap();
         assert!(matches!(
-            msg::decode::<Ack>(&ack, msg::MAX_CONTROL_BYTES).unwrap(),
+            wire::decode::<Ack>(&ack, wire::MAX_CONTROL_BYTES).unwrap(),
             Ack::Refused(_)
         ));
         let real = JobReport {
             lease: lease.clone(),
             ..stale.clone()
         };
-        let ack = ask(&s, &keys.report(), msg::encode(&real)).await.unwrap();
+        let ack = ask(&s, &keys.report(), wire::encode(&real)).await.unwrap();
         assert_eq!(
-            msg::decode::<Ack>(&ack, msg::MAX_CONTROL_BYTES).unwrap(),
+            wire::decode::<Ack>(&ack, wire::MAX_CONTROL_BYTES).unwrap(),
             Ack::Accepted
         );
-        let ack = ask(&s, &keys.report(), msg::encode(&real)).await.unwrap();
+        let ack = ask(&s, &keys.report(), wire::encode(&real)).await.unwrap();
         assert!(matches!(
-            msg::decode::<Ack>(&ack, msg::MAX_CONTROL_BYTES).unwrap(),
+            wire::decode::<Ack>(&ack, wire::MAX_CONTROL_BYTES).unwrap(),
             Ack::Refused(_)
         ));
         // An upload whose bytes do not match its hash is refused.
-        let up = msg::Upload {
-            kind: msg::BlobKind::Checkpoint,
+        let up = wire::Upload {
+            kind: wire::BlobKind::Checkpoint,
             sha256: "0".repeat(64),
             bytes: vec![1, 2, 3],
         };
-        let ack = ask(&s, &keys.upload(), msg::encode(&up)).await.unwrap();
+        let ack = ask(&s, &keys.upload(), wire::encode(&up)).await.unwrap();
         assert!(matches!(
-            msg::decode::<Ack>(&ack, msg::MAX_CONTROL_BYTES).unwrap(),
+            wire::decode::<Ack>(&ack, wire::MAX_CONTROL_BYTES).unwrap(),
             Ack::Refused(_)
         ));
         // A blob name that is not a sha256 is simply missing.
         let r = ask(&s, &keys.blob("not-a-sha"), Vec::new()).await.unwrap();
         assert!(matches!(
-            msg::decode::<msg::BlobReply>(&r, msg::MAX_BLOB_BYTES).unwrap(),
-            msg::BlobReply::Missing(_)
+            wire::decode::<wire::BlobReply>(&r, wire::MAX_BLOB_BYTES).unwrap(),
+            wire::BlobReply::Missing(_)
         ));
         tokio::time::sleep(Duration::from_millis(300)).await;
         s.close().await.unwrap();

@@ -3,6 +3,7 @@
 //! display read from the store (generation, each worker's job and env
 //! steps/s).
 
+use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -12,82 +13,72 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-use crate::config::EvolveConfig;
 use crate::proc::{spawn_logged, terminate};
 use crate::snapshot::Snapshot;
-use crate::store::{self, JobState, Store};
+use pedigree_evo::config::EvolveConfig;
+use pedigree_evo::records::JobState;
+use pedigree_proto::commands::{Command as _, ManagerArgs, WorkerArgs, DEFAULT_MANAGER_TIMEOUT_S};
 
-/// What `pedigree evolve` is told.
+use crate::store::{self, Store};
+
+/// What `pedigree evolve` / `sweep` is told.
 #[derive(Debug, Clone)]
 pub struct EvolveOptions {
-    /// The evolution config.
-    pub config: PathBuf,
-    /// Where run folders go.
-    pub out: PathBuf,
+    /// The manager to start: its config and run folder (`--listen` is
+    /// filled in from the config when not given).
+    pub manager: ManagerArgs,
     /// Override of the config's `workers`.
     pub workers: Option<usize>,
-    /// Override of `control.listen`.
-    pub listen: Option<String>,
     /// The `pedigree` binary.
     pub binary: PathBuf,
-    /// `config` is a sweep (`pedigree sweep`).
-    pub sweep: bool,
+    /// `evolve` or `sweep`, for the display and the log lines.
+    pub what: &'static str,
 }
 
-fn spawn(binary: &Path, args: &[String], log: &Path) -> Result<Child> {
+fn spawn(binary: &Path, args: &[OsString], log: &Path) -> Result<Child> {
     spawn_logged(Command::new(binary).args(args), log, libc::SIGTERM)
 }
 
-/// Runs the evolution; returns the manager's exit code.
-pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
-    let cfg = if opts.sweep {
-        crate::sweep::SweepConfig::from_file(&opts.config)?.evolve_config()?
-    } else {
-        EvolveConfig::from_file(&opts.config)?
-    };
-    let what = if opts.sweep { "sweep" } else { "evolve" };
+/// Runs the manager and the local workers of the run of `cfg`; returns the
+/// manager's exit code.
+pub fn run(cfg: &EvolveConfig, opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
+    let what = opts.what;
     let workers = opts.workers.unwrap_or(cfg.workers).max(1);
     let listen = opts
+        .manager
         .listen
         .clone()
         .unwrap_or_else(|| cfg.control.listen.clone());
-    let dir = opts.out.join(&cfg.name);
+    let dir = opts.manager.out.join(&cfg.name);
     let logs = dir.join("logs");
     std::fs::create_dir_all(&logs).with_context(|| logs.display().to_string())?;
-    let s = |x: &str| x.to_string();
-    let mut manager_args = vec![
-        s("manager"),
-        opts.config.display().to_string(),
-        s("--out"),
-        opts.out.display().to_string(),
-        s("--listen"),
-        listen.clone(),
-    ];
-    if opts.sweep {
-        manager_args.push(s("--sweep"));
-    }
-    let mut manager = spawn(&opts.binary, &manager_args, &logs.join("manager.log"))?;
+    let manager_args = ManagerArgs {
+        listen: Some(listen.clone()),
+        ..opts.manager.clone()
+    };
+    let mut manager = spawn(
+        &opts.binary,
+        &manager_args.argv(),
+        &logs.join("manager.log"),
+    )?;
     let mut children: Vec<(String, Child)> = Vec::new();
     for i in 0..workers {
         let id = format!("w{i}");
-        let mut args = vec![
-            s("worker"),
-            s("--run"),
-            cfg.name.clone(),
-            s("--connect"),
-            listen.clone(),
-            s("--dir"),
-            dir.join("workers").join(&id).display().to_string(),
-            s("--id"),
-            id.clone(),
-            s("--progress-s"),
-            cfg.jobs.progress_s.to_string(),
-        ];
-        if let Some(z) = &cfg.control.zenoh_config {
-            args.push(s("--zenoh-config"));
-            args.push(z.display().to_string());
-        }
-        let child = spawn(&opts.binary, &args, &logs.join(format!("worker-{id}.log")))?;
+        let args = WorkerArgs {
+            run: cfg.name.clone(),
+            connect: listen.clone(),
+            zenoh_config: cfg.control.zenoh_config.clone(),
+            dir: Some(dir.join("workers").join(&id)),
+            id: Some(id.clone()),
+            max_jobs: None,
+            manager_timeout_s: DEFAULT_MANAGER_TIMEOUT_S,
+            progress_s: cfg.jobs.progress_s,
+        };
+        let child = spawn(
+            &opts.binary,
+            &args.argv(),
+            &logs.join(format!("worker-{id}.log")),
+        )?;
         children.push((id, child));
     }
     eprintln!(
@@ -96,7 +87,7 @@ pub fn run(opts: &EvolveOptions, stop: Arc<AtomicBool>) -> Result<i32> {
         dir.display(),
         logs.display()
     );
-    let display = Display::new(&cfg, workers, what);
+    let display = Display::new(cfg, workers, what);
     let db = store::store_path(&dir);
     let mut stopping_since: Option<Instant> = None;
     let code = loop {

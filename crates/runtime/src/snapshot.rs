@@ -3,13 +3,15 @@
 //! report files (`pedigree-report`), `pedigree status` and `pedigree tree`
 //! render it.
 
-use std::collections::HashMap;
 use std::fmt::Write as _;
 
 use anyhow::Result;
 use pedigree_proto::ScoreInterval;
 
-use crate::store::{Edge, Evaluation, Job, JobState, Species, Store, Terrain, TerrainStatus};
+use pedigree_evo::ids::{SpeciesId, TerrainId};
+use pedigree_evo::records::{Edge, Job, JobState, ScoreMatrix, Species, Terrain, TerrainStatus};
+
+use crate::store::Store;
 
 /// Everything a report shows, read from the store once.
 pub struct Snapshot {
@@ -20,7 +22,7 @@ pub struct Snapshot {
     /// Terrains (any status).
     pub terrains: Vec<Terrain>,
     /// Scores by (species, terrain).
-    pub scores: HashMap<(i64, i64), Evaluation>,
+    pub scores: ScoreMatrix,
     /// Jobs.
     pub jobs: Vec<Job>,
     /// Event log.
@@ -67,14 +69,14 @@ impl Snapshot {
 
     /// Mean d\* over the active terrains (the union of the pool); `None`
     /// until every one is scored.
-    pub fn union_score(&self, species: i64) -> Option<f64> {
+    pub fn union_score(&self, species: SpeciesId) -> Option<f64> {
         self.union_interval(species).map(|u| u.d_star)
     }
 
     /// The union's d\* with its interval (the terrains' independent errors
     /// in quadrature, [`ScoreInterval::mean_of`]); `None` until every active
     /// terrain is scored.
-    pub fn union_interval(&self, species: i64) -> Option<ScoreInterval> {
+    pub fn union_interval(&self, species: SpeciesId) -> Option<ScoreInterval> {
         let s: Option<Vec<ScoreInterval>> = self
             .terrains
             .iter()
@@ -85,12 +87,12 @@ impl Snapshot {
     }
 
     /// The best species on each active terrain.
-    pub fn best_per_terrain(&self) -> Vec<(&Terrain, Option<(i64, ScoreInterval)>)> {
+    pub fn best_per_terrain(&self) -> Vec<(&Terrain, Option<(SpeciesId, ScoreInterval)>)> {
         self.terrains
             .iter()
             .filter(|t| t.status == TerrainStatus::Active)
             .map(|t| {
-                let best = crate::selection::best_on(&self.species, &self.scores, t.id)
+                let best = pedigree_evo::selection::best_on(&self.species, &self.scores, t.id)
                     .map(|s| (s, self.scores[&(s, t.id)].interval));
                 (t, best)
             })
@@ -98,7 +100,7 @@ impl Snapshot {
     }
 
     /// `t<id>:<kind>:<difficulty>` of a terrain (its id alone if unknown).
-    pub fn label(&self, terrain: i64) -> String {
+    pub fn label(&self, terrain: TerrainId) -> String {
         self.terrains
             .iter()
             .find(|t| t.id == terrain)

@@ -132,7 +132,7 @@ impl BlobStore {
 struct Bundle {
     manifest_json: String,
     weights_file: String,
-    #[serde(with = "crate::msg::bytes_field")]
+    #[serde(with = "crate::wire::bytes_field")]
     weights: Vec<u8>,
 }
 

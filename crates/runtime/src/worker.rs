@@ -16,35 +16,28 @@ use anyhow::{anyhow, bail, Context, Result};
 use pedigree_learn::checkpoint::sha256_hex;
 use pedigree_learn::log::{column, Metrics};
 use pedigree_learn::RunFolder;
-use pedigree_proto::TerrainEval;
+use pedigree_proto::commands::{Actions, Command as _, EvalArgs, LaunchArgs, RunArgs, WorkerArgs};
+use pedigree_proto::{CheckpointRef, TerrainEval, TrainConfig};
+
+use pedigree_evo::job::{EvalSpec, JobSpec, Progress, Score, TrainSpec};
+use pedigree_evo::SpeciesId;
 
 use crate::blob::{self, BlobError, BlobStore};
 use crate::control::{self, Keys};
-use crate::msg::{
-    self, Ack, BlobKind, BlobReply, ClaimReply, ClaimRequest, EvalSpec, JobReport, JobSpec, Lease,
-    Outcome, Progress, Score, TrainSpec, Upload, MAX_BLOB_BYTES, MAX_CONTROL_BYTES,
-};
 use crate::proc::{spawn_logged, terminate};
+use crate::wire::{
+    self, Ack, BlobKind, BlobReply, ClaimReply, ClaimRequest, JobReport, Lease, Outcome, Upload,
+    MAX_BLOB_BYTES, MAX_CONTROL_BYTES,
+};
 
 /// What `pedigree worker` is told.
 #[derive(Debug, Clone)]
 pub struct WorkerOptions {
-    /// The run's name (its key prefix).
-    pub run: String,
-    /// The manager's endpoint.
-    pub connect: String,
-    /// A zenoh config file (TLS, access control).
-    pub zenoh_config: Option<PathBuf>,
-    /// This worker's folder: blob cache, job folders, logs.
+    /// Its command line.
+    pub args: WorkerArgs,
+    /// This worker's folder: blob cache, job folders, logs (`args.dir` or
+    /// its default).
     pub dir: PathBuf,
-    /// Worker id (default: `<host>-<pid>`).
-    pub id: Option<String>,
-    /// Exit after this many jobs.
-    pub max_jobs: Option<usize>,
-    /// Give up when no manager is seen for this long (seconds).
-    pub manager_timeout_s: f64,
-    /// Seconds between progress messages.
-    pub progress_s: f64,
     /// The `pedigree` binary to spawn.
     pub binary: PathBuf,
 }
@@ -66,7 +59,7 @@ fn log(id: &str, text: &str) {
 /// Runs the worker until the manager says the run is done, `max_jobs` are
 /// done, or `stop` is raised.
 pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
-    let id = opts.id.clone().unwrap_or_else(|| {
+    let id = opts.args.id.clone().unwrap_or_else(|| {
         // Key expressions take no dots or slashes: `node1.lab` → `node1-lab`.
         let host: String = control::host_name()
             .chars()
@@ -91,10 +84,13 @@ pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
         .enable_all()
         .build()?;
     rt.block_on(async move {
-        let zcfg =
-            control::session_config(opts.zenoh_config.as_deref(), None, Some(&opts.connect))?;
-        let session = control::open(zcfg, &format!("worker {id} → {}", opts.connect)).await?;
-        let keys = Keys::new(&opts.run);
+        let zcfg = control::session_config(
+            opts.args.zenoh_config.as_deref(),
+            None,
+            Some(&opts.args.connect),
+        )?;
+        let session = control::open(zcfg, &format!("worker {id} → {}", opts.args.connect)).await?;
+        let keys = Keys::new(&opts.args.run);
         let _token = session
             .liveliness()
             .declare_token(keys.worker(&id))
@@ -123,13 +119,13 @@ impl Worker {
         let session = self.session.clone();
         let key = self.keys.progress(&self.id);
         let state = self.progress.clone();
-        let every = Duration::from_secs_f64(self.opts.progress_s);
+        let every = Duration::from_secs_f64(self.opts.args.progress_s);
         tokio::spawn(async move {
             loop {
                 tokio::time::sleep(every).await;
                 let msg = state.lock().unwrap().clone();
                 if let Some(p) = msg {
-                    let _ = session.put(&key, msg::encode(&p)).await;
+                    let _ = session.put(&key, wire::encode(&p)).await;
                 }
             }
         })
@@ -167,18 +163,18 @@ impl Worker {
                     return Ok(());
                 }
             }
-            if start.elapsed().as_secs_f64() > self.opts.manager_timeout_s {
+            if start.elapsed().as_secs_f64() > self.opts.args.manager_timeout_s {
                 bail!(
                     "no manager of run {} answered at {} for {:.0} s",
-                    self.opts.run,
-                    self.opts.connect,
-                    self.opts.manager_timeout_s
+                    self.opts.args.run,
+                    self.opts.args.connect,
+                    self.opts.args.manager_timeout_s
                 );
             }
             if !said {
                 log(
                     &self.id,
-                    &format!("waiting for the manager at {}", self.opts.connect),
+                    &format!("waiting for the manager at {}", self.opts.args.connect),
                 );
                 said = true;
             }
@@ -221,14 +217,14 @@ impl Worker {
             let Some(bytes) = self
                 .ask(
                     &self.keys.claim(),
-                    msg::encode(&req),
+                    wire::encode(&req),
                     Duration::from_secs(10),
                 )
                 .await?
             else {
                 continue;
             };
-            match msg::decode::<ClaimReply>(&bytes, MAX_CONTROL_BYTES) {
+            match wire::decode::<ClaimReply>(&bytes, MAX_CONTROL_BYTES) {
                 Err(e) => log(&self.id, &format!("dropped a malformed claim reply: {e}")),
                 Ok(ClaimReply::Done) => {
                     log(&self.id, "the run is complete");
@@ -273,7 +269,7 @@ impl Worker {
                         return Ok(());
                     }
                     done += 1;
-                    if self.opts.max_jobs.is_some_and(|m| done >= m) {
+                    if self.opts.args.max_jobs.is_some_and(|m| done >= m) {
                         log(&self.id, &format!("{done} job(s) done (--max-jobs)"));
                         return Ok(());
                     }
@@ -295,12 +291,12 @@ impl Worker {
             if let Some(bytes) = self
                 .ask(
                     &self.keys.report(),
-                    msg::encode(&report),
+                    wire::encode(&report),
                     Duration::from_secs(20),
                 )
                 .await?
             {
-                match msg::decode::<Ack>(&bytes, MAX_CONTROL_BYTES) {
+                match wire::decode::<Ack>(&bytes, MAX_CONTROL_BYTES) {
                     Ok(Ack::Accepted) => return Ok(()),
                     Ok(Ack::Refused(why)) => {
                         log(
@@ -312,7 +308,7 @@ impl Worker {
                     Err(e) => log(&self.id, &format!("malformed ack: {e}")),
                 }
             }
-            if patience.elapsed().as_secs_f64() > self.opts.manager_timeout_s {
+            if patience.elapsed().as_secs_f64() > self.opts.args.manager_timeout_s {
                 log(
                     &self.id,
                     &format!("gave up reporting job {}: no manager", lease.job),
@@ -346,7 +342,7 @@ impl Worker {
                 .ask(&self.keys.blob(sha), Vec::new(), Duration::from_secs(120))
                 .await?
                 .ok_or_else(|| anyhow!("blob {sha}: the manager did not answer"))?;
-            match msg::decode::<BlobReply>(&bytes, MAX_BLOB_BYTES)? {
+            match wire::decode::<BlobReply>(&bytes, MAX_BLOB_BYTES)? {
                 BlobReply::Missing(why) => bail!("parent blob {sha}: {why}"),
                 BlobReply::Found(b) => {
                     let got = sha256_hex(&b);
@@ -393,62 +389,54 @@ impl Worker {
     }
 
     async fn train(&self, lease: &Lease, train: &TrainSpec, eval: &EvalSpec) -> Result<Outcome> {
-        let mut table: toml::Table =
-            toml::from_str(&train.job_toml).context("the job's TOML from the manager")?;
-        let mut manifests = Vec::new();
-        for p in &train.parents {
-            manifests.push(self.unpacked(&p.species.blob).await?);
+        let mut job = TrainConfig::from_toml_str(&train.job_toml, "<the job from the manager>")
+            .context("the job's TOML from the manager")?;
+        if job.experts.len() != train.parents.len() {
+            bail!(
+                "the job names {} experts but {} parents",
+                job.experts.len(),
+                train.parents.len()
+            );
         }
-        if let Some(toml::Value::Array(experts)) = table.get_mut("experts") {
-            if experts.len() != manifests.len() {
-                bail!(
-                    "the job names {} experts but {} parents",
-                    experts.len(),
-                    manifests.len()
-                );
-            }
-            for (e, m) in experts.iter_mut().zip(&manifests) {
-                if let toml::Value::Table(t) = e {
-                    t.insert(
-                        "checkpoint".into(),
-                        toml::Value::String(m.display().to_string()),
-                    );
-                }
-            }
+        // Expert i is parent i; each blob is fetched, checked and unpacked.
+        for (e, p) in job.experts.iter_mut().zip(&train.parents) {
+            e.checkpoint = CheckpointRef::Path(self.unpacked(&p.species.blob).await?);
         }
-        // A warm start names a parent's blob; the worker puts its unpacked
-        // manifest in its place, as for the experts.
-        if let Some(toml::Value::String(sha)) = table.get("init_from").cloned() {
+        // A warm start names a parent's blob (jobs queued by builds before
+        // `CheckpointRef` name it as a bare path).
+        let warm_start = match &job.init_from {
+            Some(CheckpointRef::Blob { blob }) => Some(blob.clone()),
+            Some(CheckpointRef::Path(p)) if blob::is_sha256(&p.to_string_lossy()) => {
+                Some(p.to_string_lossy().into_owned())
+            }
+            _ => None,
+        };
+        if let Some(sha) = warm_start {
             if !blob::is_sha256(&sha) {
                 bail!("init_from `{sha}` is not a blob sha256");
             }
-            let manifest = self.unpacked(&sha).await?;
-            table.insert(
-                "init_from".into(),
-                toml::Value::String(manifest.display().to_string()),
-            );
+            job.init_from = Some(CheckpointRef::Path(self.unpacked(&sha).await?));
         }
-        let iterations = table
-            .get("budget")
-            .and_then(|b| b.get("iterations"))
-            .and_then(|i| i.as_integer())
-            .unwrap_or(0) as u64;
+        let iterations = job.budget.iterations;
         let dir = self.job_dir(lease);
         std::fs::create_dir_all(&dir).with_context(|| dir.display().to_string())?;
         let job_file = dir.join(format!("{}.toml", train.name));
-        std::fs::write(&job_file, toml::to_string(&table)?)
+        std::fs::write(&job_file, toml::to_string(&job)?)
             .with_context(|| job_file.display().to_string())?;
-        let job_name = format!("{}-j{}a{}", self.opts.run, lease.job, lease.attempt);
+        let job_name = format!("{}-j{}a{}", self.opts.args.run, lease.job, lease.attempt);
         let log_path = dir.join("launch.log");
         let started = Instant::now();
+        let launch = LaunchArgs {
+            config: job_file.clone(),
+            job: Some(job_name.clone()),
+            out: dir.clone(),
+            run: RunArgs {
+                device: "cpu".into(),
+                ..RunArgs::default()
+            },
+        };
         let mut child = spawn_logged(
-            Command::new(&self.opts.binary)
-                .arg("launch")
-                .arg(&job_file)
-                .arg("--out")
-                .arg(&dir)
-                .arg("--job")
-                .arg(&job_name),
+            Command::new(&self.opts.binary).args(launch.argv()),
             &log_path,
             libc::SIGTERM,
         )?;
@@ -481,7 +469,9 @@ impl Worker {
             pedigree_learn::checkpoint::read_manifest(&ckpt).context("the trained checkpoint")?;
         let done = manifest.provenance.iteration;
         self.set_progress(lease, "eval", done, iterations, 0.0);
-        let scores = self.evaluate(lease, &ckpt, 0, eval).await?;
+        let scores = self
+            .evaluate(lease, &ckpt, SpeciesId::PRODUCT, eval)
+            .await?;
         self.set_progress(lease, "upload", done, iterations, 0.0);
         // The log first: a result names only blobs the manager holds.
         let log = match std::fs::read(&metrics) {
@@ -518,7 +508,7 @@ impl Worker {
         };
         let patience = Instant::now();
         let reply = loop {
-            let bytes = msg::encode(&up);
+            let bytes = wire::encode(&up);
             if let Some(r) = self
                 .ask(&self.keys.upload(), bytes, Duration::from_secs(120))
                 .await?
@@ -526,13 +516,13 @@ impl Worker {
                 break r;
             }
             if self.stop.load(Ordering::Relaxed)
-                || patience.elapsed().as_secs_f64() > self.opts.manager_timeout_s
+                || patience.elapsed().as_secs_f64() > self.opts.args.manager_timeout_s
             {
                 bail!("upload of {sha}: the manager did not answer");
             }
             self.wait_for_manager().await?;
         };
-        match msg::decode::<Ack>(&reply, MAX_CONTROL_BYTES)? {
+        match wire::decode::<Ack>(&reply, MAX_CONTROL_BYTES)? {
             Ack::Accepted => Ok(sha),
             Ack::Refused(why) => bail!("the manager refused the {kind:?} upload: {why}"),
         }
@@ -543,7 +533,7 @@ impl Worker {
         &self,
         lease: &Lease,
         manifest: &Path,
-        species: i64,
+        species: SpeciesId,
         eval: &EvalSpec,
     ) -> Result<Vec<Score>> {
         let dir = self.job_dir(lease);
@@ -560,25 +550,23 @@ impl Worker {
             .with_context(|| env_file.display().to_string())?;
         let log_path = dir.join(format!("eval-{species}.log"));
         let out_path = dir.join(format!("eval-{species}.json"));
+        let args = EvalArgs {
+            env: Some(env_file),
+            rungs: eval.rungs,
+            envs_per_rung: eval.envs_per_rung,
+            max_distance: eval.max_distance,
+            seed: eval.seed,
+            json: true,
+            out: Some(out_path.clone()),
+            actions: if eval.stochastic {
+                Actions::Sampled
+            } else {
+                Actions::Both
+            },
+            ..EvalArgs::new(manifest)
+        };
         let mut cmd = Command::new(&self.opts.binary);
-        cmd.arg("eval")
-            .arg(manifest)
-            .arg("--env")
-            .arg(&env_file)
-            .arg("--rungs")
-            .arg(eval.rungs.to_string())
-            .arg("--envs-per-rung")
-            .arg(eval.envs_per_rung.to_string())
-            .arg("--max-distance")
-            .arg(eval.max_distance.to_string())
-            .arg("--seed")
-            .arg(eval.seed.to_string())
-            .arg("--json")
-            .arg("--out")
-            .arg(&out_path);
-        if eval.stochastic {
-            cmd.args(["--actions", "sampled"]);
-        }
+        cmd.args(args.argv());
         let mut child = spawn_logged(&mut cmd, &log_path, libc::SIGKILL)?;
         let status = loop {
             if let Some(s) = child.try_wait()? {

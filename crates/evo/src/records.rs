@@ -1,0 +1,236 @@
+//! The evolution's records: terrains of the pool, species, the pedigree's
+//! edges, evaluations and jobs, as the store holds them and the selection
+//! policies read them.
+
+use anyhow::{bail, Result};
+use pedigree_proto::{BlendSchedule, BudgetConfig, ScoreInterval, TerrainGenome};
+use serde::{Deserialize, Serialize};
+
+use crate::ids::{JobId, SpeciesId, TerrainId};
+use crate::job::{JobSpec, Progress};
+
+/// A terrain's place in the pool.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TerrainStatus {
+    /// In the pool: species are trained and scored on it.
+    Active,
+    /// Pushed out by `max_active`; kept for novelty.
+    Archived,
+    /// A proposed mutant waiting for its minimal-criterion evaluation.
+    Candidate,
+    /// A mutant that failed the minimal criterion or lost on novelty.
+    Rejected,
+}
+
+impl TerrainStatus {
+    /// Its name in the store.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TerrainStatus::Active => "active",
+            TerrainStatus::Archived => "archived",
+            TerrainStatus::Candidate => "candidate",
+            TerrainStatus::Rejected => "rejected",
+        }
+    }
+    /// The inverse of `as_str`; an unknown name is an error naming it.
+    pub fn parse(s: &str) -> Result<Self> {
+        Ok(match s {
+            "active" => TerrainStatus::Active,
+            "archived" => TerrainStatus::Archived,
+            "candidate" => TerrainStatus::Candidate,
+            "rejected" => TerrainStatus::Rejected,
+            _ => bail!("unknown terrain status `{s}`"),
+        })
+    }
+}
+
+/// A terrain row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Terrain {
+    /// Id.
+    pub id: TerrainId,
+    /// Genome.
+    pub genome: TerrainGenome,
+    /// The terrain it mutated from.
+    pub parent: Option<TerrainId>,
+    /// Pool status.
+    pub status: TerrainStatus,
+    /// Generation of the pedigree when it was created.
+    pub generation: u32,
+    /// Novelty at admission.
+    pub novelty: Option<f64>,
+    /// Admitted by the minimal criterion (counts for ANNECS).
+    pub admitted: bool,
+    /// Mutants of it have been proposed.
+    pub mutated: bool,
+    /// Creation time.
+    pub created_at: f64,
+}
+
+/// Where a species came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Provenance {
+    /// The BC/RL blend it trained with (λ for `exp`).
+    pub schedule: BlendSchedule,
+    /// The job's budget.
+    pub budget: BudgetConfig,
+    /// Learner iterations done.
+    pub iterations: u64,
+    /// Env steps consumed.
+    pub env_steps: u64,
+    /// Training wall-clock seconds.
+    pub train_s: f64,
+    /// The worker that trained it.
+    pub worker: String,
+    /// sha256 of its training log blob (`metrics.csv`), when uploaded.
+    #[serde(default)]
+    pub log: Option<String>,
+}
+
+/// A species row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Species {
+    /// Id.
+    pub id: SpeciesId,
+    /// Name (`s<id>`).
+    pub name: String,
+    /// Generation.
+    pub generation: u32,
+    /// sha256 of its checkpoint bundle in `blobs/`.
+    pub blob: String,
+    /// Terrain ids it trained on.
+    pub niche: Vec<TerrainId>,
+    /// Training provenance.
+    pub provenance: Provenance,
+    /// The job that made it.
+    pub job: JobId,
+    /// Creation time.
+    pub created_at: f64,
+}
+
+/// An edge row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Edge {
+    /// Parent species.
+    pub parent: SpeciesId,
+    /// Child species.
+    pub child: SpeciesId,
+    /// The child's blend schedule.
+    pub schedule: BlendSchedule,
+    /// Terrain ids this parent relabelled.
+    pub terrains: Vec<TerrainId>,
+}
+
+/// The score matrix: each (species, terrain) evaluation.
+pub type ScoreMatrix = std::collections::HashMap<(SpeciesId, TerrainId), Evaluation>;
+
+/// An evaluation row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Evaluation {
+    /// Species.
+    pub species: SpeciesId,
+    /// Terrain.
+    pub terrain: TerrainId,
+    /// d\*, metres: `interval.d_star`, what niches, mastery and the minimal
+    /// criterion compare.
+    pub score: f64,
+    /// d\* with its 95% interval.
+    pub interval: ScoreInterval,
+    /// d\* with sampled actions, when scored.
+    pub sampled: Option<ScoreInterval>,
+    /// Treats per episode.
+    pub treats_per_episode: f64,
+    /// Episodes.
+    pub episodes: u64,
+}
+
+impl Evaluation {
+    /// A row from its headline interval.
+    pub fn new(species: SpeciesId, terrain: TerrainId, interval: ScoreInterval) -> Evaluation {
+        Evaluation {
+            species,
+            terrain,
+            score: interval.d_star,
+            interval,
+            sampled: None,
+            treats_per_episode: 0.0,
+            episodes: 0,
+        }
+    }
+}
+
+/// A job's state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JobState {
+    /// Waiting for a worker.
+    Queued,
+    /// Leased to a worker.
+    Leased,
+    /// Its result is in.
+    Done,
+    /// Failed `max_attempts` times.
+    Failed,
+}
+
+impl JobState {
+    /// Its name in the store.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobState::Queued => "queued",
+            JobState::Leased => "leased",
+            JobState::Done => "done",
+            JobState::Failed => "failed",
+        }
+    }
+    /// The inverse of `as_str`; an unknown name is an error naming it.
+    pub fn parse(s: &str) -> Result<Self> {
+        Ok(match s {
+            "queued" => JobState::Queued,
+            "leased" => JobState::Leased,
+            "done" => JobState::Done,
+            "failed" => JobState::Failed,
+            _ => bail!("unknown job state `{s}`"),
+        })
+    }
+}
+
+/// A lease row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LeaseRow {
+    /// Attempt it fences.
+    pub attempt: u32,
+    /// Holder.
+    pub worker: String,
+    /// Grant time.
+    pub granted_at: f64,
+    /// Last progress (or grant) time.
+    pub last_seen: f64,
+    /// Last progress message.
+    pub progress: Option<Progress>,
+}
+
+/// A job row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Job {
+    /// Id.
+    pub id: JobId,
+    /// What it does.
+    pub spec: JobSpec,
+    /// State.
+    pub state: JobState,
+    /// Attempts granted so far.
+    pub attempt: u32,
+    /// Reasons of failed attempts.
+    pub failures: Vec<String>,
+    /// The attempt whose result was accepted.
+    pub done_attempt: Option<u32>,
+    /// Its worker.
+    pub done_worker: Option<String>,
+    /// Creation time.
+    pub created_at: f64,
+    /// Done or failed at.
+    pub finished_at: Option<f64>,
+    /// The current lease, when leased.
+    pub lease: Option<LeaseRow>,
+}

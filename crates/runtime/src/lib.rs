@@ -1,0 +1,26 @@
+//! The outer loop of PG-1 as processes: a manager that keeps a run's
+//! records (`pedigree-evo`'s) and its job queue in a SQLite store and
+//! answers workers over zenoh, and workers that claim jobs, run them as
+//! process graphs through `pedigree launch` and bring their products back.
+//!
+//! | module | holds |
+//! | --- | --- |
+//! | [`store`] | the SQLite store: schema, records, the job queue and its leases |
+//! | [`blob`] | content-addressed checkpoint bundles and training logs |
+//! | [`wire`] | the control plane's messages and their codec |
+//! | [`control`] | zenoh sessions and key expressions |
+//! | [`manager`] | `pedigree manager`: the run's state machine and its zenoh loop |
+//! | [`worker`] | `pedigree worker`: claim, fetch, run, score, upload, report |
+//! | [`evolve`] | `pedigree evolve` / `sweep`: a manager and local workers, with a live display |
+//! | [`snapshot`] | one consistent read of a run's store, and its status text |
+//! | [`proc`] | spawning and stopping child processes |
+
+pub mod blob;
+pub mod control;
+pub mod evolve;
+pub mod manager;
+pub mod proc;
+pub mod snapshot;
+pub mod store;
+pub mod wire;
+pub mod worker;

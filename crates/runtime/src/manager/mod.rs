@@ -1,0 +1,332 @@
+//! `pedigree manager`: keeps the pedigree, the terrain pool and the job
+//! queue of one run, answers workers over zenoh, and never trains. All
+//! state is in the store; the in-memory view is reloaded after every change,
+//! so a killed manager restarts where it stood.
+
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{anyhow, bail, Context, Result};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use pedigree_evo::config::EvolveConfig;
+use pedigree_evo::dag::Pedigree;
+use pedigree_evo::ids::{JobId, SpeciesId, TerrainId};
+use pedigree_evo::job::{
+    self, EvalSpec, JobSpec, ParentRef, Progress, SpeciesRef, TerrainRef, TrainSpec,
+};
+use pedigree_evo::records::{
+    Job, JobState, LeaseRow, Provenance, ScoreMatrix, Species, Terrain, TerrainStatus,
+};
+use pedigree_evo::run::{Import, RunDefinition};
+use pedigree_evo::selection::{self, Action, RunPlan, SelectionPolicy, State};
+use pedigree_proto::CheckpointRef;
+
+use crate::blob::{BlobError, BlobStore};
+use crate::control::{self, Keys};
+use crate::store::{self, Fence, NewSpecies, Store};
+use crate::wire::{
+    self, Ack, BlobKind, BlobReply, ClaimReply, ClaimRequest, JobReport, Lease, Outcome, Upload,
+    MAX_BLOB_BYTES, MAX_CONTROL_BYTES,
+};
+
+mod plan;
+mod requests;
+mod serve;
+#[cfg(test)]
+mod tests;
+
+pub use serve::run;
+
+/// Where `pedigree manager` keeps its run and listens.
+#[derive(Debug, Clone)]
+pub struct ManagerOptions {
+    /// Where run folders go (`<out>/<name>/`).
+    pub out: PathBuf,
+    /// Override of `control.listen`.
+    pub listen: Option<String>,
+}
+
+/// The run folder of `cfg` under `out`.
+pub fn run_dir(out: &Path, cfg: &EvolveConfig) -> PathBuf {
+    out.join(&cfg.name)
+}
+
+/// The manager's state machine, apart from the wire.
+pub struct Manager {
+    cfg: EvolveConfig,
+    dir: PathBuf,
+    store: Store,
+    blobs: BlobStore,
+    policy: Box<dyn SelectionPolicy + Send>,
+    rng: ChaCha8Rng,
+    /// Workers whose liveliness token is up.
+    alive: HashSet<String>,
+    /// Until then, leases of workers not (yet) seen are not released.
+    grace_until: f64,
+    /// Messages dropped as malformed or oversized.
+    pub malformed: u64,
+    complete: bool,
+    view: View,
+}
+
+#[derive(Default)]
+struct View {
+    dag: Pedigree,
+    species: Vec<Species>,
+    terrains: Vec<Terrain>,
+    scores: ScoreMatrix,
+    jobs: Vec<Job>,
+}
+
+impl Manager {
+    /// Opens (or resumes) `run` in `dir`. A resumed run must have been
+    /// started with the same config (endpoints and worker count aside).
+    pub fn open(run: RunDefinition, dir: &Path) -> Result<Manager> {
+        Manager::open_with_clock(run, dir, Arc::new(store::SystemClock))
+    }
+
+    /// [`Manager::open`] reading the time from `clock`: lease ages, the
+    /// start-up grace and the store's timestamps (tests drive a
+    /// [`store::ManualClock`]).
+    pub fn open_with_clock(
+        run: RunDefinition,
+        dir: &Path,
+        clock: Arc<dyn store::Clock>,
+    ) -> Result<Manager> {
+        let RunDefinition {
+            config: cfg,
+            policy,
+            extra_config,
+            imports,
+        } = run;
+        let mut store = Store::open_with_clock(&store::store_path(dir), clock)?;
+        if let Some(extra) = &extra_config {
+            match store.meta("run_config")? {
+                None => store.set_meta("run_config", extra)?,
+                Some(old) if &old != extra => bail!(
+                    "run {} in {} was started with another config; give the run a new `name` (or move the folder away) to start afresh",
+                    cfg.name,
+                    dir.display()
+                ),
+                Some(_) => {}
+            }
+        }
+        let blobs = BlobStore::open(dir.join("blobs"))?;
+        let mut comparable = cfg.clone();
+        comparable.control = Default::default();
+        comparable.workers = 0;
+        let text = toml::to_string(&comparable).context("serialising the config")?;
+        match store.meta("config")? {
+            None => {
+                store.set_meta("config", &text)?;
+                store.set_meta("name", &cfg.name)?;
+                for g in &cfg.pool.terrains {
+                    store.insert_terrain(g, None, TerrainStatus::Active, 0)?;
+                }
+                store.event(&format!(
+                    "run {} started with {} gen-0 terrains",
+                    cfg.name,
+                    cfg.pool.terrains.len()
+                ))?;
+            }
+            Some(old) if old != text => bail!(
+                "run {} in {} was started with another config; give the run a new `name` (or move the folder away) to start afresh",
+                cfg.name,
+                dir.display()
+            ),
+            Some(_) => {
+                store.refresh_leases()?;
+                store.event("manager restarted; resuming from the store")?;
+            }
+        }
+        let malformed = store
+            .meta("malformed")?
+            .and_then(|m| m.parse().ok())
+            .unwrap_or(0);
+        let grace_until = store.now() + cfg.jobs.lease_s.min(5.0);
+        let seed = cfg.seed;
+        let mut m = Manager {
+            cfg,
+            dir: dir.to_path_buf(),
+            store,
+            blobs,
+            policy,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            alive: HashSet::new(),
+            grace_until,
+            malformed,
+            complete: false,
+            view: View::default(),
+        };
+        m.reload()?;
+        // Mutation draws continue where they stood, not from the seed again.
+        let drawn = m
+            .view
+            .terrains
+            .iter()
+            .filter(|t| t.parent.is_some())
+            .count();
+        m.rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(drawn as u64 * 7919));
+        for import in &imports {
+            m.import(import)?;
+        }
+        m.plan()?;
+        Ok(m)
+    }
+
+    /// Adds a species from a checkpoint trained elsewhere, once: a job of
+    /// the same name means it is in already.
+    fn import(&mut self, import: &Import) -> Result<()> {
+        let named =
+            |j: &Job| matches!(&j.spec, JobSpec::Train { train, .. } if train.name == import.name);
+        if self.view.jobs.iter().any(named) {
+            return Ok(());
+        }
+        let what = format!(
+            "{} (checkpoint {})",
+            import.name,
+            import.checkpoint.display()
+        );
+        let manifest = pedigree_learn::checkpoint::read_manifest(&import.checkpoint)
+            .with_context(|| what.clone())?;
+        let bytes =
+            crate::blob::pack_checkpoint(&import.checkpoint).with_context(|| what.clone())?;
+        let blob = self.blobs.put(&bytes)?;
+        let mut terrains = Vec::new();
+        for g in &import.niche {
+            let t = self
+                .view
+                .terrains
+                .iter()
+                .find(|t| t.genome == *g)
+                .ok_or_else(|| anyhow!("{what}: niche terrain {g} is not in the pool"))?;
+            terrains.push(TerrainRef {
+                id: t.id,
+                genome: t.genome,
+            });
+        }
+        let spec = JobSpec::Train {
+            train: TrainSpec {
+                name: import.name.clone(),
+                generation: 0,
+                terrains: terrains.clone(),
+                parents: Vec::new(),
+                job_toml: format!("# imported from {}\n", import.checkpoint.display()),
+            },
+            eval: self.eval_spec(Vec::new(), Vec::new())?,
+        };
+        let new = NewSpecies {
+            generation: 0,
+            blob,
+            niche: terrains.iter().map(|t| t.id).collect(),
+            provenance: Provenance {
+                schedule: pedigree_proto::BlendSchedule::Constant { weight: 0.0 },
+                budget: Default::default(),
+                iterations: manifest.provenance.iteration,
+                env_steps: manifest.provenance.env_steps,
+                train_s: 0.0,
+                worker: "import".into(),
+                log: None,
+            },
+            parents: Vec::new(),
+        };
+        let id = self.store.import_species(&spec, &new)?;
+        self.store
+            .event(&format!("species s{id}: {what} imported"))?;
+        self.reload()
+    }
+
+    /// Replaces the selection policy (the default is [`DefaultPolicy`]).
+    pub fn set_policy(&mut self, policy: Box<dyn SelectionPolicy + Send>) {
+        self.policy = policy;
+    }
+
+    /// Whether the run is complete.
+    pub fn is_complete(&self) -> bool {
+        self.complete
+    }
+
+    /// The run folder.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    pub(super) fn reload(&mut self) -> Result<()> {
+        let species = self.store.species()?;
+        let edges = self.store.edges()?;
+        let mut dag = Pedigree::new();
+        for s in &species {
+            let parents: Vec<SpeciesId> = edges
+                .iter()
+                .filter(|e| e.child == s.id)
+                .map(|e| e.parent)
+                .collect();
+            dag.insert(s.id, s.generation, &parents).map_err(|e| {
+                anyhow!(
+                    "{}: the stored pedigree is broken: {e}",
+                    self.store.path().display()
+                )
+            })?;
+        }
+        self.view = View {
+            dag,
+            species,
+            terrains: self.store.terrains()?,
+            scores: self
+                .store
+                .evaluations()?
+                .into_iter()
+                .map(|e| ((e.species, e.terrain), e))
+                .collect(),
+            jobs: self.store.jobs()?,
+        };
+        Ok(())
+    }
+
+    pub(super) fn state(&self) -> State<'_> {
+        state_of(&self.cfg, &self.view)
+    }
+
+    pub(super) fn terrain_ref(&self, id: TerrainId) -> Result<TerrainRef> {
+        let t = self
+            .view
+            .terrains
+            .iter()
+            .find(|t| t.id == id)
+            .ok_or_else(|| anyhow!("terrain {id} is not in the store"))?;
+        Ok(TerrainRef {
+            id,
+            genome: t.genome,
+        })
+    }
+
+    pub(super) fn species_ref(&self, id: SpeciesId) -> Result<SpeciesRef> {
+        let s = self
+            .view
+            .species
+            .iter()
+            .find(|s| s.id == id)
+            .ok_or_else(|| anyhow!("species {id} is not in the store"))?;
+        Ok(SpeciesRef {
+            id,
+            name: s.name.clone(),
+            blob: s.blob.clone(),
+        })
+    }
+}
+
+fn state_of<'a>(cfg: &'a EvolveConfig, v: &'a View) -> State<'a> {
+    State {
+        config: cfg,
+        dag: &v.dag,
+        species: &v.species,
+        terrains: &v.terrains,
+        scores: &v.scores,
+        jobs: &v.jobs,
+    }
+}

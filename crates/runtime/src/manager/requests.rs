@@ -1,0 +1,380 @@
+//! The workers' requests: claims, progress, uploads, blob fetches, reports,
+//! liveliness; and the lease clock.
+
+use super::*;
+
+impl Manager {
+    /// A worker asks for a job.
+    pub fn claim(&mut self, req: &ClaimRequest) -> Result<ClaimReply> {
+        self.alive.insert(req.worker.clone());
+        if self.complete {
+            return Ok(ClaimReply::Done);
+        }
+        // A worker asking for work holds none: a lease still in its name is
+        // from before it restarted.
+        self.release_where(
+            |l| l.worker == req.worker,
+            "its worker restarted and asked for a new job",
+        )?;
+        if self.complete {
+            return Ok(ClaimReply::Done);
+        }
+        match self.store.grant_next(&req.worker)? {
+            Some((job, attempt, spec)) => {
+                self.store.event(&format!(
+                    "job {job} ({}) leased to {} on {} (attempt {attempt})",
+                    spec.kind(),
+                    req.worker,
+                    req.host
+                ))?;
+                self.reload()?;
+                Ok(ClaimReply::Job {
+                    lease: Lease {
+                        job,
+                        attempt,
+                        lease_s: self.cfg.jobs.lease_s,
+                    },
+                    spec: Box::new(spec),
+                })
+            }
+            None => Ok(ClaimReply::Wait { retry_s: 1.0 }),
+        }
+    }
+
+    /// A worker's progress refreshes its lease.
+    pub fn progress(&mut self, p: &Progress) -> Result<()> {
+        self.alive.insert(p.worker.clone());
+        if self.store.touch_lease(p)? {
+            // The view must see it too: lease expiry is judged from it.
+            let now = self.store.now();
+            if let Some(l) = self
+                .view
+                .jobs
+                .iter_mut()
+                .find(|j| j.id == p.job)
+                .and_then(|j| j.lease.as_mut())
+            {
+                l.last_seen = now;
+                l.progress = Some(p.clone());
+            }
+        }
+        Ok(())
+    }
+
+    /// A worker uploads a checkpoint bundle.
+    pub fn upload(&mut self, u: &Upload) -> Ack {
+        let checked = match u.kind {
+            BlobKind::Checkpoint => crate::blob::check_bundle(&u.bytes),
+            BlobKind::TrainingLog => crate::blob::check_training_log(&u.bytes),
+        };
+        if let Err(e) = checked {
+            return Ack::Refused(format!("upload {}: {e:#}", u.sha256));
+        }
+        match self.blobs.put_expecting(&u.sha256, &u.bytes) {
+            Ok(()) => Ack::Accepted,
+            Err(e) => Ack::Refused(format!("{e:#}")),
+        }
+    }
+
+    /// A worker fetches a blob.
+    pub fn blob(&mut self, sha: &str) -> BlobReply {
+        match self.blobs.get(sha) {
+            Ok(bytes) => BlobReply::Found(bytes),
+            Err(BlobError::Corrupt { path, got }) => {
+                let moved = self.blobs.quarantine(sha).ok();
+                let text = format!(
+                    "blob {sha} is corrupt in the manager's store ({} hashes to {got}){}",
+                    path.display(),
+                    moved
+                        .map(|m| format!("; moved to {}", m.display()))
+                        .unwrap_or_default()
+                );
+                let _ = self.store.event(&text);
+                BlobReply::Missing(text)
+            }
+            Err(e) => BlobReply::Missing(e.to_string()),
+        }
+    }
+
+    /// A worker reports a result.
+    pub fn report(&mut self, r: &JobReport) -> Result<Ack> {
+        self.alive.insert(r.worker.clone());
+        let (job, attempt, worker) = (r.lease.job, r.lease.attempt, r.worker.as_str());
+        let fence = self.store.fence(job, attempt, worker)?;
+        match fence {
+            Fence::Refused(why) => {
+                self.store.event(&format!("refused a result: {why}"))?;
+                return Ok(Ack::Refused(why));
+            }
+            Fence::AlreadyCounted => return Ok(Ack::Accepted),
+            Fence::Current => {}
+        }
+        let spec = self
+            .view
+            .jobs
+            .iter()
+            .find(|j| j.id == job)
+            .map(|j| j.spec.clone())
+            .ok_or_else(|| anyhow!("job {job} vanished from the view"))?;
+        if let Outcome::Abandoned { reason } = &r.outcome {
+            if self.store.release_attempt(job, attempt)? {
+                self.store.event(&format!(
+                    "job {job} attempt {attempt} given back by {worker} ({reason}); queued again"
+                ))?;
+            }
+            self.reload()?;
+            return Ok(Ack::Accepted);
+        }
+        let verdict = match (&r.outcome, &spec) {
+            (Outcome::Failed { reason }, _) => Err(reason.clone()),
+            (
+                Outcome::Trained {
+                    blob,
+                    iterations,
+                    env_steps,
+                    train_s,
+                    log,
+                    scores,
+                },
+                JobSpec::Train { train, eval },
+            ) => self.accept_trained(
+                job,
+                attempt,
+                worker,
+                train,
+                eval,
+                (blob, log.as_deref()),
+                (*iterations, *env_steps, *train_s),
+                scores,
+            ),
+            (Outcome::Evaluated { scores }, JobSpec::Evaluate(eval)) => {
+                self.accept_evaluated(job, attempt, worker, eval, scores)
+            }
+            _ => Err(format!(
+                "a {} job cannot have that kind of outcome",
+                spec.kind()
+            )),
+        };
+        let ack = match verdict {
+            Ok(text) => {
+                self.store.event(&text)?;
+                Ack::Accepted
+            }
+            Err(reason) => {
+                let state = self.store.fail_attempt(
+                    job,
+                    attempt,
+                    &format!("{worker}: {reason}"),
+                    self.cfg.jobs.max_attempts,
+                )?;
+                self.store.event(&format!(
+                    "job {job} attempt {attempt} failed on {worker}: {reason}{}",
+                    if state == Some(JobState::Failed) {
+                        " — job failed for good"
+                    } else {
+                        ""
+                    }
+                ))?;
+                Ack::Accepted
+            }
+        };
+        self.reload()?;
+        self.plan()?;
+        Ok(ack)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn accept_trained(
+        &mut self,
+        job: JobId,
+        attempt: u32,
+        worker: &str,
+        train: &TrainSpec,
+        eval: &EvalSpec,
+        (blob, log): (&str, Option<&str>),
+        (iterations, env_steps, train_s): (u64, u64, f64),
+        scores: &[job::Score],
+    ) -> Result<String, String> {
+        if let Err(e) = self.blobs.get(blob) {
+            return Err(format!("its checkpoint was not uploaded intact: {e}"));
+        }
+        if let Some(log) = log {
+            if let Err(e) = self.blobs.get(log) {
+                return Err(format!("its training log was not uploaded intact: {e}"));
+            }
+        }
+        check_scores(&[SpeciesId::PRODUCT], eval, scores)?;
+        let job_file = toml::from_str::<pedigree_proto::TrainConfig>(&train.job_toml)
+            .map_err(|e| format!("job file: {e}"))?;
+        let parents: Vec<(SpeciesId, Vec<TerrainId>)> = train
+            .parents
+            .iter()
+            .map(|p| {
+                (
+                    p.species.id,
+                    p.terrains.iter().map(|&i| train.terrains[i].id).collect(),
+                )
+            })
+            .collect();
+        let parent_ids: Vec<SpeciesId> = parents.iter().map(|p| p.0).collect();
+        // The id is the store's; check the rest of the invariants first.
+        let next_id = SpeciesId(self.view.species.iter().map(|s| s.id.0).max().unwrap_or(0) + 1);
+        self.view
+            .dag
+            .check_insert(next_id, &parent_ids)
+            .map_err(|e| e.to_string())?;
+        let new = NewSpecies {
+            generation: train.generation,
+            blob: blob.to_string(),
+            niche: train.terrains.iter().map(|t| t.id).collect(),
+            provenance: Provenance {
+                schedule: job_file.schedule,
+                budget: job_file.budget,
+                iterations,
+                env_steps,
+                train_s,
+                worker: worker.to_string(),
+                log: log.map(str::to_string),
+            },
+            parents,
+        };
+        let id = self
+            .store
+            .complete_train(job, attempt, worker, &new, scores)
+            .map_err(|e| format!("{e:#}"))?;
+        Ok(match id {
+            Some(id) => format!(
+                "job {job}: species s{id} (generation {}, parents {parent_ids:?}) joined the pedigree after {iterations} iterations",
+                train.generation
+            ),
+            None => format!("job {job}: duplicate result ignored"),
+        })
+    }
+
+    pub(super) fn accept_evaluated(
+        &mut self,
+        job: JobId,
+        attempt: u32,
+        worker: &str,
+        eval: &EvalSpec,
+        scores: &[job::Score],
+    ) -> Result<String, String> {
+        let ids: Vec<SpeciesId> = eval.species.iter().map(|s| s.id).collect();
+        check_scores(&ids, eval, scores)?;
+        self.store
+            .complete_eval(job, attempt, worker, scores)
+            .map_err(|e| format!("{e:#}"))?;
+        self.reload().map_err(|e| format!("{e:#}"))?;
+        self.settle(eval).map_err(|e| format!("{e:#}"))?;
+        Ok(format!("job {job}: {} scores in", scores.len()))
+    }
+
+    /// A worker's liveliness token appeared.
+    pub fn worker_up(&mut self, id: &str) {
+        self.alive.insert(id.to_string());
+    }
+
+    /// A worker's liveliness token vanished: its leases are released.
+    pub fn worker_down(&mut self, id: &str) -> Result<()> {
+        self.alive.remove(id);
+        self.release_where(|l| l.worker == id, &format!("worker {id} vanished"))
+    }
+
+    pub(super) fn release_where(
+        &mut self,
+        pred: impl Fn(&LeaseRow) -> bool,
+        why: &str,
+    ) -> Result<()> {
+        let victims: Vec<(JobId, u32, String)> = self
+            .view
+            .jobs
+            .iter()
+            .filter(|j| j.state == JobState::Leased)
+            .filter_map(|j| j.lease.as_ref().map(|l| (j.id, l)))
+            .filter(|(_, l)| pred(l))
+            .map(|(id, l)| (id, l.attempt, l.worker.clone()))
+            .collect();
+        if victims.is_empty() {
+            return Ok(());
+        }
+        for (job, attempt, worker) in victims {
+            let state = self
+                .store
+                .fail_attempt(job, attempt, why, self.cfg.jobs.max_attempts)?;
+            self.store.event(&format!(
+                "job {job} attempt {attempt} ({worker}) released: {why}; {}",
+                match state {
+                    Some(JobState::Failed) => "failed for good",
+                    _ => "queued again",
+                }
+            ))?;
+        }
+        self.reload()?;
+        self.plan()
+    }
+
+    /// Once a second: expire leases without progress, and (after the
+    /// start-up grace) release leases of workers not seen alive.
+    pub fn tick(&mut self) -> Result<()> {
+        let now = self.store.now();
+        let lease_s = self.cfg.jobs.lease_s;
+        self.release_where(
+            |l| now - l.last_seen > lease_s,
+            &format!("no progress for {lease_s} s"),
+        )?;
+        if now >= self.grace_until {
+            let alive = self.alive.clone();
+            self.release_where(
+                |l| !alive.contains(&l.worker),
+                "its worker is not alive (not seen since the manager started)",
+            )?;
+        }
+        Ok(())
+    }
+
+    /// Workers currently alive.
+    pub fn alive(&self) -> usize {
+        self.alive.len()
+    }
+
+    pub(super) fn dropped(&mut self, e: &anyhow::Error) {
+        self.malformed += 1;
+        eprintln!(
+            "manager: dropped a message ({} so far): {e:#}",
+            self.malformed
+        );
+        let _ = self
+            .store
+            .set_meta("malformed", &self.malformed.to_string());
+    }
+}
+
+/// Every (species, terrain) of `eval` must be scored exactly once, and
+/// nothing else.
+fn check_scores(
+    species: &[SpeciesId],
+    eval: &EvalSpec,
+    scores: &[job::Score],
+) -> Result<(), String> {
+    let mut want: HashSet<(SpeciesId, TerrainId)> = HashSet::new();
+    for &s in species {
+        for t in &eval.terrains {
+            want.insert((s, t.id));
+        }
+    }
+    for s in scores {
+        if !want.remove(&(s.species, s.terrain)) {
+            return Err(format!(
+                "score of species {} on terrain {} was not asked for (or came twice)",
+                s.species, s.terrain
+            ));
+        }
+    }
+    if let Some((s, t)) = want.iter().next() {
+        return Err(format!(
+            "the scores lack species {s} on terrain {t} ({} missing)",
+            want.len()
+        ));
+    }
+    Ok(())
+}

@@ -1,0 +1,145 @@
+//! The zenoh loop: each queryable and subscriber feeds the state machine.
+
+use super::*;
+
+/// Runs `pedigree manager` until the run is complete and its workers have
+/// gone (or `stop` is raised). Returns the run folder if the run is
+/// complete: its report is the caller's (`pedigree-report`).
+pub fn run(
+    run: RunDefinition,
+    opts: &ManagerOptions,
+    stop: Arc<AtomicBool>,
+) -> Result<Option<PathBuf>> {
+    let cfg = run.config.clone();
+    let dir = run_dir(&opts.out, &cfg);
+    let listen = opts
+        .listen
+        .clone()
+        .unwrap_or_else(|| cfg.control.listen.clone());
+    let zcfg = control::session_config(cfg.control.zenoh_config.as_deref(), Some(&listen), None)?;
+    let mut manager = Manager::open(run, &dir)?;
+    eprintln!(
+        "manager: run {} in {}, listening on {listen}",
+        cfg.name,
+        dir.display()
+    );
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    rt.block_on(serve(&mut manager, &cfg.name, zcfg, &listen, stop))?;
+    Ok(manager.is_complete().then_some(dir))
+}
+
+async fn serve(
+    m: &mut Manager,
+    run: &str,
+    zcfg: zenoh::Config,
+    listen: &str,
+    stop: Arc<AtomicBool>,
+) -> Result<()> {
+    let keys = Keys::new(run);
+    let session = control::open(zcfg, &format!("manager on {listen}")).await?;
+    let z = |e: zenoh::Error| anyhow!("zenoh: {e}");
+    let claim = session.declare_queryable(keys.claim()).await.map_err(z)?;
+    let report = session.declare_queryable(keys.report()).await.map_err(z)?;
+    let upload = session.declare_queryable(keys.upload()).await.map_err(z)?;
+    let blobs = session.declare_queryable(keys.blobs()).await.map_err(z)?;
+    let progress = session
+        .declare_subscriber(keys.all_progress())
+        .await
+        .map_err(z)?;
+    let workers = session
+        .liveliness()
+        .declare_subscriber(keys.workers())
+        .history(true)
+        .await
+        .map_err(z)?;
+    // Declared last: workers wait for it, so everything above is ready.
+    let _token = session
+        .liveliness()
+        .declare_token(keys.manager())
+        .await
+        .map_err(z)?;
+    let mut tick = tokio::time::interval(Duration::from_secs(1));
+    let mut complete_since: Option<Instant> = None;
+    let worker_prefix = format!("{}/", keys.worker(""));
+    let worker_prefix = worker_prefix.trim_end_matches('/').to_string() + "/";
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            eprintln!("manager: stopping (signal); the store holds the run");
+            break;
+        }
+        if m.is_complete() {
+            let since = *complete_since.get_or_insert_with(Instant::now);
+            // Linger so every worker (even one still connecting) hears
+            // `Done`, but not forever.
+            let quiet = m.alive() == 0 && since.elapsed() > Duration::from_secs(3);
+            if quiet || since.elapsed() > Duration::from_secs(30) {
+                break;
+            }
+        }
+        tokio::select! {
+            q = claim.recv_async() => {
+                let Ok(q) = q else { break };
+                let reply = match decode_query::<ClaimRequest>(&q, MAX_CONTROL_BYTES) {
+                    Ok(req) => m.claim(&req)?,
+                    Err(e) => { m.dropped(&e); continue; }
+                };
+                let _ = q.reply(q.key_expr().clone(), wire::encode(&reply)).await;
+            }
+            q = report.recv_async() => {
+                let Ok(q) = q else { break };
+                let ack = match decode_query::<JobReport>(&q, MAX_CONTROL_BYTES) {
+                    Ok(r) => m.report(&r)?,
+                    Err(e) => { m.dropped(&e); continue; }
+                };
+                let _ = q.reply(q.key_expr().clone(), wire::encode(&ack)).await;
+            }
+            q = upload.recv_async() => {
+                let Ok(q) = q else { break };
+                let ack = match decode_query::<Upload>(&q, MAX_BLOB_BYTES) {
+                    Ok(u) => m.upload(&u),
+                    Err(e) => { m.dropped(&e); continue; }
+                };
+                let _ = q.reply(q.key_expr().clone(), wire::encode(&ack)).await;
+            }
+            q = blobs.recv_async() => {
+                let Ok(q) = q else { break };
+                let sha = q.key_expr().as_str().rsplit('/').next().unwrap_or("").to_string();
+                let reply = m.blob(&sha);
+                let _ = q.reply(q.key_expr().clone(), wire::encode(&reply)).await;
+            }
+            s = progress.recv_async() => {
+                let Ok(s) = s else { break };
+                match wire::decode::<Progress>(&s.payload().to_bytes(), MAX_CONTROL_BYTES) {
+                    Ok(p) => m.progress(&p)?,
+                    Err(e) => m.dropped(&e.into()),
+                }
+            }
+            s = workers.recv_async() => {
+                let Ok(s) = s else { break };
+                let id = s.key_expr().as_str().strip_prefix(&worker_prefix).unwrap_or("").to_string();
+                match s.kind() {
+                    zenoh::sample::SampleKind::Put => m.worker_up(&id),
+                    zenoh::sample::SampleKind::Delete => m.worker_down(&id)?,
+                }
+            }
+            _ = tick.tick() => m.tick()?,
+        }
+    }
+    drop(_token);
+    session.close().await.map_err(z)?;
+    Ok(())
+}
+
+fn decode_query<T: serde::de::DeserializeOwned>(
+    q: &zenoh::query::Query,
+    limit: usize,
+) -> Result<T> {
+    let bytes = q
+        .payload()
+        .map(|p| p.to_bytes().into_owned())
+        .unwrap_or_default();
+    wire::decode(&bytes, limit).map_err(|e| anyhow!("query on {}: {e}", q.key_expr()))
+}

@@ -1,0 +1,185 @@
+//! The manager's lease, fencing and retry rules, driven directly with a
+//! manual clock: no processes, no zenoh, milliseconds.
+use super::*;
+use crate::store::ManualClock;
+use crate::wire::{ClaimReply, ClaimRequest, JobReport, Outcome};
+
+/// The smallest evolution, with a short lease and two attempts a job.
+fn config() -> EvolveConfig {
+    let text = format!(
+        "{}\n[jobs]\nlease_s = 60\nmax_attempts = 2\n",
+        pedigree_evo::config::MINIMAL
+    );
+    EvolveConfig::from_toml_str(&text, Path::new("unit.toml")).unwrap()
+}
+
+struct Fixture {
+    _dir: tempfile::TempDir,
+    clock: Arc<ManualClock>,
+    m: Manager,
+}
+
+fn fixture() -> Fixture {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config();
+    let clock = Arc::new(ManualClock::new(1_000_000.0));
+    let m =
+        Manager::open_with_clock(RunDefinition::evolution(cfg), dir.path(), clock.clone()).unwrap();
+    Fixture {
+        _dir: dir,
+        clock,
+        m,
+    }
+}
+
+fn claim(m: &mut Manager, worker: &str) -> Lease {
+    let reply = m
+        .claim(&ClaimRequest {
+            worker: worker.into(),
+            host: "test".into(),
+        })
+        .unwrap();
+    match reply {
+        ClaimReply::Job { lease, .. } => lease,
+        other => panic!("{worker} got no job: {other:?}"),
+    }
+}
+
+fn progress(m: &mut Manager, worker: &str, lease: &Lease) {
+    m.progress(&Progress {
+        worker: worker.into(),
+        job: lease.job,
+        attempt: lease.attempt,
+        phase: "train".into(),
+        iteration: 1,
+        iterations: 3,
+        steps_per_s: 100.0,
+    })
+    .unwrap();
+}
+
+fn failed(worker: &str, lease: &Lease) -> JobReport {
+    JobReport {
+        worker: worker.into(),
+        lease: lease.clone(),
+        outcome: Outcome::Failed {
+            reason: format!("{worker} broke"),
+        },
+    }
+}
+
+fn job(m: &Manager, id: JobId) -> Job {
+    m.store
+        .jobs()
+        .unwrap()
+        .into_iter()
+        .find(|j| j.id == id)
+        .unwrap()
+}
+
+#[test]
+fn a_lease_without_progress_expires_and_the_job_goes_to_the_next_worker() {
+    let Fixture { clock, mut m, .. } = fixture();
+    let first = claim(&mut m, "w1");
+    assert_eq!(first.attempt, 1);
+    clock.advance(59.0);
+    m.tick().unwrap();
+    assert_eq!(job(&m, first.job).state, JobState::Leased, "not yet");
+    clock.advance(2.0);
+    m.tick().unwrap();
+    assert_eq!(job(&m, first.job).state, JobState::Queued);
+    let second = claim(&mut m, "w2");
+    assert_eq!((second.job, second.attempt), (first.job, 2));
+}
+
+#[test]
+fn progress_keeps_a_lease_alive() {
+    let Fixture { clock, mut m, .. } = fixture();
+    let lease = claim(&mut m, "w1");
+    for _ in 0..5 {
+        clock.advance(50.0);
+        progress(&mut m, "w1", &lease);
+        m.tick().unwrap();
+    }
+    assert_eq!(job(&m, lease.job).state, JobState::Leased);
+    assert_eq!(job(&m, lease.job).attempt, 1);
+}
+
+#[test]
+fn a_late_result_of_an_expired_lease_is_fenced_off() {
+    let Fixture { clock, mut m, .. } = fixture();
+    let old = claim(&mut m, "w1");
+    clock.advance(61.0);
+    m.tick().unwrap();
+    let new = claim(&mut m, "w2");
+    assert_eq!(new.job, old.job);
+    let ack = m.report(&failed("w1", &old)).unwrap();
+    assert!(matches!(ack, Ack::Refused(_)), "{ack:?}");
+    // The current holder's lease is untouched by the stale report, and
+    // only the expiry counts as a failed attempt.
+    let j = job(&m, new.job);
+    assert_eq!((j.state, j.attempt), (JobState::Leased, 2));
+    assert_eq!(j.failures, ["attempt 1: no progress for 60 s"]);
+}
+
+#[test]
+fn a_job_is_retried_until_max_attempts_then_failed_with_every_reason() {
+    let Fixture { mut m, .. } = fixture();
+    let a1 = claim(&mut m, "w1");
+    assert_eq!(m.report(&failed("w1", &a1)).unwrap(), Ack::Accepted);
+    assert_eq!(job(&m, a1.job).state, JobState::Queued, "one retry left");
+    let a2 = claim(&mut m, "w2");
+    assert_eq!((a2.job, a2.attempt), (a1.job, 2));
+    assert_eq!(m.report(&failed("w2", &a2)).unwrap(), Ack::Accepted);
+    let j = job(&m, a1.job);
+    assert_eq!(j.state, JobState::Failed);
+    assert_eq!(j.failures.len(), 2, "{:?}", j.failures);
+    assert!(j.failures.iter().any(|f| f.contains("w1 broke")));
+    assert!(j.failures.iter().any(|f| f.contains("w2 broke")));
+    // A report for a job that failed for good is refused, not counted.
+    let ack = m.report(&failed("w2", &a2)).unwrap();
+    assert!(
+        matches!(&ack, Ack::Refused(why) if why.contains("failed for good")),
+        "{ack:?}"
+    );
+    assert_eq!(job(&m, a1.job).failures.len(), 2);
+}
+
+#[test]
+fn a_worker_that_goes_away_or_asks_again_gives_its_lease_back() {
+    let Fixture { mut m, .. } = fixture();
+    let held = claim(&mut m, "w1");
+    m.worker_down("w1").unwrap();
+    let j = job(&m, held.job);
+    assert_eq!((j.state, j.failures.len()), (JobState::Queued, 1), "{j:?}");
+    // Restarted, w1 asks for work: the lease it held before is not its
+    // any more (each release counts as a failed attempt).
+    let again = claim(&mut m, "w1");
+    let fresh = claim(&mut m, "w1");
+    let j = job(&m, again.job);
+    assert_ne!(j.state, JobState::Leased);
+    assert!(
+        j.failures
+            .last()
+            .is_some_and(|f| f.contains("asked for a new job")),
+        "{:?}",
+        j.failures
+    );
+    assert_eq!(job(&m, fresh.job).state, JobState::Leased);
+}
+
+#[test]
+fn leases_of_workers_never_seen_alive_are_kept_through_the_start_up_grace() {
+    let Fixture { clock, mut m, .. } = fixture();
+    let lease = claim(&mut m, "w1");
+    // As if the manager restarted: w1 is not (yet) known alive.
+    m.alive.clear();
+    clock.advance(4.0);
+    m.tick().unwrap();
+    assert_eq!(job(&m, lease.job).state, JobState::Leased, "in grace");
+    clock.advance(2.0);
+    progress(&mut m, "w1", &lease);
+    m.alive.clear();
+    m.tick().unwrap();
+    assert_eq!(job(&m, lease.job).state, JobState::Queued, "grace over");
+}
