@@ -621,10 +621,8 @@ impl<E: VecEnvironment> Runner<E> {
             to_vec(&label.mean, &mut mu);
             to_vec(&label.std, &mut sigma);
             for (k, &i) in idx.iter().enumerate() {
-                self.storage.expert_mu[i * a..(i + 1) * a].copy_from_slice(&mu[k * a..(k + 1) * a]);
-                self.storage.expert_sigma[i * a..(i + 1) * a]
-                    .copy_from_slice(&sigma[k * a..(k + 1) * a]);
-                self.storage.label_mask[i] = 1.0;
+                let span = k * a..(k + 1) * a;
+                self.storage.set_label(i, &mu[span.clone()], &sigma[span]);
             }
         }
         Ok(())

@@ -104,6 +104,17 @@ impl RolloutStorage {
         }
     }
 
+    /// Stores a parent's label of `sample` (`t * envs + env`): μ_E and
+    /// σ_E (`action_dim` each), and marks it labelled. The one place labels
+    /// enter the rollout, whether the parents run in process or as expert
+    /// processes.
+    pub fn set_label(&mut self, sample: usize, mu: &[f32], sigma: &[f32]) {
+        let a = self.action_dim;
+        self.expert_mu[sample * a..(sample + 1) * a].copy_from_slice(mu);
+        self.expert_sigma[sample * a..(sample + 1) * a].copy_from_slice(sigma);
+        self.label_mask[sample] = 1.0;
+    }
+
     /// Samples `T·N`.
     pub fn len(&self) -> usize {
         self.steps * self.envs

@@ -4,6 +4,13 @@
 //! served per actor batch as it arrives, the experts' labels are joined
 //! with the rollout at the end of the iteration, and actors join and leave
 //! at iteration boundaries.
+//!
+//! | module | holds |
+//! | --- | --- |
+//! | this one | [`IpcEnv`]: the ports, the env interface the runner drives, `run` |
+//! | `roster` | the attached actors: admit, refuse, restart, drop |
+//! | `labels` | the label join: which labels a rollout needs, which arrived, copied into it |
+//! | `figures` | the learner's own metrics and the curricula's medians |
 
 use std::collections::HashMap;
 use std::fs::OpenOptions;
@@ -27,62 +34,23 @@ use pedigree_learn::session::{Session, SessionPlan};
 use pedigree_learn::RunFolder;
 use pedigree_learn::{EnvSpec, LearnError, RolloutStorage};
 use pedigree_proto::ipc::{
-    ActionHeader, ActionKind, BatchHeader, BatchKind, BatchLayout, LabelHeader, LabelLayout, Role,
-    IPC_LAYOUT_VERSION, METRIC_COUNTERS,
+    ActionHeader, ActionKind, BatchHeader, BatchKind, BatchLayout, LabelHeader, LabelLayout,
+    IPC_LAYOUT_VERSION,
 };
 use pedigree_proto::{ObsLayout, TerrainGenome, TrainConfig};
 use tch::Device;
 
 use crate::ipc::{self, ActionService, Ipc, JobAttributes, LabelService, ObsService};
-use crate::metrics::Reporter;
+
+mod figures;
+mod labels;
+mod roster;
+
+use figures::{median_distances, spawn_metrics, Figures};
+use labels::{ActorSteps, LabelBook, Labels};
+use roster::Actor;
 
 type ObsSample = Sample<Ipc, [u8], BatchHeader>;
-
-/// One attached sim actor (one segment of the env rows).
-struct Actor {
-    id: u32,
-    pid: u32,
-    envs: usize,
-    publisher: Publisher<Ipc, [f32], ActionHeader>,
-    notifier: Notifier<Ipc>,
-    _service: ActionService,
-    /// The batch whose observations the student acts on next.
-    latest: Option<ObsSample>,
-    received_ns: u64,
-    /// Start of the learner's service-time figure for this batch.
-    serve_from_ns: u64,
-    groups: Vec<u32>,
-    distance: Vec<f32>,
-    /// Seq of the obs acted on at each step of this iteration.
-    seq_at_step: Vec<u64>,
-    /// When actions went out and no answer came yet.
-    awaiting_since: Option<Instant>,
-    /// A step answer received but not yet handed to the runner.
-    ready: bool,
-    gone: bool,
-}
-
-impl Actor {
-    fn seq(&self) -> u64 {
-        self.latest.as_ref().map_or(0, |s| s.user_header().seq)
-    }
-}
-
-/// Labels of one batch by one expert.
-struct Labels {
-    rows: Vec<u32>,
-    mu: Vec<f32>,
-    sigma: Vec<f32>,
-}
-
-/// Figures the learner's metrics thread publishes.
-#[derive(Default)]
-struct Figures {
-    steps: f64,
-    rtt_us: Vec<f64>,
-    waiting: Duration,
-    counters: [f64; METRIC_COUNTERS],
-}
 
 /// What the learner needs to know of the job.
 #[derive(Debug, Clone)]
@@ -121,10 +89,9 @@ pub struct IpcEnv {
     obs: ObsService,
     actors: Vec<Actor>,
     hellos: HashMap<(u32, u32), u32>,
-    labels: HashMap<(u32, u32, u64, u32), Labels>,
-    /// Job terrain index → expert index.
-    routing: Vec<Option<usize>>,
-    experts: usize,
+    /// The experts' labels received so far, joined with the rollout at the
+    /// end of each iteration.
+    labels: LabelBook,
     terrains: Vec<TerrainGenome>,
     epoch: u64,
     policy_version: u64,
@@ -206,9 +173,7 @@ impl IpcEnv {
             obs,
             actors: Vec::new(),
             hellos: HashMap::new(),
-            labels: HashMap::new(),
-            routing: cfg.routing(),
-            experts: cfg.experts.len(),
+            labels: LabelBook::new(cfg.routing(), cfg.experts.len()),
             terrains: cfg.env.terrains.clone(),
             epoch: 0,
             policy_version: 0,
@@ -273,212 +238,6 @@ impl IpcEnv {
     }
 
     /// Takes every obs message waiting: joins, leaves and step answers.
-    fn poll(&mut self) -> Result<(), LearnError> {
-        loop {
-            let Some(s) = self
-                .obs_sub
-                .receive()
-                .map_err(|e| env_err(format!("obs receive: {e:?}")))?
-            else {
-                break;
-            };
-            let h = *s.user_header();
-            if h.layout_version != IPC_LAYOUT_VERSION {
-                self.log(&format!(
-                    "dropping a batch of sim {} (pid {}): IPC layout version {} is not {IPC_LAYOUT_VERSION}",
-                    h.actor_id, h.pid, h.layout_version
-                ));
-                continue;
-            }
-            let member = self
-                .actors
-                .iter()
-                .position(|a| a.id == h.actor_id && a.pid == h.pid);
-            match BatchKind::from_u32(h.kind) {
-                Some(BatchKind::Hello)
-                    if member.is_none() && !self.hellos.contains_key(&(h.actor_id, h.pid)) =>
-                {
-                    if h.layout_hash != self.layout_hash {
-                        self.log(&format!(
-                            "refused sim {} (pid {}): layout hash {:016x} is not the job's {:016x}",
-                            h.actor_id, h.pid, h.layout_hash, self.layout_hash
-                        ));
-                        self.refuse(h.actor_id, h.pid);
-                        continue;
-                    }
-                    self.hellos.insert((h.actor_id, h.pid), h.envs);
-                }
-                Some(BatchKind::Hello) => {}
-                Some(BatchKind::Bye) => {
-                    self.hellos.remove(&(h.actor_id, h.pid));
-                    if let Some(i) = member {
-                        self.actors[i].gone = true;
-                        let msg = format!("sim {} (pid {}) left", h.actor_id, h.pid);
-                        self.log(&msg);
-                    }
-                }
-                Some(BatchKind::Step | BatchKind::Fresh) => {
-                    let Some(i) = member else { continue };
-                    if h.layout_hash != self.layout_hash || h.envs as usize != self.actors[i].envs {
-                        self.actors[i].gone = true;
-                        let msg = format!("sim {} sent a batch that does not fit (layout {:016x}, {} envs); dropped", h.actor_id, h.layout_hash, h.envs);
-                        self.log(&msg);
-                        continue;
-                    }
-                    let a = &mut self.actors[i];
-                    if a.awaiting_since.is_none() || h.seq != a.seq() + 1 {
-                        continue;
-                    }
-                    let layout = BatchLayout {
-                        envs: a.envs,
-                        obs_dim: self.spec.obs_dim,
-                    };
-                    let sec = layout.split(s.payload()).map_err(env_err)?;
-                    a.groups.copy_from_slice(sec.terrain);
-                    a.distance.copy_from_slice(sec.distance);
-                    a.received_ns = ipc::monotonic_ns();
-                    a.serve_from_ns = a.received_ns;
-                    a.latest = Some(s);
-                    a.awaiting_since = None;
-                    a.ready = true;
-                }
-                None => {}
-            }
-        }
-        Ok(())
-    }
-
-    fn refuse(&mut self, id: u32, pid: u32) {
-        if let Ok(service) = ActionService::open(&self.node, &self.job, id, pid) {
-            if let Ok(p) = service.pubsub.publisher_builder().create() {
-                if let Ok(mut s) = p.loan_slice(0) {
-                    *s.user_header_mut() = ActionHeader {
-                        layout_version: IPC_LAYOUT_VERSION,
-                        kind: ActionKind::Refuse as u32,
-                        layout_hash: self.layout_hash,
-                        ..Default::default()
-                    };
-                    let _ = s.send();
-                }
-                if let Ok(n) = ipc::notifier(&service.event, "action") {
-                    let _ = n.notify();
-                }
-            }
-        }
-    }
-
-    fn send(&self, a: &Actor, kind: ActionKind, actions: &[f32]) -> Result<(), LearnError> {
-        let mut s = a
-            .publisher
-            .loan_slice(actions.len())
-            .map_err(|e| env_err(format!("actions for sim {}: {e:?}", a.id)))?;
-        s.payload_mut().copy_from_slice(actions);
-        *s.user_header_mut() = ActionHeader {
-            layout_version: IPC_LAYOUT_VERSION,
-            kind: kind as u32,
-            layout_hash: self.layout_hash,
-            seq: a.seq(),
-            policy_version: self.policy_version,
-            epoch: self.epoch,
-            service_ns: ipc::monotonic_ns().saturating_sub(a.received_ns),
-        };
-        s.send()
-            .map_err(|e| env_err(format!("actions for sim {}: {e:?}", a.id)))?;
-        a.notifier
-            .notify()
-            .map_err(|e| env_err(format!("wake-up of sim {}: {e:?}", a.id)))?;
-        Ok(())
-    }
-
-    /// Sends `Restart` to actor `i` and waits for its fresh batch.
-    fn restart_actor(&mut self, i: usize) -> Result<bool, LearnError> {
-        let a = &self.actors[i];
-        let curriculum = match self.curricula.get(&a.id) {
-            Some(d) if d.len() == a.envs => self.curricula.remove(&a.id).unwrap_or_default(),
-            _ => Vec::new(),
-        };
-        let restored = !curriculum.is_empty();
-        let a = &self.actors[i];
-        self.send(a, ActionKind::Restart, &curriculum)?;
-        if restored {
-            let (id, pid) = (a.id, a.pid);
-            self.log(&format!(
-                "sim {id} (pid {pid}) continues the curricula of its predecessor"
-            ));
-        }
-        self.actors[i].awaiting_since = Some(Instant::now());
-        let deadline = Instant::now() + self.actor_timeout;
-        loop {
-            self.poll()?;
-            let a = &mut self.actors[i];
-            if a.ready {
-                a.ready = false;
-                return Ok(true);
-            }
-            if a.gone || !ipc::pid_alive(a.pid) || Instant::now() >= deadline {
-                a.gone = true;
-                a.awaiting_since = None;
-                return Ok(false);
-            }
-            let _ = self
-                .obs_listener
-                .timed_wait(|_| {}, Duration::from_millis(50));
-        }
-    }
-
-    /// Admits the actors that said hello: opens their action streams,
-    /// starts their episodes and waits for their first observations.
-    fn admit(&mut self) -> Result<bool, LearnError> {
-        let mut joined = false;
-        let hellos: Vec<((u32, u32), u32)> = self.hellos.drain().collect();
-        for ((id, pid), envs) in hellos {
-            if !ipc::pid_alive(pid) {
-                continue;
-            }
-            let service = ActionService::open(&self.node, &self.job, id, pid).map_err(env_err)?;
-            let publisher = service
-                .pubsub
-                .publisher_builder()
-                .initial_max_slice_len(envs as usize * self.spec.action_dim)
-                .create()
-                .map_err(|e| env_err(format!("action publisher for sim {id}: {e:?}")))?;
-            let notifier =
-                ipc::notifier(&service.event, &format!("action (sim {id})")).map_err(env_err)?;
-            self.actors.push(Actor {
-                id,
-                pid,
-                envs: envs as usize,
-                publisher,
-                notifier,
-                _service: service,
-                latest: None,
-                received_ns: 0,
-                serve_from_ns: 0,
-                groups: vec![0; envs as usize],
-                distance: vec![0.0; envs as usize],
-                seq_at_step: Vec::new(),
-                awaiting_since: None,
-                ready: false,
-                gone: false,
-            });
-            let i = self.actors.len() - 1;
-            if self.restart_actor(i)? {
-                joined = true;
-                let total = self.total_envs();
-                self.log(&format!(
-                    "sim {id} (pid {pid}) joined with {envs} envs: {} actors, {total} envs",
-                    self.actors.len()
-                ));
-            } else {
-                self.actors.pop();
-                self.log(&format!(
-                    "sim {id} (pid {pid}) said hello but never sent observations; dropped"
-                ));
-            }
-        }
-        Ok(joined)
-    }
-
     fn record_figures(&self, f: impl FnOnce(&mut Figures)) {
         if let Ok(mut g) = self.figures.lock() {
             f(&mut g);
@@ -694,52 +453,20 @@ impl VecEnvironment for IpcEnv {
     }
 
     fn fill_labels(&mut self, storage: &mut RolloutStorage) -> Result<bool, LearnError> {
-        if self.experts == 0 {
+        if self.labels.experts() == 0 {
             return Ok(false);
         }
-        let (n, a_dim) = (storage.envs, storage.action_dim);
-        let segments = self.segments();
-        // (actor index, step, expert) → labels still missing.
-        let needed = |env: &IpcEnv, storage: &RolloutStorage| -> Vec<(usize, usize, usize)> {
-            let mut out = Vec::new();
-            for (k, a) in env.actors.iter().enumerate() {
-                if a.gone {
-                    continue;
-                }
-                for (t, &seq) in a.seq_at_step.iter().enumerate() {
-                    let mut want = vec![false; env.experts];
-                    for row in segments[k].clone() {
-                        if let Some(Some(e)) = env.routing.get(storage.groups[t * n + row] as usize)
-                        {
-                            want[*e] = true;
-                        }
-                    }
-                    for (e, w) in want.into_iter().enumerate() {
-                        if w && !env.labels.contains_key(&(a.id, a.pid, seq, e as u32)) {
-                            out.push((k, t, e));
-                        }
-                    }
-                }
-            }
-            out
-        };
         let deadline = Instant::now() + self.label_timeout;
-        let mut missing = needed(self, storage);
+        let mut missing = self.labels.missing(&self.actor_steps(), storage);
         while !missing.is_empty() && Instant::now() < deadline {
             let _ = self
                 .label_listener
                 .timed_wait(|_| {}, Duration::from_millis(50));
             self.drain_labels()?;
-            missing = needed(self, storage);
+            missing = self.labels.missing(&self.actor_steps(), storage);
         }
         if !missing.is_empty() {
-            let mut by_expert = vec![0usize; self.experts];
-            for &(_, _, e) in &missing {
-                by_expert[e] += 1;
-            }
-            let silent: Vec<usize> = (0..self.experts)
-                .filter(|&e| by_expert[e] > 0 && !self.labels.keys().any(|k| k.3 == e as u32))
-                .collect();
+            let silent = self.labels.silent(&missing);
             if !silent.is_empty() {
                 return Err(LearnError::Env(format!(
                     "expert(s) {silent:?} of job {} sent no labels within graph.label_timeout_s = {:.1} s: is the expert process running? (its log: logs/expert-<i>.log)",
@@ -753,38 +480,14 @@ impl VecEnvironment for IpcEnv {
                 self.label_timeout.as_secs_f64()
             ));
         }
-        for (k, a) in self.actors.iter().enumerate() {
-            if a.gone {
-                continue;
-            }
-            let first = segments[k].start;
-            for (t, &seq) in a.seq_at_step.iter().enumerate() {
-                for e in 0..self.experts as u32 {
-                    let Some(l) = self.labels.get(&(a.id, a.pid, seq, e)) else {
-                        continue;
-                    };
-                    for (j, &row) in l.rows.iter().enumerate() {
-                        let i = t * n + first + row as usize;
-                        if row as usize >= a.envs {
-                            continue;
-                        }
-                        storage.expert_mu[i * a_dim..(i + 1) * a_dim]
-                            .copy_from_slice(&l.mu[j * a_dim..(j + 1) * a_dim]);
-                        storage.expert_sigma[i * a_dim..(i + 1) * a_dim]
-                            .copy_from_slice(&l.sigma[j * a_dim..(j + 1) * a_dim]);
-                        storage.label_mask[i] = 1.0;
-                    }
-                }
-            }
-        }
+        self.labels.copy_into(&self.actor_steps(), storage);
         // Keep only what the next iteration can still use (its first obs).
         let current: HashMap<(u32, u32), u64> = self
             .actors
             .iter()
             .map(|a| ((a.id, a.pid), a.seq()))
             .collect();
-        self.labels
-            .retain(|k, _| current.get(&(k.0, k.1)).is_some_and(|&s| k.2 >= s));
+        self.labels.retain_from(&current);
         Ok(true)
     }
 
@@ -820,31 +523,12 @@ impl VecEnvironment for IpcEnv {
     }
 
     fn metrics(&self) -> Vec<(String, f64)> {
-        let mut out = Vec::new();
-        for (t, g) in self.terrains.iter().enumerate() {
-            let mut d: Vec<f32> = Vec::new();
-            for a in &self.actors {
-                for (k, &grp) in a.groups.iter().enumerate() {
-                    if grp as usize == t {
-                        d.push(a.distance[k]);
-                    }
-                }
-            }
-            if d.is_empty() {
-                continue;
-            }
-            d.sort_by(f32::total_cmp);
-            let median = if d.len() % 2 == 1 {
-                d[d.len() / 2]
-            } else {
-                0.5 * (d[d.len() / 2 - 1] + d[d.len() / 2])
-            };
-            out.push((
-                format!("terrain/{}:{:.2}/median_d", g.kind.name(), g.difficulty),
-                median as f64,
-            ));
-        }
-        out
+        let envs = self
+            .actors
+            .iter()
+            .flat_map(|a| a.groups.iter().zip(&a.distance))
+            .map(|(&g, &d)| (g as usize, d));
+        median_distances(&self.terrains, envs)
     }
 
     fn score(&self) -> f64 {
@@ -854,6 +538,22 @@ impl VecEnvironment for IpcEnv {
 }
 
 impl IpcEnv {
+    /// What the label join needs of each attached actor.
+    fn actor_steps(&self) -> Vec<ActorSteps<'_>> {
+        self.actors
+            .iter()
+            .zip(self.segments())
+            .filter(|(a, _)| !a.gone)
+            .map(|(a, rows)| ActorSteps {
+                id: a.id,
+                pid: a.pid,
+                envs: a.envs,
+                rows,
+                seq_at_step: &a.seq_at_step,
+            })
+            .collect()
+    }
+
     fn drain_labels(&mut self) -> Result<(), LearnError> {
         let _ = self.label_listener.try_wait(|_| {});
         while let Some(s) = self
@@ -873,7 +573,8 @@ impl IpcEnv {
             };
             let (rows, mu, sigma) = layout.split(s.payload()).map_err(env_err)?;
             self.labels.insert(
-                (h.actor_id, h.pid, h.seq, h.expert),
+                (h.actor_id, h.pid, h.seq),
+                h.expert,
                 Labels {
                     rows: rows.to_vec(),
                     mu: mu.to_vec(),
@@ -883,34 +584,6 @@ impl IpcEnv {
         }
         Ok(())
     }
-}
-
-/// Publishes the learner's metrics once a second from a thread of its own,
-/// so the record keeps coming during the (seconds-long) update.
-fn spawn_metrics(job: String, dir: PathBuf, figures: Arc<Mutex<Figures>>, stop: Arc<AtomicBool>) {
-    std::thread::spawn(move || {
-        let Ok(node) = ipc::node(&format!("pedigree-learner-metrics-{job}")) else {
-            return;
-        };
-        let Ok(mut rep) = Reporter::new(&node, &job, Role::Learner, 0, Some(&dir)) else {
-            return;
-        };
-        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-            std::thread::sleep(Duration::from_millis(250));
-            if let Ok(mut f) = figures.lock() {
-                rep.add_steps(f.steps);
-                for &r in &f.rtt_us {
-                    rep.add_rtt_us(r);
-                }
-                rep.add_wait(f.waiting);
-                rep.counters = f.counters;
-                f.steps = 0.0;
-                f.rtt_us.clear();
-                f.waiting = Duration::ZERO;
-            }
-            rep.tick();
-        }
-    });
 }
 
 /// Runs the learner of a job until its budget is spent or it is signalled;

@@ -1,0 +1,112 @@
+//! The learner's own figures: what its metrics thread publishes once a
+//! second, and the curriculum's median distance per terrain that the
+//! training log records.
+
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use pedigree_proto::ipc::{Role, METRIC_COUNTERS};
+use pedigree_proto::TerrainGenome;
+
+use crate::ipc;
+use crate::metrics::Reporter;
+
+/// Figures the learner's metrics thread publishes.
+#[derive(Default)]
+pub(super) struct Figures {
+    pub steps: f64,
+    pub rtt_us: Vec<f64>,
+    pub waiting: Duration,
+    pub counters: [f64; METRIC_COUNTERS],
+}
+
+/// Publishes the learner's metrics once a second from a thread of its own,
+/// so the record keeps coming during the (seconds-long) update.
+pub(super) fn spawn_metrics(
+    job: String,
+    dir: PathBuf,
+    figures: Arc<Mutex<Figures>>,
+    stop: Arc<AtomicBool>,
+) {
+    std::thread::spawn(move || {
+        let Ok(node) = ipc::node(&format!("pedigree-learner-metrics-{job}")) else {
+            return;
+        };
+        let Ok(mut rep) = Reporter::new(&node, &job, Role::Learner, 0, Some(&dir)) else {
+            return;
+        };
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            std::thread::sleep(Duration::from_millis(250));
+            if let Ok(mut f) = figures.lock() {
+                rep.add_steps(f.steps);
+                for &r in &f.rtt_us {
+                    rep.add_rtt_us(r);
+                }
+                rep.add_wait(f.waiting);
+                rep.counters = f.counters;
+                f.steps = 0.0;
+                f.rtt_us.clear();
+                f.waiting = Duration::ZERO;
+            }
+            rep.tick();
+        }
+    });
+}
+
+/// The median curriculum distance of each terrain's envs, as
+/// `terrain/<kind>:<difficulty>/median_d`, from `(terrain index, distance)`
+/// of every env; terrains with no env are left out.
+pub(super) fn median_distances(
+    terrains: &[TerrainGenome],
+    envs: impl Iterator<Item = (usize, f32)>,
+) -> Vec<(String, f64)> {
+    let mut by_terrain: Vec<Vec<f32>> = vec![Vec::new(); terrains.len()];
+    for (t, d) in envs {
+        if let Some(v) = by_terrain.get_mut(t) {
+            v.push(d);
+        }
+    }
+    let mut out = Vec::new();
+    for (g, mut d) in terrains.iter().zip(by_terrain) {
+        if d.is_empty() {
+            continue;
+        }
+        d.sort_by(f32::total_cmp);
+        let median = if d.len() % 2 == 1 {
+            d[d.len() / 2]
+        } else {
+            0.5 * (d[d.len() / 2 - 1] + d[d.len() / 2])
+        };
+        out.push((
+            format!("terrain/{}:{:.2}/median_d", g.kind.name(), g.difficulty),
+            median as f64,
+        ));
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pedigree_proto::TerrainKind;
+
+    #[test]
+    fn medians_are_per_terrain_and_empty_terrains_are_left_out() {
+        let terrains = [
+            TerrainGenome::new(TerrainKind::Flat, 0.0, 0),
+            TerrainGenome::new(TerrainKind::Rough, 0.5, 0),
+            TerrainGenome::new(TerrainKind::StairsUp, 0.25, 0),
+        ];
+        let envs = [(0, 1.0), (1, 4.0), (0, 3.0), (1, 2.0), (1, 3.0), (7, 9.0)];
+        let m = median_distances(&terrains, envs.into_iter());
+        assert_eq!(
+            m,
+            vec![
+                ("terrain/flat:0.00/median_d".to_string(), 2.0),
+                ("terrain/rough:0.50/median_d".to_string(), 3.0),
+            ]
+        );
+    }
+}
