@@ -155,11 +155,7 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
             .join(",")
     };
     for (i, e) in cfg.experts.iter().enumerate() {
-        let field = format!("experts[{i}].checkpoint");
-        let checkpoint = e
-            .checkpoint
-            .local(&field)
-            .map_err(|e| e.in_file(&args.config))?;
+        let checkpoint = e.manifest(i, &args.config)?;
         let expert = ExpertArgs {
             job: job.clone(),
             index: i as u32,

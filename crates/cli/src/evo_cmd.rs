@@ -94,9 +94,22 @@ fn run_definition(config: &Path, sweep: bool) -> Result<RunDefinition> {
     }
 }
 
-/// Starts the manager of `manager` and local workers, with a display.
-fn run_locally(manager: ManagerArgs, workers: Option<usize>, what: &'static str) -> Result<i32> {
-    let run = run_definition(&manager.config, manager.sweep)?;
+/// Starts the manager of the run `config` defines (a sweep's when
+/// `sweep`) and local workers, with a display.
+fn run_locally(
+    config: &Path,
+    out: &Path,
+    listen: Option<String>,
+    workers: Option<usize>,
+    sweep: bool,
+) -> Result<i32> {
+    let manager = ManagerArgs {
+        config: config.to_path_buf(),
+        out: out.to_path_buf(),
+        listen,
+        sweep,
+    };
+    let run = run_definition(&manager.config, sweep)?;
     let stop = stop_flag()?;
     evolve::run(
         &run.config,
@@ -104,7 +117,7 @@ fn run_locally(manager: ManagerArgs, workers: Option<usize>, what: &'static str)
             manager,
             workers,
             binary: std::env::current_exe()?,
-            what,
+            what: if sweep { "sweep" } else { "evolve" },
         },
         stop,
     )
@@ -112,13 +125,13 @@ fn run_locally(manager: ManagerArgs, workers: Option<usize>, what: &'static str)
 
 /// `pedigree evolve`.
 pub fn evolve(args: &EvolveArgs) -> Result<i32> {
-    let manager = ManagerArgs {
-        config: args.config.clone(),
-        out: args.out.clone(),
-        listen: args.listen.clone(),
-        sweep: false,
-    };
-    run_locally(manager, args.workers, "evolve")
+    run_locally(
+        &args.config,
+        &args.out,
+        args.listen.clone(),
+        args.workers,
+        false,
+    )
 }
 
 /// `pedigree sweep`.
@@ -132,13 +145,13 @@ pub fn sweep(args: &SweepArgs) -> Result<i32> {
         eprintln!("sweep: report written to {}", report.display());
         return Ok(0);
     }
-    let manager = ManagerArgs {
-        config: args.config.clone(),
-        out: args.out.clone(),
-        listen: args.listen.clone(),
-        sweep: true,
-    };
-    run_locally(manager, args.workers, "sweep")
+    run_locally(
+        &args.config,
+        &args.out,
+        args.listen.clone(),
+        args.workers,
+        true,
+    )
 }
 
 /// `pedigree manager`: runs the manager, then writes the report of a

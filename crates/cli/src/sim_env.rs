@@ -1,7 +1,7 @@
 //! `VecEnv` as the learner's `VecEnvironment`: the in-process yardstick
 //! (the learner process will feed the same trait from shared memory).
 
-use pedigree_learn::runner::{EnvStepBuffers, VecEnvironment};
+use pedigree_learn::runner::{EnvStepBuffers, SegmentStep, VecEnvironment};
 use pedigree_learn::{EnvSpec, LearnError};
 use pedigree_proto::EnvConfig;
 use pedigree_sim::{EnvSnapshot, StepBuffers, VecEnv};
@@ -47,7 +47,11 @@ impl VecEnvironment for SimEnv {
         }
     }
 
-    fn step(&mut self, actions: &[f32], out: EnvStepBuffers<'_>) -> Result<(), LearnError> {
+    fn wait_step(
+        &mut self,
+        actions: &[f32],
+        out: EnvStepBuffers<'_>,
+    ) -> Result<SegmentStep, LearnError> {
         self.env
             .step(
                 actions,
@@ -59,7 +63,7 @@ impl VecEnvironment for SimEnv {
                     terrain_id: &mut self.terrain_id,
                 },
             )
-            .map(|_| ())
+            .map(|_| SegmentStep::Stepped(0))
             .map_err(|e| LearnError::Env(e.to_string()))
     }
 

@@ -66,11 +66,7 @@ pub fn train(args: &TrainArgs) -> Result<()> {
     let spec = env.spec();
     let mut experts = Vec::new();
     for (i, e) in cfg.experts.iter().enumerate() {
-        let field = format!("experts[{i}].checkpoint");
-        let path = e
-            .checkpoint
-            .local(&field)
-            .map_err(|e| e.in_file(&args.config))?;
+        let path = e.manifest(i, &args.config)?;
         let loaded = checkpoint::load(path, &spec, dev)
             .with_context(|| format!("{}: experts[{i}]", args.config.display()))?;
         experts.push(Expert {

@@ -7,7 +7,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::checkpoint::EnvSpec;
 use crate::error::LearnError;
-use crate::runner::{EnvStepBuffers, VecEnvironment};
+use crate::runner::{EnvStepBuffers, SegmentStep, VecEnvironment};
 
 const MAX_SPEED: f32 = 8.0;
 const MAX_TORQUE: f32 = 2.0;
@@ -107,7 +107,11 @@ impl VecEnvironment for Pendulum {
         ids.fill(0);
     }
 
-    fn step(&mut self, actions: &[f32], out: EnvStepBuffers<'_>) -> Result<(), LearnError> {
+    fn wait_step(
+        &mut self,
+        actions: &[f32],
+        out: EnvStepBuffers<'_>,
+    ) -> Result<SegmentStep, LearnError> {
         for i in 0..self.theta.len() {
             let u = actions[i].clamp(-MAX_TORQUE, MAX_TORQUE);
             let th = self.theta[i];
@@ -129,7 +133,7 @@ impl VecEnvironment for Pendulum {
             }
         }
         self.write_obs(out.obs);
-        Ok(())
+        Ok(SegmentStep::Stepped(0))
     }
 
     fn restart(&mut self, epoch: u64) -> Result<(), LearnError> {

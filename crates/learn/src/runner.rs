@@ -1,5 +1,5 @@
 //! The in-process training loop: step the envs, query the student, fill the
-//! storage, relabel with the parents, update. The envs come in through
+//! storage, have the parents label it ([`Labeller`]), update. The envs come in through
 //! [`VecEnvironment`], so the learner process can feed the same loop from
 //! shared memory instead of a local `VecEnv`.
 
@@ -13,10 +13,11 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
-use tch::{Device, Kind, Tensor};
+use tch::Tensor;
 
 use crate::checkpoint::{self, EnvSpec, Provenance, SaveRequest, TrainState};
 use crate::error::LearnError;
+use crate::label::{to_vec, Expert, InProcessParents, Labeller};
 use crate::policy::ActorCritic;
 use crate::ppo::{Ppo, UpdateStats};
 use crate::storage::{RolloutStorage, StepRecord};
@@ -43,8 +44,6 @@ pub trait VecEnvironment {
     fn observe(&mut self, obs: &mut [f32]) -> Result<(), LearnError>;
     /// Terrain (group) id of each env, which routes it to a parent.
     fn groups(&self, ids: &mut [u32]);
-    /// Steps every env with its slice of `actions` `[N, A]`.
-    fn step(&mut self, actions: &[f32], out: EnvStepBuffers<'_>) -> Result<(), LearnError>;
     /// Starts a fresh episode in every env, seeded by `epoch` and the env's
     /// own seed, keeping the state of [`VecEnvironment::state`]. The runner
     /// calls it at each checkpoint, so that a run resumed from one
@@ -61,30 +60,28 @@ pub trait VecEnvironment {
 
     /// Row ranges that step apart (one per sim actor): the runner acts on
     /// each as soon as its step is done, with no barrier across them. The
-    /// default is one segment of all envs, stepped by [`VecEnvironment::step`].
+    /// default is one segment of all envs: an env in this process.
     fn segments(&self) -> Vec<Range<usize>> {
         std::iter::once(0..self.num_envs()).collect()
     }
 
     /// Hands over the actions of segment `segment` (its rows of the full
-    /// `[N, A]` buffer). The default does nothing: [`VecEnvironment::wait_step`]
-    /// steps all envs at once.
+    /// `[N, A]` buffer). The default does nothing: a one-segment env steps
+    /// in [`VecEnvironment::wait_step`].
     fn submit(&mut self, segment: usize, actions: &[f32]) -> Result<(), LearnError> {
         let _ = (segment, actions);
         Ok(())
     }
 
     /// Waits until one submitted segment has stepped and writes its rows of
-    /// `out`; `actions` is the full `[N, A]` buffer. The default steps all
-    /// envs with [`VecEnvironment::step`].
+    /// `out`; `actions` is the full `[N, A]` buffer. A one-segment env steps
+    /// every env with its slice of `actions` here and returns
+    /// `SegmentStep::Stepped(0)`.
     fn wait_step(
         &mut self,
         actions: &[f32],
         out: EnvStepBuffers<'_>,
-    ) -> Result<SegmentStep, LearnError> {
-        self.step(actions, out)?;
-        Ok(SegmentStep::Stepped(0))
-    }
+    ) -> Result<SegmentStep, LearnError>;
 
     /// Called before each rollout. Envs whose membership changes (sim
     /// actors joining or leaving) reshape here and return, for each row of
@@ -94,12 +91,11 @@ pub trait VecEnvironment {
         Ok(None)
     }
 
-    /// Fills the parents' labels of the rollout from outside the runner
-    /// (expert processes) and returns true; the default returns false and
-    /// the runner labels with its in-process experts.
-    fn fill_labels(&mut self, storage: &mut RolloutStorage) -> Result<bool, LearnError> {
-        let _ = storage;
-        Ok(false)
+    /// The labeller of envs whose parents run elsewhere (expert
+    /// processes); `None` (the default) and the runner labels with its
+    /// in-process parents.
+    fn labeller(&mut self) -> Option<&mut dyn Labeller> {
+        None
     }
 }
 
@@ -111,16 +107,6 @@ pub enum SegmentStep {
     /// The segment's envs are gone (a sim actor died): its rollout of this
     /// iteration is discarded.
     Lost(usize),
-}
-
-/// A parent and the groups it labels.
-pub struct Expert {
-    /// The parent policy (with its own normaliser).
-    pub policy: ActorCritic,
-    /// Group ids whose samples it labels.
-    pub groups: Vec<u32>,
-    /// Its weights' sha256 (provenance of the child).
-    pub weights_sha256: String,
 }
 
 /// What the runner needs beyond the learner and the envs.
@@ -246,7 +232,7 @@ pub struct Runner<E: VecEnvironment> {
     pub env: E,
     /// The student and its optimiser.
     pub learner: Ppo,
-    experts: Vec<Expert>,
+    parents: InProcessParents,
     storage: RolloutStorage,
     cfg: RunnerConfig,
     spec: EnvSpec,
@@ -262,13 +248,6 @@ pub struct Runner<E: VecEnvironment> {
     episode_return: Vec<f64>,
     episode_length: Vec<u64>,
     state: RunnerState,
-}
-
-fn to_vec(t: &Tensor, out: &mut [f32]) {
-    t.to_device(Device::Cpu)
-        .to_kind(Kind::Float)
-        .contiguous()
-        .copy_data(out, out.len());
 }
 
 impl<E: VecEnvironment> Runner<E> {
@@ -309,7 +288,7 @@ impl<E: VecEnvironment> Runner<E> {
             rng: ChaCha8Rng::seed_from_u64(cfg.seed),
             env,
             learner,
-            experts,
+            parents: InProcessParents { experts },
             cfg,
             spec,
             iteration: 0,
@@ -501,8 +480,9 @@ impl<E: VecEnvironment> Runner<E> {
         });
         let lam = self.learner.cfg.lam;
         self.storage.compute_returns(&last_values, gamma, lam);
-        if !self.env.fill_labels(&mut self.storage)? {
-            self.relabel()?;
+        match self.env.labeller() {
+            Some(experts) => experts.label(&mut self.storage)?,
+            None => self.parents.label(&mut self.storage)?,
         }
         if lost.iter().any(|&l| l) {
             let mut keep = vec![true; n];
@@ -596,38 +576,6 @@ impl<E: VecEnvironment> Runner<E> {
         self.env.submit(segment, &out.actions)
     }
 
-    /// DAgger relabelling: each parent labels, on the student's own states,
-    /// the samples of the groups routed to it.
-    fn relabel(&mut self) -> Result<(), LearnError> {
-        let (d, a) = (self.spec.obs_dim, self.spec.action_dim);
-        for e in &self.experts {
-            let idx: Vec<usize> = (0..self.storage.len())
-                .filter(|&i| e.groups.contains(&self.storage.groups[i]))
-                .collect();
-            if idx.is_empty() {
-                continue;
-            }
-            let mut raw = Vec::with_capacity(idx.len() * d);
-            for &i in &idx {
-                raw.extend_from_slice(&self.storage.raw_obs[i * d..(i + 1) * d]);
-            }
-            let dev = e.policy.device();
-            let x = Tensor::from_slice(&raw)
-                .view([idx.len() as i64, d as i64])
-                .to_device(dev);
-            let label = e.policy.label(&x);
-            let mut mu = vec![0.0f32; idx.len() * a];
-            let mut sigma = vec![0.0f32; idx.len() * a];
-            to_vec(&label.mean, &mut mu);
-            to_vec(&label.std, &mut sigma);
-            for (k, &i) in idx.iter().enumerate() {
-                let span = k * a..(k + 1) * a;
-                self.storage.set_label(i, &mu[span.clone()], &sigma[span]);
-            }
-        }
-        Ok(())
-    }
-
     /// Writes a training checkpoint `ckpt_<iteration>` into `dir`, then
     /// restarts the envs' episodes (see [`VecEnvironment::restart`]).
     pub fn checkpoint(&mut self, dir: &Path, elapsed_s: f64) -> Result<PathBuf, LearnError> {
@@ -644,6 +592,7 @@ impl<E: VecEnvironment> Runner<E> {
                 provenance: Provenance {
                     run: self.cfg.run.clone(),
                     parents: self
+                        .parents
                         .experts
                         .iter()
                         .map(|e| e.weights_sha256.clone())
@@ -678,7 +627,8 @@ fn push_recent(q: &mut VecDeque<f64>, x: f64) {
 
 /// Runs `policy` on `env` for `steps` steps: the mean action when
 /// `deterministic`, else sampled with `seed`. Returns the mean per-step
-/// reward; the env keeps its own scores (read them with `metrics`).
+/// reward; the env keeps its own scores (read them with `metrics`). The env
+/// must step as one segment (an env in this process).
 pub fn evaluate<E: VecEnvironment>(
     policy: &ActorCritic,
     env: &mut E,
@@ -686,6 +636,11 @@ pub fn evaluate<E: VecEnvironment>(
     deterministic: bool,
     seed: u64,
 ) -> Result<f64, LearnError> {
+    if env.segments().len() != 1 {
+        return Err(LearnError::Invalid(
+            "evaluate steps all envs at once: it needs a one-segment env".into(),
+        ));
+    }
     let spec = env.spec();
     let (n, d, a) = (env.num_envs(), spec.obs_dim, spec.action_dim);
     let dev = policy.device();
@@ -719,7 +674,7 @@ pub fn evaluate<E: VecEnvironment>(
             };
             to_vec(&act, &mut actions);
         });
-        env.step(
+        env.wait_step(
             &actions,
             EnvStepBuffers {
                 obs: &mut next,

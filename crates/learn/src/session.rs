@@ -16,10 +16,11 @@ use tch::Device;
 use crate::checkpoint;
 use crate::error::LearnError;
 use crate::folder::RunFolder;
+use crate::label::Expert;
 use crate::log::RunLog;
 use crate::policy::ActorCritic;
 use crate::ppo::Ppo;
-use crate::runner::{Expert, IterationReport, Runner, RunnerConfig, VecEnvironment};
+use crate::runner::{IterationReport, Runner, RunnerConfig, VecEnvironment};
 
 /// Where a session writes and what it starts from.
 pub struct SessionPlan {

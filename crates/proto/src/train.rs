@@ -333,6 +333,15 @@ pub struct ExpertConfig {
     pub terrains: Vec<usize>,
 }
 
+impl ExpertConfig {
+    /// The manifest of this parent, expert `index` of the job in `file`; a
+    /// blob is an error naming the field.
+    pub fn manifest(&self, index: usize, file: &Path) -> Result<&Path, ConfigError> {
+        let field = format!("experts[{index}].checkpoint");
+        self.checkpoint.local(&field).map_err(|e| e.in_file(file))
+    }
+}
+
 /// A group of identical sim actors of the process graph.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

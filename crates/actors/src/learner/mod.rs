@@ -31,6 +31,7 @@ use iceoryx2::sample::Sample;
 use pedigree_learn::checkpoint;
 use pedigree_learn::runner::{EnvStepBuffers, SegmentStep, VecEnvironment};
 use pedigree_learn::session::{Session, SessionPlan};
+use pedigree_learn::Labeller;
 use pedigree_learn::RunFolder;
 use pedigree_learn::{EnvSpec, LearnError, RolloutStorage};
 use pedigree_proto::ipc::{
@@ -245,6 +246,47 @@ impl IpcEnv {
     }
 }
 
+/// The expert processes' labels, joined with the rollout: waits up to
+/// `graph.label_timeout_s` for missing ones, fails when an expert sent
+/// none at all, and trains the rest without BC.
+impl Labeller for IpcEnv {
+    fn label(&mut self, storage: &mut RolloutStorage) -> Result<(), LearnError> {
+        let deadline = Instant::now() + self.label_timeout;
+        let mut missing = self.labels.missing(&self.actor_steps(), storage);
+        while !missing.is_empty() && Instant::now() < deadline {
+            let _ = self
+                .label_listener
+                .timed_wait(|_| {}, Duration::from_millis(50));
+            self.drain_labels()?;
+            missing = self.labels.missing(&self.actor_steps(), storage);
+        }
+        if !missing.is_empty() {
+            let silent = self.labels.silent(&missing);
+            if !silent.is_empty() {
+                return Err(LearnError::Env(format!(
+                    "expert(s) {silent:?} of job {} sent no labels within graph.label_timeout_s = {:.1} s: is the expert process running? (its log: logs/expert-<i>.log)",
+                    self.job,
+                    self.label_timeout.as_secs_f64()
+                )));
+            }
+            self.log(&format!(
+                "{} batch labels missing after {:.1} s (an expert restarted?); those samples train without BC",
+                missing.len(),
+                self.label_timeout.as_secs_f64()
+            ));
+        }
+        self.labels.copy_into(&self.actor_steps(), storage);
+        // Keep only what the next iteration can still use (its first obs).
+        let current: HashMap<(u32, u32), u64> = self
+            .actors
+            .iter()
+            .map(|a| ((a.id, a.pid), a.seq()))
+            .collect();
+        self.labels.retain_from(&current);
+        Ok(())
+    }
+}
+
 impl Drop for IpcEnv {
     fn drop(&mut self) {
         for a in &self.actors {
@@ -291,12 +333,6 @@ impl VecEnvironment for IpcEnv {
             ids[row..row + a.envs].copy_from_slice(&a.groups);
             row += a.envs;
         }
-    }
-
-    fn step(&mut self, _actions: &[f32], _out: EnvStepBuffers<'_>) -> Result<(), LearnError> {
-        Err(LearnError::Env(
-            "the process graph steps by segment (submit / wait_step), not all at once".into(),
-        ))
     }
 
     fn segments(&self) -> Vec<Range<usize>> {
@@ -452,43 +488,11 @@ impl VecEnvironment for IpcEnv {
         Ok(changed.then_some(origin))
     }
 
-    fn fill_labels(&mut self, storage: &mut RolloutStorage) -> Result<bool, LearnError> {
+    fn labeller(&mut self) -> Option<&mut dyn Labeller> {
         if self.labels.experts() == 0 {
-            return Ok(false);
+            return None;
         }
-        let deadline = Instant::now() + self.label_timeout;
-        let mut missing = self.labels.missing(&self.actor_steps(), storage);
-        while !missing.is_empty() && Instant::now() < deadline {
-            let _ = self
-                .label_listener
-                .timed_wait(|_| {}, Duration::from_millis(50));
-            self.drain_labels()?;
-            missing = self.labels.missing(&self.actor_steps(), storage);
-        }
-        if !missing.is_empty() {
-            let silent = self.labels.silent(&missing);
-            if !silent.is_empty() {
-                return Err(LearnError::Env(format!(
-                    "expert(s) {silent:?} of job {} sent no labels within graph.label_timeout_s = {:.1} s: is the expert process running? (its log: logs/expert-<i>.log)",
-                    self.job,
-                    self.label_timeout.as_secs_f64()
-                )));
-            }
-            self.log(&format!(
-                "{} batch labels missing after {:.1} s (an expert restarted?); those samples train without BC",
-                missing.len(),
-                self.label_timeout.as_secs_f64()
-            ));
-        }
-        self.labels.copy_into(&self.actor_steps(), storage);
-        // Keep only what the next iteration can still use (its first obs).
-        let current: HashMap<(u32, u32), u64> = self
-            .actors
-            .iter()
-            .map(|a| ((a.id, a.pid), a.seq()))
-            .collect();
-        self.labels.retain_from(&current);
-        Ok(true)
+        Some(self)
     }
 
     fn restart(&mut self, epoch: u64) -> Result<(), LearnError> {
@@ -623,11 +627,7 @@ pub fn run(opts: &LearnerOptions, stop: Arc<AtomicBool>) -> Result<()> {
     // or mismatched one fails at once.
     let mut parents = Vec::new();
     for (i, e) in cfg.experts.iter().enumerate() {
-        let field = format!("experts[{i}].checkpoint");
-        let path = e
-            .checkpoint
-            .local(&field)
-            .map_err(|e| e.in_file(&opts.config))?;
+        let path = e.manifest(i, &opts.config)?;
         let loaded = checkpoint::load(path, &spec, Device::Cpu)
             .with_context(|| format!("{}: experts[{i}]", opts.config.display()))?;
         parents.push(loaded.manifest.weights.sha256.clone());
