@@ -1,7 +1,7 @@
 //! The in-process training loop: step the envs, query the student, fill the
-//! storage, have the parents label it ([`Labeller`]), update. The envs come in through
-//! [`VecEnvironment`], so the learner process can feed the same loop from
-//! shared memory instead of a local `VecEnv`.
+//! storage, have the parents label it ([`Labeller`]), update. The envs come
+//! in through [`VecEnvironment`], so the learner process can feed the same
+//! loop from shared memory instead of a local `VecEnv`.
 
 use std::collections::VecDeque;
 use std::ops::Range;
