@@ -2,6 +2,14 @@
 //! queue of one run, answers workers over zenoh, and never trains. All
 //! state is in the store; the in-memory view is reloaded after every change,
 //! so a killed manager restarts where it stood.
+//!
+//! | file | holds |
+//! | --- | --- |
+//! | this one | the state machine: open or resume a run, import, reload the view |
+//! | `plan.rs` | the policy's next jobs queued, mutants proposed, candidates settled |
+//! | `requests.rs` | the workers' claims, progress, uploads, blob fetches, reports, liveliness; lease expiry |
+//! | `serve.rs` | the zenoh loop that feeds the state machine |
+//! | `tests.rs` | lease, fencing and retry rules under a manual clock |
 
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};

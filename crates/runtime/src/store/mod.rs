@@ -4,6 +4,13 @@
 //! transaction, so a killed manager restarts from a consistent store.
 //! Readers (`pedigree status`, `tree`, the `evolve` display) open it
 //! read-only.
+//!
+//! | file | holds |
+//! | --- | --- |
+//! | this one | open (and migrate: `migrations/*.sql`, one per schema step), meta, events |
+//! | `pool.rs` | terrains, species, edges, evaluations |
+//! | `queue.rs` | jobs, their leases and fencing, the results that complete them |
+//! | `clock.rs` | where the store reads the time |
 
 use std::path::{Path, PathBuf};
 
