@@ -85,12 +85,17 @@ pub struct TreeArgs {
     report: bool,
 }
 
-/// The run `config` defines: a sweep's (`sweep`) or an evolution's.
-fn run_definition(config: &Path, sweep: bool) -> Result<RunDefinition> {
+/// The run `config` defines: a sweep's (`sweep`, with the sweep config its
+/// report reads) or an evolution's.
+fn run_definition(config: &Path, sweep: bool) -> Result<(RunDefinition, Option<SweepConfig>)> {
     if sweep {
-        SweepConfig::from_file(config)?.definition()
+        let cfg = SweepConfig::from_file(config)?;
+        Ok((cfg.definition()?, Some(cfg)))
     } else {
-        Ok(RunDefinition::evolution(EvolveConfig::from_file(config)?))
+        Ok((
+            RunDefinition::evolution(EvolveConfig::from_file(config)?),
+            None,
+        ))
     }
 }
 
@@ -109,7 +114,7 @@ fn run_locally(
         listen,
         sweep,
     };
-    let run = run_definition(&manager.config, sweep)?;
+    let (run, _) = run_definition(&manager.config, sweep)?;
     let stop = stop_flag()?;
     evolve::run(
         &run.config,
@@ -157,7 +162,8 @@ pub fn sweep(args: &SweepArgs) -> Result<i32> {
 /// `pedigree manager`: runs the manager, then writes the report of a
 /// completed run (the sweep's or the evolution's).
 pub fn manager(args: &ManagerArgs) -> Result<()> {
-    let run = run_definition(&args.config, args.sweep)?;
+    // The config is read once: the report describes the run that ran.
+    let (run, sweep) = run_definition(&args.config, args.sweep)?;
     let env = run.config.job.env.clone();
     let stop = stop_flag()?;
     let opts = manager::ManagerOptions {
@@ -169,10 +175,9 @@ pub fn manager(args: &ManagerArgs) -> Result<()> {
     };
     let store = store::open_run(&dir)?;
     record_missing(&dir, &store, &env, "manager")?;
-    let report = if args.sweep {
-        pedigree_report::sweep::write(&dir, &store, &SweepConfig::from_file(&args.config)?)?
-    } else {
-        report::write(&dir, &store)?
+    let report = match &sweep {
+        Some(cfg) => pedigree_report::sweep::write(&dir, &store, cfg)?,
+        None => report::write(&dir, &store)?,
     };
     eprintln!("manager: run complete; report in {}", report.display());
     Ok(())
