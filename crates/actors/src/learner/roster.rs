@@ -1,248 +1,387 @@
 //! The roster: the sim actors attached to the job, admitted at iteration
-//! boundaries (with the curriculum a restarted actor carries on), refused
-//! when they do not fit, restarted at a new epoch and dropped when gone.
+//! boundaries (a restarted actor carrying on its predecessor's curricula),
+//! refused when they do not fit, and dropped when gone. Plain data, generic
+//! over each member's ports: the learner feeds it the headers that arrive
+//! and asks it what to do, so its rules are unit-tested without processes.
 
-use super::*;
+use std::collections::HashMap;
+use std::ops::Range;
+use std::time::{Duration, Instant};
 
-/// One attached sim actor (one segment of the env rows).
-pub(super) struct Actor {
-    pub(super) id: u32,
-    pub(super) pid: u32,
-    pub(super) envs: usize,
-    pub(super) publisher: Publisher<Ipc, [f32], ActionHeader>,
-    pub(super) notifier: Notifier<Ipc>,
-    pub(super) _service: ActionService,
-    /// The batch whose observations the student acts on next.
-    pub(super) latest: Option<ObsSample>,
-    pub(super) received_ns: u64,
+/// An actor incarnation: `(actor id, pid)`. A restarted actor keeps its id
+/// under a new pid.
+pub(super) type Incarnation = (u32, u32);
+
+/// One attached sim actor (one segment of the env rows) and its ports `P`.
+pub(super) struct Member<P> {
+    pub id: u32,
+    pub pid: u32,
+    pub envs: usize,
+    pub ports: P,
+    /// Seq of the batch the student acts on next; `None` before the first.
+    pub seq: Option<u64>,
+    /// When that batch came (monotonic ns), for the sim's service time.
+    pub received_ns: u64,
     /// Start of the learner's service-time figure for this batch.
-    pub(super) serve_from_ns: u64,
-    pub(super) groups: Vec<u32>,
-    pub(super) distance: Vec<f32>,
+    pub serve_from_ns: u64,
+    /// Terrain of each env, from the latest batch.
+    pub groups: Vec<u32>,
+    /// Curriculum distance of each env, from the latest batch.
+    pub distance: Vec<f32>,
     /// Seq of the obs acted on at each step of this iteration.
-    pub(super) seq_at_step: Vec<u64>,
+    pub seq_at_step: Vec<u64>,
     /// When actions went out and no answer came yet.
-    pub(super) awaiting_since: Option<Instant>,
+    pub awaiting_since: Option<Instant>,
     /// A step answer received but not yet handed to the runner.
-    pub(super) ready: bool,
-    pub(super) gone: bool,
+    pub ready: bool,
+    pub gone: bool,
 }
 
-impl Actor {
-    pub(super) fn seq(&self) -> u64 {
-        self.latest.as_ref().map_or(0, |s| s.user_header().seq)
-    }
-}
-
-impl IpcEnv {
-    pub(super) fn poll(&mut self) -> Result<(), LearnError> {
-        loop {
-            let Some(s) = self
-                .obs_sub
-                .receive()
-                .map_err(|e| env_err(format!("obs receive: {e:?}")))?
-            else {
-                break;
-            };
-            let h = *s.user_header();
-            if h.layout_version != IPC_LAYOUT_VERSION {
-                self.log(&format!(
-                    "dropping a batch of sim {} (pid {}): IPC layout version {} is not {IPC_LAYOUT_VERSION}",
-                    h.actor_id, h.pid, h.layout_version
-                ));
-                continue;
-            }
-            let member = self
-                .actors
-                .iter()
-                .position(|a| a.id == h.actor_id && a.pid == h.pid);
-            match BatchKind::from_u32(h.kind) {
-                Some(BatchKind::Hello)
-                    if member.is_none() && !self.hellos.contains_key(&(h.actor_id, h.pid)) =>
-                {
-                    if h.layout_hash != self.layout_hash {
-                        self.log(&format!(
-                            "refused sim {} (pid {}): layout hash {:016x} is not the job's {:016x}",
-                            h.actor_id, h.pid, h.layout_hash, self.layout_hash
-                        ));
-                        self.refuse(h.actor_id, h.pid);
-                        continue;
-                    }
-                    self.hellos.insert((h.actor_id, h.pid), h.envs);
-                }
-                Some(BatchKind::Hello) => {}
-                Some(BatchKind::Bye) => {
-                    self.hellos.remove(&(h.actor_id, h.pid));
-                    if let Some(i) = member {
-                        self.actors[i].gone = true;
-                        let msg = format!("sim {} (pid {}) left", h.actor_id, h.pid);
-                        self.log(&msg);
-                    }
-                }
-                Some(BatchKind::Step | BatchKind::Fresh) => {
-                    let Some(i) = member else { continue };
-                    if h.layout_hash != self.layout_hash || h.envs as usize != self.actors[i].envs {
-                        self.actors[i].gone = true;
-                        let msg = format!("sim {} sent a batch that does not fit (layout {:016x}, {} envs); dropped", h.actor_id, h.layout_hash, h.envs);
-                        self.log(&msg);
-                        continue;
-                    }
-                    let a = &mut self.actors[i];
-                    if a.awaiting_since.is_none() || h.seq != a.seq() + 1 {
-                        continue;
-                    }
-                    let layout = BatchLayout {
-                        envs: a.envs,
-                        obs_dim: self.spec.obs_dim,
-                    };
-                    let sec = layout.split(s.payload()).map_err(env_err)?;
-                    a.groups.copy_from_slice(sec.terrain);
-                    a.distance.copy_from_slice(sec.distance);
-                    a.received_ns = ipc::monotonic_ns();
-                    a.serve_from_ns = a.received_ns;
-                    a.latest = Some(s);
-                    a.awaiting_since = None;
-                    a.ready = true;
-                }
-                None => {}
-            }
-        }
-        Ok(())
-    }
-
-    pub(super) fn refuse(&mut self, id: u32, pid: u32) {
-        if let Ok(service) = ActionService::open(&self.node, &self.job, id, pid) {
-            if let Ok(p) = service.pubsub.publisher_builder().create() {
-                if let Ok(mut s) = p.loan_slice(0) {
-                    *s.user_header_mut() = ActionHeader {
-                        layout_version: IPC_LAYOUT_VERSION,
-                        kind: ActionKind::Refuse as u32,
-                        layout_hash: self.layout_hash,
-                        ..Default::default()
-                    };
-                    let _ = s.send();
-                }
-                if let Ok(n) = ipc::notifier(&service.event, "action") {
-                    let _ = n.notify();
-                }
-            }
+impl<P> Member<P> {
+    /// A member that has not sent a batch yet.
+    pub fn new(id: u32, pid: u32, envs: usize, ports: P) -> Member<P> {
+        Member {
+            id,
+            pid,
+            envs,
+            ports,
+            seq: None,
+            received_ns: 0,
+            serve_from_ns: 0,
+            groups: vec![0; envs],
+            distance: vec![0.0; envs],
+            seq_at_step: Vec::new(),
+            awaiting_since: None,
+            ready: false,
+            gone: false,
         }
     }
 
-    pub(super) fn send(
-        &self,
-        a: &Actor,
-        kind: ActionKind,
-        actions: &[f32],
-    ) -> Result<(), LearnError> {
-        let mut s = a
-            .publisher
-            .loan_slice(actions.len())
-            .map_err(|e| env_err(format!("actions for sim {}: {e:?}", a.id)))?;
-        s.payload_mut().copy_from_slice(actions);
-        *s.user_header_mut() = ActionHeader {
-            layout_version: IPC_LAYOUT_VERSION,
-            kind: kind as u32,
-            layout_hash: self.layout_hash,
-            seq: a.seq(),
-            policy_version: self.policy_version,
-            epoch: self.epoch,
-            service_ns: ipc::monotonic_ns().saturating_sub(a.received_ns),
-        };
-        s.send()
-            .map_err(|e| env_err(format!("actions for sim {}: {e:?}", a.id)))?;
-        a.notifier
-            .notify()
-            .map_err(|e| env_err(format!("wake-up of sim {}: {e:?}", a.id)))?;
-        Ok(())
+    /// Seq of the latest batch (0 before the first, so the first answer
+    /// awaited is seq 1).
+    pub fn seq(&self) -> u64 {
+        self.seq.unwrap_or(0)
+    }
+}
+
+/// Members removed at an iteration boundary, each with whether its process
+/// had died.
+pub(super) type Dropped<P> = Vec<(Member<P>, bool)>;
+
+/// What to do with a hello.
+#[derive(Debug, PartialEq)]
+pub(super) enum Hello {
+    /// Queued: admitted at the next iteration boundary.
+    Queued,
+    /// Already a member or already queued.
+    Ignored,
+    /// Its observation layout is not the job's: tell it so.
+    Refused(String),
+}
+
+/// What to do with a step batch.
+#[derive(Debug, PartialEq)]
+pub(super) enum Batch {
+    /// Not from a member (a stray or refused actor).
+    Stranger,
+    /// From member `i`, but not the answer it is waiting for.
+    Stale(usize),
+    /// Member `i`'s batch does not fit its admission; it is marked gone.
+    Misfit(usize, String),
+    /// The answer member `i` was waiting for: take its rows.
+    Answer(usize),
+}
+
+/// The attached actors, the hellos waiting for admission and the curricula
+/// of actors that left.
+pub(super) struct Roster<P> {
+    layout_hash: u64,
+    pub members: Vec<Member<P>>,
+    hellos: HashMap<Incarnation, usize>,
+    /// Curriculum distances by sim actor id: of actors that left (a
+    /// restarted incarnation continues from them) and from a checkpoint.
+    curricula: HashMap<u32, Vec<f32>>,
+}
+
+impl<P> Roster<P> {
+    /// An empty roster for a job whose observation layout hashes to
+    /// `layout_hash`.
+    pub fn new(layout_hash: u64) -> Roster<P> {
+        Roster {
+            layout_hash,
+            members: Vec::new(),
+            hellos: HashMap::new(),
+            curricula: HashMap::new(),
+        }
     }
 
-    /// Sends `Restart` to actor `i` and waits for its fresh batch.
-    pub(super) fn restart_actor(&mut self, i: usize) -> Result<bool, LearnError> {
-        let a = &self.actors[i];
-        let curriculum = match self.curricula.get(&a.id) {
-            Some(d) if d.len() == a.envs => self.curricula.remove(&a.id).unwrap_or_default(),
-            _ => Vec::new(),
-        };
-        let restored = !curriculum.is_empty();
-        let a = &self.actors[i];
-        self.send(a, ActionKind::Restart, &curriculum)?;
-        if restored {
-            let (id, pid) = (a.id, a.pid);
-            self.log(&format!(
-                "sim {id} (pid {pid}) continues the curricula of its predecessor"
+    fn member(&self, who: Incarnation) -> Option<usize> {
+        self.members.iter().position(|m| (m.id, m.pid) == who)
+    }
+
+    /// An actor said hello with `envs` envs of layout `layout_hash`.
+    pub fn hello(&mut self, who: Incarnation, envs: usize, layout_hash: u64) -> Hello {
+        if self.member(who).is_some() || self.hellos.contains_key(&who) {
+            return Hello::Ignored;
+        }
+        if layout_hash != self.layout_hash {
+            return Hello::Refused(format!(
+                "layout hash {layout_hash:016x} is not the job's {:016x}",
+                self.layout_hash
             ));
         }
-        self.actors[i].awaiting_since = Some(Instant::now());
-        let deadline = Instant::now() + self.actor_timeout;
-        loop {
-            self.poll()?;
-            let a = &mut self.actors[i];
-            if a.ready {
-                a.ready = false;
-                return Ok(true);
-            }
-            if a.gone || !ipc::pid_alive(a.pid) || Instant::now() >= deadline {
-                a.gone = true;
-                a.awaiting_since = None;
-                return Ok(false);
-            }
-            let _ = self
-                .obs_listener
-                .timed_wait(|_| {}, Duration::from_millis(50));
+        self.hellos.insert(who, envs);
+        Hello::Queued
+    }
+
+    /// An actor said goodbye: forgets its hello, and marks it gone if it
+    /// is a member (returning its index).
+    pub fn bye(&mut self, who: Incarnation) -> Option<usize> {
+        self.hellos.remove(&who);
+        let i = self.member(who)?;
+        self.members[i].gone = true;
+        Some(i)
+    }
+
+    /// A step (or fresh) batch with seq `seq` of `envs` envs of layout
+    /// `layout_hash` came from `who`.
+    pub fn batch(&mut self, who: Incarnation, envs: usize, layout_hash: u64, seq: u64) -> Batch {
+        let Some(i) = self.member(who) else {
+            return Batch::Stranger;
+        };
+        let m = &mut self.members[i];
+        if layout_hash != self.layout_hash || envs != m.envs {
+            m.gone = true;
+            return Batch::Misfit(
+                i,
+                format!(
+                    "layout {layout_hash:016x}, {envs} envs, where it joined with {:016x}, {} envs",
+                    self.layout_hash, m.envs
+                ),
+            );
+        }
+        if m.awaiting_since.is_none() || seq != m.seq() + 1 {
+            return Batch::Stale(i);
+        }
+        Batch::Answer(i)
+    }
+
+    /// Takes the hellos waiting for admission.
+    pub fn take_hellos(&mut self) -> Vec<(Incarnation, usize)> {
+        let mut hellos: Vec<_> = self.hellos.drain().collect();
+        hellos.sort_unstable();
+        hellos
+    }
+
+    /// The curricula actor `id` continues when it (re)starts with `envs`
+    /// envs: those of its predecessor, taken, or none (a fresh start) when
+    /// there are none or they are for another number of envs.
+    pub fn take_curriculum(&mut self, id: u32, envs: usize) -> Vec<f32> {
+        match self.curricula.get(&id) {
+            Some(d) if d.len() == envs => self.curricula.remove(&id).unwrap_or_default(),
+            _ => Vec::new(),
         }
     }
 
-    /// Admits the actors that said hello: opens their action streams,
-    /// starts their episodes and waits for their first observations.
-    pub(super) fn admit(&mut self) -> Result<bool, LearnError> {
-        let mut joined = false;
-        let hellos: Vec<((u32, u32), u32)> = self.hellos.drain().collect();
-        for ((id, pid), envs) in hellos {
-            if !ipc::pid_alive(pid) {
-                continue;
-            }
-            let service = ActionService::open(&self.node, &self.job, id, pid).map_err(env_err)?;
-            let publisher = service
-                .pubsub
-                .publisher_builder()
-                .initial_max_slice_len(envs as usize * self.spec.action_dim)
-                .create()
-                .map_err(|e| env_err(format!("action publisher for sim {id}: {e:?}")))?;
-            let notifier =
-                ipc::notifier(&service.event, &format!("action (sim {id})")).map_err(env_err)?;
-            self.actors.push(Actor {
-                id,
-                pid,
-                envs: envs as usize,
-                publisher,
-                notifier,
-                _service: service,
-                latest: None,
-                received_ns: 0,
-                serve_from_ns: 0,
-                groups: vec![0; envs as usize],
-                distance: vec![0.0; envs as usize],
-                seq_at_step: Vec::new(),
-                awaiting_since: None,
-                ready: false,
-                gone: false,
-            });
-            let i = self.actors.len() - 1;
-            if self.restart_actor(i)? {
-                joined = true;
-                let total = self.total_envs();
-                self.log(&format!(
-                    "sim {id} (pid {pid}) joined with {envs} envs: {} actors, {total} envs",
-                    self.actors.len()
-                ));
+    /// Row ranges of the members, in order.
+    pub fn segments(&self) -> Vec<Range<usize>> {
+        let mut row = 0;
+        self.members
+            .iter()
+            .map(|m| {
+                row += m.envs;
+                row - m.envs..row
+            })
+            .collect()
+    }
+
+    /// Envs of all members.
+    pub fn total_envs(&self) -> usize {
+        self.members.iter().map(|m| m.envs).sum()
+    }
+
+    /// Removes the members that are gone or whose process is not `alive`,
+    /// keeping the curricula of those that sent a batch for a successor.
+    /// Returns, for each row of the kept members, its row before, and the
+    /// removed members with whether their process had died.
+    pub fn drop_gone(&mut self, alive: impl Fn(u32) -> bool) -> (Vec<Option<usize>>, Dropped<P>) {
+        let old = self.segments();
+        let mut origin = Vec::new();
+        let mut dropped = Vec::new();
+        for (m, rows) in std::mem::take(&mut self.members).into_iter().zip(old) {
+            let dead = !alive(m.pid);
+            if m.gone || dead {
+                if m.seq.is_some() {
+                    self.curricula.insert(m.id, m.distance.clone());
+                }
+                dropped.push((m, dead));
             } else {
-                self.actors.pop();
-                self.log(&format!(
-                    "sim {id} (pid {pid}) said hello but never sent observations; dropped"
-                ));
+                origin.extend(rows.map(Some));
+                self.members.push(m);
             }
         }
-        Ok(joined)
+        (origin, dropped)
+    }
+
+    /// Members waiting for an answer longer than `timeout`, or whose
+    /// process is not `alive`: each is marked gone and returned with
+    /// whether it died.
+    pub fn overdue(
+        &mut self,
+        timeout: Duration,
+        alive: impl Fn(u32) -> bool,
+    ) -> Vec<(usize, bool)> {
+        let mut out = Vec::new();
+        for (i, m) in self.members.iter_mut().enumerate() {
+            let Some(since) = m.awaiting_since else {
+                continue;
+            };
+            let dead = !alive(m.pid);
+            if dead || since.elapsed() >= timeout {
+                m.gone = true;
+                out.push((i, dead));
+            }
+        }
+        out
+    }
+
+    /// The curricula by actor id, for a checkpoint: those of actors that
+    /// left, overwritten by the current members' (the batches bring their
+    /// distances).
+    pub fn curricula(&self) -> HashMap<u32, Vec<f32>> {
+        let mut curricula = self.curricula.clone();
+        for m in &self.members {
+            if m.seq.is_some() {
+                curricula.insert(m.id, m.distance.clone());
+            }
+        }
+        curricula
+    }
+
+    /// Restores [`Roster::curricula`] from a checkpoint.
+    pub fn load_curricula(&mut self, curricula: HashMap<u32, Vec<f32>>) {
+        self.curricula = curricula;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const HASH: u64 = 0xabc;
+
+    /// A roster of members `(id, pid, envs)` that have each sent a batch
+    /// with distances `id + 0.5`.
+    fn roster(members: &[(u32, u32, usize)]) -> Roster<()> {
+        let mut r = Roster::new(HASH);
+        for &(id, pid, envs) in members {
+            let mut m = Member::new(id, pid, envs, ());
+            m.seq = Some(1);
+            m.distance = vec![id as f32 + 0.5; envs];
+            r.members.push(m);
+        }
+        r
+    }
+
+    #[test]
+    fn a_hello_is_queued_once_and_a_foreign_layout_refused() {
+        let mut r = roster(&[(0, 100, 2)]);
+        assert_eq!(r.hello((1, 101), 4, HASH), Hello::Queued);
+        assert_eq!(r.hello((1, 101), 4, HASH), Hello::Ignored);
+        assert_eq!(r.hello((0, 100), 2, HASH), Hello::Ignored, "a member");
+        match r.hello((2, 102), 4, 0xdef) {
+            Hello::Refused(why) => assert!(why.contains("0000000000000def"), "{why}"),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(r.take_hellos(), vec![((1, 101), 4)]);
+        assert!(r.take_hellos().is_empty());
+        // A goodbye before admission withdraws the hello.
+        r.hello((3, 103), 1, HASH);
+        assert_eq!(r.bye((3, 103)), None);
+        assert!(r.take_hellos().is_empty());
+    }
+
+    #[test]
+    fn only_the_awaited_answer_is_taken_and_a_misfit_is_dropped() {
+        let mut r = roster(&[(0, 100, 2), (1, 101, 3)]);
+        assert_eq!(r.batch((9, 109), 2, HASH, 2), Batch::Stranger);
+        assert_eq!(
+            r.batch((0, 100), 2, HASH, 2),
+            Batch::Stale(0),
+            "not awaited"
+        );
+        r.members[0].awaiting_since = Some(Instant::now());
+        assert_eq!(
+            r.batch((0, 100), 2, HASH, 3),
+            Batch::Stale(0),
+            "a skipped seq"
+        );
+        assert_eq!(r.batch((0, 100), 2, HASH, 2), Batch::Answer(0));
+        // The same actor id under another pid is another incarnation.
+        assert_eq!(r.batch((0, 999), 2, HASH, 2), Batch::Stranger);
+        assert!(matches!(r.batch((1, 101), 4, HASH, 2), Batch::Misfit(1, _)));
+        assert!(r.members[1].gone);
+        assert!(matches!(
+            r.batch((0, 100), 2, 0xdef, 2),
+            Batch::Misfit(0, _)
+        ));
+    }
+
+    #[test]
+    fn dropping_at_the_boundary_maps_the_kept_rows_and_keeps_curricula() {
+        let mut r = roster(&[(0, 100, 2), (1, 101, 3), (2, 102, 1)]);
+        assert_eq!(r.segments(), vec![0..2, 2..5, 5..6]);
+        r.bye((1, 101));
+        // Actor 2's process died without a word; actor 3 never sent a batch.
+        r.members.push(Member::new(3, 103, 2, ()));
+        r.members[3].gone = true;
+        let (origin, dropped) = r.drop_gone(|pid| pid != 102);
+        assert_eq!(origin, vec![Some(0), Some(1)]);
+        let gone: Vec<(u32, bool)> = dropped.iter().map(|(m, dead)| (m.id, *dead)).collect();
+        assert_eq!(gone, vec![(1, false), (2, true), (3, false)]);
+        assert_eq!(r.segments(), vec![0..2]);
+        let c = r.curricula();
+        assert_eq!(c[&1], vec![1.5; 3]);
+        assert_eq!(c[&2], vec![2.5; 1]);
+        assert!(!c.contains_key(&3), "no batch, no curriculum");
+    }
+
+    #[test]
+    fn a_restarted_actor_continues_its_predecessors_curricula_if_it_fits() {
+        let mut r = roster(&[(0, 100, 2), (1, 101, 3)]);
+        r.bye((0, 100));
+        r.bye((1, 101));
+        r.drop_gone(|_| true);
+        assert_eq!(r.take_curriculum(0, 2), vec![0.5; 2]);
+        assert!(r.take_curriculum(0, 2).is_empty(), "taken once");
+        assert!(
+            r.take_curriculum(1, 4).is_empty(),
+            "another env count starts afresh"
+        );
+        assert_eq!(r.take_curriculum(1, 3), vec![1.5; 3], "and leaves them");
+        assert!(r.take_curriculum(7, 3).is_empty());
+    }
+
+    #[test]
+    fn curricula_survive_a_checkpoint_round_trip() {
+        let mut r = roster(&[(0, 100, 2)]);
+        let mut fresh: Roster<()> = Roster::new(HASH);
+        fresh.load_curricula(r.curricula());
+        assert_eq!(fresh.take_curriculum(0, 2), vec![0.5; 2]);
+        // A member's current distances win over an older departed record.
+        r.load_curricula(HashMap::from([(0, vec![9.0; 2])]));
+        assert_eq!(r.curricula()[&0], vec![0.5; 2]);
+    }
+
+    #[test]
+    fn a_silent_or_dead_member_is_overdue() {
+        let mut r = roster(&[(0, 100, 1), (1, 101, 1), (2, 102, 1)]);
+        let long_ago = Instant::now() - Duration::from_secs(10);
+        r.members[0].awaiting_since = Some(long_ago);
+        r.members[1].awaiting_since = Some(Instant::now());
+        r.members[2].awaiting_since = Some(Instant::now());
+        let overdue = r.overdue(Duration::from_secs(5), |pid| pid != 102);
+        assert_eq!(overdue, vec![(0, false), (2, true)]);
+        assert!(r.members[0].gone && !r.members[1].gone && r.members[2].gone);
     }
 }

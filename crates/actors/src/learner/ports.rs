@@ -1,0 +1,261 @@
+//! The learner's side of the iceoryx2 messages: obs batches in (hellos,
+//! goodbyes, step answers, handed to the roster), actions and restarts out
+//! (one stream per actor), refusals, and the experts' labels in.
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::sample::Sample;
+use pedigree_learn::LearnError;
+use pedigree_proto::ipc::{
+    ActionHeader, ActionKind, BatchHeader, BatchKind, BatchLayout, LabelLayout, IPC_LAYOUT_VERSION,
+};
+
+use super::env::{env_err, IpcEnv};
+use super::labels::Labels;
+use super::roster::{Batch, Hello, Member};
+use crate::ipc::{self, ActionService, Ipc};
+
+/// A batch of observations as it came, read in place.
+pub(super) type ObsSample = Sample<Ipc, [u8], BatchHeader>;
+
+/// A member's ports: its action stream and the batch it acts on next.
+pub(super) struct Ports {
+    publisher: Publisher<Ipc, [f32], ActionHeader>,
+    notifier: Notifier<Ipc>,
+    _service: ActionService,
+    /// The batch whose observations the student acts on next.
+    pub(super) latest: Option<ObsSample>,
+}
+
+type Actor = Member<Ports>;
+
+impl IpcEnv {
+    /// Takes every obs message waiting: joins, leaves and step answers.
+    pub(super) fn poll(&mut self) -> Result<(), LearnError> {
+        loop {
+            let Some(s) = self
+                .obs_sub
+                .receive()
+                .map_err(|e| env_err(format!("obs receive: {e:?}")))?
+            else {
+                break;
+            };
+            let h = *s.user_header();
+            if h.layout_version != IPC_LAYOUT_VERSION {
+                self.log(&format!(
+                    "dropping a batch of sim {} (pid {}): IPC layout version {} is not {IPC_LAYOUT_VERSION}",
+                    h.actor_id, h.pid, h.layout_version
+                ));
+                continue;
+            }
+            let who = (h.actor_id, h.pid);
+            match BatchKind::from_u32(h.kind) {
+                Some(BatchKind::Hello) => {
+                    if let Hello::Refused(why) =
+                        self.roster.hello(who, h.envs as usize, h.layout_hash)
+                    {
+                        self.log(&format!(
+                            "refused sim {} (pid {}): {why}",
+                            h.actor_id, h.pid
+                        ));
+                        self.refuse(h.actor_id, h.pid);
+                    }
+                }
+                Some(BatchKind::Bye) => {
+                    let left = self.roster.bye(who).is_some();
+                    if left {
+                        self.log(&format!("sim {} (pid {}) left", h.actor_id, h.pid));
+                    }
+                }
+                Some(BatchKind::Step | BatchKind::Fresh) => {
+                    match self
+                        .roster
+                        .batch(who, h.envs as usize, h.layout_hash, h.seq)
+                    {
+                        Batch::Stranger | Batch::Stale(_) => {}
+                        Batch::Misfit(_, why) => self.log(&format!(
+                            "sim {} sent a batch that does not fit ({why}); dropped",
+                            h.actor_id
+                        )),
+                        Batch::Answer(i) => {
+                            let a = &mut self.roster.members[i];
+                            let layout = BatchLayout {
+                                envs: a.envs,
+                                obs_dim: self.spec.obs_dim,
+                            };
+                            let sec = layout.split(s.payload()).map_err(env_err)?;
+                            a.groups.copy_from_slice(sec.terrain);
+                            a.distance.copy_from_slice(sec.distance);
+                            a.received_ns = ipc::monotonic_ns();
+                            a.serve_from_ns = a.received_ns;
+                            a.seq = Some(h.seq);
+                            a.ports.latest = Some(s);
+                            a.awaiting_since = None;
+                            a.ready = true;
+                        }
+                    }
+                }
+                None => {}
+            }
+        }
+        Ok(())
+    }
+
+    /// Tells an actor whose hello was refused so, on a stream of its own.
+    pub(super) fn refuse(&mut self, id: u32, pid: u32) {
+        if let Ok(service) = ActionService::open(&self.node, &self.job, id, pid) {
+            if let Ok(p) = service.pubsub.publisher_builder().create() {
+                if let Ok(mut s) = p.loan_slice(0) {
+                    *s.user_header_mut() = ActionHeader {
+                        layout_version: IPC_LAYOUT_VERSION,
+                        kind: ActionKind::Refuse as u32,
+                        layout_hash: self.layout_hash,
+                        ..Default::default()
+                    };
+                    let _ = s.send();
+                }
+                if let Ok(n) = ipc::notifier(&service.event, "action") {
+                    let _ = n.notify();
+                }
+            }
+        }
+    }
+
+    pub(super) fn send(
+        &self,
+        a: &Actor,
+        kind: ActionKind,
+        actions: &[f32],
+    ) -> Result<(), LearnError> {
+        let mut s = a
+            .ports
+            .publisher
+            .loan_slice(actions.len())
+            .map_err(|e| env_err(format!("actions for sim {}: {e:?}", a.id)))?;
+        s.payload_mut().copy_from_slice(actions);
+        *s.user_header_mut() = ActionHeader {
+            layout_version: IPC_LAYOUT_VERSION,
+            kind: kind as u32,
+            layout_hash: self.layout_hash,
+            seq: a.seq(),
+            policy_version: self.policy_version,
+            epoch: self.epoch,
+            service_ns: ipc::monotonic_ns().saturating_sub(a.received_ns),
+        };
+        s.send()
+            .map_err(|e| env_err(format!("actions for sim {}: {e:?}", a.id)))?;
+        a.ports
+            .notifier
+            .notify()
+            .map_err(|e| env_err(format!("wake-up of sim {}: {e:?}", a.id)))?;
+        Ok(())
+    }
+
+    /// Sends `Restart` to actor `i` (with its predecessor's curricula, if
+    /// any) and waits for its fresh batch.
+    pub(super) fn restart_actor(&mut self, i: usize) -> Result<bool, LearnError> {
+        let (id, pid, envs) = {
+            let a = &self.roster.members[i];
+            (a.id, a.pid, a.envs)
+        };
+        let curriculum = self.roster.take_curriculum(id, envs);
+        self.send(&self.roster.members[i], ActionKind::Restart, &curriculum)?;
+        if !curriculum.is_empty() {
+            self.log(&format!(
+                "sim {id} (pid {pid}) continues the curricula of its predecessor"
+            ));
+        }
+        self.roster.members[i].awaiting_since = Some(Instant::now());
+        let deadline = Instant::now() + self.actor_timeout;
+        loop {
+            self.poll()?;
+            let a = &mut self.roster.members[i];
+            if a.ready {
+                a.ready = false;
+                return Ok(true);
+            }
+            if a.gone || !ipc::pid_alive(a.pid) || Instant::now() >= deadline {
+                a.gone = true;
+                a.awaiting_since = None;
+                return Ok(false);
+            }
+            let _ = self
+                .obs_listener
+                .timed_wait(|_| {}, Duration::from_millis(50));
+        }
+    }
+
+    /// Admits the actors that said hello: opens their action streams,
+    /// starts their episodes and waits for their first observations.
+    pub(super) fn admit(&mut self) -> Result<bool, LearnError> {
+        let mut joined = false;
+        for ((id, pid), envs) in self.roster.take_hellos() {
+            if !ipc::pid_alive(pid) {
+                continue;
+            }
+            let service = ActionService::open(&self.node, &self.job, id, pid).map_err(env_err)?;
+            let publisher = service
+                .pubsub
+                .publisher_builder()
+                .initial_max_slice_len(envs * self.spec.action_dim)
+                .create()
+                .map_err(|e| env_err(format!("action publisher for sim {id}: {e:?}")))?;
+            let notifier =
+                ipc::notifier(&service.event, &format!("action (sim {id})")).map_err(env_err)?;
+            let ports = Ports {
+                publisher,
+                notifier,
+                _service: service,
+                latest: None,
+            };
+            self.roster.members.push(Member::new(id, pid, envs, ports));
+            let i = self.roster.members.len() - 1;
+            if self.restart_actor(i)? {
+                joined = true;
+                let (actors, total) = (self.roster.members.len(), self.roster.total_envs());
+                self.log(&format!(
+                    "sim {id} (pid {pid}) joined with {envs} envs: {actors} actors, {total} envs"
+                ));
+            } else {
+                self.roster.members.pop();
+                self.log(&format!(
+                    "sim {id} (pid {pid}) said hello but never sent observations; dropped"
+                ));
+            }
+        }
+        Ok(joined)
+    }
+
+    pub(super) fn drain_labels(&mut self) -> Result<(), LearnError> {
+        let _ = self.label_listener.try_wait(|_| {});
+        while let Some(s) = self
+            .label_sub
+            .receive()
+            .map_err(|e| env_err(format!("labels receive: {e:?}")))?
+        {
+            let h = *s.user_header();
+            if h.layout_version != IPC_LAYOUT_VERSION
+                || h.action_dim as usize != self.spec.action_dim
+            {
+                continue;
+            }
+            let layout = LabelLayout {
+                count: h.count as usize,
+                action_dim: h.action_dim as usize,
+            };
+            let (rows, mu, sigma) = layout.split(s.payload()).map_err(env_err)?;
+            self.labels.insert(
+                (h.actor_id, h.pid, h.seq),
+                h.expert,
+                Labels {
+                    rows: rows.to_vec(),
+                    mu: mu.to_vec(),
+                    sigma: sigma.to_vec(),
+                },
+            );
+        }
+        Ok(())
+    }
+}
