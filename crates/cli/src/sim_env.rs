@@ -1,7 +1,7 @@
 //! `VecEnv` as the learner's `VecEnvironment`: the in-process yardstick
 //! (the learner process will feed the same trait from shared memory).
 
-use pedigree_learn::runner::{EnvStepBuffers, SegmentStep, VecEnvironment};
+use pedigree_learn::runner::{Curricula, EnvStepBuffers, SegmentStep, VecEnvironment};
 use pedigree_learn::{EnvSpec, LearnError};
 use pedigree_proto::EnvConfig;
 use pedigree_sim::{EnvSnapshot, StepBuffers, VecEnv};
@@ -66,7 +66,9 @@ impl VecEnvironment for SimEnv {
             .map(|_| SegmentStep::Stepped(0))
             .map_err(|e| LearnError::Env(e.to_string()))
     }
+}
 
+impl Curricula for SimEnv {
     fn restart(&mut self, epoch: u64) -> Result<(), LearnError> {
         self.env.restart(epoch);
         Ok(())

@@ -26,5 +26,5 @@ pub use folder::RunFolder;
 pub use label::{Expert, InProcessParents, Labeller};
 pub use policy::{ActorCritic, Dist};
 pub use ppo::{Ppo, UpdateStats};
-pub use runner::{IterationReport, Runner, RunnerConfig, VecEnvironment};
+pub use runner::{Curricula, IterationReport, Runner, RunnerConfig, VecEnvironment};
 pub use storage::RolloutStorage;

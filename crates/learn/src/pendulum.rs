@@ -7,7 +7,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::checkpoint::EnvSpec;
 use crate::error::LearnError;
-use crate::runner::{EnvStepBuffers, SegmentStep, VecEnvironment};
+use crate::runner::{Curricula, EnvStepBuffers, SegmentStep, VecEnvironment};
 
 const MAX_SPEED: f32 = 8.0;
 const MAX_TORQUE: f32 = 2.0;
@@ -135,7 +135,9 @@ impl VecEnvironment for Pendulum {
         self.write_obs(out.obs);
         Ok(SegmentStep::Stepped(0))
     }
+}
 
+impl Curricula for Pendulum {
     fn restart(&mut self, epoch: u64) -> Result<(), LearnError> {
         self.rng = ChaCha8Rng::seed_from_u64(self.seed ^ epoch.wrapping_mul(0x9e37_79b9_7f4a_7c15));
         for i in 0..self.theta.len() {

@@ -34,7 +34,8 @@ pub struct EnvStepBuffers<'a> {
     pub truncated: &'a mut [u8],
 }
 
-/// A batch of `N` envs that reset themselves when an episode ends.
+/// A batch of `N` envs that reset themselves when an episode ends: what
+/// stepping needs. What outlives episodes is [`Curricula`].
 pub trait VecEnvironment {
     /// Envs `N`.
     fn num_envs(&self) -> usize;
@@ -44,19 +45,6 @@ pub trait VecEnvironment {
     fn observe(&mut self, obs: &mut [f32]) -> Result<(), LearnError>;
     /// Terrain (group) id of each env, which routes it to a parent.
     fn groups(&self, ids: &mut [u32]);
-    /// Starts a fresh episode in every env, seeded by `epoch` and the env's
-    /// own seed, keeping the state of [`VecEnvironment::state`]. The runner
-    /// calls it at each checkpoint, so that a run resumed from one
-    /// continues exactly as the run that wrote it.
-    fn restart(&mut self, epoch: u64) -> Result<(), LearnError>;
-    /// What outlives episodes (curricula, counters), for checkpoints.
-    fn state(&self) -> serde_json::Value;
-    /// Restores [`VecEnvironment::state`].
-    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), LearnError>;
-    /// Named scalars to log (e.g. per-terrain scores).
-    fn metrics(&self) -> Vec<(String, f64)>;
-    /// The headline score the progress bar shows.
-    fn score(&self) -> f64;
 
     /// Row ranges that step apart (one per sim actor): the runner acts on
     /// each as soon as its step is done, with no barrier across them. The
@@ -97,6 +85,25 @@ pub trait VecEnvironment {
     fn labeller(&mut self) -> Option<&mut dyn Labeller> {
         None
     }
+}
+
+/// What an env carries across episodes (curricula, counters): kept in
+/// checkpoints, kept through the restart at each, and reported as the
+/// figures of the training log.
+pub trait Curricula {
+    /// Starts a fresh episode in every env, seeded by `epoch` and the env's
+    /// own seed, keeping the state of [`Curricula::state`]. The runner
+    /// calls it at each checkpoint, so that a run resumed from one
+    /// continues exactly as the run that wrote it.
+    fn restart(&mut self, epoch: u64) -> Result<(), LearnError>;
+    /// What outlives episodes (curricula, counters), for checkpoints.
+    fn state(&self) -> serde_json::Value;
+    /// Restores [`Curricula::state`].
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), LearnError>;
+    /// Named scalars to log (e.g. per-terrain scores).
+    fn metrics(&self) -> Vec<(String, f64)>;
+    /// The headline score the progress bar shows.
+    fn score(&self) -> f64;
 }
 
 /// What [`VecEnvironment::wait_step`] reports.
@@ -227,7 +234,7 @@ struct RunnerState {
 }
 
 /// The training loop over one [`VecEnvironment`].
-pub struct Runner<E: VecEnvironment> {
+pub struct Runner<E: VecEnvironment + Curricula> {
     /// The envs.
     pub env: E,
     /// The student and its optimiser.
@@ -250,7 +257,7 @@ pub struct Runner<E: VecEnvironment> {
     state: RunnerState,
 }
 
-impl<E: VecEnvironment> Runner<E> {
+impl<E: VecEnvironment + Curricula> Runner<E> {
     /// A runner at iteration 0. Checks that the policy and every parent fit
     /// the envs' spec.
     pub fn new(
@@ -627,7 +634,8 @@ fn push_recent(q: &mut VecDeque<f64>, x: f64) {
 
 /// Runs `policy` on `env` for `steps` steps: the mean action when
 /// `deterministic`, else sampled with `seed`. Returns the mean per-step
-/// reward; the env keeps its own scores (read them with `metrics`). The env
+/// reward; the env keeps its own scores (read them with
+/// [`Curricula::metrics`]). The env
 /// must step as one segment (an env in this process).
 pub fn evaluate<E: VecEnvironment>(
     policy: &ActorCritic,

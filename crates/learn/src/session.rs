@@ -20,7 +20,7 @@ use crate::label::Expert;
 use crate::log::RunLog;
 use crate::policy::ActorCritic;
 use crate::ppo::Ppo;
-use crate::runner::{IterationReport, Runner, RunnerConfig, VecEnvironment};
+use crate::runner::{Curricula, IterationReport, Runner, RunnerConfig, VecEnvironment};
 
 /// Where a session writes and what it starts from.
 pub struct SessionPlan {
@@ -72,7 +72,7 @@ impl SessionPlan {
 }
 
 /// A runner ready to train, and the seconds already trained (resume).
-pub struct Session<E: VecEnvironment> {
+pub struct Session<E: VecEnvironment + Curricula> {
     /// The runner.
     pub runner: Runner<E>,
     elapsed0: f64,
@@ -109,7 +109,7 @@ fn style() -> ProgressStyle {
         .progress_chars("=> ")
 }
 
-impl<E: VecEnvironment> Session<E> {
+impl<E: VecEnvironment + Curricula> Session<E> {
     /// Builds the runner: a fresh student seeded by the job, or the
     /// checkpoint's weights, optimiser, RNG and env state.
     pub fn open(

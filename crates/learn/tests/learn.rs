@@ -4,7 +4,7 @@
 use pedigree_learn::checkpoint::{self, EnvSpec};
 use pedigree_learn::pendulum::{Pendulum, EPISODE_STEPS};
 use pedigree_learn::ppo::{loss_terms, Minibatch};
-use pedigree_learn::runner::{evaluate, VecEnvironment};
+use pedigree_learn::runner::{evaluate, Curricula, VecEnvironment};
 use pedigree_learn::{ActorCritic, LearnError, Ppo, RolloutStorage, Runner, RunnerConfig};
 use pedigree_proto::{Activation, BlendSchedule, LrSchedule, PolicyConfig, PpoConfig};
 use rand::{Rng, SeedableRng};

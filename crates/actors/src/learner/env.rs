@@ -16,7 +16,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::PortFactory;
-use pedigree_learn::runner::{EnvStepBuffers, SegmentStep, VecEnvironment};
+use pedigree_learn::runner::{Curricula, EnvStepBuffers, SegmentStep, VecEnvironment};
 use pedigree_learn::Labeller;
 use pedigree_learn::RunFolder;
 use pedigree_learn::{EnvSpec, LearnError, RolloutStorage};
@@ -411,7 +411,9 @@ impl VecEnvironment for IpcEnv {
         }
         Some(self)
     }
+}
 
+impl Curricula for IpcEnv {
     fn restart(&mut self, epoch: u64) -> Result<(), LearnError> {
         self.epoch = epoch;
         for i in 0..self.roster.members.len() {
