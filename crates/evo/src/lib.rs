@@ -13,7 +13,8 @@
 //! | [`ids`] | species, terrain and job ids |
 //! | [`records`] | terrains, species, edges, evaluations, jobs |
 //! | [`job`] | what a worker is asked to do, its progress, its scores |
-//! | [`selection`] | the evolutionary MDP: state, actions, the default policy, novelty, admission, ANNECS |
+//! | [`selection`] | the evolutionary MDP: state, actions, niches, the default policy |
+//! | [`pool`] | the terrain pool: minimal criterion, novelty, admission, ANNECS |
 //! | [`sweep`] | PG-1's transition sweep: its config and its policy |
 //! | [`run`] | a run as the manager opens it |
 
@@ -21,10 +22,14 @@ pub mod config;
 pub mod dag;
 pub mod ids;
 pub mod job;
+pub mod pool;
 pub mod records;
 pub mod run;
 pub mod selection;
 pub mod sweep;
+
+#[cfg(test)]
+mod fixtures;
 
 pub use config::EvolveConfig;
 pub use ids::{JobId, SpeciesId, TerrainId};

@@ -13,8 +13,8 @@ use pedigree_proto::{ScoreInterval, Verdict};
 use plotters::prelude::*;
 
 use pedigree_evo::ids::{SpeciesId, TerrainId};
+use pedigree_evo::pool::annecs;
 use pedigree_evo::records::{Job, JobState, Species, TerrainStatus};
-use pedigree_evo::selection::annecs;
 use pedigree_proto::commands::{Command as _, RecordArgs};
 use pedigree_runtime::snapshot::Snapshot;
 use pedigree_runtime::store::Store;

@@ -277,7 +277,7 @@ impl Manager {
         if candidates.is_empty() {
             return Ok(false);
         }
-        let verdict = selection::admit(
+        let verdict = pedigree_evo::pool::admit(
             &self.cfg,
             &self.view.terrains,
             &candidates,
