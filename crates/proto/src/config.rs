@@ -76,14 +76,21 @@ pub struct RobotConfig {
     pub action_scale: f32,
     /// Actions are clipped to ±this before use.
     pub action_clip: f32,
-    /// Default joint angles q0 by joint name, rad; joints not named get 0.
+    /// Default joint angles q0 by joint name, rad. Every actuated joint
+    /// needs one; with the embedded pup (`urdf` unset) the joints not named
+    /// keep [`RobotConfig::pup_stance`], and no other robot inherits it.
     pub default_joint_pos: BTreeMap<String, f32>,
+    /// Effort limits by joint name, N·m, for joints whose URDF has none
+    /// (or to override it); a joint with neither is an error.
+    pub effort_limits: BTreeMap<String, f32>,
     /// Height of the base above the terrain at spawn, m.
     pub spawn_height: f32,
 }
 
-impl Default for RobotConfig {
-    fn default() -> Self {
+impl RobotConfig {
+    /// The embedded pup's stance, rad by joint name (also in
+    /// `configs/robots/pup.toml`).
+    pub fn pup_stance() -> BTreeMap<String, f32> {
         let mut q0 = BTreeMap::new();
         for leg in ["fl", "fr", "rl", "rr"] {
             let abduction = if leg.ends_with('l') { 0.1 } else { -0.1 };
@@ -92,13 +99,32 @@ impl Default for RobotConfig {
             q0.insert(format!("{leg}_thigh"), thigh);
             q0.insert(format!("{leg}_calf"), -1.5);
         }
+        q0
+    }
+
+    /// The default pose asked for, by joint name: the config's own, over
+    /// the pup's stance when the robot is the embedded pup.
+    pub fn stance(&self) -> BTreeMap<String, f32> {
+        let mut q0 = if self.urdf.is_none() {
+            RobotConfig::pup_stance()
+        } else {
+            BTreeMap::new()
+        };
+        q0.extend(self.default_joint_pos.iter().map(|(k, v)| (k.clone(), *v)));
+        q0
+    }
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
         RobotConfig {
             urdf: None,
             kp: 40.0,
             kd: 1.0,
             action_scale: 0.25,
             action_clip: 10.0,
-            default_joint_pos: q0,
+            default_joint_pos: BTreeMap::new(),
+            effort_limits: BTreeMap::new(),
             spawn_height: 0.34,
         }
     }
@@ -322,6 +348,9 @@ impl EnvConfig {
         check_range("robot.spawn_height", r.spawn_height, 0.01, 5.0)?;
         for (name, q) in &r.default_joint_pos {
             check_range(&format!("robot.default_joint_pos.{name}"), *q, -6.3, 6.3)?;
+        }
+        for (name, e) in &r.effort_limits {
+            check_range(&format!("robot.effort_limits.{name}"), *e, 1e-3, 1e5)?;
         }
         let t = &self.task;
         check_range("task.episode_s", t.episode_s, 0.1, 3600.0)?;

@@ -13,13 +13,14 @@ pub enum SimError {
         /// What is wrong.
         message: String,
     },
-    /// The robot config does not fit the URDF.
-    #[error("robot config field `{field}`: {message}")]
+    /// The URDF and the robot config do not make a robot: every problem,
+    /// each naming its joint and, where one fixes it, its config field.
+    #[error("robot {}: {}", file.display(), problems.join("; "))]
     Robot {
-        /// Dotted config field at fault.
-        field: String,
-        /// What is wrong.
-        message: String,
+        /// The URDF.
+        file: std::path::PathBuf,
+        /// What is wrong, one entry per field.
+        problems: Vec<String>,
     },
     /// The config failed validation.
     #[error(transparent)]

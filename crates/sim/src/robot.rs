@@ -242,6 +242,9 @@ impl RobotModel {
             ));
         }
 
+        // Every problem of the URDF and the config is collected, so one run
+        // names them all.
+        let mut problems: Vec<String> = Vec::new();
         let mut joints = Vec::new();
         let mut joint_index = Vec::new();
         for (k, j) in template.joints.iter().enumerate() {
@@ -251,10 +254,11 @@ impl RobotModel {
                 | rapier3d_urdf::urdf_rs::JointType::Continuous => {}
                 rapier3d_urdf::urdf_rs::JointType::Fixed => continue,
                 ref other => {
-                    return Err(urdf_err(format!(
+                    problems.push(format!(
                         "joint `{}` has type {other:?}; only revolute, continuous and fixed joints are supported",
                         u.name
-                    )))
+                    ));
+                    continue;
                 }
             }
             let continuous = matches!(u.joint_type, rapier3d_urdf::urdf_rs::JointType::Continuous);
@@ -263,18 +267,21 @@ impl RobotModel {
             } else {
                 (u.limit.lower as f32, u.limit.upper as f32)
             };
-            let effort = u.limit.effort as f32;
+            let effort = match cfg.effort_limits.get(&u.name) {
+                Some(&e) => e,
+                None => u.limit.effort as f32,
+            };
             if effort.is_nan() || effort <= 0.0 {
-                return Err(urdf_err(format!(
-                    "joint `{}` has effort limit {effort}; a positive <limit effort> is required",
-                    u.name
-                )));
+                problems.push(format!(
+                    "joint `{}` has effort limit {effort}: give it a positive <limit effort> or `robot.effort_limits.{} = <N·m>` in the config",
+                    u.name, u.name
+                ));
             }
             if !continuous && (lower.is_nan() || upper.is_nan() || lower >= upper) {
-                return Err(urdf_err(format!(
+                problems.push(format!(
                     "joint `{}` has lower limit {lower} ≥ upper limit {upper}",
                     u.name
-                )));
+                ));
             }
             joints.push(JointSpec {
                 name: u.name.clone(),
@@ -285,31 +292,56 @@ impl RobotModel {
             });
             joint_index.push(k);
         }
-        if joints.is_empty() {
+        if joints.is_empty() && problems.is_empty() {
             return Err(urdf_err("has no revolute joints to actuate".into()));
         }
-        for (name, &q0) in &cfg.default_joint_pos {
-            let Some(spec) = joints.iter_mut().find(|j| &j.name == name) else {
-                let names: Vec<_> = joints.iter().map(|j| j.name.as_str()).collect();
-                return Err(SimError::Robot {
-                    field: format!("robot.default_joint_pos.{name}"),
-                    message: format!(
-                        "no such joint in {}; joints: {}",
-                        file.display(),
-                        names.join(", ")
-                    ),
-                });
+        let names: Vec<&str> = joints.iter().map(|j| j.name.as_str()).collect();
+        for name in cfg.effort_limits.keys() {
+            if !names.contains(&name.as_str()) {
+                problems.push(format!(
+                    "`robot.effort_limits.{name}`: no such joint; joints: {}",
+                    names.join(", ")
+                ));
+            }
+        }
+        let stance = cfg.stance();
+        for name in stance.keys() {
+            if !names.contains(&name.as_str()) {
+                problems.push(format!(
+                    "`robot.default_joint_pos.{name}`: no such joint; joints: {}",
+                    names.join(", ")
+                ));
+            }
+        }
+        let unposed: Vec<&str> = names
+            .iter()
+            .copied()
+            .filter(|n| !stance.contains_key(*n))
+            .collect();
+        if !unposed.is_empty() {
+            problems.push(format!(
+                "`robot.default_joint_pos` has no angle for joint(s) {} (every actuated joint needs one; e.g. `{} = 0.0` under [robot.default_joint_pos])",
+                unposed.join(", "),
+                unposed[0]
+            ));
+        }
+        for spec in &mut joints {
+            let Some(&q0) = stance.get(&spec.name) else {
+                continue;
             };
             if q0 < spec.lower || q0 > spec.upper {
-                return Err(SimError::Robot {
-                    field: format!("robot.default_joint_pos.{name}"),
-                    message: format!(
-                        "{q0} is outside the joint's limits [{}, {}]",
-                        spec.lower, spec.upper
-                    ),
-                });
+                problems.push(format!(
+                    "`robot.default_joint_pos.{}`: {q0} is outside the joint's limits [{}, {}]",
+                    spec.name, spec.lower, spec.upper
+                ));
             }
             spec.default_pos = q0;
+        }
+        if !problems.is_empty() {
+            return Err(SimError::Robot {
+                file: file.to_path_buf(),
+                problems,
+            });
         }
 
         let mass = urdf
@@ -695,6 +727,82 @@ mod tests {
         cfg.default_joint_pos.insert("tail".into(), 0.0);
         let e = RobotModel::load(&cfg, 1.0).unwrap_err().to_string();
         assert!(e.contains("robot.default_joint_pos.tail"), "{e}");
+    }
+
+    /// A base and two legs; `knee_effort` is the second joint's limit.
+    fn two_legs(knee_effort: &str) -> String {
+        let link = |name: &str| {
+            format!("<link name='{name}'><inertial><mass value='1'/><inertia ixx='0.01' iyy='0.01' izz='0.01' ixy='0' ixz='0' iyz='0'/></inertial><collision><geometry><box size='0.1 0.1 0.1'/></geometry></collision></link>")
+        };
+        let joint = |name: &str, child: &str, effort: &str| {
+            format!("<joint name='{name}' type='revolute'><parent link='base'/><child link='{child}'/><axis xyz='0 1 0'/><limit lower='-1' upper='1' effort='{effort}' velocity='10'/></joint>")
+        };
+        format!(
+            "<robot name='two'>{}{}{}{}{}</robot>",
+            link("base"),
+            link("a"),
+            link("b"),
+            joint("hip", "a", "5"),
+            joint("knee", "b", knee_effort)
+        )
+    }
+
+    fn load_two(text: &str, cfg: &RobotConfig) -> Result<RobotModel, SimError> {
+        RobotModel::from_urdf_str(text, Path::new("two.urdf"), Path::new("."), cfg, 1.0)
+    }
+
+    #[test]
+    fn another_robot_inherits_no_pup_stance_and_every_problem_is_named_at_once() {
+        let cfg = RobotConfig {
+            urdf: Some("two.urdf".into()),
+            ..RobotConfig::default()
+        };
+        let e = load_two(&two_legs("0"), &cfg).err().unwrap().to_string();
+        for part in [
+            "two.urdf",
+            "joint `knee` has effort limit 0",
+            "robot.effort_limits.knee",
+            "no angle for joint(s) hip, knee",
+        ] {
+            assert!(e.contains(part), "missing {part:?} in: {e}");
+        }
+        assert!(!e.contains("fl_calf"), "the pup's joints leak: {e}");
+        let mut fixed = cfg.clone();
+        fixed.effort_limits.insert("knee".into(), 7.0);
+        fixed.default_joint_pos.insert("hip".into(), 0.2);
+        fixed.default_joint_pos.insert("knee".into(), 2.0);
+        fixed.default_joint_pos.insert("tail".into(), 0.0);
+        let e = load_two(&two_legs("0"), &fixed).err().unwrap().to_string();
+        assert!(
+            e.contains("`robot.default_joint_pos.tail`: no such joint; joints: hip, knee")
+                && e.contains(
+                    "`robot.default_joint_pos.knee`: 2 is outside the joint's limits [-1, 1]"
+                ),
+            "{e}"
+        );
+        fixed.default_joint_pos.remove("tail");
+        fixed.default_joint_pos.insert("knee".into(), -0.4);
+        let m = load_two(&two_legs("0"), &fixed).unwrap();
+        let efforts: Vec<f32> = m.joints.iter().map(|j| j.effort).collect();
+        assert_eq!(efforts, [5.0, 7.0], "the config supplies the missing limit");
+        assert_eq!(m.joints[1].default_pos, -0.4);
+    }
+
+    #[test]
+    fn the_embedded_pup_keeps_its_stance_for_joints_not_named() {
+        let mut cfg = RobotConfig::default();
+        cfg.default_joint_pos.insert("fl_calf".into(), -1.4);
+        let m = RobotModel::load(&cfg, 1.0).unwrap();
+        let q0 = |name: &str| {
+            m.joints
+                .iter()
+                .find(|j| j.name == name)
+                .unwrap()
+                .default_pos
+        };
+        assert_eq!(q0("fl_calf"), -1.4);
+        assert_eq!(q0("fr_calf"), -1.5);
+        assert_eq!(q0("rl_thigh"), 1.0);
     }
 
     #[test]
