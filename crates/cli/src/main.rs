@@ -9,6 +9,7 @@ mod eval;
 mod evo_cmd;
 mod graph;
 mod record;
+mod robot_cmd;
 mod rollout;
 mod sim_env;
 mod terrain_cmd;
@@ -49,6 +50,11 @@ enum Command {
     Status(evo_cmd::StatusArgs),
     /// A run's pedigree as DOT, JSON or SVG.
     Tree(evo_cmd::TreeArgs),
+    /// Robot tools: `robot check` lists a robot and tries whether it stands.
+    Robot {
+        #[command(subcommand)]
+        command: RobotCommand,
+    },
     /// Terrain tools.
     Terrain {
         #[command(subcommand)]
@@ -86,6 +92,15 @@ enum Command {
         #[command(subcommand)]
         command: graph::IpcCommand,
     },
+}
+
+#[derive(Subcommand)]
+enum RobotCommand {
+    /// Load the robot of an env config, list its joints, limits, masses and
+    /// feet, and hold its default pose on flat ground: base height, tilt,
+    /// joint errors, contacts, early endings, a verdict and the likely fix.
+    /// Exits non-zero when it does not stand.
+    Check(robot_cmd::CheckArgs),
 }
 
 #[derive(Subcommand)]
@@ -180,6 +195,9 @@ pub fn parse_joint_model(s: &str) -> Result<JointModel, String> {
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
+        Command::Robot {
+            command: RobotCommand::Check(args),
+        } => robot_cmd::check(&args),
         Command::Terrain {
             command:
                 TerrainCommand::Render {

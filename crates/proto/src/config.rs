@@ -27,6 +27,23 @@ pub enum JointModel {
     Multibody,
 }
 
+/// How a mesh in a URDF `<collision>` becomes a collision shape.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum MeshCollision {
+    /// Its convex hull: one convex shape, cheap against the terrain.
+    #[default]
+    ConvexHull,
+    /// A convex decomposition (V-HACD): closer to a concave mesh, slower to
+    /// load and to collide.
+    ConvexDecomposition,
+    /// Its oriented bounding box.
+    Box,
+    /// The triangles as they are: exact, and the slowest against a
+    /// heightfield.
+    TriMesh,
+}
+
 /// Physics stepping.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -83,6 +100,9 @@ pub struct RobotConfig {
     /// Effort limits by joint name, N·m, for joints whose URDF has none
     /// (or to override it); a joint with neither is an error.
     pub effort_limits: BTreeMap<String, f32>,
+    /// How meshes in `<collision>` elements become collision shapes (STL,
+    /// OBJ and Collada files, relative to the URDF; `scale` honoured).
+    pub mesh_collision: MeshCollision,
     /// Height of the base above the terrain at spawn, m.
     pub spawn_height: f32,
 }
@@ -125,6 +145,7 @@ impl Default for RobotConfig {
             action_clip: 10.0,
             default_joint_pos: BTreeMap::new(),
             effort_limits: BTreeMap::new(),
+            mesh_collision: MeshCollision::ConvexHull,
             spawn_height: 0.34,
         }
     }

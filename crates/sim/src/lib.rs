@@ -12,6 +12,7 @@ pub mod ladder;
 pub mod render;
 pub mod robot;
 pub mod score;
+pub mod stand;
 pub mod terrain;
 pub mod vec_env;
 
@@ -21,5 +22,6 @@ pub use error::SimError;
 pub use ladder::{BatchPolicy, LadderPlan, SaturateScore};
 pub use robot::{LinkVisuals, RobotHandles, RobotModel, Visual, VisualShape};
 pub use score::{EpisodeOutcome, LadderScore, RungPoint};
+pub use stand::{stand_check, StandReport, StandVerdict};
 pub use terrain::{generate, HeightMap};
 pub use vec_env::{StepBuffers, StepOutputs, StepSummary, TerrainScore, VecEnv};

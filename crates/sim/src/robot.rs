@@ -7,7 +7,7 @@
 
 use std::path::{Path, PathBuf};
 
-use pedigree_proto::{JointModel, RobotConfig};
+use pedigree_proto::{JointModel, MeshCollision, RobotConfig};
 use rapier3d::prelude::*;
 use rapier3d_urdf::{UrdfLoaderOptions, UrdfMultibodyOptions, UrdfRobot};
 
@@ -170,6 +170,7 @@ pub struct RobotModel {
     pub mass: f32,
     /// Every link's visuals, in template (= body) order.
     pub links: Vec<LinkVisuals>,
+    link_masses: Vec<f32>,
     /// The config it was built with.
     pub config: RobotConfig,
 }
@@ -214,6 +215,12 @@ impl RobotModel {
                     InteractionTestMode::And,
                 )),
             rigid_body_blueprint: RigidBodyBuilder::dynamic().can_sleep(false),
+            mesh_converter: Some(match cfg.mesh_collision {
+                MeshCollision::ConvexHull => MeshConverter::ConvexHull,
+                MeshCollision::ConvexDecomposition => MeshConverter::ConvexDecomposition,
+                MeshCollision::Box => MeshConverter::Obb,
+                MeshCollision::TriMesh => MeshConverter::TriMesh,
+            }),
             ..UrdfLoaderOptions::default()
         };
         let (template, urdf) = UrdfRobot::from_str(text, options, mesh_dir)
@@ -245,6 +252,7 @@ impl RobotModel {
         // Every problem of the URDF and the config is collected, so one run
         // names them all.
         let mut problems: Vec<String> = Vec::new();
+        let mut no_effort: Vec<String> = Vec::new();
         let mut joints = Vec::new();
         let mut joint_index = Vec::new();
         for (k, j) in template.joints.iter().enumerate() {
@@ -272,10 +280,7 @@ impl RobotModel {
                 None => u.limit.effort as f32,
             };
             if effort.is_nan() || effort <= 0.0 {
-                problems.push(format!(
-                    "joint `{}` has effort limit {effort}: give it a positive <limit effort> or `robot.effort_limits.{} = <N·m>` in the config",
-                    u.name, u.name
-                ));
+                no_effort.push(u.name.clone());
             }
             if !continuous && (lower.is_nan() || upper.is_nan() || lower >= upper) {
                 problems.push(format!(
@@ -291,6 +296,12 @@ impl RobotModel {
                 default_pos: 0.0,
             });
             joint_index.push(k);
+        }
+        if let Some(first) = no_effort.first() {
+            problems.push(format!(
+                "joint(s) {} have no positive <limit effort>: give them one in the URDF or under [robot.effort_limits] in the config (e.g. `{first} = 20.0`, N·m)",
+                no_effort.join(", ")
+            ));
         }
         if joints.is_empty() && problems.is_empty() {
             return Err(urdf_err("has no revolute joints to actuate".into()));
@@ -354,8 +365,14 @@ impl RobotModel {
             .iter()
             .map(|l| visuals_of(&urdf.links[l.urdf_link_index]))
             .collect();
+        let link_masses = template
+            .links
+            .iter()
+            .map(|l| urdf.links[l.urdf_link_index].inertial.mass.value as f32)
+            .collect();
         let mut model = RobotModel {
             links,
+            link_masses,
             template,
             joints,
             joint_index,
@@ -376,6 +393,45 @@ impl RobotModel {
     /// Number of actuated joints.
     pub fn num_joints(&self) -> usize {
         self.joints.len()
+    }
+
+    /// Links (template order) with at least one collision shape.
+    pub fn colliding_links(&self) -> Vec<usize> {
+        (0..self.template.links.len())
+            .filter(|&i| !self.template.links[i].colliders.is_empty())
+            .collect()
+    }
+
+    /// The likely feet: colliding links at the ends of the kinematic tree
+    /// (the parent of no joint) whose frames are the lowest in the default
+    /// stance (within 5 cm of the lowest), so a leaf sensor or shoulder
+    /// mount high on the body is not taken for one.
+    pub fn feet(&self) -> Vec<usize> {
+        let mut is_parent = vec![false; self.template.links.len()];
+        for j in &self.template.joints {
+            is_parent[j.link1] = true;
+        }
+        let leaves: Vec<usize> = self
+            .colliding_links()
+            .into_iter()
+            .filter(|&i| !is_parent[i])
+            .collect();
+        let z = |i: usize| self.stance[i].translation.z;
+        let lowest = leaves.iter().map(|&i| z(i)).fold(f32::INFINITY, f32::min);
+        leaves
+            .into_iter()
+            .filter(|&i| z(i) <= lowest + 0.05)
+            .collect()
+    }
+
+    /// URDF name of link `i` (template order).
+    pub fn link_name(&self, i: usize) -> &str {
+        &self.links[i].name
+    }
+
+    /// Mass of link `i` (template order), kg.
+    pub fn link_mass(&self, i: usize) -> f32 {
+        self.link_masses[i]
     }
 
     /// Link poses relative to the root with every actuated joint at q0
@@ -760,8 +816,8 @@ mod tests {
         let e = load_two(&two_legs("0"), &cfg).err().unwrap().to_string();
         for part in [
             "two.urdf",
-            "joint `knee` has effort limit 0",
-            "robot.effort_limits.knee",
+            "joint(s) knee have no positive <limit effort>",
+            "[robot.effort_limits]",
             "no angle for joint(s) hip, knee",
         ] {
             assert!(e.contains(part), "missing {part:?} in: {e}");
