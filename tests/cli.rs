@@ -2,7 +2,7 @@
 
 mod common;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use common::*;
@@ -305,6 +305,19 @@ print(n)
             .arg(&other),
     );
     assert!(err.contains("spec.obs_dim"), "{err}");
+    // So is another robot of the same shape (twelve joints): the A1.
+    let a1 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../configs/robots/a1.toml");
+    let err = fail(
+        pedigree()
+            .arg("eval")
+            .arg(&parent)
+            .args(["--terrains", "flat:0", "--env"])
+            .arg(&a1),
+    );
+    assert!(
+        err.contains("spec.layout_hash") && err.contains("another robot"),
+        "{err}"
+    );
 }
 
 #[test]

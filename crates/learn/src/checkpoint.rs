@@ -408,7 +408,10 @@ pub fn load(path: &Path, spec: &EnvSpec, device: Device) -> Result<Loaded, Learn
         return Err(mismatch(
             "spec.layout_hash",
             format!("{:?}", spec.layout_hash),
-            format!("{:?}", m.spec.layout_hash),
+            format!(
+                "{:?} (another robot, or another observation layout: the hash covers the robot's joint names since layout v2, so checkpoints written before are refused too)",
+                m.spec.layout_hash
+            ),
         ));
     }
     let dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();

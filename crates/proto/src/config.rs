@@ -426,10 +426,12 @@ impl EnvConfig {
         Ok(())
     }
 
-    /// The observation layout of this config for a robot with `num_joints`.
-    pub fn obs_layout(&self, num_joints: usize) -> ObsLayout {
+    /// The observation layout of this config for a robot whose actuated
+    /// joints are `joint_names`, in action order.
+    pub fn obs_layout<S: AsRef<str>>(&self, joint_names: &[S]) -> ObsLayout {
         ObsLayout {
-            num_joints,
+            num_joints: joint_names.len(),
+            robot: crate::obs::robot_fingerprint(joint_names),
             scan_nx: self.obs.scan_nx,
             scan_ny: self.obs.scan_ny,
             scan_spacing_mm: (self.obs.scan_spacing * 1000.0).round() as u32,

@@ -14,13 +14,16 @@
 //! | height_scan      | nx·ny     | 5     | base height − 0.3 − terrain height, clipped to ±1 m, row-major (x outer) in the yaw frame |
 //!
 //! Observed value = raw value × scale. The hash covers the version, every
-//! field's name, length and scale, and the scan grid, so any change to the
-//! order or content changes it.
+//! field's name, length and scale, the scan grid and the robot (its
+//! actuated joints' names in order), so any change to the order or content
+//! changes it, and a policy of one robot is refused on another with the
+//! same joint count.
 
 use serde::{Deserialize, Serialize};
 
-/// Bumped whenever the meaning of a field changes without its shape changing.
-pub const OBS_LAYOUT_VERSION: u32 = 1;
+/// Bumped whenever the meaning of a field changes without its shape
+/// changing. 2: the hash covers the robot's joint names.
+pub const OBS_LAYOUT_VERSION: u32 = 2;
 
 /// One named slice of the observation.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -46,6 +49,19 @@ pub struct ObsLayout {
     pub scan_ny: usize,
     /// Spacing of the scan grid in millimetres (an integer, so it hashes exactly).
     pub scan_spacing_mm: u32,
+    /// The robot: [`robot_fingerprint`] of its actuated joints' names.
+    pub robot: u64,
+}
+
+/// FNV-1a of the joint names in order, each ended by a newline: which
+/// robot (and which joint is which action) a layout is for.
+pub fn robot_fingerprint<S: AsRef<str>>(joint_names: &[S]) -> u64 {
+    let mut text = String::new();
+    for n in joint_names {
+        text.push_str(n.as_ref());
+        text.push('\n');
+    }
+    fnv1a64(text.as_bytes())
 }
 
 /// Raw-to-observed scales, one per field kind (documented in the module table).
@@ -114,8 +130,8 @@ impl ObsLayout {
     /// The canonical text the hash is taken of.
     pub fn describe(&self) -> String {
         let mut s = format!(
-            "pedigree-obs v{OBS_LAYOUT_VERSION}; scan {}x{} @{}mm;",
-            self.scan_nx, self.scan_ny, self.scan_spacing_mm
+            "pedigree-obs v{OBS_LAYOUT_VERSION}; robot {:016x}; scan {}x{} @{}mm;",
+            self.robot, self.scan_nx, self.scan_ny, self.scan_spacing_mm
         );
         for f in self.fields() {
             s.push_str(&format!(" {}[{}]x{};", f.name, f.len, f.scale));
@@ -150,6 +166,7 @@ mod tests {
             scan_nx: 11,
             scan_ny: 11,
             scan_spacing_mm: 150,
+            robot: robot_fingerprint(&["fl_hip", "fl_thigh", "fl_calf"]),
         }
     }
 
@@ -189,6 +206,18 @@ mod tests {
         let mut c = a;
         c.scan_spacing_mm = 100;
         assert_ne!(a.hash(), c.hash());
+        // Another robot with as many joints, or the same joints reordered.
+        let mut d = a;
+        d.robot = robot_fingerprint(&["FR_hip_joint", "FR_upper_joint", "FR_lower_joint"]);
+        assert_ne!(a.hash(), d.hash());
+        assert_ne!(
+            robot_fingerprint(&["a", "b"]),
+            robot_fingerprint(&["b", "a"])
+        );
+        assert_ne!(
+            robot_fingerprint(&["ab", "c"]),
+            robot_fingerprint(&["a", "bc"])
+        );
         // FNV-1a reference values.
         assert_eq!(fnv1a64(b""), 0xcbf29ce484222325);
         assert_eq!(fnv1a64(b"a"), 0xaf63dc4c8601ec8c);

@@ -160,7 +160,7 @@ impl PupEnv {
         );
         let robot = model.spawn(&mut world, cfg.physics.joint_model, Pose::IDENTITY);
         let n = model.num_joints();
-        let layout = cfg.obs_layout(n);
+        let layout = cfg.obs_layout(&model.joint_names());
         let mut env = PupEnv {
             world,
             robot,

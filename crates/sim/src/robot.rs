@@ -395,6 +395,11 @@ impl RobotModel {
         self.joints.len()
     }
 
+    /// Names of the actuated joints, in action order.
+    pub fn joint_names(&self) -> Vec<&str> {
+        self.joints.iter().map(|j| j.name.as_str()).collect()
+    }
+
     /// Links (template order) with at least one collision shape.
     pub fn colliding_links(&self) -> Vec<usize> {
         (0..self.template.links.len())

@@ -131,7 +131,7 @@ impl VecEnv {
     pub fn layout_of(cfg: &EnvConfig) -> Result<ObsLayout, SimError> {
         cfg.validate().map_err(|e| e.in_file("<config>"))?;
         let model = RobotModel::load(&cfg.robot, cfg.physics.friction)?;
-        Ok(cfg.obs_layout(model.num_joints()))
+        Ok(cfg.obs_layout(&model.joint_names()))
     }
 
     /// As [`VecEnv::new`] with an already loaded robot.
@@ -158,7 +158,7 @@ impl VecEnv {
                 )
             })
             .collect();
-        let layout = cfg.obs_layout(model.num_joints());
+        let layout = cfg.obs_layout(&model.joint_names());
         Ok(VecEnv {
             envs,
             seeds,

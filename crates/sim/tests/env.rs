@@ -3,7 +3,7 @@
 mod common;
 
 use common::{config, noise, Rollout};
-use pedigree_proto::JointModel;
+use pedigree_proto::{JointModel, RobotConfig};
 
 #[test]
 fn pup_stands_still_under_zero_action_with_both_joint_models() {
@@ -169,7 +169,13 @@ fn observation_follows_the_documented_layout() {
         .all(|h| (h - expected_scan).abs() < 1e-4));
     assert_eq!(
         layout.hash(),
-        config(&["rough:1"], 3).obs_layout(12).hash(),
+        config(&["rough:1"], 3)
+            .obs_layout(
+                &pedigree_sim::RobotModel::load(&RobotConfig::default(), 1.0)
+                    .unwrap()
+                    .joint_names()
+            )
+            .hash(),
         "terrain does not change the layout"
     );
 }
