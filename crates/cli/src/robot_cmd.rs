@@ -74,6 +74,7 @@ pub fn check(args: &CheckArgs) -> Result<()> {
             );
         }
         let feet = model.feet();
+        let knees = model.kneeling_links();
         println!("\n{:<24} {:>8}  collides", "link", "mass kg");
         for l in model.colliding_links() {
             println!(
@@ -84,6 +85,8 @@ pub fn check(args: &CheckArgs) -> Result<()> {
                     "base"
                 } else if feet.contains(&l) {
                     "foot"
+                } else if knees.contains(&l) && cfg.task.min_link_height > 0.0 {
+                    "its frame within task.min_link_height of the ground ends an episode"
                 } else {
                     "yes"
                 }
@@ -99,8 +102,8 @@ pub fn check(args: &CheckArgs) -> Result<()> {
             r.start_height, r.min_height, r.end_height, r.max_tilt_deg
         );
         println!(
-            "  largest joint error at the end {:.3} rad (`{}`); {} early ending(s), {} non-finite reset(s)",
-            r.max_joint_error.1, r.max_joint_error.0, r.terminations, r.nan_resets
+            "  largest joint error at the end {:.3} rad (`{}`); {} early ending(s) ({} on a knee), {} non-finite reset(s)",
+            r.max_joint_error.1, r.max_joint_error.0, r.terminations, r.knee_endings, r.nan_resets
         );
         for c in &r.contacts {
             println!(
@@ -112,8 +115,7 @@ pub fn check(args: &CheckArgs) -> Result<()> {
         }
         if !r.kneeling.is_empty() {
             println!(
-                "  resting on the ground (frame within {} m): {}",
-                pedigree_sim::stand::KNEEL_CLEARANCE,
+                "  knees on the ground (their frames): {}",
                 r.kneeling.join(", ")
             );
         }

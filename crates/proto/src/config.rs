@@ -227,6 +227,10 @@ pub struct TaskConfig {
     pub episode_s: f32,
     /// Terminate when the base tilts past this angle, degrees.
     pub max_tilt_deg: f32,
+    /// Terminate when the frame of a link that is neither the base nor a
+    /// foot (a knee, a hip) comes this close to the ground, m: a robot
+    /// resting on its knees ends its episode. 0 turns it off.
+    pub min_link_height: f32,
     /// Treat curriculum.
     pub curriculum: CurriculumConfig,
     /// Reward weights.
@@ -238,6 +242,7 @@ impl Default for TaskConfig {
         TaskConfig {
             episode_s: 20.0,
             max_tilt_deg: 60.0,
+            min_link_height: 0.05,
             curriculum: CurriculumConfig::default(),
             reward: RewardWeights::default(),
         }
@@ -376,6 +381,7 @@ impl EnvConfig {
         let t = &self.task;
         check_range("task.episode_s", t.episode_s, 0.1, 3600.0)?;
         check_range("task.max_tilt_deg", t.max_tilt_deg, 1.0, 180.0)?;
+        check_range("task.min_link_height", t.min_link_height, 0.0, 1.0)?;
         let c = &t.curriculum;
         check_range("task.curriculum.d_min", c.d_min, 0.0, 1e3)?;
         check_range("task.curriculum.d_max", c.d_max, c.d_min, 1e3)?;

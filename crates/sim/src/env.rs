@@ -51,7 +51,8 @@ impl RewardTerms {
 pub struct StepInfo {
     /// The reward.
     pub reward: f32,
-    /// The episode terminated (fall, base contact, off the map, non-finite state).
+    /// The episode terminated (fall, base contact, a knee down, off the
+    /// map, non-finite state).
     pub done: bool,
     /// The episode hit its time limit (not a termination).
     pub truncated: bool,
@@ -59,6 +60,10 @@ pub struct StepInfo {
     pub fetched: bool,
     /// The state went non-finite; the env was reset.
     pub nan_reset: bool,
+    /// The episode ended because this link's frame (a knee: neither the
+    /// base nor a foot; model order) came within `task.min_link_height` of
+    /// the ground.
+    pub knelt: Option<usize>,
     /// The weighted reward terms.
     pub terms: RewardTerms,
 }
@@ -128,6 +133,9 @@ pub struct PupEnv {
     state: State,
     stats: EnvStats,
     cos_max_tilt: f32,
+    /// Bodies (model order) whose frame must stay `task.min_link_height`
+    /// above the ground.
+    kneeling_links: Vec<usize>,
 }
 
 impl PupEnv {
@@ -184,6 +192,11 @@ impl PupEnv {
             },
             stats: EnvStats::default(),
             cos_max_tilt: cfg.task.max_tilt_deg.to_radians().cos(),
+            kneeling_links: if cfg.task.min_link_height > 0.0 {
+                model.kneeling_links()
+            } else {
+                Vec::new()
+            },
             model,
             cfg,
         };
@@ -509,7 +522,12 @@ impl PupEnv {
         let tilted = -gravity.z < self.cos_max_tilt;
         let off_map = self.state.pos.x.abs() > half || self.state.pos.y.abs() > half;
         let fell = self.state.pos.z < self.map.height_at(self.state.pos.x, self.state.pos.y) - 0.5;
-        info.done = base_contact || tilted || off_map || fell;
+        let clearance = self.cfg.task.min_link_height;
+        info.knelt = self.kneeling_links.iter().copied().find(|&l| {
+            let t = self.world.bodies[self.robot.bodies[l]].translation();
+            t.z - self.map.height_at(t.x, t.y) < clearance
+        });
+        info.done = base_contact || tilted || off_map || fell || info.knelt.is_some();
         info.truncated = !info.done && self.step_in_episode >= self.episode_steps;
         if info.done {
             terms.termination = -self.cfg.task.reward.termination;

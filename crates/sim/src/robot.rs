@@ -429,6 +429,17 @@ impl RobotModel {
             .collect()
     }
 
+    /// Links whose frame near the ground ends an episode
+    /// (`task.min_link_height`): those with a collision shape that are
+    /// neither the base nor a foot.
+    pub fn kneeling_links(&self) -> Vec<usize> {
+        let feet = self.feet();
+        self.colliding_links()
+            .into_iter()
+            .filter(|&i| i != self.root_link && !feet.contains(&i))
+            .collect()
+    }
+
     /// URDF name of link `i` (template order).
     pub fn link_name(&self, i: usize) -> &str {
         &self.links[i].name

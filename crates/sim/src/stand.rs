@@ -24,16 +24,19 @@ pub struct StandReport {
     pub max_tilt_deg: f32,
     /// Largest |q − q0| at the end, rad, and its joint.
     pub max_joint_error: (String, f32),
-    /// Episodes that ended early (fall, tilt, base contact) and resets for
-    /// a non-finite state.
+    /// Episodes that ended early (fall, tilt, base contact, a knee down)
+    /// and resets for a non-finite state.
     pub terminations: u64,
+    /// Of those, endings for a knee down (`task.min_link_height`).
+    pub knee_endings: u64,
     /// Of those, resets for a non-finite state.
     pub nan_resets: u64,
     /// Every link that touched the ground, with the fraction of steps it
     /// did and whether it is a likely foot.
     pub contacts: Vec<LinkContact>,
-    /// Links, not feet, whose frame (a knee, a hip) was within
-    /// [`KNEEL_CLEARANCE`] of the ground for most of the check.
+    /// Links, not feet, whose frame (a knee, a hip) came within the
+    /// clearance (`task.min_link_height`, else [`KNEEL_CLEARANCE`]) of the
+    /// ground and ended an episode, or stayed there most of the check.
     pub kneeling: Vec<String>,
     /// The verdict.
     pub verdict: StandVerdict,
@@ -62,12 +65,11 @@ pub enum StandVerdict {
     /// No early ending, only feet on the ground, the base at least half
     /// its start height.
     Stands,
-    /// No early ending, but the frame of a link that is not a foot (a
-    /// knee) rests on the ground, or the base sank below half its start
-    /// height.
+    /// No fall, but the frame of a link that is not a foot (a knee) came
+    /// down to the ground, or the base sank below half its start height.
     Kneels,
-    /// The episode ended early: it fell, tilted over or touched down with
-    /// its base.
+    /// An episode ended early other than on a knee: it fell, tilted over
+    /// or touched down with its base.
     Falls,
 }
 
@@ -91,6 +93,7 @@ pub fn stand_check(cfg: &EnvConfig, seconds: f32) -> Result<StandReport, SimErro
     // Only a fall may end the episode, not its time limit.
     cfg.task.episode_s = cfg.task.episode_s.max(seconds + 1.0);
     let physics = cfg.physics.clone();
+    let env_cfg_clearance = cfg.task.min_link_height;
     let mut vec = VecEnv::new(cfg)?;
     let model = vec.robot().clone();
     let steps = (seconds / (physics.dt * physics.decimation as f32))
@@ -108,8 +111,12 @@ pub fn stand_check(cfg: &EnvConfig, seconds: f32) -> Result<StandReport, SimErro
         p[2] - env.map().height_at(p[0], p[1])
     };
     let start_height = height(env);
-    let (mut min_height, mut max_tilt, mut terminations, mut nan_resets) =
-        (start_height, 0.0f32, 0u64, 0u64);
+    let (mut min_height, mut max_tilt, mut terminations, mut nan_resets, mut knee_endings) =
+        (start_height, 0.0f32, 0u64, 0u64, 0u64);
+    let clearance = match env_cfg_clearance {
+        c if c > 0.0 => c,
+        _ => KNEEL_CLEARANCE,
+    };
     for _ in 0..steps {
         let info = env.step(&action, &mut obs);
         if info.done || info.nan_reset {
@@ -118,11 +125,15 @@ pub fn stand_check(cfg: &EnvConfig, seconds: f32) -> Result<StandReport, SimErro
         if info.nan_reset {
             nan_resets += 1;
         }
+        if let Some(l) = info.knelt {
+            knee_endings += 1;
+            low[l] += 1;
+        }
         min_height = min_height.min(height(env));
         let poses = env.link_poses();
         for (l, p) in poses.iter().enumerate() {
             let above = p[2] - env.map().height_at(p[0], p[1]);
-            if l != root && !feet.contains(&l) && above < KNEEL_CLEARANCE {
+            if l != root && !feet.contains(&l) && above < clearance {
                 low[l] += 1;
             }
         }
@@ -155,12 +166,12 @@ pub fn stand_check(cfg: &EnvConfig, seconds: f32) -> Result<StandReport, SimErro
     let kneeling: Vec<String> = low
         .iter()
         .enumerate()
-        .filter(|(_, &n)| 2 * n > steps)
+        .filter(|(_, &n)| n > 0 && (knee_endings > 0 || 2 * n > steps))
         .map(|(l, _)| model.link_name(l).to_string())
         .collect();
-    let verdict = if terminations > 0 {
+    let verdict = if terminations > knee_endings {
         StandVerdict::Falls
-    } else if !kneeling.is_empty() || end_height < 0.5 * start_height {
+    } else if knee_endings > 0 || !kneeling.is_empty() || end_height < 0.5 * start_height {
         StandVerdict::Kneels
     } else {
         StandVerdict::Stands
@@ -187,6 +198,7 @@ pub fn stand_check(cfg: &EnvConfig, seconds: f32) -> Result<StandReport, SimErro
         max_tilt_deg: max_tilt,
         max_joint_error,
         terminations,
+        knee_endings,
         nan_resets,
         contacts,
         kneeling,

@@ -52,7 +52,7 @@ fn the_mini_cheetah_with_mesh_collisions_stands_with_16_solver_iterations() {
 }
 
 #[test]
-fn an_a1_at_soft_gains_kneels_on_its_rear_knees_and_is_told_the_gains_that_help() {
+fn an_a1_at_soft_gains_kneels_its_episodes_end_and_it_is_told_the_gains_that_help() {
     let mut cfg = config("a1");
     cfg.robot.kp = 20.0;
     cfg.robot.kd = 0.5;
@@ -68,8 +68,13 @@ fn an_a1_at_soft_gains_kneels_on_its_rear_knees_and_is_told_the_gains_that_help(
     }
     let r = stand_check(&cfg, 20.0).unwrap();
     assert_eq!(r.verdict, StandVerdict::Kneels, "{r:?}");
+    // Its knees (the `*_lower` frames) come down and end its episodes.
     assert!(
-        r.kneeling.iter().any(|l| l == "RR_lower") && r.kneeling.iter().any(|l| l == "RL_lower"),
+        r.knee_endings > 0 && r.terminations == r.knee_endings,
+        "{r:?}"
+    );
+    assert!(
+        !r.kneeling.is_empty() && r.kneeling.iter().all(|l| l.ends_with("_lower")),
         "{:?}",
         r.kneeling
     );
