@@ -170,3 +170,63 @@ fn record_errors_name_what_is_wrong() {
     );
     assert!(out.join("index.html").exists());
 }
+
+/// Magenta marker pixels (#ff2bd6 lit and shaded: red and blue high, green
+/// low), which nothing else in the scene is.
+fn marker_pixels(px: &[[u8; 3]]) -> usize {
+    px.iter()
+        .filter(|p| {
+            let (r, g, b) = (p[0] as u32, p[1] as u32, p[2] as u32);
+            r > 120 && b > 90 && g * 2 < b && g * 2 < r
+        })
+        .count()
+}
+
+#[test]
+fn a_robot_drawn_with_meshes_plays_with_markers_where_they_are() {
+    let dir = tempfile::tempdir().unwrap();
+    let stock = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/stock-robots");
+    assert!(
+        stock.join("VERSION").exists(),
+        "the stock robots are missing: run ./launch/setup"
+    );
+    // The Mini Cheetah as shipped: every visual a mesh, toes as spheres.
+    let env = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/robots/mini_cheetah.toml"),
+    )
+    .unwrap()
+    .replace(
+        "../../.venv/stock-robots",
+        &stock.canonicalize().unwrap().display().to_string(),
+    );
+    let env_file = dir.path().join("cheetah_env.toml");
+    std::fs::write(&env_file, &env).unwrap();
+    let robot = env
+        .replace("[robot", "[env.robot")
+        .replace("[physics]", "[env.physics]");
+    let job = tiny_job(dir.path(), "cheetah", &robot);
+    succeed(&mut train(&job, &dir.path().join("runs")));
+    let out = dir.path().join("rec");
+    let done = succeed(
+        pedigree()
+            .arg("record")
+            .arg(dir.path().join("runs/cheetah/checkpoints/latest.json"))
+            .args(["--terrain", "flat:0", "--seconds", "2", "--env"])
+            .arg(&env_file)
+            .arg("--out")
+            .arg(&out),
+    );
+    let said = String::from_utf8_lossy(&done.stderr);
+    assert!(
+        said.contains("mini_body.obj is not drawn by this viewer; drawn as a marker"),
+        "{said}"
+    );
+    let shot = screenshots(&out.join("index.html"), &dir.path().join("shot"));
+    assert_eq!(shot["frames"], 101);
+    let (_, _, px) = png_rgb(&dir.path().join("shot-0.png"));
+    let n = marker_pixels(&px);
+    assert!(
+        n > 20,
+        "only {n} marker pixels: the meshes' markers are not in view"
+    );
+}

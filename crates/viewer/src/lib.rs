@@ -115,6 +115,12 @@ pub enum Shape {
         /// Length, m.
         length: f32,
     },
+    /// A shape the page does not draw (a mesh, a degenerate primitive): a
+    /// small marker at its origin, and `why` in the page's warnings.
+    Marker {
+        /// What it stands for and why it is not drawn.
+        why: String,
+    },
 }
 
 /// A visual: geometry, origin in the link frame, optional colour.
@@ -367,6 +373,27 @@ fn link_order(env: &VecEnv) -> Vec<usize> {
         .collect()
 }
 
+/// Why a primitive cannot be drawn (a size that is not positive), if so.
+fn degenerate(shape: &Shape) -> Option<String> {
+    let pos = |x: f32| x.is_finite() && x > 0.0;
+    match shape {
+        Shape::Box { size } if !size.iter().all(|&x| pos(x)) => {
+            Some(format!("box of size {size:?} (sizes must be > 0)"))
+        }
+        Shape::Sphere { radius } if !pos(*radius) => {
+            Some(format!("sphere of radius {radius} (must be > 0)"))
+        }
+        Shape::Cylinder { radius, length } | Shape::Capsule { radius, length }
+            if !pos(*radius) || length.is_nan() || *length < 0.0 =>
+        {
+            Some(format!(
+                "radius {radius}, length {length} (radius > 0, length ≥ 0)"
+            ))
+        }
+        _ => None,
+    }
+}
+
 fn scene_of(env: &VecEnv, cfg: &EnvConfig) -> (TerrainData, RobotData) {
     let e = &env.envs()[0];
     let map = e.map();
@@ -387,7 +414,7 @@ fn scene_of(env: &VecEnv, cfg: &EnvConfig) -> (TerrainData, RobotData) {
                 visuals: l
                     .visuals
                     .iter()
-                    .filter_map(|v| {
+                    .map(|v| {
                         let shape = match &v.shape {
                             VisualShape::Box { size } => Shape::Box { size: *size },
                             VisualShape::Sphere { radius } => Shape::Sphere { radius: *radius },
@@ -399,21 +426,25 @@ fn scene_of(env: &VecEnv, cfg: &EnvConfig) -> (TerrainData, RobotData) {
                                 radius: *radius,
                                 length: *length,
                             },
-                            // Meshes are not carried: the page draws primitives only.
-                            VisualShape::Mesh { filename } => {
-                                eprintln!(
-                                    "record: link {}: mesh visual {filename} not drawn",
-                                    l.name
-                                );
-                                return None;
-                            }
+                            // Meshes are not carried (the page draws
+                            // primitives): a marker shows where they are.
+                            VisualShape::Mesh { filename } => Shape::Marker {
+                                why: format!("mesh {filename} is not drawn by this viewer"),
+                            },
                         };
-                        Some(VisualData {
+                        let shape = match degenerate(&shape) {
+                            Some(why) => Shape::Marker { why },
+                            None => shape,
+                        };
+                        if let Shape::Marker { why } = &shape {
+                            eprintln!("record: link {}: {why}; drawn as a marker", l.name);
+                        }
+                        VisualData {
                             shape,
                             xyz: v.xyz,
                             quat: v.quat,
                             rgba: v.rgba,
-                        })
+                        }
                     })
                     .collect(),
             }

@@ -18,22 +18,34 @@ function numArray(v, len, what) {
   return v;
 }
 
-function checkVisual(v, where) {
+// A shape the page cannot draw (a zero radius, a mesh it does not carry) is
+// drawn as a marker at its origin, with a warning: the page still starts.
+function checkVisual(v, where, warnings) {
   if (!v || typeof v !== 'object') fail(`${where} is not an object`);
   const pos = (r) => isNum(r) && r > 0;
+  let problem = null;
   switch (v.shape) {
     case 'box':
-      if (!Array.isArray(v.size) || v.size.length !== 3 || !v.size.every(pos)) fail(`${where}: box needs size [x,y,z] > 0`);
+      if (!Array.isArray(v.size) || v.size.length !== 3 || !v.size.every(pos)) problem = 'box needs size [x,y,z] > 0';
       break;
     case 'sphere':
-      if (!pos(v.radius)) fail(`${where}: sphere needs radius > 0`);
+      if (!pos(v.radius)) problem = 'sphere needs radius > 0';
       break;
     case 'cylinder':
     case 'capsule':
-      if (!pos(v.radius) || !(isNum(v.length) && v.length >= 0)) fail(`${where}: ${v.shape} needs radius > 0 and length >= 0`);
+      if (!pos(v.radius) || !(isNum(v.length) && v.length >= 0)) problem = `${v.shape} needs radius > 0 and length >= 0`;
+      break;
+    case 'marker':
+      problem = v.why ? String(v.why) : 'not drawn by this viewer';
       break;
     default:
-      fail(`${where}: unknown shape ${JSON.stringify(v.shape)}`);
+      problem = `unknown shape ${JSON.stringify(v.shape)}`;
+  }
+  if (problem) {
+    const msg = `${where}: ${problem}; drawn as a marker`;
+    warnings.push(msg);
+    console.warn(`episode.json: ${msg}`);
+    v.shape = 'marker';
   }
   if (v.xyz != null && !(Array.isArray(v.xyz) && v.xyz.length === 3)) fail(`${where}: xyz must be [x,y,z]`);
   if (v.quat != null && !(Array.isArray(v.quat) && v.quat.length === 4)) fail(`${where}: quat must be [x,y,z,w]`);
@@ -57,9 +69,10 @@ export function loadEpisodeDoc(doc) {
 
   const r = doc.robot;
   if (!r || !Array.isArray(r.links) || r.links.length < 1) fail('robot.links must list at least the base');
+  doc.warnings = [];
   r.links.forEach((link, i) => {
     if (!Array.isArray(link.visuals)) fail(`robot.links[${i}].visuals must be an array`);
-    link.visuals.forEach((v, j) => checkVisual(v, `robot.links[${i}].visuals[${j}]`));
+    link.visuals.forEach((v, j) => checkVisual(v, `robot.links[${i}].visuals[${j}]`, doc.warnings));
   });
   const L = r.links.length;
 

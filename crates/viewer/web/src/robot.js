@@ -5,6 +5,9 @@ import * as THREE from 'three';
 export const BASE_COLOR = '#ff6a00';
 export const LINK_COLOR = '#555b66';
 export const CONTACT_EMISSIVE = '#35f0b0';
+// What a shape the page cannot draw looks like: a small magenta ball.
+export const MARKER_COLOR = '#ff2bd6';
+const MARKER_RADIUS = 0.015;
 
 const geometryCache = new Map();
 
@@ -27,6 +30,9 @@ function visualGeometry(v) {
       // length = the straight part between the two cap centres
       g = new THREE.CapsuleGeometry(v.radius, v.length, 6, 20).rotateX(Math.PI / 2);
       break;
+    case 'marker':
+      g = new THREE.SphereGeometry(MARKER_RADIUS, 12, 8);
+      break;
     default:
       throw new Error(`unknown visual shape ${v.shape}`);
   }
@@ -46,7 +52,9 @@ export class Robot {
       for (const v of link.visuals) {
         const rgba = v.rgba;
         const mat = new THREE.MeshStandardMaterial({
-          color: rgba ? new THREE.Color(rgba[0], rgba[1], rgba[2]) : new THREE.Color(i === 0 ? BASE_COLOR : LINK_COLOR),
+          color: v.shape === 'marker'
+            ? new THREE.Color(MARKER_COLOR)
+            : rgba ? new THREE.Color(rgba[0], rgba[1], rgba[2]) : new THREE.Color(i === 0 ? BASE_COLOR : LINK_COLOR),
           roughness: 0.55,
           metalness: 0.05,
           transparent: !!rgba && rgba[3] < 1,
