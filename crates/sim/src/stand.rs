@@ -16,7 +16,7 @@ pub struct StandReport {
     pub seconds: f32,
     /// Base height above the ground at the first policy step, m.
     pub start_height: f32,
-    /// Lowest and final base height above the ground, m.
+    /// Lowest base height above the ground, m.
     pub min_height: f32,
     /// Base height above the ground at the end, m.
     pub end_height: f32,
