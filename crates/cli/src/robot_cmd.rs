@@ -63,6 +63,9 @@ pub fn check(args: &CheckArgs) -> Result<()> {
             model.mass,
             model.num_joints()
         );
+        for w in &model.warnings {
+            println!("  warning: {w}");
+        }
         println!(
             "\n{:<24} {:>8} {:>8} {:>8} {:>9}",
             "joint", "lower", "upper", "q0", "effort"

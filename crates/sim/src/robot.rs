@@ -154,6 +154,58 @@ fn visuals_of(link: &rapier3d_urdf::urdf_rs::Link) -> LinkVisuals {
     }
 }
 
+/// What is wrong with the `<collision>` elements: as errors, mesh files
+/// that are missing and links whose elements made no shape at all; as
+/// warnings, shapes of no size (they load, and collide with nothing).
+fn collision_problems(
+    template: &UrdfRobot,
+    urdf: &rapier3d_urdf::urdf_rs::Robot,
+    mesh_dir: &Path,
+) -> (Vec<String>, Vec<String>) {
+    use rapier3d_urdf::urdf_rs::Geometry;
+    let mut problems = Vec::new();
+    let mut warnings = Vec::new();
+    for l in &template.links {
+        let link = &urdf.links[l.urdf_link_index];
+        let mut found = 0;
+        for (k, c) in link.collision.iter().enumerate() {
+            let at = format!("link `{}` <collision> {k}", link.name);
+            let positive = |x: f64| x.is_finite() && x > 0.0;
+            match &c.geometry {
+                // An all-zero box is a `<collision>` without a shape; the
+                // loader skips it, and so do we.
+                Geometry::Box { size } if size.iter().all(|&x| x == 0.0) => continue,
+                Geometry::Box { size } if !size.iter().all(|&x| positive(x)) => warnings.push(
+                    format!("{at}: box of size {:?} collides with nothing", size.0),
+                ),
+                Geometry::Sphere { radius } if !positive(*radius) => warnings.push(format!(
+                    "{at}: sphere of radius {radius} collides with nothing"
+                )),
+                Geometry::Cylinder { radius, length } | Geometry::Capsule { radius, length }
+                    if !positive(*radius) || length.is_nan() || *length < 0.0 =>
+                {
+                    warnings.push(format!(
+                        "{at}: radius {radius}, length {length} collides with nothing"
+                    ))
+                }
+                Geometry::Mesh { filename, .. } if !mesh_dir.join(filename).is_file() => problems
+                    .push(format!(
+                        "{at}: mesh `{filename}` not found at {}",
+                        mesh_dir.join(filename).display()
+                    )),
+                _ => found += 1,
+            }
+        }
+        if found > 0 && l.colliders.is_empty() {
+            problems.push(format!(
+                "link `{}`: its <collision> elements made no shape (an unreadable or unsupported mesh? STL, OBJ and Collada load)",
+                link.name
+            ));
+        }
+    }
+    (problems, warnings)
+}
+
 /// A loaded robot: the rapier template (cloned into each world), its
 /// actuated joints and the link poses of its default stance.
 #[derive(Debug, Clone)]
@@ -170,6 +222,9 @@ pub struct RobotModel {
     pub mass: f32,
     /// Every link's visuals, in template (= body) order.
     pub links: Vec<LinkVisuals>,
+    /// What loads but looks wrong (a collision shape of no size), one line
+    /// each naming link and element.
+    pub warnings: Vec<String>,
     link_masses: Vec<f32>,
     /// The config it was built with.
     pub config: RobotConfig,
@@ -242,16 +297,15 @@ impl RobotModel {
                 )))
             }
         };
-        if template.links[root_link].colliders.is_empty() {
-            return Err(urdf_err(
-                "the root (base) link has no <collision>: base contact could not be detected"
-                    .into(),
-            ));
-        }
-
         // Every problem of the URDF and the config is collected, so one run
         // names them all.
-        let mut problems: Vec<String> = Vec::new();
+        let (mut problems, warnings) = collision_problems(&template, &urdf, mesh_dir);
+        if template.links[root_link].colliders.is_empty() {
+            problems.push(format!(
+                "the root (base) link `{}` has no collision shape: base contact could not be detected",
+                urdf.links[template.links[root_link].urdf_link_index].name
+            ));
+        }
         let mut no_effort: Vec<String> = Vec::new();
         let mut joints = Vec::new();
         let mut joint_index = Vec::new();
@@ -372,6 +426,7 @@ impl RobotModel {
             .collect();
         let mut model = RobotModel {
             links,
+            warnings,
             link_masses,
             template,
             joints,
@@ -858,6 +913,34 @@ mod tests {
         let efforts: Vec<f32> = m.joints.iter().map(|j| j.effort).collect();
         assert_eq!(efforts, [5.0, 7.0], "the config supplies the missing limit");
         assert_eq!(m.joints[1].default_pos, -0.4);
+    }
+
+    #[test]
+    fn a_missing_mesh_is_named_and_a_shape_of_no_size_is_a_warning() {
+        let cfg = RobotConfig {
+            urdf: Some("two.urdf".into()),
+            default_joint_pos: [("hip".to_string(), 0.0), ("knee".to_string(), 0.0)].into(),
+            ..RobotConfig::default()
+        };
+        let text = two_legs("5")
+            .replacen(
+                "<box size='0.1 0.1 0.1'/>",
+                "<mesh filename='meshes/gone.stl'/>",
+                2,
+            )
+            .replace("<link name='b'><inertial>", "<link name='b'><collision><geometry><sphere radius='0'/></geometry></collision><inertial>");
+        let e = load_two(&text, &cfg).err().unwrap().to_string();
+        assert!(
+            e.contains("link `base` <collision> 0: mesh `meshes/gone.stl` not found")
+                && e.contains("link `a` <collision> 0: mesh")
+                && e.contains("the root (base) link `base` has no collision shape"),
+            "{e}"
+        );
+        let m = load_two(&two_legs("5").replace("<link name='b'><inertial>", "<link name='b'><collision><geometry><sphere radius='0'/></geometry></collision><inertial>"), &cfg).unwrap();
+        assert_eq!(
+            m.warnings,
+            ["link `b` <collision> 0: sphere of radius 0 collides with nothing"]
+        );
     }
 
     #[test]
