@@ -34,7 +34,7 @@ pub fn run(args: &RecordArgs) -> Result<()> {
     let page = write_page(&args.out, &file)?;
     let e = &file.episodes[0];
     println!(
-        "recorded {} episode(s) × {} frames ({} s) on {}; fetches {}, resets {} → {}",
+        "recorded {} episode(s) × {} frames ({} s) on {}; fetches {}, resets {} (non-finite {}) → {}",
         file.episodes.len(),
         e.frames,
         args.seconds,
@@ -47,6 +47,11 @@ pub fn run(args: &RecordArgs) -> Result<()> {
         file.episodes
             .iter()
             .map(|e| (e.resets.len() - 1).to_string())
+            .collect::<Vec<_>>()
+            .join("/"),
+        file.episodes
+            .iter()
+            .map(|e| e.nan_resets.len().to_string())
             .collect::<Vec<_>>()
             .join("/"),
         page.display()

@@ -166,6 +166,10 @@ pub struct EpisodeData {
     pub resets: Vec<usize>,
     /// Frames at which a treat was fetched.
     pub fetches: Vec<usize>,
+    /// Frames at which the state went non-finite and the env was reset
+    /// (also in `resets`); absent in files written before it was kept.
+    #[serde(default)]
+    pub nan_resets: Vec<usize>,
 }
 
 impl EpisodeData {
@@ -485,6 +489,7 @@ fn run_episode(env: &mut VecEnv, policy: &Policy, steps: usize, seed: u64) -> Re
         rewards: Vec::new(),
         resets: vec![0],
         fetches: Vec::new(),
+        nan_resets: Vec::new(),
     };
     let mut ring = [0.0f32; 2];
     let mut last_treat = [f32::NAN; 2];
@@ -508,6 +513,9 @@ fn run_episode(env: &mut VecEnv, policy: &Policy, steps: usize, seed: u64) -> Re
             }
             if info.fetched {
                 out.fetches.push(frame);
+            }
+            if info.nan_reset {
+                out.nan_resets.push(frame);
             }
         }
         let e = &env.envs()[0];
