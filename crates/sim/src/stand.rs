@@ -34,7 +34,7 @@ pub struct StandReport {
     /// Every link that touched the ground, with the fraction of steps it
     /// did and whether it is a likely foot.
     pub contacts: Vec<LinkContact>,
-    /// Links, not feet, whose frame (a knee, a hip) came within the
+    /// Knees ([`crate::RobotModel::kneeling_links`]) whose frame came within the
     /// clearance (`task.min_link_height`, else [`KNEEL_CLEARANCE`]) of the
     /// ground and ended an episode, or stayed there most of the check.
     pub kneeling: Vec<String>,
@@ -90,8 +90,9 @@ pub fn stand_check(cfg: &EnvConfig, seconds: f32) -> Result<StandReport, SimErro
     let mut cfg = cfg.clone();
     cfg.num_envs = 1;
     cfg.terrains = vec![TerrainGenome::new(TerrainKind::Flat, 0.0, 0)];
-    // Only a fall may end the episode, not its time limit.
-    cfg.task.episode_s = cfg.task.episode_s.max(seconds + 1.0);
+    // Only a fall may end the episode, not its time limit (within the
+    // longest episode the config allows).
+    cfg.task.episode_s = cfg.task.episode_s.max(seconds + 1.0).min(3600.0);
     let physics = cfg.physics.clone();
     let env_cfg_clearance = cfg.task.min_link_height;
     let mut vec = VecEnv::new(cfg)?;
@@ -100,6 +101,8 @@ pub fn stand_check(cfg: &EnvConfig, seconds: f32) -> Result<StandReport, SimErro
         .ceil()
         .max(1.0) as usize;
     let feet = model.feet();
+    // The links whose frames end an episode near the ground, as the env has them.
+    let knees = model.kneeling_links();
     let root = model.root_link();
     let mut touching = vec![0usize; model.links.len()];
     let mut low = vec![0usize; model.links.len()];
@@ -133,7 +136,7 @@ pub fn stand_check(cfg: &EnvConfig, seconds: f32) -> Result<StandReport, SimErro
         let poses = env.link_poses();
         for (l, p) in poses.iter().enumerate() {
             let above = p[2] - env.map().height_at(p[0], p[1]);
-            if l != root && !feet.contains(&l) && above < clearance {
+            if knees.contains(&l) && above < clearance {
                 low[l] += 1;
             }
         }
