@@ -182,51 +182,109 @@ fn marker_pixels(px: &[[u8; 3]]) -> usize {
         .count()
 }
 
-#[test]
-fn a_robot_drawn_with_meshes_plays_with_markers_where_they_are() {
-    let dir = tempfile::tempdir().unwrap();
+/// A stock robot's config from `configs/robots/`, with its URDF path made
+/// absolute, written into `dir`.
+fn stock_env(dir: &Path, robot: &str) -> PathBuf {
     let stock = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/stock-robots");
     assert!(
         stock.join("VERSION").exists(),
         "the stock robots are missing: run ./launch/setup"
     );
-    // The Mini Cheetah as shipped: every visual a mesh, toes as spheres.
     let env = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/robots/mini_cheetah.toml"),
+        Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../../configs/robots/{robot}.toml")),
     )
     .unwrap()
     .replace(
         "../../.venv/stock-robots",
         &stock.canonicalize().unwrap().display().to_string(),
     );
-    let env_file = dir.path().join("cheetah_env.toml");
-    std::fs::write(&env_file, &env).unwrap();
-    let robot = env
-        .replace("[robot", "[env.robot")
-        .replace("[physics]", "[env.physics]");
-    let job = tiny_job(dir.path(), "cheetah", &robot);
-    succeed(&mut train(&job, &dir.path().join("runs")));
-    let out = dir.path().join("rec");
+    let file = dir.join(format!("{robot}_env.toml"));
+    std::fs::write(&file, env).unwrap();
+    file
+}
+
+/// Records `robot` holding its pose for 2 s; returns what `record` said,
+/// the page's warnings and the first screenshot's pixels.
+fn record_stock(dir: &Path, robot: &str) -> (String, Vec<String>, Vec<[u8; 3]>) {
+    let out = dir.join(format!("rec-{robot}"));
     let done = succeed(
         pedigree()
             .arg("record")
-            .arg(dir.path().join("runs/cheetah/checkpoints/latest.json"))
             .args(["--terrain", "flat:0", "--seconds", "2", "--env"])
-            .arg(&env_file)
+            .arg(stock_env(dir, robot))
             .arg("--out")
             .arg(&out),
     );
-    let said = String::from_utf8_lossy(&done.stderr);
+    let shot = screenshots(&out.join("index.html"), &dir.join(format!("shot-{robot}")));
+    assert_eq!(shot["frames"], 101, "{robot}");
+    let (_, _, px) = png_rgb(&dir.join(format!("shot-{robot}-0.png")));
+    let warnings = shot["warnings"]
+        .as_array()
+        .expect("the page's warnings")
+        .iter()
+        .map(|w| w.as_str().unwrap().to_string())
+        .collect();
+    (
+        String::from_utf8_lossy(&done.stderr).into_owned(),
+        warnings,
+        px,
+    )
+}
+
+#[test]
+fn a_robot_made_of_meshes_shows_its_body() {
+    let dir = tempfile::tempdir().unwrap();
+    // The Mini Cheetah as shipped: every visual an OBJ mesh (65k triangles,
+    // simplified to the page's budget), its URDF without colours, so the
+    // trunk is drawn in the base's orange.
+    let (said, warnings, px) = record_stock(dir.path(), "mini_cheetah");
+    assert!(warnings.is_empty(), "{warnings:?}");
     assert!(
-        said.contains("mini_body.obj is not drawn by this viewer; drawn as a marker"),
+        said.contains("4 mesh file(s), 65232 triangles, drawn with"),
         "{said}"
     );
-    let shot = screenshots(&out.join("index.html"), &dir.path().join("shot"));
-    assert_eq!(shot["frames"], 101);
-    let (_, _, px) = png_rgb(&dir.path().join("shot-0.png"));
-    let n = marker_pixels(&px);
+    assert!(!said.contains("marker"), "{said}");
+    let (w, _, _) = png_rgb(&dir.path().join("shot-mini_cheetah-0.png"));
+    let body = base_pixels(&px, 0, w, w);
     assert!(
-        n > 20,
-        "only {n} marker pixels: the meshes' markers are not in view"
+        body > 2000,
+        "only {body} trunk pixels: the body mesh is not drawn"
+    );
+    assert_eq!(marker_pixels(&px), 0);
+}
+
+#[test]
+fn shapes_the_page_cannot_draw_are_markers_and_the_page_still_plays() {
+    let dir = tempfile::tempdir().unwrap();
+    // The Laikago as shipped: mesh visuals, and toes whose visuals are
+    // spheres of radius 0.
+    let (said, warnings, px) = record_stock(dir.path(), "laikago");
+    for toe in ["toeFR", "toeFL", "toeRR", "toeRL"] {
+        assert!(
+            said.contains(&format!(
+                "link {toe}: sphere of radius 0 (must be > 0); drawn as a marker"
+            )),
+            "{said}"
+        );
+    }
+    assert!(said.contains("mesh file(s)"), "{said}");
+    // The page says so too, and draws the body (the markers themselves sit
+    // inside the feet's meshes).
+    assert_eq!(warnings.len(), 4, "{warnings:?}");
+    assert!(
+        warnings.iter().all(|w| w.contains("sphere of radius 0")),
+        "{warnings:?}"
+    );
+    let link_grey = px
+        .iter()
+        .filter(|p| {
+            let (r, g, b) = (p[0] as i32, p[1] as i32, p[2] as i32);
+            // #555b66 lit and shaded: dark, blue a little above red
+            (40..140).contains(&r) && b >= r && b - r < 30 && (g - r).abs() < 20
+        })
+        .count();
+    assert!(
+        link_grey > 2000,
+        "only {link_grey} leg pixels: the legs' meshes are not drawn"
     );
 }

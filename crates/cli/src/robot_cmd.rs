@@ -28,7 +28,10 @@ pub fn check(args: &CheckArgs) -> Result<()> {
     if !(args.seconds > 0.0 && args.seconds <= 3600.0) {
         bail!("--seconds must be in (0, 3600], not {}", args.seconds);
     }
-    let cfg = crate::load_config(args.config.as_ref())?;
+    let given = crate::load_config(args.config.as_ref())?;
+    // `pgs_iterations = "auto"` as the env would choose it, so the check
+    // and its fixes start from the count training would use.
+    let (cfg, auto) = pedigree_sim::solver::resolve(&given)?;
     let model = RobotModel::load(&cfg.robot, cfg.physics.friction)?;
     let report = stand_check(&cfg, args.seconds)?;
     // A fix is only suggested once it has been seen to work.
@@ -50,7 +53,10 @@ pub fn check(args: &CheckArgs) -> Result<()> {
         let fix = fix
             .as_ref()
             .map(|(what, r)| serde_json::json!({ "change": what, "stand": r }));
-        let out = serde_json::json!({ "stand": report, "fix": fix });
+        let auto = auto
+            .as_ref()
+            .map(|c| serde_json::json!({ "pgs_iterations": c.pgs_iterations, "why": c.why }));
+        let out = serde_json::json!({ "stand": report, "fix": fix, "auto_solver": auto });
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
         let name = cfg
@@ -97,8 +103,13 @@ pub fn check(args: &CheckArgs) -> Result<()> {
         }
         let r = &report;
         println!(
-            "\nheld the default pose for {:.1} s on flat ground (kp {}, kd {}, {:?} joints, {} PGS iterations):",
-            r.seconds, cfg.robot.kp, cfg.robot.kd, cfg.physics.joint_model, cfg.physics.pgs_iterations
+            "\nheld the default pose for {:.1} s on flat ground (kp {}, kd {}, {:?} joints, {} PGS iterations{}):",
+            r.seconds,
+            cfg.robot.kp,
+            cfg.robot.kd,
+            cfg.physics.joint_model,
+            cfg.physics.pgs_iterations,
+            if auto.is_some() { ", chosen by \"auto\"" } else { "" }
         );
         println!(
             "  base height {:.3} m at start, {:.3} m lowest, {:.3} m at the end; tilt up to {:.1}°",

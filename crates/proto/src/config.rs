@@ -44,6 +44,81 @@ pub enum MeshCollision {
     TriMesh,
 }
 
+/// Rapier's PGS iterations per solver iteration: a count, or `"auto"`,
+/// chosen when the env is built: the embedded pup's 8 (measured, and
+/// fastest), for another robot the fewest of 8, 16 and 32 with which it
+/// holds its default pose (`pedigree_sim::solver`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PgsIterations {
+    /// Chosen per robot when the env is built.
+    #[default]
+    Auto,
+    /// This many.
+    Count(u32),
+}
+
+impl PgsIterations {
+    /// The count; `"auto"` not yet chosen counts as the pup's 8.
+    pub fn count(self) -> u32 {
+        match self {
+            PgsIterations::Auto => PgsIterations::PUP,
+            PgsIterations::Count(n) => n,
+        }
+    }
+
+    /// What `"auto"` is for the embedded pup.
+    pub const PUP: u32 = 8;
+}
+
+impl std::fmt::Display for PgsIterations {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            PgsIterations::Auto => write!(f, "auto"),
+            PgsIterations::Count(n) => write!(f, "{n}"),
+        }
+    }
+}
+
+impl Serialize for PgsIterations {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            PgsIterations::Auto => s.serialize_str("auto"),
+            PgsIterations::Count(n) => s.serialize_u32(*n),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for PgsIterations {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl serde::de::Visitor<'_> for Visitor {
+            type Value = PgsIterations;
+            fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                write!(f, "a count of iterations or \"auto\"")
+            }
+            fn visit_u64<E: serde::de::Error>(self, n: u64) -> Result<PgsIterations, E> {
+                u32::try_from(n)
+                    .map(PgsIterations::Count)
+                    .map_err(|_| E::custom(format!("{n} iterations is too many")))
+            }
+            fn visit_i64<E: serde::de::Error>(self, n: i64) -> Result<PgsIterations, E> {
+                u64::try_from(n)
+                    .map_err(|_| E::custom(format!("{n} iterations: the count must be positive")))
+                    .and_then(|n| self.visit_u64(n))
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<PgsIterations, E> {
+                match v {
+                    "auto" => Ok(PgsIterations::Auto),
+                    _ => Err(E::custom(format!(
+                        "`{v}` is neither a count of iterations nor \"auto\""
+                    ))),
+                }
+            }
+        }
+        d.deserialize_any(Visitor)
+    }
+}
+
 /// Physics stepping.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -54,8 +129,9 @@ pub struct PhysicsConfig {
     pub decimation: u32,
     /// Rapier solver iterations (substeps) per physics step.
     pub solver_iterations: u32,
-    /// Rapier PGS iterations inside each solver iteration.
-    pub pgs_iterations: u32,
+    /// Rapier PGS iterations inside each solver iteration, or `"auto"`
+    /// (the default): see [`PgsIterations`].
+    pub pgs_iterations: PgsIterations,
     /// Joint formulation.
     pub joint_model: JointModel,
     /// Friction coefficient of feet and ground.
@@ -70,7 +146,7 @@ impl Default for PhysicsConfig {
             // One substep of eight PGS iterations: as stable as four substeps
             // for impulse joints and ~25% cheaper (docs/performance.md).
             solver_iterations: 1,
-            pgs_iterations: 8,
+            pgs_iterations: PgsIterations::Auto,
             joint_model: JointModel::Impulse,
             friction: 1.0,
         }
@@ -364,7 +440,9 @@ impl EnvConfig {
         check_range("physics.dt", p.dt, 1e-4, 0.05)?;
         check_range("physics.decimation", p.decimation, 1, 100)?;
         check_range("physics.solver_iterations", p.solver_iterations, 1, 50)?;
-        check_range("physics.pgs_iterations", p.pgs_iterations, 1, 50)?;
+        if let PgsIterations::Count(n) = p.pgs_iterations {
+            check_range("physics.pgs_iterations", n, 1, 50)?;
+        }
         check_range("physics.friction", p.friction, 0.0, 5.0)?;
         let r = &self.robot;
         check_range("robot.kp", r.kp, 0.0, 1e4)?;
@@ -511,6 +589,45 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("lava"), "{e}");
+    }
+
+    #[test]
+    fn pgs_iterations_is_a_count_or_auto_and_nothing_else() {
+        let parse = |v: &str| {
+            EnvConfig::from_toml_str(&format!("[physics]\npgs_iterations = {v}\n"), "c.toml")
+        };
+        assert_eq!(
+            parse("\"auto\"").unwrap().physics.pgs_iterations,
+            PgsIterations::Auto
+        );
+        assert_eq!(
+            parse("16").unwrap().physics.pgs_iterations,
+            PgsIterations::Count(16)
+        );
+        assert_eq!(
+            EnvConfig::default().physics.pgs_iterations,
+            PgsIterations::Auto
+        );
+        for (bad, says) in [
+            ("\"fast\"", "fast"),
+            ("-2", "positive"),
+            ("0", "pgs_iterations"),
+        ] {
+            let e = parse(bad).unwrap_err().to_string();
+            assert!(
+                e.contains("pgs_iterations") && e.contains(says),
+                "{bad}: {e}"
+            );
+        }
+        // Both forms survive a round trip through TOML and JSON.
+        for p in [PgsIterations::Auto, PgsIterations::Count(24)] {
+            let mut cfg = EnvConfig::default();
+            cfg.physics.pgs_iterations = p;
+            let toml = toml::to_string(&cfg).unwrap();
+            assert_eq!(EnvConfig::from_toml_str(&toml, "c.toml").unwrap(), cfg);
+            let json = serde_json::to_string(&cfg).unwrap();
+            assert_eq!(serde_json::from_str::<EnvConfig>(&json).unwrap(), cfg);
+        }
     }
 
     #[test]

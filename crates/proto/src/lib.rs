@@ -14,8 +14,8 @@ pub mod terrain;
 pub mod train;
 
 pub use config::{
-    CurriculumConfig, EnvConfig, JointModel, MeshCollision, ObsConfig, PhysicsConfig,
-    RewardWeights, RobotConfig, TaskConfig,
+    CurriculumConfig, EnvConfig, JointModel, MeshCollision, ObsConfig, PgsIterations,
+    PhysicsConfig, RewardWeights, RobotConfig, TaskConfig,
 };
 pub use error::ConfigError;
 pub use obs::{ObsField, ObsLayout};

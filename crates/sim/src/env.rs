@@ -154,7 +154,7 @@ impl PupEnv {
         world.integration_parameters.dt = cfg.physics.dt;
         world.integration_parameters.num_solver_iterations = cfg.physics.solver_iterations as usize;
         world.integration_parameters.num_internal_pgs_iterations =
-            cfg.physics.pgs_iterations as usize;
+            cfg.physics.pgs_iterations.count() as usize;
         let ground = world.insert_body(RigidBodyBuilder::fixed());
         let terrain_collider = world.insert_collider(
             map.collider()

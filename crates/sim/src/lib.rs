@@ -12,6 +12,7 @@ pub mod ladder;
 pub mod render;
 pub mod robot;
 pub mod score;
+pub mod solver;
 pub mod stand;
 pub mod terrain;
 pub mod vec_env;

@@ -64,10 +64,14 @@ pub enum VisualShape {
         /// Radius, m.
         radius: f32,
     },
-    /// A mesh file (viewers may draw a stand-in).
+    /// A mesh file (STL, OBJ or Collada), for a viewer to load.
     Mesh {
         /// The URDF's filename.
         filename: String,
+        /// Where it is: `filename` relative to the URDF's folder.
+        path: PathBuf,
+        /// The URDF's `scale` per axis (1 when it gives none).
+        scale: [f32; 3],
     },
 }
 
@@ -107,7 +111,7 @@ pub fn rpy_to_quat(rpy: [f64; 3]) -> [f32; 4] {
     ]
 }
 
-fn visuals_of(link: &rapier3d_urdf::urdf_rs::Link) -> LinkVisuals {
+fn visuals_of(link: &rapier3d_urdf::urdf_rs::Link, mesh_dir: &Path) -> LinkVisuals {
     use rapier3d_urdf::urdf_rs::Geometry;
     let visuals = link
         .visual
@@ -128,8 +132,12 @@ fn visuals_of(link: &rapier3d_urdf::urdf_rs::Link) -> LinkVisuals {
                 Geometry::Sphere { radius } => VisualShape::Sphere {
                     radius: *radius as f32,
                 },
-                Geometry::Mesh { filename, .. } => VisualShape::Mesh {
+                Geometry::Mesh { filename, scale } => VisualShape::Mesh {
                     filename: filename.clone(),
+                    path: mesh_dir.join(filename),
+                    scale: scale
+                        .as_ref()
+                        .map_or([1.0; 3], |s| [s[0] as f32, s[1] as f32, s[2] as f32]),
                 },
             };
             let o = &v.origin;
@@ -417,7 +425,7 @@ impl RobotModel {
         let links = template
             .links
             .iter()
-            .map(|l| visuals_of(&urdf.links[l.urdf_link_index]))
+            .map(|l| visuals_of(&urdf.links[l.urdf_link_index], mesh_dir))
             .collect();
         let link_masses = template
             .links

@@ -4,7 +4,7 @@
 //! ended, with a verdict and, when it fails, the likely fix. It is what a
 //! user runs first with a new URDF (`pedigree robot check`).
 
-use pedigree_proto::{EnvConfig, JointModel, TerrainGenome, TerrainKind};
+use pedigree_proto::{EnvConfig, JointModel, PgsIterations, TerrainGenome, TerrainKind};
 
 use crate::error::SimError;
 use crate::vec_env::VecEnv;
@@ -93,9 +93,10 @@ pub fn stand_check(cfg: &EnvConfig, seconds: f32) -> Result<StandReport, SimErro
     // Only a fall may end the episode, not its time limit (within the
     // longest episode the config allows).
     cfg.task.episode_s = cfg.task.episode_s.max(seconds + 1.0).min(3600.0);
-    let physics = cfg.physics.clone();
     let env_cfg_clearance = cfg.task.min_link_height;
     let mut vec = VecEnv::new(cfg)?;
+    // As built: `pgs_iterations = "auto"` is a count now.
+    let physics = vec.config().physics.clone();
     let model = vec.robot().clone();
     let steps = (seconds / (physics.dt * physics.decimation as f32))
         .ceil()
@@ -184,7 +185,7 @@ pub fn stand_check(cfg: &EnvConfig, seconds: f32) -> Result<StandReport, SimErro
         _ if nan_resets > 0 => Some(
             "the state went non-finite: lower `physics.dt`, or check the URDF's masses and inertias".into(),
         ),
-        _ if physics.joint_model == JointModel::Impulse && physics.pgs_iterations < 16 => Some(format!(
+        _ if physics.joint_model == JointModel::Impulse && physics.pgs_iterations.count() < 16 => Some(format!(
             "the legs fold (largest joint error {:.2} rad at `{}`): try `[physics] joint_model = \"multibody\"` or `pgs_iterations = 16` (now {})",
             max_joint_error.1, max_joint_error.0, physics.pgs_iterations
         )),
@@ -224,7 +225,10 @@ fn candidate_fixes(cfg: &EnvConfig) -> Vec<(String, EnvConfig)> {
     };
     push(
         "`[physics] pgs_iterations = 16`".into(),
-        &|c: &mut EnvConfig| c.physics.pgs_iterations = c.physics.pgs_iterations.max(16),
+        &|c: &mut EnvConfig| {
+            c.physics.pgs_iterations =
+                PgsIterations::Count(c.physics.pgs_iterations.count().max(16))
+        },
     );
     push(
         "`[physics] joint_model = \"multibody\"`".into(),
@@ -247,7 +251,9 @@ fn candidate_fixes(cfg: &EnvConfig) -> Vec<(String, EnvConfig)> {
 /// (see `candidate_fixes`) and returns the first that makes it stand, as
 /// the config change to make and its report.
 pub fn find_fix(cfg: &EnvConfig, seconds: f32) -> Result<Option<(String, StandReport)>, SimError> {
-    for (what, c) in candidate_fixes(cfg) {
+    // From the count the env would use, not from "auto".
+    let (cfg, _) = crate::solver::resolve(cfg)?;
+    for (what, c) in candidate_fixes(&cfg) {
         let r = stand_check(&c, seconds)?;
         if r.verdict == StandVerdict::Stands {
             return Ok(Some((what, r)));

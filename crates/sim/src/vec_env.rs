@@ -135,7 +135,10 @@ impl VecEnv {
     }
 
     /// As [`VecEnv::new`] with an already loaded robot.
+    /// `[physics] pgs_iterations = "auto"` is chosen here for the robot
+    /// ([`crate::solver::resolve`]); [`VecEnv::config`] has the count.
     pub fn with_model(cfg: EnvConfig, model: Arc<RobotModel>) -> Result<VecEnv, SimError> {
+        let (cfg, _) = crate::solver::resolve(&cfg)?;
         let cfg = Arc::new(cfg);
         let maps: Vec<_> = cfg
             .terrains

@@ -1,11 +1,13 @@
-//! Stock quadrupeds nobody here designed, as shipped (pybullet 3.2.7's A1
-//! and Mini Cheetah, fetched by `launch/setup`): they load unmodified with
-//! the configs in `configs/robots/`, stand holding their pose, and when
-//! they do not, `robot check` finds the change that makes them.
+//! Stock quadrupeds nobody here designed, as shipped (pybullet 3.2.7's A1,
+//! Mini Cheetah and Laikago, fetched by `launch/setup`): they load
+//! unmodified with the configs in `configs/robots/`, the solver's
+//! `"auto"` picks what makes each stand, and when one does not, `robot
+//! check` finds the change that makes it.
 
 use std::path::PathBuf;
 
-use pedigree_proto::EnvConfig;
+use pedigree_proto::{EnvConfig, PgsIterations};
+use pedigree_sim::solver;
 use pedigree_sim::stand::find_fix;
 use pedigree_sim::{stand_check, RobotModel, StandVerdict};
 
@@ -36,14 +38,46 @@ fn the_a1_as_shipped_stands_on_its_four_toes() {
 }
 
 #[test]
-fn the_mini_cheetah_with_mesh_collisions_stands_with_16_solver_iterations() {
+fn auto_solver_keeps_8_for_the_a1_and_picks_16_for_the_heavier_bodied_two() {
+    for (robot, want) in [("a1", 8), ("mini_cheetah", 16), ("laikago", 16)] {
+        let cfg = config(robot);
+        assert_eq!(cfg.physics.pgs_iterations, PgsIterations::Auto, "{robot}");
+        let (built, choice) = solver::resolve(&cfg).unwrap();
+        let choice = choice.expect("a URDF's auto is checked");
+        assert_eq!(
+            built.physics.pgs_iterations,
+            PgsIterations::Count(want),
+            "{robot}: {choice:?}"
+        );
+        assert!(
+            choice.why.contains(&format!("at {want} it stands")),
+            "{robot}: {choice:?}"
+        );
+        if want > 8 {
+            assert!(choice.why.contains("at 8 it "), "{robot}: {choice:?}");
+        }
+        let r = stand_check(&built, 20.0).unwrap();
+        assert_eq!(r.verdict, StandVerdict::Stands, "{robot}: {r:?}");
+    }
+}
+
+#[test]
+fn the_laikago_loads_with_its_toe_spheres_as_feet() {
+    // Its toes' visuals are spheres of radius 0 (the viewer's concern); their
+    // collisions are 3 cm spheres, and they are the feet.
+    let cfg = config("laikago");
+    let m = RobotModel::load(&cfg.robot, 1.0).unwrap();
+    assert!(m.warnings.is_empty(), "{:?}", m.warnings);
+    assert_eq!(feet(&cfg), ["toeRL", "toeRR", "toeFL", "toeFR"]);
+}
+
+#[test]
+fn the_mini_cheetah_with_mesh_collisions_kneels_at_8_solver_iterations_and_is_told_why() {
     let cfg = config("mini_cheetah");
     assert_eq!(feet(&cfg), ["toe_fr", "toe_fl", "toe_hr", "toe_hl"]);
-    let r = stand_check(&cfg, 20.0).unwrap();
-    assert_eq!(r.verdict, StandVerdict::Stands, "{r:?}");
-    // With the default solver its legs fold, and the check says what helps.
+    // At 8 iterations (the pup's) its legs fold, and the check says what helps.
     let mut soft = cfg.clone();
-    soft.physics.pgs_iterations = 8;
+    soft.physics.pgs_iterations = PgsIterations::Count(8);
     let r = stand_check(&soft, 20.0).unwrap();
     assert_ne!(r.verdict, StandVerdict::Stands, "{r:?}");
     let (what, fixed) = find_fix(&soft, 20.0).unwrap().expect("a fix");

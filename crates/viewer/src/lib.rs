@@ -8,6 +8,9 @@
 //! build time and inlined): nothing is fetched when the page opens, so it
 //! works from a headless training box copied to a laptop.
 
+pub mod mesh;
+
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, Context, Result};
@@ -19,6 +22,8 @@ use pedigree_sim::{VecEnv, VisualShape};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+
+pub use mesh::MeshData;
 
 /// `format` of an episode file.
 pub const FORMAT: &str = "pedigree-episode";
@@ -76,6 +81,10 @@ pub struct RobotData {
     pub name: String,
     /// Links, the base first.
     pub links: Vec<LinkData>,
+    /// The mesh files the visuals draw, each once (absent in files written
+    /// before meshes were drawn).
+    #[serde(default)]
+    pub meshes: Vec<MeshData>,
 }
 
 /// A link.
@@ -115,8 +124,14 @@ pub enum Shape {
         /// Length, m.
         length: f32,
     },
-    /// A shape the page does not draw (a mesh, a degenerate primitive): a
-    /// small marker at its origin, and `why` in the page's warnings.
+    /// A mesh: `robot.meshes[mesh]`, in the visual's frame.
+    Mesh {
+        /// Index into [`RobotData::meshes`].
+        mesh: usize,
+    },
+    /// A shape the page cannot draw (an unreadable mesh, a degenerate
+    /// primitive): a small marker at its origin, and `why` in the page's
+    /// warnings.
     Marker {
         /// What it stands for and why it is not drawn.
         why: String,
@@ -198,6 +213,24 @@ impl EpisodeFile {
                 t.heights.len(),
                 t.points_per_side
             );
+        }
+        for (i, m) in self.robot.meshes.iter().enumerate() {
+            if let Some(why) = m.problem() {
+                bail!("robot.meshes[{i}] ({}): {why}", m.file);
+            }
+        }
+        for l in &self.robot.links {
+            for v in &l.visuals {
+                if let Shape::Mesh { mesh } = v.shape {
+                    if mesh >= self.robot.meshes.len() {
+                        bail!(
+                            "robot link {}: mesh {mesh} of {} in robot.meshes",
+                            l.name,
+                            self.robot.meshes.len()
+                        );
+                    }
+                }
+            }
         }
         let links = self.robot.links.len();
         let frames = self.episodes.first().map(|e| e.frames).unwrap_or(0);
@@ -409,7 +442,9 @@ fn scene_of(env: &VecEnv, cfg: &EnvConfig) -> (TerrainData, RobotData) {
         heights: map.heights().iter().map(|&h| round(h, 1e-3)).collect(),
     };
     let model = env.robot();
-    let links = link_order(env)
+    let order = link_order(env);
+    let (meshes, slots) = robot_meshes(order.iter().map(|&i| &model.links[i]));
+    let links = order
         .into_iter()
         .map(|i| {
             let l = &model.links[i];
@@ -430,11 +465,12 @@ fn scene_of(env: &VecEnv, cfg: &EnvConfig) -> (TerrainData, RobotData) {
                                 radius: *radius,
                                 length: *length,
                             },
-                            // Meshes are not carried (the page draws
-                            // primitives): a marker shows where they are.
-                            VisualShape::Mesh { filename } => Shape::Marker {
-                                why: format!("mesh {filename} is not drawn by this viewer"),
-                            },
+                            VisualShape::Mesh { path, scale, .. } => {
+                                match &slots[&mesh_key(path, *scale)] {
+                                    Ok(mesh) => Shape::Mesh { mesh: *mesh },
+                                    Err(why) => Shape::Marker { why: why.clone() },
+                                }
+                            }
                         };
                         let shape = match degenerate(&shape) {
                             Some(why) => Shape::Marker { why },
@@ -461,7 +497,80 @@ fn scene_of(env: &VecEnv, cfg: &EnvConfig) -> (TerrainData, RobotData) {
         .and_then(|p| p.file_stem())
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_else(|| "pup".into());
-    (terrain, RobotData { name, links })
+    (
+        terrain,
+        RobotData {
+            name,
+            links,
+            meshes,
+        },
+    )
+}
+
+/// A mesh file at one scale (the same file at two scales is two meshes).
+type MeshKey = (PathBuf, [u32; 3]);
+
+fn mesh_key(path: &Path, scale: [f32; 3]) -> MeshKey {
+    (path.to_path_buf(), scale.map(f32::to_bits))
+}
+
+/// Every mesh file the links' visuals name, loaded once and fitted into
+/// [`mesh::TRIANGLE_BUDGET`] together; for each, its index in the list or
+/// why it cannot be drawn.
+fn robot_meshes<'a>(
+    links: impl Iterator<Item = &'a pedigree_sim::LinkVisuals>,
+) -> (Vec<MeshData>, BTreeMap<MeshKey, Result<usize, String>>) {
+    let mut sources: Vec<(MeshKey, String, [f32; 3])> = Vec::new();
+    for l in links {
+        for v in &l.visuals {
+            if let VisualShape::Mesh {
+                filename,
+                path,
+                scale,
+            } = &v.shape
+            {
+                let key = mesh_key(path, *scale);
+                if !sources.iter().any(|(k, _, _)| *k == key) {
+                    sources.push((key, filename.clone(), *scale));
+                }
+            }
+        }
+    }
+    let loaded: Vec<Result<mesh::Loaded, String>> = sources
+        .iter()
+        .map(|((path, _), _, scale)| mesh::load(path, *scale))
+        .collect();
+    let sizes: Vec<usize> = loaded
+        .iter()
+        .filter_map(|m| m.as_ref().ok().map(mesh::Loaded::triangles))
+        .collect();
+    let mut targets = mesh::targets(&sizes, mesh::TRIANGLE_BUDGET).into_iter();
+    let mut meshes = Vec::new();
+    let mut slots = BTreeMap::new();
+    for ((key, file, scale), m) in sources.into_iter().zip(loaded) {
+        let slot = m.map(|m| {
+            let (positions, indices) = mesh::fit(&m, targets.next().expect("one per mesh"));
+            meshes.push(MeshData {
+                file,
+                scale,
+                source_triangles: m.triangles(),
+                positions,
+                indices,
+            });
+            meshes.len() - 1
+        });
+        slots.insert(key, slot);
+    }
+    if !meshes.is_empty() {
+        let source: usize = meshes.iter().map(|m| m.source_triangles).sum();
+        let drawn: usize = meshes.iter().map(MeshData::triangles).sum();
+        eprintln!(
+            "record: {} mesh file(s), {source} triangles, drawn with {drawn} (the page's budget is {})",
+            meshes.len(),
+            mesh::TRIANGLE_BUDGET
+        );
+    }
+    (meshes, slots)
 }
 
 fn run_episode(env: &mut VecEnv, policy: &Policy, steps: usize, seed: u64) -> Result<EpisodeData> {

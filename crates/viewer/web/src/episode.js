@@ -18,9 +18,24 @@ function numArray(v, len, what) {
   return v;
 }
 
-// A shape the page cannot draw (a zero radius, a mesh it does not carry) is
-// drawn as a marker at its origin, with a warning: the page still starts.
-function checkVisual(v, where, warnings) {
+// What is wrong with robot.meshes[i], or null: positions are x,y,z triples,
+// indices triples naming vertices that exist.
+function meshProblem(m) {
+  if (!m || typeof m !== 'object') return 'is not an object';
+  if (!Array.isArray(m.positions) || m.positions.length % 3 !== 0 || !m.positions.every(isNum)) {
+    return 'positions must be x,y,z numbers';
+  }
+  const n = m.positions.length / 3;
+  if (!Array.isArray(m.indices) || m.indices.length % 3 !== 0 || m.indices.length === 0
+      || !m.indices.every((i) => Number.isInteger(i) && i >= 0 && i < n)) {
+    return `indices must be triangles of vertices 0..${n - 1}`;
+  }
+  return null;
+}
+
+// A shape the page cannot draw (a zero radius, a broken mesh) is drawn as a
+// marker at its origin, with a warning: the page still starts.
+function checkVisual(v, where, warnings, meshes) {
   if (!v || typeof v !== 'object') fail(`${where} is not an object`);
   const pos = (r) => isNum(r) && r > 0;
   let problem = null;
@@ -34,6 +49,10 @@ function checkVisual(v, where, warnings) {
     case 'cylinder':
     case 'capsule':
       if (!pos(v.radius) || !(isNum(v.length) && v.length >= 0)) problem = `${v.shape} needs radius > 0 and length >= 0`;
+      break;
+    case 'mesh':
+      if (!Number.isInteger(v.mesh) || !meshes[v.mesh]) problem = `mesh ${JSON.stringify(v.mesh)} is not in robot.meshes`;
+      else if (meshes[v.mesh].problem) problem = `robot.meshes[${v.mesh}] ${meshes[v.mesh].problem}`;
       break;
     case 'marker':
       problem = v.why ? String(v.why) : 'not drawn by this viewer';
@@ -70,9 +89,12 @@ export function loadEpisodeDoc(doc) {
   const r = doc.robot;
   if (!r || !Array.isArray(r.links) || r.links.length < 1) fail('robot.links must list at least the base');
   doc.warnings = [];
+  if (r.meshes == null) r.meshes = [];
+  if (!Array.isArray(r.meshes)) fail('robot.meshes must be an array');
+  const meshes = r.meshes.map((m) => ({ problem: meshProblem(m) }));
   r.links.forEach((link, i) => {
     if (!Array.isArray(link.visuals)) fail(`robot.links[${i}].visuals must be an array`);
-    link.visuals.forEach((v, j) => checkVisual(v, `robot.links[${i}].visuals[${j}]`, doc.warnings));
+    link.visuals.forEach((v, j) => checkVisual(v, `robot.links[${i}].visuals[${j}]`, doc.warnings, meshes));
   });
   const L = r.links.length;
 

@@ -58,6 +58,13 @@ class Player {
     document.title = doc.title ? `${doc.title} — pedigree viewer` : 'pedigree viewer';
     const titleEl = document.getElementById('title');
     if (titleEl) titleEl.textContent = doc.title || '';
+    // Shapes drawn as markers are said on the page, not only in the console.
+    const warnEl = document.getElementById('warnings');
+    if (warnEl && doc.warnings.length) {
+      warnEl.hidden = false;
+      warnEl.textContent = `⚠ ${doc.warnings.length} shape(s) drawn as markers`;
+      warnEl.title = doc.warnings.join('\n');
+    }
 
     this.stage = document.getElementById('stage');
     this.views_el = document.getElementById('views');
@@ -295,6 +302,7 @@ function main() {
     get frames() { return player ? player.N : 0; },
     get episodes() { return player ? player.views.length : 0; },
     get playing() { return !!(player && player.playing); },
+    get warnings() { return player ? player.doc.warnings : []; },
     get speed() { return player ? player.speed : 1; },
     error: null,
     timings: { start: performance.now() }, // ms since navigation: start, parsed, built, firstRender, ready

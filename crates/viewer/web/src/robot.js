@@ -11,8 +11,19 @@ const MARKER_RADIUS = 0.015;
 
 const geometryCache = new Map();
 
-function visualGeometry(v) {
-  const key = JSON.stringify([v.shape, v.size, v.radius, v.length]);
+// A mesh of robot.meshes as a three.js geometry (positions and triangles;
+// normals computed here, so a simplified mesh shades faceted but whole).
+function meshGeometry(m) {
+  const g = new THREE.BufferGeometry();
+  g.setAttribute('position', new THREE.Float32BufferAttribute(m.positions, 3));
+  g.setIndex(m.indices);
+  g.computeVertexNormals();
+  g.computeBoundingSphere();
+  return g;
+}
+
+function visualGeometry(v, meshes) {
+  const key = JSON.stringify([v.shape, v.size, v.radius, v.length, v.mesh]);
   let g = geometryCache.get(key);
   if (g) return g;
   switch (v.shape) {
@@ -30,6 +41,12 @@ function visualGeometry(v) {
       // length = the straight part between the two cap centres
       g = new THREE.CapsuleGeometry(v.radius, v.length, 6, 20).rotateX(Math.PI / 2);
       break;
+    case 'mesh': {
+      const m = meshes && meshes[v.mesh];
+      if (!m) throw new Error(`mesh ${v.mesh} is not in robot.meshes`);
+      g = meshGeometry(m);
+      break;
+    }
     case 'marker':
       g = new THREE.SphereGeometry(MARKER_RADIUS, 12, 8);
       break;
@@ -59,8 +76,10 @@ export class Robot {
           metalness: 0.05,
           transparent: !!rgba && rgba[3] < 1,
           opacity: rgba ? rgba[3] : 1,
+          // URDF meshes are not always closed or consistently wound
+          side: v.shape === 'mesh' ? THREE.DoubleSide : THREE.FrontSide,
         });
-        const m = new THREE.Mesh(visualGeometry(v), mat);
+        const m = new THREE.Mesh(visualGeometry(v, robotDoc.meshes), mat);
         if (v.xyz) m.position.set(v.xyz[0], v.xyz[1], v.xyz[2]);
         if (v.quat) m.quaternion.set(v.quat[0], v.quat[1], v.quat[2], v.quat[3]).normalize();
         m.castShadow = true;

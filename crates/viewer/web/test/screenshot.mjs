@@ -2,7 +2,8 @@
 // real input and takes two screenshots: frame 0 and the middle frame.
 //   node test/screenshot.mjs PAGE.html OUT_PREFIX [--chromium /usr/bin/chromium] [--timeout-ms 90000] [--frames A,B,...]
 // Prints one JSON line to stdout:
-//   {"frames":N,"episodes":E,"shots":["OUT_PREFIX-0.png","OUT_PREFIX-1.png"],"frame_shown":[0,mid]}
+//   {"frames":N,"episodes":E,"shots":["OUT_PREFIX-0.png","OUT_PREFIX-1.png"],"frame_shown":[0,mid],"warnings":[…]}
+// (warnings: the page's, for shapes it drew as markers)
 // (mid = floor((N-1)/2); --frames picks other frames, one OUT_PREFIX-k.png each)
 // Exits 1 (message on stderr) on a page error, a console error, a network
 // request, or a page that never gets ready.
@@ -134,7 +135,8 @@ async function run() {
     shown.push(await page.evaluate(() => window.pedigreeViewer.frame));
   }
   check();
-  return { frames: info.frames, episodes: info.episodes, shots, frame_shown: shown };
+  const warnings = await page.evaluate(() => window.pedigreeViewer.warnings);
+  return { frames: info.frames, episodes: info.episodes, shots, frame_shown: shown, warnings };
 }
 
 let code = 0;
