@@ -318,6 +318,20 @@ print(n)
         err.contains("spec.layout_hash") && err.contains("another robot"),
         "{err}"
     );
+    // A job file as `--env` gives its `[env]`, its URDF found beside it: the
+    // A1 job's env is the A1's, refused the same way.
+    let a1_job = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../configs/jobs/a1-flat.toml");
+    let err = fail(
+        pedigree()
+            .arg("eval")
+            .arg(&parent)
+            .args(["--terrains", "flat:0", "--env"])
+            .arg(&a1_job),
+    );
+    assert!(
+        err.contains("spec.layout_hash") && err.contains("another robot"),
+        "{err}"
+    );
 }
 
 #[test]

@@ -173,11 +173,22 @@ pub struct RolloutArgs {
     out: PathBuf,
 }
 
-/// Loads the env config from `path`, or the embedded default.
+/// Loads the env config from `path`, or the embedded default. A job file
+/// (`pedigree train`'s, with an `[env]` table and a `name`) gives its
+/// `[env]`, so a trained job is scored, checked or recorded in the env it
+/// trained in: `pedigree eval CKPT --env configs/jobs/a1-flat.toml`.
 pub fn load_config(path: Option<&PathBuf>) -> Result<EnvConfig> {
-    Ok(match path {
-        Some(p) => EnvConfig::from_file(p)?,
-        None => EnvConfig::default(),
+    let Some(p) = path else {
+        return Ok(EnvConfig::default());
+    };
+    let is_job = std::fs::read_to_string(p)
+        .ok()
+        .and_then(|text| text.parse::<toml::Table>().ok())
+        .is_some_and(|t| t.get("env").is_some_and(toml::Value::is_table) && t.contains_key("name"));
+    Ok(if is_job {
+        pedigree_proto::TrainConfig::from_file(p)?.env
+    } else {
+        EnvConfig::from_file(p)?
     })
 }
 

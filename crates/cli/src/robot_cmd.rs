@@ -101,6 +101,45 @@ pub fn check(args: &CheckArgs) -> Result<()> {
                 }
             );
         }
+        let names = |links: &[usize]| -> String {
+            let n: Vec<&str> = links.iter().map(|&l| model.link_name(l)).collect();
+            if n.is_empty() {
+                "none".into()
+            } else {
+                n.join(", ")
+            }
+        };
+        let (feet_given, knees_given) = model.described();
+        println!(
+            "feet: {} ({})",
+            names(&feet),
+            if feet_given {
+                "`[robot] feet`"
+            } else {
+                "guessed: the lowest colliding leaves; `[robot] feet = [...]` names them"
+            }
+        );
+        println!(
+            "knees: {} ({})",
+            names(&knees),
+            if knees_given {
+                "`[robot] knees`"
+            } else {
+                "guessed: every other colliding link but the base; `[robot] knees = [...]` names them"
+            }
+        );
+        println!(
+            "penalised on the ground: {} ({})",
+            names(&model.penalised_links()),
+            if model.config.penalised.is_empty() {
+                "`[robot] penalised = [...]` names links whose contact costs `task.reward.link_contact` per second".to_string()
+            } else {
+                format!(
+                    "`task.reward.link_contact` = {} per second each",
+                    cfg.task.reward.link_contact
+                )
+            }
+        );
         let r = &report;
         println!(
             "\nheld the default pose for {:.1} s on flat ground (kp {}, kd {}, {:?} joints, {} PGS iterations{}):",

@@ -181,6 +181,20 @@ pub struct RobotConfig {
     pub mesh_collision: MeshCollision,
     /// Height of the base above the terrain at spawn, m.
     pub spawn_height: f32,
+    /// The feet, by link name: the links meant to touch the ground.
+    /// Empty (the default): guessed, the lowest colliding leaves of the
+    /// kinematic tree in the default pose (`pedigree robot check` prints
+    /// them).
+    pub feet: Vec<String>,
+    /// The knees, by link name: links whose frame within
+    /// `task.min_link_height` of the ground ends an episode. Empty (the
+    /// default): guessed, every colliding link but the base and the feet.
+    pub knees: Vec<String>,
+    /// Links whose collision shapes touching the ground cost
+    /// `task.reward.link_contact` per second each (thighs, a belly plate).
+    /// Empty (the default): none, since a stock robot's shins often rest
+    /// on the ground beside its toes.
+    pub penalised: Vec<String>,
 }
 
 impl RobotConfig {
@@ -223,6 +237,9 @@ impl Default for RobotConfig {
             effort_limits: BTreeMap::new(),
             mesh_collision: MeshCollision::ConvexHull,
             spawn_height: 0.34,
+            feet: Vec::new(),
+            knees: Vec::new(),
+            penalised: Vec::new(),
         }
     }
 }
@@ -279,6 +296,8 @@ pub struct RewardWeights {
     /// One-off penalty when an episode terminates (falls, leaves the map);
     /// not applied on the time limit.
     pub termination: f32,
+    /// Penalty per second per `robot.penalised` link touching the ground.
+    pub link_contact: f32,
 }
 
 impl Default for RewardWeights {
@@ -291,6 +310,7 @@ impl Default for RewardWeights {
             action_rate: 0.01,
             orientation: 1.0,
             termination: 5.0,
+            link_contact: 1.0,
         }
     }
 }
@@ -476,6 +496,7 @@ impl EnvConfig {
             ("action_rate", w.action_rate),
             ("orientation", w.orientation),
             ("termination", w.termination),
+            ("link_contact", w.link_contact),
         ] {
             check_range(&format!("task.reward.{name}"), v, -1e6, 1e6)?;
         }

@@ -31,6 +31,8 @@ pub struct RewardTerms {
     pub orientation: f32,
     /// Termination penalty (≤ 0).
     pub termination: f32,
+    /// Penalty for `robot.penalised` links on the ground (≤ 0).
+    pub link_contact: f32,
 }
 
 impl RewardTerms {
@@ -43,6 +45,7 @@ impl RewardTerms {
             + self.action_rate
             + self.orientation
             + self.termination
+            + self.link_contact
     }
 }
 
@@ -136,6 +139,8 @@ pub struct PupEnv {
     /// Bodies (model order) whose frame must stay `task.min_link_height`
     /// above the ground.
     kneeling_links: Vec<usize>,
+    /// `robot.penalised` links, when their contact costs anything.
+    penalised_links: Vec<usize>,
 }
 
 impl PupEnv {
@@ -194,6 +199,11 @@ impl PupEnv {
             cos_max_tilt: cfg.task.max_tilt_deg.to_radians().cos(),
             kneeling_links: if cfg.task.min_link_height > 0.0 {
                 model.kneeling_links()
+            } else {
+                Vec::new()
+            },
+            penalised_links: if cfg.task.reward.link_contact != 0.0 {
+                model.penalised_links()
             } else {
                 Vec::new()
             },
@@ -288,6 +298,24 @@ impl PupEnv {
             .collect();
         out.dedup();
         out
+    }
+
+    /// How many `robot.penalised` links touch the ground.
+    fn penalised_on_ground(&self) -> usize {
+        self.penalised_links
+            .iter()
+            .filter(|&&l| {
+                self.world.bodies[self.robot.bodies[l]]
+                    .colliders()
+                    .iter()
+                    .any(|&c| {
+                        self.world
+                            .narrow_phase
+                            .contact_pair(c, self.terrain_collider)
+                            .is_some_and(|p| p.has_any_active_contact())
+                    })
+            })
+            .count()
     }
 
     /// Joint angles of the last step.
@@ -503,6 +531,7 @@ impl PupEnv {
             orientation: -w.orientation * (gravity.x * gravity.x + gravity.y * gravity.y) * dt,
             fetch: 0.0,
             termination: 0.0,
+            link_contact: -w.link_contact * self.penalised_on_ground() as f32 * dt,
         };
         self.prev_dist = dist;
         if dist < self.cfg.task.curriculum.epsilon {

@@ -162,6 +162,50 @@ fn visuals_of(link: &rapier3d_urdf::urdf_rs::Link, mesh_dir: &Path) -> LinkVisua
     }
 }
 
+/// What is wrong with `[robot] feet`, `knees` and `penalised`: a name that
+/// is not a link (listing the links that collide), a foot or penalised
+/// link with no collision shape (it could never touch the ground), the
+/// base in any list, or a link that is both a foot and a knee.
+fn description_problems(
+    template: &UrdfRobot,
+    urdf: &rapier3d_urdf::urdf_rs::Robot,
+    root_link: usize,
+    cfg: &RobotConfig,
+) -> Vec<String> {
+    let name = |i: usize| urdf.links[template.links[i].urdf_link_index].name.as_str();
+    let colliding: Vec<&str> = (0..template.links.len())
+        .filter(|&i| !template.links[i].colliders.is_empty())
+        .map(name)
+        .collect();
+    let mut problems = Vec::new();
+    for (field, names) in [
+        ("feet", &cfg.feet),
+        ("knees", &cfg.knees),
+        ("penalised", &cfg.penalised),
+    ] {
+        for n in names {
+            match (0..template.links.len()).find(|&i| name(i) == n) {
+                None => problems.push(format!(
+                    "`robot.{field}`: `{n}` is not a link; the links with collision shapes: {}",
+                    colliding.join(", ")
+                )),
+                Some(i) if i == root_link => problems.push(format!(
+                    "`robot.{field}`: `{n}` is the base (its ground contact always ends an episode)"
+                )),
+                Some(i) if field != "knees" && template.links[i].colliders.is_empty() => problems
+                    .push(format!(
+                        "`robot.{field}`: `{n}` has no collision shape, so it could never touch the ground"
+                    )),
+                Some(_) if field == "knees" && cfg.feet.contains(n) => problems.push(format!(
+                    "`{n}` is in both `robot.feet` and `robot.knees`"
+                )),
+                Some(_) => {}
+            }
+        }
+    }
+    problems
+}
+
 /// What is wrong with the `<collision>` elements: as errors, mesh files
 /// that are missing and links whose elements made no shape at all; as
 /// warnings, shapes of no size (they load, and collide with nothing).
@@ -410,6 +454,7 @@ impl RobotModel {
             }
             spec.default_pos = q0;
         }
+        problems.extend(description_problems(&template, &urdf, root_link, cfg));
         if !problems.is_empty() {
             return Err(SimError::Robot {
                 file: file.to_path_buf(),
@@ -470,11 +515,20 @@ impl RobotModel {
             .collect()
     }
 
+    /// The feet: `[robot] feet` when given, else the likely ones
+    /// ([`RobotModel::guessed_feet`]).
+    pub fn feet(&self) -> Vec<usize> {
+        match self.named_links(&self.config.feet) {
+            Some(given) => given,
+            None => self.guessed_feet(),
+        }
+    }
+
     /// The likely feet: colliding links at the ends of the kinematic tree
     /// (the parent of no joint) whose frames are the lowest in the default
     /// stance (within 5 cm of the lowest), so a leaf sensor or shoulder
     /// mount high on the body is not taken for one.
-    pub fn feet(&self) -> Vec<usize> {
+    pub fn guessed_feet(&self) -> Vec<usize> {
         let mut is_parent = vec![false; self.template.links.len()];
         for j in &self.template.joints {
             is_parent[j.link1] = true;
@@ -493,14 +547,41 @@ impl RobotModel {
     }
 
     /// Links whose frame near the ground ends an episode
-    /// (`task.min_link_height`): those with a collision shape that are
-    /// neither the base nor a foot.
+    /// (`task.min_link_height`): `[robot] knees` when given, else those
+    /// with a collision shape that are neither the base nor a foot.
     pub fn kneeling_links(&self) -> Vec<usize> {
+        if let Some(given) = self.named_links(&self.config.knees) {
+            return given;
+        }
         let feet = self.feet();
         self.colliding_links()
             .into_iter()
             .filter(|&i| i != self.root_link && !feet.contains(&i))
             .collect()
+    }
+
+    /// Links whose ground contact is penalised (`[robot] penalised`).
+    pub fn penalised_links(&self) -> Vec<usize> {
+        self.named_links(&self.config.penalised).unwrap_or_default()
+    }
+
+    /// Whether the feet and knees are the config's (not guessed).
+    pub fn described(&self) -> (bool, bool) {
+        (!self.config.feet.is_empty(), !self.config.knees.is_empty())
+    }
+
+    /// The links `names` name, in that order; `None` for an empty list.
+    /// Names were checked at load.
+    fn named_links(&self, names: &[String]) -> Option<Vec<usize>> {
+        if names.is_empty() {
+            return None;
+        }
+        Some(
+            names
+                .iter()
+                .filter_map(|n| self.links.iter().position(|l| &l.name == n))
+                .collect(),
+        )
     }
 
     /// URDF name of link `i` (template order).
@@ -921,6 +1002,40 @@ mod tests {
         let efforts: Vec<f32> = m.joints.iter().map(|j| j.effort).collect();
         assert_eq!(efforts, [5.0, 7.0], "the config supplies the missing limit");
         assert_eq!(m.joints[1].default_pos, -0.4);
+    }
+
+    #[test]
+    fn feet_and_knees_named_in_the_config_replace_the_guess_and_bad_names_are_errors() {
+        let mut cfg = RobotConfig {
+            urdf: Some("two.urdf".into()),
+            default_joint_pos: [("hip".to_string(), 0.0), ("knee".to_string(), 0.0)].into(),
+            ..RobotConfig::default()
+        };
+        let guessed = load_two(&two_legs("5"), &cfg).unwrap();
+        let names = |m: &RobotModel, l: Vec<usize>| -> Vec<String> {
+            l.iter().map(|&i| m.link_name(i).to_string()).collect()
+        };
+        assert_eq!(names(&guessed, guessed.feet()), ["a", "b"]);
+        assert!(guessed.kneeling_links().is_empty());
+        assert_eq!(guessed.described(), (false, false));
+        cfg.feet = vec!["b".into()];
+        cfg.knees = vec!["a".into()];
+        let given = load_two(&two_legs("5"), &cfg).unwrap();
+        assert_eq!(names(&given, given.feet()), ["b"]);
+        assert_eq!(names(&given, given.kneeling_links()), ["a"]);
+        assert_eq!(given.described(), (true, true));
+        cfg.feet = vec!["paw".into(), "base".into()];
+        cfg.knees = vec!["b".into(), "paw".into()];
+        cfg.feet.push("b".into());
+        let e = load_two(&two_legs("5"), &cfg).err().unwrap().to_string();
+        for part in [
+            "`robot.feet`: `paw` is not a link; the links with collision shapes: base, a, b",
+            "`robot.feet`: `base` is the base",
+            "`robot.knees`: `paw` is not a link",
+            "`b` is in both `robot.feet` and `robot.knees`",
+        ] {
+            assert!(e.contains(part), "missing {part:?} in: {e}");
+        }
     }
 
     #[test]

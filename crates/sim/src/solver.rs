@@ -76,19 +76,36 @@ pub fn resolve(cfg: &EnvConfig) -> Result<(EnvConfig, Option<SolverChoice>), Sim
     Ok((out, Some(choice)))
 }
 
-/// The stand check depends on the robot, the physics and the task, not on
-/// the terrains, env count or seed.
+/// The env the choice is made in: `cfg`'s robot, physics and the task's
+/// termination rules, on the default map and task otherwise. The choice
+/// must not depend on anything else (an evaluation's larger map changed
+/// the Laikago's marginal verdict at 8), or one job's training and scoring
+/// would step with different solvers.
+fn check_config(cfg: &EnvConfig) -> EnvConfig {
+    let mut c = EnvConfig {
+        robot: cfg.robot.clone(),
+        physics: cfg.physics.clone(),
+        ..EnvConfig::default()
+    };
+    c.task.max_tilt_deg = cfg.task.max_tilt_deg;
+    c.task.min_link_height = cfg.task.min_link_height;
+    c
+}
+
+/// Memo key: everything [`check_config`] keeps.
 fn memo_key(cfg: &EnvConfig) -> String {
-    format!("{:?}|{:?}|{:?}", cfg.robot, cfg.physics, cfg.task)
+    let c = check_config(cfg);
+    format!("{:?}|{:?}|{:?}", c.robot, c.physics, c.task)
 }
 
 /// Tries [`CANDIDATES`] in order; the first that stands wins. When none
 /// does, the fewest is kept (more iterations did not help, so the cause is
 /// elsewhere: `pedigree robot check` says what).
 fn choose(cfg: &EnvConfig) -> Result<SolverChoice, SimError> {
+    let base = check_config(cfg);
     let mut failed = Vec::new();
     for n in CANDIDATES {
-        let mut c = cfg.clone();
+        let mut c = base.clone();
         c.physics.pgs_iterations = PgsIterations::Count(n);
         let r = stand_check(&c, CHECK_SECONDS)?;
         if r.verdict == StandVerdict::Stands {
@@ -113,6 +130,24 @@ fn choose(cfg: &EnvConfig) -> Result<SolverChoice, SimError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_choice_ignores_what_does_not_touch_the_robot() {
+        let mut cfg = EnvConfig::default();
+        cfg.robot.urdf = Some("a1.urdf".into());
+        let mut scoring = cfg.clone();
+        scoring.map.size = 90.0;
+        scoring.task.episode_s = 40.0;
+        scoring.num_envs = 128;
+        scoring.seed = 7;
+        assert_eq!(memo_key(&cfg), memo_key(&scoring));
+        let mut stiffer = cfg.clone();
+        stiffer.robot.kp = 80.0;
+        assert_ne!(memo_key(&cfg), memo_key(&stiffer));
+        let mut strict = cfg.clone();
+        strict.task.min_link_height = 0.1;
+        assert_ne!(memo_key(&cfg), memo_key(&strict));
+    }
 
     #[test]
     fn the_pup_is_not_checked_and_a_count_given_is_kept() {

@@ -316,3 +316,32 @@ fn restart_from_a_snapshot_reproduces_the_run() {
         "a snapshot of another size is refused"
     );
 }
+
+#[test]
+fn penalised_links_on_the_ground_cost_link_contact_per_second_each() {
+    // The pup's calves are its feet and rest on the ground standing: named
+    // as penalised, the four of them cost 4 × weight × dt per step.
+    let mut cfg = config(&["flat:0"], 1);
+    cfg.robot.penalised = ["fl_calf", "fr_calf", "rl_calf", "rr_calf"]
+        .map(String::from)
+        .to_vec();
+    cfg.task.reward.link_contact = 2.0;
+    let dt = cfg.policy_dt();
+    let mut env = pedigree_sim::VecEnv::new(cfg.clone()).unwrap();
+    let zeros = vec![0.0; 12];
+    let mut obs = vec![0.0; env.obs_dim()];
+    let mut last = 0.0;
+    for _ in 0..50 {
+        last = env.env_mut(0).step(&zeros, &mut obs).terms.link_contact;
+    }
+    assert!(
+        (last + 4.0 * 2.0 * dt).abs() < 1e-6,
+        "standing on four penalised calves: {last}"
+    );
+    // Unnamed (the default), nothing is charged.
+    let mut plain = pedigree_sim::VecEnv::new(config(&["flat:0"], 1)).unwrap();
+    for _ in 0..50 {
+        let t = plain.env_mut(0).step(&zeros, &mut obs).terms;
+        assert_eq!(t.link_contact, 0.0);
+    }
+}

@@ -30,7 +30,7 @@ pub const FORMAT: &str = "pedigree-episode";
 /// Its version.
 pub const VERSION: u32 = 1;
 /// The names of the reward terms, in the file's order.
-pub const REWARD_TERMS: [&str; 7] = [
+pub const REWARD_TERMS: [&str; 8] = [
     "fetch",
     "progress",
     "alive",
@@ -38,6 +38,7 @@ pub const REWARD_TERMS: [&str; 7] = [
     "action_rate",
     "orientation",
     "termination",
+    "link_contact",
 ];
 
 /// A recording: one terrain, one robot, one or more episodes of equal length.
@@ -603,7 +604,7 @@ fn run_episode(env: &mut VecEnv, policy: &Policy, steps: usize, seed: u64) -> Re
     let mut ring = [0.0f32; 2];
     let mut last_treat = [f32::NAN; 2];
     for frame in 0..=steps {
-        let mut terms = [0.0f32; 7];
+        let mut terms = [0.0f32; REWARD_TERMS.len()];
         if frame > 0 {
             policy.act(&obs, &mut actions, &mut rng);
             let info = env.env_mut(0).step(&actions, &mut obs);
@@ -616,6 +617,7 @@ fn run_episode(env: &mut VecEnv, policy: &Policy, steps: usize, seed: u64) -> Re
                 t.action_rate,
                 t.orientation,
                 t.termination,
+                t.link_contact,
             ];
             if info.done || info.truncated {
                 out.resets.push(frame);
