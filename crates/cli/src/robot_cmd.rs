@@ -73,13 +73,16 @@ pub fn check(args: &CheckArgs) -> Result<()> {
             println!("  warning: {w}");
         }
         println!(
-            "\n{:<24} {:>8} {:>8} {:>8} {:>9}",
-            "joint", "lower", "upper", "q0", "effort"
+            "\n{:<24} {:>8} {:>8} {:>8} {:>9} {:>13}",
+            "joint", "lower", "upper", "q0", "effort", "velocity"
         );
         for j in &model.joints {
+            let velocity = j
+                .velocity
+                .map_or("no limit".to_string(), |v| format!("{v:.1} rad/s"));
             println!(
-                "{:<24} {:>8.3} {:>8.3} {:>8.3} {:>7.1} N·m",
-                j.name, j.lower, j.upper, j.default_pos, j.effort
+                "{:<24} {:>8.3} {:>8.3} {:>8.3} {:>7.1} N·m {:>13}",
+                j.name, j.lower, j.upper, j.default_pos, j.effort, velocity
             );
         }
         let feet = model.feet();

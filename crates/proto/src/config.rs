@@ -176,6 +176,14 @@ pub struct RobotConfig {
     /// Effort limits by joint name, N·m, for joints whose URDF has none
     /// (or to override it); a joint with neither is an error.
     pub effort_limits: BTreeMap<String, f32>,
+    /// Velocity limits by joint name, rad/s, for joints whose URDF has none
+    /// (or to override it); a joint with neither has none.
+    pub velocity_limits: BTreeMap<String, f32>,
+    /// Enforce the velocity limits: at every physics step a joint at or
+    /// past its limit gets no torque that would speed it up further
+    /// (braking keeps the full effort). Off by default, as in legged_gym:
+    /// the pup's calibrated gaits swing joints past its URDF's 20 rad/s.
+    pub enforce_velocity_limits: bool,
     /// How meshes in `<collision>` elements become collision shapes (STL,
     /// OBJ and Collada files, relative to the URDF; `scale` honoured).
     pub mesh_collision: MeshCollision,
@@ -235,6 +243,8 @@ impl Default for RobotConfig {
             action_clip: 10.0,
             default_joint_pos: BTreeMap::new(),
             effort_limits: BTreeMap::new(),
+            velocity_limits: BTreeMap::new(),
+            enforce_velocity_limits: false,
             mesh_collision: MeshCollision::ConvexHull,
             spawn_height: 0.34,
             feet: Vec::new(),
@@ -475,6 +485,9 @@ impl EnvConfig {
         }
         for (name, e) in &r.effort_limits {
             check_range(&format!("robot.effort_limits.{name}"), *e, 1e-3, 1e5)?;
+        }
+        for (name, v) in &r.velocity_limits {
+            check_range(&format!("robot.velocity_limits.{name}"), *v, 1e-3, 1e4)?;
         }
         let t = &self.task;
         check_range("task.episode_s", t.episode_s, 0.1, 3600.0)?;

@@ -133,6 +133,11 @@ pub struct PupEnv {
     episode_steps: u32,
     last_action: Vec<f32>,
     targets: Vec<f32>,
+    /// Each motor's torque bound this step (its effort, or 0 past its
+    /// velocity limit when the PD torque would speed it up).
+    max_torques: Vec<f32>,
+    /// `robot.enforce_velocity_limits`, and some joint has a limit.
+    velocity_limited: bool,
     state: State,
     stats: EnvStats,
     cos_max_tilt: f32,
@@ -190,6 +195,9 @@ impl PupEnv {
             episode_steps: cfg.episode_steps(),
             last_action: vec![0.0; n],
             targets: vec![0.0; n],
+            max_torques: model.joints.iter().map(|j| j.effort).collect(),
+            velocity_limited: model.config.enforce_velocity_limits
+                && model.joints.iter().any(|j| j.velocity.is_some()),
             state: State {
                 q: vec![0.0; n],
                 qd: vec![0.0; n],
@@ -323,6 +331,30 @@ impl PupEnv {
         &self.state.q
     }
 
+    /// Each motor's torque bound under the velocity limits: its effort, or
+    /// 0 for a joint at or past its limit whose PD torque would speed it up
+    /// further. Whether any bound changed.
+    fn limit_torques(&mut self) -> bool {
+        let (kp, kd) = (self.model.config.kp, self.model.config.kd);
+        let mut changed = false;
+        for (i, spec) in self.model.joints.iter().enumerate() {
+            let qd = self.state.qd[i];
+            let speeding_up = (kp * (self.targets[i] - self.state.q[i]) - kd * qd) * qd > 0.0;
+            let max = match spec.velocity {
+                Some(v) if qd.abs() >= v && speeding_up => 0.0,
+                _ => spec.effort,
+            };
+            changed |= max != self.max_torques[i];
+            self.max_torques[i] = max;
+        }
+        changed
+    }
+
+    /// Joint velocities of the last step, rad/s.
+    pub fn joint_velocities(&self) -> &[f32] {
+        &self.state.qd
+    }
+
     /// Moves the base horizontally to `(x, y)`, keeping its height above the
     /// terrain and its velocity (for tests and demonstrations).
     pub fn place_base(&mut self, x: f32, y: f32) {
@@ -401,9 +433,12 @@ impl PupEnv {
         );
         self.robot.reset(&mut self.world, base);
         let defaults: Vec<f32> = self.model.joints.iter().map(|j| j.default_pos).collect();
+        let efforts: Vec<f32> = self.model.joints.iter().map(|j| j.effort).collect();
+        self.max_torques.copy_from_slice(&efforts);
         self.robot.set_targets(
             &mut self.world,
             &defaults,
+            &efforts,
             self.model.config.kp,
             self.model.config.kd,
         );
@@ -488,12 +523,25 @@ impl PupEnv {
             self.targets[i] =
                 (spec.default_pos + rc.action_scale * a).clamp(spec.lower, spec.upper);
         }
+        if self.velocity_limited {
+            self.limit_torques();
+        }
         self.robot
-            .set_targets(&mut self.world, &self.targets, kp, kd);
+            .set_targets(&mut self.world, &self.targets, &self.max_torques, kp, kd);
         // Rapier quarantines (rolls back and disables) bodies whose state
         // went non-finite; that counts as non-finite here too.
         let mut quarantined = false;
-        for _ in 0..self.cfg.physics.decimation {
+        for k in 0..self.cfg.physics.decimation {
+            // A light shin reaches 40 rad/s within one policy step, so the
+            // velocity limits are checked at every physics step.
+            if k > 0 && self.velocity_limited {
+                self.robot
+                    .read_joints(&self.world, &mut self.state.q, &mut self.state.qd);
+                if self.limit_torques() {
+                    self.robot
+                        .set_max_torques(&mut self.world, &self.max_torques);
+                }
+            }
             self.world.step();
             if !self.world.quarantine().is_empty() {
                 quarantined = true;
@@ -516,9 +564,9 @@ impl PupEnv {
         let w = &self.cfg.task.reward;
         let dt = self.cfg.policy_dt();
         let mut torque_sq = 0.0;
-        for (i, spec) in self.model.joints.iter().enumerate() {
-            let tau = (kp * (self.targets[i] - self.state.q[i]) - kd * self.state.qd[i])
-                .clamp(-spec.effort, spec.effort);
+        for (i, &max) in self.max_torques.iter().enumerate() {
+            let tau =
+                (kp * (self.targets[i] - self.state.q[i]) - kd * self.state.qd[i]).clamp(-max, max);
             torque_sq += tau * tau;
         }
         let gravity = self.state.rot.inverse() * Vector::NEG_Z;

@@ -33,6 +33,9 @@ pub struct JointSpec {
     pub upper: f32,
     /// Effort limit, N·m (the PD torque is clipped to it).
     pub effort: f32,
+    /// Velocity limit, rad/s: past it, no torque speeds the joint up
+    /// further. `None` when neither the URDF nor the config gives one.
+    pub velocity: Option<f32>,
     /// Default angle q0, rad.
     pub default_pos: f32,
 }
@@ -385,6 +388,13 @@ impl RobotModel {
                 Some(&e) => e,
                 None => u.limit.effort as f32,
             };
+            // A URDF velocity of 0 (or none) is no limit.
+            let velocity = cfg
+                .velocity_limits
+                .get(&u.name)
+                .copied()
+                .or(Some(u.limit.velocity as f32))
+                .filter(|v| *v > 0.0 && v.is_finite());
             if effort.is_nan() || effort <= 0.0 {
                 no_effort.push(u.name.clone());
             }
@@ -399,6 +409,7 @@ impl RobotModel {
                 lower,
                 upper,
                 effort,
+                velocity,
                 default_pos: 0.0,
             });
             joint_index.push(k);
@@ -413,12 +424,17 @@ impl RobotModel {
             return Err(urdf_err("has no revolute joints to actuate".into()));
         }
         let names: Vec<&str> = joints.iter().map(|j| j.name.as_str()).collect();
-        for name in cfg.effort_limits.keys() {
-            if !names.contains(&name.as_str()) {
-                problems.push(format!(
-                    "`robot.effort_limits.{name}`: no such joint; joints: {}",
-                    names.join(", ")
-                ));
+        for (field, given) in [
+            ("effort_limits", &cfg.effort_limits),
+            ("velocity_limits", &cfg.velocity_limits),
+        ] {
+            for name in given.keys() {
+                if !names.contains(&name.as_str()) {
+                    problems.push(format!(
+                        "`robot.{field}.{name}`: no such joint; joints: {}",
+                        names.join(", ")
+                    ));
+                }
             }
         }
         let stance = cfg.stance();
@@ -802,24 +818,51 @@ impl RobotHandles {
             .fold(0.0, f32::max)
     }
 
-    /// Sets every actuated joint's PD target (rad).
-    pub fn set_targets(&self, world: &mut PhysicsWorld, targets: &[f32], kp: f32, kd: f32) {
-        for (j, &target) in self.joints.iter().zip(targets) {
+    /// Sets every actuated joint's PD target (rad) and the most torque its
+    /// motor may apply (N·m).
+    pub fn set_targets(
+        &self,
+        world: &mut PhysicsWorld,
+        targets: &[f32],
+        max_torques: &[f32],
+        kp: f32,
+        kd: f32,
+    ) {
+        for ((j, &target), &max) in self.joints.iter().zip(targets).zip(max_torques) {
+            let data = match j.handle {
+                JointHandleKind::Impulse(h) => world
+                    .impulse_joints
+                    .get_mut(h, false)
+                    .map(|joint| &mut joint.data),
+                JointHandleKind::Multibody(h) => world
+                    .multibody_joints
+                    .get_mut(h)
+                    .and_then(|(mb, link_id)| mb.link_mut(link_id))
+                    .map(|link| &mut link.joint.data),
+            };
+            if let Some(data) = data {
+                data.set_motor_position(JointAxis::AngX, target, kp, kd);
+                data.set_motor_max_force(JointAxis::AngX, max);
+            }
+        }
+    }
+
+    /// Sets the most torque each actuated joint's motor may apply (N·m).
+    pub fn set_max_torques(&self, world: &mut PhysicsWorld, max_torques: &[f32]) {
+        for (j, &max) in self.joints.iter().zip(max_torques) {
             match j.handle {
                 JointHandleKind::Impulse(h) => {
                     if let Some(joint) = world.impulse_joints.get_mut(h, false) {
-                        joint
-                            .data
-                            .set_motor_position(JointAxis::AngX, target, kp, kd);
+                        joint.data.set_motor_max_force(JointAxis::AngX, max);
                     }
                 }
                 JointHandleKind::Multibody(h) => {
-                    if let Some((mb, link_id)) = world.multibody_joints.get_mut(h) {
-                        if let Some(link) = mb.link_mut(link_id) {
-                            link.joint
-                                .data
-                                .set_motor_position(JointAxis::AngX, target, kp, kd);
-                        }
+                    if let Some(link) = world
+                        .multibody_joints
+                        .get_mut(h)
+                        .and_then(|(mb, id)| mb.link_mut(id))
+                    {
+                        link.joint.data.set_motor_max_force(JointAxis::AngX, max);
                     }
                 }
             }

@@ -345,3 +345,57 @@ fn penalised_links_on_the_ground_cost_link_contact_per_second_each() {
         assert_eq!(t.link_contact, 0.0);
     }
 }
+
+/// The mean joint speed (rad/s) of the pup's env 0 over 30 policy steps of
+/// alternating full actions, with every joint's velocity limit `limit`.
+fn mean_joint_speed(limit: Option<f32>) -> f32 {
+    let mut cfg = config(&["flat:0"], 1);
+    if let Some(v) = limit {
+        cfg.robot.enforce_velocity_limits = true;
+        for leg in ["fl", "fr", "rl", "rr"] {
+            for joint in ["hip", "thigh", "calf"] {
+                cfg.robot
+                    .velocity_limits
+                    .insert(format!("{leg}_{joint}"), v);
+            }
+        }
+    }
+    let mut env = pedigree_sim::VecEnv::new(cfg).unwrap();
+    let mut obs = vec![0.0; env.obs_dim()];
+    let mut sum = 0.0f32;
+    for step in 0..30 {
+        let a = if step % 6 < 3 { 4.0 } else { -4.0 };
+        let e = env.env_mut(0);
+        e.step(&[a; 12], &mut obs);
+        sum += e.joint_velocities().iter().map(|v| v.abs()).sum::<f32>();
+    }
+    sum / (30.0 * 12.0)
+}
+
+#[test]
+fn joints_past_their_velocity_limits_are_not_driven_faster() {
+    // Checked at every physics step, so a light shin still overshoots by
+    // what one 5 ms step of full torque adds; on average the limit holds
+    // the swing well below the unlimited one.
+    let free = mean_joint_speed(None);
+    let limited = mean_joint_speed(Some(3.0));
+    assert!(free > 10.0, "the swing is not fast enough to test: {free}");
+    assert!(limited < 0.6 * free, "{limited} rad/s vs {free} unlimited");
+    // Not enforced unless asked: the limits alone change nothing.
+    let mut cfg = config(&["flat:0"], 1);
+    cfg.robot.velocity_limits.insert("fl_calf".into(), 3.0);
+    let m = pedigree_sim::RobotModel::load(&cfg.robot, 1.0).unwrap();
+    assert_eq!(
+        m.joints
+            .iter()
+            .find(|j| j.name == "fl_calf")
+            .unwrap()
+            .velocity,
+        Some(3.0)
+    );
+    assert_eq!(
+        m.joints[0].velocity,
+        Some(20.0),
+        "the pup's URDF gives 20 rad/s"
+    );
+}
