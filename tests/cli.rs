@@ -305,33 +305,23 @@ print(n)
             .arg(&other),
     );
     assert!(err.contains("spec.obs_dim"), "{err}");
-    // So is another robot of the same shape (twelve joints): the A1.
-    let a1 = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../configs/robots/a1.toml");
-    let err = fail(
-        pedigree()
-            .arg("eval")
-            .arg(&parent)
-            .args(["--terrains", "flat:0", "--env"])
-            .arg(&a1),
-    );
-    assert!(
-        err.contains("spec.layout_hash") && err.contains("another robot"),
-        "{err}"
-    );
-    // A job file as `--env` gives its `[env]`, its URDF found beside it: the
-    // A1 job's env is the A1's, refused the same way.
-    let a1_job = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../configs/jobs/a1-flat.toml");
-    let err = fail(
-        pedigree()
-            .arg("eval")
-            .arg(&parent)
-            .args(["--terrains", "flat:0", "--env"])
-            .arg(&a1_job),
-    );
-    assert!(
-        err.contains("spec.layout_hash") && err.contains("another robot"),
-        "{err}"
-    );
+    // So is another robot of the same shape (twelve joints): the A1, given
+    // as its env file or as its job file (whose `[env]` is taken, its URDF
+    // found beside it).
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    for env in ["configs/robots/a1.toml", "configs/jobs/a1-flat.toml"] {
+        let err = fail(
+            pedigree()
+                .arg("eval")
+                .arg(&parent)
+                .args(["--terrains", "flat:0", "--env"])
+                .arg(root.join(env)),
+        );
+        assert!(
+            err.contains("spec.layout_hash") && err.contains("another robot"),
+            "{env}: {err}"
+        );
+    }
 }
 
 #[test]

@@ -351,11 +351,17 @@ pub fn save(learner: &Ppo, req: SaveRequest<'_>) -> Result<PathBuf, LearnError> 
 /// before the shape, so a manifest from another version says so.
 pub fn read_manifest(path: &Path) -> Result<Manifest, LearnError> {
     let text = std::fs::read(path).map_err(|e| LearnError::io(path, e))?;
+    parse_manifest(&text, path)
+}
+
+/// Parses a manifest's bytes as [`read_manifest`] does; `path` names it in
+/// errors.
+pub fn parse_manifest(text: &[u8], path: &Path) -> Result<Manifest, LearnError> {
     let bad = |message: String| LearnError::Checkpoint {
         path: path.to_path_buf(),
         message,
     };
-    let value: serde_json::Value = serde_json::from_slice(&text)
+    let value: serde_json::Value = serde_json::from_slice(text)
         .map_err(|e| bad(format!("manifest is not valid JSON: {e}")))?;
     let kind = value.get("kind").and_then(|k| k.as_str()).unwrap_or("");
     if kind != MANIFEST_KIND {

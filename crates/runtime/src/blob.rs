@@ -138,7 +138,7 @@ struct Bundle {
 
 fn decode_bundle(bytes: &[u8]) -> Result<Bundle> {
     let (bundle, _): (Bundle, usize) =
-        bincode::serde::decode_from_slice(bytes, bincode::config::standard())
+        bincode::serde::decode_from_slice(bytes, crate::wire::bincode_config())
             .context("not a checkpoint bundle")?;
     Ok(bundle)
 }
@@ -172,7 +172,7 @@ pub fn pack_checkpoint(manifest: &Path) -> Result<Vec<u8>> {
     };
     Ok(bincode::serde::encode_to_vec(
         &bundle,
-        bincode::config::standard(),
+        crate::wire::bincode_config(),
     )?)
 }
 

@@ -42,8 +42,16 @@ struct Envelope<T> {
     body: T,
 }
 
-fn bincode_config() -> impl bincode::config::Config {
+/// The encoding of messages and blob bundles. The limit also bounds what
+/// a length prefix may make a decoder allocate: without one, eight bytes
+/// claiming an exabyte abort the process (found by `fuzz/`'s bundle target).
+pub(crate) fn bincode_config() -> impl bincode::config::Config {
     bincode::config::standard().with_limit::<{ MAX_BLOB_BYTES }>()
+}
+
+/// As [`bincode_config`], bounded by a control message's size.
+fn control_config() -> impl bincode::config::Config {
+    bincode::config::standard().with_limit::<{ MAX_CONTROL_BYTES }>()
 }
 
 /// Encodes `body` in a versioned envelope.
@@ -77,9 +85,15 @@ pub fn decode<T: DeserializeOwned>(bytes: &[u8], limit: usize) -> Result<T, Wire
     if version != WIRE_VERSION {
         return Err(WireError::Version { got: version });
     }
-    let (env, used): (Envelope<T>, usize) =
+    // A control message may not make the decoder allocate more than a
+    // control message can hold.
+    let decoded = if limit <= MAX_CONTROL_BYTES {
+        bincode::serde::decode_from_slice(bytes, control_config())
+    } else {
         bincode::serde::decode_from_slice(bytes, bincode_config())
-            .map_err(|e| WireError::Malformed(e.to_string()))?;
+    };
+    let (env, used): (Envelope<T>, usize) =
+        decoded.map_err(|e| WireError::Malformed(e.to_string()))?;
     if used != bytes.len() {
         return Err(WireError::Malformed(format!(
             "{} trailing bytes",
