@@ -87,7 +87,8 @@ fn write_generated_seeds() {
     write(&wire, "progress", &message(6, encode(&progress)));
 
     // A bundle of a real manifest with 64 bytes of weights that hash as it says.
-    let dir = tempfile_dir();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
     let manifest_text =
         std::fs::read_to_string(fuzz.join("manifest/policy.json")).expect("the manifest seed");
     let weights = vec![7u8; 64];
@@ -98,11 +99,4 @@ fn write_generated_seeds() {
     std::fs::write(dir.join("policy.json"), serde_json::to_vec(&m).unwrap()).unwrap();
     let bundle = pedigree_runtime::blob::pack_checkpoint(&dir.join("policy.json")).unwrap();
     write(&fuzz.join("bundle"), "small_bundle", &bundle);
-    std::fs::remove_dir_all(&dir).unwrap();
-}
-
-fn tempfile_dir() -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("pedigree-fuzz-seeds-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
 }

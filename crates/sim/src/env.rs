@@ -293,12 +293,7 @@ impl PupEnv {
             .robot
             .colliders
             .iter()
-            .filter(|&&c| {
-                self.world
-                    .narrow_phase
-                    .contact_pair(c, self.terrain_collider)
-                    .is_some_and(|p| p.has_any_active_contact())
-            })
+            .filter(|&&c| self.touches_ground(c))
             .filter_map(|&c| {
                 let body = self.world.colliders[c].parent()?;
                 self.robot.bodies.iter().position(|&b| b == body)
@@ -316,14 +311,17 @@ impl PupEnv {
                 self.world.bodies[self.robot.bodies[l]]
                     .colliders()
                     .iter()
-                    .any(|&c| {
-                        self.world
-                            .narrow_phase
-                            .contact_pair(c, self.terrain_collider)
-                            .is_some_and(|p| p.has_any_active_contact())
-                    })
+                    .any(|&c| self.touches_ground(c))
             })
             .count()
+    }
+
+    /// Whether collider `c` is in contact with the terrain.
+    fn touches_ground(&self, c: ColliderHandle) -> bool {
+        self.world
+            .narrow_phase
+            .contact_pair(c, self.terrain_collider)
+            .is_some_and(|p| p.has_any_active_contact())
     }
 
     /// Joint angles of the last step.
@@ -433,12 +431,13 @@ impl PupEnv {
         );
         self.robot.reset(&mut self.world, base);
         let defaults: Vec<f32> = self.model.joints.iter().map(|j| j.default_pos).collect();
-        let efforts: Vec<f32> = self.model.joints.iter().map(|j| j.effort).collect();
-        self.max_torques.copy_from_slice(&efforts);
+        for (max, j) in self.max_torques.iter_mut().zip(&self.model.joints) {
+            *max = j.effort;
+        }
         self.robot.set_targets(
             &mut self.world,
             &defaults,
-            &efforts,
+            &self.max_torques,
             self.model.config.kp,
             self.model.config.kd,
         );
@@ -591,11 +590,7 @@ impl PupEnv {
         }
 
         let half = 0.5 * self.map.size() - 0.5;
-        let base_contact = self
-            .world
-            .narrow_phase
-            .contact_pair(self.robot.base_collider, self.terrain_collider)
-            .is_some_and(|p| p.has_any_active_contact());
+        let base_contact = self.touches_ground(self.robot.base_collider);
         let tilted = -gravity.z < self.cos_max_tilt;
         let off_map = self.state.pos.x.abs() > half || self.state.pos.y.abs() > half;
         let fell = self.state.pos.z < self.map.height_at(self.state.pos.x, self.state.pos.y) - 0.5;

@@ -751,6 +751,18 @@ enum JointHandleKind {
     Multibody(MultibodyJointHandle),
 }
 
+/// The joint whose motor drives an actuated joint, in either formulation.
+fn motor_mut(world: &mut PhysicsWorld, handle: JointHandleKind) -> Option<&mut GenericJoint> {
+    match handle {
+        JointHandleKind::Impulse(h) => world.impulse_joints.get_mut(h, false).map(|j| &mut j.data),
+        JointHandleKind::Multibody(h) => world
+            .multibody_joints
+            .get_mut(h)
+            .and_then(|(mb, link_id)| mb.link_mut(link_id))
+            .map(|link| &mut link.joint.data),
+    }
+}
+
 #[derive(Debug, Clone)]
 struct ActuatedJoint {
     handle: JointHandleKind,
@@ -829,18 +841,7 @@ impl RobotHandles {
         kd: f32,
     ) {
         for ((j, &target), &max) in self.joints.iter().zip(targets).zip(max_torques) {
-            let data = match j.handle {
-                JointHandleKind::Impulse(h) => world
-                    .impulse_joints
-                    .get_mut(h, false)
-                    .map(|joint| &mut joint.data),
-                JointHandleKind::Multibody(h) => world
-                    .multibody_joints
-                    .get_mut(h)
-                    .and_then(|(mb, link_id)| mb.link_mut(link_id))
-                    .map(|link| &mut link.joint.data),
-            };
-            if let Some(data) = data {
+            if let Some(data) = motor_mut(world, j.handle) {
                 data.set_motor_position(JointAxis::AngX, target, kp, kd);
                 data.set_motor_max_force(JointAxis::AngX, max);
             }
@@ -850,21 +851,8 @@ impl RobotHandles {
     /// Sets the most torque each actuated joint's motor may apply (N·m).
     pub fn set_max_torques(&self, world: &mut PhysicsWorld, max_torques: &[f32]) {
         for (j, &max) in self.joints.iter().zip(max_torques) {
-            match j.handle {
-                JointHandleKind::Impulse(h) => {
-                    if let Some(joint) = world.impulse_joints.get_mut(h, false) {
-                        joint.data.set_motor_max_force(JointAxis::AngX, max);
-                    }
-                }
-                JointHandleKind::Multibody(h) => {
-                    if let Some(link) = world
-                        .multibody_joints
-                        .get_mut(h)
-                        .and_then(|(mb, id)| mb.link_mut(id))
-                    {
-                        link.joint.data.set_motor_max_force(JointAxis::AngX, max);
-                    }
-                }
+            if let Some(data) = motor_mut(world, j.handle) {
+                data.set_motor_max_force(JointAxis::AngX, max);
             }
         }
     }

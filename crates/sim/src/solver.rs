@@ -103,26 +103,26 @@ fn memo_key(cfg: &EnvConfig) -> String {
 /// elsewhere: `pedigree robot check` says what).
 fn choose(cfg: &EnvConfig) -> Result<SolverChoice, SimError> {
     let base = check_config(cfg);
-    let mut failed = Vec::new();
+    let mut tried = Vec::new();
     for n in CANDIDATES {
         let mut c = base.clone();
         c.physics.pgs_iterations = PgsIterations::Count(n);
         let r = stand_check(&c, CHECK_SECONDS)?;
         if r.verdict == StandVerdict::Stands {
             let stands = format!("at {n} it stands ({CHECK_SECONDS} s holding its default pose)");
-            failed.push(stands);
+            tried.push(stands);
             return Ok(SolverChoice {
                 pgs_iterations: n,
-                why: failed.join("; "),
+                why: tried.join("; "),
             });
         }
-        failed.push(format!("at {n} it {}", r.verdict.name()));
+        tried.push(format!("at {n} it {}", r.verdict.name()));
     }
     Ok(SolverChoice {
         pgs_iterations: CANDIDATES[0],
         why: format!(
             "{}: more iterations do not help, so the fastest is kept (`pedigree robot check` gives the likely fix)",
-            failed.join("; ")
+            tried.join("; ")
         ),
     })
 }
