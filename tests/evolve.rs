@@ -92,7 +92,7 @@ name = "{name}"
 seed = 1
 {extra}
 [control]
-listen = "tcp/127.0.0.1:{port}"
+listen = "tls/127.0.0.1:{port}"
 [pool]
 master_threshold = 0.0
 candidates = 2
@@ -170,15 +170,24 @@ minibatches = 2
         )
     }
 
+    /// A worker with the run's credentials (made by the manager as it
+    /// starts: waited for).
     fn worker(&self, id: &str, extra: &[&str]) -> Proc {
-        let endpoint = format!("tcp/127.0.0.1:{}", self.port);
+        let endpoint = format!("tls/127.0.0.1:{}", self.port);
         let wdir = self.dir.path().join("workers").join(id);
+        let creds = self.run_dir().join("credentials/worker");
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while !creds.join("worker.key").exists() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(50));
+        }
         let mut args = vec![
             "worker",
             "--run",
             &self.name,
             "--connect",
             &endpoint,
+            "--credentials",
+            creds.to_str().unwrap(),
             "--id",
             id,
             "--dir",
@@ -272,10 +281,47 @@ fn a_tiny_evolution_completes_with_a_manager_and_two_workers() {
     let mut manager = run.manager("manager.log");
     let mut w0 = run.worker("w0", &[]);
     let mut w1 = run.worker("w1", &[]);
+    // Two foreign workers all along: one with a certificate from another
+    // CA (same names, same file layout), one with no TLS at all.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let foreign = run.dir.path().join("foreign-certs");
+    succeed(
+        std::process::Command::new(root.join("launch/make-certs"))
+            .arg(&foreign)
+            .arg("127.0.0.1"),
+    );
+    let intruder = |id: &str, endpoint: &str, extra: &[&str]| {
+        let dir = run.worker_dir(id);
+        let mut args = vec![
+            "worker",
+            "--run",
+            "tiny",
+            "--connect",
+            endpoint,
+            "--id",
+            id,
+            "--dir",
+            dir.to_str().unwrap(),
+            "--manager-timeout-s",
+            "20",
+        ];
+        args.extend_from_slice(extra);
+        spawn(&args, &run.dir.path().join(format!("worker-{id}.log")))
+    };
+    let mut forged = intruder(
+        "forged",
+        "tls/127.0.0.1:17501",
+        &["--credentials", foreign.to_str().unwrap()],
+    );
+    let mut plain = intruder("plain", "tcp/127.0.0.1:17501", &[]);
     let status = manager.wait("the manager");
     assert!(status.success(), "{}", read(&manager.log));
     assert!(w0.wait("w0").success(), "{}", read(&w0.log));
     assert!(w1.wait("w1").success(), "{}", read(&w1.log));
+    for p in [&mut forged, &mut plain] {
+        assert!(!p.wait("an intruder").success());
+        assert!(read(&p.log).contains("no manager"), "{}", read(&p.log));
+    }
     let s = run.status().unwrap();
     assert_eq!(s["complete"], true);
     let sp = species(&s);
@@ -306,6 +352,7 @@ fn a_tiny_evolution_completes_with_a_manager_and_two_workers() {
         .map(|j| j["worker"].as_str().unwrap_or("").to_string())
         .collect();
     assert!(by.contains("w0") && by.contains("w1"), "{by:?}");
+    assert_eq!(by.len(), 2, "only the run's workers got jobs: {by:?}");
     // The report.
     let report = run.run_dir().join("report");
     for f in [
@@ -694,7 +741,7 @@ fn over_mutual_tls_only_certified_workers_get_jobs() {
     let intruder_z = with_certs("worker-tls.json5", "intruder.json5", "intruder");
     let run = Run::new("tls", 17507, 300, "max_species = 2\nmax_mutations = 0", "");
     let text = read(&run.config).replace(
-        "listen = \"tcp/127.0.0.1:17507\"",
+        "listen = \"tls/127.0.0.1:17507\"",
         &format!(
             "listen = \"tls/127.0.0.1:17507\"\nzenoh_config = \"{}\"",
             manager_z.display()

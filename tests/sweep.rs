@@ -32,7 +32,7 @@ name = "{name}"
 seed = 3
 {body}
 [control]
-listen = "tcp/127.0.0.1:{port}"
+listen = "tls/127.0.0.1:{port}"
 [evaluation]
 rungs = 2
 envs_per_rung = 1

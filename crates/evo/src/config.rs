@@ -146,22 +146,59 @@ impl Default for JobsConfig {
     }
 }
 
-/// Where the manager listens and the workers connect.
+/// Where the manager listens and the workers connect, and who may.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ControlConfig {
-    /// The manager's zenoh endpoint; loopback by default.
+    /// The manager's zenoh endpoint; loopback by default. `tls/…` under
+    /// the run's credentials, `tcp/…` with `auth = "none"`.
     pub listen: String,
-    /// A zenoh config file (JSON5) for TLS and access control; its
-    /// endpoints are overridden by `listen`/`--connect`.
+    /// Who may talk to the manager (ignored when `zenoh_config` is given:
+    /// that file's TLS and access control are used as they are).
+    pub auth: ControlAuth,
+    /// A zenoh config file (JSON5) for TLS and access control of your own
+    /// (`launch/make-certs`); its endpoints are overridden by
+    /// `listen`/`--connect`.
     pub zenoh_config: Option<PathBuf>,
 }
 
 impl Default for ControlConfig {
     fn default() -> Self {
         ControlConfig {
-            listen: "tcp/127.0.0.1:7447".into(),
+            listen: "tls/127.0.0.1:7447".into(),
+            auth: ControlAuth::Run,
             zenoh_config: None,
+        }
+    }
+}
+
+/// How the control plane keeps out peers that are not the run's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ControlAuth {
+    /// Mutual TLS with credentials made for the run in
+    /// `<run>/credentials/` (mode 0600), and access control by role.
+    Run,
+    /// None: anyone who reaches the endpoint can read the run's progress
+    /// and policies and claim, report or upload as a worker.
+    None,
+}
+
+impl ControlConfig {
+    /// Checks that `listen` (the config's or an override) suits `auth`.
+    pub fn check_listen(&self, listen: &str) -> Result<()> {
+        if self.zenoh_config.is_some() {
+            return Ok(());
+        }
+        let address = listen.split_once('/').map_or(listen, |(_, a)| a);
+        match self.auth {
+            ControlAuth::Run if !listen.starts_with("tls/") => bail!(
+                "control.listen: {listen} is not authenticated; with control.auth = \"run\" (the default) the manager listens over mutual TLS with the run's own credentials: write tls/{address}, or set control.auth = \"none\" to let anyone who reaches it in"
+            ),
+            ControlAuth::None if !listen.starts_with("tcp/") => bail!(
+                "control.listen: {listen} needs certificates; with control.auth = \"none\" write tcp/{address}"
+            ),
+            _ => Ok(()),
         }
     }
 }
@@ -324,6 +361,7 @@ impl EvolveConfig {
                 j.progress_s
             );
         }
+        self.control.check_listen(&self.control.listen)?;
         if j.sims_per_terrain == 0 || j.envs_per_sim == 0 {
             bail!("jobs.sims_per_terrain and jobs.envs_per_sim must be at least 1");
         }
@@ -451,5 +489,37 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("pool.terrains[1].difficulty"), "{err}");
+    }
+
+    #[test]
+    fn an_endpoint_must_suit_the_control_plane_s_auth() {
+        let with = |control: &str| {
+            let text = MINIMAL.replace(
+                "name = \"t\"\n",
+                &format!("name = \"t\"\n[control]\n{control}\n"),
+            );
+            EvolveConfig::from_toml_str(&text, Path::new("t.toml"))
+        };
+        let c = with("").unwrap();
+        assert_eq!(
+            (c.control.auth, c.control.listen.as_str()),
+            (ControlAuth::Run, "tls/127.0.0.1:7447")
+        );
+        let err = with("listen = \"tcp/0.0.0.0:7447\"")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("control.listen")
+                && err.contains("tls/0.0.0.0:7447")
+                && err.contains("auth"),
+            "{err}"
+        );
+        with("listen = \"tcp/0.0.0.0:7447\"\nauth = \"none\"").unwrap();
+        let err = with("auth = \"none\"").unwrap_err().to_string();
+        assert!(err.contains("tcp/127.0.0.1:7447"), "{err}");
+        let err = with("auth = \"open\"").unwrap_err().to_string();
+        assert!(err.contains("auth") && err.contains("run"), "{err}");
+        // A zenoh config of one's own decides for itself.
+        with("listen = \"tcp/0.0.0.0:7447\"\nzenoh_config = \"z.json5\"").unwrap();
     }
 }

@@ -121,6 +121,10 @@ pub struct Progress {
     pub job: JobId,
     /// Lease attempt.
     pub attempt: u32,
+    /// The lease's key (see the runtime's `wire::Lease`); the store keeps
+    /// progress without it.
+    #[serde(default)]
+    pub lease_key: u64,
     /// `fetch`, `train`, `eval` or `upload`.
     pub phase: String,
     /// Learner iterations done (train phase).

@@ -202,6 +202,11 @@ pub struct LeaseRow {
     pub attempt: u32,
     /// Holder.
     pub worker: String,
+    /// The holder's zenoh session: the lease ends with it, not with
+    /// another session under the same worker id.
+    pub session: String,
+    /// The key progress and results must carry.
+    pub key: u64,
     /// Grant time.
     pub granted_at: f64,
     /// Last progress (or grant) time.

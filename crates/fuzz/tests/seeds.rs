@@ -29,10 +29,12 @@ fn write_generated_seeds() {
         job: JobId(3),
         attempt: 2,
         lease_s: 60.0,
+        key: 0x9e37_79b9_7f4a_7c15,
     };
     let claim = ClaimRequest {
         worker: "w1".into(),
         host: "node7".into(),
+        session: "a1b2c3d4e5f60718".into(),
     };
     write(&wire, "claim_request", &message(0, encode(&claim)));
     write(
@@ -79,6 +81,7 @@ fn write_generated_seeds() {
         worker: "w1".into(),
         job: JobId(3),
         attempt: 2,
+        lease_key: 0x9e37_79b9_7f4a_7c15,
         phase: "train".into(),
         iteration: 40,
         iterations: 100,

@@ -85,7 +85,7 @@ pub struct ManagerArgs {
     /// Where run folders go.
     #[arg(long, default_value = "runs")]
     pub out: PathBuf,
-    /// zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 for workers on
+    /// zenoh endpoint to listen on, e.g. tls/0.0.0.0:7447 for workers on
     /// other hosts (default: the config's `control.listen`, loopback).
     #[arg(long)]
     pub listen: Option<String>,
@@ -112,11 +112,18 @@ pub struct WorkerArgs {
     /// The run's name (the config's `name`).
     #[arg(long)]
     pub run: String,
-    /// The manager's zenoh endpoint.
-    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    /// The manager's zenoh endpoint (`tcp/…` only for a manager with
+    /// `control.auth = "none"`).
+    #[arg(long, default_value = "tls/127.0.0.1:7447")]
     pub connect: String,
-    /// A zenoh config file (JSON5) for TLS and access control.
+    /// The run's worker credentials (ca.pem, worker.pem, worker.key), as
+    /// the manager made them in `<run>/credentials/worker`; default
+    /// runs/<run>/credentials/worker.
     #[arg(long)]
+    pub credentials: Option<PathBuf>,
+    /// A zenoh config file (JSON5) for TLS of your own
+    /// (`launch/make-certs`), instead of the run's credentials.
+    #[arg(long, conflicts_with = "credentials")]
     pub zenoh_config: Option<PathBuf>,
     /// This worker's folder (blob cache, job folders); default
     /// runs/<run>/workers/<id>.
@@ -142,6 +149,7 @@ impl Command for WorkerArgs {
         Argv::new(Self::NAME)
             .opt("--run", &self.run)
             .opt("--connect", &self.connect)
+            .opt_some("--credentials", self.credentials.as_ref())
             .opt_some("--zenoh-config", self.zenoh_config.as_ref())
             .opt_some("--dir", self.dir.as_ref())
             .opt_some("--id", self.id.as_ref())
@@ -614,12 +622,24 @@ mod tests {
         round_trip(WorkerArgs {
             run: "quickstart".into(),
             connect: "tcp/127.0.0.1:7447".into(),
+            credentials: None,
             zenoh_config: Some("tls.json5".into()),
             dir: Some("runs/q/workers/w0".into()),
             id: Some("w0".into()),
             max_jobs: Some(3),
             manager_timeout_s: 12.5,
             progress_s: 0.25,
+        });
+        round_trip(WorkerArgs {
+            run: "quickstart".into(),
+            connect: "tls/10.0.0.1:7447".into(),
+            credentials: Some("creds/worker".into()),
+            zenoh_config: None,
+            dir: None,
+            id: None,
+            max_jobs: None,
+            manager_timeout_s: 60.0,
+            progress_s: 2.0,
         });
     }
 }

@@ -1,10 +1,13 @@
 //! The zenoh side shared by the manager and the workers: the session
-//! config (peer mode, multicast scouting off, explicit endpoints) and the
+//! config (mutual TLS with the run's credentials and the manager's access
+//! control, peer mode, multicast scouting off, explicit endpoints) and the
 //! key expressions of a run.
 
 use std::path::Path;
 
-use anyhow::{anyhow, Context, Result};
+use anyhow::{anyhow, bail, Context, Result};
+
+use crate::credentials::{Credentials, Role, WORKER_NAME};
 
 /// The key expressions of run `run`.
 #[derive(Debug, Clone)]
@@ -23,13 +26,14 @@ impl Keys {
     pub fn manager(&self) -> String {
         format!("{}/manager", self.prefix)
     }
-    /// A worker's liveliness token.
-    pub fn worker(&self, id: &str) -> String {
-        format!("{}/worker/{id}", self.prefix)
+    /// A worker's liveliness token: its id and its session, so that a
+    /// token under the same id from another session is another token.
+    pub fn worker(&self, id: &str, session: &str) -> String {
+        format!("{}/worker/{id}/{session}", self.prefix)
     }
     /// Every worker's token.
     pub fn workers(&self) -> String {
-        format!("{}/worker/*", self.prefix)
+        format!("{}/worker/*/*", self.prefix)
     }
     /// Queryable: claim a job.
     pub fn claim(&self) -> String {
@@ -61,25 +65,94 @@ impl Keys {
     }
 }
 
-/// A peer-mode session config: `base` (a JSON5 file with TLS and access
-/// control) if given, multicast scouting off, listening only on `listen`
-/// and connecting only to `connect`. zenoh's defaults (listen everywhere,
-/// multicast) are never what a training cluster wants.
+/// How a session proves who it is and whom it lets in.
+#[derive(Debug, Clone, Copy)]
+pub enum Security<'a> {
+    /// The run's own mutual-TLS credentials ([`crate::credentials`]); the
+    /// manager also enforces its access control for run `run`.
+    Run {
+        /// This end's credential files.
+        credentials: &'a Credentials,
+        /// The run's name (its key prefix).
+        run: &'a str,
+    },
+    /// A JSON5 zenoh config of the user's own (TLS, access control).
+    File(&'a Path),
+    /// Plain TCP: whoever reaches the endpoint reads and writes the run.
+    None,
+}
+
+/// A peer-mode session config: secured by `security`, multicast scouting
+/// off, listening only on `listen` and connecting only to `connect`.
+/// zenoh's defaults (listen everywhere, multicast) are never what a
+/// training cluster wants.
 pub fn session_config(
-    base: Option<&Path>,
+    security: Security,
     listen: Option<&str>,
     connect: Option<&str>,
 ) -> Result<zenoh::Config> {
-    let mut c = match base {
-        Some(p) => {
+    let mut c = match security {
+        Security::File(p) => {
             zenoh::Config::from_file(p).map_err(|e| anyhow!("zenoh config {}: {e}", p.display()))?
         }
-        None => zenoh::Config::default(),
+        Security::Run { .. } | Security::None => zenoh::Config::default(),
     };
     let set = |c: &mut zenoh::Config, k: &str, v: String| {
         c.insert_json5(k, &v)
             .map_err(|e| anyhow!("zenoh config `{k}` = {v}: {e}"))
     };
+    if let Security::Run { credentials, run } = security {
+        for e in listen.iter().chain(connect.iter()) {
+            if !e.starts_with("tls/") {
+                bail!(
+                    "endpoint {e}: the run's credentials are for TLS; write tls/{}",
+                    e.split_once('/').map_or(*e, |(_, a)| a)
+                );
+            }
+        }
+        let path = |p: &Path| serde_json::to_string(&p.display().to_string());
+        let tls = "transport/link/tls";
+        set(
+            &mut c,
+            &format!("{tls}/root_ca_certificate"),
+            path(&credentials.ca)?,
+        )?;
+        set(&mut c, &format!("{tls}/enable_mtls"), "true".into())?;
+        match credentials.role {
+            Role::Manager => {
+                set(
+                    &mut c,
+                    &format!("{tls}/listen_certificate"),
+                    path(&credentials.cert)?,
+                )?;
+                set(
+                    &mut c,
+                    &format!("{tls}/listen_private_key"),
+                    path(&credentials.key)?,
+                )?;
+                set(&mut c, "access_control", manager_access(run).to_string())?;
+            }
+            Role::Worker => {
+                set(
+                    &mut c,
+                    &format!("{tls}/connect_certificate"),
+                    path(&credentials.cert)?,
+                )?;
+                set(
+                    &mut c,
+                    &format!("{tls}/connect_private_key"),
+                    path(&credentials.key)?,
+                )?;
+                // The run CA signs one server certificate only: the chain
+                // is the proof, whatever name the worker dialled.
+                set(
+                    &mut c,
+                    &format!("{tls}/verify_name_on_connect"),
+                    "false".into(),
+                )?;
+            }
+        }
+    }
     set(&mut c, "mode", "\"peer\"".into())?;
     set(&mut c, "scouting/multicast/enabled", "false".into())?;
     let list = |e: Option<&str>| -> Result<String> {
@@ -95,6 +168,40 @@ pub fn session_config(
         set(&mut c, "connect/timeout_ms", "-1".into()).ok();
     }
     Ok(c)
+}
+
+/// The manager's access control: peers holding the run's worker
+/// certificate may claim, report, upload, read blobs, publish progress,
+/// declare their token and watch the manager's; only the manager answers
+/// and nothing else passes, in either direction.
+fn manager_access(run: &str) -> serde_json::Value {
+    let k = Keys::new(run);
+    let asks = [k.claim(), k.report(), k.upload(), k.blobs()];
+    let rule = |id: &str, messages: &[&str], flow: &str, keys: Vec<String>| {
+        serde_json::json!({
+            "id": id, "messages": messages, "flows": [flow],
+            "permission": "allow", "key_exprs": keys,
+        })
+    };
+    serde_json::json!({
+        "enabled": true,
+        "default_permission": "deny",
+        "rules": [
+            rule("worker-asks", &["query"], "ingress", asks.to_vec()),
+            rule("worker-progress", &["put"], "ingress", vec![k.all_progress()]),
+            rule("worker-token", &["liveliness_token"], "ingress", vec![format!("{}/worker/**", k.prefix)]),
+            rule("worker-watches", &["declare_liveliness_subscriber", "liveliness_query"], "ingress", vec![k.manager()]),
+            rule("manager-answers", &["reply"], "egress", asks.to_vec()),
+            rule("manager-token", &["liveliness_token"], "egress", vec![k.manager()]),
+            rule("manager-declares", &["declare_queryable", "declare_subscriber", "declare_liveliness_subscriber"], "egress", vec![format!("{}/**", k.prefix)]),
+        ],
+        "subjects": [{ "id": "workers", "cert_common_names": [WORKER_NAME] }],
+        "policies": [{
+            "rules": ["worker-asks", "worker-progress", "worker-token", "worker-watches",
+                      "manager-answers", "manager-token", "manager-declares"],
+            "subjects": ["workers"],
+        }],
+    })
 }
 
 /// Opens a session, naming the endpoint in errors.

@@ -13,9 +13,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 
+use crate::credentials;
 use crate::proc::{spawn_logged, terminate};
 use crate::snapshot::Snapshot;
-use pedigree_evo::config::EvolveConfig;
+use pedigree_evo::config::{ControlAuth, EvolveConfig};
 use pedigree_evo::records::JobState;
 use pedigree_proto::commands::{Command as _, ManagerArgs, WorkerArgs, DEFAULT_MANAGER_TIMEOUT_S};
 
@@ -52,6 +53,11 @@ pub fn run(cfg: &EvolveConfig, opts: &EvolveOptions, stop: Arc<AtomicBool>) -> R
     let dir = opts.manager.out.join(&cfg.name);
     let logs = dir.join("logs");
     std::fs::create_dir_all(&logs).with_context(|| logs.display().to_string())?;
+    cfg.control.check_listen(&listen).context("--listen")?;
+    // Made before anyone starts, so the workers find them.
+    let credentials = (cfg.control.zenoh_config.is_none() && cfg.control.auth == ControlAuth::Run)
+        .then(|| credentials::ensure(&dir, &cfg.name).map(|_| credentials::worker_dir(&dir)))
+        .transpose()?;
     let manager_args = ManagerArgs {
         listen: Some(listen.clone()),
         ..opts.manager.clone()
@@ -67,6 +73,7 @@ pub fn run(cfg: &EvolveConfig, opts: &EvolveOptions, stop: Arc<AtomicBool>) -> R
         let args = WorkerArgs {
             run: cfg.name.clone(),
             connect: listen.clone(),
+            credentials: credentials.clone(),
             zenoh_config: cfg.control.zenoh_config.clone(),
             dir: Some(dir.join("workers").join(&id)),
             id: Some(id.clone()),

@@ -8,7 +8,8 @@
 //! | [`store`] | the SQLite store: schema, records, the job queue and its leases |
 //! | [`blob`] | content-addressed checkpoint bundles and training logs |
 //! | [`wire`] | the control plane's messages and their codec |
-//! | [`control`] | zenoh sessions and key expressions |
+//! | [`control`] | zenoh sessions, their security and key expressions |
+//! | [`credentials`] | a run's own CA and mutual-TLS certificates |
 //! | [`manager`] | `pedigree manager`: the run's state machine and its zenoh loop |
 //! | [`worker`] | `pedigree worker`: claim, fetch, run, score, upload, report |
 //! | [`evolve`] | `pedigree evolve` / `sweep`: a manager and local workers, with a live display |
@@ -17,6 +18,7 @@
 
 pub mod blob;
 pub mod control;
+pub mod credentials;
 pub mod evolve;
 pub mod manager;
 pub mod proc;

@@ -8,7 +8,7 @@ use pedigree_evo::JobId;
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
 /// Bumped whenever a message's meaning or layout changes.
-pub const WIRE_VERSION: u16 = 3;
+pub const WIRE_VERSION: u16 = 4;
 /// Largest control message (claims, offers, progress, results).
 pub const MAX_CONTROL_BYTES: usize = 4 << 20;
 /// Largest blob message (a checkpoint bundle).
@@ -110,6 +110,9 @@ pub struct ClaimRequest {
     pub worker: String,
     /// Its host name, for the status display.
     pub host: String,
+    /// Its zenoh session's id (also its token's last chunk): the lease it
+    /// gets is bound to this session, not to the id alone.
+    pub session: String,
 }
 
 /// A granted lease: the job, fenced by its attempt counter.
@@ -121,6 +124,9 @@ pub struct Lease {
     pub attempt: u32,
     /// Seconds without progress after which the lease expires.
     pub lease_s: f64,
+    /// A random number only the claimant was told: progress and results
+    /// must carry it, so nobody else can keep the lease alive or end it.
+    pub key: u64,
 }
 
 /// Manager → worker: the answer to a claim.
@@ -278,6 +284,7 @@ mod tests {
                 job: JobId(3),
                 attempt: 2,
                 lease_s: 60.0,
+                key: u64::MAX - 7,
             },
             outcome: Outcome::Failed { reason: "x".into() },
         };
@@ -298,6 +305,7 @@ mod tests {
         let bytes = encode(&ClaimRequest {
             worker: "w".into(),
             host: "h".into(),
+            session: "s".into(),
         });
         assert!(matches!(
             decode::<ClaimRequest>(&bytes, 3),
@@ -314,6 +322,7 @@ mod tests {
         let mut other = encode(&ClaimRequest {
             worker: "w".into(),
             host: "h".into(),
+            session: "s".into(),
         });
         other[0] = 9;
         assert_eq!(

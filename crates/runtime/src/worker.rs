@@ -23,7 +23,8 @@ use pedigree_evo::job::{EvalSpec, JobSpec, Progress, Score, TrainSpec};
 use pedigree_evo::SpeciesId;
 
 use crate::blob::{self, BlobError, BlobStore};
-use crate::control::{self, Keys};
+use crate::control::{self, Keys, Security};
+use crate::credentials::{self, Credentials, Role};
 use crate::proc::{spawn_logged, terminate};
 use crate::wire::{
     self, Ack, BlobKind, BlobReply, ClaimReply, ClaimRequest, JobReport, Lease, Outcome, Upload,
@@ -45,6 +46,8 @@ pub struct WorkerOptions {
 struct Worker {
     opts: WorkerOptions,
     id: String,
+    /// The zenoh session's id, in the token and in every claim.
+    session_id: String,
     keys: Keys,
     session: zenoh::Session,
     cache: BlobStore,
@@ -58,6 +61,11 @@ fn log(id: &str, text: &str) {
 
 /// Runs the worker until the manager says the run is done, `max_jobs` are
 /// done, or `stop` is raised.
+///
+/// A `tls/` endpoint is dialled with the run's worker credentials
+/// (`--credentials`, default `runs/<run>/credentials/worker`), a `tcp/` one
+/// with none (a manager with `control.auth = "none"`), and `--zenoh-config`
+/// brings TLS of one's own.
 pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
     let id = opts.args.id.clone().unwrap_or_else(|| {
         // Key expressions take no dots or slashes: `node1.lab` → `node1-lab`.
@@ -83,23 +91,31 @@ pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
         .worker_threads(2)
         .enable_all()
         .build()?;
+    let credentials = worker_credentials(&opts.args)?;
+    let security = match (&opts.args.zenoh_config, &credentials) {
+        (Some(file), _) => Security::File(file),
+        (None, Some(c)) => Security::Run {
+            credentials: c,
+            run: &opts.args.run,
+        },
+        (None, None) => Security::None,
+    };
+    let zcfg = control::session_config(security, None, Some(&opts.args.connect))?;
     rt.block_on(async move {
-        let zcfg = control::session_config(
-            opts.args.zenoh_config.as_deref(),
-            None,
-            Some(&opts.args.connect),
-        )?;
         let session = control::open(zcfg, &format!("worker {id} → {}", opts.args.connect)).await?;
         let keys = Keys::new(&opts.args.run);
+        // The session's own id: what binds this process's leases to it.
+        let session_id = session.zid().to_string();
         let _token = session
             .liveliness()
-            .declare_token(keys.worker(&id))
+            .declare_token(keys.worker(&id, &session_id))
             .await
             .map_err(|e| anyhow!("zenoh: {e}"))?;
         let cache = BlobStore::open(opts.dir.join("cache"))?;
         let mut w = Worker {
             opts,
             id,
+            session_id,
             keys,
             session,
             cache,
@@ -112,6 +128,38 @@ pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
         let _ = w.session.close().await;
         result
     })
+}
+
+/// The run's worker credentials when the endpoint is `tls/` and no zenoh
+/// config of one's own is given.
+fn worker_credentials(args: &WorkerArgs) -> Result<Option<Credentials>> {
+    let tls = args.connect.starts_with("tls/");
+    if args.zenoh_config.is_some() {
+        return Ok(None);
+    }
+    if !tls {
+        if let Some(dir) = &args.credentials {
+            bail!(
+                "--credentials {}: credentials are for a tls/ endpoint, and --connect is {}",
+                dir.display(),
+                args.connect
+            );
+        }
+        return Ok(None);
+    }
+    let dir = args
+        .credentials
+        .clone()
+        .unwrap_or_else(|| credentials::worker_dir(&Path::new("runs").join(&args.run)));
+    Credentials::load(&dir, Role::Worker)
+        .with_context(|| {
+            format!(
+                "run {}'s manager made them in its run folder's {}/worker: copy that folder to this host and pass --credentials DIR",
+                args.run,
+                credentials::FOLDER
+            )
+        })
+        .map(Some)
 }
 
 impl Worker {
@@ -136,6 +184,7 @@ impl Worker {
             worker: self.id.clone(),
             job: lease.job,
             attempt: lease.attempt,
+            lease_key: lease.key,
             phase: phase.into(),
             iteration,
             iterations,
@@ -213,6 +262,7 @@ impl Worker {
             let req = ClaimRequest {
                 worker: self.id.clone(),
                 host: control::host_name(),
+                session: self.session_id.clone(),
             };
             let Some(bytes) = self
                 .ask(

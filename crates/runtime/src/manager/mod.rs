@@ -72,8 +72,8 @@ pub struct Manager {
     blobs: BlobStore,
     policy: Box<dyn SelectionPolicy + Send>,
     rng: ChaCha8Rng,
-    /// Workers whose liveliness token is up.
-    alive: HashSet<String>,
+    /// Worker sessions `(id, session)` whose liveliness token is up.
+    alive: HashSet<(String, String)>,
     /// Until then, leases of workers not (yet) seen are not released.
     grace_until: f64,
     /// Messages dropped as malformed or oversized.

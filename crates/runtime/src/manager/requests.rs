@@ -6,21 +6,23 @@ use super::*;
 impl Manager {
     /// A worker asks for a job.
     pub fn claim(&mut self, req: &ClaimRequest) -> Result<ClaimReply> {
-        self.alive.insert(req.worker.clone());
+        self.alive.insert((req.worker.clone(), req.session.clone()));
         if self.complete {
             return Ok(ClaimReply::Done);
         }
-        // A worker asking for work holds none: a lease still in its name is
-        // from before it restarted.
+        // A worker asking for work holds none: a lease still held by its
+        // session is one it lost track of. Another session's lease under
+        // the same id is that session's, live or not (a dead one's ends
+        // with its token).
         self.release_where(
-            |l| l.worker == req.worker,
-            "its worker restarted and asked for a new job",
+            |l| l.worker == req.worker && l.session == req.session,
+            "its worker asked for a new job while holding it",
         )?;
         if self.complete {
             return Ok(ClaimReply::Done);
         }
-        match self.store.grant_next(&req.worker)? {
-            Some((job, attempt, spec)) => {
+        match self.store.grant_next(&req.worker, &req.session)? {
+            Some((job, attempt, key, spec)) => {
                 self.store.event(&format!(
                     "job {job} ({}) leased to {} on {} (attempt {attempt})",
                     spec.kind(),
@@ -33,6 +35,7 @@ impl Manager {
                         job,
                         attempt,
                         lease_s: self.cfg.jobs.lease_s,
+                        key,
                     },
                     spec: Box::new(spec),
                 })
@@ -41,9 +44,9 @@ impl Manager {
         }
     }
 
-    /// A worker's progress refreshes its lease.
+    /// A worker's progress refreshes its lease, when it carries the
+    /// lease's key.
     pub fn progress(&mut self, p: &Progress) -> Result<()> {
-        self.alive.insert(p.worker.clone());
         if self.store.touch_lease(p)? {
             // The view must see it too: lease expiry is judged from it.
             let now = self.store.now();
@@ -56,6 +59,8 @@ impl Manager {
             {
                 l.last_seen = now;
                 l.progress = Some(p.clone());
+                // Only the holder knows the key: its session is alive.
+                self.alive.insert((l.worker.clone(), l.session.clone()));
             }
         }
         Ok(())
@@ -98,9 +103,8 @@ impl Manager {
 
     /// A worker reports a result.
     pub fn report(&mut self, r: &JobReport) -> Result<Ack> {
-        self.alive.insert(r.worker.clone());
         let (job, attempt, worker) = (r.lease.job, r.lease.attempt, r.worker.as_str());
-        let fence = self.store.fence(job, attempt, worker)?;
+        let fence = self.store.fence(job, attempt, worker, r.lease.key)?;
         match fence {
             Fence::Refused(why) => {
                 self.store.event(&format!("refused a result: {why}"))?;
@@ -269,15 +273,19 @@ impl Manager {
         Ok(format!("job {job}: {} scores in", scores.len()))
     }
 
-    /// A worker's liveliness token appeared.
-    pub fn worker_up(&mut self, id: &str) {
-        self.alive.insert(id.to_string());
+    /// A worker's liveliness token (`worker/<id>/<session>`) appeared.
+    pub fn worker_up(&mut self, id: &str, session: &str) {
+        self.alive.insert((id.to_string(), session.to_string()));
     }
 
-    /// A worker's liveliness token vanished: its leases are released.
-    pub fn worker_down(&mut self, id: &str) -> Result<()> {
-        self.alive.remove(id);
-        self.release_where(|l| l.worker == id, &format!("worker {id} vanished"))
+    /// A worker's liveliness token vanished: the leases of that session
+    /// are released (not those of another session under the same id).
+    pub fn worker_down(&mut self, id: &str, session: &str) -> Result<()> {
+        self.alive.remove(&(id.to_string(), session.to_string()));
+        self.release_where(
+            |l| l.worker == id && l.session == session,
+            &format!("worker {id} vanished"),
+        )
     }
 
     pub(super) fn release_where(
@@ -325,14 +333,14 @@ impl Manager {
         if now >= self.grace_until {
             let alive = self.alive.clone();
             self.release_where(
-                |l| !alive.contains(&l.worker),
+                |l| !alive.contains(&(l.worker.clone(), l.session.clone())),
                 "its worker is not alive (not seen since the manager started)",
             )?;
         }
         Ok(())
     }
 
-    /// Workers currently alive.
+    /// Worker sessions currently alive.
     pub fn alive(&self) -> usize {
         self.alive.len()
     }

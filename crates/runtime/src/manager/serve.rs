@@ -1,6 +1,9 @@
 //! The zenoh loop: each queryable and subscriber feeds the state machine.
 
 use super::*;
+use crate::control::Security;
+use crate::credentials::{self, Credentials, Role};
+use pedigree_evo::config::ControlAuth;
 
 /// Runs `pedigree manager` until the run is complete and its workers have
 /// gone (or `stop` is raised). Returns the run folder if the run is
@@ -16,7 +19,32 @@ pub fn run(
         .listen
         .clone()
         .unwrap_or_else(|| cfg.control.listen.clone());
-    let zcfg = control::session_config(cfg.control.zenoh_config.as_deref(), Some(&listen), None)?;
+    cfg.control.check_listen(&listen).context("--listen")?;
+    let credentials = match (&cfg.control.zenoh_config, cfg.control.auth) {
+        (None, ControlAuth::Run) => {
+            credentials::ensure(&dir, &cfg.name)?;
+            Some(Credentials::load(
+                &credentials::manager_dir(&dir),
+                Role::Manager,
+            )?)
+        }
+        _ => None,
+    };
+    let security = match (&cfg.control.zenoh_config, &credentials) {
+        (Some(file), _) => Security::File(file),
+        (None, Some(c)) => Security::Run {
+            credentials: c,
+            run: &cfg.name,
+        },
+        (None, None) => {
+            eprintln!(
+                "manager: control.auth = \"none\": anyone who reaches {listen} can read and write run {}",
+                cfg.name
+            );
+            Security::None
+        }
+    };
+    let zcfg = control::session_config(security, Some(&listen), None)?;
     let mut manager = Manager::open(run, &dir)?;
     eprintln!(
         "manager: run {} in {}, listening on {listen}",
@@ -63,8 +91,7 @@ async fn serve(
         .map_err(z)?;
     let mut tick = tokio::time::interval(Duration::from_secs(1));
     let mut complete_since: Option<Instant> = None;
-    let worker_prefix = format!("{}/", keys.worker(""));
-    let worker_prefix = worker_prefix.trim_end_matches('/').to_string() + "/";
+    let worker_prefix = format!("{}/", keys.workers().trim_end_matches("/*/*"));
     loop {
         if stop.load(Ordering::Relaxed) {
             eprintln!("manager: stopping (signal); the store holds the run");
@@ -119,10 +146,11 @@ async fn serve(
             }
             s = workers.recv_async() => {
                 let Ok(s) = s else { break };
-                let id = s.key_expr().as_str().strip_prefix(&worker_prefix).unwrap_or("").to_string();
+                let rest = s.key_expr().as_str().strip_prefix(&worker_prefix).unwrap_or("");
+                let (id, session) = rest.split_once('/').unwrap_or((rest, ""));
                 match s.kind() {
-                    zenoh::sample::SampleKind::Put => m.worker_up(&id),
-                    zenoh::sample::SampleKind::Delete => m.worker_down(&id)?,
+                    zenoh::sample::SampleKind::Put => m.worker_up(id, session),
+                    zenoh::sample::SampleKind::Delete => m.worker_down(id, session)?,
                 }
             }
             _ = tick.tick() => m.tick()?,

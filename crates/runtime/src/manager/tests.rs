@@ -32,11 +32,17 @@ fn fixture() -> Fixture {
     }
 }
 
+/// Each worker name has one session, `<name>-session`.
 fn claim(m: &mut Manager, worker: &str) -> Lease {
+    claim_in(m, worker, &format!("{worker}-session"))
+}
+
+fn claim_in(m: &mut Manager, worker: &str, session: &str) -> Lease {
     let reply = m
         .claim(&ClaimRequest {
             worker: worker.into(),
             host: "test".into(),
+            session: session.into(),
         })
         .unwrap();
     match reply {
@@ -50,6 +56,7 @@ fn progress(m: &mut Manager, worker: &str, lease: &Lease) {
         worker: worker.into(),
         job: lease.job,
         attempt: lease.attempt,
+        lease_key: lease.key,
         phase: "train".into(),
         iteration: 1,
         iterations: 3,
@@ -149,7 +156,7 @@ fn a_job_is_retried_until_max_attempts_then_failed_with_every_reason() {
 fn a_worker_that_goes_away_or_asks_again_gives_its_lease_back() {
     let Fixture { mut m, .. } = fixture();
     let held = claim(&mut m, "w1");
-    m.worker_down("w1").unwrap();
+    m.worker_down("w1", "w1-session").unwrap();
     let j = job(&m, held.job);
     assert_eq!((j.state, j.failures.len()), (JobState::Queued, 1), "{j:?}");
     // Restarted, w1 asks for work: the lease it held before is not its
@@ -182,4 +189,44 @@ fn leases_of_workers_never_seen_alive_are_kept_through_the_start_up_grace() {
     m.alive.clear();
     m.tick().unwrap();
     assert_eq!(job(&m, lease.job).state, JobState::Queued, "grace over");
+}
+
+#[test]
+fn another_session_under_the_same_id_or_a_wrong_key_cannot_touch_a_lease() {
+    let Fixture { clock, mut m, .. } = fixture();
+    m.worker_up("w1", "real");
+    let held = claim_in(&mut m, "w1", "real");
+    // A second session claims under w1's id: it gets the next job, w1
+    // keeps its own.
+    m.worker_up("w1", "other");
+    let next = claim_in(&mut m, "w1", "other");
+    assert_ne!(next.job, held.job);
+    assert_eq!(job(&m, held.job).state, JobState::Leased);
+    // Its token going away ends its lease only.
+    m.worker_down("w1", "other").unwrap();
+    assert_eq!(job(&m, held.job).state, JobState::Leased);
+    assert_eq!(job(&m, next.job).state, JobState::Queued);
+    // Progress without the key does not keep the lease alive; a result
+    // without it is refused and not counted.
+    let forged = Lease {
+        key: held.key ^ 0x5555,
+        ..held.clone()
+    };
+    let ack = m.report(&failed("w1", &forged)).unwrap();
+    assert!(
+        matches!(&ack, Ack::Refused(why) if why.contains("key")),
+        "{ack:?}"
+    );
+    for _ in 0..2 {
+        clock.advance(40.0);
+        progress(&mut m, "w1", &forged);
+        m.tick().unwrap();
+    }
+    let j = job(&m, held.job);
+    assert_eq!(
+        j.state,
+        JobState::Queued,
+        "expired: the forged progress did not count"
+    );
+    assert_eq!(j.failures, ["attempt 1: no progress for 60 s"]);
 }

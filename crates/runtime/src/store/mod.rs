@@ -27,7 +27,7 @@ use pedigree_evo::records::{
 
 /// The schema this build writes. Older stores are migrated forward at open;
 /// a newer one is refused.
-pub const SCHEMA_VERSION: u32 = 2;
+pub const SCHEMA_VERSION: u32 = MIGRATIONS.len() as u32;
 
 mod clock;
 mod pool;
@@ -42,6 +42,7 @@ pub use queue::{Fence, NewSpecies};
 const MIGRATIONS: &[&str] = &[
     include_str!("migrations/0001_initial.sql"),
     include_str!("migrations/0002_score_intervals.sql"),
+    include_str!("migrations/0003_lease_sessions.sql"),
 ];
 
 /// The store.

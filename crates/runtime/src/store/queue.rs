@@ -76,7 +76,7 @@ impl Store {
     pub fn jobs(&self) -> Result<Vec<Job>> {
         let mut st = self.conn.prepare(
             "SELECT j.id, j.spec, j.state, j.attempt, j.failures, j.done_attempt, j.done_worker, j.created_at, j.finished_at,
-                    l.attempt, l.worker, l.granted_at, l.last_seen, l.progress
+                    l.attempt, l.worker, l.granted_at, l.last_seen, l.progress, l.session, l.lease_key
              FROM jobs j LEFT JOIN leases l ON l.job = j.id ORDER BY j.id",
         )?;
         let rows = st.query_map([], |r| {
@@ -98,6 +98,8 @@ impl Store {
                     r.get::<_, Option<f64>>(11)?,
                     r.get::<_, Option<f64>>(12)?,
                     r.get::<_, Option<String>>(13)?,
+                    r.get::<_, Option<String>>(14)?,
+                    r.get::<_, Option<i64>>(15)?,
                 ),
             ))
         })?;
@@ -105,13 +107,16 @@ impl Store {
         for row in rows {
             let (
                 (id, spec, state, attempt, failures, done_attempt, done_worker, created_at, fin),
-                (la, lw, lg, ls, lp),
+                (la, lw, lg, ls, lp, lsession, lkey),
             ) = row?;
             let lease = match (la, lw, lg, ls) {
                 (Some(attempt), Some(worker), Some(granted_at), Some(last_seen)) => {
                     Some(LeaseRow {
                         attempt,
                         worker,
+                        session: lsession.unwrap_or_default(),
+                        // SQLite integers are signed: the key is stored bit for bit.
+                        key: lkey.unwrap_or(0) as u64,
                         granted_at,
                         last_seen,
                         progress: lp.map(|p| unjson(&p, "lease progress")).transpose()?,
@@ -135,8 +140,13 @@ impl Store {
         Ok(out)
     }
 
-    /// Leases the oldest queued job to `worker`, bumping its attempt.
-    pub fn grant_next(&mut self, worker: &str) -> Result<Option<(JobId, u32, JobSpec)>> {
+    /// Leases the oldest queued job to `worker`'s zenoh `session`, bumping
+    /// its attempt, under a fresh random key.
+    pub fn grant_next(
+        &mut self,
+        worker: &str,
+        session: &str,
+    ) -> Result<Option<(JobId, u32, u64, JobSpec)>> {
         let tx = self.conn.transaction()?;
         let next: Option<(i64, u32, String)> = tx
             .query_row(
@@ -154,29 +164,44 @@ impl Store {
             params![id, attempt],
         )?;
         let t = self.clock.now();
+        let key: u64 = rand::random();
         tx.execute(
-            "INSERT INTO leases (job, attempt, worker, granted_at, last_seen) VALUES (?1, ?2, ?3, ?4, ?4)
+            "INSERT INTO leases (job, attempt, worker, granted_at, last_seen, session, lease_key)
+             VALUES (?1, ?2, ?3, ?4, ?4, ?5, ?6)
              ON CONFLICT(job) DO UPDATE SET attempt = excluded.attempt, worker = excluded.worker,
-               granted_at = excluded.granted_at, last_seen = excluded.last_seen, progress = NULL",
-            params![id, attempt, worker, t],
+               granted_at = excluded.granted_at, last_seen = excluded.last_seen, progress = NULL,
+               session = excluded.session, lease_key = excluded.lease_key",
+            params![id, attempt, worker, t, session, key as i64],
         )?;
         tx.commit()?;
-        Ok(Some((JobId(id), attempt, unjson(&spec, "job spec")?)))
+        Ok(Some((JobId(id), attempt, key, unjson(&spec, "job spec")?)))
     }
 
-    /// What a report from `worker` under `(job, attempt)` amounts to.
-    pub fn fence(&self, job: JobId, attempt: u32, worker: &str) -> Result<Fence> {
-        fence(&self.conn, job, attempt, worker)
+    /// What a report from `worker` under `(job, attempt)` with lease key
+    /// `key` amounts to.
+    pub fn fence(&self, job: JobId, attempt: u32, worker: &str, key: u64) -> Result<Fence> {
+        fence(&self.conn, job, attempt, worker, Some(key))
     }
 
     /// Records progress under a live lease (refreshing it); false when the
-    /// lease is not live (a stale worker).
+    /// lease is not live (a stale worker) or the key is not the lease's.
     pub fn touch_lease(&mut self, p: &Progress) -> Result<bool> {
+        let kept = Progress {
+            lease_key: 0,
+            ..p.clone()
+        };
         let n = self.conn.execute(
             "UPDATE leases SET last_seen = ?4, progress = ?5
-             WHERE job = ?1 AND attempt = ?2 AND worker = ?3
+             WHERE job = ?1 AND attempt = ?2 AND worker = ?3 AND lease_key = ?6
                AND EXISTS (SELECT 1 FROM jobs WHERE id = ?1 AND state = 'leased')",
-            params![p.job.0, p.attempt, p.worker, self.clock.now(), json(p)],
+            params![
+                p.job.0,
+                p.attempt,
+                p.worker,
+                self.clock.now(),
+                json(&kept),
+                p.lease_key as i64
+            ],
         )?;
         Ok(n == 1)
     }
@@ -259,7 +284,7 @@ impl Store {
         scores: &[Score],
     ) -> Result<Option<SpeciesId>> {
         let tx = self.conn.transaction()?;
-        match fence(&tx, job, attempt, worker)? {
+        match fence(&tx, job, attempt, worker, None)? {
             Fence::Current => {}
             Fence::AlreadyCounted => return Ok(None),
             Fence::Refused(why) => bail!(why),
@@ -301,7 +326,7 @@ impl Store {
         scores: &[Score],
     ) -> Result<bool> {
         let tx = self.conn.transaction()?;
-        match fence(&tx, job, attempt, worker)? {
+        match fence(&tx, job, attempt, worker, None)? {
             Fence::Current => {}
             Fence::AlreadyCounted => return Ok(false),
             Fence::Refused(why) => bail!(why),
@@ -325,7 +350,15 @@ fn finish_job(tx: &Transaction, job: JobId, attempt: u32, worker: &str, t: f64) 
     Ok(())
 }
 
-fn fence(conn: &Connection, job: JobId, attempt: u32, worker: &str) -> Result<Fence> {
+/// `key` is checked when given (the manager's first look at a report);
+/// inside a completing transaction it has been already.
+fn fence(
+    conn: &Connection,
+    job: JobId,
+    attempt: u32,
+    worker: &str,
+    key: Option<u64>,
+) -> Result<Fence> {
     let row: Option<(String, Option<u32>, Option<String>)> = conn
         .query_row(
             "SELECT state, done_attempt, done_worker FROM jobs WHERE id = ?1",
@@ -347,16 +380,23 @@ fn fence(conn: &Connection, job: JobId, attempt: u32, worker: &str) -> Result<Fe
         ))),
         "failed" => Ok(Fence::Refused(format!("job {job} has failed for good"))),
         _ => {
-            let lease: Option<(u32, String)> = conn
+            let lease: Option<(u32, String, i64)> = conn
                 .query_row(
-                    "SELECT attempt, worker FROM leases WHERE job = ?1",
+                    "SELECT attempt, worker, lease_key FROM leases WHERE job = ?1",
                     [job.0],
-                    |r| Ok((r.get(0)?, r.get(1)?)),
+                    |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
                 )
                 .optional()?;
             match lease {
-                Some((a, w)) if a == attempt && w == worker => Ok(Fence::Current),
-                Some((a, w)) => Ok(Fence::Refused(format!(
+                Some((a, w, k)) if a == attempt && w == worker => {
+                    match key {
+                        Some(key) if key as i64 != k => Ok(Fence::Refused(format!(
+                            "the result for job {job} attempt {attempt} by {worker} does not carry its lease's key; not counted"
+                        ))),
+                        _ => Ok(Fence::Current),
+                    }
+                }
+                Some((a, w, _)) => Ok(Fence::Refused(format!(
                     "the lease of job {job} is now attempt {a} held by {w}; attempt {attempt} by {worker} is stale"
                 ))),
                 None => Ok(Fence::Refused(format!(
