@@ -846,3 +846,121 @@ fn a_worker_frozen_past_its_lease_has_its_late_result_refused() {
     let j = jobs(&s).iter().find(|j| j["id"] == victim).unwrap();
     assert_eq!(j["worker"], "w1", "{j:#}");
 }
+
+/// A size-limited tmpfs mounted for one test, unmounted when dropped.
+struct SmallDisk(PathBuf);
+
+impl SmallDisk {
+    fn mount(at: &Path, size: &str) -> SmallDisk {
+        std::fs::create_dir_all(at).unwrap();
+        let out = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(at)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "this test mounts a tmpfs (as root): {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        SmallDisk(at.to_path_buf())
+    }
+
+    /// Writes a filler file until the disk is full; returns its path.
+    fn fill(&self) -> PathBuf {
+        use std::io::Write;
+        let path = self.0.join("filler");
+        let mut f = std::fs::File::create(&path).unwrap();
+        let chunk = vec![0u8; 64 << 10];
+        while f.write_all(&chunk).is_ok() {}
+        let _ = f.sync_all();
+        path
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount")
+            .arg("-l")
+            .arg(&self.0)
+            .status();
+    }
+}
+
+#[test]
+fn a_full_disk_stops_the_run_with_its_path_damages_nothing_and_the_run_resumes() {
+    let _g = serial();
+    let run = Run::new(
+        "fulldisk",
+        17508,
+        400,
+        "max_species = 3\nmax_mutations = 0",
+        "workers = 2",
+    );
+    // The whole run folder (store, blobs, job folders, logs) on 64 MB.
+    let disk = SmallDisk::mount(&run.out(), "64m");
+    let evolve = |log: &str| {
+        spawn(
+            &[
+                "evolve",
+                run.config.to_str().unwrap(),
+                "--out",
+                run.out().to_str().unwrap(),
+            ],
+            &run.dir.path().join(log),
+        )
+    };
+    let mut first = evolve("evolve1.log");
+    run.wait_for("a species and a job in training", |s| {
+        !species(s).is_empty() && jobs(s).iter().any(|j| j["state"] == "leased")
+    });
+    let filler = disk.fill();
+    let status = first.wait("evolve on a full disk");
+    let said = read(&first.log);
+    assert!(!status.success(), "{said}");
+    assert!(
+        said.contains("is full") && said.contains(&run.run_dir().display().to_string()),
+        "evolve names the full folder: {said}"
+    );
+    // Nothing already stored is damaged: store, pedigree, blobs, checkpoints.
+    let check = pedigree()
+        .arg("verify")
+        .arg(run.run_dir())
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&check.stdout);
+    assert!(
+        check.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&check.stderr)
+    );
+    let before = run.status().unwrap();
+    // No job failed for good, or counted a failure, because of the disk.
+    for j in jobs(&before) {
+        assert_ne!(j["state"], "failed", "{before:#}");
+    }
+    // Room again: the same command resumes and completes.
+    std::fs::remove_file(&filler).unwrap();
+    let mut second = evolve("evolve2.log");
+    assert!(second.wait("evolve").success(), "{}", read(&second.log));
+    let s = run.status().unwrap();
+    assert_eq!(s["complete"], true, "{s:#}");
+    assert_eq!(species(&s).len(), 3, "{s:#}");
+    for old in species(&before) {
+        assert!(
+            species(&s).iter().any(|x| x["blob"] == old["blob"]),
+            "species {} kept",
+            old["name"]
+        );
+    }
+    let check = pedigree()
+        .arg("verify")
+        .arg(run.run_dir())
+        .output()
+        .unwrap();
+    assert!(
+        check.status.success(),
+        "{}",
+        String::from_utf8_lossy(&check.stdout)
+    );
+}

@@ -60,6 +60,30 @@ pub struct StatusArgs {
     json: bool,
 }
 
+/// Arguments of `pedigree verify`.
+#[derive(clap::Args)]
+pub struct VerifyArgs {
+    /// Run folder (runs/<name>).
+    run: PathBuf,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    json: bool,
+}
+
+/// `pedigree verify`: exits 1 when the run folder is damaged.
+pub fn verify(args: &VerifyArgs) -> Result<()> {
+    let v = pedigree_runtime::verify::verify(&args.run)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        print!("{}", v.text());
+    }
+    if !v.ok() {
+        std::process::exit(1);
+    }
+    Ok(())
+}
+
 /// Output formats of `pedigree tree`.
 #[derive(Clone, Copy, clap::ValueEnum)]
 pub enum TreeFormat {

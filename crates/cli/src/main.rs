@@ -50,6 +50,11 @@ enum Command {
     Status(evo_cmd::StatusArgs),
     /// A run's pedigree as DOT, JSON or SVG.
     Tree(evo_cmd::TreeArgs),
+    /// Checks that a run folder is whole: the store (SQLite's integrity
+    /// and foreign-key checks), the pedigree, one species per finished
+    /// job, every blob by its sha256, every checkpoint's weights; exits 1
+    /// when anything is damaged.
+    Verify(evo_cmd::VerifyArgs),
     /// Robot tools: `robot check` lists a robot and tries whether it stands.
     Robot {
         #[command(subcommand)]
@@ -248,6 +253,7 @@ fn main() -> Result<()> {
         Command::Worker(args) => evo_cmd::worker(&args),
         Command::Status(args) => evo_cmd::status(&args),
         Command::Tree(args) => evo_cmd::tree(&args),
+        Command::Verify(args) => evo_cmd::verify(&args),
         Command::Rollout(args) => rollout::run(&args),
         Command::Train(args) => train::train(&args),
         Command::Eval(args) => eval::eval(&args),

@@ -97,6 +97,9 @@ pub fn run(cfg: &EvolveConfig, opts: &EvolveOptions, stop: Arc<AtomicBool>) -> R
     let display = Display::new(cfg, workers, what);
     let db = store::store_path(&dir);
     let mut stopping_since: Option<Instant> = None;
+    let mut workers_gone_since: Option<Instant> = None;
+    let mut complete = false;
+    let mut workers_failed = false;
     let code = loop {
         if let Some(status) = manager.try_wait()? {
             break status.code().unwrap_or(1);
@@ -119,7 +122,29 @@ pub fn run(cfg: &EvolveConfig, opts: &EvolveOptions, stop: Arc<AtomicBool>) -> R
         }
         if let Ok(store) = Store::open_read_only(&db) {
             if let Ok(snap) = Snapshot::read(&store) {
+                complete = snap.complete;
                 display.update(&snap);
+            }
+        }
+        // A manager with no worker left would wait forever (a full disk
+        // stops every worker, so can a bug): stop it and say why.
+        let all_gone = children
+            .iter_mut()
+            .all(|(_, c)| c.try_wait().ok().flatten().is_some());
+        if stopping_since.is_none() && all_gone && !complete {
+            let since = *workers_gone_since.get_or_insert_with(Instant::now);
+            if since.elapsed() > Duration::from_secs(5) {
+                eprintln!(
+                    "{what}: every worker exited before the run was complete; stopping the manager (the run resumes with the same command)"
+                );
+                for (id, _) in &children {
+                    let log = logs.join(format!("worker-{id}.log"));
+                    let text = std::fs::read_to_string(&log).unwrap_or_default();
+                    eprintln!("  worker {id}: {}", error_of(&text).trim_end());
+                }
+                workers_failed = true;
+                stopping_since = Some(Instant::now());
+                terminate(&manager);
             }
         }
         std::thread::sleep(Duration::from_millis(500));
@@ -160,7 +185,14 @@ pub fn run(cfg: &EvolveConfig, opts: &EvolveOptions, stop: Arc<AtomicBool>) -> R
             error_of(&text)
         );
     }
-    Ok(code)
+    if code != 0 || workers_failed {
+        // The log may not hold the reason when its own disk is full.
+        let text = std::fs::read_to_string(logs.join("manager.log")).unwrap_or_default();
+        if let Some(hint) = crate::disk::full_disk_hint(&dir, &text) {
+            eprintln!("{what}: {hint}");
+        }
+    }
+    Ok(if code == 0 && workers_failed { 1 } else { code })
 }
 
 /// The error a process's log ends with (its last `Error:` and the lines

@@ -10,19 +10,23 @@
 //! | [`wire`] | the control plane's messages and their codec |
 //! | [`control`] | zenoh sessions, their security and key expressions |
 //! | [`credentials`] | a run's own CA and mutual-TLS certificates |
+//! | [`disk`] | telling a full disk from other failures |
 //! | [`manager`] | `pedigree manager`: the run's state machine and its zenoh loop |
 //! | [`worker`] | `pedigree worker`: claim, fetch, run, score, upload, report |
 //! | [`evolve`] | `pedigree evolve` / `sweep`: a manager and local workers, with a live display |
 //! | [`snapshot`] | one consistent read of a run's store, and its status text |
+//! | [`verify`] | `pedigree verify`: store, pedigree, jobs, blobs and checkpoints checked whole |
 //! | [`proc`] | spawning and stopping child processes |
 
 pub mod blob;
 pub mod control;
 pub mod credentials;
+pub mod disk;
 pub mod evolve;
 pub mod manager;
 pub mod proc;
 pub mod snapshot;
 pub mod store;
+pub mod verify;
 pub mod wire;
 pub mod worker;

@@ -25,6 +25,7 @@ use pedigree_evo::SpeciesId;
 use crate::blob::{self, BlobError, BlobStore};
 use crate::control::{self, Keys, Security};
 use crate::credentials::{self, Credentials, Role};
+use crate::disk;
 use crate::proc::{spawn_logged, terminate};
 use crate::wire::{
     self, Ack, BlobKind, BlobReply, ClaimReply, ClaimRequest, JobReport, Lease, Outcome, Upload,
@@ -294,6 +295,7 @@ impl Worker {
                         ),
                     );
                     self.set_progress(&lease, "fetch", 0, 0, 0.0);
+                    let mut disk_full = None;
                     let outcome = match self.execute(&lease, &spec).await {
                         Ok(o) => o,
                         Err(_) if self.stop.load(Ordering::Relaxed) => {
@@ -305,14 +307,26 @@ impl Worker {
                                 reason: "its worker was stopped".into(),
                             }
                         }
-                        Err(e) => {
-                            log(&self.id, &format!("job {} failed: {e:#}", lease.job));
-                            Outcome::Failed {
-                                reason: format!("{e:#}"),
+                        Err(e) => match disk::full_disk_hint(&self.opts.dir, &format!("{e:#}")) {
+                            // Not the job's fault: give it back uncounted, and
+                            // stop rather than fail every job after it.
+                            Some(hint) => {
+                                log(&self.id, &format!("giving job {} back: {e:#}", lease.job));
+                                disk_full = Some(hint.clone());
+                                Outcome::Abandoned { reason: hint }
                             }
-                        }
+                            None => {
+                                log(&self.id, &format!("job {} failed: {e:#}", lease.job));
+                                Outcome::Failed {
+                                    reason: format!("{e:#}"),
+                                }
+                            }
+                        },
                     };
                     self.send_report(&lease, outcome).await?;
+                    if let Some(hint) = disk_full {
+                        bail!("stopping: {hint}");
+                    }
                     *self.progress.lock().unwrap() = None;
                     if self.stop.load(Ordering::Relaxed) {
                         log(&self.id, "stopping (signal)");

@@ -55,7 +55,13 @@ pub fn run(
         .worker_threads(2)
         .enable_all()
         .build()?;
-    rt.block_on(serve(&mut manager, &cfg.name, zcfg, &listen, stop))?;
+    if let Err(e) = rt.block_on(serve(&mut manager, &cfg.name, zcfg, &listen, stop)) {
+        // SQLite rolled the failed change back: say so, and where to make room.
+        return Err(match crate::disk::full_disk_hint(&dir, &format!("{e:#}")) {
+            Some(hint) => e.context(format!("{hint} (the store is intact)")),
+            None => e,
+        });
+    }
     Ok(manager.is_complete().then_some(dir))
 }
 
