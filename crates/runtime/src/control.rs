@@ -111,46 +111,27 @@ pub fn session_config(
             }
         }
         let path = |p: &Path| serde_json::to_string(&p.display().to_string());
-        let tls = "transport/link/tls";
-        set(
-            &mut c,
-            &format!("{tls}/root_ca_certificate"),
-            path(&credentials.ca)?,
-        )?;
-        set(&mut c, &format!("{tls}/enable_mtls"), "true".into())?;
+        let (cert, key) = match credentials.role {
+            Role::Manager => ("listen_certificate", "listen_private_key"),
+            Role::Worker => ("connect_certificate", "connect_private_key"),
+        };
+        for (k, v) in [
+            ("root_ca_certificate", path(&credentials.ca)?),
+            (cert, path(&credentials.cert)?),
+            (key, path(&credentials.key)?),
+            ("enable_mtls", "true".into()),
+        ] {
+            set(&mut c, &format!("transport/link/tls/{k}"), v)?;
+        }
         match credentials.role {
-            Role::Manager => {
-                set(
-                    &mut c,
-                    &format!("{tls}/listen_certificate"),
-                    path(&credentials.cert)?,
-                )?;
-                set(
-                    &mut c,
-                    &format!("{tls}/listen_private_key"),
-                    path(&credentials.key)?,
-                )?;
-                set(&mut c, "access_control", manager_access(run).to_string())?;
-            }
-            Role::Worker => {
-                set(
-                    &mut c,
-                    &format!("{tls}/connect_certificate"),
-                    path(&credentials.cert)?,
-                )?;
-                set(
-                    &mut c,
-                    &format!("{tls}/connect_private_key"),
-                    path(&credentials.key)?,
-                )?;
-                // The run CA signs one server certificate only: the chain
-                // is the proof, whatever name the worker dialled.
-                set(
-                    &mut c,
-                    &format!("{tls}/verify_name_on_connect"),
-                    "false".into(),
-                )?;
-            }
+            Role::Manager => set(&mut c, "access_control", manager_access(run).to_string())?,
+            // The run CA signs one server certificate only: the chain is
+            // the proof, whatever name the worker dialled.
+            Role::Worker => set(
+                &mut c,
+                "transport/link/tls/verify_name_on_connect",
+                "false".into(),
+            )?,
         }
     }
     set(&mut c, "mode", "\"peer\"".into())?;

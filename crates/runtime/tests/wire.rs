@@ -396,10 +396,18 @@ fn peers_without_the_run_s_credentials_see_nothing_and_change_nothing() {
             .await
             .unwrap();
         tokio::time::sleep(Duration::from_secs(1)).await;
-        (lease, blob, session, (w, token))
+        (lease, blob, session, (w, token, progress))
     });
     let before = snapshot(&m.run_dir());
     rt.block_on(async {
+        // The real worker keeps publishing progress all the while.
+        let (w, key, progress) = (_worker.0.clone(), keys.progress("w"), _worker.2.clone());
+        let publisher = tokio::spawn(async move {
+            loop {
+                let _ = w.put(&key, wire::encode(&progress)).await;
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+        });
         // No TLS at all: the TCP handshake of a TLS listener fails.
         let plain = open(Security::None, "tcp/127.0.0.1:17511").await;
         let got = intrude(&plain, &keys, ("w", &session), &lease, &blob).await;
@@ -418,6 +426,7 @@ fn peers_without_the_run_s_credentials_see_nothing_and_change_nothing() {
             got.is_empty(),
             "a peer with another CA's certificate got {got:?}"
         );
+        publisher.abort();
     });
     assert_eq!(
         snapshot(&m.run_dir()),
@@ -444,7 +453,17 @@ fn snapshot(run_dir: &Path) -> (String, Vec<String>) {
         .jobs()
         .unwrap()
         .iter()
-        .map(|j| format!("{} {:?} {} {:?}", j.id, j.state, j.attempt, j.lease))
+        // Not the lease's clock: the real worker's progress moves it on.
+        .map(|j| {
+            let lease = j
+                .lease
+                .as_ref()
+                .map(|l| (l.attempt, &l.worker, &l.session, l.key, &l.progress));
+            format!(
+                "{} {:?} {} {:?} {lease:?}",
+                j.id, j.state, j.attempt, j.failures
+            )
+        })
         .collect::<Vec<_>>()
         .join("\n");
     let mut blobs: Vec<String> = walk(&run_dir.join("blobs"));

@@ -1,0 +1,356 @@
+//! A chaos soak: a real evolution (`pedigree evolve`, restarted whenever it
+//! exits, as a supervisor would) while its processes are killed with
+//! SIGKILL at random moments — manager, workers, launchers, learners, sim
+//! and expert actors, evaluations — and some are stopped with SIGSTOP for
+//! longer than a lease, then continued. Then the invariants: the run
+//! completes, `pedigree verify` finds the store, pedigree, jobs, blobs and
+//! checkpoints whole and the species the ones the store's event log says
+//! joined, and no process and no iceoryx2 service of the run is left.
+//!
+//! The short version runs in the suite; `tests/bench/chaos.sh MINUTES`
+//! runs the long one (`PEDIGREE_CHAOS_MINUTES`, `--ignored`).
+
+mod common;
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Stdio};
+use std::time::{Duration, Instant};
+
+use common::pedigree;
+use rand::{Rng, SeedableRng};
+use serde_json::Value;
+
+/// The roles a process of the run has: its `pedigree` subcommand.
+const ROLES: &[&str] = &[
+    "manager", "worker", "launch", "learn", "sim", "expert", "eval",
+];
+
+struct Soak {
+    /// How long processes are killed.
+    kill_for: Duration,
+    /// Gen-0 terrains and species the run makes.
+    max_species: usize,
+    /// Learner iterations a job.
+    iterations: u64,
+    port: u16,
+    seed: u64,
+}
+
+/// What the soak did and found.
+#[derive(Default)]
+struct Tally {
+    kills: BTreeMap<String, usize>,
+    stops: BTreeMap<String, usize>,
+    evolve_starts: usize,
+}
+
+fn config(dir: &Path, s: &Soak) -> PathBuf {
+    let path = dir.join("chaos.toml");
+    std::fs::write(
+        &path,
+        format!(
+            r#"
+name = "chaos"
+seed = 3
+workers = 2
+[control]
+listen = "tls/127.0.0.1:{port}"
+[pool]
+master_threshold = 0.0
+candidates = 2
+mc_low = 0.0
+mc_high = 100.0
+max_active = 4
+[[pool.terrains]]
+kind = "flat"
+difficulty = 0.0
+[[pool.terrains]]
+kind = "rough"
+difficulty = 0.5
+[limits]
+max_generations = 3
+max_species = {species}
+max_mutations = 1
+[policy]
+specialists_on_new_terrains = false
+[evaluation]
+rungs = 2
+envs_per_rung = 1
+max_distance = 2.0
+[jobs]
+lease_s = 4
+progress_s = 0.5
+envs_per_sim = 4
+# Kills fail attempts; the run must still finish every job.
+max_attempts = 50
+[specialist]
+schedule = {{ kind = "constant", weight = 0.0 }}
+budget = {{ iterations = {it} }}
+[child]
+schedule = {{ kind = "exp", lambda = 0.9 }}
+budget = {{ iterations = {it} }}
+[job]
+threads = 1
+checkpoint_every = 50
+[job.env.task]
+episode_s = 1.0
+[job.policy]
+actor_hidden = [16]
+critic_hidden = [16]
+[job.ppo]
+steps_per_env = 4
+epochs = 1
+minibatches = 2
+"#,
+            port = s.port,
+            species = s.max_species,
+            it = s.iterations,
+        ),
+    )
+    .unwrap();
+    path
+}
+
+/// Live processes of the run under `root` (whose command line names it or
+/// one of its jobs), as (pid, role).
+fn processes(root: &Path) -> Vec<(i32, String)> {
+    let root = root.display().to_string();
+    let mut out = Vec::new();
+    let me = std::process::id() as i32;
+    for e in std::fs::read_dir("/proc").unwrap().filter_map(|e| e.ok()) {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        if pid == me {
+            continue;
+        }
+        let Ok(raw) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<String> = raw
+            .split(|&b| b == 0)
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect();
+        let ours = args
+            .iter()
+            .any(|a| a.contains(&root) || a.starts_with("chaos-j"));
+        let zombie = std::fs::read_to_string(e.path().join("stat"))
+            .ok()
+            .and_then(|s| {
+                s.rsplit_once(')')
+                    .map(|(_, r)| r.trim_start().starts_with('Z'))
+            })
+            .unwrap_or(true);
+        if ours && !zombie && args.len() > 1 {
+            out.push((pid, args[1].clone()));
+        }
+    }
+    out
+}
+
+fn signal(pid: i32, sig: libc::c_int) {
+    // SAFETY: plain kill(2) on a pid we listed.
+    unsafe {
+        libc::kill(pid, sig);
+    }
+}
+
+fn status(run_dir: &Path) -> Option<Value> {
+    let out = pedigree()
+        .arg("status")
+        .arg(run_dir)
+        .arg("--json")
+        .output()
+        .ok()?;
+    serde_json::from_slice(&out.stdout).ok()
+}
+
+fn start_evolve(cfg: &Path, out: &Path, log: &Path) -> Child {
+    let f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .unwrap();
+    pedigree()
+        .arg("evolve")
+        .arg(cfg)
+        .arg("--out")
+        .arg(out)
+        .stdin(Stdio::null())
+        .stdout(f.try_clone().unwrap())
+        .stderr(f)
+        .spawn()
+        .unwrap()
+}
+
+fn soak(s: Soak) {
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path();
+    let cfg = config(root, &s);
+    let out = root.join("runs");
+    let run_dir = out.join("chaos");
+    let log = root.join("evolve.log");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(s.seed);
+    let mut tally = Tally::default();
+    let complete = |d: &Path| status(d).is_some_and(|v| v["complete"] == true);
+    let mut evolve = start_evolve(&cfg, &out, &log);
+    tally.evolve_starts += 1;
+    let start = Instant::now();
+    let deadline = start + s.kill_for + Duration::from_secs(900);
+    loop {
+        // A supervisor: start the same command again whenever it exits.
+        if let Some(st) = evolve.try_wait().unwrap() {
+            if st.success() && complete(&run_dir) {
+                break;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "the run did not complete; log:\n{}",
+                std::fs::read_to_string(&log).unwrap_or_default()
+            );
+            // Its processes must be gone before the next start.
+            let t = Instant::now();
+            while processes(root)
+                .iter()
+                .any(|(_, r)| r == "manager" || r == "worker")
+                && t.elapsed() < Duration::from_secs(30)
+            {
+                std::thread::sleep(Duration::from_millis(200));
+            }
+            evolve = start_evolve(&cfg, &out, &log);
+            tally.evolve_starts += 1;
+        }
+        if start.elapsed() >= s.kill_for {
+            std::thread::sleep(Duration::from_millis(500));
+            continue;
+        }
+        std::thread::sleep(Duration::from_millis(rng.random_range(1500..5000)));
+        // A role first, then one of its processes: the few short-lived
+        // ones (experts, evaluations) get their turn too.
+        let mut by_role: BTreeMap<String, Vec<i32>> = BTreeMap::new();
+        for (pid, role) in processes(root) {
+            if ROLES.contains(&role.as_str()) {
+                by_role.entry(role).or_default().push(pid);
+            }
+        }
+        if by_role.is_empty() {
+            continue;
+        }
+        let (role, pids) = by_role
+            .iter()
+            .nth(rng.random_range(0..by_role.len()))
+            .unwrap();
+        let (role, pid) = (role.clone(), pids[rng.random_range(0..pids.len())]);
+        if rng.random_bool(0.15) {
+            // Frozen past its lease (4 s), then thawed.
+            signal(pid, libc::SIGSTOP);
+            std::thread::sleep(Duration::from_secs(6));
+            signal(pid, libc::SIGCONT);
+            *tally.stops.entry(role).or_default() += 1;
+        } else {
+            signal(pid, libc::SIGKILL);
+            *tally.kills.entry(role).or_default() += 1;
+        }
+    }
+    let took = start.elapsed();
+    // No process of the run is left.
+    let t = Instant::now();
+    let mut left = processes(root);
+    while !left.is_empty() && t.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(200));
+        left = processes(root);
+    }
+    assert!(left.is_empty(), "processes of the run left: {left:?}");
+
+    let st = status(&run_dir).unwrap();
+    let verify = pedigree().arg("verify").arg(&run_dir).output().unwrap();
+    let verify_text = String::from_utf8_lossy(&verify.stdout).into_owned();
+    // No iceoryx2 service of any job attempt is left.
+    let mut services = Vec::new();
+    for j in st["jobs"].as_array().unwrap() {
+        for a in 1..=j["attempt"].as_u64().unwrap_or(0) {
+            let job = format!("chaos-j{}a{a}", j["id"]);
+            let o = pedigree()
+                .args(["ipc", "ls", "--job", &job])
+                .output()
+                .unwrap();
+            services.extend(
+                String::from_utf8_lossy(&o.stdout)
+                    .lines()
+                    .map(|l| format!("{job}: {l}")),
+            );
+        }
+    }
+    let species: BTreeSet<String> = st["species"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x["name"].as_str().unwrap().to_string())
+        .collect();
+    let jobs = st["jobs"].as_array().unwrap();
+    let failed: Vec<&Value> = jobs.iter().filter(|j| j["state"] == "failed").collect();
+    let wasted: usize = jobs
+        .iter()
+        .map(|j| j["failures"].as_array().map_or(0, |f| f.len()))
+        .sum();
+
+    eprintln!(
+        "chaos soak: {:.0} s of kills, {:.0} s in all, {} evolve start(s)",
+        s.kill_for.as_secs_f64(),
+        took.as_secs_f64(),
+        tally.evolve_starts
+    );
+    eprintln!("| role | SIGKILL | SIGSTOP past a lease |\n| --- | --- | --- |");
+    for r in ROLES {
+        eprintln!(
+            "| {r} | {} | {} |",
+            tally.kills.get(*r).unwrap_or(&0),
+            tally.stops.get(*r).unwrap_or(&0)
+        );
+    }
+    eprintln!(
+        "species {}, jobs {}, failed attempts {wasted}, jobs failed for good {}, iceoryx2 services left {}",
+        species.len(),
+        jobs.len(),
+        failed.len(),
+        services.len()
+    );
+    eprint!("{verify_text}");
+
+    assert_eq!(st["complete"], true, "{st:#}");
+    assert!(verify.status.success(), "{verify_text}");
+    assert!(failed.is_empty(), "jobs failed for good: {failed:#?}");
+    assert!(services.is_empty(), "iceoryx2 services left: {services:#?}");
+    assert_eq!(species.len(), s.max_species, "{st:#}");
+}
+
+#[test]
+fn a_short_chaos_soak_completes_and_loses_nothing() {
+    soak(Soak {
+        kill_for: Duration::from_secs(75),
+        max_species: 3,
+        iterations: 600,
+        port: 17520,
+        seed: 1,
+    });
+}
+
+#[test]
+#[ignore = "minutes long: tests/bench/chaos.sh MINUTES"]
+fn a_long_chaos_soak_completes_and_loses_nothing() {
+    let minutes: f64 = std::env::var("PEDIGREE_CHAOS_MINUTES")
+        .ok()
+        .and_then(|m| m.parse().ok())
+        .unwrap_or(10.0);
+    soak(Soak {
+        kill_for: Duration::from_secs_f64(minutes * 60.0),
+        max_species: 8,
+        iterations: 2000,
+        port: 17521,
+        seed: std::env::var("PEDIGREE_CHAOS_SEED")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(7),
+    });
+}
