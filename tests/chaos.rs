@@ -26,10 +26,13 @@ const ROLES: &[&str] = &[
     "manager", "worker", "launch", "learn", "sim", "expert", "eval",
 ];
 
+/// The run's generation limit.
+const MAX_GENERATIONS: u64 = 3;
+
 struct Soak {
     /// How long processes are killed.
     kill_for: Duration,
-    /// Gen-0 terrains and species the run makes.
+    /// The run's species limit.
     max_species: usize,
     /// Learner iterations a job.
     iterations: u64,
@@ -69,7 +72,7 @@ difficulty = 0.0
 kind = "rough"
 difficulty = 0.5
 [limits]
-max_generations = 3
+max_generations = {generations}
 max_species = {species}
 max_mutations = 1
 [policy]
@@ -104,6 +107,7 @@ epochs = 1
 minibatches = 2
 "#,
             port = s.port,
+            generations = MAX_GENERATIONS,
             species = s.max_species,
             it = s.iterations,
         ),
@@ -322,7 +326,21 @@ fn soak(s: Soak) {
     assert!(verify.status.success(), "{verify_text}");
     assert!(failed.is_empty(), "jobs failed for good: {failed:#?}");
     assert!(services.is_empty(), "iceoryx2 services left: {services:#?}");
-    assert_eq!(species.len(), s.max_species, "{st:#}");
+    // Complete means a limit was reached: the species cap, or (timing
+    // decides which mutant is admitted and so which pairs breed) the
+    // generation cap.
+    let oldest = st["species"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|x| x["generation"].as_u64())
+        .max()
+        .unwrap_or(0);
+    assert!(
+        species.len() == s.max_species || oldest == MAX_GENERATIONS,
+        "complete with {} species of at most generation {oldest}: {st:#}",
+        species.len()
+    );
 }
 
 #[test]

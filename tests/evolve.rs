@@ -199,6 +199,19 @@ minibatches = 2
         spawn(&args, &self.dir.path().join(format!("worker-{id}.log")))
     }
 
+    /// `pedigree evolve` of the run's config, logging to `log`.
+    fn evolve(&self, log: &str) -> Proc {
+        spawn(
+            &[
+                "evolve",
+                self.config.to_str().unwrap(),
+                "--out",
+                self.out().to_str().unwrap(),
+            ],
+            &self.dir.path().join(log),
+        )
+    }
+
     fn worker_dir(&self, id: &str) -> PathBuf {
         self.dir.path().join("workers").join(id)
     }
@@ -642,18 +655,7 @@ fn evolve_stopped_with_sigterm_gives_jobs_back_and_resumes_to_completion() {
         "max_species = 3\nmax_mutations = 0",
         "workers = 2",
     );
-    let evolve = |log: &str| {
-        spawn(
-            &[
-                "evolve",
-                run.config.to_str().unwrap(),
-                "--out",
-                run.out().to_str().unwrap(),
-            ],
-            &run.dir.path().join(log),
-        )
-    };
-    let mut first = evolve("evolve1.log");
+    let mut first = run.evolve("evolve1.log");
     run.wait_for("a job in training", |s| {
         jobs(s).iter().any(|j| {
             j["state"] == "leased" && j["worker"].as_str().is_some_and(|w| w.starts_with('w'))
@@ -673,7 +675,7 @@ fn evolve_stopped_with_sigterm_gives_jobs_back_and_resumes_to_completion() {
         assert_ne!(j["state"], "leased", "{s:#}");
         assert!(j["failures"].as_array().unwrap().is_empty(), "{s:#}");
     }
-    let mut second = evolve("evolve2.log");
+    let mut second = run.evolve("evolve2.log");
     assert!(second.wait("evolve").success(), "{}", read(&second.log));
     let s = run.status().unwrap();
     assert_eq!(s["complete"], true, "{s:#}");
@@ -899,18 +901,7 @@ fn a_full_disk_stops_the_run_with_its_path_damages_nothing_and_the_run_resumes()
     );
     // The whole run folder (store, blobs, job folders, logs) on 64 MB.
     let disk = SmallDisk::mount(&run.out(), "64m");
-    let evolve = |log: &str| {
-        spawn(
-            &[
-                "evolve",
-                run.config.to_str().unwrap(),
-                "--out",
-                run.out().to_str().unwrap(),
-            ],
-            &run.dir.path().join(log),
-        )
-    };
-    let mut first = evolve("evolve1.log");
+    let mut first = run.evolve("evolve1.log");
     run.wait_for("a species and a job in training", |s| {
         !species(s).is_empty() && jobs(s).iter().any(|j| j["state"] == "leased")
     });
@@ -941,7 +932,7 @@ fn a_full_disk_stops_the_run_with_its_path_damages_nothing_and_the_run_resumes()
     }
     // Room again: the same command resumes and completes.
     std::fs::remove_file(&filler).unwrap();
-    let mut second = evolve("evolve2.log");
+    let mut second = run.evolve("evolve2.log");
     assert!(second.wait("evolve").success(), "{}", read(&second.log));
     let s = run.status().unwrap();
     assert_eq!(s["complete"], true, "{s:#}");

@@ -155,7 +155,8 @@ fn worker_credentials(args: &WorkerArgs) -> Result<Option<Credentials>> {
     Credentials::load(&dir, Role::Worker)
         .with_context(|| {
             format!(
-                "run {}'s manager made them in its run folder's {}/worker: copy that folder to this host and pass --credentials DIR",
+                "{} needs run {}'s worker credentials: its manager makes them in <run folder>/{}/worker; copy that folder to this host and pass --credentials DIR",
+                args.connect,
                 args.run,
                 credentials::FOLDER
             )
@@ -215,10 +216,15 @@ impl Worker {
             }
             if start.elapsed().as_secs_f64() > self.opts.args.manager_timeout_s {
                 bail!(
-                    "no manager of run {} answered at {} for {:.0} s",
+                    "no manager of run {} answered at {} for {:.0} s{}",
                     self.opts.args.run,
                     self.opts.args.connect,
-                    self.opts.args.manager_timeout_s
+                    self.opts.args.manager_timeout_s,
+                    if self.opts.args.connect.starts_with("tcp/") {
+                        " (a manager with control.auth = \"run\", the default, listens on tls/)"
+                    } else {
+                        ""
+                    }
                 );
             }
             if !said {

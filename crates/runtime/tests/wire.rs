@@ -129,6 +129,34 @@ async fn wait_for_manager(s: &zenoh::Session, keys: &Keys) {
     panic!("no manager token");
 }
 
+/// A worker's session as `pedigree worker` opens it: it waits for the
+/// manager, declares its token under `id` and its session, and claims a
+/// job. Returns the session, its token and the lease.
+async fn worker_with_job(
+    security: Security<'_>,
+    endpoint: &str,
+    keys: &Keys,
+    id: &str,
+) -> (zenoh::Session, zenoh::liveliness::LivelinessToken, Lease) {
+    let w = open(security, endpoint).await;
+    wait_for_manager(&w, keys).await;
+    let session = w.zid().to_string();
+    let token = w
+        .liveliness()
+        .declare_token(keys.worker(id, &session))
+        .await
+        .unwrap();
+    let reply = ask(&w, &keys.claim(), claim_request(id, &session))
+        .await
+        .unwrap();
+    let ClaimReply::Job { lease, .. } =
+        wire::decode::<ClaimReply>(&reply, wire::MAX_CONTROL_BYTES).unwrap()
+    else {
+        panic!("expected a job");
+    };
+    (w, token, lease)
+}
+
 fn claim_request(worker: &str, session: &str) -> Vec<u8> {
     wire::encode(&ClaimRequest {
         worker: worker.into(),
@@ -348,29 +376,12 @@ fn peers_without_the_run_s_credentials_see_nothing_and_change_nothing() {
     let keys = Keys::new("fenced");
     let rt = rt();
     let (lease, blob, session, _worker) = rt.block_on(async {
-        let w = open(
-            Security::Run {
-                credentials: &creds,
-                run: "fenced",
-            },
-            endpoint,
-        )
-        .await;
-        wait_for_manager(&w, &keys).await;
-        let session = w.zid().to_string();
-        let token = w
-            .liveliness()
-            .declare_token(keys.worker("w", &session))
-            .await
-            .unwrap();
-        let reply = ask(&w, &keys.claim(), claim_request("w", &session))
-            .await
-            .unwrap();
-        let ClaimReply::Job { lease, .. } =
-            wire::decode::<ClaimReply>(&reply, wire::MAX_CONTROL_BYTES).unwrap()
-        else {
-            panic!("expected a job");
+        let security = Security::Run {
+            credentials: &creds,
+            run: "fenced",
         };
+        let (w, token, lease) = worker_with_job(security, endpoint, &keys, "w").await;
+        let session = w.zid().to_string();
         let bytes = b"iteration,reward\n1,0.5\n".to_vec();
         let blob = pedigree_learn::checkpoint::sha256_hex(&bytes);
         let up = wire::Upload {
@@ -496,22 +507,7 @@ fn a_lease_is_bound_to_its_session_and_key() {
     };
     let rt = rt();
     let (lease, _worker) = rt.block_on(async {
-        let w = open(security, endpoint).await;
-        wait_for_manager(&w, &keys).await;
-        let session = w.zid().to_string();
-        let token = w
-            .liveliness()
-            .declare_token(keys.worker("w", &session))
-            .await
-            .unwrap();
-        let reply = ask(&w, &keys.claim(), claim_request("w", &session))
-            .await
-            .unwrap();
-        let ClaimReply::Job { lease, .. } =
-            wire::decode::<ClaimReply>(&reply, wire::MAX_CONTROL_BYTES).unwrap()
-        else {
-            panic!("expected a job");
-        };
+        let (w, token, lease) = worker_with_job(security, endpoint, &keys, "w").await;
         // Another holder of the worker credential, under the same id.
         let s = open(security, endpoint).await;
         wait_for_manager(&s, &keys).await;
