@@ -894,7 +894,7 @@ fn a_full_disk_stops_the_run_with_its_path_damages_nothing_and_the_run_resumes()
     let _g = serial();
     let run = Run::new(
         "fulldisk",
-        17508,
+        17509,
         400,
         "max_species = 3\nmax_mutations = 0",
         "workers = 2",
