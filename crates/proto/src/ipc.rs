@@ -204,6 +204,11 @@ pub struct LabelHeader {
     pub action_dim: u32,
 }
 
+/// The most envs one actor may bring. A hello claiming more is refused:
+/// the learner sizes its rollout by it, and the sizes below must not
+/// overflow.
+pub const MAX_ENVS_PER_ACTOR: usize = 1 << 16;
+
 /// Byte offsets of the sections of an obs batch.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct BatchLayout {
@@ -211,10 +216,6 @@ pub struct BatchLayout {
     pub envs: usize,
     /// Observation size `D`.
     pub obs_dim: usize,
-}
-
-fn pad4(x: usize) -> usize {
-    x.div_ceil(4) * 4
 }
 
 /// Mutable views of an obs batch's sections.
@@ -252,20 +253,37 @@ pub struct BatchSections<'a> {
 impl BatchLayout {
     /// Payload bytes.
     pub fn bytes(&self) -> usize {
+        self.checked_bytes().expect("a batch layout within usize")
+    }
+
+    /// Payload bytes, or `None` when they overflow (sizes from a header).
+    pub fn checked_bytes(&self) -> Option<usize> {
         let b = self.envs;
-        4 * (b * self.obs_dim + 3 * b) + pad4(2 * b)
+        let words = b
+            .checked_mul(self.obs_dim)?
+            .checked_add(b.checked_mul(3)?)?;
+        words
+            .checked_mul(4)?
+            // The flags, padded to a word.
+            .checked_add(b.checked_mul(2)?.checked_add(3)? / 4 * 4)
+    }
+
+    /// `checked_bytes`, or the error a receiver reports.
+    fn need(&self, got: usize) -> Result<usize, String> {
+        let (b, d) = (self.envs, self.obs_dim);
+        match self.checked_bytes() {
+            Some(n) if got >= n => Ok(n),
+            Some(n) => Err(format!(
+                "obs batch of {got} bytes, {n} expected for {b} envs × {d} obs"
+            )),
+            None => Err(format!("obs batch of {b} envs × {d} obs overflows")),
+        }
     }
 
     /// Splits a payload of [`BatchLayout::bytes`] bytes (4-aligned).
     pub fn split_mut<'a>(&self, buf: &'a mut [u8]) -> Result<BatchSectionsMut<'a>, String> {
         let (b, d) = (self.envs, self.obs_dim);
-        if buf.len() < self.bytes() {
-            return Err(format!(
-                "obs batch of {} bytes, {} expected for {b} envs × {d} obs",
-                buf.len(),
-                self.bytes()
-            ));
-        }
+        self.need(buf.len())?;
         let (words, flags) = buf.split_at_mut(4 * (b * d + 3 * b));
         let words: &mut [u32] =
             bytemuck::try_cast_slice_mut(words).map_err(|e| format!("obs batch: {e}"))?;
@@ -286,13 +304,7 @@ impl BatchLayout {
     /// Splits a received payload.
     pub fn split<'a>(&self, buf: &'a [u8]) -> Result<BatchSections<'a>, String> {
         let (b, d) = (self.envs, self.obs_dim);
-        if buf.len() < self.bytes() {
-            return Err(format!(
-                "obs batch of {} bytes, {} expected for {b} envs × {d} obs",
-                buf.len(),
-                self.bytes()
-            ));
-        }
+        self.need(buf.len())?;
         let (words, flags) = buf.split_at(4 * (b * d + 3 * b));
         let words: &[u32] =
             bytemuck::try_cast_slice(words).map_err(|e| format!("obs batch: {e}"))?;
@@ -329,7 +341,16 @@ pub struct LabelLayout {
 impl LabelLayout {
     /// Payload bytes.
     pub fn bytes(&self) -> usize {
-        4 * (self.count + 2 * self.count * self.action_dim)
+        self.checked_bytes().expect("a label layout within usize")
+    }
+
+    /// Payload bytes, or `None` when they overflow (sizes from a header).
+    pub fn checked_bytes(&self) -> Option<usize> {
+        let k = self.count;
+        k.checked_mul(self.action_dim)?
+            .checked_mul(2)?
+            .checked_add(k)?
+            .checked_mul(4)
     }
 
     /// Splits a payload into (env index, μ_E, σ_E).
@@ -349,15 +370,22 @@ impl LabelLayout {
     /// Splits a received payload into (env index, μ_E, σ_E).
     pub fn split<'a>(&self, buf: &'a [u8]) -> Result<LabelSections<'a>, String> {
         let (k, a) = (self.count, self.action_dim);
-        if buf.len() < self.bytes() {
-            return Err(format!(
-                "label message of {} bytes, {} expected for {k} labels × {a} actions",
-                buf.len(),
-                self.bytes()
-            ));
-        }
-        let words: &[u32] = bytemuck::try_cast_slice(&buf[..self.bytes()])
-            .map_err(|e| format!("label message: {e}"))?;
+        let need = match self.checked_bytes() {
+            Some(n) if buf.len() >= n => n,
+            Some(n) => {
+                return Err(format!(
+                    "label message of {} bytes, {n} expected for {k} labels × {a} actions",
+                    buf.len()
+                ))
+            }
+            None => {
+                return Err(format!(
+                    "label message of {k} labels × {a} actions overflows"
+                ))
+            }
+        };
+        let words: &[u32] =
+            bytemuck::try_cast_slice(&buf[..need]).map_err(|e| format!("label message: {e}"))?;
         let (idx, rest) = words.split_at(k);
         let (mu, sigma) = rest.split_at(k * a);
         Ok((idx, bytemuck::cast_slice(mu), bytemuck::cast_slice(sigma)))
@@ -480,6 +508,17 @@ mod tests {
         assert_eq!(r.terrain, [0, 2, 1]);
         assert_eq!(r.truncated, [0, 1, 0]);
         assert!(layout.split(&bytes[..layout.bytes() - 1]).is_err());
+        // Sizes from a corrupt header are an error, not an overflow.
+        let huge = BatchLayout {
+            envs: usize::MAX / 2,
+            obs_dim: 3,
+        };
+        assert!(huge.split(bytes).is_err_and(|e| e.contains("overflows")));
+        let labels = LabelLayout {
+            count: usize::MAX / 4,
+            action_dim: 12,
+        };
+        assert!(labels.split(bytes).is_err_and(|e| e.contains("overflows")));
     }
 
     #[test]

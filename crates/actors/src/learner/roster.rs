@@ -8,6 +8,8 @@ use std::collections::HashMap;
 use std::ops::Range;
 use std::time::{Duration, Instant};
 
+use pedigree_proto::ipc::MAX_ENVS_PER_ACTOR;
+
 /// An actor incarnation: `(actor id, pid)`. A restarted actor keeps its id
 /// under a new pid.
 pub(super) type Incarnation = (u32, u32);
@@ -128,6 +130,11 @@ impl<P> Roster<P> {
             return Hello::Refused(format!(
                 "layout hash {layout_hash:016x} is not the job's {:016x}",
                 self.layout_hash
+            ));
+        }
+        if envs == 0 || envs > MAX_ENVS_PER_ACTOR {
+            return Hello::Refused(format!(
+                "{envs} envs: an actor brings 1 to {MAX_ENVS_PER_ACTOR}"
             ));
         }
         self.hellos.insert(who, envs);
@@ -289,6 +296,10 @@ mod tests {
         assert_eq!(r.hello((1, 101), 4, HASH), Hello::Queued);
         assert_eq!(r.hello((1, 101), 4, HASH), Hello::Ignored);
         assert_eq!(r.hello((0, 100), 2, HASH), Hello::Ignored, "a member");
+        // A header claiming no envs or billions is refused, not sized for.
+        for envs in [0, MAX_ENVS_PER_ACTOR + 1, u32::MAX as usize] {
+            assert!(matches!(r.hello((9, 109), envs, HASH), Hello::Refused(_)));
+        }
         match r.hello((2, 102), 4, 0xdef) {
             Hello::Refused(why) => assert!(why.contains("0000000000000def"), "{why}"),
             other => panic!("{other:?}"),
