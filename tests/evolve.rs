@@ -174,26 +174,34 @@ minibatches = 2
     /// starts: waited for).
     fn worker(&self, id: &str, extra: &[&str]) -> Proc {
         let endpoint = format!("tls/127.0.0.1:{}", self.port);
-        let wdir = self.dir.path().join("workers").join(id);
         let creds = self.run_dir().join("credentials/worker");
         let deadline = Instant::now() + Duration::from_secs(30);
         while !creds.join("worker.key").exists() && Instant::now() < deadline {
             std::thread::sleep(Duration::from_millis(50));
         }
+        let own = [
+            "--credentials",
+            creds.to_str().unwrap(),
+            "--progress-s",
+            "0.5",
+        ];
+        self.worker_at(id, &endpoint, &[&own[..], extra].concat())
+    }
+
+    /// A worker of this run dialling `endpoint` with nothing but `extra`
+    /// for its security (credentials or a zenoh config of its own).
+    fn worker_at(&self, id: &str, endpoint: &str, extra: &[&str]) -> Proc {
+        let dir = self.worker_dir(id);
         let mut args = vec![
             "worker",
             "--run",
             &self.name,
             "--connect",
-            &endpoint,
-            "--credentials",
-            creds.to_str().unwrap(),
+            endpoint,
             "--id",
             id,
             "--dir",
-            wdir.to_str().unwrap(),
-            "--progress-s",
-            "0.5",
+            dir.to_str().unwrap(),
         ];
         args.extend_from_slice(extra);
         spawn(&args, &self.dir.path().join(format!("worker-{id}.log")))
@@ -303,30 +311,13 @@ fn a_tiny_evolution_completes_with_a_manager_and_two_workers() {
             .arg(&foreign)
             .arg("127.0.0.1"),
     );
-    let intruder = |id: &str, endpoint: &str, extra: &[&str]| {
-        let dir = run.worker_dir(id);
-        let mut args = vec![
-            "worker",
-            "--run",
-            "tiny",
-            "--connect",
-            endpoint,
-            "--id",
-            id,
-            "--dir",
-            dir.to_str().unwrap(),
-            "--manager-timeout-s",
-            "20",
-        ];
-        args.extend_from_slice(extra);
-        spawn(&args, &run.dir.path().join(format!("worker-{id}.log")))
-    };
-    let mut forged = intruder(
+    let patience = ["--manager-timeout-s", "20"];
+    let mut forged = run.worker_at(
         "forged",
         "tls/127.0.0.1:17501",
-        &["--credentials", foreign.to_str().unwrap()],
+        &[&patience[..], &["--credentials", foreign.to_str().unwrap()]].concat(),
     );
-    let mut plain = intruder("plain", "tcp/127.0.0.1:17501", &[]);
+    let mut plain = run.worker_at("plain", "tcp/127.0.0.1:17501", &patience);
     let status = manager.wait("the manager");
     assert!(status.success(), "{}", read(&manager.log));
     assert!(w0.wait("w0").success(), "{}", read(&w0.log));
@@ -753,22 +744,8 @@ fn over_mutual_tls_only_certified_workers_get_jobs() {
     let mut manager = run.manager("manager.log");
     let endpoint = "tls/127.0.0.1:17507";
     let worker = |id: &str, z: &Path, extra: &[&str]| {
-        let dir = run.worker_dir(id);
-        let mut args = vec![
-            "worker",
-            "--run",
-            "tls",
-            "--connect",
-            endpoint,
-            "--id",
-            id,
-            "--dir",
-            dir.to_str().unwrap(),
-            "--zenoh-config",
-            z.to_str().unwrap(),
-        ];
-        args.extend_from_slice(extra);
-        spawn(&args, &run.dir.path().join(format!("worker-{id}.log")))
+        let own = ["--zenoh-config", z.to_str().unwrap()];
+        run.worker_at(id, endpoint, &[&own[..], extra].concat())
     };
     let mut w = worker("w0", &worker_z, &[]);
     run.wait_for_lease("w0");
