@@ -82,6 +82,22 @@ pub enum Security<'a> {
     None,
 }
 
+impl<'a> Security<'a> {
+    /// A zenoh config of one's own if given, else the run's credentials if
+    /// there are any, else none.
+    pub fn of(
+        zenoh_config: Option<&'a Path>,
+        credentials: Option<&'a Credentials>,
+        run: &'a str,
+    ) -> Security<'a> {
+        match (zenoh_config, credentials) {
+            (Some(file), _) => Security::File(file),
+            (None, Some(credentials)) => Security::Run { credentials, run },
+            (None, None) => Security::None,
+        }
+    }
+}
+
 /// A peer-mode session config: secured by `security`, multicast scouting
 /// off, listening only on `listen` and connecting only to `connect`.
 /// zenoh's defaults (listen everywhere, multicast) are never what a

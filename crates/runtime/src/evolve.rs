@@ -104,6 +104,9 @@ pub fn run(cfg: &EvolveConfig, opts: &EvolveOptions, stop: Arc<AtomicBool>) -> R
         if let Some(status) = manager.try_wait()? {
             break status.code().unwrap_or(1);
         }
+        let workers_gone = children
+            .iter_mut()
+            .all(|(_, c)| c.try_wait().ok().flatten().is_some());
         if stop.load(Ordering::Relaxed) && stopping_since.is_none() {
             stopping_since = Some(Instant::now());
             eprintln!("{what}: stopping; the run resumes with the same command");
@@ -113,9 +116,6 @@ pub fn run(cfg: &EvolveConfig, opts: &EvolveOptions, stop: Arc<AtomicBool>) -> R
             }
         }
         if let Some(since) = stopping_since {
-            let workers_gone = children
-                .iter_mut()
-                .all(|(_, c)| c.try_wait().ok().flatten().is_some());
             if workers_gone || since.elapsed() > Duration::from_secs(15) {
                 terminate(&manager);
             }
@@ -128,10 +128,7 @@ pub fn run(cfg: &EvolveConfig, opts: &EvolveOptions, stop: Arc<AtomicBool>) -> R
         }
         // A manager with no worker left would wait forever (a full disk
         // stops every worker, so can a bug): stop it and say why.
-        let all_gone = children
-            .iter_mut()
-            .all(|(_, c)| c.try_wait().ok().flatten().is_some());
-        if stopping_since.is_none() && all_gone && !complete {
+        if stopping_since.is_none() && workers_gone && !complete {
             let since = *workers_gone_since.get_or_insert_with(Instant::now);
             if since.elapsed() > Duration::from_secs(5) {
                 eprintln!(

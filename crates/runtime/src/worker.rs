@@ -93,14 +93,11 @@ pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
         .enable_all()
         .build()?;
     let credentials = worker_credentials(&opts.args)?;
-    let security = match (&opts.args.zenoh_config, &credentials) {
-        (Some(file), _) => Security::File(file),
-        (None, Some(c)) => Security::Run {
-            credentials: c,
-            run: &opts.args.run,
-        },
-        (None, None) => Security::None,
-    };
+    let security = Security::of(
+        opts.args.zenoh_config.as_deref(),
+        credentials.as_ref(),
+        &opts.args.run,
+    );
     let zcfg = control::session_config(security, None, Some(&opts.args.connect))?;
     rt.block_on(async move {
         let session = control::open(zcfg, &format!("worker {id} → {}", opts.args.connect)).await?;

@@ -30,20 +30,17 @@ pub fn run(
         }
         _ => None,
     };
-    let security = match (&cfg.control.zenoh_config, &credentials) {
-        (Some(file), _) => Security::File(file),
-        (None, Some(c)) => Security::Run {
-            credentials: c,
-            run: &cfg.name,
-        },
-        (None, None) => {
-            eprintln!(
-                "manager: control.auth = \"none\": anyone who reaches {listen} can read and write run {}",
-                cfg.name
-            );
-            Security::None
-        }
-    };
+    let security = Security::of(
+        cfg.control.zenoh_config.as_deref(),
+        credentials.as_ref(),
+        &cfg.name,
+    );
+    if matches!(security, Security::None) {
+        eprintln!(
+            "manager: control.auth = \"none\": anyone who reaches {listen} can read and write run {}",
+            cfg.name
+        );
+    }
     let zcfg = control::session_config(security, Some(&listen), None)?;
     let mut manager = Manager::open(run, &dir)?;
     eprintln!(
