@@ -13,7 +13,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use pedigree_learn::checkpoint;
 use pedigree_learn::EnvSpec;
 use pedigree_proto::ipc::{
-    BatchKind, BatchLayout, LabelHeader, LabelLayout, Role, IPC_LAYOUT_VERSION,
+    read_batch, BatchMessage, LabelHeader, LabelLayout, Role, IPC_LAYOUT_VERSION,
 };
 use tch::{Device, Kind, Tensor};
 
@@ -120,22 +120,24 @@ pub fn run(opts: &ExpertOptions, stop: Arc<AtomicBool>) -> Result<()> {
             continue;
         };
         let h = *sample.user_header();
-        if h.layout_version != IPC_LAYOUT_VERSION || h.layout_hash != attrs.layout_hash {
+        if h.layout_hash != attrs.layout_hash {
             continue;
         }
-        if !matches!(
-            BatchKind::from_u32(h.kind),
-            Some(BatchKind::Step | BatchKind::Fresh)
-        ) {
-            continue;
-        }
+        // Hellos and goodbyes are the learner's; a batch that cannot be
+        // read is dropped (the learner logs it too), not fatal to the expert.
+        let sec = match read_batch(&h, sample.payload(), d) {
+            Ok(BatchMessage::Step(sec) | BatchMessage::Fresh(sec)) => sec,
+            Ok(BatchMessage::Hello { .. } | BatchMessage::Bye) => continue,
+            Err(why) => {
+                eprintln!(
+                    "expert {}: dropping a batch of sim {}: {why}",
+                    opts.index, h.actor_id
+                );
+                continue;
+            }
+        };
         seen += 1;
         let t0 = Instant::now();
-        let layout = BatchLayout {
-            envs: h.envs as usize,
-            obs_dim: d,
-        };
-        let sec = layout.split(sample.payload()).map_err(|e| anyhow!(e))?;
         rows.clear();
         raw.clear();
         for (i, t) in sec.terrain.iter().enumerate() {

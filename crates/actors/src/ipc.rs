@@ -12,9 +12,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
-use pedigree_proto::ipc::{
-    service_name, ActionHeader, BatchHeader, LabelHeader, MetricsRecord, IPC_LAYOUT_VERSION,
-};
+use pedigree_proto::ipc::{service_name, ActionHeader, BatchHeader, LabelHeader, MetricsRecord};
 
 /// The service flavour every process uses (inter-process, one thread per
 /// port).
@@ -407,14 +405,6 @@ pub fn metrics_service(
         .enable_safe_overflow(true)
         .open_or_create()
         .map_err(|e| anyhow!("job {job}: metrics service: {e:?}"))
-}
-
-/// Checks a received header's layout version.
-pub fn check_version(what: &str, version: u32) -> Result<()> {
-    if version != IPC_LAYOUT_VERSION {
-        bail!("{what}: IPC layout version {version}, this build speaks {IPC_LAYOUT_VERSION}");
-    }
-    Ok(())
 }
 
 /// A notifier of `event`; `what` names the stream in errors.

@@ -18,8 +18,8 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use pedigree_proto::ipc::{
-    ActionHeader, ActionKind, BatchHeader, BatchKind, BatchLayout, BatchSectionsMut, Role,
-    IPC_LAYOUT_VERSION,
+    read_actions, ActionHeader, ActionMessage, BatchHeader, BatchKind, BatchLayout,
+    BatchSectionsMut, Role, IPC_LAYOUT_VERSION,
 };
 use pedigree_proto::{EnvConfig, TerrainGenome, TrainConfig};
 use pedigree_sim::{StepBuffers, VecEnv};
@@ -203,35 +203,32 @@ impl Shared<'_> {
         let id = lane.id;
         let b = lane.batch.envs;
         let a = self.action_dim;
-        ipc::check_version("action message", h.layout_version)?;
-        match ActionKind::from_u32(h.kind) {
-            Some(ActionKind::Stop) => {
+        // The learner's message is read, not trusted: one it cannot have
+        // meant ends this actor with the reason.
+        let msg = read_actions(&h, payload, b, a).map_err(|why| anyhow!("sim {id}: {why}"))?;
+        match msg {
+            ActionMessage::Stop => {
                 eprintln!("sim {id}: stopped by the learner");
                 lane.done = true;
                 Ok(None)
             }
-            Some(ActionKind::Refuse) => {
+            ActionMessage::Refuse => {
                 bail!(
                     "sim {id}: refused by the learner of job {} (see its log)",
                     self.opts.job
                 );
             }
-            Some(ActionKind::Restart) => {
+            ActionMessage::Restart { epoch, distances } => {
                 lane.joined = true;
-                if payload.len() == b {
+                if let Some(distances) = distances {
                     // A predecessor's (or a checkpoint's) curriculum distances.
                     let mut snaps = lane.env.snapshot();
-                    for (snap, &d) in snaps.iter_mut().zip(payload) {
+                    for (snap, &d) in snaps.iter_mut().zip(distances) {
                         snap.distance = d;
                     }
                     lane.env.restore(&snaps)?;
-                } else if !payload.is_empty() {
-                    bail!(
-                        "sim {id}: {} curriculum distances for {b} envs",
-                        payload.len()
-                    );
                 }
-                lane.env.restart(h.epoch);
+                lane.env.restart(epoch);
                 lane.seq += 1;
                 let fresh = self.header(lane, BatchKind::Fresh, h.policy_version);
                 let (env, local_to_job, batch) = (&mut lane.env, &lane.local_to_job, lane.batch);
@@ -246,8 +243,8 @@ impl Shared<'_> {
                     })?;
                 Ok(None)
             }
-            Some(ActionKind::Act) => {
-                if h.seq != lane.seq {
+            ActionMessage::Act { seq, actions } => {
+                if seq != lane.seq {
                     // An answer to a batch before a restart: stale.
                     return Ok(None);
                 }
@@ -255,9 +252,6 @@ impl Shared<'_> {
                 let rtt = now
                     .saturating_sub(lane.sent_at_ns)
                     .saturating_sub(h.service_ns);
-                if payload.len() != b * a {
-                    bail!("sim {id}: {} actions for {b} envs × {a}", payload.len());
-                }
                 lane.seq += 1;
                 let step = self.header(lane, BatchKind::Step, h.policy_version);
                 let (env, local_to_job, batch) = (&mut lane.env, &lane.local_to_job, lane.batch);
@@ -266,7 +260,7 @@ impl Shared<'_> {
                     publish_batch(&self.publisher, &self.notifier, batch, step, |sec| {
                         // The envs write their results straight into the sample.
                         summary = Some(env.step(
-                            payload,
+                            actions,
                             StepBuffers {
                                 obs: sec.obs,
                                 reward: sec.reward,
@@ -285,7 +279,6 @@ impl Shared<'_> {
                 }
                 Ok(Some(rtt as f64 / 1e3))
             }
-            None => bail!("sim {id}: unknown action kind {}", h.kind),
         }
     }
 }

@@ -18,7 +18,9 @@ use serde::de::DeserializeOwned;
 use serde::Serialize;
 
 /// The fuzz targets, by name (a folder of `fuzz/corpus/` each).
-pub const TARGETS: [&str; 6] = ["wire", "config", "genome", "bundle", "manifest", "episode"];
+pub const TARGETS: [&str; 8] = [
+    "wire", "config", "genome", "bundle", "manifest", "episode", "ipc", "weights",
+];
 
 /// Runs `data` through target `name`'s decoder; whether it was accepted.
 pub fn run(name: &str, data: &[u8]) -> bool {
@@ -29,6 +31,8 @@ pub fn run(name: &str, data: &[u8]) -> bool {
         "bundle" => bundle(data),
         "manifest" => manifest(data),
         "episode" => episode(data),
+        "ipc" => ipc_message(data),
+        "weights" => weights(data),
         _ => panic!("no fuzz target `{name}`"),
     }
 }
@@ -114,4 +118,111 @@ pub fn manifest(data: &[u8]) -> bool {
 /// A recording (`episode.json`), as `pedigree record`'s reader checks it.
 pub fn episode(data: &[u8]) -> bool {
     serde_json::from_slice::<pedigree_viewer::EpisodeFile>(data).is_ok_and(|f| f.validate().is_ok())
+}
+
+/// Which IPC message an [`ipc_message`] input holds (its first byte, mod 3).
+pub mod ipc_kind {
+    /// An obs batch, as the learner and the experts read it.
+    pub const BATCH: u8 = 0;
+    /// An action message, as a sim actor reads it.
+    pub const ACTIONS: u8 = 1;
+    /// A label message, as the learner reads it.
+    pub const LABELS: u8 = 2;
+}
+
+/// One iceoryx2 message of a job's process graph, header and payload as
+/// another process could have written them into shared memory. The input
+/// is: the kind ([`ipc_kind`]); the receiver's own sizes, one byte each
+/// (obs size, its envs, action size); the header's bytes (`repr(C)`,
+/// native endian); the payload.
+pub fn ipc_message(data: &[u8]) -> bool {
+    use pedigree_proto::ipc::{
+        read_actions, read_batch, read_labels, ActionHeader, BatchHeader, BatchMessage, LabelHeader,
+    };
+    let [kind, obs_dim, envs, action_dim, rest @ ..] = data else {
+        return false;
+    };
+    let (obs_dim, envs, action_dim) = (*obs_dim as usize, *envs as usize, *action_dim as usize);
+    // Shared memory hands payloads over 8-aligned; so does this copy.
+    fn aligned(bytes: &[u8]) -> Vec<u64> {
+        let mut words = vec![0u64; bytes.len().div_ceil(8)];
+        bytemuck::cast_slice_mut::<u64, u8>(&mut words)[..bytes.len()].copy_from_slice(bytes);
+        words
+    }
+    fn split<H: bytemuck::Pod>(rest: &[u8]) -> Option<(H, Vec<u64>, usize)> {
+        let n = std::mem::size_of::<H>();
+        let header = bytemuck::pod_read_unaligned(rest.get(..n)?);
+        Some((header, aligned(&rest[n..]), rest.len() - n))
+    }
+    match kind % 3 {
+        ipc_kind::BATCH => {
+            let Some((h, words, len)) = split::<BatchHeader>(rest) else {
+                return false;
+            };
+            let payload = &bytemuck::cast_slice::<u64, u8>(&words)[..len];
+            match read_batch(&h, payload, obs_dim) {
+                Ok(BatchMessage::Step(sec) | BatchMessage::Fresh(sec)) => {
+                    let b = h.envs as usize;
+                    assert_eq!(sec.obs.len(), b * obs_dim, "obs section");
+                    for section in [sec.reward.len(), sec.distance.len(), sec.terrain.len()] {
+                        assert_eq!(section, b, "a per-env section");
+                    }
+                    assert_eq!((sec.terminated.len(), sec.truncated.len()), (b, b));
+                    true
+                }
+                Ok(_) => true,
+                Err(_) => false,
+            }
+        }
+        ipc_kind::ACTIONS => {
+            let Some((h, words, len)) = split::<ActionHeader>(rest) else {
+                return false;
+            };
+            // The payload is f32s: a ragged tail is not a message.
+            if len % 4 != 0 {
+                return false;
+            }
+            let payload = &bytemuck::cast_slice::<u64, f32>(&words)[..len / 4];
+            read_actions(&h, payload, envs, action_dim).is_ok()
+        }
+        _ => {
+            let Some((h, words, len)) = split::<LabelHeader>(rest) else {
+                return false;
+            };
+            let payload = &bytemuck::cast_slice::<u64, u8>(&words)[..len];
+            let Ok((rows, mu, sigma)) = read_labels(&h, payload, action_dim) else {
+                return false;
+            };
+            let k = h.count as usize;
+            assert_eq!(
+                (rows.len(), mu.len(), sigma.len()),
+                (k, k * action_dim, k * action_dim)
+            );
+            true
+        }
+    }
+}
+
+/// The policy [`weights`] loads into: 4 obs, 2 actions, one hidden layer of
+/// 4 for actor and critic. `seeds.rs` writes its weights as the seed.
+pub fn weights_policy() -> pedigree_learn::ActorCritic {
+    let cfg = pedigree_proto::PolicyConfig {
+        actor_hidden: vec![4],
+        critic_hidden: vec![4],
+        ..Default::default()
+    };
+    pedigree_learn::ActorCritic::new(&cfg, 4, 2, tch::Device::Cpu)
+}
+
+/// A checkpoint's weights file (safetensors), parsed by libtorch's reader
+/// as `pedigree eval` and the workers load it, then fitted to
+/// [`weights_policy`].
+pub fn weights(data: &[u8]) -> bool {
+    thread_local! {
+        static POLICY: pedigree_learn::ActorCritic = weights_policy();
+    }
+    let Ok(tensors) = pedigree_learn::checkpoint::parse_tensors(data) else {
+        return false;
+    };
+    POLICY.with(|policy| pedigree_learn::checkpoint::fit_tensors(policy, &tensors).is_ok())
 }

@@ -1,6 +1,7 @@
 //! Writes the seeds of `fuzz/corpus/` that are not copies of files in the
-//! repository: encoded control-plane messages and a small checkpoint
-//! bundle. Run once after a wire change (`tests/bench/fuzz.sh` says how):
+//! repository: encoded control-plane messages, a small checkpoint bundle,
+//! IPC messages laid out as the sim, learner and experts write them, and
+//! the weights of a small policy as the checkpoint writer writes them. Run once after a wire change (`tests/bench/fuzz.sh` says how):
 //! `cargo test -p pedigree-fuzz --test seeds -- --ignored`.
 
 use std::path::Path;
@@ -102,4 +103,155 @@ fn write_generated_seeds() {
     std::fs::write(dir.join("policy.json"), serde_json::to_vec(&m).unwrap()).unwrap();
     let bundle = pedigree_runtime::blob::pack_checkpoint(&dir.join("policy.json")).unwrap();
     write(&fuzz.join("bundle"), "small_bundle", &bundle);
+
+    write_ipc_seeds(&fuzz.join("ipc"));
+    write_weights_seed(&fuzz.join("weights"));
+}
+
+/// An `ipc_message` input: kind, the receiver's sizes, header, payload.
+fn ipc_input<H: bytemuck::Pod>(kind: u8, sizes: [u8; 3], header: &H, payload: &[u8]) -> Vec<u8> {
+    let mut out = vec![kind, sizes[0], sizes[1], sizes[2]];
+    out.extend_from_slice(bytemuck::bytes_of(header));
+    out.extend_from_slice(payload);
+    out
+}
+
+fn write_ipc_seeds(dir: &Path) {
+    use pedigree_fuzz::ipc_kind;
+    use pedigree_proto::ipc::{
+        ActionHeader, ActionKind, BatchHeader, BatchKind, BatchLayout, LabelHeader, LabelLayout,
+        IPC_LAYOUT_VERSION,
+    };
+    // The receiver's sizes: 5 obs, 3 envs, 2 actions.
+    let sizes = [5u8, 3, 2];
+    let (d, b, a) = (5usize, 3usize, 2usize);
+    let batch = |kind: BatchKind, seq: u64| BatchHeader {
+        layout_version: IPC_LAYOUT_VERSION,
+        kind: kind as u32,
+        layout_hash: 0x1234_5678_9abc_def0,
+        actor_id: 1,
+        pid: 4242,
+        seq,
+        envs: b as u32,
+        obs_dim: d as u32,
+        action_dim: a as u32,
+        reserved: 0,
+        policy_version: seq,
+        sent_ns: 1_000_000 + seq,
+    };
+    let layout = BatchLayout {
+        envs: b,
+        obs_dim: d,
+    };
+    let mut words = vec![0u32; layout.bytes() / 4];
+    {
+        let sec = layout
+            .split_mut(bytemuck::cast_slice_mut(&mut words))
+            .unwrap();
+        for (i, o) in sec.obs.iter_mut().enumerate() {
+            *o = i as f32 * 0.1 - 0.5;
+        }
+        sec.reward.copy_from_slice(&[0.1, -0.2, 0.3]);
+        sec.distance.copy_from_slice(&[1.0, 1.5, 2.0]);
+        sec.terrain.copy_from_slice(&[0, 1, 0]);
+        sec.terminated.copy_from_slice(&[0, 1, 0]);
+        sec.truncated.copy_from_slice(&[0, 0, 1]);
+    }
+    let payload: &[u8] = bytemuck::cast_slice(&words);
+    let k = ipc_kind::BATCH;
+    write(
+        dir,
+        "batch_step",
+        &ipc_input(k, sizes, &batch(BatchKind::Step, 8), payload),
+    );
+    write(
+        dir,
+        "batch_fresh",
+        &ipc_input(k, sizes, &batch(BatchKind::Fresh, 1), payload),
+    );
+    write(
+        dir,
+        "batch_hello",
+        &ipc_input(k, sizes, &batch(BatchKind::Hello, 0), &[]),
+    );
+    write(
+        dir,
+        "batch_bye",
+        &ipc_input(k, sizes, &batch(BatchKind::Bye, 9), &[]),
+    );
+
+    let act = |kind: ActionKind| ActionHeader {
+        layout_version: IPC_LAYOUT_VERSION,
+        kind: kind as u32,
+        layout_hash: 0x1234_5678_9abc_def0,
+        seq: 8,
+        policy_version: 3,
+        epoch: 2,
+        service_ns: 40_000,
+    };
+    let actions: Vec<f32> = (0..b * a).map(|i| i as f32 * 0.25 - 0.5).collect();
+    let k = ipc_kind::ACTIONS;
+    let bytes = |v: &[f32]| bytemuck::cast_slice::<f32, u8>(v).to_vec();
+    write(
+        dir,
+        "actions_act",
+        &ipc_input(k, sizes, &act(ActionKind::Act), &bytes(&actions)),
+    );
+    write(
+        dir,
+        "actions_restart",
+        &ipc_input(
+            k,
+            sizes,
+            &act(ActionKind::Restart),
+            &bytes(&[1.0, 1.5, 2.0]),
+        ),
+    );
+    write(
+        dir,
+        "actions_stop",
+        &ipc_input(k, sizes, &act(ActionKind::Stop), &[]),
+    );
+
+    let labels = LabelLayout {
+        count: 2,
+        action_dim: a,
+    };
+    let mut words = vec![0u32; labels.bytes() / 4];
+    {
+        let (rows, mu, sigma) = labels
+            .split_mut(bytemuck::cast_slice_mut(&mut words))
+            .unwrap();
+        rows.copy_from_slice(&[0, 2]);
+        mu.copy_from_slice(&[0.1, -0.1, 0.2, -0.2]);
+        sigma.copy_from_slice(&[0.5, 0.5, 0.4, 0.4]);
+    }
+    let header = LabelHeader {
+        layout_version: IPC_LAYOUT_VERSION,
+        expert: 1,
+        actor_id: 1,
+        pid: 4242,
+        seq: 8,
+        count: 2,
+        action_dim: a as u32,
+    };
+    write(
+        dir,
+        "labels",
+        &ipc_input(
+            ipc_kind::LABELS,
+            sizes,
+            &header,
+            bytemuck::cast_slice(&words),
+        ),
+    );
+}
+
+/// The weights of `weights_policy`, written by libtorch's safetensors writer
+/// as every checkpoint is.
+fn write_weights_seed(dir: &Path) {
+    let policy = pedigree_fuzz::weights_policy();
+    let tensors: Vec<(String, tch::Tensor)> = policy.vs.variables().into_iter().collect();
+    std::fs::create_dir_all(dir).unwrap();
+    tch::Tensor::write_safetensors(&tensors, dir.join("small_policy.safetensors")).unwrap();
 }

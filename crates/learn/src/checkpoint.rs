@@ -276,15 +276,22 @@ fn read_tensors(
         )));
     }
     // Hash verified: parse the bytes already in memory.
-    let parsed = safetensors::SafeTensors::deserialize(&bytes)
-        .map_err(|e| bad(format!("not a safetensors file: {e}")))?;
+    parse_tensors(&bytes).map_err(bad)
+}
+
+/// Parses the bytes of a safetensors file into named CPU tensors: the one
+/// decoder of a checkpoint's weights (the fuzz target `weights` feeds it
+/// outside bytes). Errors say what is wrong, without the file's name.
+pub fn parse_tensors(bytes: &[u8]) -> Result<Vec<(String, Tensor)>, String> {
+    let parsed = safetensors::SafeTensors::deserialize(bytes)
+        .map_err(|e| format!("not a safetensors file: {e}"))?;
     parsed
         .tensors()
         .into_iter()
         .map(|(name, view)| {
             Tensor::try_from(view)
                 .map(|t| (name.clone(), t))
-                .map_err(|e| bad(format!("tensor `{name}`: {e}")))
+                .map_err(|e| format!("tensor `{name}`: {e}"))
         })
         .collect()
 }
@@ -439,36 +446,49 @@ fn assign(
     policy: &ActorCritic,
     tensors: &[(String, Tensor)],
 ) -> Result<(), LearnError> {
-    let vars = policy.vs.variables();
-    let bad = |message: String| LearnError::Checkpoint {
+    fit_tensors(policy, tensors).map_err(|message| LearnError::Checkpoint {
         path: file.to_path_buf(),
-        message,
-    };
+        message: format!("{message} (the architecture of {})", manifest.display()),
+    })
+}
+
+/// Copies `tensors` into `policy`'s variables when they fit exactly: every
+/// variable present with its shape and a float kind, no tensor left over.
+/// Nothing is copied unless all of them fit.
+pub fn fit_tensors(policy: &ActorCritic, tensors: &[(String, Tensor)]) -> Result<(), String> {
+    let vars = policy.vs.variables();
     for (name, _) in tensors {
         if !vars.contains_key(name) {
-            return Err(bad(format!(
-                "tensor `{name}` is not part of the architecture in {}",
-                manifest.display()
-            )));
+            return Err(format!("tensor `{name}` is not part of the architecture"));
         }
     }
+    let mut pairs = Vec::with_capacity(vars.len());
+    for (name, var) in &vars {
+        let Some((_, t)) = tensors.iter().find(|(n, _)| n == name) else {
+            return Err(format!("tensor `{name}` is missing"));
+        };
+        if t.size() != var.size() {
+            return Err(format!(
+                "tensor `{name}` has shape {:?}, the architecture needs {:?}",
+                t.size(),
+                var.size()
+            ));
+        }
+        if !t.is_floating_point() {
+            return Err(format!(
+                "tensor `{name}` is of kind {:?}, not a float",
+                t.kind()
+            ));
+        }
+        pairs.push((var, t));
+    }
     tch::no_grad(|| {
-        for (name, var) in &vars {
-            let Some((_, t)) = tensors.iter().find(|(n, _)| n == name) else {
-                return Err(bad(format!("tensor `{name}` is missing")));
-            };
-            if t.size() != var.size() {
-                return Err(bad(format!(
-                    "tensor `{name}` has shape {:?}, the architecture needs {:?}",
-                    t.size(),
-                    var.size()
-                )));
-            }
+        for (var, t) in pairs {
             let mut v = var.shallow_clone();
             v.copy_(&t.to_device(var.device()));
         }
-        Ok(())
-    })
+    });
+    Ok(())
 }
 
 /// Restores the optimiser and learning rate of the training checkpoint at

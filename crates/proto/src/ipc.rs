@@ -41,6 +41,9 @@
 //! | μ_E | f32 | K·A |
 //! | σ_E | f32 | K·A |
 
+// `Pod` proves at compile time that a header has no padding, so every
+// byte of it in shared memory is a field.
+use bytemuck::{Pod, Zeroable};
 use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 
@@ -101,7 +104,7 @@ impl BatchKind {
 }
 
 /// Header of an obs batch (the iceoryx2 user header).
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("pedigree::BatchHeader")]
 pub struct BatchHeader {
@@ -161,7 +164,7 @@ impl ActionKind {
 
 /// Header of an action message; the payload is `[B·A] f32` for
 /// [`ActionKind::Act`] and empty otherwise.
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("pedigree::ActionHeader")]
 pub struct ActionHeader {
@@ -184,7 +187,7 @@ pub struct ActionHeader {
 }
 
 /// Header of a label message.
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("pedigree::LabelHeader")]
 pub struct LabelHeader {
@@ -235,6 +238,7 @@ pub struct BatchSectionsMut<'a> {
 }
 
 /// Views of an obs batch's sections.
+#[derive(Debug)]
 pub struct BatchSections<'a> {
     /// `[B·D]`.
     pub obs: &'a [f32],
@@ -485,6 +489,169 @@ pub struct MetricsRecord {
     pub counters: [f64; METRIC_COUNTERS],
 }
 
+/// An obs batch as its receiver reads it: the header checked, the payload
+/// split by the header's sizes.
+#[derive(Debug)]
+pub enum BatchMessage<'a> {
+    /// A sim actor asks to join with `envs` envs.
+    Hello {
+        /// Envs it says it brings (unchecked: the roster refuses 0 or
+        /// over [`MAX_ENVS_PER_ACTOR`] with a reply).
+        envs: usize,
+    },
+    /// The actor leaves.
+    Bye,
+    /// A step's results and the observations to act on.
+    Step(BatchSections<'a>),
+    /// Fresh episodes' observations.
+    Fresh(BatchSections<'a>),
+}
+
+/// Reads an obs batch that another process wrote (header and payload come
+/// from shared memory and are trusted for nothing): the layout version, the
+/// kind, the observation size (`obs_dim`, the receiver's), the env count and
+/// the payload's length are checked; the layout hash is left to the caller,
+/// which decides what a stranger's hash means.
+pub fn read_batch<'a>(
+    h: &BatchHeader,
+    payload: &'a [u8],
+    obs_dim: usize,
+) -> Result<BatchMessage<'a>, String> {
+    check_layout_version("obs batch", h.layout_version)?;
+    let kind =
+        BatchKind::from_u32(h.kind).ok_or_else(|| format!("unknown batch kind {}", h.kind))?;
+    if h.obs_dim as usize != obs_dim {
+        return Err(format!(
+            "obs batch of {} obs per env, the job's layout has {obs_dim}",
+            h.obs_dim
+        ));
+    }
+    let envs = h.envs as usize;
+    let sections = || {
+        if envs > MAX_ENVS_PER_ACTOR {
+            return Err(format!(
+                "obs batch of {envs} envs, at most {MAX_ENVS_PER_ACTOR} per actor"
+            ));
+        }
+        BatchLayout { envs, obs_dim }.split(payload)
+    };
+    Ok(match kind {
+        // The roster answers a hello of a size it refuses, so it is read.
+        BatchKind::Hello => BatchMessage::Hello { envs },
+        BatchKind::Bye => BatchMessage::Bye,
+        BatchKind::Step => BatchMessage::Step(sections()?),
+        BatchKind::Fresh => BatchMessage::Fresh(sections()?),
+    })
+}
+
+/// An action message as a sim actor reads it.
+#[derive(Debug, PartialEq)]
+pub enum ActionMessage<'a> {
+    /// Step with these `[B·A]` actions; they answer batch `seq`.
+    Act {
+        /// The batch answered.
+        seq: u64,
+        /// The actions, env-major.
+        actions: &'a [f32],
+    },
+    /// Restart every episode with `epoch`, at these curriculum distances
+    /// (one per env) when the learner hands a predecessor's on.
+    Restart {
+        /// The restart epoch.
+        epoch: u64,
+        /// Curriculum distances, `[B]`, or none.
+        distances: Option<&'a [f32]>,
+    },
+    /// Leave the job.
+    Stop,
+    /// The learner refused this actor.
+    Refuse,
+}
+
+/// Reads an action message for an actor of `envs` envs × `action_dim`
+/// actions: the layout version, the kind and the payload's length are
+/// checked.
+pub fn read_actions<'a>(
+    h: &ActionHeader,
+    payload: &'a [f32],
+    envs: usize,
+    action_dim: usize,
+) -> Result<ActionMessage<'a>, String> {
+    check_layout_version("action message", h.layout_version)?;
+    let kind =
+        ActionKind::from_u32(h.kind).ok_or_else(|| format!("unknown action kind {}", h.kind))?;
+    Ok(match kind {
+        ActionKind::Act => {
+            let want = envs.checked_mul(action_dim);
+            if want != Some(payload.len()) {
+                return Err(format!(
+                    "{} actions for {envs} envs × {action_dim}",
+                    payload.len()
+                ));
+            }
+            ActionMessage::Act {
+                seq: h.seq,
+                actions: payload,
+            }
+        }
+        ActionKind::Restart => {
+            let distances = match payload.len() {
+                0 => None,
+                n if n == envs => Some(payload),
+                n => return Err(format!("{n} curriculum distances for {envs} envs")),
+            };
+            ActionMessage::Restart {
+                epoch: h.epoch,
+                distances,
+            }
+        }
+        ActionKind::Stop => ActionMessage::Stop,
+        ActionKind::Refuse => ActionMessage::Refuse,
+    })
+}
+
+/// Reads a label message for a job of `action_dim` actions: the layout
+/// version, the sizes and the payload's length are checked, and every σ_E
+/// must be positive and every μ_E and σ_E finite (a label the BC loss
+/// could not use).
+pub fn read_labels<'a>(
+    h: &LabelHeader,
+    payload: &'a [u8],
+    action_dim: usize,
+) -> Result<LabelSections<'a>, String> {
+    check_layout_version("label message", h.layout_version)?;
+    if h.action_dim as usize != action_dim {
+        return Err(format!(
+            "labels of {} actions, the job's layout has {action_dim}",
+            h.action_dim
+        ));
+    }
+    let count = h.count as usize;
+    if count > MAX_ENVS_PER_ACTOR {
+        return Err(format!(
+            "{count} labels, at most {MAX_ENVS_PER_ACTOR} per batch"
+        ));
+    }
+    let (rows, mu, sigma) = LabelLayout { count, action_dim }.split(payload)?;
+    if let Some(m) = mu.iter().find(|m| !m.is_finite()) {
+        return Err(format!("a label's μ_E is {m}"));
+    }
+    if let Some(s) = sigma.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
+        return Err(format!("a label's σ_E is {s}"));
+    }
+    Ok((rows, mu, sigma))
+}
+
+/// A message of another layout version is an error naming both.
+fn check_layout_version(what: &str, version: u32) -> Result<(), String> {
+    if version != IPC_LAYOUT_VERSION {
+        return Err(format!(
+            "{what}: IPC layout version {version}, this build speaks {IPC_LAYOUT_VERSION}"
+        ));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -519,6 +686,137 @@ mod tests {
             action_dim: 12,
         };
         assert!(labels.split(bytes).is_err_and(|e| e.contains("overflows")));
+    }
+
+    fn batch_header(kind: BatchKind, envs: u32, obs_dim: u32) -> BatchHeader {
+        BatchHeader {
+            layout_version: IPC_LAYOUT_VERSION,
+            kind: kind as u32,
+            envs,
+            obs_dim,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_batch_is_read_only_when_its_header_and_payload_agree() {
+        let layout = BatchLayout {
+            envs: 2,
+            obs_dim: 3,
+        };
+        let words = vec![0u32; layout.bytes().div_ceil(4)];
+        let bytes: &[u8] = bytemuck::cast_slice(&words);
+        let step = batch_header(BatchKind::Step, 2, 3);
+        let Ok(BatchMessage::Step(sec)) = read_batch(&step, bytes, 3) else {
+            panic!("a well-formed step is read");
+        };
+        assert_eq!((sec.obs.len(), sec.terrain.len()), (6, 2));
+        let err = |h: &BatchHeader, p: &[u8], d| read_batch(h, p, d).unwrap_err();
+        assert!(err(&step, &bytes[..bytes.len() - 4], 3).contains("expected for 2 envs"));
+        assert!(err(&step, bytes, 4).contains("3 obs per env, the job's layout has 4"));
+        let old = BatchHeader {
+            layout_version: IPC_LAYOUT_VERSION + 1,
+            ..step
+        };
+        assert!(err(&old, bytes, 3).contains("IPC layout version"));
+        let odd = BatchHeader { kind: 9, ..step };
+        assert!(err(&odd, bytes, 3).contains("unknown batch kind 9"));
+        let many = batch_header(BatchKind::Fresh, u32::MAX, 3);
+        assert!(err(&many, bytes, 3).contains("at most 65536"));
+        // Hellos and goodbyes carry no payload; a hello's size is the roster's.
+        let hello = batch_header(BatchKind::Hello, 0, 3);
+        assert!(matches!(
+            read_batch(&hello, &[], 3),
+            Ok(BatchMessage::Hello { envs: 0 })
+        ));
+        let bye = batch_header(BatchKind::Bye, 2, 3);
+        assert!(matches!(read_batch(&bye, &[], 3), Ok(BatchMessage::Bye)));
+    }
+
+    #[test]
+    fn actions_and_restarts_must_fit_the_actor() {
+        let act = ActionHeader {
+            layout_version: IPC_LAYOUT_VERSION,
+            kind: ActionKind::Act as u32,
+            seq: 7,
+            ..Default::default()
+        };
+        let six = [0.5f32; 6];
+        assert_eq!(
+            read_actions(&act, &six, 2, 3),
+            Ok(ActionMessage::Act {
+                seq: 7,
+                actions: &six
+            })
+        );
+        assert_eq!(
+            read_actions(&act, &six[..5], 2, 3),
+            Err("5 actions for 2 envs × 3".into())
+        );
+        assert!(read_actions(&act, &six, usize::MAX, 3).is_err());
+        let restart = ActionHeader {
+            kind: ActionKind::Restart as u32,
+            epoch: 4,
+            ..act
+        };
+        assert_eq!(
+            read_actions(&restart, &[], 2, 3),
+            Ok(ActionMessage::Restart {
+                epoch: 4,
+                distances: None
+            })
+        );
+        assert_eq!(
+            read_actions(&restart, &six[..2], 2, 3),
+            Ok(ActionMessage::Restart {
+                epoch: 4,
+                distances: Some(&six[..2])
+            })
+        );
+        assert!(read_actions(&restart, &six[..3], 2, 3)
+            .is_err_and(|e| e.contains("3 curriculum distances for 2 envs")));
+        let odd = ActionHeader { kind: 8, ..act };
+        assert!(read_actions(&odd, &[], 2, 3).is_err_and(|e| e.contains("unknown action kind 8")));
+    }
+
+    #[test]
+    fn labels_must_fit_the_job_and_be_usable() {
+        let layout = LabelLayout {
+            count: 2,
+            action_dim: 3,
+        };
+        let mut words = vec![0u32; layout.bytes() / 4];
+        let (rows, mu, sigma) = layout
+            .split_mut(bytemuck::cast_slice_mut(&mut words))
+            .unwrap();
+        rows.copy_from_slice(&[0, 5]);
+        mu.fill(0.1);
+        sigma.fill(0.5);
+        let h = LabelHeader {
+            layout_version: IPC_LAYOUT_VERSION,
+            count: 2,
+            action_dim: 3,
+            ..Default::default()
+        };
+        let (rows, mu, _) = read_labels(&h, bytemuck::cast_slice(&words), 3).unwrap();
+        assert_eq!((rows, mu.len()), (&[0, 5][..], 6));
+        assert!(read_labels(&h, bytemuck::cast_slice(&words), 4)
+            .is_err_and(|e| e.contains("labels of 3 actions")));
+        let short: &[u8] = bytemuck::cast_slice(&words[..words.len() - 1]);
+        assert!(read_labels(&h, short, 3).is_err());
+        // σ_E of 0 or NaN is refused: the BC loss divides by it.
+        let last = words.len() - 1;
+        words[last] = 0f32.to_bits();
+        assert!(
+            read_labels(&h, bytemuck::cast_slice(&words), 3).is_err_and(|e| e.contains("σ_E is 0"))
+        );
+        words[last] = f32::NAN.to_bits();
+        assert!(read_labels(&h, bytemuck::cast_slice(&words), 3).is_err());
+        let many = LabelHeader {
+            count: u32::MAX,
+            ..h
+        };
+        assert!(read_labels(&many, &[], 3).is_err_and(|e| e.contains("at most 65536")));
     }
 
     #[test]

@@ -9,7 +9,8 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::sample::Sample;
 use pedigree_learn::LearnError;
 use pedigree_proto::ipc::{
-    ActionHeader, ActionKind, BatchHeader, BatchKind, BatchLayout, LabelLayout, IPC_LAYOUT_VERSION,
+    read_batch, read_labels, ActionHeader, ActionKind, BatchHeader, BatchMessage,
+    IPC_LAYOUT_VERSION,
 };
 
 use super::env::{env_err, IpcEnv};
@@ -43,19 +44,22 @@ impl IpcEnv {
                 break;
             };
             let h = *s.user_header();
-            if h.layout_version != IPC_LAYOUT_VERSION {
-                self.log(&format!(
-                    "dropping a batch of sim {} (pid {}): IPC layout version {} is not {IPC_LAYOUT_VERSION}",
-                    h.actor_id, h.pid, h.layout_version
-                ));
-                continue;
-            }
             let who = (h.actor_id, h.pid);
-            match BatchKind::from_u32(h.kind) {
-                Some(BatchKind::Hello) => {
-                    if let Hello::Refused(why) =
-                        self.roster.hello(who, h.envs as usize, h.layout_hash)
-                    {
+            // A batch this learner cannot read is the sender's fault: it is
+            // dropped with a line in the log, and the learner goes on.
+            let msg = match read_batch(&h, s.payload(), self.spec.obs_dim) {
+                Ok(msg) => msg,
+                Err(why) => {
+                    self.log(&format!(
+                        "dropping a batch of sim {} (pid {}): {why}",
+                        h.actor_id, h.pid
+                    ));
+                    continue;
+                }
+            };
+            match msg {
+                BatchMessage::Hello { envs } => {
+                    if let Hello::Refused(why) = self.roster.hello(who, envs, h.layout_hash) {
                         self.log(&format!(
                             "refused sim {} (pid {}): {why}",
                             h.actor_id, h.pid
@@ -63,16 +67,16 @@ impl IpcEnv {
                         self.refuse(h.actor_id, h.pid);
                     }
                 }
-                Some(BatchKind::Bye) => {
+                BatchMessage::Bye => {
                     let left = self.roster.bye(who).is_some();
                     if left {
                         self.log(&format!("sim {} (pid {}) left", h.actor_id, h.pid));
                     }
                 }
-                Some(BatchKind::Step | BatchKind::Fresh) => {
+                BatchMessage::Step(sec) | BatchMessage::Fresh(sec) => {
                     match self
                         .roster
-                        .batch(who, h.envs as usize, h.layout_hash, h.seq)
+                        .batch(who, sec.terrain.len(), h.layout_hash, h.seq)
                     {
                         Batch::Stranger | Batch::Stale(_) => {}
                         Batch::Misfit(_, why) => self.log(&format!(
@@ -81,11 +85,6 @@ impl IpcEnv {
                         )),
                         Batch::Answer(i) => {
                             let a = &mut self.roster.members[i];
-                            let layout = BatchLayout {
-                                envs: a.envs,
-                                obs_dim: self.spec.obs_dim,
-                            };
-                            let sec = layout.split(s.payload()).map_err(env_err)?;
                             a.groups.copy_from_slice(sec.terrain);
                             a.distance.copy_from_slice(sec.distance);
                             a.received_ns = ipc::monotonic_ns();
@@ -97,7 +96,6 @@ impl IpcEnv {
                         }
                     }
                 }
-                None => {}
             }
         }
         Ok(())
@@ -236,16 +234,13 @@ impl IpcEnv {
             .map_err(|e| env_err(format!("labels receive: {e:?}")))?
         {
             let h = *s.user_header();
-            if h.layout_version != IPC_LAYOUT_VERSION
-                || h.action_dim as usize != self.spec.action_dim
-            {
-                continue;
-            }
-            let layout = LabelLayout {
-                count: h.count as usize,
-                action_dim: h.action_dim as usize,
+            let (rows, mu, sigma) = match read_labels(&h, s.payload(), self.spec.action_dim) {
+                Ok(sections) => sections,
+                Err(why) => {
+                    self.log(&format!("dropping labels of expert {}: {why}", h.expert));
+                    continue;
+                }
             };
-            let (rows, mu, sigma) = layout.split(s.payload()).map_err(env_err)?;
             self.labels.insert(
                 (h.actor_id, h.pid, h.seq),
                 h.expert,
