@@ -398,3 +398,68 @@ fn read_rows(csv: &Path) -> usize {
         .map(|t| t.lines().count().saturating_sub(1))
         .unwrap_or(0)
 }
+
+#[test]
+fn act_prints_the_policy_on_given_observations_and_refuses_bad_rows() {
+    let dir = tempfile::tempdir().unwrap();
+    let job = tiny_job(dir.path(), "act", "");
+    let runs = dir.path().join("runs");
+    assert!(train(&job, &runs).status().unwrap().success());
+    let ckpt = runs.join("act/checkpoints");
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ckpt.join("latest.json")).unwrap()).unwrap();
+    let d = manifest["spec"]["obs_dim"].as_u64().unwrap() as usize;
+    let obs = dir.path().join("obs.json");
+    let rows = vec![vec![0.1f32; d], vec![-0.2f32; d]];
+    std::fs::write(&obs, serde_json::to_string(&rows).unwrap()).unwrap();
+    // The folder stands for its latest.json.
+    let out = pedigree()
+        .args([
+            "act".as_ref(),
+            ckpt.as_os_str(),
+            "--obs".as_ref(),
+            obs.as_os_str(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let printed: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for key in ["mean", "std"] {
+        let m = printed[key].as_array().unwrap();
+        assert_eq!(m.len(), 2);
+        assert_eq!(m[0].as_array().unwrap().len(), 12);
+    }
+    assert_eq!(printed["value"].as_array().unwrap().len(), 2);
+    assert!(printed["std"][0][0].as_f64().unwrap() > 0.0);
+
+    std::fs::write(
+        &obs,
+        serde_json::to_string(&vec![vec![0.0f32; d - 1]]).unwrap(),
+    )
+    .unwrap();
+    let err = fail(pedigree().args([
+        "act".as_ref(),
+        ckpt.as_os_str(),
+        "--obs".as_ref(),
+        obs.as_os_str(),
+    ]));
+    assert!(
+        err.contains(&format!(
+            "row 0 has {} values, the checkpoint's spec.obs_dim is {d}",
+            d - 1
+        )),
+        "{err}"
+    );
+    std::fs::write(&obs, "{\"not\": \"rows\"}").unwrap();
+    let err = fail(pedigree().args([
+        "act".as_ref(),
+        ckpt.as_os_str(),
+        "--obs".as_ref(),
+        obs.as_os_str(),
+    ]));
+    assert!(err.contains("not a JSON array of rows of numbers"), "{err}");
+}

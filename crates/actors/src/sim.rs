@@ -267,6 +267,7 @@ impl Shared<'_> {
                                 done: sec.terminated,
                                 truncated: sec.truncated,
                                 terrain_id: sec.terrain,
+                                final_obs: None,
                             },
                         )?);
                         label_rows(env, local_to_job, sec.terrain, sec.distance);

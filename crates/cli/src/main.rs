@@ -1,6 +1,7 @@
 //! The `pedigree` binary: subcommands and wiring only; the work lives in
 //! the library crates.
 
+mod act;
 mod bench;
 mod bench_curve;
 mod bench_learn;
@@ -78,6 +79,9 @@ enum Command {
     Train(train::TrainArgs),
     /// Score a checkpoint: d* (the treat distance fetched with probability ½) with its 95% interval, per terrain.
     Eval(commands::EvalArgs),
+    /// Run a checkpoint's policy on observations from a JSON file and print
+    /// μ, σ and the value as JSON (the reference for ports of the policy).
+    Act(act::ActArgs),
     /// Record episodes of a checkpoint (or several side by side) on a
     /// terrain: episode.json and a self-contained index.html player.
     Record(commands::RecordArgs),
@@ -255,6 +259,7 @@ fn main() -> Result<()> {
         Command::Tree(args) => evo_cmd::tree(&args),
         Command::Verify(args) => evo_cmd::verify(&args),
         Command::Rollout(args) => rollout::run(&args),
+        Command::Act(args) => act::act(&args),
         Command::Train(args) => train::train(&args),
         Command::Eval(args) => eval::eval(&args),
         Command::Record(args) => record::run(&args),

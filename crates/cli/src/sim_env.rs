@@ -61,6 +61,7 @@ impl VecEnvironment for SimEnv {
                     done: out.terminated,
                     truncated: out.truncated,
                     terrain_id: &mut self.terrain_id,
+                    final_obs: None,
                 },
             )
             .map(|_| SegmentStep::Stepped(0))

@@ -507,6 +507,18 @@ impl PupEnv {
     /// observation into `obs` (after an automatic reset when the episode
     /// ended) and returns the step's reward and flags.
     pub fn step(&mut self, action: &[f32], obs: &mut [f32]) -> StepInfo {
+        self.step_keeping_final(action, obs, None)
+    }
+
+    /// [`PupEnv::step`], also writing into `final_obs`, when the episode
+    /// ended, its last observation (before the reset; after a non-finite
+    /// state, which has none, the first one of the next episode).
+    pub fn step_keeping_final(
+        &mut self,
+        action: &[f32],
+        obs: &mut [f32],
+        final_obs: Option<&mut [f32]>,
+    ) -> StepInfo {
         let rc = &self.model.config;
         let (kp, kd) = (rc.kp, rc.kd);
         let mut action_rate = 0.0;
@@ -557,6 +569,9 @@ impl PupEnv {
             info.done = true;
             self.end_episode();
             self.write_obs(obs);
+            if let Some(f) = final_obs {
+                f.copy_from_slice(obs);
+            }
             return info;
         }
 
@@ -607,6 +622,9 @@ impl PupEnv {
         info.terms = terms;
         info.reward = terms.total();
         if info.done || info.truncated {
+            if let Some(f) = final_obs {
+                self.write_obs(f);
+            }
             self.end_episode();
         }
         self.write_obs(obs);

@@ -26,6 +26,10 @@ pub struct StepBuffers<'a> {
     pub truncated: &'a mut [u8],
     /// Index of each env's terrain in the config's `terrains`.
     pub terrain_id: &'a mut [u32],
+    /// Where wanted, the last observation of each episode that ended this
+    /// step, before its automatic reset (`num_envs × obs_dim`; the rows of
+    /// envs whose episode goes on are left as they were).
+    pub final_obs: Option<&'a mut [f32]>,
 }
 
 /// Owned step outputs sized for one `VecEnv`, for callers that do not bring
@@ -65,6 +69,7 @@ impl StepOutputs {
             done: &mut self.done,
             truncated: &mut self.truncated,
             terrain_id: &mut self.terrain_id,
+            final_obs: None,
         }
     }
 }
@@ -227,6 +232,17 @@ impl VecEnv {
         self.threads = threads.max(1);
     }
 
+    /// The envs as [`VecEnv::new`] builds them with base seed `seed` (the
+    /// robot and terrains kept, curricula back at `d_init`).
+    pub fn reseed(&mut self, seed: u64) -> Result<(), SimError> {
+        let mut cfg = (*self.cfg).clone();
+        cfg.seed = seed;
+        let threads = self.threads;
+        *self = VecEnv::with_model(cfg, self.model.clone())?;
+        self.threads = threads;
+        Ok(())
+    }
+
     /// Restarts every env (see [`PupEnv::restart`]) with a seed derived from
     /// its own and `epoch`.
     pub fn restart(&mut self, epoch: u64) {
@@ -258,6 +274,9 @@ impl VecEnv {
         check("done", out.done.len(), b)?;
         check("truncated", out.truncated.len(), b)?;
         check("terrain_id", out.terrain_id.len(), b)?;
+        if let Some(f) = &out.final_obs {
+            check("final_obs", f.len(), b * d)?;
+        }
         let per = b.div_ceil(self.threads.min(b).max(1));
         if per >= b {
             return Ok(step_chunk(&mut self.envs, actions, out, d, a));
@@ -342,10 +361,13 @@ fn step_chunk(
     a: usize,
 ) -> StepSummary {
     let mut summary = StepSummary::default();
+    let mut final_obs = out.final_obs;
     for (i, env) in envs.iter_mut().enumerate() {
-        let info: StepInfo = env.step(
+        let rows = i * d..(i + 1) * d;
+        let info: StepInfo = env.step_keeping_final(
             &actions[i * a..(i + 1) * a],
-            &mut out.obs[i * d..(i + 1) * d],
+            &mut out.obs[rows.clone()],
+            final_obs.as_deref_mut().map(|f| &mut f[rows]),
         );
         out.reward[i] = info.reward;
         out.done[i] = info.done as u8;
@@ -366,6 +388,13 @@ impl<'a> StepBuffers<'a> {
         let (d1, d2) = self.done.split_at_mut(n);
         let (t1, t2) = self.truncated.split_at_mut(n);
         let (i1, i2) = self.terrain_id.split_at_mut(n);
+        let (f1, f2) = match self.final_obs {
+            Some(f) => {
+                let (f1, f2) = f.split_at_mut(n * d);
+                (Some(f1), Some(f2))
+            }
+            None => (None, None),
+        };
         (
             StepBuffers {
                 obs: o1,
@@ -373,6 +402,7 @@ impl<'a> StepBuffers<'a> {
                 done: d1,
                 truncated: t1,
                 terrain_id: i1,
+                final_obs: f1,
             },
             StepBuffers {
                 obs: o2,
@@ -380,6 +410,7 @@ impl<'a> StepBuffers<'a> {
                 done: d2,
                 truncated: t2,
                 terrain_id: i2,
+                final_obs: f2,
             },
         )
     }

@@ -284,6 +284,72 @@ fn stepping_on_several_threads_gives_the_same_rollout() {
 }
 
 #[test]
+fn final_observations_are_written_for_ended_episodes_only_and_change_nothing_else() {
+    let mut cfg = config(&["rough:0.5", "flat:0"], 4);
+    cfg.task.episode_s = 0.5;
+    let mut plain = Rollout::new(cfg.clone());
+    let mut keeping = Rollout::new(cfg);
+    let (b, d) = (4, keeping.env.obs_dim());
+    let mut state = 3u64;
+    let mut actions = vec![0.0; b * keeping.env.action_dim()];
+    let sentinel = -123.0;
+    let mut ended = 0;
+    for _ in 0..60 {
+        noise(&mut state, &mut actions);
+        plain.step(&actions);
+        let mut final_obs = vec![sentinel; b * d];
+        let mut out = keeping.out.buffers();
+        out.final_obs = Some(&mut final_obs);
+        keeping.env.step(&actions, out).unwrap();
+        assert_eq!(
+            plain.out.obs, keeping.out.obs,
+            "keeping finals changes the rollout"
+        );
+        for i in 0..b {
+            let row = &final_obs[i * d..(i + 1) * d];
+            if keeping.out.done[i] == 1 || keeping.out.truncated[i] == 1 {
+                ended += 1;
+                assert!(row.iter().all(|x| x.is_finite() && *x != sentinel));
+                assert_ne!(row, &keeping.out.obs[i * d..(i + 1) * d]);
+            } else {
+                assert!(
+                    row.iter().all(|&x| x == sentinel),
+                    "env {i}'s row was written"
+                );
+            }
+        }
+    }
+    assert!(ended > 0, "no episode of 0.5 s ended in 60 steps");
+    let mut short = vec![0.0; d];
+    let mut out = keeping.out.buffers();
+    out.final_obs = Some(&mut short);
+    assert!(
+        keeping.env.step(&actions, out).is_err(),
+        "a short final_obs is refused"
+    );
+}
+
+#[test]
+fn reseeding_gives_the_envs_a_fresh_build_gives() {
+    let cfg = config(&["rough:0.5"], 3);
+    let mut a = Rollout::new(cfg.clone());
+    let mut state = 5u64;
+    let mut actions = vec![0.0; 3 * a.env.action_dim()];
+    for _ in 0..20 {
+        noise(&mut state, &mut actions);
+        a.step(&actions);
+    }
+    a.env.reseed(42).unwrap();
+    let mut fresh_cfg = cfg;
+    fresh_cfg.seed = 42;
+    let b = Rollout::new(fresh_cfg);
+    let mut obs = vec![0.0; b.out.obs.len()];
+    a.env.observe(&mut obs).unwrap();
+    assert_eq!(obs, b.out.obs);
+    assert_eq!(a.env.snapshot(), b.env.snapshot());
+}
+
+#[test]
 fn restart_from_a_snapshot_reproduces_the_run() {
     let cfg = config(&["flat:0"], 2);
     let mut a = Rollout::new(cfg.clone());
