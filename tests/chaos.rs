@@ -26,6 +26,9 @@ const ROLES: &[&str] = &[
     "manager", "worker", "launch", "learn", "sim", "expert", "eval",
 ];
 
+/// The roles whose processes live for seconds only.
+const SHORT_LIVED: &[&str] = &["expert", "eval"];
+
 /// The run's generation limit.
 const MAX_GENERATIONS: u64 = 3;
 
@@ -202,6 +205,9 @@ fn soak(s: Soak) {
     tally.evolve_starts += 1;
     let start = Instant::now();
     let deadline = start + s.kill_for + Duration::from_secs(900);
+    let mut next_pick = start;
+    let mut seen = std::collections::HashSet::new();
+    let mut ambush: Vec<(Instant, i32, String)> = Vec::new();
     loop {
         // A supervisor: start the same command again whenever it exits.
         if let Some(st) = evolve.try_wait().unwrap() {
@@ -225,15 +231,34 @@ fn soak(s: Soak) {
             evolve = start_evolve(&cfg, &out, &log);
             tally.evolve_starts += 1;
         }
-        if start.elapsed() >= s.kill_for {
-            std::thread::sleep(Duration::from_millis(500));
+        std::thread::sleep(Duration::from_millis(100));
+        let now = Instant::now();
+        let running = processes(root);
+        // Experts and evaluations live for seconds, and late in the run
+        // (children and scores come after their parents), often after the
+        // kill window: each one is marked when it first shows up, until the
+        // run completes, and half of them are killed within 0.6 s.
+        for (pid, role) in &running {
+            if SHORT_LIVED.contains(&role.as_str()) && seen.insert(*pid) && rng.random_bool(0.5) {
+                let at = now + Duration::from_millis(rng.random_range(0..600));
+                ambush.push((at, *pid, role.clone()));
+            }
+        }
+        let due: Vec<_> = ambush.iter().filter(|a| a.0 <= now).cloned().collect();
+        ambush.retain(|a| a.0 > now);
+        for (_, pid, role) in due {
+            if running.contains(&(pid, role.clone())) {
+                signal(pid, libc::SIGKILL);
+                *tally.kills.entry(role).or_default() += 1;
+            }
+        }
+        if now < next_pick || start.elapsed() >= s.kill_for {
             continue;
         }
-        std::thread::sleep(Duration::from_millis(rng.random_range(1500..5000)));
-        // A role first, then one of its processes: the few short-lived
-        // ones (experts, evaluations) get their turn too.
+        next_pick = now + Duration::from_millis(rng.random_range(1500..5000));
+        // A role first, then one of its processes.
         let mut by_role: BTreeMap<String, Vec<i32>> = BTreeMap::new();
-        for (pid, role) in processes(root) {
+        for (pid, role) in running {
             if ROLES.contains(&role.as_str()) {
                 by_role.entry(role).or_default().push(pid);
             }

@@ -106,7 +106,8 @@ pub struct Sim {
     epoch: u64,
 }
 
-/// Borrows a writable numpy array as a contiguous slice of `len` values.
+/// `array` (a numpy array's contiguous data), if it holds `len` values;
+/// else an error naming the argument.
 fn slice_mut<'a, T: numpy::Element>(
     array: &'a mut [T],
     name: &str,
@@ -308,30 +309,33 @@ impl Sim {
 
     /// Each env's curriculum distance `d`, m.
     fn distances(&self) -> Vec<f32> {
-        self.env
-            .envs()
-            .iter()
-            .map(|e| e.curriculum().distance())
-            .collect()
+        self.per_env(|e| e.curriculum().distance())
     }
 
     /// Each env's treats fetched in its last finished episode.
     fn last_episode_fetches(&self) -> Vec<u32> {
-        self.env
-            .envs()
-            .iter()
-            .map(|e| e.stats().last_episode_fetches)
-            .collect()
+        self.per_env(|e| e.stats().last_episode_fetches)
     }
 
     /// Each env's treats fetched in the episode so far.
     fn episode_fetches(&self) -> Vec<u32> {
-        self.env
-            .envs()
-            .iter()
-            .map(|e| e.curriculum().fetched_this_episode())
-            .collect()
+        self.per_env(|e| e.curriculum().fetched_this_episode())
     }
+}
+
+impl Sim {
+    fn per_env<T>(&self, f: impl Fn(&pedigree_sim::PupEnv) -> T) -> Vec<T> {
+        self.env.envs().iter().map(f).collect()
+    }
+}
+
+/// `[steps, num_envs, action_dim]` actions as one flat row per step.
+fn steps_of(actions: &PyReadonlyArray3<'_, f32>) -> Vec<Vec<f32>> {
+    actions
+        .as_array()
+        .outer_iter()
+        .map(|step| step.iter().copied().collect())
+        .collect()
 }
 
 /// The Rust side of a rollout, for comparing with Python's: builds the
@@ -349,16 +353,15 @@ fn rust_rollout<'py>(
     seed: u64,
 ) -> PyResult<Bound<'py, PyArray2<f32>>> {
     let cfg = configure(config, num_envs, terrains, Some(seed)).map_err(err)?;
-    let actions = actions.as_array().to_owned();
+    let steps = steps_of(&actions);
     let rows = py
         .detach(|| -> Result<Vec<Vec<f32>>, pedigree_sim::SimError> {
             let mut env = VecEnv::new(cfg)?;
             let mut out = StepOutputs::for_env(&env);
             env.observe(&mut out.obs)?;
             let mut rows = vec![out.obs.clone()];
-            for step in actions.outer_iter() {
-                let flat: Vec<f32> = step.iter().copied().collect();
-                env.step(&flat, out.buffers())?;
+            for step in &steps {
+                env.step(step, out.buffers())?;
                 rows.push(out.obs.clone());
             }
             Ok(rows)
@@ -381,15 +384,11 @@ fn rust_steps_per_second(
     threads: usize,
 ) -> PyResult<f64> {
     let cfg = configure(config, num_envs, terrains, Some(seed)).map_err(err)?;
-    let actions = actions.as_array().to_owned();
+    let steps = steps_of(&actions);
     py.detach(|| -> Result<f64, pedigree_sim::SimError> {
         let mut env = VecEnv::new(cfg)?;
         env.set_threads(threads);
         let mut out = StepOutputs::for_env(&env);
-        let steps: Vec<Vec<f32>> = actions
-            .outer_iter()
-            .map(|s| s.iter().copied().collect())
-            .collect();
         let start = Instant::now();
         for step in &steps {
             env.step(step, out.buffers())?;
