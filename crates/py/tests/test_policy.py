@@ -96,6 +96,13 @@ def test_the_module_gives_what_pedigree_act_gives(tmp_path, policy):
     if "normalize_obs = false" not in policy:
         assert net.normalizer.count.item() > 0
     assert net.act(obs).shape == (len(obs), 12)
+    # Exported (torch.export), saved and loaded back, it gives the same outputs.
+    path = tmp_path / "policy.pt2"
+    torch.export.save(net.export(), str(path))
+    exported = torch.export.load(str(path)).module()
+    with torch.no_grad():
+        for ours, again in zip((mean, std, value), exported(torch.from_numpy(obs))):
+            torch.testing.assert_close(again, ours)
 
 
 def test_a_manifest_it_does_not_understand_is_refused_with_the_reason(tmp_path):

@@ -158,6 +158,17 @@ class PedigreePolicy(torch.nn.Module):
         value = self.critic[-1](self._hidden(self.critic, x)).squeeze(-1)
         return mean, std, value
 
+    def export(self) -> "torch.export.ExportedProgram":
+        """The module as a ``torch.export`` program, any batch size
+        (``torch.export.save`` it; ``torch.export.load(f).module()`` runs it,
+        and AOTInductor compiles it for C++): same ``(mean, std, value)``."""
+        example = torch.zeros(2, self.obs_dim, device=self.normalizer.mean.device)
+        batch = torch.export.Dim("batch")
+        with torch.no_grad():
+            return torch.export.export(
+                self.eval(), (example,), dynamic_shapes={"raw_obs": {0: batch}}
+            )
+
     @torch.no_grad()
     def act(self, raw_obs, deterministic: bool = True) -> torch.Tensor:
         """Actions for raw observations: the mean, or a sample of N(μ, σ)."""
