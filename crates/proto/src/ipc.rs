@@ -357,10 +357,25 @@ impl LabelLayout {
             .checked_mul(4)
     }
 
+    /// `checked_bytes`, or the error a receiver reports.
+    fn need(&self, got: usize) -> Result<usize, String> {
+        let (k, a) = (self.count, self.action_dim);
+        match self.checked_bytes() {
+            Some(n) if got >= n => Ok(n),
+            Some(n) => Err(format!(
+                "label message of {got} bytes, {n} expected for {k} labels × {a} actions"
+            )),
+            None => Err(format!(
+                "label message of {k} labels × {a} actions overflows"
+            )),
+        }
+    }
+
     /// Splits a payload into (env index, μ_E, σ_E).
     pub fn split_mut<'a>(&self, buf: &'a mut [u8]) -> Result<LabelSectionsMut<'a>, String> {
         let (k, a) = (self.count, self.action_dim);
-        let words: &mut [u32] = bytemuck::try_cast_slice_mut(&mut buf[..self.bytes()])
+        let need = self.need(buf.len())?;
+        let words: &mut [u32] = bytemuck::try_cast_slice_mut(&mut buf[..need])
             .map_err(|e| format!("label message: {e}"))?;
         let (idx, rest) = words.split_at_mut(k);
         let (mu, sigma) = rest.split_at_mut(k * a);
@@ -374,20 +389,7 @@ impl LabelLayout {
     /// Splits a received payload into (env index, μ_E, σ_E).
     pub fn split<'a>(&self, buf: &'a [u8]) -> Result<LabelSections<'a>, String> {
         let (k, a) = (self.count, self.action_dim);
-        let need = match self.checked_bytes() {
-            Some(n) if buf.len() >= n => n,
-            Some(n) => {
-                return Err(format!(
-                    "label message of {} bytes, {n} expected for {k} labels × {a} actions",
-                    buf.len()
-                ))
-            }
-            None => {
-                return Err(format!(
-                    "label message of {k} labels × {a} actions overflows"
-                ))
-            }
-        };
+        let need = self.need(buf.len())?;
         let words: &[u32] =
             bytemuck::try_cast_slice(&buf[..need]).map_err(|e| format!("label message: {e}"))?;
         let (idx, rest) = words.split_at(k);

@@ -108,11 +108,7 @@ pub struct Sim {
 
 /// `array` (a numpy array's contiguous data), if it holds `len` values;
 /// else an error naming the argument.
-fn slice_mut<'a, T: numpy::Element>(
-    array: &'a mut [T],
-    name: &str,
-    len: usize,
-) -> PyResult<&'a mut [T]> {
+fn slice_mut<'a, T>(array: &'a mut [T], name: &str, len: usize) -> PyResult<&'a mut [T]> {
     if array.len() != len {
         return Err(err(format!(
             "`{name}` holds {} values, {len} expected",
