@@ -2,6 +2,8 @@
 //! and uses only some of them).
 #![allow(dead_code)]
 
+pub mod evolution;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

@@ -5,14 +5,15 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{anyhow, bail, Result};
+use anyhow::{anyhow, bail, Context, Result};
+use pedigree_evo::config::{ClusterConfig, ClusterEngine};
 use pedigree_evo::sweep::SweepConfig;
 use pedigree_evo::{EvolveConfig, RunDefinition};
 use pedigree_learn::session::stop_flag;
 use pedigree_proto::commands::{ManagerArgs, WorkerArgs};
 use pedigree_report::evolution as report;
 use pedigree_runtime::snapshot::{self, Snapshot};
-use pedigree_runtime::{evolve, manager, store, worker};
+use pedigree_runtime::{evolve, manager, slurm, store, worker};
 
 /// Arguments of `pedigree evolve`.
 #[derive(clap::Args)]
@@ -28,6 +29,61 @@ pub struct EvolveArgs {
     /// The manager's zenoh endpoint (default: the config's `control.listen`).
     #[arg(long)]
     listen: Option<String>,
+    /// Where the workers run.
+    #[command(flatten)]
+    cluster: ClusterArgs,
+}
+
+/// Where the workers run: overrides of the config's `[cluster]`
+/// (docs/cluster.md).
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct ClusterArgs {
+    /// Submit the workers to Slurm (an `sbatch` array job, one `pedigree
+    /// worker` per task) instead of starting them here.
+    #[arg(long)]
+    slurm: bool,
+    /// Slurm partition for the workers.
+    #[arg(long, value_name = "P")]
+    partition: Option<String>,
+    /// CPUs per worker (`--cpus-per-task`; default: the config's, else 2).
+    #[arg(long, value_name = "C")]
+    worker_cpus: Option<u32>,
+    /// GPUs per worker (`--gres=gpu:G`).
+    #[arg(long, value_name = "G")]
+    worker_gpus: Option<u32>,
+    /// Time limit per worker (Slurm's `--time`, e.g. 04:00:00).
+    #[arg(long, value_name = "T")]
+    time: Option<String>,
+    /// The endpoint the workers dial (default: `--listen`, with 0.0.0.0
+    /// replaced by this host's name).
+    #[arg(long)]
+    connect: Option<String>,
+}
+
+impl ClusterArgs {
+    /// The config's `[cluster]` with these overrides.
+    fn over(&self, cfg: &ClusterConfig) -> Result<ClusterConfig> {
+        let mut c = cfg.clone();
+        if self.slurm {
+            c.engine = ClusterEngine::Slurm;
+        }
+        let slurm_only = self.partition.is_some()
+            || self.worker_cpus.is_some()
+            || self.worker_gpus.is_some()
+            || self.time.is_some()
+            || self.connect.is_some();
+        if slurm_only && c.engine != ClusterEngine::Slurm {
+            bail!("--partition, --worker-cpus, --worker-gpus, --time and --connect place workers on a cluster: add --slurm (or set cluster.engine = \"slurm\")");
+        }
+        c.partition = self.partition.clone().or(c.partition);
+        c.worker_cpus = self.worker_cpus.unwrap_or(c.worker_cpus);
+        c.worker_gpus = self.worker_gpus.unwrap_or(c.worker_gpus);
+        c.time = self.time.clone().or(c.time);
+        c.connect = self.connect.clone().or(c.connect);
+        c.validate()
+            .map_err(|e| anyhow!("{e} (from the command line or [cluster])"))?;
+        Ok(c)
+    }
 }
 
 /// Arguments of `pedigree sweep`.
@@ -44,6 +100,9 @@ pub struct SweepArgs {
     /// The manager's zenoh endpoint (default: the config's `control.listen`).
     #[arg(long)]
     listen: Option<String>,
+    /// Where the workers run.
+    #[command(flatten)]
+    cluster: ClusterArgs,
     /// Only (re)write the report from the run's store (recording the best
     /// species' episodes it lacks); train nothing.
     #[arg(long)]
@@ -124,12 +183,13 @@ fn run_definition(config: &Path, sweep: bool) -> Result<(RunDefinition, Option<S
 }
 
 /// Starts the manager of the run `config` defines (a sweep's when
-/// `sweep`) and local workers, with a display.
-fn run_locally(
+/// `sweep`) and its workers (local, or submitted to Slurm), with a display.
+fn run_here(
     config: &Path,
     out: &Path,
     listen: Option<String>,
     workers: Option<usize>,
+    cluster: &ClusterArgs,
     sweep: bool,
 ) -> Result<i32> {
     let manager = ManagerArgs {
@@ -139,12 +199,16 @@ fn run_locally(
         sweep,
     };
     let (run, _) = run_definition(&manager.config, sweep)?;
+    let cluster = cluster
+        .over(&run.config.cluster)
+        .with_context(|| config.display().to_string())?;
     let stop = stop_flag()?;
     evolve::run(
         &run.config,
         &evolve::EvolveOptions {
             manager,
             workers,
+            cluster,
             binary: std::env::current_exe()?,
             what: if sweep { "sweep" } else { "evolve" },
         },
@@ -154,11 +218,12 @@ fn run_locally(
 
 /// `pedigree evolve`.
 pub fn evolve(args: &EvolveArgs) -> Result<i32> {
-    run_locally(
+    run_here(
         &args.config,
         &args.out,
         args.listen.clone(),
         args.workers,
+        &args.cluster,
         false,
     )
 }
@@ -174,11 +239,12 @@ pub fn sweep(args: &SweepArgs) -> Result<i32> {
         eprintln!("sweep: report written to {}", report.display());
         return Ok(0);
     }
-    run_locally(
+    run_here(
         &args.config,
         &args.out,
         args.listen.clone(),
         args.workers,
+        &args.cluster,
         true,
     )
 }
@@ -251,9 +317,27 @@ pub fn status(args: &StatusArgs) -> Result<()> {
             })
             .collect();
         v["jobs"] = serde_json::Value::Array(jobs);
+        let submissions = slurm::submissions(&args.run)?;
+        if !submissions.is_empty() {
+            let slurm: Vec<_> = submissions
+                .iter()
+                .map(|s| match slurm::tasks(&s.job_id) {
+                    Ok(tasks) => serde_json::json!({
+                        "job_id": s.job_id, "workers": s.workers, "tasks": tasks,
+                    }),
+                    Err(e) => serde_json::json!({
+                        "job_id": s.job_id, "workers": s.workers, "error": format!("{e:#}"),
+                    }),
+                })
+                .collect();
+            v["slurm"] = serde_json::Value::Array(slurm);
+        }
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         print!("{}", snapshot::status_text(&snap));
+        for line in slurm::status_lines(&args.run)? {
+            println!("{line}");
+        }
     }
     Ok(())
 }

@@ -203,6 +203,112 @@ impl ControlConfig {
     }
 }
 
+/// Where the workers run: started here by `pedigree evolve`/`sweep`
+/// (`local`), or submitted to a Slurm cluster as an `sbatch` array of
+/// `pedigree worker`s (`slurm`). Not part of a run's identity: a run may
+/// resume on another engine. The command line's `--slurm`, `--partition`,
+/// … override it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ClusterConfig {
+    /// `local` or `slurm`.
+    pub engine: ClusterEngine,
+    /// Slurm partition (`sbatch --partition`); the cluster's default when unset.
+    pub partition: Option<String>,
+    /// CPUs per worker (`--cpus-per-task`): a worker runs a learner and
+    /// its sim actors.
+    pub worker_cpus: u32,
+    /// GPUs per worker (`--gres=gpu:G`); 0 asks for none.
+    pub worker_gpus: u32,
+    /// Time limit per worker (`--time`, Slurm's format, e.g. `04:00:00`);
+    /// a worker that reaches it loses its lease, and the job is re-queued.
+    pub time: Option<String>,
+    /// The endpoint the workers dial; default: the manager's `listen`,
+    /// with an unspecified address (`0.0.0.0`, `[::]`) replaced by this
+    /// host's name.
+    pub connect: Option<String>,
+    /// More `sbatch` options, passed as they are (e.g. `--account=lab`).
+    pub sbatch_args: Vec<String>,
+}
+
+impl Default for ClusterConfig {
+    fn default() -> Self {
+        ClusterConfig {
+            engine: ClusterEngine::Local,
+            partition: None,
+            worker_cpus: 2,
+            worker_gpus: 0,
+            time: None,
+            connect: None,
+            sbatch_args: Vec::new(),
+        }
+    }
+}
+
+/// Which engine places the workers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ClusterEngine {
+    /// Child processes of `pedigree evolve`/`sweep` on this host.
+    Local,
+    /// An `sbatch` array job, one `pedigree worker` per task.
+    Slurm,
+}
+
+impl ClusterConfig {
+    /// True when nothing is set (such a section is not written into the
+    /// stored config, so runs stored before it existed still resume).
+    pub fn is_default(&self) -> bool {
+        *self == ClusterConfig::default()
+    }
+
+    /// Checks the values `sbatch` would otherwise refuse later.
+    pub fn validate(&self) -> Result<()> {
+        if self.worker_cpus == 0 || self.worker_cpus > 4096 {
+            bail!(
+                "cluster.worker_cpus: {} is not in 1..=4096",
+                self.worker_cpus
+            );
+        }
+        if self.worker_gpus > 64 {
+            bail!("cluster.worker_gpus: {} is not in 0..=64", self.worker_gpus);
+        }
+        let plain = |s: &str| {
+            !s.is_empty()
+                && s.bytes()
+                    .all(|b| b.is_ascii_alphanumeric() || b"-_:.,".contains(&b))
+        };
+        if let Some(p) = &self.partition {
+            if !plain(p) {
+                bail!("cluster.partition: `{p}` is not a partition name");
+            }
+        }
+        if let Some(t) = &self.time {
+            if !plain(t) {
+                bail!("cluster.time: `{t}` is not a Slurm time (e.g. 04:00:00 or 2-00:00:00)");
+            }
+        }
+        for (i, a) in self.sbatch_args.iter().enumerate() {
+            if !a.starts_with('-') {
+                bail!("cluster.sbatch_args[{i}]: `{a}` is not an option (write `--account=lab`, one string per option)");
+            }
+            for own in [
+                "--array",
+                "--output",
+                "--error",
+                "--job-name",
+                "--parsable",
+                "--chdir",
+            ] {
+                if a == own || a.starts_with(&format!("{own}=")) {
+                    bail!("cluster.sbatch_args[{i}]: `{a}` is set by pedigree itself");
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
 /// What differs between specialists and children.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -243,6 +349,9 @@ pub struct EvolveConfig {
     /// Control plane.
     #[serde(default)]
     pub control: ControlConfig,
+    /// Where the workers run.
+    #[serde(default, skip_serializing_if = "ClusterConfig::is_default")]
+    pub cluster: ClusterConfig,
     /// Gen-0 specialists.
     pub specialist: TrainKindConfig,
     /// Children.
@@ -362,6 +471,7 @@ impl EvolveConfig {
             );
         }
         self.control.check_listen(&self.control.listen)?;
+        self.cluster.validate()?;
         if j.sims_per_terrain == 0 || j.envs_per_sim == 0 {
             bail!("jobs.sims_per_terrain and jobs.envs_per_sim must be at least 1");
         }

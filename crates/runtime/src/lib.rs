@@ -13,7 +13,8 @@
 //! | [`disk`] | telling a full disk from other failures |
 //! | [`manager`] | `pedigree manager`: the run's state machine and its zenoh loop |
 //! | [`worker`] | `pedigree worker`: claim, fetch, run, score, upload, report |
-//! | [`evolve`] | `pedigree evolve` / `sweep`: a manager and local workers, with a live display |
+//! | [`evolve`] | `pedigree evolve` / `sweep`: a manager and its workers (local, or Slurm's), with a live display |
+//! | [`slurm`] | workers as an `sbatch` array job: submit, follow, cancel |
 //! | [`snapshot`] | one consistent read of a run's store, and its status text |
 //! | [`verify`] | `pedigree verify`: store, pedigree, jobs, blobs and checkpoints checked whole |
 //! | [`proc`] | spawning and stopping child processes |
@@ -25,6 +26,7 @@ pub mod disk;
 pub mod evolve;
 pub mod manager;
 pub mod proc;
+pub mod slurm;
 pub mod snapshot;
 pub mod store;
 pub mod verify;

@@ -16,8 +16,8 @@ use pedigree_proto::{BlendSchedule, BudgetConfig, TerrainGenome, TrainConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{
-    beside, parse_checked, resolve_run_paths, ControlConfig, EvaluationConfig, EvolveConfig,
-    JobsConfig, LimitsConfig, PolicyChoices, PoolConfig, TrainKindConfig,
+    beside, parse_checked, resolve_run_paths, ClusterConfig, ControlConfig, EvaluationConfig,
+    EvolveConfig, JobsConfig, LimitsConfig, PolicyChoices, PoolConfig, TrainKindConfig,
 };
 use crate::run::{Import, RunDefinition};
 
@@ -160,6 +160,9 @@ pub struct SweepConfig {
     /// Control plane.
     #[serde(default)]
     pub control: ControlConfig,
+    /// Where the workers run.
+    #[serde(default, skip_serializing_if = "ClusterConfig::is_default")]
+    pub cluster: ClusterConfig,
     /// The report's reading of the results.
     #[serde(default)]
     pub report: ReportConfig,
@@ -565,6 +568,7 @@ impl SweepConfig {
             evaluation: self.evaluation.clone(),
             jobs: self.jobs.clone(),
             control: self.control.clone(),
+            cluster: self.cluster.clone(),
             specialist: TrainKindConfig {
                 schedule: BlendSchedule::Constant { weight: 0.0 },
                 budget: self.specialist.clone(),
@@ -583,6 +587,7 @@ impl SweepConfig {
     pub fn comparable_text(&self) -> Result<String> {
         let mut c = self.clone();
         c.control = ControlConfig::default();
+        c.cluster = ClusterConfig::default();
         c.workers = 0;
         Ok(toml::to_string(&c)?)
     }

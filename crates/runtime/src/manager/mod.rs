@@ -93,7 +93,7 @@ struct View {
 
 impl Manager {
     /// Opens (or resumes) `run` in `dir`. A resumed run must have been
-    /// started with the same config (endpoints and worker count aside).
+    /// started with the same config (endpoints, worker count and cluster aside).
     pub fn open(run: RunDefinition, dir: &Path) -> Result<Manager> {
         Manager::open_with_clock(run, dir, Arc::new(store::SystemClock))
     }
@@ -127,6 +127,7 @@ impl Manager {
         let blobs = BlobStore::open(dir.join("blobs"))?;
         let mut comparable = cfg.clone();
         comparable.control = Default::default();
+        comparable.cluster = Default::default();
         comparable.workers = 0;
         let text = toml::to_string(&comparable).context("serialising the config")?;
         match store.meta("config")? {

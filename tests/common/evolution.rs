@@ -1,0 +1,312 @@
+//! A tiny evolution as real processes, for the tests that run one (a
+//! manager, workers, `pedigree evolve`), and the readers of its status.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+use super::pedigree;
+
+/// These tests each run a whole evolution: one at a time on a small machine.
+pub static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+pub fn serial() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// A child process killed when the test ends, pass or fail.
+pub struct Proc {
+    pub child: Child,
+    pub log: PathBuf,
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Proc {
+    pub fn kill9(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    /// Waits for exit (hang guard only) and returns the status.
+    pub fn wait(&mut self, what: &str) -> std::process::ExitStatus {
+        let start = Instant::now();
+        loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                return s;
+            }
+            if start.elapsed() > Duration::from_secs(600) {
+                panic!("{what} did not exit; log:\n{}", read(&self.log));
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+}
+
+pub fn read(p: &Path) -> String {
+    std::fs::read_to_string(p).unwrap_or_default()
+}
+
+pub fn spawn(args: &[&str], log: &Path) -> Proc {
+    let f = std::fs::File::create(log).unwrap();
+    let child = pedigree()
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(f.try_clone().unwrap())
+        .stderr(f)
+        .spawn()
+        .unwrap();
+    Proc {
+        child,
+        log: log.to_path_buf(),
+    }
+}
+
+pub struct Run {
+    pub dir: tempfile::TempDir,
+    pub name: String,
+    pub port: u16,
+    pub config: PathBuf,
+}
+
+impl Run {
+    /// A tiny evolution: two gen-0 terrains, tiny networks, a handful of
+    /// iterations; `extra` is TOML spliced into the top of the file.
+    pub fn new(name: &str, port: u16, iterations: u64, limits: &str, extra: &str) -> Run {
+        let dir = tempfile::tempdir().unwrap();
+        let config = dir.path().join(format!("{name}.toml"));
+        std::fs::write(
+            &config,
+            format!(
+                r#"
+name = "{name}"
+seed = 1
+{extra}
+[control]
+listen = "tls/127.0.0.1:{port}"
+[pool]
+master_threshold = 0.0
+candidates = 2
+mc_low = 0.0
+mc_high = 100.0
+max_active = 4
+[[pool.terrains]]
+kind = "flat"
+difficulty = 0.0
+[[pool.terrains]]
+kind = "rough"
+difficulty = 0.5
+[limits]
+max_generations = 1
+{limits}
+[policy]
+specialists_on_new_terrains = false
+[evaluation]
+rungs = 2
+envs_per_rung = 1
+max_distance = 2.0
+[jobs]
+# Shorter than most jobs: only progress keeps a lease alive.
+lease_s = 5
+progress_s = 0.5
+envs_per_sim = 4
+max_attempts = 2
+[specialist]
+schedule = {{ kind = "constant", weight = 0.0 }}
+budget = {{ iterations = {iterations} }}
+[child]
+schedule = {{ kind = "exp", lambda = 0.9 }}
+budget = {{ iterations = {iterations} }}
+[job]
+threads = 1
+checkpoint_every = 1000
+[job.env.task]
+episode_s = 1.0
+[job.policy]
+actor_hidden = [16]
+critic_hidden = [16]
+[job.ppo]
+steps_per_env = 4
+epochs = 1
+minibatches = 2
+"#
+            ),
+        )
+        .unwrap();
+        Run {
+            dir,
+            name: name.into(),
+            port,
+            config,
+        }
+    }
+
+    pub fn out(&self) -> PathBuf {
+        self.dir.path().join("runs")
+    }
+
+    pub fn run_dir(&self) -> PathBuf {
+        self.out().join(&self.name)
+    }
+
+    pub fn manager(&self, log: &str) -> Proc {
+        spawn(
+            &[
+                "manager",
+                self.config.to_str().unwrap(),
+                "--out",
+                self.out().to_str().unwrap(),
+            ],
+            &self.dir.path().join(log),
+        )
+    }
+
+    /// A worker with the run's credentials (made by the manager as it
+    /// starts: waited for).
+    pub fn worker(&self, id: &str, extra: &[&str]) -> Proc {
+        let endpoint = format!("tls/127.0.0.1:{}", self.port);
+        let creds = self.run_dir().join("credentials/worker");
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while !creds.join("worker.key").exists() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let own = [
+            "--credentials",
+            creds.to_str().unwrap(),
+            "--progress-s",
+            "0.5",
+        ];
+        self.worker_at(id, &endpoint, &[&own[..], extra].concat())
+    }
+
+    /// A worker of this run dialling `endpoint` with nothing but `extra`
+    /// for its security (credentials or a zenoh config of its own).
+    pub fn worker_at(&self, id: &str, endpoint: &str, extra: &[&str]) -> Proc {
+        let dir = self.worker_dir(id);
+        let mut args = vec![
+            "worker",
+            "--run",
+            &self.name,
+            "--connect",
+            endpoint,
+            "--id",
+            id,
+            "--dir",
+            dir.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        spawn(&args, &self.dir.path().join(format!("worker-{id}.log")))
+    }
+
+    /// `pedigree evolve` of the run's config, logging to `log`.
+    pub fn evolve(&self, log: &str) -> Proc {
+        self.evolve_with(log, &[], &[])
+    }
+
+    /// `pedigree evolve` with `extra` arguments and environment `envs`.
+    pub fn evolve_with(&self, log: &str, extra: &[&str], envs: &[(&str, &Path)]) -> Proc {
+        let out = self.out();
+        let mut args = vec![
+            "evolve",
+            self.config.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let f = std::fs::File::create(self.dir.path().join(log)).unwrap();
+        let child = pedigree()
+            .args(&args)
+            .envs(envs.iter().copied())
+            .stdin(Stdio::null())
+            .stdout(f.try_clone().unwrap())
+            .stderr(f)
+            .spawn()
+            .unwrap();
+        Proc {
+            child,
+            log: self.dir.path().join(log),
+        }
+    }
+
+    pub fn worker_dir(&self, id: &str) -> PathBuf {
+        self.dir.path().join("workers").join(id)
+    }
+
+    /// `pedigree status --json`, or `None` before the store exists.
+    pub fn status(&self) -> Option<Value> {
+        let out = pedigree()
+            .arg("status")
+            .arg(self.run_dir())
+            .arg("--json")
+            .output()
+            .unwrap();
+        if !out.status.success() {
+            return None;
+        }
+        serde_json::from_slice(&out.stdout).ok()
+    }
+
+    /// Polls the status until `pred` holds (hang guard: 10 minutes).
+    pub fn wait_for(&self, what: &str, pred: impl Fn(&Value) -> bool) -> Value {
+        let start = Instant::now();
+        loop {
+            if let Some(s) = self.status() {
+                if pred(&s) {
+                    return s;
+                }
+            }
+            if start.elapsed() > Duration::from_secs(600) {
+                panic!("timed out waiting for {what}; status: {:?}", self.status());
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+}
+
+pub fn species(s: &Value) -> &Vec<Value> {
+    s["species"].as_array().unwrap()
+}
+
+pub fn jobs(s: &Value) -> &Vec<Value> {
+    s["jobs"].as_array().unwrap()
+}
+
+/// The id of a job leased to `worker`, if any.
+pub fn leased_to(s: &Value, worker: &str) -> Option<i64> {
+    jobs(s)
+        .iter()
+        .find(|j| j["state"] == "leased" && j["worker"] == worker)
+        .and_then(|j| j["id"].as_i64())
+}
+
+impl Run {
+    /// Waits until `worker` holds a job; returns its id.
+    pub fn wait_for_lease(&self, worker: &str) -> i64 {
+        let s = self.wait_for(&format!("{worker} to hold a job"), |s| {
+            leased_to(s, worker).is_some()
+        });
+        leased_to(&s, worker).unwrap()
+    }
+}
+
+/// Every species scored on every active terrain.
+pub fn matrix_complete(s: &Value) -> bool {
+    let active: Vec<String> = s["terrains"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|t| t["status"] == "active")
+        .map(|t| format!("t{}", t["id"]))
+        .collect();
+    species(s)
+        .iter()
+        .all(|sp| active.iter().all(|t| sp["scores"].get(t).is_some()))
+}
