@@ -1,7 +1,11 @@
 //! Beyond one machine: a tiny evolution whose workers a real one-node Slurm
-//! cluster places (submitted, cancelled and killed through Slurm).
+//! cluster places (submitted, cancelled and killed through Slurm), and one
+//! whose manager and workers are hosts of their own in network namespaces
+//! (an impaired link, a cut link, blob transfer rates).
 
 mod common;
+#[path = "common/netns.rs"]
+mod netns;
 #[path = "common/slurm.rs"]
 mod slurm;
 
@@ -193,4 +197,289 @@ fn cancelling_the_run_leaves_no_slurm_job_and_no_process_behind() {
     assert!(left.is_empty(), "processes left behind: {left:#?}");
     let log = read(&evolve.log);
     assert!(log.contains("stopping"), "{log}");
+}
+
+/// A `pedigree` process in namespace `ns`, logging to the run's `log`.
+fn spawn_in(hosts: &netns::Hosts, ns: &str, args: &[&str], log: &Path) -> Proc {
+    let f = std::fs::File::create(log).unwrap();
+    let child = hosts
+        .command(ns, Path::new(env!("CARGO_BIN_EXE_pedigree")))
+        .args(args)
+        .stdout(f.try_clone().unwrap())
+        .stderr(f)
+        .spawn()
+        .unwrap();
+    Proc {
+        child,
+        log: log.to_path_buf(),
+    }
+}
+
+/// The run's manager on its own host, listening on every address.
+fn manager_host(run: &Run, hosts: &netns::Hosts) -> Proc {
+    let out = run.out();
+    let listen = format!("tls/0.0.0.0:{}", run.port);
+    spawn_in(
+        hosts,
+        &hosts.manager,
+        &[
+            "manager",
+            run.config.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--listen",
+            &listen,
+        ],
+        &run.dir.path().join("manager.log"),
+    )
+}
+
+/// Worker `h<i>` on host `i`, dialling the manager's address on its link
+/// with the run's credentials (waited for: the manager makes them).
+fn worker_host(run: &Run, hosts: &netns::Hosts, i: usize) -> Proc {
+    let creds = run.run_dir().join("credentials/worker");
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !creds.join("worker.key").exists() {
+        assert!(Instant::now() < deadline, "the manager made no credentials");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let id = format!("h{i}");
+    let connect = format!("tls/{}:{}", hosts.manager_address(i), run.port);
+    let dir = run.worker_dir(&id);
+    spawn_in(
+        hosts,
+        &hosts.workers[i],
+        &[
+            "worker",
+            "--run",
+            &run.name,
+            "--connect",
+            &connect,
+            "--credentials",
+            creds.to_str().unwrap(),
+            "--id",
+            &id,
+            "--dir",
+            dir.to_str().unwrap(),
+            "--progress-s",
+            "0.5",
+        ],
+        &run.dir.path().join(format!("worker-{id}.log")),
+    )
+}
+
+/// The blob transfers a worker's log reports: (verb, MB, MB/s).
+fn transfers(log: &str) -> Vec<(String, f64, f64)> {
+    log.lines()
+        .filter_map(|l| {
+            let (_, rest) = l.split_once(": ")?;
+            let verb = rest.split_whitespace().next()?;
+            if verb != "fetched" && verb != "uploaded" {
+                return None;
+            }
+            let mb = rest.split_once('(')?.1.split_once(" MB)")?.0.parse().ok()?;
+            let rate = rest
+                .rsplit_once(": ")?
+                .1
+                .strip_suffix(" MB/s")?
+                .parse()
+                .ok()?;
+            Some((verb.to_string(), mb, rate))
+        })
+        .collect()
+}
+
+#[test]
+fn an_evolution_completes_across_three_hosts_over_an_impaired_link() {
+    let _g = serial();
+    let hosts = netns::Hosts::new("a", 2);
+    let impairment = hosts.impair(0, 20, 2.0);
+    eprintln!("h0's link: {impairment}");
+    let run = Run::new(
+        "netimpair",
+        17611,
+        3,
+        "max_species = 3\nmax_mutations = 0",
+        "",
+    );
+    let mut manager = manager_host(&run, &hosts);
+    let mut w0 = worker_host(&run, &hosts, 0);
+    let mut w1 = worker_host(&run, &hosts, 1);
+    assert!(
+        manager.wait("the manager").success(),
+        "{}\n{}\n{}",
+        read(&manager.log),
+        read(&w0.log),
+        read(&w1.log)
+    );
+    assert!(w0.wait("h0").success(), "{}", read(&w0.log));
+    assert!(w1.wait("h1").success(), "{}", read(&w1.log));
+    let s = run.status().unwrap();
+    assert_eq!(s["complete"], true, "{s:#}");
+    assert_eq!(species(&s).len(), 3, "{s:#}");
+    let by: std::collections::BTreeSet<&str> = jobs(&s)
+        .iter()
+        .filter_map(|j| j["worker"].as_str())
+        .collect();
+    assert_eq!(by, ["h0", "h1"].into(), "both hosts worked: {s:#}");
+    for (i, log) in [read(&w0.log), read(&w1.log)].iter().enumerate() {
+        let t = transfers(log);
+        assert!(!t.is_empty(), "h{i} moved no blob: {log}");
+        for (verb, mb, rate) in t {
+            let link = if i == 0 { "impaired" } else { "clean" };
+            eprintln!(
+                "h{i} ({}, {link} link): {verb} {mb:.3} MB at {rate:.2} MB/s",
+                hosts.worker_address(i)
+            );
+        }
+    }
+}
+
+#[test]
+fn a_cut_link_ends_the_lease_requeues_the_job_and_the_late_result_is_refused() {
+    let _g = serial();
+    let hosts = netns::Hosts::new("b", 2);
+    let run = Run::new(
+        "netcut",
+        17612,
+        300,
+        "max_species = 2\nmax_mutations = 0",
+        "",
+    );
+    let mut manager = manager_host(&run, &hosts);
+    let mut w0 = worker_host(&run, &hosts, 0);
+    let victim = run.wait_for_lease("h0");
+    std::thread::sleep(Duration::from_secs(1));
+    hosts.set_link(0, false);
+    let mut w1 = worker_host(&run, &hosts, 1);
+    // No progress gets through for longer than lease_s (5 s): the lease
+    // ends and the job goes to the other host as attempt 2.
+    run.wait_for("attempt 2 on h1", |s| {
+        jobs(s)
+            .iter()
+            .any(|j| j["id"] == victim && j["attempt"] == 2 && j["worker"] == "h1")
+    });
+    hosts.set_link(0, true);
+    assert!(
+        manager.wait("the manager").success(),
+        "{}",
+        read(&manager.log)
+    );
+    assert!(w1.wait("h1").success(), "{}", read(&w1.log));
+    w0.wait("h0");
+    let log = read(&w0.log);
+    assert!(
+        log.contains("refused") && (log.contains("stale") || log.contains("not leased")),
+        "{log}"
+    );
+    let s = run.status().unwrap();
+    assert_eq!(s["complete"], true, "{s:#}");
+    assert_eq!(
+        species(&s).len(),
+        2,
+        "the late result made no species: {s:#}"
+    );
+    let j = jobs(&s).iter().find(|j| j["id"] == victim).unwrap();
+    assert_eq!(j["worker"], "h1", "{j:#}");
+}
+
+/// The checkpoint bundles (≥ 0.1 MB) a worker's log says it moved: (MB,
+/// MB/s) each.
+fn bundle_rates(log: &str) -> Vec<(f64, f64)> {
+    transfers(log)
+        .into_iter()
+        .filter(|(_, mb, _)| *mb >= 0.1)
+        .map(|(_, mb, rate)| (mb, rate))
+        .collect()
+}
+
+/// Benchmark (`cargo test --release -p pedigree --test cluster -- --ignored
+/// blob_transfer --nocapture`): the MB/s of checkpoint bundles of the
+/// paper's network size ([512, 256, 128]) between two hosts, over a clean
+/// veth link and an impaired one, against loopback inside one namespace in
+/// the same run (the yardstick).
+#[test]
+#[ignore]
+fn blob_transfer_between_hosts_is_measured() {
+    let _g = serial();
+    let hosts = netns::Hosts::new("c", 2);
+    let impairment = hosts.impair(1, 20, 2.0);
+    let mut rows = Vec::new();
+    for (k, (link, worker_ns, connect)) in [
+        ("loopback", hosts.manager.clone(), "127.0.0.1".to_string()),
+        (
+            "clean veth",
+            hosts.workers[0].clone(),
+            hosts.manager_address(0),
+        ),
+        (
+            "impaired veth",
+            hosts.workers[1].clone(),
+            hosts.manager_address(1),
+        ),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let run = Run::new(
+            &format!("blobs{k}"),
+            17620 + k as u16,
+            1,
+            "max_species = 3\nmax_mutations = 0",
+            "",
+        );
+        let text = read(&run.config).replace(
+            "actor_hidden = [16]\ncritic_hidden = [16]",
+            "actor_hidden = [512, 256, 128]\ncritic_hidden = [512, 256, 128]",
+        );
+        std::fs::write(&run.config, text).unwrap();
+        let mut manager = manager_host(&run, &hosts);
+        let creds = run.run_dir().join("credentials/worker");
+        while !creds.join("worker.key").exists() {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let dir = run.worker_dir("b");
+        let endpoint = format!("tls/{connect}:{}", run.port);
+        let mut worker = spawn_in(
+            &hosts,
+            &worker_ns,
+            &[
+                "worker",
+                "--run",
+                &run.name,
+                "--connect",
+                &endpoint,
+                "--credentials",
+                creds.to_str().unwrap(),
+                "--id",
+                "b",
+                "--dir",
+                dir.to_str().unwrap(),
+            ],
+            &run.dir.path().join("worker.log"),
+        );
+        assert!(
+            manager.wait("the manager").success(),
+            "{}",
+            read(&manager.log)
+        );
+        assert!(worker.wait("the worker").success(), "{}", read(&worker.log));
+        let mut rates = bundle_rates(&read(&worker.log));
+        assert!(!rates.is_empty(), "no bundle moved: {}", read(&worker.log));
+        rates.sort_by(|a, b| a.1.total_cmp(&b.1));
+        let (mb, median) = rates[rates.len() / 2];
+        rows.push((link, rates.len(), mb, median));
+    }
+    let yardstick = rows[0].3;
+    eprintln!("checkpoint bundles ([512, 256, 128] actor and critic) between hosts; impaired = {impairment}");
+    eprintln!(
+        "{:<14} {:>8} {:>8} {:>14} {:>12}",
+        "link", "bundles", "MB", "median MB/s", "÷ loopback"
+    );
+    for (link, n, mb, median) in rows {
+        eprintln!(
+            "{link:<14} {n:>8} {mb:>8.2} {median:>14.2} {:>12.3}",
+            median / yardstick
+        );
+    }
 }

@@ -405,15 +405,18 @@ impl Worker {
             Err(e) => return Err(e.into()),
         }
         for attempt in 1..=2 {
+            let started = Instant::now();
             let bytes = self
                 .ask(&self.keys.blob(sha), Vec::new(), Duration::from_secs(120))
                 .await?
                 .ok_or_else(|| anyhow!("blob {sha}: the manager did not answer"))?;
+            let took = started.elapsed();
             match wire::decode::<BlobReply>(&bytes, MAX_BLOB_BYTES)? {
                 BlobReply::Missing(why) => bail!("parent blob {sha}: {why}"),
                 BlobReply::Found(b) => {
                     let got = sha256_hex(&b);
                     if got == sha {
+                        log(&self.id, &transfer("fetched", sha, b.len(), took));
                         self.cache.put(&b)?;
                         return Ok(b);
                     }
@@ -576,10 +579,15 @@ impl Worker {
         let patience = Instant::now();
         let reply = loop {
             let bytes = wire::encode(&up);
+            let started = Instant::now();
             if let Some(r) = self
                 .ask(&self.keys.upload(), bytes, Duration::from_secs(120))
                 .await?
             {
+                log(
+                    &self.id,
+                    &transfer("uploaded", &sha, up.bytes.len(), started.elapsed()),
+                );
                 break r;
             }
             if self.stop.load(Ordering::Relaxed)
@@ -686,6 +694,18 @@ impl Worker {
 }
 
 /// The iteration and env steps/s of the last row of a learner's metrics.csv.
+/// A blob transfer's log line: `fetched blob 1a2b3c4d (1.23 MB) in 0.045 s:
+/// 27.3 MB/s` (the cluster tests read the rate from it).
+fn transfer(what: &str, sha: &str, bytes: usize, took: Duration) -> String {
+    let mb = bytes as f64 / 1e6;
+    format!(
+        "{what} blob {} ({mb:.3} MB) in {:.3} s: {:.2} MB/s",
+        &sha[..sha.len().min(8)],
+        took.as_secs_f64(),
+        mb / took.as_secs_f64().max(1e-9)
+    )
+}
+
 fn last_iteration(path: &Path) -> Option<(u64, f64)> {
     let m = Metrics::read_last(path)?;
     let iteration = *m.column(column::ITERATION)?.last()?;
