@@ -483,3 +483,35 @@ fn blob_transfer_between_hosts_is_measured() {
         );
     }
 }
+
+#[test]
+fn learners_that_may_use_cuda_run_on_the_cpu_where_there_is_no_gpu() {
+    let _g = serial();
+    let run = Run::new("nogpu", 17630, 3, "max_species = 2\nmax_mutations = 0", "");
+    let text = read(&run.config).replace(
+        "max_attempts = 2",
+        "max_attempts = 2\nlearner_device = \"auto\"",
+    );
+    std::fs::write(&run.config, text).unwrap();
+    let mut evolve = run.evolve("evolve.log");
+    assert!(evolve.wait("evolve").success(), "{}", read(&evolve.log));
+    let s = run.status().unwrap();
+    assert_eq!(s["complete"], true, "{s:#}");
+    // Said plainly, not crashed on (a GPU host learns on CUDA instead).
+    let log = read(&run.run_dir().join("logs").join("worker-w0.log"));
+    assert_eq!(
+        declared_cuda_devices(&run) == 0,
+        log.contains("no CUDA device is visible, so learners run on the CPU"),
+        "{log}"
+    );
+}
+
+/// The CUDA devices worker w0 declared (read from its log line).
+fn declared_cuda_devices(run: &Run) -> u32 {
+    let log = read(&run.run_dir().join("logs").join("worker-w0.log"));
+    log.split(" CUDA devices")
+        .next()
+        .and_then(|l| l.rsplit(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no resources line: {log}"))
+}

@@ -132,6 +132,41 @@ pub struct JobsConfig {
     pub sims_per_terrain: usize,
     /// Envs per sim actor.
     pub envs_per_sim: usize,
+    /// Where training jobs' learners run: `cpu` (the default), `cuda` (only
+    /// workers with a CUDA device get training jobs) or `auto` (CUDA where
+    /// the worker has it, else the CPU).
+    #[serde(skip_serializing_if = "LearnerDevice::is_cpu")]
+    pub learner_device: LearnerDevice,
+}
+
+/// Where a training job's learner runs (`jobs.learner_device`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LearnerDevice {
+    /// The CPU, on any worker.
+    #[default]
+    Cpu,
+    /// A CUDA device: only a worker that has one gets the job.
+    Cuda,
+    /// A CUDA device where the worker has one, else the CPU.
+    Auto,
+}
+
+impl LearnerDevice {
+    /// True for the default (`cpu`).
+    pub fn is_cpu(&self) -> bool {
+        *self == LearnerDevice::Cpu
+    }
+
+    /// The learner's `--device` on a worker with `cuda_devices` devices,
+    /// or `None` when this worker cannot run it.
+    pub fn on(self, cuda_devices: u32) -> Option<&'static str> {
+        match (self, cuda_devices > 0) {
+            (LearnerDevice::Cpu, _) | (LearnerDevice::Auto, false) => Some("cpu"),
+            (LearnerDevice::Cuda | LearnerDevice::Auto, true) => Some("cuda"),
+            (LearnerDevice::Cuda, false) => None,
+        }
+    }
 }
 
 impl Default for JobsConfig {
@@ -142,6 +177,7 @@ impl Default for JobsConfig {
             progress_s: 2.0,
             sims_per_terrain: 1,
             envs_per_sim: 32,
+            learner_device: LearnerDevice::Cpu,
         }
     }
 }

@@ -5,6 +5,7 @@
 use pedigree_proto::{ScoreInterval, TerrainGenome};
 use serde::{Deserialize, Serialize};
 
+use crate::config::LearnerDevice;
 use crate::ids::{JobId, SpeciesId, TerrainId};
 
 /// A terrain of the pool as jobs see it.
@@ -51,6 +52,9 @@ pub struct TrainSpec {
     /// serde's tagged enums), with each expert's `checkpoint` set to its
     /// parent's blob sha, which the worker replaces by the unpacked path.
     pub job_toml: String,
+    /// Where its learner runs (a `cuda` job goes only to a worker with a
+    /// CUDA device).
+    pub learner_device: LearnerDevice,
 }
 
 /// Score some species on some terrains.
@@ -97,6 +101,11 @@ impl JobSpec {
             JobSpec::Train { .. } => "child",
             JobSpec::Evaluate(_) => "evaluate",
         }
+    }
+
+    /// True when only a worker with a CUDA device can run it.
+    pub fn needs_gpu(&self) -> bool {
+        matches!(self, JobSpec::Train { train, .. } if train.learner_device == LearnerDevice::Cuda)
     }
 
     /// Every blob a worker must fetch before starting.

@@ -36,6 +36,7 @@ fn write_generated_seeds() {
         worker: "w1".into(),
         host: "node7".into(),
         session: "a1b2c3d4e5f60718".into(),
+        resources: Default::default(),
     };
     write(&wire, "claim_request", &message(0, encode(&claim)));
     write(

@@ -28,3 +28,9 @@ pub use policy::{ActorCritic, Dist};
 pub use ppo::{Ppo, UpdateStats};
 pub use runner::{Curricula, IterationReport, Runner, RunnerConfig, VecEnvironment};
 pub use storage::RolloutStorage;
+
+/// CUDA devices libtorch sees here (0 without a GPU or driver): what a
+/// worker declares to the manager.
+pub fn cuda_devices() -> u32 {
+    u32::try_from(tch::Cuda::device_count()).unwrap_or(0)
+}

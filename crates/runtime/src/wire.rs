@@ -8,7 +8,7 @@ use pedigree_evo::JobId;
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
 /// Bumped whenever a message's meaning or layout changes.
-pub const WIRE_VERSION: u16 = 4;
+pub const WIRE_VERSION: u16 = 5;
 /// Largest control message (claims, offers, progress, results).
 pub const MAX_CONTROL_BYTES: usize = 4 << 20;
 /// Largest blob message (a checkpoint bundle).
@@ -113,6 +113,24 @@ pub struct ClaimRequest {
     /// Its zenoh session's id (also its token's last chunk): the lease it
     /// gets is bound to this session, not to the id alone.
     pub session: String,
+    /// What it has to run jobs on.
+    pub resources: Resources,
+}
+
+/// What a worker declares it has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct Resources {
+    /// CPUs it may use (Slurm's allocation under Slurm, else the CPUs this
+    /// process may run on).
+    pub cpus: u32,
+    /// CUDA devices libtorch sees.
+    pub cuda_devices: u32,
+}
+
+impl std::fmt::Display for Resources {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} CPUs, {} CUDA devices", self.cpus, self.cuda_devices)
+    }
 }
 
 /// A granted lease: the job, fenced by its attempt counter.
@@ -306,6 +324,7 @@ mod tests {
             worker: "w".into(),
             host: "h".into(),
             session: "s".into(),
+            resources: Default::default(),
         });
         assert!(matches!(
             decode::<ClaimRequest>(&bytes, 3),
@@ -323,6 +342,7 @@ mod tests {
             worker: "w".into(),
             host: "h".into(),
             session: "s".into(),
+            resources: Default::default(),
         });
         other[0] = 9;
         assert_eq!(

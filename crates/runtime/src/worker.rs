@@ -28,8 +28,8 @@ use crate::credentials::{self, Credentials, Role};
 use crate::disk;
 use crate::proc::{spawn_logged, terminate};
 use crate::wire::{
-    self, Ack, BlobKind, BlobReply, ClaimReply, ClaimRequest, JobReport, Lease, Outcome, Upload,
-    MAX_BLOB_BYTES, MAX_CONTROL_BYTES,
+    self, Ack, BlobKind, BlobReply, ClaimReply, ClaimRequest, JobReport, Lease, Outcome, Resources,
+    Upload, MAX_BLOB_BYTES, MAX_CONTROL_BYTES,
 };
 
 /// What `pedigree worker` is told.
@@ -54,6 +54,21 @@ struct Worker {
     cache: BlobStore,
     stop: Arc<AtomicBool>,
     progress: Arc<Mutex<Option<Progress>>>,
+    /// What it declares in every claim.
+    resources: Resources,
+}
+
+/// What this worker has: the CPUs Slurm gave its task (else those this
+/// process may run on) and the CUDA devices libtorch sees.
+fn resources() -> Resources {
+    let cpus = std::env::var("SLURM_CPUS_PER_TASK")
+        .ok()
+        .and_then(|c| c.parse().ok())
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get() as u32));
+    Resources {
+        cpus,
+        cuda_devices: pedigree_learn::cuda_devices(),
+    }
 }
 
 fn log(id: &str, text: &str) {
@@ -110,6 +125,15 @@ pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
             .await
             .map_err(|e| anyhow!("zenoh: {e}"))?;
         let cache = BlobStore::open(opts.dir.join("cache"))?;
+        let resources = resources();
+        if resources.cuda_devices == 0 {
+            log(
+                &id,
+                &format!("{resources}: no CUDA device is visible, so learners run on the CPU and jobs that need a GPU go to other workers"),
+            );
+        } else {
+            log(&id, &format!("{resources}"));
+        }
         let mut w = Worker {
             opts,
             id,
@@ -119,6 +143,7 @@ pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
             cache,
             stop,
             progress: Arc::new(Mutex::new(None)),
+            resources,
         };
         let publisher = w.spawn_progress();
         let result = w.main_loop().await;
@@ -267,6 +292,7 @@ impl Worker {
                 worker: self.id.clone(),
                 host: control::host_name(),
                 session: self.session_id.clone(),
+                resources: self.resources,
             };
             let Some(bytes) = self
                 .ask(
@@ -458,6 +484,18 @@ impl Worker {
             .join(format!("j{}a{}", lease.job, lease.attempt))
     }
 
+    /// The learner's `--device` for `train` on this worker.
+    fn learner_device(&self, train: &TrainSpec) -> Result<&'static str> {
+        train
+            .learner_device
+            .on(self.resources.cuda_devices)
+            .ok_or_else(|| {
+                anyhow!(
+                    "the job needs a CUDA learner (jobs.learner_device = \"cuda\") and this worker has no CUDA device"
+                )
+            })
+    }
+
     async fn train(&self, lease: &Lease, train: &TrainSpec, eval: &EvalSpec) -> Result<Outcome> {
         let mut job = TrainConfig::from_toml_str(&train.job_toml, "<the job from the manager>")
             .context("the job's TOML from the manager")?;
@@ -501,7 +539,7 @@ impl Worker {
             job: Some(job_name.clone()),
             out: dir.clone(),
             run: RunArgs {
-                device: "cpu".into(),
+                device: self.learner_device(train)?.into(),
                 ..RunArgs::default()
             },
         };

@@ -162,6 +162,7 @@ fn claim_request(worker: &str, session: &str) -> Vec<u8> {
         worker: worker.into(),
         host: "h".into(),
         session: session.into(),
+        resources: Default::default(),
     })
 }
 

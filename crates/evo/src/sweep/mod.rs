@@ -588,6 +588,7 @@ impl SweepConfig {
         let mut c = self.clone();
         c.control = ControlConfig::default();
         c.cluster = ClusterConfig::default();
+        c.jobs.learner_device = Default::default();
         c.workers = 0;
         Ok(toml::to_string(&c)?)
     }

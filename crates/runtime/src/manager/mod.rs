@@ -80,6 +80,8 @@ pub struct Manager {
     pub malformed: u64,
     complete: bool,
     view: View,
+    /// Workers told (in the run's log) that a CUDA job waits for a GPU.
+    told_no_gpu: HashSet<String>,
 }
 
 #[derive(Default)]
@@ -128,6 +130,7 @@ impl Manager {
         let mut comparable = cfg.clone();
         comparable.control = Default::default();
         comparable.cluster = Default::default();
+        comparable.jobs.learner_device = Default::default();
         comparable.workers = 0;
         let text = toml::to_string(&comparable).context("serialising the config")?;
         match store.meta("config")? {
@@ -171,6 +174,7 @@ impl Manager {
             malformed,
             complete: false,
             view: View::default(),
+            told_no_gpu: HashSet::new(),
         };
         m.reload()?;
         // Mutation draws continue where they stood, not from the seed again.
@@ -226,6 +230,7 @@ impl Manager {
                 terrains: terrains.clone(),
                 parents: Vec::new(),
                 job_toml: format!("# imported from {}\n", import.checkpoint.display()),
+                learner_device: Default::default(),
             },
             eval: self.eval_spec(Vec::new(), Vec::new())?,
         };

@@ -99,6 +99,7 @@ impl Manager {
                 terrains: trefs,
                 parents: prefs,
                 job_toml: toml::to_string(&job)?,
+                learner_device: self.cfg.jobs.learner_device,
             },
             eval: self.eval_spec(Vec::new(), eval)?,
         })

@@ -21,13 +21,17 @@ impl Manager {
         if self.complete {
             return Ok(ClaimReply::Done);
         }
-        match self.store.grant_next(&req.worker, &req.session)? {
+        let has_gpu = req.resources.cuda_devices > 0;
+        match self.store.grant_next(&req.worker, &req.session, |spec| {
+            has_gpu || !spec.needs_gpu()
+        })? {
             Some((job, attempt, key, spec)) => {
                 self.store.event(&format!(
-                    "job {job} ({}) leased to {} on {} (attempt {attempt})",
+                    "job {job} ({}) leased to {} on {}, {} (attempt {attempt})",
                     spec.kind(),
                     req.worker,
-                    req.host
+                    req.host,
+                    req.resources
                 ))?;
                 self.reload()?;
                 Ok(ClaimReply::Job {
@@ -40,7 +44,23 @@ impl Manager {
                     spec: Box::new(spec),
                 })
             }
-            None => Ok(ClaimReply::Wait { retry_s: 1.0 }),
+            None => {
+                // Say once per worker why a CUDA job is not given to it.
+                let waiting_gpu_job = self
+                    .view
+                    .jobs
+                    .iter()
+                    .find(|j| j.state == JobState::Queued && j.spec.needs_gpu());
+                if let Some(j) = waiting_gpu_job {
+                    if !has_gpu && self.told_no_gpu.insert(req.worker.clone()) {
+                        self.store.event(&format!(
+                            "job {} needs a CUDA learner (jobs.learner_device = \"cuda\") and worker {} on {} has none ({}); it waits for a worker with a GPU (--worker-gpus with --slurm), or set jobs.learner_device = \"auto\"",
+                            j.id, req.worker, req.host, req.resources
+                        ))?;
+                    }
+                }
+                Ok(ClaimReply::Wait { retry_s: 1.0 })
+            }
         }
     }
 

@@ -43,6 +43,7 @@ fn claim_in(m: &mut Manager, worker: &str, session: &str) -> Lease {
             worker: worker.into(),
             host: "test".into(),
             session: session.into(),
+            resources: Default::default(),
         })
         .unwrap();
     match reply {
@@ -229,4 +230,65 @@ fn another_session_under_the_same_id_or_a_wrong_key_cannot_touch_a_lease() {
         "expired: the forged progress did not count"
     );
     assert_eq!(j.failures, ["attempt 1: no progress for 60 s"]);
+}
+
+#[test]
+fn a_cuda_job_waits_for_a_worker_with_a_gpu_and_says_so_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = format!(
+        "{}\n[jobs]\nlease_s = 60\nlearner_device = \"cuda\"\n",
+        pedigree_evo::config::MINIMAL
+    );
+    let cfg = EvolveConfig::from_toml_str(&text, Path::new("unit.toml")).unwrap();
+    let clock = Arc::new(ManualClock::new(1_000_000.0));
+    let mut m = Manager::open_with_clock(RunDefinition::evolution(cfg), dir.path(), clock).unwrap();
+    let ask = |m: &mut Manager, worker: &str, cuda_devices: u32| {
+        m.claim(&ClaimRequest {
+            worker: worker.into(),
+            host: "test".into(),
+            session: format!("{worker}-session"),
+            resources: crate::wire::Resources {
+                cpus: 4,
+                cuda_devices,
+            },
+        })
+        .unwrap()
+    };
+    // Only training jobs are queued at the start: a CPU worker gets none.
+    for _ in 0..3 {
+        assert!(matches!(ask(&mut m, "cpu0", 0), ClaimReply::Wait { .. }));
+    }
+    let told: Vec<String> = m
+        .store
+        .events()
+        .unwrap()
+        .into_iter()
+        .map(|(_, e)| e)
+        .filter(|e| e.contains("needs a CUDA learner"))
+        .collect();
+    assert_eq!(told.len(), 1, "{told:?}");
+    assert!(
+        told[0].contains("cpu0") && told[0].contains("0 CUDA devices"),
+        "{told:?}"
+    );
+    match ask(&mut m, "gpu0", 1) {
+        ClaimReply::Job { spec, .. } => {
+            assert!(spec.needs_gpu());
+            let JobSpec::Train { train, .. } = *spec else {
+                panic!("a training job")
+            };
+            assert_eq!(train.learner_device.on(1), Some("cuda"));
+        }
+        other => panic!("the GPU worker got no job: {other:?}"),
+    }
+}
+
+#[test]
+fn learner_devices_map_to_what_a_worker_has() {
+    use pedigree_evo::config::LearnerDevice::*;
+    assert_eq!(Cpu.on(2), Some("cpu"));
+    assert_eq!(Auto.on(0), Some("cpu"));
+    assert_eq!(Auto.on(1), Some("cuda"));
+    assert_eq!(Cuda.on(1), Some("cuda"));
+    assert_eq!(Cuda.on(0), None);
 }

@@ -140,21 +140,28 @@ impl Store {
         Ok(out)
     }
 
-    /// Leases the oldest queued job to `worker`'s zenoh `session`, bumping
-    /// its attempt, under a fresh random key.
+    /// Leases the oldest queued job that `accepts` takes (what the worker
+    /// can run) to `worker`'s zenoh `session`, bumping its attempt, under
+    /// a fresh random key.
     pub fn grant_next(
         &mut self,
         worker: &str,
         session: &str,
+        accepts: impl Fn(&JobSpec) -> bool,
     ) -> Result<Option<(JobId, u32, u64, JobSpec)>> {
         let tx = self.conn.transaction()?;
-        let next: Option<(i64, u32, String)> = tx
-            .query_row(
-                "SELECT id, attempt, spec FROM jobs WHERE state = 'queued' ORDER BY id LIMIT 1",
-                [],
-                |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
-            )
-            .optional()?;
+        let queued: Vec<(i64, u32, String)> = tx
+            .prepare("SELECT id, attempt, spec FROM jobs WHERE state = 'queued' ORDER BY id")?
+            .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))?
+            .collect::<rusqlite::Result<_>>()?;
+        let mut next = None;
+        for (id, attempt, text) in queued {
+            let spec: JobSpec = unjson(&text, "job spec")?;
+            if accepts(&spec) {
+                next = Some((id, attempt, spec));
+                break;
+            }
+        }
         let Some((id, attempt, spec)) = next else {
             return Ok(None);
         };
@@ -174,7 +181,7 @@ impl Store {
             params![id, attempt, worker, t, session, key as i64],
         )?;
         tx.commit()?;
-        Ok(Some((JobId(id), attempt, key, unjson(&spec, "job spec")?)))
+        Ok(Some((JobId(id), attempt, key, spec)))
     }
 
     /// What a report from `worker` under `(job, attempt)` with lease key

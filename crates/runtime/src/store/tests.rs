@@ -44,7 +44,7 @@ fn store_with(n: usize) -> (tempfile::TempDir, Store) {
     .unwrap();
     for _ in 0..n {
         let job = s.insert_job(&eval_job()).unwrap();
-        let (j, a, _, _) = s.grant_next("w", "w-session").unwrap().unwrap();
+        let (j, a, _, _) = s.grant_next("w", "w-session", |_| true).unwrap().unwrap();
         assert_eq!(j, job);
         s.complete_train(
             job,
@@ -90,7 +90,7 @@ fn no_cycle_can_be_inserted() {
 fn parents_must_exist() {
     let (_d, mut s) = store_with(1);
     let job = s.insert_job(&eval_job()).unwrap();
-    let (_, a, _, _) = s.grant_next("w", "w-session").unwrap().unwrap();
+    let (_, a, _, _) = s.grant_next("w", "w-session", |_| true).unwrap().unwrap();
     let err = s
         .complete_train(
             job,
@@ -166,7 +166,7 @@ fn a_schema_1_store_keeps_its_scores_as_exact_intervals() {
 fn a_score_keeps_its_interval_censoring_and_sampled_twin() {
     let (_d, mut s) = store_with(1);
     let job = s.insert_job(&eval_job()).unwrap();
-    let (_, a, _, _) = s.grant_next("w", "w-session").unwrap().unwrap();
+    let (_, a, _, _) = s.grant_next("w", "w-session", |_| true).unwrap().unwrap();
     let top = ScoreInterval {
         d_star: 20.0,
         lo: 18.5,
@@ -196,7 +196,7 @@ fn a_score_keeps_its_interval_censoring_and_sampled_twin() {
 fn scores_need_a_species_and_a_terrain() {
     let (_d, mut s) = store_with(1);
     let job = s.insert_job(&eval_job()).unwrap();
-    let (_, a, _, _) = s.grant_next("w", "w-session").unwrap().unwrap();
+    let (_, a, _, _) = s.grant_next("w", "w-session", |_| true).unwrap().unwrap();
     let score = |species, terrain| Score {
         species: S(species),
         terrain: T(terrain),
@@ -222,14 +222,14 @@ fn scores_need_a_species_and_a_terrain() {
 fn results_are_fenced_by_the_lease_attempt() {
     let (_d, mut s) = store_with(0);
     let job = s.insert_job(&eval_job()).unwrap();
-    let (_, a1, k1, _) = s.grant_next("w1", "w1-session").unwrap().unwrap();
+    let (_, a1, k1, _) = s.grant_next("w1", "w1-session", |_| true).unwrap().unwrap();
     assert_eq!(a1, 1);
     // w1 freezes; its lease is released and w2 gets attempt 2.
     assert_eq!(
         s.fail_attempt(job, a1, "no progress", 3).unwrap(),
         Some(JobState::Queued)
     );
-    let (_, a2, k2, _) = s.grant_next("w2", "w2-session").unwrap().unwrap();
+    let (_, a2, k2, _) = s.grant_next("w2", "w2-session", |_| true).unwrap().unwrap();
     assert_eq!(a2, 2);
     // w1 comes back with its stale result: refused.
     assert!(matches!(
@@ -261,14 +261,14 @@ fn a_job_failing_max_attempts_times_is_failed_with_its_reasons() {
     let (_d, mut s) = store_with(0);
     let job = s.insert_job(&eval_job()).unwrap();
     for i in 1..=2 {
-        let (_, a, _, _) = s.grant_next("w", "w-session").unwrap().unwrap();
+        let (_, a, _, _) = s.grant_next("w", "w-session", |_| true).unwrap().unwrap();
         assert_eq!(a, i);
         s.fail_attempt(job, a, &format!("boom {i}"), 2).unwrap();
     }
     let j = &s.jobs().unwrap()[0];
     assert_eq!(j.state, JobState::Failed);
     assert_eq!(j.failures, vec!["attempt 1: boom 1", "attempt 2: boom 2"]);
-    assert!(s.grant_next("w", "w-session").unwrap().is_none());
+    assert!(s.grant_next("w", "w-session", |_| true).unwrap().is_none());
 }
 
 #[test]
