@@ -515,3 +515,217 @@ fn declared_cuda_devices(run: &Run) -> u32 {
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("no resources line: {log}"))
 }
+
+/// Takes off what `cargo test` adds to a test's environment, so a cargo
+/// build the test starts sees the environment `launch/setup` built in (and
+/// reuses that build instead of compiling again).
+fn outside_cargo(cmd: &mut std::process::Command) {
+    for (name, _) in std::env::vars_os() {
+        let n = name.to_string_lossy();
+        // OUT_DIR (this crate has a build script) is read by ring's.
+        let own = n == "CARGO"
+            || n == "OUT_DIR"
+            || n == "RUST_RECURSION_COUNT"
+            || n.starts_with("RUSTUP_TOOLCHAIN")
+            || (n.starts_with("CARGO_") && n != "CARGO_HOME" && n != "CARGO_TARGET_DIR");
+        if own {
+            cmd.env_remove(&name);
+        }
+    }
+    // cargo puts the build's and the toolchain's library folders first.
+    if let Some(path) = std::env::var_os("LD_LIBRARY_PATH") {
+        let kept: Vec<_> = std::env::split_paths(&path)
+            .filter(|p| {
+                let s = p.to_string_lossy();
+                !(s.contains("/rustlib/")
+                    || s.contains("/.rustup/toolchains/")
+                    || p.ends_with("release")
+                    || p.ends_with("release/deps"))
+            })
+            .collect();
+        cmd.env("LD_LIBRARY_PATH", std::env::join_paths(kept).unwrap());
+    }
+}
+
+/// The checkout (where launch/ and configs/ are).
+fn checkout() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// The instructions of a Containerfile: (keyword, rest), continuation
+/// lines joined and comments dropped.
+fn containerfile(text: &str) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    let mut line = String::new();
+    for raw in text.lines() {
+        let l = raw.trim();
+        if l.starts_with('#') || (l.is_empty() && line.is_empty()) {
+            continue;
+        }
+        match l.strip_suffix('\\') {
+            Some(part) => line += part,
+            None => {
+                line += l;
+                let (k, rest) = line.trim().split_once(' ').unwrap_or((line.trim(), ""));
+                out.push((k.to_uppercase(), rest.trim().to_string()));
+                line.clear();
+            }
+        }
+    }
+    out
+}
+
+/// The body of section `%name` of an Apptainer definition.
+fn def_section(text: &str, name: &str) -> String {
+    let mut inside = false;
+    let mut body = String::new();
+    for l in text.lines() {
+        if let Some(s) = l.strip_prefix('%') {
+            inside = s.trim() == name;
+            continue;
+        }
+        if inside {
+            body += l.trim();
+            body.push('\n');
+        }
+    }
+    body
+}
+
+#[test]
+fn the_worker_image_recipes_share_one_build_step_that_builds_a_worker_which_serves_a_run() {
+    let _g = serial();
+    let root = checkout();
+    let file = read(&root.join("launch/image/Containerfile"));
+    let steps = containerfile(&file);
+    let froms = steps.iter().filter(|(k, _)| k == "FROM").count();
+    assert_eq!(froms, 2, "a build stage and a runtime stage: {steps:?}");
+    let build_step = "./launch/image-build --slim";
+    assert!(
+        steps.contains(&("RUN".into(), build_step.into())),
+        "{steps:?}"
+    );
+    // The runtime stage keeps what the build step leaves, and starts the
+    // entry point the test runs below.
+    for kept in ["bin", ".venv", "launch"] {
+        let copy = format!("--from=build /opt/pedigree/{kept} /opt/pedigree/{kept}");
+        assert!(steps.contains(&("COPY".into(), copy.clone())), "{copy}");
+    }
+    assert!(steps.contains(&(
+        "ENTRYPOINT".into(),
+        "[\"/opt/pedigree/launch/container-worker\"]".into()
+    )));
+    let def = read(&root.join("launch/image/pedigree-worker.def"));
+    assert!(
+        def_section(&def, "post").contains(&format!("cd /opt/pedigree && {build_step}")),
+        "{def}"
+    );
+    assert!(def_section(&def, "runscript")
+        .contains("exec /opt/pedigree/launch/container-worker \"$@\""));
+    // The build step itself, as the images run it (without --slim, which
+    // would delete this checkout's build folder).
+    let tmp = tempfile::tempdir().unwrap();
+    let bin = tmp.path().join("bin");
+    let mut build = std::process::Command::new(root.join("launch/image-build"));
+    outside_cargo(&mut build);
+    let out = build.env("PEDIGREE_IMAGE_BIN", &bin).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(bin.join("pedigree").exists());
+    // The entry point, configured from the environment as a pod is, serves
+    // a run to completion.
+    let run = Run::new("image", 17640, 3, "max_species = 2\nmax_mutations = 0", "");
+    let mut manager = run.manager("manager.log");
+    let creds = run.run_dir().join("credentials/worker");
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !creds.join("worker.key").exists() {
+        assert!(Instant::now() < deadline, "the manager made no credentials");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let log = run.dir.path().join("container-worker.log");
+    let f = std::fs::File::create(&log).unwrap();
+    let mut worker = Proc {
+        child: std::process::Command::new(root.join("launch/container-worker"))
+            .env("PEDIGREE_IMAGE_BIN", &bin)
+            .env("PEDIGREE_RUN", &run.name)
+            .env("PEDIGREE_CONNECT", format!("tls/127.0.0.1:{}", run.port))
+            .env("PEDIGREE_CREDENTIALS", &creds)
+            .env("PEDIGREE_WORKER_ID", "pod.example-0")
+            .env("PEDIGREE_WORKERS_DIR", tmp.path().join("work"))
+            .stdin(std::process::Stdio::null())
+            .stdout(f.try_clone().unwrap())
+            .stderr(f)
+            .spawn()
+            .unwrap(),
+        log,
+    };
+    assert!(
+        worker.wait("container-worker").success(),
+        "{}",
+        read(&worker.log)
+    );
+    assert!(
+        manager.wait("the manager").success(),
+        "{}",
+        read(&manager.log)
+    );
+    let s = run.status().unwrap();
+    assert_eq!(s["complete"], true, "{s:#}");
+    assert!(
+        jobs(&s).iter().all(|j| j["worker"] == "pod-example-0"),
+        "{s:#}"
+    );
+}
+
+#[test]
+fn the_kubernetes_example_is_valid_against_the_schemas_of_its_objects() {
+    let root = checkout();
+    let manifest = root.join("launch/k8s/workers.yaml");
+    let validate = root.join(".venv/bin/kubernetes-validate");
+    assert!(
+        validate.exists(),
+        "{} is missing: ./launch/setup installs kubernetes-validate into .venv",
+        validate.display()
+    );
+    // The oldest Kubernetes it is for (backoffLimitPerIndex) and the newest
+    // the validator knows.
+    for version in ["1.29.0", "1.37.0"] {
+        let out = std::process::Command::new(&validate)
+            .args(["--strict", "-k", version])
+            .arg(&manifest)
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout).into_owned()
+            + &String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "Kubernetes {version}: {text}");
+        assert_eq!(text.matches("passed").count(), 3, "{text}");
+    }
+    // The validator itself refuses a field the schema lacks.
+    let tmp = tempfile::tempdir().unwrap();
+    let bad = tmp.path().join("bad.yaml");
+    std::fs::write(
+        &bad,
+        read(&manifest).replace("completionMode:", "completionMod:"),
+    )
+    .unwrap();
+    let out = std::process::Command::new(&validate)
+        .arg("--strict")
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert!(!out.status.success(), "a misspelt field passed");
+    // Every variable the pods set is one the entry point reads.
+    let entry = read(&root.join("launch/container-worker"));
+    for l in read(&manifest).lines() {
+        if let Some(name) = l.trim().strip_prefix("- name: PEDIGREE_") {
+            assert!(
+                entry.contains(&format!("PEDIGREE_{name}")),
+                "PEDIGREE_{name}"
+            );
+        }
+    }
+}
