@@ -77,7 +77,12 @@ pub fn run(cfg: &EvolveConfig, opts: &EvolveOptions, stop: Arc<AtomicBool>) -> R
         run: cfg.name.clone(),
         connect,
         credentials: credentials.clone(),
-        zenoh_config: cfg.control.zenoh_config.clone(),
+        // Absolute: a Slurm task starts in the run folder, not here.
+        zenoh_config: cfg
+            .control
+            .zenoh_config
+            .as_ref()
+            .map(|z| std::path::absolute(z).unwrap_or_else(|_| z.clone())),
         dir: id.as_ref().map(|id| dir.join("workers").join(id)),
         id,
         max_jobs: None,
