@@ -42,6 +42,22 @@ fn evolve_on(run: &Run, cluster: &slurm::Cluster, log: &str) -> Proc {
     )
 }
 
+/// A one-node Slurm cluster, a tiny evolution of `species` species with
+/// `iterations` per job under `pedigree evolve --slurm`, and its array job.
+fn on_slurm(
+    name: &str,
+    port: u16,
+    iterations: u64,
+    species: usize,
+) -> (slurm::Cluster, Run, Proc, String) {
+    let cluster = slurm::Cluster::start();
+    let limits = format!("max_species = {species}\nmax_mutations = 0");
+    let run = Run::new(name, port, iterations, &limits, "");
+    let evolve = evolve_on(&run, &cluster, "evolve.log");
+    let job = slurm_job(&run);
+    (cluster, run, evolve, job)
+}
+
 /// Processes whose command line names `needle` (a run's unique folder).
 fn processes_naming(needle: &Path) -> Vec<String> {
     let needle = needle.to_string_lossy().into_owned();
@@ -61,16 +77,7 @@ fn processes_naming(needle: &Path) -> Vec<String> {
 #[test]
 fn a_tiny_evolution_completes_with_workers_placed_by_slurm() {
     let _g = serial();
-    let cluster = slurm::Cluster::start();
-    let run = Run::new(
-        "slurmrun",
-        17601,
-        3,
-        "max_species = 3\nmax_mutations = 0",
-        "",
-    );
-    let mut evolve = evolve_on(&run, &cluster, "evolve.log");
-    let job = slurm_job(&run);
+    let (cluster, run, mut evolve, job) = on_slurm("slurmrun", 17601, 3, 3);
     // While it runs, `pedigree status` shows Slurm's tasks beside the workers.
     let status_text = || {
         let out = pedigree()
@@ -126,24 +133,10 @@ fn a_tiny_evolution_completes_with_workers_placed_by_slurm() {
 #[test]
 fn scancel_of_one_task_mid_job_requeues_its_job_and_the_run_completes() {
     let _g = serial();
-    let cluster = slurm::Cluster::start();
-    let run = Run::new(
-        "slurmkill",
-        17602,
-        300,
-        "max_species = 2\nmax_mutations = 0",
-        "",
-    );
-    let mut evolve = evolve_on(&run, &cluster, "evolve.log");
-    let job = slurm_job(&run);
+    let (cluster, run, mut evolve, job) = on_slurm("slurmkill", 17602, 300, 2);
     let victim = format!("slurm-{job}_0");
     let leased = run.wait_for_lease(&victim);
-    // Well into the job: a progress message has arrived.
-    run.wait_for("progress from the victim", |s| {
-        jobs(s)
-            .iter()
-            .any(|j| j["id"] == leased && j["state"] == "leased")
-    });
+    // Into the job (its 300 iterations take longer than this).
     std::thread::sleep(Duration::from_secs(2));
     let out = cluster
         .command("scancel")
@@ -169,16 +162,7 @@ fn scancel_of_one_task_mid_job_requeues_its_job_and_the_run_completes() {
 #[test]
 fn cancelling_the_run_leaves_no_slurm_job_and_no_process_behind() {
     let _g = serial();
-    let cluster = slurm::Cluster::start();
-    let run = Run::new(
-        "slurmstop",
-        17603,
-        400,
-        "max_species = 3\nmax_mutations = 0",
-        "",
-    );
-    let mut evolve = evolve_on(&run, &cluster, "evolve.log");
-    let job = slurm_job(&run);
+    let (cluster, run, mut evolve, job) = on_slurm("slurmstop", 17603, 400, 3);
     run.wait_for_lease(&format!("slurm-{job}_0"));
     run.wait_for_lease(&format!("slurm-{job}_1"));
     std::thread::sleep(Duration::from_secs(1));
@@ -201,18 +185,9 @@ fn cancelling_the_run_leaves_no_slurm_job_and_no_process_behind() {
 
 /// A `pedigree` process in namespace `ns`, logging to the run's `log`.
 fn spawn_in(hosts: &netns::Hosts, ns: &str, args: &[&str], log: &Path) -> Proc {
-    let f = std::fs::File::create(log).unwrap();
-    let child = hosts
-        .command(ns, Path::new(env!("CARGO_BIN_EXE_pedigree")))
-        .args(args)
-        .stdout(f.try_clone().unwrap())
-        .stderr(f)
-        .spawn()
-        .unwrap();
-    Proc {
-        child,
-        log: log.to_path_buf(),
-    }
+    let mut cmd = hosts.command(ns, Path::new(env!("CARGO_BIN_EXE_pedigree")));
+    cmd.args(args);
+    spawn_command(cmd, log)
 }
 
 /// The run's manager on its own host, listening on every address.
@@ -237,12 +212,7 @@ fn manager_host(run: &Run, hosts: &netns::Hosts) -> Proc {
 /// Worker `h<i>` on host `i`, dialling the manager's address on its link
 /// with the run's credentials (waited for: the manager makes them).
 fn worker_host(run: &Run, hosts: &netns::Hosts, i: usize) -> Proc {
-    let creds = run.run_dir().join("credentials/worker");
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while !creds.join("worker.key").exists() {
-        assert!(Instant::now() < deadline, "the manager made no credentials");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let creds = run.worker_credentials();
     let id = format!("h{i}");
     let connect = format!("tls/{}:{}", hosts.manager_address(i), run.port);
     let dir = run.worker_dir(&id);
@@ -434,10 +404,7 @@ fn blob_transfer_between_hosts_is_measured() {
         );
         std::fs::write(&run.config, text).unwrap();
         let mut manager = manager_host(&run, &hosts);
-        let creds = run.run_dir().join("credentials/worker");
-        while !creds.join("worker.key").exists() {
-            std::thread::sleep(Duration::from_millis(50));
-        }
+        let creds = run.worker_credentials();
         let dir = run.worker_dir("b");
         let endpoint = format!("tls/{connect}:{}", run.port);
         let mut worker = spawn_in(
@@ -640,29 +607,17 @@ fn the_worker_image_recipes_share_one_build_step_that_builds_a_worker_which_serv
     // a run to completion.
     let run = Run::new("image", 17640, 3, "max_species = 2\nmax_mutations = 0", "");
     let mut manager = run.manager("manager.log");
-    let creds = run.run_dir().join("credentials/worker");
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while !creds.join("worker.key").exists() {
-        assert!(Instant::now() < deadline, "the manager made no credentials");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let creds = run.worker_credentials();
     let log = run.dir.path().join("container-worker.log");
-    let f = std::fs::File::create(&log).unwrap();
-    let mut worker = Proc {
-        child: std::process::Command::new(root.join("launch/container-worker"))
-            .env("PEDIGREE_IMAGE_BIN", &bin)
-            .env("PEDIGREE_RUN", &run.name)
-            .env("PEDIGREE_CONNECT", format!("tls/127.0.0.1:{}", run.port))
-            .env("PEDIGREE_CREDENTIALS", &creds)
-            .env("PEDIGREE_WORKER_ID", "pod.example-0")
-            .env("PEDIGREE_WORKERS_DIR", tmp.path().join("work"))
-            .stdin(std::process::Stdio::null())
-            .stdout(f.try_clone().unwrap())
-            .stderr(f)
-            .spawn()
-            .unwrap(),
-        log,
-    };
+    let mut entry = std::process::Command::new(root.join("launch/container-worker"));
+    entry
+        .env("PEDIGREE_IMAGE_BIN", &bin)
+        .env("PEDIGREE_RUN", &run.name)
+        .env("PEDIGREE_CONNECT", format!("tls/127.0.0.1:{}", run.port))
+        .env("PEDIGREE_CREDENTIALS", &creds)
+        .env("PEDIGREE_WORKER_ID", "pod.example-0")
+        .env("PEDIGREE_WORKERS_DIR", tmp.path().join("work"));
+    let mut worker = spawn_command(entry, &log);
     assert!(
         worker.wait("container-worker").success(),
         "{}",

@@ -55,10 +55,17 @@ pub fn read(p: &Path) -> String {
     std::fs::read_to_string(p).unwrap_or_default()
 }
 
+/// `pedigree ARGS`, logging to `log`.
 pub fn spawn(args: &[&str], log: &Path) -> Proc {
+    let mut cmd = pedigree();
+    cmd.args(args);
+    spawn_command(cmd, log)
+}
+
+/// `cmd` with stdin closed and its output in `log`, killed when dropped.
+pub fn spawn_command(mut cmd: std::process::Command, log: &Path) -> Proc {
     let f = std::fs::File::create(log).unwrap();
-    let child = pedigree()
-        .args(args)
+    let child = cmd
         .stdin(Stdio::null())
         .stdout(f.try_clone().unwrap())
         .stderr(f)
@@ -169,15 +176,22 @@ minibatches = 2
         )
     }
 
-    /// A worker with the run's credentials (made by the manager as it
-    /// starts: waited for).
-    pub fn worker(&self, id: &str, extra: &[&str]) -> Proc {
-        let endpoint = format!("tls/127.0.0.1:{}", self.port);
+    /// The run's worker credentials, once the manager has made them
+    /// (waited for: it makes them as it starts).
+    pub fn worker_credentials(&self) -> PathBuf {
         let creds = self.run_dir().join("credentials/worker");
         let deadline = Instant::now() + Duration::from_secs(30);
-        while !creds.join("worker.key").exists() && Instant::now() < deadline {
+        while !creds.join("worker.key").exists() {
+            assert!(Instant::now() < deadline, "the manager made no credentials");
             std::thread::sleep(Duration::from_millis(50));
         }
+        creds
+    }
+
+    /// A worker with the run's credentials.
+    pub fn worker(&self, id: &str, extra: &[&str]) -> Proc {
+        let endpoint = format!("tls/127.0.0.1:{}", self.port);
+        let creds = self.worker_credentials();
         let own = [
             "--credentials",
             creds.to_str().unwrap(),
@@ -221,19 +235,9 @@ minibatches = 2
             out.to_str().unwrap(),
         ];
         args.extend_from_slice(extra);
-        let f = std::fs::File::create(self.dir.path().join(log)).unwrap();
-        let child = pedigree()
-            .args(&args)
-            .envs(envs.iter().copied())
-            .stdin(Stdio::null())
-            .stdout(f.try_clone().unwrap())
-            .stderr(f)
-            .spawn()
-            .unwrap();
-        Proc {
-            child,
-            log: self.dir.path().join(log),
-        }
+        let mut cmd = pedigree();
+        cmd.args(&args).envs(envs.iter().copied());
+        spawn_command(cmd, &self.dir.path().join(log))
     }
 
     pub fn worker_dir(&self, id: &str) -> PathBuf {
