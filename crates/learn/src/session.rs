@@ -211,7 +211,9 @@ impl<E: VecEnvironment + Curricula> Session<E> {
         let ckpt_dir = folder.checkpoints();
         let runner = &mut self.runner;
         std::fs::create_dir_all(run_dir).map_err(|e| LearnError::io(run_dir, e))?;
-        let text = toml::to_string_pretty(cfg)
+        // Paths as the run used them, but absolute: the copy is read from
+        // anywhere (`pedigree eval --env runs/<job>/config.toml`).
+        let text = toml::to_string_pretty(&cfg.with_absolute_paths())
             .map_err(|e| LearnError::Invalid(format!("job config does not serialise: {e}")))?;
         checkpoint::write_atomic(&folder.config(), text.as_bytes())?;
         let resumed_at = self.plan.resume_from.as_ref().map(|_| runner.iteration());

@@ -492,6 +492,28 @@ impl TrainConfig {
         Ok(cfg)
     }
 
+    /// This config with its file paths (URDF, expert and warm-start
+    /// checkpoints) made absolute, taken from the working directory: what
+    /// a run folder keeps, so its `config.toml` works from anywhere.
+    pub fn with_absolute_paths(&self) -> TrainConfig {
+        let absolute = |p: &mut PathBuf| {
+            if let Ok(a) = std::path::absolute(&*p) {
+                *p = a;
+            }
+        };
+        let mut cfg = self.clone();
+        if let Some(urdf) = &mut cfg.env.robot.urdf {
+            absolute(urdf);
+        }
+        let refs = cfg.experts.iter_mut().map(|e| &mut e.checkpoint);
+        for r in refs.chain(cfg.init_from.as_mut()) {
+            if let CheckpointRef::Path(p) = r {
+                absolute(p);
+            }
+        }
+        cfg
+    }
+
     /// Parses and validates TOML; `origin` names it in errors.
     pub fn from_toml_str(text: &str, origin: impl AsRef<Path>) -> Result<TrainConfig, ConfigError> {
         let origin = origin.as_ref();
@@ -688,6 +710,29 @@ impl TrainConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_run_folders_copy_names_its_files_absolutely() {
+        let mut cfg = TrainConfig::default();
+        cfg.env.robot.urdf = Some("configs/jobs/../../robots/a1.urdf".into());
+        cfg.init_from = Some(CheckpointRef::Path("runs/p/latest.json".into()));
+        cfg.experts.push(crate::ExpertConfig {
+            checkpoint: CheckpointRef::Blob { blob: "ab".into() },
+            terrains: vec![0],
+        });
+        let abs = cfg.with_absolute_paths();
+        let cwd = std::env::current_dir().unwrap();
+        assert_eq!(
+            abs.env.robot.urdf.unwrap(),
+            cwd.join("configs/jobs/../../robots/a1.urdf")
+        );
+        assert_eq!(
+            abs.init_from,
+            Some(CheckpointRef::Path(cwd.join("runs/p/latest.json")))
+        );
+        // A blob is no path: left as it is.
+        assert_eq!(abs.experts, cfg.experts);
+    }
 
     #[test]
     fn schedules_give_their_weights() {
