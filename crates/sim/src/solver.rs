@@ -7,8 +7,16 @@
 //! robot holds its default pose for [`CHECK_SECONDS`] on flat ground. The
 //! embedded pup is not checked (8, measured and tested), so its envs start
 //! as fast as before.
+//!
+//! A choice is made once per process (a memo) and kept on disk between
+//! processes (`$PEDIGREE_CACHE_DIR`, else `$XDG_CACHE_HOME/pedigree`, else
+//! `~/.cache/pedigree`), keyed by the robot's config, its URDF folder's
+//! files and this binary: every sim actor of a job used to run the 1–4 s
+//! check itself.
 
 use std::collections::HashMap;
+use std::hash::{Hash, Hasher};
+use std::path::{Path, PathBuf};
 use std::sync::{Mutex, OnceLock};
 
 use pedigree_proto::{EnvConfig, PgsIterations};
@@ -56,7 +64,7 @@ pub fn resolve(cfg: &EnvConfig) -> Result<(EnvConfig, Option<SolverChoice>), Sim
     let choice = match known {
         Some(c) => c,
         None => {
-            let c = choose(cfg)?;
+            let (c, cached) = choice_on_disk(cfg, cache_dir().as_deref(), || choose(cfg))?;
             let robot = cfg
                 .robot
                 .urdf
@@ -64,8 +72,12 @@ pub fn resolve(cfg: &EnvConfig) -> Result<(EnvConfig, Option<SolverChoice>), Sim
                 .and_then(|p| p.file_name())
                 .map(|n| n.to_string_lossy().into_owned())
                 .unwrap_or_default();
+            let source = match cached {
+                Some(path) => format!("checked before, kept in {}", path.display()),
+                None => "set `[physics] pgs_iterations` to skip this check".into(),
+            };
             eprintln!(
-                "physics: pgs_iterations \"auto\" is {} for {robot}: {} (set `[physics] pgs_iterations` to skip this check)",
+                "physics: pgs_iterations \"auto\" is {} for {robot}: {} ({source})",
                 c.pgs_iterations, c.why
             );
             memo().lock().expect("memo lock").insert(key, c.clone());
@@ -96,6 +108,104 @@ fn check_config(cfg: &EnvConfig) -> EnvConfig {
 fn memo_key(cfg: &EnvConfig) -> String {
     let c = check_config(cfg);
     format!("{:?}|{:?}|{:?}", c.robot, c.physics, c.task)
+}
+
+/// Where choices are kept between processes, if anywhere.
+fn cache_dir() -> Option<PathBuf> {
+    let var = |name: &str| std::env::var_os(name).filter(|v| !v.is_empty());
+    var("PEDIGREE_CACHE_DIR")
+        .map(PathBuf::from)
+        .or_else(|| var("XDG_CACHE_HOME").map(|d| PathBuf::from(d).join("pedigree")))
+        .or_else(|| var("HOME").map(|d| PathBuf::from(d).join(".cache").join("pedigree")))
+}
+
+/// The disk key: the memo key, every file of the URDF's folder (path,
+/// size, modification time: its meshes live there) and this binary's
+/// (a rebuilt physics decides again).
+fn disk_key(cfg: &EnvConfig) -> u64 {
+    let mut h = std::hash::DefaultHasher::new();
+    memo_key(cfg).hash(&mut h);
+    let mut stamp = |p: &Path| {
+        if let Ok(m) = std::fs::metadata(p) {
+            p.hash(&mut h);
+            m.len().hash(&mut h);
+            m.modified().ok().hash(&mut h);
+        }
+    };
+    if let Ok(exe) = std::env::current_exe() {
+        stamp(&exe);
+    }
+    if let Some(folder) = cfg.robot.urdf.as_deref().and_then(Path::parent) {
+        let mut files = Vec::new();
+        let mut todo = vec![(folder.to_path_buf(), 0)];
+        // A robot's folder, not a disk: a few levels, a few thousand files.
+        while let Some((dir, depth)) = todo.pop() {
+            let Ok(entries) = std::fs::read_dir(&dir) else {
+                continue;
+            };
+            for e in entries.flatten().take(4096) {
+                let p = e.path();
+                match e.file_type() {
+                    Ok(t) if t.is_dir() && depth < 4 => todo.push((p, depth + 1)),
+                    Ok(t) if t.is_file() => files.push(p),
+                    _ => {}
+                }
+            }
+        }
+        files.sort();
+        for f in files.iter().take(4096) {
+            stamp(f);
+        }
+    }
+    h.finish()
+}
+
+/// `cfg`'s choice from the cache in `dir` (and the file it came from), or
+/// `compute`d and kept there. A cache that cannot be read or written is
+/// passed over: it only saves time.
+fn choice_on_disk(
+    cfg: &EnvConfig,
+    dir: Option<&Path>,
+    compute: impl FnOnce() -> Result<SolverChoice, SimError>,
+) -> Result<(SolverChoice, Option<PathBuf>), SimError> {
+    let file = dir.map(|d| d.join(format!("solver-{:016x}.txt", disk_key(cfg))));
+    if let Some(f) = &file {
+        if let Some(c) = std::fs::read_to_string(f)
+            .ok()
+            .as_deref()
+            .and_then(parse_kept)
+        {
+            return Ok((c, file));
+        }
+    }
+    let c = compute()?;
+    if let Some(f) = &file {
+        let tmp = f.with_extension(format!("tmp{}", std::process::id()));
+        let text = format!("{}\n{}\n", c.pgs_iterations, c.why);
+        let kept = f
+            .parent()
+            .is_some_and(|d| std::fs::create_dir_all(d).is_ok())
+            && std::fs::write(&tmp, text).is_ok()
+            && std::fs::rename(&tmp, f).is_ok();
+        if !kept {
+            let _ = std::fs::remove_file(&tmp);
+        }
+    }
+    Ok((c, None))
+}
+
+/// A kept choice: its count (one of [`CANDIDATES`]) on the first line,
+/// the reason on the second.
+fn parse_kept(text: &str) -> Option<SolverChoice> {
+    let (count, why) = text.split_once('\n')?;
+    let pgs_iterations: u32 = count.trim().parse().ok()?;
+    let why = why.trim_end_matches('\n');
+    (CANDIDATES.contains(&pgs_iterations) && !why.is_empty() && !why.contains('\n')).then(|| {
+        SolverChoice {
+            pgs_iterations,
+            why: why.to_string(),
+        }
+    })
 }
 
 /// Tries [`CANDIDATES`] in order; the first that stands wins. When none
@@ -147,6 +257,51 @@ mod tests {
         let mut strict = cfg.clone();
         strict.task.min_link_height = 0.1;
         assert_ne!(memo_key(&cfg), memo_key(&strict));
+    }
+
+    #[test]
+    fn a_choice_is_kept_on_disk_and_checked_again_when_the_robot_changes() {
+        let robot = tempfile::tempdir().unwrap();
+        let cache = tempfile::tempdir().unwrap();
+        let urdf = robot.path().join("r.urdf");
+        std::fs::write(&urdf, "<robot/>").unwrap();
+        let mut cfg = EnvConfig::default();
+        cfg.robot.urdf = Some(urdf.clone());
+        let checks = std::cell::Cell::new(0);
+        let check = || {
+            checks.set(checks.get() + 1);
+            Ok(SolverChoice {
+                pgs_iterations: 16,
+                why: "at 8 it folds; at 16 it stands".into(),
+            })
+        };
+        let (first, from) = choice_on_disk(&cfg, Some(cache.path()), check).unwrap();
+        assert!(from.is_none());
+        let (again, from) = choice_on_disk(&cfg, Some(cache.path()), check).unwrap();
+        assert_eq!((again, checks.get()), (first.clone(), 1));
+        assert!(from.unwrap().starts_with(cache.path()));
+        // A mesh beside the URDF changes: checked again.
+        std::fs::create_dir(robot.path().join("meshes")).unwrap();
+        std::fs::write(robot.path().join("meshes/leg.stl"), "solid").unwrap();
+        choice_on_disk(&cfg, Some(cache.path()), check).unwrap();
+        assert_eq!(checks.get(), 2);
+        // No cache folder: checked every time, nothing fails.
+        choice_on_disk(&cfg, None, check).unwrap();
+        assert_eq!(checks.get(), 3);
+    }
+
+    #[test]
+    fn a_kept_choice_that_is_not_one_is_passed_over() {
+        assert_eq!(
+            parse_kept("16\nat 16 it stands\n"),
+            Some(SolverChoice {
+                pgs_iterations: 16,
+                why: "at 16 it stands".into()
+            })
+        );
+        for bad in ["", "16", "12\nwhy\n", "x\nwhy\n", "8\n\n", "8\na\nb\n"] {
+            assert_eq!(parse_kept(bad), None, "{bad:?}");
+        }
     }
 
     #[test]
