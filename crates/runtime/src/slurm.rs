@@ -185,9 +185,18 @@ pub fn submit(
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0.0, |d| d.as_secs_f64()),
     };
-    let mut all = submissions(run_dir)?;
-    all.push(submission.clone());
-    write_submissions(run_dir, &all)?;
+    // Unrecorded, the array could not be followed or cancelled: cancel it.
+    let recorded = submissions(run_dir).and_then(|mut all| {
+        all.push(submission.clone());
+        write_submissions(run_dir, &all)
+    });
+    if let Err(e) = recorded {
+        let _ = cancel(&submission.job_id);
+        return Err(e.context(format!(
+            "recording Slurm job {} (cancelled it)",
+            submission.job_id
+        )));
+    }
     Ok(submission)
 }
 
