@@ -684,3 +684,56 @@ fn the_kubernetes_example_is_valid_against_the_schemas_of_its_objects() {
         }
     }
 }
+
+#[test]
+fn workers_submitted_by_hand_from_the_batch_script_template_complete_a_run() {
+    let _g = serial();
+    let cluster = slurm::Cluster::start();
+    let run = Run::new(
+        "slurmhand",
+        17604,
+        3,
+        "max_species = 2\nmax_mutations = 0",
+        "",
+    );
+    let mut manager = run.manager("manager.log");
+    let creds = run.worker_credentials();
+    let out = cluster
+        .command("sbatch")
+        .arg("--parsable")
+        .arg("--array=0-1")
+        .arg("--cpus-per-task=1")
+        .arg(format!(
+            "--output={}/hand-%A_%a.log",
+            run.dir.path().display()
+        ))
+        .arg(checkout().join("launch/slurm-worker.sbatch"))
+        .args(["--run", &run.name, "--connect"])
+        .arg(format!("tls/127.0.0.1:{}", run.port))
+        .arg("--credentials")
+        .arg(&creds)
+        .env("PEDIGREE_BIN", env!("CARGO_BIN_EXE_pedigree"))
+        .env("PEDIGREE_WORKERS_DIR", run.dir.path().join("workers"))
+        .current_dir(run.dir.path())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "sbatch: {out:?}");
+    let job = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    assert!(
+        manager.wait("the manager").success(),
+        "{}\n{}",
+        read(&manager.log),
+        cluster.logs()
+    );
+    let s = run.status().unwrap();
+    assert_eq!(s["complete"], true, "{s:#}");
+    for j in jobs(&s) {
+        let w = j["worker"].as_str().unwrap_or_default();
+        assert!(w.starts_with(&format!("slurm-{job}_")), "{j}");
+    }
+    // Each task kept its folder where PEDIGREE_WORKERS_DIR said.
+    assert!(run
+        .worker_dir(&format!("slurm-{job}_0"))
+        .join("cache")
+        .exists());
+}
