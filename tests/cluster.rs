@@ -14,18 +14,14 @@ use std::time::{Duration, Instant};
 
 use common::evolution::*;
 use common::pedigree;
-use serde_json::Value;
 
 /// The array job `pedigree evolve --slurm` recorded for the run.
 fn slurm_job(run: &Run) -> String {
-    let path = run.run_dir().join("slurm").join("jobs.json");
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
-        if let Ok(text) = std::fs::read_to_string(&path) {
-            let v: Value = serde_json::from_str(&text).unwrap();
-            if let Some(id) = v.as_array().and_then(|a| a.last()) {
-                return id["job_id"].as_str().unwrap().to_string();
-            }
+        let recorded = pedigree_runtime::slurm::submissions(&run.run_dir());
+        if let Some(s) = recorded.ok().and_then(|mut all| all.pop()) {
+            return s.job_id;
         }
         assert!(Instant::now() < deadline, "no Slurm submission recorded");
         std::thread::sleep(Duration::from_millis(100));
@@ -337,20 +333,7 @@ fn a_cut_link_ends_the_lease_requeues_the_job_and_the_late_result_is_refused() {
     );
     assert!(w1.wait("h1").success(), "{}", read(&w1.log));
     w0.wait("h0");
-    let log = read(&w0.log);
-    assert!(
-        log.contains("refused") && (log.contains("stale") || log.contains("not leased")),
-        "{log}"
-    );
-    let s = run.status().unwrap();
-    assert_eq!(s["complete"], true, "{s:#}");
-    assert_eq!(
-        species(&s).len(),
-        2,
-        "the late result made no species: {s:#}"
-    );
-    let j = jobs(&s).iter().find(|j| j["id"] == victim).unwrap();
-    assert_eq!(j["worker"], "h1", "{j:#}");
+    run.assert_late_result_refused(&w0, victim, "h1");
 }
 
 /// The checkpoint bundles (≥ 0.1 MB) a worker's log says it moved: (MB,

@@ -524,20 +524,7 @@ fn a_worker_frozen_past_its_lease_has_its_late_result_refused() {
         read(&manager.log)
     );
     assert!(w1.wait("w1").success(), "{}", read(&w1.log));
-    let log = read(&w0.log);
-    assert!(
-        log.contains("refused") && (log.contains("stale") || log.contains("not leased")),
-        "{log}"
-    );
-    let s = run.status().unwrap();
-    assert_eq!(s["complete"], true, "{s:#}");
-    assert_eq!(
-        species(&s).len(),
-        2,
-        "the late result made no species: {s:#}"
-    );
-    let j = jobs(&s).iter().find(|j| j["id"] == victim).unwrap();
-    assert_eq!(j["worker"], "w1", "{j:#}");
+    run.assert_late_result_refused(&w0, victim, "w1");
 }
 
 /// A size-limited tmpfs mounted for one test, unmounted when dropped.

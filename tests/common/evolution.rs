@@ -301,6 +301,28 @@ impl Run {
     }
 }
 
+impl Run {
+    /// After a two-species run in which `late`'s lease of job `victim`
+    /// ended: its late result was refused, made no species, and `winner`
+    /// did the job.
+    pub fn assert_late_result_refused(&self, late: &Proc, victim: i64, winner: &str) {
+        let log = read(&late.log);
+        assert!(
+            log.contains("refused") && (log.contains("stale") || log.contains("not leased")),
+            "{log}"
+        );
+        let s = self.status().unwrap();
+        assert_eq!(s["complete"], true, "{s:#}");
+        assert_eq!(
+            species(&s).len(),
+            2,
+            "the late result made no species: {s:#}"
+        );
+        let j = jobs(&s).iter().find(|j| j["id"] == victim).unwrap();
+        assert_eq!(j["worker"], winner, "{j:#}");
+    }
+}
+
 /// Every species scored on every active terrain.
 pub fn matrix_complete(s: &Value) -> bool {
     let active: Vec<String> = s["terrains"]

@@ -13,14 +13,10 @@ pub struct Cluster {
     daemons: Vec<(&'static str, Child)>,
 }
 
+/// The short host name slurmd registers as.
 fn host() -> String {
-    std::fs::read_to_string("/proc/sys/kernel/hostname")
-        .unwrap()
-        .trim()
-        .split('.')
-        .next()
-        .unwrap()
-        .to_string()
+    let name = pedigree_runtime::control::host_name();
+    name.split('.').next().unwrap_or(&name).to_string()
 }
 
 fn need(program: &str) -> PathBuf {
