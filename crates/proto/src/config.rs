@@ -181,8 +181,9 @@ pub struct RobotConfig {
     pub velocity_limits: BTreeMap<String, f32>,
     /// Enforce the velocity limits: at every physics step a joint at or
     /// past its limit gets no torque that would speed it up further
-    /// (braking keeps the full effort). Off by default, as in legged_gym:
-    /// the pup's calibrated gaits swing joints past its URDF's 20 rad/s.
+    /// (braking keeps the full effort), and after the step one still over
+    /// it is slowed to it. Off by default, as in legged_gym: the pup's
+    /// calibrated gaits swing joints past its URDF's 20 rad/s.
     pub enforce_velocity_limits: bool,
     /// How meshes in `<collision>` elements become collision shapes (STL,
     /// OBJ and Collada files, relative to the URDF; `scale` honoured).

@@ -544,7 +544,9 @@ impl PupEnv {
         let mut quarantined = false;
         for k in 0..self.cfg.physics.decimation {
             // A light shin reaches 40 rad/s within one policy step, so the
-            // velocity limits are checked at every physics step.
+            // velocity limits are checked at every physics step: no torque
+            // that would speed a joint past its limit, and after the step
+            // (below) what contacts and gravity added is taken off again.
             if k > 0 && self.velocity_limited {
                 self.robot
                     .read_joints(&self.world, &mut self.state.q, &mut self.state.qd);
@@ -557,6 +559,12 @@ impl PupEnv {
             if !self.world.quarantine().is_empty() {
                 quarantined = true;
                 break;
+            }
+            if self.velocity_limited {
+                self.robot.clamp_joint_speeds(
+                    &mut self.world,
+                    self.model.joints.iter().map(|j| j.velocity),
+                );
             }
         }
         self.read_state();

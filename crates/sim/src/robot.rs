@@ -751,6 +751,48 @@ enum JointHandleKind {
     Multibody(MultibodyJointHandle),
 }
 
+/// Slows joint `j` to `limit` rad/s if it is faster; whether it was.
+fn clamp_joint_speed(world: &mut PhysicsWorld, j: &ActuatedJoint, limit: f32) -> bool {
+    match j.handle {
+        JointHandleKind::Impulse(_) => {
+            let (b1, b2) = (&world.bodies[j.body1], &world.bodies[j.body2]);
+            let axis = *b1.rotation() * j.frame1.rotation * Vector::X;
+            let qd = (b2.angvel() - b1.angvel()).dot(axis);
+            let excess = qd - qd.clamp(-limit, limit);
+            if excess == 0.0 {
+                return false;
+            }
+            // The impulse J about `axis` changes the relative speed by
+            // J·(a·I₁⁻¹a + a·I₂⁻¹a); solve that for the excess.
+            let w1 = b1.mass_properties().effective_world_inv_inertia * axis;
+            let w2 = b2.mass_properties().effective_world_inv_inertia * axis;
+            let k = axis.dot(w1) + axis.dot(w2);
+            // Two bodies with locked rotations have no inverse inertia
+            // about the axis: nothing can slow them, so nothing is done.
+            if !k.is_finite() || k <= 0.0 {
+                return false;
+            }
+            let impulse = axis * (excess / k);
+            world.bodies[j.body1].apply_torque_impulse(impulse, false);
+            world.bodies[j.body2].apply_torque_impulse(-impulse, false);
+            true
+        }
+        JointHandleKind::Multibody(h) => {
+            let Some((mb, link_id)) = world.multibody_joints.get_mut(h) else {
+                return false;
+            };
+            let Some(dof) = mb.link(link_id).map(|l| l.assembly_id()) else {
+                return false;
+            };
+            let mut velocities = mb.generalized_velocity_mut();
+            let qd = velocities[dof];
+            let clamped = qd.clamp(-limit, limit);
+            velocities[dof] = clamped;
+            clamped != qd
+        }
+    }
+}
+
 /// The joint whose motor drives an actuated joint, in either formulation.
 fn motor_mut(world: &mut PhysicsWorld, handle: JointHandleKind) -> Option<&mut GenericJoint> {
     match handle {
@@ -846,6 +888,34 @@ impl RobotHandles {
                 data.set_motor_max_force(JointAxis::AngX, max);
             }
         }
+    }
+
+    /// Brings every actuated joint faster than its limit (rad/s; `None`:
+    /// none) back to the limit, and returns how many it slowed. An impulse
+    /// joint gets an equal and opposite angular impulse about its axis on its
+    /// two bodies, which keeps their angular momentum; a multibody joint has
+    /// its coordinate's velocity set. Slowing a joint moves its neighbours'
+    /// relative speeds a little, so the sweep is repeated (at most three
+    /// times) until none is over.
+    pub fn clamp_joint_speeds(
+        &self,
+        world: &mut PhysicsWorld,
+        limits: impl Iterator<Item = Option<f32>> + Clone,
+    ) -> usize {
+        let mut slowed = 0;
+        for _ in 0..3 {
+            let mut over = 0;
+            for (j, limit) in self.joints.iter().zip(limits.clone()) {
+                if let Some(v) = limit {
+                    over += usize::from(clamp_joint_speed(world, j, v));
+                }
+            }
+            slowed += over;
+            if over == 0 {
+                break;
+            }
+        }
+        slowed
     }
 
     /// Sets the most torque each actuated joint's motor may apply (N·m).

@@ -412,10 +412,12 @@ fn penalised_links_on_the_ground_cost_link_contact_per_second_each() {
     }
 }
 
-/// The mean joint speed (rad/s) of the pup's env 0 over 30 policy steps of
-/// alternating full actions, with every joint's velocity limit `limit`.
-fn mean_joint_speed(limit: Option<f32>) -> f32 {
+/// The mean and the largest joint speed (rad/s) of the pup's env 0 over 30
+/// policy steps of alternating full actions, with every joint's velocity
+/// limit `limit`, under joint model `model`.
+fn joint_speeds(model: JointModel, limit: Option<f32>) -> (f32, f32) {
     let mut cfg = config(&["flat:0"], 1);
+    cfg.physics.joint_model = model;
     if let Some(v) = limit {
         cfg.robot.enforce_velocity_limits = true;
         for leg in ["fl", "fr", "rl", "rr"] {
@@ -428,25 +430,44 @@ fn mean_joint_speed(limit: Option<f32>) -> f32 {
     }
     let mut env = pedigree_sim::VecEnv::new(cfg).unwrap();
     let mut obs = vec![0.0; env.obs_dim()];
-    let mut sum = 0.0f32;
+    let (mut sum, mut max) = (0.0f32, 0.0f32);
     for step in 0..30 {
         let a = if step % 6 < 3 { 4.0 } else { -4.0 };
         let e = env.env_mut(0);
         e.step(&[a; 12], &mut obs);
-        sum += e.joint_velocities().iter().map(|v| v.abs()).sum::<f32>();
+        for v in e.joint_velocities() {
+            sum += v.abs();
+            max = max.max(v.abs());
+        }
     }
-    sum / (30.0 * 12.0)
+    (sum / (30.0 * 12.0), max)
 }
 
 #[test]
 fn joints_past_their_velocity_limits_are_not_driven_faster() {
-    // Checked at every physics step, so a light shin still overshoots by
-    // what one 5 ms step of full torque adds; on average the limit holds
-    // the swing well below the unlimited one.
-    let free = mean_joint_speed(None);
-    let limited = mean_joint_speed(Some(3.0));
-    assert!(free > 10.0, "the swing is not fast enough to test: {free}");
-    assert!(limited < 0.6 * free, "{limited} rad/s vs {free} unlimited");
+    for model in [JointModel::Impulse, JointModel::Multibody] {
+        let (free, free_max) = joint_speeds(model, None);
+        let (limited, limited_max) = joint_speeds(model, Some(3.0));
+        assert!(
+            free > 10.0,
+            "{model:?}: the swing is too slow to test: {free}"
+        );
+        assert!(
+            free_max > 20.0,
+            "{model:?}: no joint past 20 rad/s: {free_max}"
+        );
+        // A hard limit: after every physics step no joint is faster than
+        // 3 rad/s (a hair over where slowing one joint nudged its neighbour
+        // in the last of the three sweeps).
+        assert!(
+            limited_max <= 3.0 * 1.01,
+            "{model:?}: {limited_max} rad/s at a 3 rad/s limit"
+        );
+        assert!(
+            limited < 0.3 * free,
+            "{model:?}: {limited} rad/s vs {free} unlimited"
+        );
+    }
     // Not enforced unless asked: the limits alone change nothing.
     let mut cfg = config(&["flat:0"], 1);
     cfg.robot.velocity_limits.insert("fl_calf".into(), 3.0);
