@@ -35,7 +35,8 @@ pub enum MeshCollision {
     #[default]
     ConvexHull,
     /// A convex decomposition (V-HACD): closer to a concave mesh, slower to
-    /// load and to collide.
+    /// collide, and slow to make, so made once per mesh and kept on disk
+    /// (`pedigree_sim::decomposition`).
     ConvexDecomposition,
     /// Its oriented bounding box.
     Box,

@@ -6,6 +6,8 @@
 //! the caller owns.
 
 pub mod curriculum;
+pub mod decomposition;
+pub mod disk_cache;
 pub mod env;
 pub mod error;
 pub mod ladder;

@@ -327,14 +327,27 @@ impl RobotModel {
             rigid_body_blueprint: RigidBodyBuilder::dynamic().can_sleep(false),
             mesh_converter: Some(match cfg.mesh_collision {
                 MeshCollision::ConvexHull => MeshConverter::ConvexHull,
-                MeshCollision::ConvexDecomposition => MeshConverter::ConvexDecomposition,
+                // Decomposed below, once per mesh (`decomposition`): the
+                // triangles are loaded as they are in the file, scaled.
+                MeshCollision::ConvexDecomposition => {
+                    MeshConverter::TriMeshWithFlags(TriMeshFlags::empty())
+                }
                 MeshCollision::Box => MeshConverter::Obb,
                 MeshCollision::TriMesh => MeshConverter::TriMesh,
             }),
             ..UrdfLoaderOptions::default()
         };
-        let (template, urdf) = UrdfRobot::from_str(text, options, mesh_dir)
+        let (mut template, urdf) = UrdfRobot::from_str(text, options, mesh_dir)
             .map_err(|e| urdf_err(format!("does not parse: {e:#}")))?;
+        if cfg.mesh_collision == MeshCollision::ConvexDecomposition {
+            for c in template.links.iter_mut().flat_map(|l| &mut l.colliders) {
+                if let Some(mesh) = c.collider.shape().as_trimesh() {
+                    let parts =
+                        crate::decomposition::convex_decomposition(mesh.vertices(), mesh.indices());
+                    c.collider.set_shape(parts);
+                }
+            }
+        }
 
         let mut is_child = vec![false; template.links.len()];
         for j in &template.joints {

@@ -21,6 +21,7 @@ use std::sync::{Mutex, OnceLock};
 
 use pedigree_proto::{EnvConfig, PgsIterations};
 
+use crate::disk_cache;
 use crate::error::SimError;
 use crate::stand::{stand_check, StandVerdict};
 
@@ -64,7 +65,7 @@ pub fn resolve(cfg: &EnvConfig) -> Result<(EnvConfig, Option<SolverChoice>), Sim
     let choice = match known {
         Some(c) => c,
         None => {
-            let (c, cached) = choice_on_disk(cfg, cache_dir().as_deref(), || choose(cfg))?;
+            let (c, cached) = choice_on_disk(cfg, disk_cache::dir().as_deref(), || choose(cfg))?;
             let robot = cfg
                 .robot
                 .urdf
@@ -110,31 +111,13 @@ fn memo_key(cfg: &EnvConfig) -> String {
     format!("{:?}|{:?}|{:?}", c.robot, c.physics, c.task)
 }
 
-/// Where choices are kept between processes, if anywhere.
-fn cache_dir() -> Option<PathBuf> {
-    let var = |name: &str| std::env::var_os(name).filter(|v| !v.is_empty());
-    var("PEDIGREE_CACHE_DIR")
-        .map(PathBuf::from)
-        .or_else(|| var("XDG_CACHE_HOME").map(|d| PathBuf::from(d).join("pedigree")))
-        .or_else(|| var("HOME").map(|d| PathBuf::from(d).join(".cache").join("pedigree")))
-}
-
 /// The disk key: the memo key, every file of the URDF's folder (path,
 /// size, modification time: its meshes live there) and this binary's
 /// (a rebuilt physics decides again).
 fn disk_key(cfg: &EnvConfig) -> u64 {
     let mut h = std::hash::DefaultHasher::new();
     memo_key(cfg).hash(&mut h);
-    let mut stamp = |p: &Path| {
-        if let Ok(m) = std::fs::metadata(p) {
-            p.hash(&mut h);
-            m.len().hash(&mut h);
-            m.modified().ok().hash(&mut h);
-        }
-    };
-    if let Ok(exe) = std::env::current_exe() {
-        stamp(&exe);
-    }
+    disk_cache::stamp_binary(&mut h);
     if let Some(folder) = cfg.robot.urdf.as_deref().and_then(Path::parent) {
         let mut files = Vec::new();
         let mut todo = vec![(folder.to_path_buf(), 0)];
@@ -154,7 +137,7 @@ fn disk_key(cfg: &EnvConfig) -> u64 {
         }
         files.sort();
         for f in files.iter().take(4096) {
-            stamp(f);
+            disk_cache::stamp(f, &mut h);
         }
     }
     h.finish()
@@ -180,16 +163,8 @@ fn choice_on_disk(
     }
     let c = compute()?;
     if let Some(f) = &file {
-        let tmp = f.with_extension(format!("tmp{}", std::process::id()));
         let text = format!("{}\n{}\n", c.pgs_iterations, c.why);
-        let kept = f
-            .parent()
-            .is_some_and(|d| std::fs::create_dir_all(d).is_ok())
-            && std::fs::write(&tmp, text).is_ok()
-            && std::fs::rename(&tmp, f).is_ok();
-        if !kept {
-            let _ = std::fs::remove_file(&tmp);
-        }
+        disk_cache::write_atomically(f, text.as_bytes());
     }
     Ok((c, None))
 }

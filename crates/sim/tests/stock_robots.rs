@@ -6,10 +6,11 @@
 
 use std::path::PathBuf;
 
-use pedigree_proto::{EnvConfig, PgsIterations};
+use pedigree_proto::{EnvConfig, JointModel, MeshCollision, PgsIterations};
 use pedigree_sim::solver;
 use pedigree_sim::stand::find_fix;
 use pedigree_sim::{stand_check, RobotModel, StandVerdict};
+use rapier3d::prelude::*;
 
 fn config(robot: &str) -> EnvConfig {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
@@ -118,4 +119,33 @@ fn an_a1_at_soft_gains_kneels_its_episodes_end_and_it_is_told_the_gains_that_hel
     );
     let (what, _) = find_fix(&cfg, 20.0).unwrap().expect("a fix");
     assert!(what.contains("kp = "), "{what}");
+}
+
+#[test]
+fn the_mini_cheetah_as_convex_decompositions_decomposes_each_mesh_file_once() {
+    let mut cfg = config("mini_cheetah");
+    cfg.robot.mesh_collision = MeshCollision::ConvexDecomposition;
+    let model = RobotModel::load(&cfg.robot, 1.0).unwrap();
+    let mut world = PhysicsWorld::new();
+    let robot = model.spawn(&mut world, JointModel::Impulse, Pose::IDENTITY);
+    let (shapes, toes): (Vec<&SharedShape>, Vec<&SharedShape>) = robot
+        .colliders
+        .iter()
+        .map(|&c| world.colliders[c].shared_shape())
+        .partition(|s| s.as_ball().is_none());
+    // The body, and an abduction link, a thigh and a shin per leg: 13
+    // meshes of 4 files, each file decomposed into convex parts once; the
+    // toes are spheres in the URDF.
+    assert_eq!((shapes.len(), toes.len()), (13, 4));
+    for s in &shapes {
+        let parts = s.as_compound().expect("a decomposition is a compound");
+        assert!(!parts.shapes().is_empty());
+    }
+    let mut distinct: Vec<&SharedShape> = Vec::new();
+    for s in &shapes {
+        if !distinct.iter().any(|d| std::sync::Arc::ptr_eq(&d.0, &s.0)) {
+            distinct.push(s);
+        }
+    }
+    assert_eq!(distinct.len(), 4, "one decomposition per mesh file");
 }
