@@ -30,7 +30,7 @@ const ROLES: &[&str] = &[
 const SHORT_LIVED: &[&str] = &["expert", "eval"];
 
 /// The run's generation limit.
-const MAX_GENERATIONS: u64 = 3;
+const MAX_GENERATIONS: u32 = 3;
 
 struct Soak {
     /// How long processes are killed.
@@ -53,69 +53,21 @@ struct Tally {
 
 fn config(dir: &Path, s: &Soak) -> PathBuf {
     let path = dir.join("chaos.toml");
-    std::fs::write(
-        &path,
-        format!(
-            r#"
-name = "chaos"
-seed = 3
-workers = 2
-[control]
-listen = "tls/127.0.0.1:{port}"
-[pool]
-master_threshold = 0.0
-candidates = 2
-mc_low = 0.0
-mc_high = 100.0
-max_active = 4
-[[pool.terrains]]
-kind = "flat"
-difficulty = 0.0
-[[pool.terrains]]
-kind = "rough"
-difficulty = 0.5
-[limits]
-max_generations = {generations}
-max_species = {species}
-max_mutations = 1
-[policy]
-specialists_on_new_terrains = false
-[evaluation]
-rungs = 2
-envs_per_rung = 1
-max_distance = 2.0
-[jobs]
-lease_s = 4
-progress_s = 0.5
-envs_per_sim = 4
-# Kills fail attempts; the run must still finish every job.
-max_attempts = 50
-[specialist]
-schedule = {{ kind = "constant", weight = 0.0 }}
-budget = {{ iterations = {it} }}
-[child]
-schedule = {{ kind = "exp", lambda = 0.9 }}
-budget = {{ iterations = {it} }}
-[job]
-threads = 1
-checkpoint_every = 50
-[job.env.task]
-episode_s = 1.0
-[job.policy]
-actor_hidden = [16]
-critic_hidden = [16]
-[job.ppo]
-steps_per_env = 4
-epochs = 1
-minibatches = 2
-"#,
-            port = s.port,
-            generations = MAX_GENERATIONS,
-            species = s.max_species,
-            it = s.iterations,
-        ),
-    )
-    .unwrap();
+    let limits = format!("max_species = {}\nmax_mutations = 1", s.max_species);
+    let tiny = common::evolution::Tiny {
+        name: "chaos",
+        seed: 3,
+        port: s.port,
+        iterations: s.iterations,
+        limits: &limits,
+        extra: "workers = 2",
+        max_generations: MAX_GENERATIONS,
+        lease_s: 4.0,
+        // Kills fail attempts; the run must still finish every job.
+        max_attempts: 50,
+        checkpoint_every: 50,
+    };
+    std::fs::write(&path, tiny.toml()).unwrap();
     path
 }
 
@@ -123,37 +75,15 @@ minibatches = 2
 /// one of its jobs), as (pid, role).
 fn processes(root: &Path) -> Vec<(i32, String)> {
     let root = root.display().to_string();
-    let mut out = Vec::new();
-    let me = std::process::id() as i32;
-    for e in std::fs::read_dir("/proc").unwrap().filter_map(|e| e.ok()) {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
-            continue;
-        };
-        if pid == me {
-            continue;
-        }
-        let Ok(raw) = std::fs::read(e.path().join("cmdline")) else {
-            continue;
-        };
-        let args: Vec<String> = raw
-            .split(|&b| b == 0)
-            .map(|a| String::from_utf8_lossy(a).into_owned())
-            .collect();
-        let ours = args
-            .iter()
-            .any(|a| a.contains(&root) || a.starts_with("chaos-j"));
-        let zombie = std::fs::read_to_string(e.path().join("stat"))
-            .ok()
-            .and_then(|s| {
-                s.rsplit_once(')')
-                    .map(|(_, r)| r.trim_start().starts_with('Z'))
-            })
-            .unwrap_or(true);
-        if ours && !zombie && args.len() > 1 {
-            out.push((pid, args[1].clone()));
-        }
-    }
-    out
+    common::live_processes(|args| {
+        args.len() > 1
+            && args
+                .iter()
+                .any(|a| a.contains(&root) || a.starts_with("chaos-j"))
+    })
+    .into_iter()
+    .map(|(pid, mut args)| (pid, args.swap_remove(1)))
+    .collect()
 }
 
 fn signal(pid: i32, sig: libc::c_int) {
@@ -362,7 +292,7 @@ fn soak(s: Soak) {
         .max()
         .unwrap_or(0);
     assert!(
-        species.len() == s.max_species || oldest == MAX_GENERATIONS,
+        species.len() == s.max_species || oldest == u64::from(MAX_GENERATIONS),
         "complete with {} species of at most generation {oldest}: {st:#}",
         species.len()
     );

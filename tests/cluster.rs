@@ -57,17 +57,10 @@ fn on_slurm(
 /// Processes whose command line names `needle` (a run's unique folder).
 fn processes_naming(needle: &Path) -> Vec<String> {
     let needle = needle.to_string_lossy().into_owned();
-    let mut found = Vec::new();
-    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
-        let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) else {
-            continue;
-        };
-        let text = String::from_utf8_lossy(&cmdline).replace('\0', " ");
-        if text.contains(&needle) {
-            found.push(format!("{}: {text}", entry.file_name().to_string_lossy()));
-        }
-    }
-    found
+    common::live_processes(|args| args.iter().any(|a| a.contains(&needle)))
+        .into_iter()
+        .map(|(pid, args)| format!("{pid}: {}", args.join(" ")))
+        .collect()
 }
 
 #[test]

@@ -84,18 +84,43 @@ pub struct Run {
     pub config: PathBuf,
 }
 
-impl Run {
-    /// A tiny evolution: two gen-0 terrains, tiny networks, a handful of
-    /// iterations; `extra` is TOML spliced into the top of the file.
-    pub fn new(name: &str, port: u16, iterations: u64, limits: &str, extra: &str) -> Run {
-        let dir = tempfile::tempdir().unwrap();
-        let config = dir.path().join(format!("{name}.toml"));
-        std::fs::write(
-            &config,
-            format!(
-                r#"
+/// The knobs of a tiny evolution that its tests turn; the rest (two gen-0
+/// terrains, 16-unit networks, 4 steps per env, 1 s episodes) is fixed.
+pub struct Tiny<'a> {
+    pub name: &'a str,
+    pub seed: u64,
+    pub port: u16,
+    /// Learner iterations a job.
+    pub iterations: u64,
+    /// TOML lines under `[limits]` (after `max_generations`).
+    pub limits: &'a str,
+    /// TOML spliced into the top of the file.
+    pub extra: &'a str,
+    pub max_generations: u32,
+    pub lease_s: f64,
+    pub max_attempts: u32,
+    pub checkpoint_every: u64,
+}
+
+impl Tiny<'_> {
+    /// The evolution config file's text.
+    pub fn toml(&self) -> String {
+        let Tiny {
+            name,
+            seed,
+            port,
+            iterations,
+            limits,
+            extra,
+            max_generations,
+            lease_s,
+            max_attempts,
+            checkpoint_every,
+        } = self;
+        format!(
+            r#"
 name = "{name}"
-seed = 1
+seed = {seed}
 {extra}
 [control]
 listen = "tls/127.0.0.1:{port}"
@@ -112,7 +137,7 @@ difficulty = 0.0
 kind = "rough"
 difficulty = 0.5
 [limits]
-max_generations = 1
+max_generations = {max_generations}
 {limits}
 [policy]
 specialists_on_new_terrains = false
@@ -122,10 +147,10 @@ envs_per_rung = 1
 max_distance = 2.0
 [jobs]
 # Shorter than most jobs: only progress keeps a lease alive.
-lease_s = 5
+lease_s = {lease_s}
 progress_s = 0.5
 envs_per_sim = 4
-max_attempts = 2
+max_attempts = {max_attempts}
 [specialist]
 schedule = {{ kind = "constant", weight = 0.0 }}
 budget = {{ iterations = {iterations} }}
@@ -134,7 +159,7 @@ schedule = {{ kind = "exp", lambda = 0.9 }}
 budget = {{ iterations = {iterations} }}
 [job]
 threads = 1
-checkpoint_every = 1000
+checkpoint_every = {checkpoint_every}
 [job.env.task]
 episode_s = 1.0
 [job.policy]
@@ -145,9 +170,30 @@ steps_per_env = 4
 epochs = 1
 minibatches = 2
 "#
-            ),
         )
-        .unwrap();
+    }
+}
+
+impl Run {
+    /// A tiny evolution ([`Tiny`]) of one generation, seed 1, with 5 s
+    /// leases and 2 attempts a job; `extra` is TOML spliced into the top of
+    /// the file.
+    pub fn new(name: &str, port: u16, iterations: u64, limits: &str, extra: &str) -> Run {
+        let dir = tempfile::tempdir().unwrap();
+        let config = dir.path().join(format!("{name}.toml"));
+        let tiny = Tiny {
+            name,
+            seed: 1,
+            port,
+            iterations,
+            limits,
+            extra,
+            max_generations: 1,
+            lease_s: 5.0,
+            max_attempts: 2,
+            checkpoint_every: 1000,
+        };
+        std::fs::write(&config, tiny.toml()).unwrap();
         Run {
             dir,
             name: name.into(),
