@@ -308,10 +308,31 @@ impl Manager {
         )
     }
 
+    /// Releases every live lease that `pred` picks, each counted as a
+    /// failed attempt of its job (see [`Self::give_back_where`]).
     pub(super) fn release_where(
         &mut self,
         pred: impl Fn(&LeaseRow) -> bool,
         why: &str,
+    ) -> Result<()> {
+        self.end_leases_where(pred, why, true)
+    }
+
+    /// Releases every live lease that `pred` picks without counting a
+    /// failed attempt: for leases whose fate this manager cannot know.
+    pub(super) fn give_back_where(
+        &mut self,
+        pred: impl Fn(&LeaseRow) -> bool,
+        why: &str,
+    ) -> Result<()> {
+        self.end_leases_where(pred, why, false)
+    }
+
+    fn end_leases_where(
+        &mut self,
+        pred: impl Fn(&LeaseRow) -> bool,
+        why: &str,
+        counted: bool,
     ) -> Result<()> {
         let victims: Vec<(JobId, u32, String)> = self
             .view
@@ -326,15 +347,21 @@ impl Manager {
             return Ok(());
         }
         for (job, attempt, worker) in victims {
-            let state = self
-                .store
-                .fail_attempt(job, attempt, why, self.cfg.jobs.max_attempts)?;
-            self.store.event(&format!(
-                "job {job} attempt {attempt} ({worker}) released: {why}; {}",
-                match state {
+            let outcome = if counted {
+                match self
+                    .store
+                    .fail_attempt(job, attempt, why, self.cfg.jobs.max_attempts)?
+                {
                     Some(JobState::Failed) => "failed for good",
                     _ => "queued again",
                 }
+            } else if self.store.release_attempt(job, attempt)? {
+                "queued again, not counted as a failed attempt"
+            } else {
+                continue;
+            };
+            self.store.event(&format!(
+                "job {job} attempt {attempt} ({worker}) released: {why}; {outcome}"
             ))?;
         }
         self.reload()?;
@@ -351,8 +378,12 @@ impl Manager {
             &format!("no progress for {lease_s} s"),
         )?;
         if now >= self.grace_until {
+            // Leases held when this manager started whose session never
+            // came back: what became of them while no manager was up is
+            // unknown (a killed host, a full disk that stopped both), so
+            // they are not held against the job.
             let alive = self.alive.clone();
-            self.release_where(
+            self.give_back_where(
                 |l| !alive.contains(&(l.worker.clone(), l.session.clone())),
                 "its worker is not alive (not seen since the manager started)",
             )?;

@@ -177,7 +177,8 @@ fn a_worker_that_goes_away_or_asks_again_gives_its_lease_back() {
 }
 
 #[test]
-fn leases_of_workers_never_seen_alive_are_kept_through_the_start_up_grace() {
+fn leases_of_workers_never_seen_alive_are_kept_through_the_start_up_grace_then_given_back_uncounted(
+) {
     let Fixture { clock, mut m, .. } = fixture();
     let lease = claim(&mut m, "w1");
     // As if the manager restarted: w1 is not (yet) known alive.
@@ -189,7 +190,25 @@ fn leases_of_workers_never_seen_alive_are_kept_through_the_start_up_grace() {
     progress(&mut m, "w1", &lease);
     m.alive.clear();
     m.tick().unwrap();
-    assert_eq!(job(&m, lease.job).state, JobState::Queued, "grace over");
+    // Given back, not held against the job: what became of it while no
+    // manager was up is unknown.
+    let j = job(&m, lease.job);
+    assert_eq!(j.state, JobState::Queued, "grace over");
+    assert!(
+        j.failures.is_empty(),
+        "counted as a failure: {:?}",
+        j.failures
+    );
+    let events = m.store.events().unwrap();
+    assert!(
+        events
+            .iter()
+            .any(|(_, e)| e.contains("not counted as a failed attempt")),
+        "{events:#?}"
+    );
+    // The next lease of the job is its second attempt all the same.
+    let next = claim(&mut m, "w2");
+    assert_eq!((next.job, next.attempt), (lease.job, 2));
 }
 
 #[test]
