@@ -17,6 +17,7 @@ use pedigree_proto::ipc::{
 };
 use tch::{Device, Kind, Tensor};
 
+use crate::drops::{self, DropLog};
 use crate::ipc::{self, LabelService, ObsService};
 use crate::metrics::Reporter;
 
@@ -86,6 +87,7 @@ pub fn run(opts: &ExpertOptions, stop: Arc<AtomicBool>) -> Result<()> {
         opts.metrics_dir.as_deref(),
     )?;
     let (mut served, mut seen, mut label_ms) = (0u64, 0u64, 0.0f64);
+    let mut drops = DropLog::default();
     eprintln!(
         "expert {} (pid {}): {} labels terrains {:?} of job {}",
         opts.index,
@@ -129,10 +131,14 @@ pub fn run(opts: &ExpertOptions, stop: Arc<AtomicBool>) -> Result<()> {
             Ok(BatchMessage::Step(sec) | BatchMessage::Fresh(sec)) => sec,
             Ok(BatchMessage::Hello { .. } | BatchMessage::Bye) => continue,
             Err(why) => {
-                eprintln!(
-                    "expert {}: dropping a batch of sim {}: {why}",
-                    opts.index, h.actor_id
-                );
+                let sender = format!("sim {} (pid {})", h.actor_id, h.pid);
+                if let Some(n) = drops.note(&sender, Instant::now()) {
+                    eprintln!(
+                        "expert {}: dropping a batch of {sender}: {why}{}",
+                        opts.index,
+                        drops::unwritten(n)
+                    );
+                }
                 continue;
             }
         };

@@ -4,6 +4,7 @@
 //! (`pedigree launch`), talking over iceoryx2 shared memory (the contracts
 //! are in `pedigree_proto::ipc`), and per-process metrics with `pedigree top`.
 
+mod drops;
 pub mod expert;
 pub mod ipc;
 pub mod launcher;

@@ -27,6 +27,7 @@ use super::figures::{median_distances, Figures};
 use super::labels::{ActorSteps, LabelBook};
 use super::ports::Ports;
 use super::roster::Roster;
+use crate::drops::{self, DropLog};
 use crate::ipc::{self, Ipc, JobAttributes, LabelService, ObsService};
 
 /// The attached sim actors as one vectorised env.
@@ -53,6 +54,8 @@ pub struct IpcEnv {
     pub(super) actor_timeout: Duration,
     pub(super) figures: Arc<Mutex<Figures>>,
     pub(super) membership_log: Option<std::fs::File>,
+    /// Lines about unreadable messages, rate-limited per sender.
+    pub(super) drops: DropLog,
     pub(super) liveness_checked: Instant,
 }
 
@@ -131,6 +134,7 @@ impl IpcEnv {
             actor_timeout: Duration::from_secs_f64(cfg.graph.actor_timeout_s),
             figures,
             membership_log,
+            drops: DropLog::default(),
             liveness_checked: Instant::now(),
         };
         let deadline = Instant::now() + Duration::from_secs_f64(cfg.graph.connect_timeout_s);
@@ -179,6 +183,18 @@ impl IpcEnv {
                 .duration_since(std::time::UNIX_EPOCH)
                 .map_or(0, |d| d.as_secs());
             let _ = writeln!(f, "{now} {msg}");
+        }
+    }
+
+    /// Logs that `what` (a message) of `sender` was dropped and `why`, at
+    /// most once per sender every [`drops::EVERY`], with the count of drops
+    /// not written since.
+    pub(super) fn log_drop(&mut self, sender: &str, what: &str, why: &str) {
+        if let Some(n) = self.drops.note(sender, Instant::now()) {
+            self.log(&format!(
+                "dropping {what} of {sender}: {why}{}",
+                drops::unwritten(n)
+            ));
         }
     }
 

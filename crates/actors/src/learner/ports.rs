@@ -50,10 +50,8 @@ impl IpcEnv {
             let msg = match read_batch(&h, s.payload(), self.spec.obs_dim) {
                 Ok(msg) => msg,
                 Err(why) => {
-                    self.log(&format!(
-                        "dropping a batch of sim {} (pid {}): {why}",
-                        h.actor_id, h.pid
-                    ));
+                    let sender = format!("sim {} (pid {})", h.actor_id, h.pid);
+                    self.log_drop(&sender, "a batch", &why.to_string());
                     continue;
                 }
             };
@@ -237,7 +235,7 @@ impl IpcEnv {
             let (rows, mu, sigma) = match read_labels(&h, s.payload(), self.spec.action_dim) {
                 Ok(sections) => sections,
                 Err(why) => {
-                    self.log(&format!("dropping labels of expert {}: {why}", h.expert));
+                    self.log_drop(&format!("expert {}", h.expert), "labels", &why.to_string());
                     continue;
                 }
             };
