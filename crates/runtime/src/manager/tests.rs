@@ -177,8 +177,7 @@ fn a_worker_that_goes_away_or_asks_again_gives_its_lease_back() {
 }
 
 #[test]
-fn leases_of_workers_never_seen_alive_are_kept_through_the_start_up_grace_then_given_back_uncounted(
-) {
+fn leases_of_unseen_workers_outlive_the_start_up_grace_then_go_back_uncounted() {
     let Fixture { clock, mut m, .. } = fixture();
     let lease = claim(&mut m, "w1");
     // As if the manager restarted: w1 is not (yet) known alive.
