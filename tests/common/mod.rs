@@ -145,11 +145,15 @@ pub fn live_processes(ours: impl Fn(&[String]) -> bool) -> Vec<(i32, Vec<String>
         let Ok(raw) = std::fs::read(e.path().join("cmdline")) else {
             continue;
         };
-        let args: Vec<String> = raw
-            .split(|&b| b == 0)
-            .filter(|a| !a.is_empty())
-            .map(|a| String::from_utf8_lossy(a).into_owned())
-            .collect();
+        // NUL-terminated arguments; a kernel thread has none.
+        let raw = raw.strip_suffix(&[0]).unwrap_or(&raw);
+        let args: Vec<String> = if raw.is_empty() {
+            Vec::new()
+        } else {
+            raw.split(|&b| b == 0)
+                .map(|a| String::from_utf8_lossy(a).into_owned())
+                .collect()
+        };
         let zombie = std::fs::read_to_string(e.path().join("stat"))
             .ok()
             .and_then(|s| {
