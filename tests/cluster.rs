@@ -1,7 +1,8 @@
 //! Beyond one machine: a tiny evolution whose workers a real one-node Slurm
-//! cluster places (submitted, cancelled and killed through Slurm), and one
-//! whose manager and workers are hosts of their own in network namespaces
-//! (an impaired link, a cut link, blob transfer rates).
+//! cluster places (submitted, cancelled and killed through Slurm, resumed
+//! after its evolve was killed), and one whose manager and workers are hosts
+//! of their own in network namespaces (an impaired link, a cut link, blob
+//! transfer rates).
 
 mod common;
 #[path = "common/netns.rs"]
@@ -170,6 +171,34 @@ fn cancelling_the_run_leaves_no_slurm_job_and_no_process_behind() {
     assert!(left.is_empty(), "processes left behind: {left:#?}");
     let log = read(&evolve.log);
     assert!(log.contains("stopping"), "{log}");
+}
+
+#[test]
+fn a_killed_evolve_s_array_is_cancelled_when_the_run_resumes() {
+    let _g = serial();
+    let (cluster, run, mut evolve, job) = on_slurm("slurmresume", 17605, 400, 2);
+    run.wait_for_lease(&format!("slurm-{job}_0"));
+    // SIGKILL: the evolve cannot scancel its array, whose workers go on.
+    evolve.kill9();
+    assert!(cluster.queue().contains(&job), "{}", cluster.queue());
+    let mut resumed = evolve_on(&run, &cluster, "evolve2.log");
+    let status = resumed.wait("the resumed evolve --slurm");
+    let log = read(&resumed.log);
+    assert!(status.success(), "{log}\n{}", cluster.logs());
+    assert!(log.contains(&format!("cancelled Slurm job {job}")), "{log}");
+    let recorded = pedigree_runtime::slurm::submissions(&run.run_dir()).unwrap();
+    assert_eq!(recorded.len(), 2, "{recorded:?}");
+    let new_job = &recorded[1].job_id;
+    assert_ne!(new_job, &job);
+    let s = run.status().unwrap();
+    assert_eq!(s["complete"], true, "{s:#}");
+    // Only the resumed evolve's workers finished jobs: the killed one's
+    // array was cancelled before they could take any.
+    for j in jobs(&s) {
+        let w = j["worker"].as_str().unwrap_or_default();
+        assert!(w.starts_with(&format!("slurm-{new_job}_")), "{j}");
+    }
+    assert_eq!(cluster.queue().trim(), "", "Slurm still has jobs");
 }
 
 /// A `pedigree` process in namespace `ns`, logging to the run's `log`.

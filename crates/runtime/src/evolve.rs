@@ -15,6 +15,7 @@ use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::credentials;
 use crate::proc::{spawn_logged, terminate};
+use crate::run_lock::RunLock;
 use crate::slurm;
 use crate::snapshot::Snapshot;
 use pedigree_evo::config::{ClusterConfig, ClusterEngine, ControlAuth, EvolveConfig};
@@ -40,6 +41,9 @@ pub struct EvolveOptions {
     pub what: &'static str,
 }
 
+/// How long a starting evolve waits for the run's previous manager to stop.
+const PREVIOUS_MANAGER_WAIT: Duration = Duration::from_secs(30);
+
 fn spawn(binary: &Path, args: &[OsString], log: &Path) -> Result<Child> {
     spawn_logged(Command::new(binary).args(args), log, libc::SIGTERM)
 }
@@ -60,6 +64,12 @@ pub fn run(cfg: &EvolveConfig, opts: &EvolveOptions, stop: Arc<AtomicBool>) -> R
     std::fs::create_dir_all(&logs).with_context(|| logs.display().to_string())?;
     cfg.control.check_listen(&listen).context("--listen")?;
     opts.cluster.validate()?;
+    // Held for the whole run: it is what makes any Slurm array recorded
+    // for the run, and still alive, a leftover of an evolve that was killed.
+    let _lock = RunLock::acquire(&dir, "evolve", Duration::ZERO)?;
+    // Else a resume after SIGKILL would run the old array's workers beside
+    // the new ones (or beside local workers, when it resumes without Slurm).
+    slurm::cancel_leftovers(&dir, what);
     // Made before anyone starts, so the workers find them.
     let credentials = (cfg.control.zenoh_config.is_none() && cfg.control.auth == ControlAuth::Run)
         .then(|| credentials::ensure(&dir, &cfg.name).map(|_| credentials::worker_dir(&dir)))
@@ -68,6 +78,9 @@ pub fn run(cfg: &EvolveConfig, opts: &EvolveOptions, stop: Arc<AtomicBool>) -> R
         listen: Some(listen.clone()),
         ..opts.manager.clone()
     };
+    // The manager of a killed evolve got SIGTERM from its parent's death and
+    // may still be stopping when the same command is run again: let it.
+    drop(RunLock::acquire(&dir, "manager", PREVIOUS_MANAGER_WAIT)?);
     let mut manager = spawn(
         &opts.binary,
         &manager_args.argv(),

@@ -286,6 +286,43 @@ pub fn cancel(job_id: &str) -> Result<()> {
     slurm("scancel", &[OsString::from(job_id)], &[]).map(|_| ())
 }
 
+/// Cancels every array recorded for the run in `run_dir` that still has
+/// live tasks. Called only under the run's evolve lock, so such an array is
+/// a leftover of an evolve that was killed before it could cancel it; its
+/// workers get SIGTERM and give their jobs back. What cannot be checked is
+/// said, not fatal: the run may have moved to a host without Slurm.
+pub fn cancel_leftovers(run_dir: &Path, what: &str) {
+    let recorded = match submissions(run_dir) {
+        Ok(all) => all,
+        Err(e) => {
+            eprintln!("{what}: warning: cannot read the run's Slurm submissions: {e:#}");
+            return;
+        }
+    };
+    for s in recorded {
+        match tasks(&s.job_id) {
+            Ok(live) if live.is_empty() => {}
+            Ok(live) => match cancel(&s.job_id) {
+                Ok(()) => eprintln!(
+                    "{what}: cancelled Slurm job {} ({} live task(s)), left by an earlier {what} of this run that did not stop",
+                    s.job_id,
+                    live.len()
+                ),
+                Err(e) => eprintln!(
+                    "{what}: warning: Slurm job {} of an earlier {what} still has {} task(s) and could not be cancelled ({e:#}): `scancel {}`",
+                    s.job_id,
+                    live.len(),
+                    s.job_id
+                ),
+            },
+            Err(e) => eprintln!(
+                "{what}: warning: cannot ask Slurm about job {} of an earlier {what} ({e:#}); if it still runs, `scancel {}`",
+                s.job_id, s.job_id
+            ),
+        }
+    }
+}
+
 /// Lines for `pedigree status`: each recorded submission and its live
 /// tasks, or why they cannot be read.
 pub fn status_lines(run_dir: &Path) -> Result<Vec<String>> {

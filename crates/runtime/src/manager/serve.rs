@@ -3,6 +3,7 @@
 use super::*;
 use crate::control::Security;
 use crate::credentials::{self, Credentials, Role};
+use crate::run_lock::RunLock;
 use pedigree_evo::config::ControlAuth;
 
 /// Runs `pedigree manager` until the run is complete and its workers have
@@ -20,6 +21,9 @@ pub fn run(
         .clone()
         .unwrap_or_else(|| cfg.control.listen.clone());
     cfg.control.check_listen(&listen).context("--listen")?;
+    std::fs::create_dir_all(&dir).with_context(|| dir.display().to_string())?;
+    // Before the store opens: two managers would both schedule the run.
+    let _lock = RunLock::acquire(&dir, "manager", Duration::ZERO)?;
     let credentials = match (&cfg.control.zenoh_config, cfg.control.auth) {
         (None, ControlAuth::Run) => {
             credentials::ensure(&dir, &cfg.name)?;
