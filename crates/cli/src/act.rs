@@ -21,15 +21,8 @@ pub struct ActArgs {
 
 /// `pedigree act`: prints `{"mean": [[..]], "std": [[..]], "value": [..]}`.
 pub fn act(args: &ActArgs) -> Result<()> {
-    let manifest_path = if args.checkpoint.is_dir() {
-        args.checkpoint.join("latest.json")
-    } else {
-        args.checkpoint.clone()
-    };
-    let manifest = checkpoint::read_manifest(&manifest_path)?;
-    // The checkpoint's own spec: this command has no env to check it against.
-    let loaded = checkpoint::load(&manifest_path, &manifest.spec, Device::Cpu)
-        .with_context(|| format!("checkpoint {}", manifest_path.display()))?;
+    let loaded = checkpoint::load_as_written(&args.checkpoint, Device::Cpu)
+        .with_context(|| format!("checkpoint {}", args.checkpoint.display()))?;
     let text = std::fs::read_to_string(&args.obs)
         .with_context(|| format!("reading --obs {}", args.obs.display()))?;
     let rows: Vec<Vec<f32>> = serde_json::from_str(&text).with_context(|| {
@@ -38,7 +31,7 @@ pub fn act(args: &ActArgs) -> Result<()> {
             args.obs.display()
         )
     })?;
-    let d = manifest.spec.obs_dim;
+    let d = loaded.manifest.spec.obs_dim;
     if rows.is_empty() {
         bail!("--obs {}: no observations", args.obs.display());
     }

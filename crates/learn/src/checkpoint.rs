@@ -391,14 +391,34 @@ pub fn parse_manifest(text: &[u8], path: &Path) -> Result<Manifest, LearnError> 
 /// spec mismatch, a truncated file, a wrong hash or missing tensors.
 /// `path` is a manifest, or a folder holding `latest.json`.
 pub fn load(path: &Path, spec: &EnvSpec, device: Device) -> Result<Loaded, LearnError> {
-    let path = if path.is_dir() {
+    let path = manifest_path(path);
+    let m = read_manifest(&path)?;
+    check_spec(&path, &m, spec)?;
+    load_weights(path, m, device)
+}
+
+/// [`load`] against the checkpoint's own spec, for a command that has no
+/// env to check it against (`pedigree act`); the manifest is read once.
+pub fn load_as_written(path: &Path, device: Device) -> Result<Loaded, LearnError> {
+    let path = manifest_path(path);
+    let m = read_manifest(&path)?;
+    load_weights(path, m, device)
+}
+
+/// `path`, or its `latest.json` when it is a folder.
+fn manifest_path(path: &Path) -> PathBuf {
+    if path.is_dir() {
         path.join("latest.json")
     } else {
         path.to_path_buf()
-    };
-    let m = read_manifest(&path)?;
+    }
+}
+
+/// Refuses a manifest whose observation/action sizes or layout hash are
+/// not `spec`'s, naming the field.
+fn check_spec(path: &Path, m: &Manifest, spec: &EnvSpec) -> Result<(), LearnError> {
     let mismatch = |field: &str, expected: String, found: String| LearnError::Mismatch {
-        path: path.clone(),
+        path: path.to_path_buf(),
         field: field.into(),
         expected,
         found,
@@ -427,9 +447,14 @@ pub fn load(path: &Path, spec: &EnvSpec, device: Device) -> Result<Loaded, Learn
             ),
         ));
     }
+    Ok(())
+}
+
+/// The tensors of manifest `m` (at `path`), verified, in a new policy.
+fn load_weights(path: PathBuf, m: Manifest, device: Device) -> Result<Loaded, LearnError> {
     let dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
     let tensors = read_tensors(&path, &dir, &m.weights)?;
-    let policy = ActorCritic::new(&m.policy, spec.obs_dim, spec.action_dim, device);
+    let policy = ActorCritic::new(&m.policy, m.spec.obs_dim, m.spec.action_dim, device);
     assign(&path, &dir.join(&m.weights.file), &policy, &tensors)?;
     Ok(Loaded {
         manifest: m,
