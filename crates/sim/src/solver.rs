@@ -52,6 +52,15 @@ fn memo() -> &'static Mutex<HashMap<String, SolverChoice>> {
 /// decided by a stand check (`None` for a count given, and for the pup).
 /// The first choice for a robot in a process is printed to stderr.
 pub fn resolve(cfg: &EnvConfig) -> Result<(EnvConfig, Option<SolverChoice>), SimError> {
+    resolve_with_cache(cfg, disk_cache::dir().as_deref())
+}
+
+/// [`resolve`] keeping its choices in the folder `cache` (none: not kept
+/// between processes) instead of [`disk_cache::dir`].
+pub fn resolve_with_cache(
+    cfg: &EnvConfig,
+    cache: Option<&Path>,
+) -> Result<(EnvConfig, Option<SolverChoice>), SimError> {
     let mut out = cfg.clone();
     if cfg.physics.pgs_iterations != PgsIterations::Auto {
         return Ok((out, None));
@@ -65,7 +74,7 @@ pub fn resolve(cfg: &EnvConfig) -> Result<(EnvConfig, Option<SolverChoice>), Sim
     let choice = match known {
         Some(c) => c,
         None => {
-            let (c, cached) = choice_on_disk(cfg, disk_cache::dir().as_deref(), || choose(cfg))?;
+            let (c, cached) = choice_on_disk(cfg, cache, || choose(cfg))?;
             let robot = cfg
                 .robot
                 .urdf

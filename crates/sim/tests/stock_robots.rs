@@ -40,14 +40,12 @@ fn the_a1_as_shipped_stands_on_its_four_toes() {
 
 #[test]
 fn auto_solver_keeps_8_for_the_a1_and_picks_16_for_the_heavier_bodied_two() {
-    // A cache of its own: the choice is made here, not read from an
-    // earlier run's.
+    // A cache of its own: the choice is not read from an earlier run's.
     let cache = tempfile::tempdir().unwrap();
-    std::env::set_var("PEDIGREE_CACHE_DIR", cache.path());
     for (robot, want) in [("a1", 8), ("mini_cheetah", 16), ("laikago", 16)] {
         let cfg = config(robot);
         assert_eq!(cfg.physics.pgs_iterations, PgsIterations::Auto, "{robot}");
-        let (built, choice) = solver::resolve(&cfg).unwrap();
+        let (built, choice) = solver::resolve_with_cache(&cfg, Some(cache.path())).unwrap();
         let choice = choice.expect("a URDF's auto is checked");
         assert_eq!(
             built.physics.pgs_iterations,
