@@ -293,6 +293,17 @@ print(n)
         );
         assert!(err.contains(words), "{args:?}: {err}");
     }
+    // learn-curve refuses a ladder it could not score before it trains.
+    let curve = dir.path().join("curve");
+    let err = fail(
+        pedigree()
+            .args(["bench", "learn-curve"])
+            .arg(&child)
+            .args(["--max-distance", "500", "--out"])
+            .arg(&curve),
+    );
+    assert!(err.contains("--max-distance 500"), "{err}");
+    assert!(!curve.exists(), "nothing was trained");
 
     // An env whose observation layout differs is refused by the checkpoint.
     let other = dir.path().join("other_env.toml");

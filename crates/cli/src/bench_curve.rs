@@ -11,6 +11,7 @@ use std::process::Command;
 use anyhow::{bail, Context, Result};
 use pedigree_learn::log::{column, Metrics};
 use pedigree_learn::RunFolder;
+use pedigree_proto::commands::EvalArgs;
 use pedigree_proto::{TerrainEval, TrainConfig};
 use serde::Serialize;
 
@@ -35,6 +36,13 @@ pub struct LearnCurveArgs {
     /// Seed of the scoring envs (the same for every run).
     #[arg(long, default_value_t = 1000)]
     eval_seed: u64,
+    /// The ladder's longest treat distance, m (`pedigree eval
+    /// --max-distance`). Its 16 rungs are 2.6 m apart at the default 40;
+    /// 8 puts them 0.5 m apart, which a policy below 3 m needs: at 40 one
+    /// that never leaves a stair pyramid's 1 m platform still scores
+    /// between the 0.5 m and 3.1 m rungs.
+    #[arg(long, default_value_t = 40.0)]
+    max_distance: f32,
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
@@ -136,6 +144,12 @@ pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
         bail!("--seeds must be at least 1 and --minutes positive");
     }
     let cfg = TrainConfig::from_file(&args.job)?;
+    // Refused now, not after the training it would score.
+    let scoring = EvalArgs {
+        max_distance: args.max_distance,
+        ..EvalArgs::new(&args.job)
+    };
+    crate::eval::checked_ladder_plan(&scoring, &cfg.env)?;
     std::fs::create_dir_all(&args.out).with_context(|| args.out.display().to_string())?;
     let exe = std::env::current_exe()?;
     let mut results = Vec::new();
@@ -172,6 +186,7 @@ pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
             &RunFolder::new(&run).checkpoints(),
             &cfg.env,
             args.eval_seed,
+            args.max_distance,
         )?;
         results.push(summarise(&run, seed, args.minutes, scores)?);
     }
@@ -194,6 +209,7 @@ pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
             serde_json::to_string_pretty(&serde_json::json!({
                 "job": args.job,
                 "minutes": args.minutes,
+                "max_distance": args.max_distance,
                 "seeds": results,
                 "median_over_seeds": per_terrain,
             }))?
@@ -201,10 +217,11 @@ pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
         return Ok(());
     }
     println!(
-        "{}: {} seed(s) × {} min on this machine; d* (m) [95%] of the last checkpoint by the ladder",
+        "{}: {} seed(s) × {} min on this machine; d* (m) [95%] of the last checkpoint by the ladder to {} m",
         args.job.display(),
         args.seeds,
-        args.minutes
+        args.minutes,
+        args.max_distance
     );
     println!(
         "{:>4} {:>6} {:>9} {:>7} {:>7} {:>13} {:>9} {:>9} {:<26} {:<26}",

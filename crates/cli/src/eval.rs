@@ -76,15 +76,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     } else if args.env.is_none() {
         bail!("give --terrains, or an --env file whose `terrains` to evaluate on");
     }
-    let plan = ladder_plan(args, &env_cfg);
-    if !(args.max_distance.is_finite() && args.max_distance <= 98.0) {
-        bail!(
-            "--max-distance {}: at most 98 m (the scoring map must hold it)",
-            args.max_distance
-        );
-    }
-    plan.validate()
-        .map_err(|e| anyhow::anyhow!("{e} (--max-distance and the env's task.curriculum.d_min)"))?;
+    let plan = checked_ladder_plan(args, &env_cfg)?;
     if args.protocol == Protocol::Saturate && (args.envs == 0 || args.patience == 0) {
         bail!("--envs and --patience must be at least 1");
     }
@@ -195,18 +187,21 @@ fn score_terrains(
     Ok(reports)
 }
 
-/// d\* of a checkpoint on `terrains` by the default ladder, policy mean
-/// then sampled actions: what `pedigree bench learn-curve` scores a run by.
+/// d\* of a checkpoint on `terrains` by the default ladder up to
+/// `max_distance`, policy mean then sampled actions: what `pedigree bench
+/// learn-curve` scores a run by.
 pub fn ladder_of_checkpoint(
     checkpoint: &std::path::Path,
     env_cfg: &EnvConfig,
     seed: u64,
+    max_distance: f32,
 ) -> Result<Vec<TerrainEval>> {
     let args = EvalArgs {
         seed,
+        max_distance,
         ..EvalArgs::new(checkpoint)
     };
-    let plan = ladder_plan(&args, env_cfg);
+    let plan = checked_ladder_plan(&args, env_cfg)?;
     let layout = VecEnv::layout_of(env_cfg)?;
     let spec = pedigree_learn::EnvSpec::of_layout(&layout);
     let loaded = checkpoint::load(checkpoint, &spec, Device::Cpu)
@@ -217,6 +212,21 @@ pub fn ladder_of_checkpoint(
             .map(|r| r.headline)
             .collect(),
     )
+}
+
+/// [`ladder_plan`], refused with the flag at fault when the scoring map
+/// cannot hold it or its rungs do not fit above the curriculum's d_min.
+pub fn checked_ladder_plan(args: &EvalArgs, env_cfg: &EnvConfig) -> Result<LadderPlan> {
+    if !(args.max_distance.is_finite() && args.max_distance <= 98.0) {
+        bail!(
+            "--max-distance {}: at most 98 m (the scoring map must hold it)",
+            args.max_distance
+        );
+    }
+    let plan = ladder_plan(args, env_cfg);
+    plan.validate()
+        .map_err(|e| anyhow::anyhow!("{e} (--max-distance and the env's task.curriculum.d_min)"))?;
+    Ok(plan)
 }
 
 /// The ladder `args` ask for on `env_cfg`: from its curriculum's d_min
