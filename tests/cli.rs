@@ -377,6 +377,13 @@ fn sigint_stops_training_with_a_checkpoint_it_can_resume_from() {
         assert!(child.try_wait().unwrap().is_none(), "training exited early");
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
+    // A second session of the live run is refused, naming the first, and
+    // writes nothing: the log keeps one row per iteration.
+    let err = fail(train(&job, &runs).arg("--resume"));
+    assert!(
+        err.contains("already has a live learner") && err.contains(&format!("pid {}", child.id())),
+        "{err}"
+    );
     let status = Command::new("kill")
         .args(["-INT", &child.id().to_string()])
         .status()

@@ -292,6 +292,11 @@ fn an_evolution_completes_across_three_hosts_over_an_impaired_link() {
     );
     let mut manager = manager_host(&run, &hosts);
     let mut w0 = worker_host(&run, &hosts, 0);
+    // The impaired host first: its handshake is slow, and the clean one
+    // could otherwise finish all three tiny jobs before it claims any.
+    run.wait_for("h0 to take a job", |s| {
+        jobs(s).iter().any(|j| j["worker"] == "h0")
+    });
     let mut w1 = worker_host(&run, &hosts, 1);
     assert!(
         manager.wait("the manager").success(),

@@ -221,13 +221,10 @@ fn a_killed_manager_resumes_from_the_store_with_nothing_lost_or_run_twice() {
     let mut w1 = run.worker("w1", &[]);
     let before = run.wait_for("a first species", |s| !species(s).is_empty());
     // A second manager of a live run is refused before it opens the store.
-    let mut second = run.manager("manager-dup.log");
-    assert!(!second.wait("a second manager").success());
-    let refusal = read(&second.log);
-    assert!(
-        refusal.contains("already has a live manager")
-            && refusal.contains(&format!("pid {}", manager.child.id())),
-        "{refusal}"
+    assert_refused_as_second(
+        run.manager("manager-dup.log"),
+        "manager",
+        manager.child.id(),
     );
     manager.kill9();
     let first: Vec<String> = species(&before)
@@ -377,14 +374,7 @@ fn evolve_stopped_with_sigterm_gives_jobs_back_and_resumes_to_completion() {
     });
     std::thread::sleep(Duration::from_millis(1500));
     // A second evolve of the live run is refused, naming the first.
-    let mut twin = run.evolve("evolve-dup.log");
-    assert!(!twin.wait("a second evolve").success());
-    let refusal = read(&twin.log);
-    assert!(
-        refusal.contains("already has a live evolve")
-            && refusal.contains(&format!("pid {}", first.child.id())),
-        "{refusal}"
-    );
+    assert_refused_as_second(run.evolve("evolve-dup.log"), "evolve", first.child.id());
     succeed(
         std::process::Command::new("kill")
             .arg("-TERM")

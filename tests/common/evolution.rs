@@ -51,6 +51,18 @@ impl Proc {
     }
 }
 
+/// Waits for `second` and asserts that it was refused as a second live
+/// `role` of the run, naming the first one's pid.
+pub fn assert_refused_as_second(mut second: Proc, role: &str, first_pid: u32) {
+    assert!(!second.wait(&format!("a second {role}")).success());
+    let refusal = read(&second.log);
+    assert!(
+        refusal.contains(&format!("already has a live {role}"))
+            && refusal.contains(&format!("pid {first_pid}")),
+        "{refusal}"
+    );
+}
+
 pub fn read(p: &Path) -> String {
     std::fs::read_to_string(p).unwrap_or_default()
 }

@@ -10,6 +10,7 @@ pub mod adam;
 pub mod checkpoint;
 pub mod error;
 pub mod folder;
+pub mod folder_lock;
 pub mod label;
 pub mod log;
 pub mod pendulum;

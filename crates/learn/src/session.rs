@@ -7,7 +7,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use indicatif::{ProgressBar, ProgressStyle};
 use pedigree_proto::TrainConfig;
@@ -16,6 +16,7 @@ use tch::Device;
 use crate::checkpoint;
 use crate::error::LearnError;
 use crate::folder::RunFolder;
+use crate::folder_lock::FolderLock;
 use crate::label::Expert;
 use crate::log::RunLog;
 use crate::policy::ActorCritic;
@@ -39,7 +40,8 @@ pub struct SessionPlan {
 impl SessionPlan {
     /// The plan for `run_dir` and a `--resume` argument (`None`, `"latest"`
     /// or a manifest path). A run folder that already holds checkpoints is
-    /// refused without `--resume`, so nothing is overwritten.
+    /// refused without `--resume`, so nothing is overwritten, and so is one
+    /// that a live session writes (its pid is named).
     pub fn new(
         run_dir: PathBuf,
         resume: Option<&str>,
@@ -47,6 +49,11 @@ impl SessionPlan {
         code_revision: &str,
         config_path: &Path,
     ) -> Result<SessionPlan, LearnError> {
+        // A live session of the run is named now, before any env is built;
+        // the lock itself is taken when this session starts writing.
+        if run_dir.is_dir() {
+            drop(FolderLock::acquire(&run_dir, "learner", Duration::ZERO)?);
+        }
         let folder = RunFolder::new(&run_dir);
         let resume_from = match resume {
             None => {
@@ -211,6 +218,9 @@ impl<E: VecEnvironment + Curricula> Session<E> {
         let ckpt_dir = folder.checkpoints();
         let runner = &mut self.runner;
         std::fs::create_dir_all(run_dir).map_err(|e| LearnError::io(run_dir, e))?;
+        // Before the first write: two live sessions of one run would
+        // interleave its log and overwrite each other's checkpoints.
+        let _lock = FolderLock::acquire(run_dir, "learner", Duration::ZERO)?;
         // Paths as the run used them, but absolute: the copy is read from
         // anywhere (`pedigree eval --env runs/<job>/config.toml`).
         let text = toml::to_string_pretty(&cfg.with_absolute_paths())

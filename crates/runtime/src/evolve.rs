@@ -15,11 +15,11 @@ use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::credentials;
 use crate::proc::{spawn_logged, terminate};
-use crate::run_lock::RunLock;
 use crate::slurm;
 use crate::snapshot::Snapshot;
 use pedigree_evo::config::{ClusterConfig, ClusterEngine, ControlAuth, EvolveConfig};
 use pedigree_evo::records::JobState;
+use pedigree_learn::folder_lock::FolderLock;
 use pedigree_proto::commands::{Command as _, ManagerArgs, WorkerArgs, DEFAULT_MANAGER_TIMEOUT_S};
 
 use crate::store::{self, Store};
@@ -66,7 +66,7 @@ pub fn run(cfg: &EvolveConfig, opts: &EvolveOptions, stop: Arc<AtomicBool>) -> R
     opts.cluster.validate()?;
     // Held for the whole run: it is what makes any Slurm array recorded
     // for the run, and still alive, a leftover of an evolve that was killed.
-    let _lock = RunLock::acquire(&dir, "evolve", Duration::ZERO)?;
+    let _lock = FolderLock::acquire(&dir, "evolve", Duration::ZERO)?;
     // Else a resume after SIGKILL would run the old array's workers beside
     // the new ones (or beside local workers, when it resumes without Slurm).
     slurm::cancel_leftovers(&dir, what);
@@ -80,7 +80,7 @@ pub fn run(cfg: &EvolveConfig, opts: &EvolveOptions, stop: Arc<AtomicBool>) -> R
     };
     // The manager of a killed evolve got SIGTERM from its parent's death and
     // may still be stopping when the same command is run again: let it.
-    drop(RunLock::acquire(&dir, "manager", PREVIOUS_MANAGER_WAIT)?);
+    drop(FolderLock::acquire(&dir, "manager", PREVIOUS_MANAGER_WAIT)?);
     let mut manager = spawn(
         &opts.binary,
         &manager_args.argv(),

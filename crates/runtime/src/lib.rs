@@ -18,7 +18,6 @@
 //! | [`snapshot`] | one consistent read of a run's store, and its status text |
 //! | [`verify`] | `pedigree verify`: store, pedigree, jobs, blobs and checkpoints checked whole |
 //! | [`proc`] | spawning and stopping child processes |
-//! | [`run_lock`] | one live manager and one live evolve per run folder |
 
 pub mod blob;
 pub mod control;
@@ -27,7 +26,6 @@ pub mod disk;
 pub mod evolve;
 pub mod manager;
 pub mod proc;
-pub mod run_lock;
 pub mod slurm;
 pub mod snapshot;
 pub mod store;

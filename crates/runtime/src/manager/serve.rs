@@ -3,8 +3,8 @@
 use super::*;
 use crate::control::Security;
 use crate::credentials::{self, Credentials, Role};
-use crate::run_lock::RunLock;
 use pedigree_evo::config::ControlAuth;
+use pedigree_learn::folder_lock::FolderLock;
 
 /// Runs `pedigree manager` until the run is complete and its workers have
 /// gone (or `stop` is raised). Returns the run folder if the run is
@@ -23,7 +23,7 @@ pub fn run(
     cfg.control.check_listen(&listen).context("--listen")?;
     std::fs::create_dir_all(&dir).with_context(|| dir.display().to_string())?;
     // Before the store opens: two managers would both schedule the run.
-    let _lock = RunLock::acquire(&dir, "manager", Duration::ZERO)?;
+    let _lock = FolderLock::acquire(&dir, "manager", Duration::ZERO)?;
     let credentials = match (&cfg.control.zenoh_config, cfg.control.auth) {
         (None, ControlAuth::Run) => {
             credentials::ensure(&dir, &cfg.name)?;

@@ -1,9 +1,10 @@
-//! One process per role per run folder: `pedigree manager` holds
-//! `<run>/manager.lock` and `pedigree evolve|sweep` holds `<run>/evolve.lock`,
-//! each an advisory `flock`. The kernel drops the lock when its process ends,
-//! however it ends (SIGKILL included), so a stale file never blocks a resume,
-//! and a second live manager or evolve of one run is refused before it
-//! touches the store or submits workers.
+//! One live writer per role of a folder: a training session (`pedigree
+//! train`, `pedigree learn`) holds `<run>/learner.lock`, `pedigree manager`
+//! `<run>/manager.lock` and `pedigree evolve|sweep` `<run>/evolve.lock`,
+//! each an advisory `flock`. The kernel drops the lock when its process
+//! ends, however it ends (SIGKILL included), so a stale file never blocks a
+//! resume, and a second live writer is refused before it touches what the
+//! first one writes.
 
 use std::fs::File;
 use std::io::{Read, Seek, Write};
@@ -11,20 +12,20 @@ use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use anyhow::{bail, Context, Result};
+use crate::error::LearnError;
 
-/// A held lock on a run folder's role; released when dropped.
+/// A held lock on a folder's role; released when dropped.
 #[derive(Debug)]
-pub struct RunLock {
+pub struct FolderLock {
     _file: File,
     path: PathBuf,
 }
 
-impl RunLock {
+impl FolderLock {
     /// Takes `<dir>/<role>.lock`, waiting up to `wait` for a holder that is
     /// going away (a killed evolve's manager still stopping). Refuses, naming
     /// the holder's pid and the file, when the lock is still held by then.
-    pub fn acquire(dir: &Path, role: &str, wait: Duration) -> Result<RunLock> {
+    pub fn acquire(dir: &Path, role: &str, wait: Duration) -> Result<FolderLock, LearnError> {
         let path = dir.join(format!("{role}.lock"));
         let mut file = File::options()
             .read(true)
@@ -32,7 +33,7 @@ impl RunLock {
             .create(true)
             .truncate(false)
             .open(&path)
-            .with_context(|| path.display().to_string())?;
+            .map_err(|e| LearnError::io(&path, e))?;
         let deadline = Instant::now() + wait;
         let mut said = false;
         loop {
@@ -42,14 +43,15 @@ impl RunLock {
             }
             let err = std::io::Error::last_os_error();
             if err.raw_os_error() != Some(libc::EWOULDBLOCK) {
-                return Err(err).with_context(|| format!("locking {}", path.display()));
+                return Err(LearnError::io(&path, err));
             }
             let holder = holder_of(&mut file);
             if Instant::now() >= deadline {
-                bail!(
-                    "this run already has a live {role} ({holder}, holding {}): stop it first; only one {role} may serve a run",
+                return Err(LearnError::Invalid(format!(
+                    "{} already has a live {role} ({holder}, holding {}): stop it first; only one {role} may write there",
+                    dir.display(),
                     path.display()
-                );
+                )));
             }
             if !said {
                 eprintln!(
@@ -64,8 +66,8 @@ impl RunLock {
         file.set_len(0)
             .and_then(|()| file.rewind())
             .and_then(|()| writeln!(file, "{}", std::process::id()))
-            .with_context(|| path.display().to_string())?;
-        Ok(RunLock { _file: file, path })
+            .map_err(|e| LearnError::io(&path, e))?;
+        Ok(FolderLock { _file: file, path })
     }
 
     /// The lock file.
@@ -91,10 +93,10 @@ mod tests {
     #[test]
     fn a_second_holder_is_refused_with_the_first_ones_pid_until_it_lets_go() {
         let dir = tempfile::tempdir().unwrap();
-        let first = RunLock::acquire(dir.path(), "manager", Duration::ZERO).unwrap();
+        let first = FolderLock::acquire(dir.path(), "manager", Duration::ZERO).unwrap();
         // flock belongs to the open file, so a second open in this process
         // contends exactly as another process would.
-        let err = RunLock::acquire(dir.path(), "manager", Duration::from_millis(300))
+        let err = FolderLock::acquire(dir.path(), "manager", Duration::from_millis(300))
             .unwrap_err()
             .to_string();
         assert!(
@@ -103,9 +105,9 @@ mod tests {
         );
         assert!(err.contains("manager.lock"), "{err}");
         // Another role is another lock.
-        let _evolve = RunLock::acquire(dir.path(), "evolve", Duration::ZERO).unwrap();
+        let _evolve = FolderLock::acquire(dir.path(), "evolve", Duration::ZERO).unwrap();
         drop(first);
-        let again = RunLock::acquire(dir.path(), "manager", Duration::ZERO).unwrap();
+        let again = FolderLock::acquire(dir.path(), "manager", Duration::ZERO).unwrap();
         assert_eq!(
             std::fs::read_to_string(again.path()).unwrap().trim(),
             std::process::id().to_string()
@@ -115,12 +117,12 @@ mod tests {
     #[test]
     fn a_holder_that_goes_away_within_the_wait_is_waited_for() {
         let dir = tempfile::tempdir().unwrap();
-        let first = RunLock::acquire(dir.path(), "manager", Duration::ZERO).unwrap();
+        let first = FolderLock::acquire(dir.path(), "manager", Duration::ZERO).unwrap();
         let release = std::thread::spawn(move || {
             std::thread::sleep(Duration::from_millis(300));
             drop(first);
         });
-        RunLock::acquire(dir.path(), "manager", Duration::from_secs(30)).unwrap();
+        FolderLock::acquire(dir.path(), "manager", Duration::from_secs(30)).unwrap();
         release.join().unwrap();
     }
 }
