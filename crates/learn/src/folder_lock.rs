@@ -42,8 +42,18 @@ impl FolderLock {
                 break;
             }
             let err = std::io::Error::last_os_error();
-            if err.raw_os_error() != Some(libc::EWOULDBLOCK) {
-                return Err(LearnError::io(&path, err));
+            match err.raw_os_error() {
+                Some(libc::EWOULDBLOCK) => {}
+                // A filesystem without locks must not stop the work: go on
+                // unguarded, and say so.
+                Some(libc::ENOLCK | libc::EINVAL | libc::EOPNOTSUPP) => {
+                    eprintln!(
+                        "warning: cannot lock {} ({err}): going on without the check for a second live {role}",
+                        path.display()
+                    );
+                    return Ok(FolderLock { _file: file, path });
+                }
+                _ => return Err(LearnError::io(&path, err)),
             }
             let holder = holder_of(&mut file);
             if Instant::now() >= deadline {
