@@ -3,6 +3,15 @@
 
 use super::*;
 
+/// How [`Manager::release_where`] ends a lease.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Release {
+    /// Counted as a failed attempt of its job.
+    Failed,
+    /// Given back uncounted: for leases whose fate this manager cannot know.
+    GivenBack,
+}
+
 impl Manager {
     /// A worker asks for a job.
     pub fn claim(&mut self, req: &ClaimRequest) -> Result<ClaimReply> {
@@ -17,6 +26,7 @@ impl Manager {
         self.release_where(
             |l| l.worker == req.worker && l.session == req.session,
             "its worker asked for a new job while holding it",
+            Release::Failed,
         )?;
         if self.complete {
             return Ok(ClaimReply::Done);
@@ -305,34 +315,17 @@ impl Manager {
         self.release_where(
             |l| l.worker == id && l.session == session,
             &format!("worker {id} vanished"),
+            Release::Failed,
         )
     }
 
-    /// Releases every live lease that `pred` picks, each counted as a
-    /// failed attempt of its job (see [`Self::give_back_where`]).
+    /// Releases every live lease that `pred` picks, ending each as `how`
+    /// says.
     pub(super) fn release_where(
         &mut self,
         pred: impl Fn(&LeaseRow) -> bool,
         why: &str,
-    ) -> Result<()> {
-        self.end_leases_where(pred, why, true)
-    }
-
-    /// Releases every live lease that `pred` picks without counting a
-    /// failed attempt: for leases whose fate this manager cannot know.
-    pub(super) fn give_back_where(
-        &mut self,
-        pred: impl Fn(&LeaseRow) -> bool,
-        why: &str,
-    ) -> Result<()> {
-        self.end_leases_where(pred, why, false)
-    }
-
-    fn end_leases_where(
-        &mut self,
-        pred: impl Fn(&LeaseRow) -> bool,
-        why: &str,
-        counted: bool,
+        how: Release,
     ) -> Result<()> {
         let victims: Vec<(JobId, u32, String)> = self
             .view
@@ -347,7 +340,7 @@ impl Manager {
             return Ok(());
         }
         for (job, attempt, worker) in victims {
-            let outcome = if counted {
+            let outcome = if how == Release::Failed {
                 match self
                     .store
                     .fail_attempt(job, attempt, why, self.cfg.jobs.max_attempts)?
@@ -376,6 +369,7 @@ impl Manager {
         self.release_where(
             |l| now - l.last_seen > lease_s,
             &format!("no progress for {lease_s} s"),
+            Release::Failed,
         )?;
         if now >= self.grace_until {
             // Leases held when this manager started whose session never
@@ -383,9 +377,10 @@ impl Manager {
             // unknown (a killed host, a full disk that stopped both), so
             // they are not held against the job.
             let alive = self.alive.clone();
-            self.give_back_where(
+            self.release_where(
                 |l| !alive.contains(&(l.worker.clone(), l.session.clone())),
                 "its worker is not alive (not seen since the manager started)",
+                Release::GivenBack,
             )?;
         }
         Ok(())
