@@ -97,6 +97,12 @@ impl Curricula for SimEnv {
                 format!("terrain/{name}/fetches_per_episode"),
                 s.fetches_per_episode as f64,
             ));
+            if self.env.config().task.terrain_levels.enabled() {
+                m.push((
+                    format!("terrain/{name}/difficulty"),
+                    s.mean_difficulty as f64,
+                ));
+            }
         }
         m
     }

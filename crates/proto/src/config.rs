@@ -288,6 +288,61 @@ impl Default for CurriculumConfig {
     }
 }
 
+/// A terrain-difficulty curriculum per env, as legged_gym's terrain levels:
+/// an env on a terrain of difficulty D trains on one of `levels` copies of
+/// it, at difficulties D·k/(levels − 1) for k = 0 … levels − 1, starting at
+/// the easiest; an episode that fetched a treat spawned at least
+/// `promote_distance` away moves it one level up, one that fetched none
+/// spawned at least `demote_distance` away one level down. It gives a
+/// policy a gradient toward terrain it cannot yet cross (a stair it cannot
+/// climb), where the treat curriculum alone stalls. Scoring always uses the
+/// terrain as configured, never a level.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TerrainLevelsConfig {
+    /// Levels per terrain; 0 or 1 turns the curriculum off (every env on
+    /// its terrain as given).
+    pub levels: u32,
+    /// A fetch of a treat spawned at least this far away moves the env up
+    /// at the end of its episode, m.
+    pub promote_distance: f32,
+    /// An episode that fetched no treat spawned at least this far away
+    /// moves the env down, m.
+    pub demote_distance: f32,
+}
+
+impl Default for TerrainLevelsConfig {
+    fn default() -> Self {
+        TerrainLevelsConfig {
+            levels: 0,
+            promote_distance: 3.0,
+            demote_distance: 1.5,
+        }
+    }
+}
+
+impl TerrainLevelsConfig {
+    /// Whether envs move between levels.
+    pub fn enabled(&self) -> bool {
+        self.levels >= 2
+    }
+
+    /// The terrains an env of `genome` trains on, easiest first: `genome`
+    /// alone when the curriculum is off.
+    pub fn level_genomes(&self, genome: &TerrainGenome) -> Vec<TerrainGenome> {
+        if !self.enabled() {
+            return vec![*genome];
+        }
+        let top = (self.levels - 1) as f32;
+        (0..self.levels)
+            .map(|k| TerrainGenome {
+                difficulty: genome.difficulty * k as f32 / top,
+                ..*genome
+            })
+            .collect()
+    }
+}
+
 /// Weights of the reward terms. All but `fetch` are rates, multiplied by the
 /// policy time step (as legged_gym does), so they do not depend on dt.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -341,6 +396,8 @@ pub struct TaskConfig {
     pub min_link_height: f32,
     /// Treat curriculum.
     pub curriculum: CurriculumConfig,
+    /// Terrain-difficulty curriculum (off by default).
+    pub terrain_levels: TerrainLevelsConfig,
     /// Reward weights.
     pub reward: RewardWeights,
 }
@@ -352,6 +409,7 @@ impl Default for TaskConfig {
             max_tilt_deg: 60.0,
             min_link_height: 0.05,
             curriculum: CurriculumConfig::default(),
+            terrain_levels: TerrainLevelsConfig::default(),
             reward: RewardWeights::default(),
         }
     }
@@ -502,6 +560,22 @@ impl EnvConfig {
         check_range("task.curriculum.delta", c.delta, 0.0, 1e3)?;
         check_range("task.curriculum.epsilon", c.epsilon, 0.01, 10.0)?;
         check_range("task.curriculum.cone_deg", c.cone_deg, 0.0, 360.0)?;
+        let l = &t.terrain_levels;
+        check_range("task.terrain_levels.levels", l.levels, 0, 100)?;
+        if l.enabled() {
+            check_range(
+                "task.terrain_levels.promote_distance",
+                l.promote_distance,
+                c.d_min,
+                c.d_max,
+            )?;
+            check_range(
+                "task.terrain_levels.demote_distance",
+                l.demote_distance,
+                0.0,
+                l.promote_distance,
+            )?;
+        }
         let w = &t.reward;
         for (name, v) in [
             ("fetch", w.fetch),
@@ -610,6 +684,39 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("terrains[0].difficulty"), "{e}");
+    }
+
+    #[test]
+    fn terrain_levels_span_zero_to_the_genome_s_difficulty_and_bad_ones_are_named() {
+        let stairs = TerrainGenome::new(TerrainKind::StairsUp, 0.5, 3);
+        let off = TerrainLevelsConfig::default();
+        assert!(!off.enabled());
+        assert_eq!(off.level_genomes(&stairs), vec![stairs]);
+        let on = TerrainLevelsConfig {
+            levels: 5,
+            ..TerrainLevelsConfig::default()
+        };
+        let levels = on.level_genomes(&stairs);
+        let difficulties: Vec<f32> = levels.iter().map(|g| g.difficulty).collect();
+        assert_eq!(difficulties, [0.0, 0.125, 0.25, 0.375, 0.5]);
+        assert!(levels.iter().all(|g| g.kind == stairs.kind && g.seed == 3));
+        let parse = |body: &str| {
+            EnvConfig::from_toml_str(&format!("[task.terrain_levels]\n{body}"), "c.toml")
+        };
+        assert_eq!(
+            parse("levels = 10\n").unwrap().task.terrain_levels.levels,
+            10
+        );
+        let e = parse("levels = 10\npromote_distance = 9.0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("task.terrain_levels.promote_distance"), "{e}");
+        let e = parse("levels = 10\ndemote_distance = 4.0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("task.terrain_levels.demote_distance"), "{e}");
+        let e = parse("levels = 1000\n").unwrap_err().to_string();
+        assert!(e.contains("task.terrain_levels.levels"), "{e}");
     }
 
     #[test]

@@ -15,7 +15,7 @@ pub mod train;
 
 pub use config::{
     CurriculumConfig, EnvConfig, JointModel, MeshCollision, ObsConfig, PgsIterations,
-    PhysicsConfig, RewardWeights, RobotConfig, TaskConfig,
+    PhysicsConfig, RewardWeights, RobotConfig, TaskConfig, TerrainLevelsConfig,
 };
 pub use error::ConfigError;
 pub use obs::{ObsField, ObsLayout};

@@ -8,6 +8,9 @@ use pedigree_proto::CurriculumConfig;
 pub struct Curriculum {
     d: f32,
     fetched_this_episode: u32,
+    /// Spawn distance of the farthest treat fetched in this episode, m (0
+    /// before any fetch).
+    farthest_this_episode: f32,
     d_min: f32,
     d_max: f32,
     delta: f32,
@@ -19,6 +22,7 @@ impl Curriculum {
         Curriculum {
             d: cfg.d_init,
             fetched_this_episode: 0,
+            farthest_this_episode: 0.0,
             d_min: cfg.d_min,
             d_max: cfg.d_max,
             delta: cfg.delta,
@@ -35,10 +39,17 @@ impl Curriculum {
         self.fetched_this_episode
     }
 
+    /// How far away the farthest treat fetched in this episode had spawned,
+    /// m; 0 before any fetch.
+    pub fn farthest_this_episode(&self) -> f32 {
+        self.farthest_this_episode
+    }
+
     /// A treat was fetched: `d ← min(d_max, d + Δ)`. Returns the distance
     /// at which the next treat spawns.
     pub fn on_fetch(&mut self) -> f32 {
         self.fetched_this_episode += 1;
+        self.farthest_this_episode = self.farthest_this_episode.max(self.d);
         self.d = (self.d + self.delta).min(self.d_max);
         self.d
     }
@@ -54,6 +65,7 @@ impl Curriculum {
         if self.fetched_this_episode == 0 {
             self.d = (self.d - self.delta).max(self.d_min);
         }
+        self.farthest_this_episode = 0.0;
         std::mem::take(&mut self.fetched_this_episode)
     }
 }
@@ -78,7 +90,17 @@ mod tests {
         assert_eq!(c.on_fetch(), 1.5);
         assert_eq!(c.on_fetch(), 2.0);
         assert_eq!(c.on_fetch(), 2.0);
+        assert_eq!(
+            c.farthest_this_episode(),
+            2.0,
+            "the third treat spawned at the cap"
+        );
         assert_eq!(c.on_episode_end(), 3);
+        assert_eq!(
+            c.farthest_this_episode(),
+            0.0,
+            "a new episode has fetched nothing"
+        );
         assert_eq!(c.distance(), 2.0, "an episode with fetches keeps d");
     }
 

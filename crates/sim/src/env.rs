@@ -91,6 +91,23 @@ pub struct EnvSnapshot {
     pub distance: f32,
     /// Counters.
     pub stats: EnvStats,
+    /// Terrain level (`task.terrain_levels`; 0 when it is off). Checkpoints
+    /// written before levels existed have none and read as 0.
+    #[serde(default)]
+    pub level: u32,
+}
+
+/// The terrain an env lives on: the genome it was given and one map per
+/// level of `task.terrain_levels`.
+#[derive(Debug, Clone)]
+pub struct EnvTerrain {
+    /// The genome as configured: what the env is reported and scored under.
+    pub genome: TerrainGenome,
+    /// Its index in the config's `terrains`.
+    pub id: u32,
+    /// One map per level, easiest first; a single one, of `genome` itself,
+    /// when the terrain curriculum is off.
+    pub levels: Arc<[Arc<HeightMap>]>,
 }
 
 /// The physical state read back after a step.
@@ -119,9 +136,10 @@ pub struct PupEnv {
     world: PhysicsWorld,
     robot: RobotHandles,
     terrain_collider: ColliderHandle,
+    terrain: EnvTerrain,
+    /// The level this env trains on now, and its map.
+    level: usize,
     map: Arc<HeightMap>,
-    genome: TerrainGenome,
-    terrain_id: u32,
     model: Arc<RobotModel>,
     cfg: Arc<EnvConfig>,
     layout: ObsLayout,
@@ -149,16 +167,17 @@ pub struct PupEnv {
 }
 
 impl PupEnv {
-    /// Builds env number `terrain_id` on `map` (generated from `genome`),
+    /// Builds an env on `terrain` at `level` (clamped to its levels),
     /// seeded with `seed`.
     pub fn new(
         cfg: Arc<EnvConfig>,
         model: Arc<RobotModel>,
-        genome: TerrainGenome,
-        map: Arc<HeightMap>,
-        terrain_id: u32,
+        terrain: EnvTerrain,
+        level: usize,
         seed: u64,
     ) -> PupEnv {
+        let level = level.min(terrain.levels.len().saturating_sub(1));
+        let map = terrain.levels[level].clone();
         let mut world = PhysicsWorld::new();
         world.gravity = Vector::new(0.0, 0.0, -9.81);
         world.integration_parameters.dt = cfg.physics.dt;
@@ -183,9 +202,9 @@ impl PupEnv {
             world,
             robot,
             terrain_collider,
+            terrain,
+            level,
             map,
-            genome,
-            terrain_id,
             layout,
             rng: ChaCha8Rng::seed_from_u64(seed),
             curriculum: Curriculum::new(&cfg.task.curriculum),
@@ -229,15 +248,32 @@ impl PupEnv {
 
     /// The terrain's genome.
     pub fn genome(&self) -> &TerrainGenome {
-        &self.genome
+        &self.terrain.genome
     }
 
     /// Index of this env's terrain in the config's `terrains`.
     pub fn terrain_id(&self) -> u32 {
-        self.terrain_id
+        self.terrain.id
     }
 
-    /// The heightmap.
+    /// The terrain level this env trains on (0 when `task.terrain_levels`
+    /// is off).
+    pub fn level(&self) -> usize {
+        self.level
+    }
+
+    /// Difficulty of the terrain this env trains on now: its genome's, or
+    /// its level's under `task.terrain_levels`.
+    pub fn level_difficulty(&self) -> f32 {
+        let top = self.terrain.levels.len().saturating_sub(1);
+        if top == 0 {
+            self.terrain.genome.difficulty
+        } else {
+            self.terrain.genome.difficulty * self.level as f32 / top as f32
+        }
+    }
+
+    /// The heightmap of the level it trains on now.
     pub fn map(&self) -> &HeightMap {
         &self.map
     }
@@ -391,27 +427,74 @@ impl PupEnv {
         *self = PupEnv::new(
             self.cfg.clone(),
             self.model.clone(),
-            self.genome,
-            self.map.clone(),
-            self.terrain_id,
+            self.terrain.clone(),
+            self.level,
             seed,
         );
         self.restore(&snapshot);
         self.reset_episode();
     }
 
-    /// What outlives episodes: the curriculum distance and the counters.
+    /// What outlives episodes: the curriculum distance, the terrain level
+    /// and the counters.
     pub fn snapshot(&self) -> EnvSnapshot {
         EnvSnapshot {
             distance: self.curriculum.distance(),
             stats: self.stats,
+            level: self.level as u32,
         }
     }
 
-    /// Restores a [`PupEnv::snapshot`]; takes effect at the next episode.
+    /// Restores a [`PupEnv::snapshot`]; the distance takes effect at the
+    /// next episode, a different level at once (a new world on its map and
+    /// a new episode).
     pub fn restore(&mut self, s: &EnvSnapshot) {
         self.curriculum.set_distance(s.distance);
         self.stats = s.stats;
+        let level = (s.level as usize).min(self.terrain.levels.len() - 1);
+        if level != self.level {
+            self.move_to_level(level);
+        }
+    }
+
+    /// Rebuilds the world on `level`'s map and starts a new episode,
+    /// keeping the random stream, the curriculum distance and the counters.
+    /// A new world rather than a swapped collider, so that an env's future
+    /// is the same whether it reached a level by playing or by
+    /// [`PupEnv::restart`] from a snapshot.
+    fn move_to_level(&mut self, level: usize) {
+        let snapshot = EnvSnapshot {
+            level: level as u32,
+            ..self.snapshot()
+        };
+        let rng = self.rng.clone();
+        *self = PupEnv::new(
+            self.cfg.clone(),
+            self.model.clone(),
+            self.terrain.clone(),
+            level,
+            0,
+        );
+        self.rng = rng;
+        self.curriculum.set_distance(snapshot.distance);
+        self.stats = snapshot.stats;
+        self.reset_episode();
+    }
+
+    /// The level after an episode whose farthest fetched treat had spawned
+    /// `farthest` m away (0: none), under `task.terrain_levels`.
+    fn next_level(&self, farthest: f32) -> usize {
+        let levels = &self.cfg.task.terrain_levels;
+        let top = self.terrain.levels.len() - 1;
+        if top == 0 {
+            self.level
+        } else if farthest >= levels.promote_distance {
+            (self.level + 1).min(top)
+        } else if farthest < levels.demote_distance {
+            self.level.saturating_sub(1)
+        } else {
+            self.level
+        }
     }
 
     fn reset_episode(&mut self) {
@@ -641,8 +724,13 @@ impl PupEnv {
 
     fn end_episode(&mut self) {
         self.stats.episodes += 1;
+        let next = self.next_level(self.curriculum.farthest_this_episode());
         self.stats.last_episode_fetches = self.curriculum.on_episode_end();
-        self.reset();
+        if next == self.level {
+            self.reset();
+        } else {
+            self.move_to_level(next);
+        }
     }
 
     /// Writes the current observation (layout in `pedigree_proto::obs`).

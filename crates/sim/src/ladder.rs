@@ -81,8 +81,9 @@ impl LadderPlan {
 }
 
 /// The env config that scores one terrain: `envs` envs of `genome`, seeded
-/// by `seed`, with the curriculum's ceiling raised to `d_max` and the map
-/// grown to hold treats that far (a bigger map of the same genome).
+/// by `seed`, with the curriculum's ceiling raised to `d_max`, the map
+/// grown to hold treats that far (a bigger map of the same genome), and no
+/// terrain levels: a score is always on the terrain as given.
 pub fn scoring_config(
     base: &EnvConfig,
     genome: TerrainGenome,
@@ -94,6 +95,7 @@ pub fn scoring_config(
     cfg.terrains = vec![genome];
     cfg.num_envs = envs;
     cfg.seed = seed;
+    cfg.task.terrain_levels = Default::default();
     let c = &mut cfg.task.curriculum;
     c.d_max = c.d_max.max(d_max);
     c.d_min = c.d_min.min(d_max);
@@ -125,6 +127,7 @@ pub fn run_episodes(
         e.restore(&EnvSnapshot {
             distance: r,
             stats: EnvStats::default(),
+            level: 0,
         });
         e.reset();
         if (e.curriculum().distance() - r).abs() > 1e-6 {

@@ -8,7 +8,7 @@ use std::sync::Arc;
 
 use pedigree_proto::{EnvConfig, ObsLayout, TerrainGenome};
 
-use crate::env::{EnvSnapshot, PupEnv, StepInfo};
+use crate::env::{EnvSnapshot, EnvTerrain, PupEnv, StepInfo};
 use crate::error::SimError;
 use crate::robot::RobotModel;
 use crate::terrain;
@@ -101,6 +101,9 @@ pub struct TerrainScore {
     pub fetches_per_episode: f32,
     /// Episodes finished.
     pub episodes: u64,
+    /// Mean difficulty of the terrain those envs train on now: the
+    /// genome's own, or lower under `task.terrain_levels`.
+    pub mean_difficulty: f32,
 }
 
 /// A batch of pup envs.
@@ -145,25 +148,28 @@ impl VecEnv {
     pub fn with_model(cfg: EnvConfig, model: Arc<RobotModel>) -> Result<VecEnv, SimError> {
         let (cfg, _) = crate::solver::resolve(&cfg)?;
         let cfg = Arc::new(cfg);
-        let maps: Vec<_> = cfg
+        let levels = &cfg.task.terrain_levels;
+        let terrains: Vec<EnvTerrain> = cfg
             .terrains
             .iter()
-            .map(|g| Arc::new(terrain::generate(g, &cfg.map)))
+            .enumerate()
+            .map(|(id, g)| EnvTerrain {
+                genome: *g,
+                id: id as u32,
+                levels: levels
+                    .level_genomes(g)
+                    .iter()
+                    .map(|l| Arc::new(terrain::generate(l, &cfg.map)))
+                    .collect(),
+            })
             .collect();
         let seeds: Vec<u64> = (0..cfg.num_envs)
             .map(|i| splitmix64(cfg.seed ^ splitmix64(i as u64)))
             .collect();
         let envs = (0..cfg.num_envs)
             .map(|i| {
-                let t = i % cfg.terrains.len();
-                PupEnv::new(
-                    cfg.clone(),
-                    model.clone(),
-                    cfg.terrains[t],
-                    maps[t].clone(),
-                    t as u32,
-                    seeds[i],
-                )
+                let t = i % terrains.len();
+                PupEnv::new(cfg.clone(), model.clone(), terrains[t].clone(), 0, seeds[i])
             })
             .collect();
         let layout = cfg.obs_layout(&model.joint_names());
@@ -346,6 +352,8 @@ impl VecEnv {
                         fetches as f32 / episodes as f32
                     },
                     episodes,
+                    mean_difficulty: on.iter().map(|e| e.level_difficulty()).sum::<f32>()
+                        / on.len().max(1) as f32,
                 }
             })
             .collect()

@@ -486,3 +486,162 @@ fn joints_past_their_velocity_limits_are_not_driven_faster() {
         "the pup's URDF gives 20 rad/s"
     );
 }
+
+/// One env on stairs_up:0.5 under three terrain levels, whose first treat
+/// (at `d_init` = `d_min` = 1 m) is far enough to promote, in 10-step
+/// episodes.
+fn levelled_stairs() -> Rollout {
+    let mut cfg = config(&["stairs_up:0.5"], 1);
+    cfg.task.episode_s = 0.2;
+    cfg.task.curriculum.d_min = 1.0;
+    cfg.task.terrain_levels.levels = 3;
+    cfg.task.terrain_levels.promote_distance = 1.0;
+    cfg.task.terrain_levels.demote_distance = 1.0;
+    Rollout::new(cfg)
+}
+
+/// Fetches env 0's treat, then idles to the end of its episode.
+fn fetch_then_idle(r: &mut Rollout) {
+    let treat = r.env.envs()[0].treat();
+    r.env.env_mut(0).place_base(treat[0], treat[1]);
+    idle_out_the_episode(r);
+}
+
+/// Steps env 0 with zero actions until its episode ends.
+fn idle_out_the_episode(r: &mut Rollout) {
+    let episodes = r.env.envs()[0].stats().episodes;
+    while r.env.envs()[0].stats().episodes == episodes {
+        r.step(&[0.0; 12]);
+    }
+}
+
+/// Height of `map` at a point on the stair pyramid's flights.
+fn stair_height(map: &pedigree_sim::HeightMap) -> f32 {
+    map.height_at(2.0, 0.3)
+}
+
+#[test]
+fn terrain_levels_move_an_env_up_on_a_far_fetch_and_down_on_an_episode_without_one() {
+    let mut r = levelled_stairs();
+    let levels = pedigree_proto::TerrainLevelsConfig {
+        levels: 3,
+        ..Default::default()
+    };
+    let maps: Vec<_> = levels
+        .level_genomes(&"stairs_up:0.5".parse().unwrap())
+        .iter()
+        .map(|g| pedigree_sim::generate(g, &r.env.config().map))
+        .collect();
+    assert!(
+        stair_height(&maps[1]) != stair_height(&maps[2]),
+        "the levels must differ where the test looks"
+    );
+    let e = &r.env.envs()[0];
+    assert_eq!(
+        (e.level(), e.level_difficulty()),
+        (0, 0.0),
+        "envs start easiest"
+    );
+    assert_eq!(stair_height(e.map()), stair_height(&maps[0]));
+
+    fetch_then_idle(&mut r);
+    let e = &r.env.envs()[0];
+    assert_eq!((e.level(), e.level_difficulty()), (1, 0.25));
+    assert_eq!(
+        stair_height(e.map()),
+        stair_height(&maps[1]),
+        "the env is on level 1's map"
+    );
+    assert_eq!(
+        e.genome().difficulty,
+        0.5,
+        "it is still reported as the terrain configured"
+    );
+    assert_eq!(r.env.terrain_scores()[0].mean_difficulty, 0.25);
+
+    idle_out_the_episode(&mut r);
+    assert_eq!(
+        r.env.envs()[0].level(),
+        0,
+        "an episode without a fetch moves it down"
+    );
+    idle_out_the_episode(&mut r);
+    assert_eq!(r.env.envs()[0].level(), 0, "and level 0 is the floor");
+
+    for want in [1, 2, 2] {
+        fetch_then_idle(&mut r);
+        assert_eq!(
+            r.env.envs()[0].level(),
+            want,
+            "the top level is the ceiling"
+        );
+    }
+    let e = &r.env.envs()[0];
+    assert_eq!(e.level_difficulty(), 0.5);
+    assert_eq!(stair_height(e.map()), stair_height(&maps[2]));
+    assert_eq!(e.stats().episodes, 6, "counters outlive the moves");
+}
+
+#[test]
+fn a_fetch_nearer_than_promote_distance_keeps_the_level() {
+    let mut cfg = config(&["stairs_up:0.5"], 1);
+    cfg.task.episode_s = 0.2;
+    cfg.task.terrain_levels.levels = 3;
+    cfg.task.terrain_levels.promote_distance = 3.0;
+    cfg.task.terrain_levels.demote_distance = 1.0;
+    let mut r = Rollout::new(cfg);
+    fetch_then_idle(&mut r);
+    assert_eq!(r.env.envs()[0].level(), 0, "a 1 m fetch is below 3 m");
+    let one_up = pedigree_sim::EnvSnapshot {
+        level: 1,
+        ..r.env.envs()[0].snapshot()
+    };
+    r.env.env_mut(0).restore(&one_up);
+    fetch_then_idle(&mut r);
+    assert_eq!(
+        r.env.envs()[0].level(),
+        1,
+        "a fetch between demote_distance and promote_distance stays"
+    );
+}
+
+#[test]
+fn scores_and_recordings_never_use_terrain_levels() {
+    let mut cfg = config(&["stairs_up:0.5"], 1);
+    cfg.task.terrain_levels.levels = 4;
+    let scoring = pedigree_sim::ladder::scoring_config(&cfg, cfg.terrains[0], 4, 8.0, 1);
+    assert!(!scoring.task.terrain_levels.enabled());
+    let env = pedigree_sim::VecEnv::new(scoring).unwrap();
+    assert!(env.envs().iter().all(|e| e.level_difficulty() == 0.5));
+}
+
+#[test]
+fn restart_from_a_snapshot_reproduces_a_run_across_terrain_levels() {
+    let mut a = levelled_stairs();
+    fetch_then_idle(&mut a);
+    assert_eq!(a.env.envs()[0].level(), 1);
+    let snap = a.env.snapshot();
+    assert_eq!(snap[0].level, 1);
+    a.env.restart(3);
+    // A fresh env at level 0, given the snapshot, moves to level 1's map.
+    let mut b = levelled_stairs();
+    b.env.restore(&snap).unwrap();
+    assert_eq!(b.env.envs()[0].level(), 1);
+    b.env.restart(3);
+    assert_eq!(b.env.snapshot(), snap);
+    let mut state = 11u64;
+    let mut actions = vec![0.0; 12];
+    for _ in 0..25 {
+        noise(&mut state, &mut actions);
+        a.step(&actions);
+        b.step(&actions);
+        assert_eq!(a.out.obs, b.out.obs);
+        assert_eq!(a.env.snapshot(), b.env.snapshot());
+    }
+    // A snapshot written before levels existed reads as level 0.
+    let old: pedigree_sim::EnvSnapshot = serde_json::from_str(
+        r#"{"distance": 1.5, "stats": {"episodes": 2, "fetches": 1, "nan_resets": 0, "last_episode_fetches": 1}}"#,
+    )
+    .unwrap();
+    assert_eq!(old.level, 0);
+}

@@ -357,10 +357,12 @@ fn round(x: f32, step: f32) -> f32 {
     }
 }
 
-/// The env config of a recording: `base` on the one terrain, one env, `seed`.
+/// The env config of a recording: `base` on the one terrain (as given, no
+/// terrain levels), one env, `seed`.
 pub fn env_for(base: &EnvConfig, terrain: TerrainGenome, seed: u64) -> Result<EnvConfig> {
     let mut cfg = base.clone();
     cfg.terrains = vec![terrain];
+    cfg.task.terrain_levels = Default::default();
     cfg.num_envs = 1;
     cfg.seed = seed;
     cfg.validate()
