@@ -453,18 +453,19 @@ impl PupEnv {
         self.stats = s.stats;
         let level = (s.level as usize).min(self.terrain.levels.len() - 1);
         if level != self.level {
-            self.move_to_level(level);
+            self.move_to_level(level, s.distance);
         }
     }
 
-    /// Rebuilds the world on `level`'s map and starts a new episode,
-    /// keeping the random stream, the curriculum distance and the counters.
+    /// Rebuilds the world on `level`'s map and starts a new episode with
+    /// the treat at `distance`, keeping the random stream and the counters.
     /// A new world rather than a swapped collider, so that an env's future
     /// is the same whether it reached a level by playing or by
     /// [`PupEnv::restart`] from a snapshot.
-    fn move_to_level(&mut self, level: usize) {
+    fn move_to_level(&mut self, level: usize, distance: f32) {
         let snapshot = EnvSnapshot {
             level: level as u32,
+            distance,
             ..self.snapshot()
         };
         let rng = self.rng.clone();
@@ -729,7 +730,11 @@ impl PupEnv {
         if next == self.level {
             self.reset();
         } else {
-            self.move_to_level(next);
+            // The treat curriculum starts again on the new level: carried
+            // over, a `d` of 8 m would make the first episode there a climb
+            // of the whole pyramid, and its likely miss a move straight
+            // back (measured: envs then stayed near level 1).
+            self.move_to_level(next, self.cfg.task.curriculum.d_init);
         }
     }
 

@@ -548,6 +548,11 @@ fn terrain_levels_move_an_env_up_on_a_far_fetch_and_down_on_an_episode_without_o
     let e = &r.env.envs()[0];
     assert_eq!((e.level(), e.level_difficulty()), (1, 0.25));
     assert_eq!(
+        e.curriculum().distance(),
+        1.0,
+        "the treat curriculum starts again at d_init on a new level"
+    );
+    assert_eq!(
         stair_height(e.map()),
         stair_height(&maps[1]),
         "the env is on level 1's map"
