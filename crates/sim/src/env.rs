@@ -733,7 +733,7 @@ impl PupEnv {
             // The treat curriculum starts again on the new level: carried
             // over, a `d` of 8 m would make the first episode there a climb
             // of the whole pyramid, and its likely miss a move straight
-            // back (measured: envs then stayed near level 1).
+            // back (measured: envs then stayed on levels 0–4 of 10).
             self.move_to_level(next, self.cfg.task.curriculum.d_init);
         }
     }
