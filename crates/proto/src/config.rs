@@ -327,16 +327,23 @@ impl TerrainLevelsConfig {
         self.levels >= 2
     }
 
+    /// The difficulty of `level` of a terrain whose genome has
+    /// `difficulty`: the genome's own when the curriculum is off.
+    pub fn level_difficulty(&self, difficulty: f32, level: usize) -> f32 {
+        if self.enabled() {
+            difficulty * level as f32 / (self.levels - 1) as f32
+        } else {
+            difficulty
+        }
+    }
+
     /// The terrains an env of `genome` trains on, easiest first: `genome`
     /// alone when the curriculum is off.
     pub fn level_genomes(&self, genome: &TerrainGenome) -> Vec<TerrainGenome> {
-        if !self.enabled() {
-            return vec![*genome];
-        }
-        let top = (self.levels - 1) as f32;
-        (0..self.levels)
+        let levels = if self.enabled() { self.levels } else { 1 };
+        (0..levels as usize)
             .map(|k| TerrainGenome {
-                difficulty: genome.difficulty * k as f32 / top,
+                difficulty: self.level_difficulty(genome.difficulty, k),
                 ..*genome
             })
             .collect()

@@ -265,12 +265,10 @@ impl PupEnv {
     /// Difficulty of the terrain this env trains on now: its genome's, or
     /// its level's under `task.terrain_levels`.
     pub fn level_difficulty(&self) -> f32 {
-        let top = self.terrain.levels.len().saturating_sub(1);
-        if top == 0 {
-            self.terrain.genome.difficulty
-        } else {
-            self.terrain.genome.difficulty * self.level as f32 / top as f32
-        }
+        self.cfg
+            .task
+            .terrain_levels
+            .level_difficulty(self.terrain.genome.difficulty, self.level)
     }
 
     /// The heightmap of the level it trains on now.
@@ -477,8 +475,7 @@ impl PupEnv {
             0,
         );
         self.rng = rng;
-        self.curriculum.set_distance(snapshot.distance);
-        self.stats = snapshot.stats;
+        self.restore(&snapshot);
         self.reset_episode();
     }
 

@@ -148,7 +148,7 @@ impl VecEnv {
     pub fn with_model(cfg: EnvConfig, model: Arc<RobotModel>) -> Result<VecEnv, SimError> {
         let (cfg, _) = crate::solver::resolve(&cfg)?;
         let cfg = Arc::new(cfg);
-        let levels = &cfg.task.terrain_levels;
+        let terrain_levels = &cfg.task.terrain_levels;
         let terrains: Vec<EnvTerrain> = cfg
             .terrains
             .iter()
@@ -156,7 +156,7 @@ impl VecEnv {
             .map(|(id, g)| EnvTerrain {
                 genome: *g,
                 id: id as u32,
-                levels: levels
+                levels: terrain_levels
                     .level_genomes(g)
                     .iter()
                     .map(|l| Arc::new(terrain::generate(l, &cfg.map)))

@@ -491,11 +491,18 @@ fn joints_past_their_velocity_limits_are_not_driven_faster() {
 /// (at `d_init` = `d_min` = 1 m) is far enough to promote, in 10-step
 /// episodes.
 fn levelled_stairs() -> Rollout {
+    levelled_stairs_promoting_at(1.0)
+}
+
+/// One env on stairs_up:0.5 under three terrain levels promoting at
+/// `promote_distance` and demoting below 1 m, treats from 1 m (`d_init` =
+/// `d_min`), in 10-step episodes.
+fn levelled_stairs_promoting_at(promote_distance: f32) -> Rollout {
     let mut cfg = config(&["stairs_up:0.5"], 1);
     cfg.task.episode_s = 0.2;
     cfg.task.curriculum.d_min = 1.0;
     cfg.task.terrain_levels.levels = 3;
-    cfg.task.terrain_levels.promote_distance = 1.0;
+    cfg.task.terrain_levels.promote_distance = promote_distance;
     cfg.task.terrain_levels.demote_distance = 1.0;
     Rollout::new(cfg)
 }
@@ -589,12 +596,7 @@ fn terrain_levels_move_an_env_up_on_a_far_fetch_and_down_on_an_episode_without_o
 
 #[test]
 fn a_fetch_nearer_than_promote_distance_keeps_the_level() {
-    let mut cfg = config(&["stairs_up:0.5"], 1);
-    cfg.task.episode_s = 0.2;
-    cfg.task.terrain_levels.levels = 3;
-    cfg.task.terrain_levels.promote_distance = 3.0;
-    cfg.task.terrain_levels.demote_distance = 1.0;
-    let mut r = Rollout::new(cfg);
+    let mut r = levelled_stairs_promoting_at(3.0);
     fetch_then_idle(&mut r);
     assert_eq!(r.env.envs()[0].level(), 0, "a 1 m fetch is below 3 m");
     let one_up = pedigree_sim::EnvSnapshot {
