@@ -309,6 +309,17 @@ pub struct TerrainLevelsConfig {
     /// An episode that fetched no treat spawned at least this far away
     /// moves the env down, m.
     pub demote_distance: f32,
+    /// Envs start on a level drawn from 0 … `max_init_level` (clamped to
+    /// the top), each from its own seed, as legged_gym's
+    /// `max_init_terrain_level`: some envs train on harder steps from the
+    /// first iteration instead of all climbing from level 0. 0 starts
+    /// every env on the easiest level.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub max_init_level: u32,
+}
+
+fn is_zero(v: &u32) -> bool {
+    *v == 0
 }
 
 impl Default for TerrainLevelsConfig {
@@ -317,6 +328,7 @@ impl Default for TerrainLevelsConfig {
             levels: 0,
             promote_distance: 3.0,
             demote_distance: 1.5,
+            max_init_level: 0,
         }
     }
 }
@@ -325,6 +337,26 @@ impl TerrainLevelsConfig {
     /// Whether envs move between levels.
     pub fn enabled(&self) -> bool {
         self.levels >= 2
+    }
+
+    /// Whether this is the default (off, default thresholds): such a
+    /// section is left out of a serialised job, so that workers built
+    /// before terrain levels existed still read jobs that do not use them.
+    pub fn is_default(&self) -> bool {
+        *self == TerrainLevelsConfig::default()
+    }
+
+    /// The level an env with this per-env `seed` starts on: 0 …
+    /// `max_init_level`, clamped to the top level, a pure function of the
+    /// seed so that a job's envs start alike on every run.
+    pub fn initial_level(&self, seed: u64) -> usize {
+        if !self.enabled() || self.max_init_level == 0 {
+            return 0;
+        }
+        let top = self.max_init_level.min(self.levels - 1) as u64;
+        // A multiplicative hash, not the env's own random stream, so that
+        // drawing the level leaves the episodes' randomness untouched.
+        (seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) >> 33) as usize % (top as usize + 1)
     }
 
     /// The difficulty of `level` of a terrain whose genome has
@@ -403,7 +435,9 @@ pub struct TaskConfig {
     pub min_link_height: f32,
     /// Treat curriculum.
     pub curriculum: CurriculumConfig,
-    /// Terrain-difficulty curriculum (off by default).
+    /// Terrain-difficulty curriculum (off by default; left out of a
+    /// serialised job when default).
+    #[serde(skip_serializing_if = "TerrainLevelsConfig::is_default")]
     pub terrain_levels: TerrainLevelsConfig,
     /// Reward weights.
     pub reward: RewardWeights,
@@ -582,6 +616,12 @@ impl EnvConfig {
                 0.0,
                 l.promote_distance,
             )?;
+            check_range(
+                "task.terrain_levels.max_init_level",
+                l.max_init_level,
+                0,
+                l.levels - 1,
+            )?;
         }
         let w = &t.reward;
         for (name, v) in [
@@ -724,6 +764,62 @@ mod tests {
         assert!(e.contains("task.terrain_levels.demote_distance"), "{e}");
         let e = parse("levels = 1000\n").unwrap_err().to_string();
         assert!(e.contains("task.terrain_levels.levels"), "{e}");
+        let e = parse("levels = 10\nmax_init_level = 10\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("task.terrain_levels.max_init_level"), "{e}");
+    }
+
+    #[test]
+    fn initial_levels_cover_zero_to_max_init_level_and_are_zero_when_off() {
+        let spread = TerrainLevelsConfig {
+            levels: 10,
+            max_init_level: 4,
+            ..TerrainLevelsConfig::default()
+        };
+        let seeds = (0..400u64).map(|i| i.wrapping_mul(0xd134_2543_de82_ef95) ^ 77);
+        let mut seen = [0usize; 5];
+        for seed in seeds.clone() {
+            let level = spread.initial_level(seed);
+            assert!(level <= 4, "level {level}");
+            seen[level] += 1;
+            assert_eq!(spread.initial_level(seed), level, "a pure function");
+        }
+        // Roughly uniform: 80 per level expected.
+        assert!(seen.iter().all(|&n| (40..=120).contains(&n)), "{seen:?}");
+        let from_zero = TerrainLevelsConfig {
+            levels: 10,
+            ..TerrainLevelsConfig::default()
+        };
+        let off = TerrainLevelsConfig {
+            max_init_level: 4,
+            ..TerrainLevelsConfig::default()
+        };
+        for seed in seeds {
+            assert_eq!(from_zero.initial_level(seed), 0);
+            assert_eq!(off.initial_level(seed), 0);
+        }
+    }
+
+    #[test]
+    fn a_default_terrain_levels_section_is_left_out_of_a_serialised_config() {
+        // Workers built before terrain levels refuse the section as an
+        // unknown field; a job that does not use levels must not carry it.
+        let plain = toml::to_string(&EnvConfig::default()).unwrap();
+        assert!(!plain.contains("terrain_levels"), "{plain}");
+        let mut cfg = EnvConfig::default();
+        cfg.task.terrain_levels.levels = 10;
+        let text = toml::to_string(&cfg).unwrap();
+        assert!(text.contains("[task.terrain_levels]"), "{text}");
+        // Nor does a job with levels but every env starting at level 0
+        // carry the newer `max_init_level`.
+        assert!(!text.contains("max_init_level"), "{text}");
+        let back = EnvConfig::from_toml_str(&text, "c.toml").unwrap();
+        assert_eq!(back.task.terrain_levels, cfg.task.terrain_levels);
+        cfg.task.terrain_levels.max_init_level = 3;
+        let text = toml::to_string(&cfg).unwrap();
+        let back = EnvConfig::from_toml_str(&text, "c.toml").unwrap();
+        assert_eq!(back.task.terrain_levels.max_init_level, 3);
     }
 
     #[test]

@@ -169,7 +169,14 @@ impl VecEnv {
         let envs = (0..cfg.num_envs)
             .map(|i| {
                 let t = i % terrains.len();
-                PupEnv::new(cfg.clone(), model.clone(), terrains[t].clone(), 0, seeds[i])
+                let level = terrain_levels.initial_level(seeds[i]);
+                PupEnv::new(
+                    cfg.clone(),
+                    model.clone(),
+                    terrains[t].clone(),
+                    level,
+                    seeds[i],
+                )
             })
             .collect();
         let layout = cfg.obs_layout(&model.joint_names());

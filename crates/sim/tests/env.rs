@@ -652,3 +652,28 @@ fn restart_from_a_snapshot_reproduces_a_run_across_terrain_levels() {
     .unwrap();
     assert_eq!(old.level, 0);
 }
+
+#[test]
+fn max_init_level_starts_envs_spread_over_the_lower_levels_alike_on_every_build() {
+    let mut cfg = config(&["stairs_up:0.5"], 24);
+    cfg.task.terrain_levels.levels = 10;
+    cfg.task.terrain_levels.max_init_level = 3;
+    let levels = |cfg: &pedigree_proto::EnvConfig| -> Vec<usize> {
+        let env = pedigree_sim::VecEnv::new(cfg.clone()).unwrap();
+        env.envs().iter().map(|e| e.level()).collect()
+    };
+    let spread = levels(&cfg);
+    assert!(spread.iter().all(|&l| l <= 3), "{spread:?}");
+    assert!(
+        spread.iter().any(|&l| l > 0) && spread.contains(&0),
+        "{spread:?}"
+    );
+    assert_eq!(levels(&cfg), spread, "a function of the job's seed");
+    let env = pedigree_sim::VecEnv::new(cfg.clone()).unwrap();
+    for e in env.envs() {
+        let want = 0.5 * e.level() as f32 / 9.0;
+        assert!((e.level_difficulty() - want).abs() < 1e-6);
+    }
+    cfg.task.terrain_levels.max_init_level = 0;
+    assert!(levels(&cfg).iter().all(|&l| l == 0));
+}
