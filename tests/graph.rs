@@ -423,6 +423,63 @@ fn a_graph_job_resumes_with_its_curricula() {
 }
 
 #[test]
+fn a_graph_job_resumes_with_its_terrain_levels() {
+    let dir = tempfile::tempdir().unwrap();
+    let job = child_job(dir.path(), "g-levels", 4, "");
+    // Envs start on levels 0–2 and never move: a promotion needs a fetch
+    // from 8 m, and no episode is short enough of fetches to demote.
+    let text = std::fs::read_to_string(&job).unwrap();
+    std::fs::write(
+        &job,
+        format!(
+            "{text}\n[env.task.terrain_levels]\nlevels = 3\nmax_init_level = 2\n\
+             promote_distance = 8.0\ndemote_distance = 0.0\n"
+        ),
+    )
+    .unwrap();
+    let runs = dir.path().join("runs");
+    succeed(&mut launch(&job, &runs));
+    let ckpts = runs
+        .join("g-levels")
+        .join("jobs")
+        .join("g-levels")
+        .join("checkpoints");
+    let read = |name: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(ckpts.join(name)).unwrap()).unwrap()
+    };
+    let m = read("ckpt_000004.json");
+    let levels = &m["train"]["env_state"]["env"]["levels"];
+    for id in ["0", "1"] {
+        let l = levels[id].as_array().unwrap_or_else(|| panic!("{m}"));
+        assert_eq!(l.len(), 4);
+        assert!(l.iter().all(|x| x.as_u64().unwrap() <= 2), "{l:?}");
+    }
+    // Put every env of sim 0 on level 1 and of sim 1 on level 2: the sims
+    // of the resumed job must take them from the checkpoint.
+    for name in ["ckpt_000004.json", "latest.json"] {
+        let mut m = read(name);
+        m["train"]["env_state"]["env"]["levels"] =
+            serde_json::json!({"0": [1, 1, 1, 1], "1": [2, 2, 2, 2]});
+        std::fs::write(ckpts.join(name), m.to_string()).unwrap();
+    }
+    let out = succeed(launch(&job, &runs).args(["--resume", "--iterations", "6"]));
+    let text = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(text.matches("continues the curricula").count(), 2, "{text}");
+    let m = read("ckpt_000006.json");
+    assert_eq!(
+        m["train"]["env_state"]["env"]["levels"],
+        serde_json::json!({"0": [1, 1, 1, 1], "1": [2, 2, 2, 2]}),
+        "{m}"
+    );
+    // The learner logs the difficulty the envs train on, as `pedigree
+    // train` does: rough:0.5's envs on levels 1 and 2, between 0.25 and 0.5.
+    let csv = job_csv(&runs.join("g-levels"), "g-levels");
+    let rough =
+        last(&csv, "terrain/rough:0.50/difficulty").unwrap_or_else(|| panic!("{:?}", csv.0));
+    assert!((0.25..=0.5).contains(&rough), "{rough}");
+}
+
+#[test]
 fn a_missing_parent_fails_the_launch_at_once_naming_it() {
     let dir = tempfile::tempdir().unwrap();
     let job = child_job(dir.path(), "g-noparent", 3, "");

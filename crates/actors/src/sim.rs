@@ -127,12 +127,13 @@ fn lane_envs(envs: usize, lanes: usize, k: usize) -> usize {
     envs / lanes + usize::from(k < envs % lanes)
 }
 
-/// Writes each env's job terrain index and curriculum distance into a
-/// batch's sections.
-fn label_rows(env: &VecEnv, local_to_job: &[u32], terrain: &mut [u32], distance: &mut [f32]) {
+/// Writes each env's job terrain index, curriculum distance and terrain
+/// level into a batch's sections.
+fn label_rows(env: &VecEnv, local_to_job: &[u32], sec: &mut BatchSectionsMut<'_>) {
     for (i, e) in env.envs().iter().enumerate() {
-        terrain[i] = local_to_job[e.terrain_id() as usize];
-        distance[i] = e.curriculum().distance();
+        sec.terrain[i] = local_to_job[e.terrain_id() as usize];
+        sec.distance[i] = e.curriculum().distance();
+        sec.level[i] = e.level() as u32;
     }
 }
 
@@ -218,13 +219,16 @@ impl Shared<'_> {
                     self.opts.job
                 );
             }
-            ActionMessage::Restart { epoch, distances } => {
+            ActionMessage::Restart { epoch, curricula } => {
                 lane.joined = true;
-                if let Some(distances) = distances {
-                    // A predecessor's (or a checkpoint's) curriculum distances.
+                if let Some(c) = curricula {
+                    // A predecessor's (or a checkpoint's) curricula.
                     let mut snaps = lane.env.snapshot();
-                    for (snap, &d) in snaps.iter_mut().zip(distances) {
+                    for (snap, (&d, &level)) in
+                        snaps.iter_mut().zip(c.distance.iter().zip(&c.level))
+                    {
                         snap.distance = d;
+                        snap.level = level;
                     }
                     lane.env.restore(&snaps)?;
                 }
@@ -233,12 +237,12 @@ impl Shared<'_> {
                 let fresh = self.header(lane, BatchKind::Fresh, h.policy_version);
                 let (env, local_to_job, batch) = (&mut lane.env, &lane.local_to_job, lane.batch);
                 lane.sent_at_ns =
-                    publish_batch(&self.publisher, &self.notifier, batch, fresh, |sec| {
+                    publish_batch(&self.publisher, &self.notifier, batch, fresh, |mut sec| {
                         env.observe(sec.obs)?;
                         sec.reward.fill(0.0);
                         sec.terminated.fill(0);
                         sec.truncated.fill(0);
-                        label_rows(env, local_to_job, sec.terrain, sec.distance);
+                        label_rows(env, local_to_job, &mut sec);
                         Ok(())
                     })?;
                 Ok(None)
@@ -257,20 +261,20 @@ impl Shared<'_> {
                 let (env, local_to_job, batch) = (&mut lane.env, &lane.local_to_job, lane.batch);
                 let mut summary = None;
                 lane.sent_at_ns =
-                    publish_batch(&self.publisher, &self.notifier, batch, step, |sec| {
+                    publish_batch(&self.publisher, &self.notifier, batch, step, |mut sec| {
                         // The envs write their results straight into the sample.
                         summary = Some(env.step(
                             actions,
                             StepBuffers {
-                                obs: sec.obs,
-                                reward: sec.reward,
-                                done: sec.terminated,
-                                truncated: sec.truncated,
-                                terrain_id: sec.terrain,
+                                obs: &mut *sec.obs,
+                                reward: &mut *sec.reward,
+                                done: &mut *sec.terminated,
+                                truncated: &mut *sec.truncated,
+                                terrain_id: &mut *sec.terrain,
                                 final_obs: None,
                             },
                         )?);
-                        label_rows(env, local_to_job, sec.terrain, sec.distance);
+                        label_rows(env, local_to_job, &mut sec);
                         Ok(())
                     })?;
                 if let Some(s) = summary {

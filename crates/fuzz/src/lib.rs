@@ -164,7 +164,12 @@ pub fn ipc_message(data: &[u8]) -> bool {
                 Ok(BatchMessage::Step(sec) | BatchMessage::Fresh(sec)) => {
                     let b = h.envs as usize;
                     assert_eq!(sec.obs.len(), b * obs_dim, "obs section");
-                    for section in [sec.reward.len(), sec.distance.len(), sec.terrain.len()] {
+                    for section in [
+                        sec.reward.len(),
+                        sec.distance.len(),
+                        sec.terrain.len(),
+                        sec.level.len(),
+                    ] {
                         assert_eq!(section, b, "a per-env section");
                     }
                     assert_eq!((sec.terminated.len(), sec.truncated.len()), (b, b));

@@ -155,6 +155,7 @@ fn write_ipc_seeds(dir: &Path) {
         sec.reward.copy_from_slice(&[0.1, -0.2, 0.3]);
         sec.distance.copy_from_slice(&[1.0, 1.5, 2.0]);
         sec.terrain.copy_from_slice(&[0, 1, 0]);
+        sec.level.copy_from_slice(&[0, 4, 9]);
         sec.terminated.copy_from_slice(&[0, 1, 0]);
         sec.truncated.copy_from_slice(&[0, 0, 1]);
     }
@@ -205,7 +206,7 @@ fn write_ipc_seeds(dir: &Path) {
             k,
             sizes,
             &act(ActionKind::Restart),
-            &bytes(&[1.0, 1.5, 2.0]),
+            &bytes(&[1.0, 1.5, 2.0, 0.0, 4.0, 9.0]),
         ),
     );
     write(

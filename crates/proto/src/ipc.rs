@@ -30,6 +30,7 @@
 //! | reward (of the step that led here) | f32 | B |
 //! | distance (curriculum d) | f32 | B |
 //! | terrain (index into the job's `env.terrains`) | u32 | B |
+//! | level (terrain level, `task.terrain_levels`; 0 when off) | u32 | B |
 //! | terminated | u8 | B |
 //! | truncated | u8 | B |
 //!
@@ -48,7 +49,7 @@ use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 
 /// Version of every layout in this module; bumped on any change.
-pub const IPC_LAYOUT_VERSION: u32 = 1;
+pub const IPC_LAYOUT_VERSION: u32 = 2;
 
 /// `pedigree/<job>/<stream>`.
 pub fn service_name(job: &str, stream: &str) -> String {
@@ -163,7 +164,8 @@ impl ActionKind {
 }
 
 /// Header of an action message; the payload is `[B·A] f32` for
-/// [`ActionKind::Act`] and empty otherwise.
+/// [`ActionKind::Act`], empty or `[2·B] f32` (curriculum distances, then
+/// terrain levels) for [`ActionKind::Restart`], and empty otherwise.
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("pedigree::ActionHeader")]
@@ -232,6 +234,8 @@ pub struct BatchSectionsMut<'a> {
     /// `[B]`.
     pub terrain: &'a mut [u32],
     /// `[B]`.
+    pub level: &'a mut [u32],
+    /// `[B]`.
     pub terminated: &'a mut [u8],
     /// `[B]`.
     pub truncated: &'a mut [u8],
@@ -249,6 +253,8 @@ pub struct BatchSections<'a> {
     /// `[B]`.
     pub terrain: &'a [u32],
     /// `[B]`.
+    pub level: &'a [u32],
+    /// `[B]`.
     pub terminated: &'a [u8],
     /// `[B]`.
     pub truncated: &'a [u8],
@@ -265,7 +271,7 @@ impl BatchLayout {
         let b = self.envs;
         let words = b
             .checked_mul(self.obs_dim)?
-            .checked_add(b.checked_mul(3)?)?;
+            .checked_add(b.checked_mul(4)?)?;
         words
             .checked_mul(4)?
             // The flags, padded to a word.
@@ -288,18 +294,20 @@ impl BatchLayout {
     pub fn split_mut<'a>(&self, buf: &'a mut [u8]) -> Result<BatchSectionsMut<'a>, String> {
         let (b, d) = (self.envs, self.obs_dim);
         self.need(buf.len())?;
-        let (words, flags) = buf.split_at_mut(4 * (b * d + 3 * b));
+        let (words, flags) = buf.split_at_mut(4 * (b * d + 4 * b));
         let words: &mut [u32] =
             bytemuck::try_cast_slice_mut(words).map_err(|e| format!("obs batch: {e}"))?;
         let (obs, rest) = words.split_at_mut(b * d);
         let (reward, rest) = rest.split_at_mut(b);
-        let (distance, terrain) = rest.split_at_mut(b);
+        let (distance, rest) = rest.split_at_mut(b);
+        let (terrain, level) = rest.split_at_mut(b);
         let (terminated, rest) = flags.split_at_mut(b);
         Ok(BatchSectionsMut {
             obs: bytemuck::cast_slice_mut(obs),
             reward: bytemuck::cast_slice_mut(reward),
             distance: bytemuck::cast_slice_mut(distance),
             terrain,
+            level,
             terminated,
             truncated: &mut rest[..b],
         })
@@ -309,18 +317,20 @@ impl BatchLayout {
     pub fn split<'a>(&self, buf: &'a [u8]) -> Result<BatchSections<'a>, String> {
         let (b, d) = (self.envs, self.obs_dim);
         self.need(buf.len())?;
-        let (words, flags) = buf.split_at(4 * (b * d + 3 * b));
+        let (words, flags) = buf.split_at(4 * (b * d + 4 * b));
         let words: &[u32] =
             bytemuck::try_cast_slice(words).map_err(|e| format!("obs batch: {e}"))?;
         let (obs, rest) = words.split_at(b * d);
         let (reward, rest) = rest.split_at(b);
-        let (distance, terrain) = rest.split_at(b);
+        let (distance, rest) = rest.split_at(b);
+        let (terrain, level) = rest.split_at(b);
         let (terminated, rest) = flags.split_at(b);
         Ok(BatchSections {
             obs: bytemuck::cast_slice(obs),
             reward: bytemuck::cast_slice(reward),
             distance: bytemuck::cast_slice(distance),
             terrain,
+            level,
             terminated,
             truncated: &rest[..b],
         })
@@ -556,18 +566,84 @@ pub enum ActionMessage<'a> {
         /// The actions, env-major.
         actions: &'a [f32],
     },
-    /// Restart every episode with `epoch`, at these curriculum distances
-    /// (one per env) when the learner hands a predecessor's on.
+    /// Restart every episode with `epoch`, at these curricula when the
+    /// learner hands a predecessor's (or a checkpoint's) on.
     Restart {
         /// The restart epoch.
         epoch: u64,
-        /// Curriculum distances, `[B]`, or none.
-        distances: Option<&'a [f32]>,
+        /// Each env's curriculum distance and terrain level, or none.
+        curricula: Option<ActorCurricula>,
     },
     /// Leave the job.
     Stop,
     /// The learner refused this actor.
     Refuse,
+}
+
+/// What outlives an env's episodes and travels with a restart: the treat
+/// curriculum's distance and the terrain level, one of each per env.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ActorCurricula {
+    /// Curriculum distance `d` per env, m.
+    pub distance: Vec<f32>,
+    /// Terrain level per env (`task.terrain_levels`; 0 when off).
+    pub level: Vec<u32>,
+}
+
+impl ActorCurricula {
+    /// `envs` envs at distance 0 on level 0 (before a first batch).
+    pub fn zeros(envs: usize) -> ActorCurricula {
+        ActorCurricula {
+            distance: vec![0.0; envs],
+            level: vec![0; envs],
+        }
+    }
+
+    /// Envs.
+    pub fn len(&self) -> usize {
+        self.distance.len()
+    }
+
+    /// Whether there are no envs.
+    pub fn is_empty(&self) -> bool {
+        self.distance.is_empty()
+    }
+
+    /// Copies a batch's distance and level sections.
+    pub fn copy_from(&mut self, sec: &BatchSections<'_>) {
+        self.distance.copy_from_slice(sec.distance);
+        self.level.copy_from_slice(sec.level);
+    }
+
+    /// The `Restart` payload: distances, then levels (exact in f32 up to
+    /// 2^24).
+    pub fn to_wire(&self) -> Vec<f32> {
+        let levels = self.level.iter().map(|&l| l as f32);
+        self.distance.iter().copied().chain(levels).collect()
+    }
+
+    /// Reads [`ActorCurricula::to_wire`]: every distance finite and not
+    /// negative, every level a whole number.
+    pub fn from_wire(payload: &[f32]) -> Result<ActorCurricula, String> {
+        let (distance, level) = payload.split_at(payload.len() / 2);
+        if let Some(d) = distance.iter().find(|d| !d.is_finite() || **d < 0.0) {
+            return Err(format!("curriculum distance {d} in a restart"));
+        }
+        let level = level
+            .iter()
+            .map(|&l| {
+                if l.is_finite() && l >= 0.0 && l.fract() == 0.0 && l < 16_777_216.0 {
+                    Ok(l as u32)
+                } else {
+                    Err(format!("terrain level {l} in a restart"))
+                }
+            })
+            .collect::<Result<_, _>>()?;
+        Ok(ActorCurricula {
+            distance: distance.to_vec(),
+            level,
+        })
+    }
 }
 
 /// Reads an action message for an actor of `envs` envs × `action_dim`
@@ -597,14 +673,18 @@ pub fn read_actions<'a>(
             }
         }
         ActionKind::Restart => {
-            let distances = match payload.len() {
+            let curricula = match payload.len() {
                 0 => None,
-                n if n == envs => Some(payload),
-                n => return Err(format!("{n} curriculum distances for {envs} envs")),
+                n if Some(n) == envs.checked_mul(2) => Some(ActorCurricula::from_wire(payload)?),
+                n => {
+                    return Err(format!(
+                        "{n} curriculum values for {envs} envs (a distance and a level each)"
+                    ))
+                }
             };
             ActionMessage::Restart {
                 epoch: h.epoch,
-                distances,
+                curricula,
             }
         }
         ActionKind::Stop => ActionMessage::Stop,
@@ -669,12 +749,18 @@ mod tests {
         let s = layout.split_mut(bytes).unwrap();
         s.obs.copy_from_slice(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
         s.reward.copy_from_slice(&[0.5, -0.5, 1.5]);
+        s.distance.copy_from_slice(&[1.0, 1.5, 2.0]);
         s.terrain.copy_from_slice(&[0, 2, 1]);
+        s.level.copy_from_slice(&[3, 0, 9]);
         s.truncated.copy_from_slice(&[0, 1, 0]);
         let r = layout.split(bytes).unwrap();
         assert_eq!(r.obs[5], 6.0);
         assert_eq!(r.reward, [0.5, -0.5, 1.5]);
         assert_eq!(r.terrain, [0, 2, 1]);
+        let mut carried = ActorCurricula::zeros(3);
+        carried.copy_from(&r);
+        assert_eq!(carried.distance, [1.0, 1.5, 2.0]);
+        assert_eq!(carried.level, [3, 0, 9]);
         assert_eq!(r.truncated, [0, 1, 0]);
         assert!(layout.split(&bytes[..layout.bytes() - 1]).is_err());
         // Sizes from a corrupt header are an error, not an overflow.
@@ -765,18 +851,29 @@ mod tests {
             read_actions(&restart, &[], 2, 3),
             Ok(ActionMessage::Restart {
                 epoch: 4,
-                distances: None
+                curricula: None
             })
         );
+        let carried = ActorCurricula {
+            distance: vec![1.5, 8.0],
+            level: vec![0, 7],
+        };
+        let wire = carried.to_wire();
         assert_eq!(
-            read_actions(&restart, &six[..2], 2, 3),
+            read_actions(&restart, &wire, 2, 3),
             Ok(ActionMessage::Restart {
                 epoch: 4,
-                distances: Some(&six[..2])
+                curricula: Some(carried)
             })
         );
         assert!(read_actions(&restart, &six[..3], 2, 3)
-            .is_err_and(|e| e.contains("3 curriculum distances for 2 envs")));
+            .is_err_and(|e| e.contains("3 curriculum values for 2 envs")));
+        // A level that is no whole number, or a distance the curriculum
+        // cannot have, is refused, naming it.
+        assert!(read_actions(&restart, &[1.5, 8.0, 0.0, 2.5], 2, 3)
+            .is_err_and(|e| e.contains("terrain level 2.5")));
+        assert!(read_actions(&restart, &[1.5, f32::NAN, 0.0, 2.0], 2, 3)
+            .is_err_and(|e| e.contains("curriculum distance NaN")));
         let odd = ActionHeader { kind: 8, ..act };
         assert!(read_actions(&odd, &[], 2, 3).is_err_and(|e| e.contains("unknown action kind 8")));
     }

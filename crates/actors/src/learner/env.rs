@@ -20,10 +20,10 @@ use pedigree_learn::runner::{Curricula, EnvStepBuffers, SegmentStep, VecEnvironm
 use pedigree_learn::Labeller;
 use pedigree_learn::RunFolder;
 use pedigree_learn::{EnvSpec, LearnError, RolloutStorage};
-use pedigree_proto::ipc::{ActionKind, BatchHeader, BatchLayout, LabelHeader};
-use pedigree_proto::{ObsLayout, TerrainGenome, TrainConfig};
+use pedigree_proto::ipc::{ActionKind, ActorCurricula, BatchHeader, BatchLayout, LabelHeader};
+use pedigree_proto::{ObsLayout, TerrainGenome, TerrainLevelsConfig, TrainConfig};
 
-use super::figures::{median_distances, Figures};
+use super::figures::{mean_difficulties, median_distances, Figures};
 use super::labels::{ActorSteps, LabelBook};
 use super::ports::Ports;
 use super::roster::Roster;
@@ -48,6 +48,8 @@ pub struct IpcEnv {
     /// end of each iteration.
     pub(super) labels: LabelBook,
     pub(super) terrains: Vec<TerrainGenome>,
+    /// The job's terrain levels, for the difficulty its envs train on.
+    pub(super) terrain_levels: TerrainLevelsConfig,
     pub(super) epoch: u64,
     pub(super) policy_version: u64,
     pub(super) label_timeout: Duration,
@@ -128,6 +130,7 @@ impl IpcEnv {
             roster: Roster::new(layout.hash()),
             labels: LabelBook::new(cfg.routing(), cfg.experts.len()),
             terrains: cfg.env.terrains.clone(),
+            terrain_levels: cfg.env.task.terrain_levels.clone(),
             epoch: 0,
             policy_version: 0,
             label_timeout: Duration::from_secs_f64(cfg.graph.label_timeout_s),
@@ -443,36 +446,90 @@ impl Curricula for IpcEnv {
 
     fn state(&self) -> serde_json::Value {
         // The curricula live in the sim actors; the batches bring their
-        // distances, so a checkpoint keeps them by actor id.
-        serde_json::json!({ "curricula": self.roster.curricula() })
+        // distances and levels, so a checkpoint keeps them by actor id:
+        // `curricula` the distances (as before levels existed), `levels`
+        // the terrain levels.
+        let carried = self.roster.curricula();
+        let distances: HashMap<u32, &[f32]> = carried
+            .iter()
+            .map(|(&id, c)| (id, &c.distance[..]))
+            .collect();
+        let levels: HashMap<u32, &[u32]> =
+            carried.iter().map(|(&id, c)| (id, &c.level[..])).collect();
+        serde_json::json!({ "curricula": distances, "levels": levels })
     }
 
     fn load_state(&mut self, state: &serde_json::Value) -> Result<(), LearnError> {
-        if let Some(c) = state.get("curricula") {
-            let curricula = serde_json::from_value(c.clone())
-                .map_err(|e| LearnError::Env(format!("checkpoint env state `curricula`: {e}")))?;
-            self.roster.load_curricula(curricula);
+        fn field<T: serde::de::DeserializeOwned>(
+            state: &serde_json::Value,
+            name: &str,
+        ) -> Result<HashMap<u32, Vec<T>>, LearnError> {
+            match state.get(name) {
+                None => Ok(HashMap::new()),
+                Some(v) => serde_json::from_value(v.clone())
+                    .map_err(|e| LearnError::Env(format!("checkpoint env state `{name}`: {e}"))),
+            }
         }
+        let distances: HashMap<u32, Vec<f32>> = field(state, "curricula")?;
+        // A checkpoint from before terrain levels has none: level 0.
+        let mut levels: HashMap<u32, Vec<u32>> = field(state, "levels")?;
+        let mut curricula = HashMap::new();
+        for (id, distance) in distances {
+            let level = levels
+                .remove(&id)
+                .unwrap_or_else(|| vec![0; distance.len()]);
+            if level.len() != distance.len() {
+                return Err(LearnError::Env(format!(
+                    "checkpoint env state: sim {id} has {} curriculum distances and {} levels",
+                    distance.len(),
+                    level.len()
+                )));
+            }
+            curricula.insert(id, ActorCurricula { distance, level });
+        }
+        self.roster.load_curricula(curricula);
         Ok(())
     }
 
     fn metrics(&self) -> Vec<(String, f64)> {
-        let envs = self
-            .roster
-            .members
-            .iter()
-            .flat_map(|a| a.groups.iter().zip(&a.distance))
-            .map(|(&g, &d)| (g as usize, d));
-        median_distances(&self.terrains, envs)
+        let mut m = self.medians();
+        if self.terrain_levels.enabled() {
+            // As `pedigree train` logs it: the mean difficulty each
+            // terrain's envs train on now.
+            let envs = self
+                .roster
+                .members
+                .iter()
+                .flat_map(|a| a.groups.iter().zip(&a.curricula.level))
+                .map(|(&g, &l)| (g as usize, l));
+            m.extend(mean_difficulties(
+                &self.terrains,
+                &self.terrain_levels,
+                envs,
+            ));
+        }
+        m
     }
 
     fn score(&self) -> f64 {
-        let m = self.metrics();
+        let m = self.medians();
         m.iter().map(|(_, v)| v).sum::<f64>() / m.len().max(1) as f64
     }
 }
 
 impl IpcEnv {
+    /// The training curriculum's median distance per terrain, from the
+    /// latest batches: the figure the job's score is.
+    fn medians(&self) -> Vec<(String, f64)> {
+        let envs = self
+            .roster
+            .members
+            .iter()
+            .flat_map(|a| a.groups.iter().zip(&a.curricula.distance))
+            .map(|(&g, &d)| (g as usize, d));
+        median_distances(&self.terrains, envs)
+    }
+
     /// What the label join needs of each attached actor.
     fn actor_steps(&self) -> Vec<ActorSteps<'_>> {
         self.roster

@@ -8,7 +8,7 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use pedigree_proto::ipc::{Role, METRIC_COUNTERS};
-use pedigree_proto::TerrainGenome;
+use pedigree_proto::{TerrainGenome, TerrainLevelsConfig};
 
 use crate::ipc;
 use crate::metrics::Reporter;
@@ -87,10 +87,60 @@ pub(super) fn median_distances(
     out
 }
 
+/// The mean difficulty each terrain's envs train on under `levels`, as
+/// `terrain/<kind>:<difficulty>/difficulty`, from `(terrain index, level)`
+/// of every env; terrains with no env are left out.
+pub(super) fn mean_difficulties(
+    terrains: &[TerrainGenome],
+    levels: &TerrainLevelsConfig,
+    envs: impl Iterator<Item = (usize, u32)>,
+) -> Vec<(String, f64)> {
+    let mut sums = vec![(0.0f64, 0usize); terrains.len()];
+    for (t, level) in envs {
+        if let (Some(sum), Some(g)) = (sums.get_mut(t), terrains.get(t)) {
+            sum.0 += levels.level_difficulty(g.difficulty, level as usize) as f64;
+            sum.1 += 1;
+        }
+    }
+    terrains
+        .iter()
+        .zip(sums)
+        .filter(|(_, (_, n))| *n > 0)
+        .map(|(g, (sum, n))| {
+            (
+                format!("terrain/{}:{:.2}/difficulty", g.kind.name(), g.difficulty),
+                sum / n as f64,
+            )
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use pedigree_proto::TerrainKind;
+
+    #[test]
+    fn mean_difficulties_follow_the_levels_per_terrain() {
+        let terrains = [
+            TerrainGenome::new(TerrainKind::StairsUp, 0.5, 0),
+            TerrainGenome::new(TerrainKind::Rough, 0.4, 0),
+            TerrainGenome::new(TerrainKind::Flat, 0.0, 0),
+        ];
+        let levels = TerrainLevelsConfig {
+            levels: 5,
+            ..TerrainLevelsConfig::default()
+        };
+        // Stairs envs on levels 0 and 4 (0 and 0.5), rough on 2 (0.2); an
+        // env of an unknown terrain is ignored.
+        let envs = [(0, 0), (0, 4), (1, 2), (9, 1)];
+        let m = mean_difficulties(&terrains, &levels, envs.into_iter());
+        assert_eq!(m.len(), 2);
+        assert_eq!(m[0].0, "terrain/stairs_up:0.50/difficulty");
+        assert!((m[0].1 - 0.25).abs() < 1e-6);
+        assert_eq!(m[1].0, "terrain/rough:0.40/difficulty");
+        assert!((m[1].1 - 0.2).abs() < 1e-6);
+    }
 
     #[test]
     fn medians_are_per_terrain_and_empty_terrains_are_left_out() {

@@ -9,7 +9,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::sample::Sample;
 use pedigree_learn::LearnError;
 use pedigree_proto::ipc::{
-    read_batch, read_labels, ActionHeader, ActionKind, BatchHeader, BatchMessage,
+    read_batch, read_labels, ActionHeader, ActionKind, ActorCurricula, BatchHeader, BatchMessage,
     IPC_LAYOUT_VERSION,
 };
 
@@ -84,7 +84,7 @@ impl IpcEnv {
                         Batch::Answer(i) => {
                             let a = &mut self.roster.members[i];
                             a.groups.copy_from_slice(sec.terrain);
-                            a.distance.copy_from_slice(sec.distance);
+                            a.curricula.copy_from(&sec);
                             a.received_ns = ipc::monotonic_ns();
                             a.serve_from_ns = a.received_ns;
                             a.seq = Some(h.seq);
@@ -156,9 +156,13 @@ impl IpcEnv {
             let a = &self.roster.members[i];
             (a.id, a.pid, a.envs)
         };
-        let curriculum = self.roster.take_curriculum(id, envs);
-        self.send(&self.roster.members[i], ActionKind::Restart, &curriculum)?;
-        if !curriculum.is_empty() {
+        let curricula = self.roster.take_curricula(id, envs);
+        let payload = curricula
+            .as_ref()
+            .map(ActorCurricula::to_wire)
+            .unwrap_or_default();
+        self.send(&self.roster.members[i], ActionKind::Restart, &payload)?;
+        if curricula.is_some() {
             self.log(&format!(
                 "sim {id} (pid {pid}) continues the curricula of its predecessor"
             ));
@@ -195,7 +199,8 @@ impl IpcEnv {
             let publisher = service
                 .pubsub
                 .publisher_builder()
-                .initial_max_slice_len(envs * self.spec.action_dim)
+                // Room for actions and for a restart's curricula (2 per env).
+                .initial_max_slice_len(envs * self.spec.action_dim.max(2))
                 .create()
                 .map_err(|e| env_err(format!("action publisher for sim {id}: {e:?}")))?;
             let notifier =

@@ -8,7 +8,7 @@ use std::collections::HashMap;
 use std::ops::Range;
 use std::time::{Duration, Instant};
 
-use pedigree_proto::ipc::MAX_ENVS_PER_ACTOR;
+use pedigree_proto::ipc::{ActorCurricula, MAX_ENVS_PER_ACTOR};
 
 /// An actor incarnation: `(actor id, pid)`. A restarted actor keeps its id
 /// under a new pid.
@@ -28,8 +28,9 @@ pub(super) struct Member<P> {
     pub serve_from_ns: u64,
     /// Terrain of each env, from the latest batch.
     pub groups: Vec<u32>,
-    /// Curriculum distance of each env, from the latest batch.
-    pub distance: Vec<f32>,
+    /// Curriculum distance and terrain level of each env, from the latest
+    /// batch.
+    pub curricula: ActorCurricula,
     /// Seq of the obs acted on at each step of this iteration.
     pub seq_at_step: Vec<u64>,
     /// When actions went out and no answer came yet.
@@ -51,7 +52,7 @@ impl<P> Member<P> {
             received_ns: 0,
             serve_from_ns: 0,
             groups: vec![0; envs],
-            distance: vec![0.0; envs],
+            curricula: ActorCurricula::zeros(envs),
             seq_at_step: Vec::new(),
             awaiting_since: None,
             ready: false,
@@ -100,9 +101,9 @@ pub(super) struct Roster<P> {
     layout_hash: u64,
     pub members: Vec<Member<P>>,
     hellos: HashMap<Incarnation, usize>,
-    /// Curriculum distances by sim actor id: of actors that left (a
-    /// restarted incarnation continues from them) and from a checkpoint.
-    curricula: HashMap<u32, Vec<f32>>,
+    /// Curricula by sim actor id: of actors that left (a restarted
+    /// incarnation continues from them) and from a checkpoint.
+    curricula: HashMap<u32, ActorCurricula>,
 }
 
 impl<P> Roster<P> {
@@ -183,10 +184,10 @@ impl<P> Roster<P> {
     /// The curricula actor `id` continues when it (re)starts with `envs`
     /// envs: those of its predecessor, taken, or none (a fresh start) when
     /// there are none or they are for another number of envs.
-    pub fn take_curriculum(&mut self, id: u32, envs: usize) -> Vec<f32> {
+    pub fn take_curricula(&mut self, id: u32, envs: usize) -> Option<ActorCurricula> {
         match self.curricula.get(&id) {
-            Some(d) if d.len() == envs => self.curricula.remove(&id).unwrap_or_default(),
-            _ => Vec::new(),
+            Some(c) if c.len() == envs => self.curricula.remove(&id),
+            _ => None,
         }
     }
 
@@ -219,7 +220,7 @@ impl<P> Roster<P> {
             let dead = !alive(m.pid);
             if m.gone || dead {
                 if m.seq.is_some() {
-                    self.curricula.insert(m.id, m.distance.clone());
+                    self.curricula.insert(m.id, m.curricula.clone());
                 }
                 dropped.push((m, dead));
             } else {
@@ -254,19 +255,19 @@ impl<P> Roster<P> {
 
     /// The curricula by actor id, for a checkpoint: those of actors that
     /// left, overwritten by the current members' (the batches bring their
-    /// distances).
-    pub fn curricula(&self) -> HashMap<u32, Vec<f32>> {
+    /// distances and levels).
+    pub fn curricula(&self) -> HashMap<u32, ActorCurricula> {
         let mut curricula = self.curricula.clone();
         for m in &self.members {
             if m.seq.is_some() {
-                curricula.insert(m.id, m.distance.clone());
+                curricula.insert(m.id, m.curricula.clone());
             }
         }
         curricula
     }
 
     /// Restores [`Roster::curricula`] from a checkpoint.
-    pub fn load_curricula(&mut self, curricula: HashMap<u32, Vec<f32>>) {
+    pub fn load_curricula(&mut self, curricula: HashMap<u32, ActorCurricula>) {
         self.curricula = curricula;
     }
 }
@@ -278,16 +279,24 @@ mod tests {
     const HASH: u64 = 0xabc;
 
     /// A roster of members `(id, pid, envs)` that have each sent a batch
-    /// with distances `id + 0.5`.
+    /// with distances `id + 0.5` on level `id`.
     fn roster(members: &[(u32, u32, usize)]) -> Roster<()> {
         let mut r = Roster::new(HASH);
         for &(id, pid, envs) in members {
             let mut m = Member::new(id, pid, envs, ());
             m.seq = Some(1);
-            m.distance = vec![id as f32 + 0.5; envs];
+            m.curricula = carried(id, envs);
             r.members.push(m);
         }
         r
+    }
+
+    /// The curricula of [`roster`]'s member `id`.
+    fn carried(id: u32, envs: usize) -> ActorCurricula {
+        ActorCurricula {
+            distance: vec![id as f32 + 0.5; envs],
+            level: vec![id; envs],
+        }
     }
 
     #[test]
@@ -352,8 +361,8 @@ mod tests {
         assert_eq!(gone, vec![(1, false), (2, true), (3, false)]);
         assert_eq!(r.segments(), vec![0..2]);
         let c = r.curricula();
-        assert_eq!(c[&1], vec![1.5; 3]);
-        assert_eq!(c[&2], vec![2.5; 1]);
+        assert_eq!(c[&1], carried(1, 3));
+        assert_eq!(c[&2], carried(2, 1));
         assert!(!c.contains_key(&3), "no batch, no curriculum");
     }
 
@@ -363,14 +372,19 @@ mod tests {
         r.bye((0, 100));
         r.bye((1, 101));
         r.drop_gone(|_| true);
-        assert_eq!(r.take_curriculum(0, 2), vec![0.5; 2]);
-        assert!(r.take_curriculum(0, 2).is_empty(), "taken once");
-        assert!(
-            r.take_curriculum(1, 4).is_empty(),
+        assert_eq!(r.take_curricula(0, 2), Some(carried(0, 2)));
+        assert_eq!(r.take_curricula(0, 2), None, "taken once");
+        assert_eq!(
+            r.take_curricula(1, 4),
+            None,
             "another env count starts afresh"
         );
-        assert_eq!(r.take_curriculum(1, 3), vec![1.5; 3], "and leaves them");
-        assert!(r.take_curriculum(7, 3).is_empty());
+        assert_eq!(
+            r.take_curricula(1, 3),
+            Some(carried(1, 3)),
+            "and leaves them"
+        );
+        assert_eq!(r.take_curricula(7, 3), None);
     }
 
     #[test]
@@ -378,10 +392,10 @@ mod tests {
         let mut r = roster(&[(0, 100, 2)]);
         let mut fresh: Roster<()> = Roster::new(HASH);
         fresh.load_curricula(r.curricula());
-        assert_eq!(fresh.take_curriculum(0, 2), vec![0.5; 2]);
-        // A member's current distances win over an older departed record.
-        r.load_curricula(HashMap::from([(0, vec![9.0; 2])]));
-        assert_eq!(r.curricula()[&0], vec![0.5; 2]);
+        assert_eq!(fresh.take_curricula(0, 2), Some(carried(0, 2)));
+        // A member's current curricula win over an older departed record.
+        r.load_curricula(HashMap::from([(0, carried(8, 2))]));
+        assert_eq!(r.curricula()[&0], carried(0, 2));
     }
 
     #[test]
