@@ -496,12 +496,7 @@ impl Curricula for IpcEnv {
         if self.terrain_levels.enabled() {
             // As `pedigree train` logs it: the mean difficulty each
             // terrain's envs train on now.
-            let envs = self
-                .roster
-                .members
-                .iter()
-                .flat_map(|a| a.groups.iter().zip(&a.curricula.level))
-                .map(|(&g, &l)| (g as usize, l));
+            let envs = self.per_env(|c| c.level.as_slice());
             m.extend(mean_difficulties(
                 &self.terrains,
                 &self.terrain_levels,
@@ -521,13 +516,21 @@ impl IpcEnv {
     /// The training curriculum's median distance per terrain, from the
     /// latest batches: the figure the job's score is.
     fn medians(&self) -> Vec<(String, f64)> {
-        let envs = self
-            .roster
-            .members
-            .iter()
-            .flat_map(|a| a.groups.iter().zip(&a.curricula.distance))
-            .map(|(&g, &d)| (g as usize, d));
-        median_distances(&self.terrains, envs)
+        median_distances(&self.terrains, self.per_env(|c| c.distance.as_slice()))
+    }
+
+    /// `(terrain index, value)` of every attached env, the value one of
+    /// its curricula's fields from the latest batch.
+    fn per_env<'a, T: Copy + 'a>(
+        &'a self,
+        field: impl Fn(&'a ActorCurricula) -> &'a [T] + 'a,
+    ) -> impl Iterator<Item = (usize, T)> + 'a {
+        self.roster.members.iter().flat_map(move |a| {
+            a.groups
+                .iter()
+                .zip(field(&a.curricula))
+                .map(|(&g, &v)| (g as usize, v))
+        })
     }
 
     /// What the label join needs of each attached actor.
