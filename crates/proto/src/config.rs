@@ -309,8 +309,8 @@ pub struct TerrainLevelsConfig {
     /// An episode that fetched no treat spawned at least this far away
     /// moves the env down, m.
     pub demote_distance: f32,
-    /// Envs start on a level drawn from 0 … `max_init_level` (clamped to
-    /// the top), each from its own seed, as legged_gym's
+    /// Envs start on a level drawn from 0 … `max_init_level` (at most
+    /// `levels − 1`), each from its own seed, as legged_gym's
     /// `max_init_terrain_level`: some envs train on harder steps from the
     /// first iteration instead of all climbing from level 0. 0 starts
     /// every env on the easiest level.
@@ -347,8 +347,9 @@ impl TerrainLevelsConfig {
     }
 
     /// The level an env with this per-env `seed` starts on: 0 …
-    /// `max_init_level`, clamped to the top level, a pure function of the
-    /// seed so that a job's envs start alike on every run.
+    /// `max_init_level` (clamped to the top level, for a config that was
+    /// not validated), a pure function of the seed so that a job's envs
+    /// start alike on every run.
     pub fn initial_level(&self, seed: u64) -> usize {
         if !self.enabled() || self.max_init_level == 0 {
             return 0;
