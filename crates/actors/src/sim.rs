@@ -64,7 +64,7 @@ fn match_terrains(names: &[String], terrains: &[TerrainGenome]) -> Result<Vec<us
             .enumerate()
             .filter(|(_, g)| {
                 g.kind.name() == n
-                    || format!("{}:{:.2}", g.kind.name(), g.difficulty) == *n
+                    || g.label() == *n
                     || g.to_string() == *n
                     || n.parse::<TerrainGenome>().is_ok_and(|p| {
                         p.kind == g.kind && (p.difficulty - g.difficulty).abs() < 1e-6

@@ -90,8 +90,7 @@ impl Curricula for SimEnv {
     fn metrics(&self) -> Vec<(String, f64)> {
         let mut m = Vec::new();
         for s in self.env.terrain_scores() {
-            let g = s.genome;
-            let name = format!("{}:{:.2}", g.kind.name(), g.difficulty);
+            let name = s.genome.label();
             m.push((format!("terrain/{name}/median_d"), s.median_distance as f64));
             m.push((
                 format!("terrain/{name}/fetches_per_episode"),

@@ -176,6 +176,13 @@ impl TerrainGenome {
             / (fhi.ln() - flo.ln());
         kind + (self.difficulty - other.difficulty).abs() + 0.25 * noise + 0.25 * feature
     }
+
+    /// `kind:difficulty` with two decimals, e.g. `stairs_up:0.50`: how a
+    /// terrain is named in metrics (`terrain/<label>/median_d`), tables and
+    /// `--terrain` filters.
+    pub fn label(&self) -> String {
+        format!("{}:{:.2}", self.kind.name(), self.difficulty)
+    }
 }
 
 /// `kind:difficulty[:seed]`, e.g. `stairs_up:0.5:7`.

@@ -117,7 +117,7 @@ impl Snapshot {
 /// `kind:difficulty`, plus the knobs a mutant changed (noise in metres,
 /// feature scale) so siblings are told apart.
 pub fn short(g: &pedigree_proto::TerrainGenome) -> String {
-    let mut s = format!("{}:{:.2}", g.kind.name(), g.difficulty);
+    let mut s = g.label();
     if g.params.noise > 0.0005 {
         s += &format!(" n{:.3}", g.params.noise);
     }

@@ -55,6 +55,35 @@ pub(super) fn spawn_metrics(
     });
 }
 
+/// One figure per terrain, `terrain/<kind>:<difficulty>/<metric>`, from
+/// `(terrain index, value)` of every env: `summary` of the values of each
+/// terrain's envs. Terrains with no env, and envs of an unknown terrain,
+/// are left out.
+fn per_terrain<T>(
+    terrains: &[TerrainGenome],
+    envs: impl Iterator<Item = (usize, T)>,
+    metric: &str,
+    summary: impl Fn(&TerrainGenome, Vec<T>) -> f64,
+) -> Vec<(String, f64)> {
+    let mut by_terrain: Vec<Vec<T>> = terrains.iter().map(|_| Vec::new()).collect();
+    for (t, v) in envs {
+        if let Some(values) = by_terrain.get_mut(t) {
+            values.push(v);
+        }
+    }
+    terrains
+        .iter()
+        .zip(by_terrain)
+        .filter(|(_, values)| !values.is_empty())
+        .map(|(g, values)| {
+            (
+                format!("terrain/{}/{metric}", g.label()),
+                summary(g, values),
+            )
+        })
+        .collect()
+}
+
 /// The median curriculum distance of each terrain's envs, as
 /// `terrain/<kind>:<difficulty>/median_d`, from `(terrain index, distance)`
 /// of every env; terrains with no env are left out.
@@ -62,29 +91,15 @@ pub(super) fn median_distances(
     terrains: &[TerrainGenome],
     envs: impl Iterator<Item = (usize, f32)>,
 ) -> Vec<(String, f64)> {
-    let mut by_terrain: Vec<Vec<f32>> = vec![Vec::new(); terrains.len()];
-    for (t, d) in envs {
-        if let Some(v) = by_terrain.get_mut(t) {
-            v.push(d);
-        }
-    }
-    let mut out = Vec::new();
-    for (g, mut d) in terrains.iter().zip(by_terrain) {
-        if d.is_empty() {
-            continue;
-        }
+    per_terrain(terrains, envs, "median_d", |_, mut d| {
         d.sort_by(f32::total_cmp);
         let median = if d.len() % 2 == 1 {
             d[d.len() / 2]
         } else {
             0.5 * (d[d.len() / 2 - 1] + d[d.len() / 2])
         };
-        out.push((
-            format!("terrain/{}:{:.2}/median_d", g.kind.name(), g.difficulty),
-            median as f64,
-        ));
-    }
-    out
+        median as f64
+    })
 }
 
 /// The mean difficulty each terrain's envs train on under `levels`, as
@@ -95,24 +110,13 @@ pub(super) fn mean_difficulties(
     levels: &TerrainLevelsConfig,
     envs: impl Iterator<Item = (usize, u32)>,
 ) -> Vec<(String, f64)> {
-    let mut sums = vec![(0.0f64, 0usize); terrains.len()];
-    for (t, level) in envs {
-        if let (Some(sum), Some(g)) = (sums.get_mut(t), terrains.get(t)) {
-            sum.0 += levels.level_difficulty(g.difficulty, level as usize) as f64;
-            sum.1 += 1;
-        }
-    }
-    terrains
-        .iter()
-        .zip(sums)
-        .filter(|(_, (_, n))| *n > 0)
-        .map(|(g, (sum, n))| {
-            (
-                format!("terrain/{}:{:.2}/difficulty", g.kind.name(), g.difficulty),
-                sum / n as f64,
-            )
-        })
-        .collect()
+    per_terrain(terrains, envs, "difficulty", |g, l| {
+        let sum: f64 = l
+            .iter()
+            .map(|&level| levels.level_difficulty(g.difficulty, level as usize) as f64)
+            .sum();
+        sum / l.len() as f64
+    })
 }
 
 #[cfg(test)]

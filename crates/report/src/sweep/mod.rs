@@ -348,7 +348,7 @@ pub fn collect(run_dir: &Path, store: &Store, cfg: &SweepConfig) -> Result<Vec<F
             name: fam.name.clone(),
             terrains: genomes
                 .iter()
-                .map(|g| format!("{}:{:.2}", g.kind.name(), g.difficulty))
+                .map(pedigree_proto::TerrainGenome::label)
                 .collect(),
             parents: parent_results,
             arms,
