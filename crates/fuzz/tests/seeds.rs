@@ -252,8 +252,12 @@ fn write_ipc_seeds(dir: &Path) {
 /// The weights of `weights_policy`, written by libtorch's safetensors writer
 /// as every checkpoint is.
 fn write_weights_seed(dir: &Path) {
+    // A fixed torch seed and the tensors in name order (`variables()` is a
+    // hash map), so that a rerun writes the same bytes.
+    tch::manual_seed(0);
     let policy = pedigree_fuzz::weights_policy();
-    let tensors: Vec<(String, tch::Tensor)> = policy.vs.variables().into_iter().collect();
+    let mut tensors: Vec<(String, tch::Tensor)> = policy.vs.variables().into_iter().collect();
+    tensors.sort_by(|a, b| a.0.cmp(&b.0));
     std::fs::create_dir_all(dir).unwrap();
     tch::Tensor::write_safetensors(&tensors, dir.join("small_policy.safetensors")).unwrap();
 }
