@@ -341,6 +341,10 @@ fn print_table(
                 .map(|p| format!("{:.1}:{}/{}", p.distance, p.successes, p.episodes))
                 .collect();
             println!("    success by rung (mean): {}", curve.join(" "));
+            println!("    episodes ended (mean): {}", l.ends);
+        }
+        if let Some(l) = &r.ladder_sampled {
+            println!("    episodes ended (sampled): {}", l.ends);
         }
         if let Some(s) = &r.saturate_mean {
             let m: Vec<String> = s

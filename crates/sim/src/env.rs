@@ -49,6 +49,91 @@ impl RewardTerms {
     }
 }
 
+/// Why an episode ended. When several terminations hold at once, the first
+/// of this order is the one named.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EpisodeEnd {
+    /// The time limit: a truncation, not a termination.
+    TimeLimit,
+    /// The base fell into a pit, more than 0.5 m below the ground under it.
+    Fell,
+    /// The base left the map.
+    OffMap,
+    /// The base tilted past `task.max_tilt_deg`.
+    Tilt,
+    /// The base touched the ground.
+    BaseContact,
+    /// A knee came within `task.min_link_height` of the ground.
+    Knee,
+    /// The state went non-finite; the env was reset.
+    NonFinite,
+}
+
+/// How many episodes ended for each [`EpisodeEnd`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct EpisodeEnds {
+    /// Ran to the time limit.
+    pub time_limit: u32,
+    /// Fell into a pit.
+    pub fell: u32,
+    /// Left the map.
+    pub off_map: u32,
+    /// Tilted too far.
+    pub tilt: u32,
+    /// The base touched the ground.
+    pub base_contact: u32,
+    /// A knee came down.
+    pub knee: u32,
+    /// Went non-finite.
+    pub non_finite: u32,
+}
+
+impl EpisodeEnds {
+    /// Counts one episode that ended by `end`.
+    pub fn count(&mut self, end: EpisodeEnd) {
+        *match end {
+            EpisodeEnd::TimeLimit => &mut self.time_limit,
+            EpisodeEnd::Fell => &mut self.fell,
+            EpisodeEnd::OffMap => &mut self.off_map,
+            EpisodeEnd::Tilt => &mut self.tilt,
+            EpisodeEnd::BaseContact => &mut self.base_contact,
+            EpisodeEnd::Knee => &mut self.knee,
+            EpisodeEnd::NonFinite => &mut self.non_finite,
+        } += 1;
+    }
+
+    /// The counts with their names, in [`EpisodeEnd`]'s order.
+    pub fn by_name(&self) -> [(&'static str, u32); 7] {
+        [
+            ("time limit", self.time_limit),
+            ("fell", self.fell),
+            ("off map", self.off_map),
+            ("tilt", self.tilt),
+            ("base contact", self.base_contact),
+            ("knee", self.knee),
+            ("non-finite", self.non_finite),
+        ]
+    }
+}
+
+impl std::fmt::Display for EpisodeEnds {
+    /// The causes that occurred, e.g. `time limit 12, tilt 30`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let parts: Vec<String> = self
+            .by_name()
+            .iter()
+            .filter(|(_, n)| *n > 0)
+            .map(|(name, n)| format!("{name} {n}"))
+            .collect();
+        if parts.is_empty() {
+            write!(f, "none")
+        } else {
+            write!(f, "{}", parts.join(", "))
+        }
+    }
+}
+
 /// What one policy step of one env produced besides its observation.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct StepInfo {
@@ -67,6 +152,9 @@ pub struct StepInfo {
     /// base nor a foot; model order) came within `task.min_link_height` of
     /// the ground.
     pub knelt: Option<usize>,
+    /// Why the episode ended, on the step that ended it (`done` or
+    /// `truncated`).
+    pub end: Option<EpisodeEnd>,
     /// The weighted reward terms.
     pub terms: RewardTerms,
 }
@@ -656,6 +744,7 @@ impl PupEnv {
             self.stats.nan_resets += 1;
             info.nan_reset = true;
             info.done = true;
+            info.end = Some(EpisodeEnd::NonFinite);
             self.end_episode();
             self.write_obs(obs);
             if let Some(f) = final_obs {
@@ -703,8 +792,23 @@ impl PupEnv {
             let t = self.world.bodies[self.robot.bodies[l]].translation();
             t.z - self.map.height_at(t.x, t.y) < clearance
         });
+        info.end = if fell {
+            Some(EpisodeEnd::Fell)
+        } else if off_map {
+            Some(EpisodeEnd::OffMap)
+        } else if tilted {
+            Some(EpisodeEnd::Tilt)
+        } else if base_contact {
+            Some(EpisodeEnd::BaseContact)
+        } else if info.knelt.is_some() {
+            Some(EpisodeEnd::Knee)
+        } else if self.step_in_episode >= self.episode_steps {
+            Some(EpisodeEnd::TimeLimit)
+        } else {
+            None
+        };
         info.done = base_contact || tilted || off_map || fell || info.knelt.is_some();
-        info.truncated = !info.done && self.step_in_episode >= self.episode_steps;
+        info.truncated = info.end == Some(EpisodeEnd::TimeLimit);
         if info.done {
             terms.termination = -self.cfg.task.reward.termination;
         }

@@ -143,6 +143,7 @@ pub fn run_episodes(
             fetches: 0,
             episode_return: 0.0,
             steps: 0,
+            end: None,
         })
         .collect();
     let mut active: Vec<usize> = (0..n).collect();
@@ -170,7 +171,9 @@ pub fn run_episodes(
             o.steps += 1;
             o.fetches += info.fetched as u32;
             o.episode_return += info.reward;
-            if !(info.done || info.truncated) {
+            if info.done || info.truncated {
+                o.end = info.end;
+            } else {
                 still.push(i);
             }
         }

@@ -20,7 +20,9 @@ pub mod terrain;
 pub mod vec_env;
 
 pub use curriculum::Curriculum;
-pub use env::{EnvSnapshot, EnvStats, EnvTerrain, PupEnv, RewardTerms, StepInfo};
+pub use env::{
+    EnvSnapshot, EnvStats, EnvTerrain, EpisodeEnd, EpisodeEnds, PupEnv, RewardTerms, StepInfo,
+};
 pub use error::SimError;
 pub use ladder::{BatchPolicy, LadderPlan, SaturateScore};
 pub use robot::{LinkVisuals, RobotHandles, RobotModel, Visual, VisualShape};

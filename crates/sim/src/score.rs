@@ -17,6 +17,8 @@
 //! settled at 9.3 m; the free monotone fit gave 8.6 m. Pure arithmetic: no physics here.
 
 use pedigree_proto::{Censoring, ScoreInterval};
+
+use crate::env::{EpisodeEnd, EpisodeEnds};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Beta, Distribution};
@@ -33,6 +35,9 @@ pub struct EpisodeOutcome {
     pub episode_return: f32,
     /// Policy steps it lasted.
     pub steps: u32,
+    /// Why it ended (`None` for outcomes made up without an env).
+    #[serde(default)]
+    pub end: Option<EpisodeEnd>,
 }
 
 impl EpisodeOutcome {
@@ -68,6 +73,10 @@ pub struct LadderScore {
     pub mean_return: f64,
     /// Episodes run.
     pub episodes: u32,
+    /// How they ended: a policy that scores low by falling at once reads
+    /// differently from one that stands still until the time limit.
+    #[serde(default)]
+    pub ends: EpisodeEnds,
 }
 
 /// The non-increasing least-squares fit of `y` with weights `w`
@@ -201,6 +210,13 @@ pub fn ladder_score(
             .sum::<f64>()
             / n,
         episodes: outcomes.len() as u32,
+        ends: {
+            let mut ends = EpisodeEnds::default();
+            for end in outcomes.iter().filter_map(|o| o.end) {
+                ends.count(end);
+            }
+            ends
+        },
     })
 }
 
@@ -276,6 +292,7 @@ mod tests {
                     fetches: hit as u32,
                     episode_return: 0.0,
                     steps: 1,
+                    end: None,
                 });
             }
         }

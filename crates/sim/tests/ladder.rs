@@ -7,7 +7,7 @@ use common::{config, noise};
 use pedigree_proto::{Censoring, EnvConfig, TerrainGenome};
 use pedigree_sim::ladder::{run_ladder, run_saturate, scoring_config};
 use pedigree_sim::score::ladder_score;
-use pedigree_sim::LadderPlan;
+use pedigree_sim::{EpisodeEnd, LadderPlan};
 
 fn short_episodes() -> EnvConfig {
     let mut cfg = config(&["flat:0"], 1);
@@ -42,7 +42,10 @@ fn a_treat_within_reach_is_fetched_and_far_ones_are_not() {
         assert_eq!(o.success(), i < 2, "env {i} at {} m", o.distance);
     }
     assert!(out.iter().all(|o| o.steps == 50), "one 1-s episode each");
+    assert!(out.iter().all(|o| o.end == Some(EpisodeEnd::TimeLimit)));
     let s = ladder_score(&out, 200, 1).unwrap();
+    assert_eq!(s.ends.time_limit, 6);
+    assert_eq!(s.ends.to_string(), "time limit 6");
     assert_eq!(s.score.censored, Censoring::None);
     assert!(
         s.score.d_star > 0.1 && s.score.d_star < 1.55,
@@ -85,6 +88,31 @@ fn the_same_seed_gives_the_same_episodes_and_another_seed_others() {
         a.iter().map(|o| o.episode_return).collect::<Vec<_>>(),
         c.iter().map(|o| o.episode_return).collect::<Vec<_>>()
     );
+}
+
+#[test]
+fn every_episode_says_why_it_ended_and_the_score_counts_the_causes() {
+    // Every joint driven to the end of its range folds the legs: the pup
+    // drops onto its base or tips over long before its 1-s time limit.
+    let plan = LadderPlan {
+        min: 0.5,
+        max: 2.0,
+        rungs: 2,
+        envs_per_rung: 3,
+    };
+    let mut collapse = |_: &[f32], a: &mut [f32]| a.fill(10.0);
+    let out = run_ladder(&short_episodes(), flat(), &plan, 3, &mut collapse).unwrap();
+    for o in &out {
+        let end = o.end.expect("every ladder episode ends");
+        assert!(
+            o.steps < 50 && end != EpisodeEnd::TimeLimit,
+            "{o:?}: a collapse is a termination"
+        );
+    }
+    let s = ladder_score(&out, 200, 1).unwrap();
+    let counted: u32 = s.ends.by_name().iter().map(|(_, n)| n).sum();
+    assert_eq!(counted, 6, "{}", s.ends);
+    assert_eq!(s.ends.time_limit, 0);
 }
 
 #[test]
