@@ -313,6 +313,12 @@ impl Sim {
         self.per_env(|e| e.stats().last_episode_fetches)
     }
 
+    /// Why each env's last finished episode ended (`"time_limit"`,
+    /// `"base_contact"`, …; `None` before its first).
+    fn last_episode_ends(&self) -> Vec<Option<&'static str>> {
+        self.per_env(|e| e.stats().last_episode_end.map(|end| end.name()))
+    }
+
     /// Each env's treats fetched in the episode so far.
     fn episode_fetches(&self) -> Vec<u32> {
         self.per_env(|e| e.curriculum().fetched_this_episode())

@@ -97,6 +97,32 @@ def test_a_random_rollout_has_no_nan_and_ends_episodes_the_gymnasium_way():
     assert ended_any, "no episode ended in 120 steps of 1 s episodes"
 
 
+def test_an_ended_episode_says_why():
+    # Standing still runs to the time limit; every joint driven to the end
+    # of its range folds the legs, a termination well before it.
+    n = 4
+    for action, expect_truncated in [(0.0, True), (10.0, False)]:
+        env = pedigree.make_vec_env(FAST, num_envs=n, terrains=["flat:0"], seed=3)
+        env.reset(seed=3)
+        ends = [None] * n
+        for _ in range(60):
+            _, _, terminated, truncated, info = env.step(np.full((n, 12), action, np.float32))
+            ended = terminated | truncated
+            if ended.any():
+                assert np.array_equal(info["final_info"]["_end"], ended)
+                for i in np.flatnonzero(ended):
+                    if ends[i] is None:
+                        ends[i] = (info["final_info"]["end"][i], bool(truncated[i]))
+                for i in np.flatnonzero(~ended):
+                    assert info["final_info"]["end"][i] is None
+        for end, truncated_ in ends:
+            assert truncated_ == expect_truncated
+            if expect_truncated:
+                assert end == "time_limit"
+            else:
+                assert end in {"fell", "off_map", "tilt", "base_contact", "knee", "non_finite"}
+
+
 def test_copies_by_default_and_own_buffers_on_request():
     env = pedigree.make_vec_env(num_envs=2, seed=1)
     obs, _ = env.reset(seed=1)

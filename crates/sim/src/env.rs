@@ -89,6 +89,21 @@ pub struct EpisodeEnds {
     pub non_finite: u32,
 }
 
+impl EpisodeEnd {
+    /// The name the JSON and the Python package use, e.g. `"base_contact"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            EpisodeEnd::TimeLimit => "time_limit",
+            EpisodeEnd::Fell => "fell",
+            EpisodeEnd::OffMap => "off_map",
+            EpisodeEnd::Tilt => "tilt",
+            EpisodeEnd::BaseContact => "base_contact",
+            EpisodeEnd::Knee => "knee",
+            EpisodeEnd::NonFinite => "non_finite",
+        }
+    }
+}
+
 impl EpisodeEnds {
     /// Counts one episode that ended by `end`.
     pub fn count(&mut self, end: EpisodeEnd) {
@@ -170,6 +185,9 @@ pub struct EnvStats {
     pub nan_resets: u64,
     /// Treats fetched in the last finished episode.
     pub last_episode_fetches: u32,
+    /// Why the last finished episode ended (none before the first).
+    #[serde(default)]
+    pub last_episode_end: Option<EpisodeEnd>,
 }
 
 /// The part of an env that outlives episodes (see [`PupEnv::snapshot`]).
@@ -745,6 +763,7 @@ impl PupEnv {
             info.nan_reset = true;
             info.done = true;
             info.end = Some(EpisodeEnd::NonFinite);
+            self.stats.last_episode_end = info.end;
             self.end_episode();
             self.write_obs(obs);
             if let Some(f) = final_obs {
@@ -818,6 +837,7 @@ impl PupEnv {
             if let Some(f) = final_obs {
                 self.write_obs(f);
             }
+            self.stats.last_episode_end = info.end;
             self.end_episode();
         }
         self.write_obs(obs);

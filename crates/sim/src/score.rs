@@ -17,12 +17,12 @@
 //! settled at 9.3 m; the free monotone fit gave 8.6 m. Pure arithmetic: no physics here.
 
 use pedigree_proto::{Censoring, ScoreInterval};
-
-use crate::env::{EpisodeEnd, EpisodeEnds};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Beta, Distribution};
 use serde::{Deserialize, Serialize};
+
+use crate::env::{EpisodeEnd, EpisodeEnds};
 
 /// What one env did in its one episode from a rung.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -48,6 +48,10 @@ class PupVectorEnv(VectorEnv):
     mask ``info["_final_obs"]``). ``info`` also carries per env the
     curriculum distance ``distance`` (m), the treats fetched so far this
     episode ``fetches``, and the ``terrain`` index into :attr:`terrains`.
+    ``info["final_info"]`` holds each ended episode's ``fetches`` and why it
+    ``end``-ed: ``"time_limit"`` (a truncation), or the termination
+    ``"fell"``, ``"off_map"``, ``"tilt"``, ``"base_contact"``, ``"knee"`` or
+    ``"non_finite"`` (the first that held).
 
     ``copy=False`` returns the env's own buffers, which the next step
     overwrites; the default returns copies, like Gymnasium's own vector envs.
@@ -158,7 +162,16 @@ class PupVectorEnv(VectorEnv):
             info["final_obs"] = final
             info["_final_obs"] = ended
             fetches = np.asarray(self.sim.last_episode_fetches(), dtype=np.int64)
-            info["final_info"] = {"fetches": np.where(ended, fetches, 0), "_fetches": ended}
+            end = np.full(self.num_envs, None, dtype=object)
+            names = self.sim.last_episode_ends()
+            for i in np.flatnonzero(ended):
+                end[i] = names[i]
+            info["final_info"] = {
+                "fetches": np.where(ended, fetches, 0),
+                "_fetches": ended,
+                "end": end,
+                "_end": ended,
+            }
             info["_final_info"] = ended
         return (
             self._out(b.obs),
