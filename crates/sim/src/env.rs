@@ -763,8 +763,7 @@ impl PupEnv {
             info.nan_reset = true;
             info.done = true;
             info.end = Some(EpisodeEnd::NonFinite);
-            self.stats.last_episode_end = info.end;
-            self.end_episode();
+            self.end_episode(EpisodeEnd::NonFinite);
             self.write_obs(obs);
             if let Some(f) = final_obs {
                 f.copy_from_slice(obs);
@@ -833,21 +832,22 @@ impl PupEnv {
         }
         info.terms = terms;
         info.reward = terms.total();
-        if info.done || info.truncated {
+        // `end` is set exactly when the episode is done or truncated.
+        if let Some(end) = info.end {
             if let Some(f) = final_obs {
                 self.write_obs(f);
             }
-            self.stats.last_episode_end = info.end;
-            self.end_episode();
+            self.end_episode(end);
         }
         self.write_obs(obs);
         info
     }
 
-    fn end_episode(&mut self) {
+    fn end_episode(&mut self, end: EpisodeEnd) {
         self.stats.episodes += 1;
         let next = self.next_level(self.curriculum.farthest_this_episode());
         self.stats.last_episode_fetches = self.curriculum.on_episode_end();
+        self.stats.last_episode_end = Some(end);
         if next == self.level {
             self.reset();
         } else {
