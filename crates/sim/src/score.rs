@@ -220,6 +220,19 @@ pub fn ladder_score(
     })
 }
 
+/// The median of `values` (sorted in place), the mean of the middle two
+/// for an even count, NaN for none: the training curriculum's median `d`,
+/// as the learner's metrics and [`crate::VecEnv::terrain_scores`] report it.
+pub fn median_f32(values: &mut [f32]) -> f32 {
+    values.sort_by(f32::total_cmp);
+    let n = values.len();
+    match n {
+        0 => f32::NAN,
+        _ if n % 2 == 1 => values[n / 2],
+        _ => 0.5 * (values[n / 2 - 1] + values[n / 2]),
+    }
+}
+
 /// The `q` quantile of sorted `x`, interpolating linearly.
 pub fn quantile(x: &[f64], q: f64) -> f64 {
     let pos = q.clamp(0.0, 1.0) * (x.len() - 1) as f64;
@@ -274,6 +287,14 @@ fn interval_of(d_star: f64, censored: Censoring, mut draws: Vec<f64>) -> ScoreIn
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn median_f32_takes_the_middle_or_the_mean_of_the_middle_two() {
+        assert_eq!(median_f32(&mut [3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median_f32(&mut [4.0, 1.0, 3.0, 2.0]), 2.5);
+        assert_eq!(median_f32(&mut [7.5]), 7.5);
+        assert!(median_f32(&mut []).is_nan());
+    }
 
     /// Outcomes of `per_rung` episodes at each rung, drawn from the success
     /// curve `p(d)`.

@@ -340,12 +340,7 @@ impl VecEnv {
                     .filter(|e| e.terrain_id() as usize == t)
                     .collect();
                 let mut d: Vec<f32> = on.iter().map(|e| e.curriculum().distance()).collect();
-                d.sort_by(f32::total_cmp);
-                let median = match d.len() {
-                    0 => f32::NAN,
-                    n if n % 2 == 1 => d[n / 2],
-                    n => 0.5 * (d[n / 2 - 1] + d[n / 2]),
-                };
+                let median = crate::score::median_f32(&mut d);
                 let episodes: u64 = on.iter().map(|e| e.stats().episodes).sum();
                 let fetches: u64 = on.iter().map(|e| e.stats().fetches).sum();
                 TerrainScore {

@@ -92,13 +92,7 @@ pub(super) fn median_distances(
     envs: impl Iterator<Item = (usize, f32)>,
 ) -> Vec<(String, f64)> {
     per_terrain(terrains, envs, "median_d", |_, mut d| {
-        d.sort_by(f32::total_cmp);
-        let median = if d.len() % 2 == 1 {
-            d[d.len() / 2]
-        } else {
-            0.5 * (d[d.len() / 2 - 1] + d[d.len() / 2])
-        };
-        median as f64
+        pedigree_sim::score::median_f32(&mut d) as f64
     })
 }
 
