@@ -405,6 +405,11 @@ pub struct RewardWeights {
     pub termination: f32,
     /// Penalty per second per `robot.penalised` link touching the ground.
     pub link_contact: f32,
+    /// legged_gym's feet air time, per second of swing beyond 0.5 s,
+    /// paid on each foot's touchdown (a shorter swing costs as much);
+    /// off by default. legged_gym weighs it 1 on every terrain, to lift
+    /// the feet clear of what they would stumble on.
+    pub feet_air_time: f32,
 }
 
 impl Default for RewardWeights {
@@ -418,6 +423,7 @@ impl Default for RewardWeights {
             orientation: 1.0,
             termination: 5.0,
             link_contact: 1.0,
+            feet_air_time: 0.0,
         }
     }
 }
@@ -634,6 +640,7 @@ impl EnvConfig {
             ("orientation", w.orientation),
             ("termination", w.termination),
             ("link_contact", w.link_contact),
+            ("feet_air_time", w.feet_air_time),
         ] {
             check_range(&format!("task.reward.{name}"), v, -1e6, 1e6)?;
         }

@@ -33,6 +33,9 @@ pub struct RewardTerms {
     pub termination: f32,
     /// Penalty for `robot.penalised` links on the ground (≤ 0).
     pub link_contact: f32,
+    /// Feet air time: on each touchdown, the swing's length beyond
+    /// [`FEET_AIR_TIME_TARGET_S`] (negative for shorter swings).
+    pub feet_air_time: f32,
 }
 
 impl RewardTerms {
@@ -46,8 +49,14 @@ impl RewardTerms {
             + self.orientation
             + self.termination
             + self.link_contact
+            + self.feet_air_time
     }
 }
+
+/// The swing a foot's touchdown is rewarded against by
+/// `task.reward.feet_air_time`, s: legged_gym's 0.5 s, used there for
+/// ANYmal and the A1 alike.
+pub const FEET_AIR_TIME_TARGET_S: f32 = 0.5;
 
 /// Why an episode ended. When several terminations hold at once, the first
 /// of this order is the one named.
@@ -270,6 +279,12 @@ pub struct PupEnv {
     kneeling_links: Vec<usize>,
     /// `robot.penalised` links, when their contact costs anything.
     penalised_links: Vec<usize>,
+    /// The feet (model order), when their air time is rewarded.
+    air_timed_feet: Vec<usize>,
+    /// Each of `air_timed_feet`: seconds since it last touched the ground,
+    /// and whether it touched it at the end of the last step.
+    feet_air_s: Vec<f32>,
+    feet_were_down: Vec<bool>,
 }
 
 impl PupEnv {
@@ -340,6 +355,13 @@ impl PupEnv {
             } else {
                 Vec::new()
             },
+            air_timed_feet: if cfg.task.reward.feet_air_time != 0.0 {
+                model.feet()
+            } else {
+                Vec::new()
+            },
+            feet_air_s: Vec::new(),
+            feet_were_down: Vec::new(),
             model,
             cfg,
         };
@@ -443,16 +465,42 @@ impl PupEnv {
         out
     }
 
+    /// Whether any collider of link `l` (model order) touches the ground.
+    fn link_on_ground(&self, l: usize) -> bool {
+        self.world.bodies[self.robot.bodies[l]]
+            .colliders()
+            .iter()
+            .any(|&c| self.touches_ground(c))
+    }
+
+    /// legged_gym's feet air time, before its weight and `dt`: over the
+    /// feet that touch down this step, the sum of their swings' lengths
+    /// less [`FEET_AIR_TIME_TARGET_S`]. A foot counts as down when it
+    /// touches the ground now or did at the end of the last step, which
+    /// keeps a contact that flickers for a step from counting as a swing
+    /// (legged_gym's `contact_filt`).
+    fn feet_air_time(&mut self, dt: f32) -> f32 {
+        let mut sum = 0.0;
+        for (k, &l) in self.air_timed_feet.iter().enumerate() {
+            let down = self.link_on_ground(l);
+            let counts_down = down || self.feet_were_down[k];
+            self.feet_air_s[k] += dt;
+            if counts_down {
+                if self.feet_air_s[k] > dt {
+                    sum += self.feet_air_s[k] - FEET_AIR_TIME_TARGET_S;
+                }
+                self.feet_air_s[k] = 0.0;
+            }
+            self.feet_were_down[k] = down;
+        }
+        sum
+    }
+
     /// How many `robot.penalised` links touch the ground.
     fn penalised_on_ground(&self) -> usize {
         self.penalised_links
             .iter()
-            .filter(|&&l| {
-                self.world.bodies[self.robot.bodies[l]]
-                    .colliders()
-                    .iter()
-                    .any(|&c| self.touches_ground(c))
-            })
+            .filter(|&&l| self.link_on_ground(l))
             .count()
     }
 
@@ -630,6 +678,9 @@ impl PupEnv {
         );
         self.last_action.fill(0.0);
         self.step_in_episode = 0;
+        // Every foot starts the episode standing.
+        self.feet_air_s = vec![0.0; self.air_timed_feet.len()];
+        self.feet_were_down = vec![true; self.air_timed_feet.len()];
         self.read_state();
         let d = self.curriculum.distance();
         self.spawn_treat(d);
@@ -771,8 +822,13 @@ impl PupEnv {
             return info;
         }
 
-        let w = &self.cfg.task.reward;
         let dt = self.cfg.policy_dt();
+        let air_time = if self.air_timed_feet.is_empty() {
+            0.0
+        } else {
+            self.feet_air_time(dt)
+        };
+        let w = &self.cfg.task.reward;
         let mut torque_sq = 0.0;
         for (i, &max) in self.max_torques.iter().enumerate() {
             let tau =
@@ -790,6 +846,7 @@ impl PupEnv {
             fetch: 0.0,
             termination: 0.0,
             link_contact: -w.link_contact * self.penalised_on_ground() as f32 * dt,
+            feet_air_time: w.feet_air_time * air_time * dt,
         };
         self.prev_dist = dist;
         if dist < self.cfg.task.curriculum.epsilon {

@@ -412,6 +412,67 @@ fn penalised_links_on_the_ground_cost_link_contact_per_second_each() {
     }
 }
 
+/// The pup dropped from `spawn_height` m and held at its default pose:
+/// the feet-air-time term of every policy step for 1.5 s.
+fn air_time_terms_of_a_drop(spawn_height: f32, weight: f32) -> Vec<f32> {
+    let mut cfg = config(&["flat:0"], 1);
+    cfg.robot.spawn_height = spawn_height;
+    cfg.task.reward.feet_air_time = weight;
+    let steps = (1.5 / cfg.policy_dt()) as usize;
+    let mut env = pedigree_sim::VecEnv::new(cfg).unwrap();
+    let zeros = vec![0.0; 12];
+    let mut obs = vec![0.0; env.obs_dim()];
+    (0..steps)
+        .map(|_| {
+            let info = env.env_mut(0).step(&zeros, &mut obs);
+            let others = info.terms.total() - info.terms.feet_air_time;
+            assert!((info.reward - others - info.terms.feet_air_time).abs() < 1e-5);
+            info.terms.feet_air_time
+        })
+        .collect()
+}
+
+#[test]
+fn feet_air_time_pays_each_touchdown_its_swing_beyond_half_a_second() {
+    let weight = 2.0;
+    let dt = config(&["flat:0"], 1).policy_dt();
+    // Spawned 6 cm above its standing height (the default), the pup drops
+    // onto its feet: a short swing, whose touchdowns cost, each at most the
+    // 0.5 s target's worth. Standing after that, nothing is paid.
+    let spawn = air_time_terms_of_a_drop(0.34, weight);
+    let landing = (0.25 / dt) as usize;
+    let paid: Vec<f32> = spawn[..landing]
+        .iter()
+        .copied()
+        .filter(|&t| t != 0.0)
+        .collect();
+    assert!(
+        !paid.is_empty(),
+        "no touchdown after the spawn drop: {spawn:?}"
+    );
+    assert!(
+        paid.iter().all(|&t| t < 0.0),
+        "a short swing is charged: {paid:?}"
+    );
+    assert!(
+        paid.iter().sum::<f32>() >= -4.0 * weight * dt * 0.5 - 1e-6,
+        "four feet, each less than the target short: {paid:?}"
+    );
+    assert!(
+        spawn[landing..].iter().all(|&t| t == 0.0),
+        "standing: {spawn:?}"
+    );
+    // Falling from 2.5 m takes ≈ 0.65 s: the first touchdown is paid.
+    let long = air_time_terms_of_a_drop(2.5, weight);
+    let first = long.iter().copied().find(|&t| t != 0.0);
+    assert!(
+        first.is_some_and(|t| t > 0.0 && t <= 4.0 * weight * dt * 0.25),
+        "a 0.65 s swing earns (0.65 − 0.5) s: {first:?}"
+    );
+    // Off (the default), the term is never paid.
+    assert!(air_time_terms_of_a_drop(2.5, 0.0).iter().all(|&t| t == 0.0));
+}
+
 /// The mean and the largest joint speed (rad/s) of the pup's env 0 over 30
 /// policy steps of alternating full actions, with every joint's velocity
 /// limit `limit`, under joint model `model`.

@@ -30,7 +30,7 @@ pub const FORMAT: &str = "pedigree-episode";
 /// Its version.
 pub const VERSION: u32 = 1;
 /// The names of the reward terms, in the file's order.
-pub const REWARD_TERMS: [&str; 8] = [
+pub const REWARD_TERMS: [&str; 9] = [
     "fetch",
     "progress",
     "alive",
@@ -39,6 +39,7 @@ pub const REWARD_TERMS: [&str; 8] = [
     "orientation",
     "termination",
     "link_contact",
+    "feet_air_time",
 ];
 
 /// A recording: one terrain, one robot, one or more episodes of equal length.
@@ -620,6 +621,7 @@ fn run_episode(env: &mut VecEnv, policy: &Policy, steps: usize, seed: u64) -> Re
                 t.orientation,
                 t.termination,
                 t.link_contact,
+                t.feet_air_time,
             ];
             if info.done || info.truncated {
                 out.resets.push(frame);
