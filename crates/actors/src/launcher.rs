@@ -103,6 +103,9 @@ fn signal(child: &Child, sig: i32) {
 pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
     let args = &opts.args;
     let cfg = TrainConfig::from_file(&args.config)?;
+    if let Some(why) = cfg.graph_envs_mismatch() {
+        eprintln!("launcher: warning: {}: {why}", args.config.display());
+    }
     let job = args.job.clone().unwrap_or_else(|| cfg.name.clone());
     check_job_name(&job).map_err(|e| anyhow!(e))?;
     let folder = RunFolder::of_graph_job(&args.out, &cfg.name, &job);

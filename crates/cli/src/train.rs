@@ -53,6 +53,9 @@ pub fn train(args: &TrainArgs) -> Result<()> {
     cfg.validate()
         .map_err(|e| e.in_file(&args.config))
         .context("after command-line overrides")?;
+    if let Some(why) = cfg.graph_envs_mismatch() {
+        eprintln!("warning: {}: {why}", args.config.display());
+    }
     let dev = device(&args.run.device)?;
     tch::set_num_threads(cfg.torch_threads as i32);
     let plan = SessionPlan::new(

@@ -522,6 +522,24 @@ impl TrainConfig {
         Ok(cfg)
     }
 
+    /// Why `[[graph.sims]]` and `env.num_envs` disagree, if they do: the
+    /// process graph then steps another number of envs than `pedigree
+    /// train` does, which is allowed (the groups size the graph) but
+    /// easily left behind when only `num_envs` is changed.
+    pub fn graph_envs_mismatch(&self) -> Option<String> {
+        if self.graph.sims.is_empty() {
+            return None;
+        }
+        let graph: usize = self.graph.sims.iter().map(|g| g.count * g.envs).sum();
+        (graph != self.env.num_envs).then(|| {
+            format!(
+                "`[[graph.sims]]` hold {graph} envs and `env.num_envs` is {}: \
+                 `pedigree train` steps {} envs, the process graph {graph}",
+                self.env.num_envs, self.env.num_envs
+            )
+        })
+    }
+
     /// The sim actors the graph spawns, ids in file order.
     pub fn sim_actors(&self) -> Vec<SimActorPlan> {
         let all: Vec<usize> = (0..self.env.terrains.len()).collect();
@@ -860,6 +878,25 @@ mod tests {
         );
         assert!(err("[policy]\nactor_hidden = []").contains("policy.actor_hidden"));
         assert!(err("name = \"../x\"").contains("`name`"));
+    }
+
+    #[test]
+    fn graph_groups_that_hold_other_than_num_envs_are_reported() {
+        let job = |text: &str| TrainConfig::from_toml_str(text, "job.toml").unwrap();
+        let sims = "[[graph.sims]]\ncount = 2\nenvs = 32\n";
+        assert_eq!(
+            job(&format!("[env]\nnum_envs = 64\n{sims}")).graph_envs_mismatch(),
+            None
+        );
+        // No groups: the graph is one actor of `num_envs`.
+        assert_eq!(job("[env]\nnum_envs = 128\n").graph_envs_mismatch(), None);
+        let why = job(&format!("[env]\nnum_envs = 128\n{sims}"))
+            .graph_envs_mismatch()
+            .unwrap();
+        assert!(
+            why.contains("hold 64 envs") && why.contains("`env.num_envs` is 128"),
+            "{why}"
+        );
     }
 
     #[test]
