@@ -4,13 +4,21 @@
 use pedigree_learn::runner::{Curricula, EnvStepBuffers, SegmentStep, VecEnvironment};
 use pedigree_learn::{EnvSpec, LearnError};
 use pedigree_proto::EnvConfig;
-use pedigree_sim::{EnvSnapshot, StepBuffers, VecEnv};
+use std::collections::VecDeque;
+
+use pedigree_sim::{EnvSnapshot, EpisodeEnd, EpisodeEnds, StepBuffers, VecEnv};
+
+/// How many of the last episodes `episode/ended/<cause>` covers: the
+/// runner's window for the mean return and length.
+const RECENT_ENDS: usize = 100;
 
 /// A local `VecEnv` with its terrain-id buffer.
 pub struct SimEnv {
     /// The envs.
     pub env: VecEnv,
     terrain_id: Vec<u32>,
+    /// Why the last [`RECENT_ENDS`] episodes ended, oldest first.
+    recent_ends: VecDeque<EpisodeEnd>,
 }
 
 impl SimEnv {
@@ -22,7 +30,19 @@ impl SimEnv {
         Ok(SimEnv {
             env,
             terrain_id: vec![0; n],
+            recent_ends: VecDeque::with_capacity(RECENT_ENDS),
         })
+    }
+
+    fn remember(&mut self, ends: &EpisodeEnds) {
+        for end in EpisodeEnd::ALL {
+            for _ in 0..ends.of(end) {
+                if self.recent_ends.len() == RECENT_ENDS {
+                    self.recent_ends.pop_front();
+                }
+                self.recent_ends.push_back(end);
+            }
+        }
     }
 }
 
@@ -64,7 +84,10 @@ impl VecEnvironment for SimEnv {
                     final_obs: None,
                 },
             )
-            .map(|_| SegmentStep::Stepped(0))
+            .map(|summary| {
+                self.remember(&summary.ends);
+                SegmentStep::Stepped(0)
+            })
             .map_err(|e| LearnError::Env(e.to_string()))
     }
 }
@@ -89,6 +112,18 @@ impl Curricula for SimEnv {
 
     fn metrics(&self) -> Vec<(String, f64)> {
         let mut m = Vec::new();
+        // Every cause has its column from the first row on (the first row
+        // fixes the CSV's columns); NaN before any episode has ended.
+        let mut recent = EpisodeEnds::default();
+        for &end in &self.recent_ends {
+            recent.count(end);
+        }
+        for end in EpisodeEnd::ALL {
+            m.push((
+                format!("episode/ended/{}", end.name()),
+                recent.of(end) as f64 / self.recent_ends.len() as f64,
+            ));
+        }
         for s in self.env.terrain_scores() {
             let name = s.genome.label();
             m.push((format!("terrain/{name}/median_d"), s.median_distance as f64));
@@ -109,5 +144,86 @@ impl Curricula for SimEnv {
     fn score(&self) -> f64 {
         let s = self.env.terrain_scores();
         s.iter().map(|t| t.median_distance as f64).sum::<f64>() / s.len().max(1) as f64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `episode/ended/<cause>` of `env`'s metrics, by cause name.
+    fn ended(env: &SimEnv) -> Vec<(String, f64)> {
+        env.metrics()
+            .into_iter()
+            .filter_map(|(k, v)| Some((k.strip_prefix("episode/ended/")?.to_string(), v)))
+            .collect()
+    }
+
+    /// Steps `env` with every action `action` until `episodes` more
+    /// episodes have ended.
+    fn run_episodes(env: &mut SimEnv, action: f32, episodes: u32) {
+        let n = env.num_envs();
+        let actions = vec![action; n * env.spec().action_dim];
+        let mut obs = vec![0.0; n * env.spec().obs_dim];
+        let (mut reward, mut terminated, mut truncated) = (vec![0.0; n], vec![0; n], vec![0; n]);
+        let mut ended = 0;
+        for _ in 0..100_000 {
+            env.wait_step(
+                &actions,
+                EnvStepBuffers {
+                    obs: &mut obs,
+                    reward: &mut reward,
+                    terminated: &mut terminated,
+                    truncated: &mut truncated,
+                },
+            )
+            .unwrap();
+            ended += terminated
+                .iter()
+                .chain(&truncated)
+                .map(|&f| f as u32)
+                .sum::<u32>();
+            if ended >= episodes {
+                return;
+            }
+        }
+        panic!("{ended} of {episodes} episodes ended");
+    }
+
+    #[test]
+    fn metrics_say_how_the_last_hundred_episodes_ended() {
+        let mut cfg = EnvConfig {
+            num_envs: 2,
+            terrains: vec!["flat:0".parse().unwrap()],
+            ..EnvConfig::default()
+        };
+        cfg.task.episode_s = 1.0;
+        let mut env = SimEnv::new(cfg, 1).unwrap();
+        let names: Vec<String> = ended(&env).into_iter().map(|(k, _)| k).collect();
+        let all: Vec<&str> = EpisodeEnd::ALL.iter().map(|e| e.name()).collect();
+        assert_eq!(names, all, "a column per cause from the start");
+        assert!(
+            ended(&env).iter().all(|(_, v)| v.is_nan()),
+            "no episode yet"
+        );
+
+        // Standing still, every episode runs to its time limit.
+        run_episodes(&mut env, 0.0, 4);
+        for (cause, v) in ended(&env) {
+            let want = if cause == "time_limit" { 1.0 } else { 0.0 };
+            assert_eq!(v, want, "{cause}");
+        }
+        // Driven to the ends of their ranges, the legs fold and every
+        // episode ends early; after 100 of them the standing ones are out
+        // of the window.
+        run_episodes(&mut env, 10.0, 2);
+        let mixed = ended(&env);
+        let limit = mixed.iter().find(|(k, _)| k == "time_limit").unwrap().1;
+        assert!(limit < 1.0 && limit > 0.0, "{mixed:?}");
+        run_episodes(&mut env, 10.0, 100);
+        let folded = ended(&env);
+        assert_eq!(folded[0], ("time_limit".to_string(), 0.0), "{folded:?}");
+        let sum: f64 = folded.iter().map(|(_, v)| v).sum();
+        assert!((sum - 1.0).abs() < 1e-9, "{folded:?}");
     }
 }

@@ -99,6 +99,17 @@ pub struct EpisodeEnds {
 }
 
 impl EpisodeEnd {
+    /// Every cause, in the order of the enum.
+    pub const ALL: [EpisodeEnd; 7] = [
+        EpisodeEnd::TimeLimit,
+        EpisodeEnd::Fell,
+        EpisodeEnd::OffMap,
+        EpisodeEnd::Tilt,
+        EpisodeEnd::BaseContact,
+        EpisodeEnd::Knee,
+        EpisodeEnd::NonFinite,
+    ];
+
     /// The name the JSON and the Python package use, e.g. `"base_contact"`.
     pub fn name(self) -> &'static str {
         match self {
@@ -114,9 +125,21 @@ impl EpisodeEnd {
 }
 
 impl EpisodeEnds {
-    /// Counts one episode that ended by `end`.
-    pub fn count(&mut self, end: EpisodeEnd) {
-        *match end {
+    /// How many ended by `end`.
+    pub fn of(&self, end: EpisodeEnd) -> u32 {
+        let mut copy = *self;
+        *copy.slot(end)
+    }
+
+    /// Adds `other`'s counts to these.
+    pub fn add(&mut self, other: &EpisodeEnds) {
+        for end in EpisodeEnd::ALL {
+            *self.slot(end) += other.of(end);
+        }
+    }
+
+    fn slot(&mut self, end: EpisodeEnd) -> &mut u32 {
+        match end {
             EpisodeEnd::TimeLimit => &mut self.time_limit,
             EpisodeEnd::Fell => &mut self.fell,
             EpisodeEnd::OffMap => &mut self.off_map,
@@ -124,7 +147,12 @@ impl EpisodeEnds {
             EpisodeEnd::BaseContact => &mut self.base_contact,
             EpisodeEnd::Knee => &mut self.knee,
             EpisodeEnd::NonFinite => &mut self.non_finite,
-        } += 1;
+        }
+    }
+
+    /// Counts one episode that ended by `end`.
+    pub fn count(&mut self, end: EpisodeEnd) {
+        *self.slot(end) += 1;
     }
 
     /// The counts with their names, in [`EpisodeEnd`]'s order.

@@ -83,6 +83,8 @@ pub struct StepSummary {
     pub episodes_ended: u32,
     /// Envs reset because their state went non-finite.
     pub nan_resets: u32,
+    /// The episodes that ended, by cause.
+    pub ends: crate::EpisodeEnds,
 }
 
 /// Curriculum standing of the envs on one terrain.
@@ -320,10 +322,12 @@ impl VecEnv {
         });
         Ok(summaries
             .into_iter()
-            .fold(StepSummary::default(), |acc, s| StepSummary {
-                fetches: acc.fetches + s.fetches,
-                episodes_ended: acc.episodes_ended + s.episodes_ended,
-                nan_resets: acc.nan_resets + s.nan_resets,
+            .fold(StepSummary::default(), |mut acc, s| {
+                acc.fetches += s.fetches;
+                acc.episodes_ended += s.episodes_ended;
+                acc.nan_resets += s.nan_resets;
+                acc.ends.add(&s.ends);
+                acc
             }))
     }
 
@@ -386,6 +390,9 @@ fn step_chunk(
         summary.fetches += info.fetched as u32;
         summary.episodes_ended += (info.done || info.truncated) as u32;
         summary.nan_resets += info.nan_reset as u32;
+        if let Some(end) = info.end {
+            summary.ends.count(end);
+        }
     }
     summary
 }
