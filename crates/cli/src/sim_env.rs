@@ -1,11 +1,11 @@
 //! `VecEnv` as the learner's `VecEnvironment`: the in-process yardstick
 //! (the learner process will feed the same trait from shared memory).
 
+use std::collections::VecDeque;
+
 use pedigree_learn::runner::{Curricula, EnvStepBuffers, SegmentStep, VecEnvironment};
 use pedigree_learn::{EnvSpec, LearnError};
 use pedigree_proto::EnvConfig;
-use std::collections::VecDeque;
-
 use pedigree_sim::{EnvSnapshot, EpisodeEnd, EpisodeEnds, StepBuffers, VecEnv};
 
 /// How many of the last episodes `episode/ended/<cause>` covers: the
