@@ -347,6 +347,13 @@ impl PupEnv {
         let robot = model.spawn(&mut world, cfg.physics.joint_model, Pose::IDENTITY);
         let n = model.num_joints();
         let layout = cfg.obs_layout(&model.joint_names());
+        // The feet are looked up only when their air time is rewarded.
+        let air_timed_feet = if cfg.task.reward.feet_air_time != 0.0 {
+            model.feet()
+        } else {
+            Vec::new()
+        };
+        let air_timed = air_timed_feet.len();
         let mut env = PupEnv {
             world,
             robot,
@@ -383,13 +390,9 @@ impl PupEnv {
             } else {
                 Vec::new()
             },
-            air_timed_feet: if cfg.task.reward.feet_air_time != 0.0 {
-                model.feet()
-            } else {
-                Vec::new()
-            },
-            feet_air_s: Vec::new(),
-            feet_were_down: Vec::new(),
+            air_timed_feet,
+            feet_air_s: vec![0.0; air_timed],
+            feet_were_down: vec![true; air_timed],
             model,
             cfg,
         };
@@ -707,8 +710,8 @@ impl PupEnv {
         self.last_action.fill(0.0);
         self.step_in_episode = 0;
         // Every foot starts the episode standing.
-        self.feet_air_s = vec![0.0; self.air_timed_feet.len()];
-        self.feet_were_down = vec![true; self.air_timed_feet.len()];
+        self.feet_air_s.fill(0.0);
+        self.feet_were_down.fill(true);
         self.read_state();
         let d = self.curriculum.distance();
         self.spawn_treat(d);
@@ -851,11 +854,7 @@ impl PupEnv {
         }
 
         let dt = self.cfg.policy_dt();
-        let air_time = if self.air_timed_feet.is_empty() {
-            0.0
-        } else {
-            self.feet_air_time(dt)
-        };
+        let air_time = self.feet_air_time(dt);
         let w = &self.cfg.task.reward;
         let mut torque_sq = 0.0;
         for (i, &max) in self.max_torques.iter().enumerate() {

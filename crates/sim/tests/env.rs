@@ -425,9 +425,20 @@ fn air_time_terms_of_a_drop(spawn_height: f32, weight: f32) -> Vec<f32> {
     (0..steps)
         .map(|_| {
             let info = env.env_mut(0).step(&zeros, &mut obs);
-            let others = info.terms.total() - info.terms.feet_air_time;
-            assert!((info.reward - others - info.terms.feet_air_time).abs() < 1e-5);
-            info.terms.feet_air_time
+            let t = info.terms;
+            let others = t.fetch
+                + t.progress
+                + t.alive
+                + t.torque
+                + t.action_rate
+                + t.orientation
+                + t.termination
+                + t.link_contact;
+            assert!(
+                (info.reward - others - t.feet_air_time).abs() < 1e-5,
+                "the reward holds the term: {info:?}"
+            );
+            t.feet_air_time
         })
         .collect()
 }
