@@ -324,6 +324,43 @@ fn a_running_job_survives_a_killed_sim_takes_attached_ones_and_stops_cleanly() {
 }
 
 #[test]
+fn a_graph_jobs_metrics_say_how_its_episodes_ended() {
+    let dir = tempfile::tempdir().unwrap();
+    // Episodes of 0.1 s (5 steps). The tiny job restarts its envs at each
+    // checkpoint (every 2 iterations of 4 steps), so only episodes shorter
+    // than 8 steps ever end.
+    let job = tiny_job(dir.path(), "g-ends", "[env.task]\nepisode_s = 0.1");
+    let runs = dir.path().join("runs");
+    succeed(&mut launch(&job, &runs));
+    let csv = job_csv(&runs.join("g-ends"), "g-ends");
+    let causes = [
+        "time_limit",
+        "fell",
+        "off_map",
+        "tilt",
+        "base_contact",
+        "knee",
+        "non_finite",
+    ];
+    // The causes came over the obs wire from the sim process: without them
+    // the columns would be NaN (no episode seen).
+    let fractions: Vec<f64> = causes
+        .iter()
+        .map(|c| last(&csv, &format!("episode/ended/{c}")).unwrap_or_else(|| panic!("{c}")))
+        .collect();
+    assert!(
+        fractions.iter().all(|f| (0.0..=1.0).contains(f)),
+        "{fractions:?}"
+    );
+    let sum: f64 = fractions.iter().sum();
+    assert!((sum - 1.0).abs() < 1e-9, "{fractions:?}");
+    assert!(
+        fractions[0] > 0.0,
+        "no episode ran out its 5 steps: {fractions:?}"
+    );
+}
+
+#[test]
 fn a_sim_with_another_layout_is_refused_naming_both_hashes() {
     let dir = tempfile::tempdir().unwrap();
     // The tiny job (one sim actor by default) with an endless budget.

@@ -131,7 +131,7 @@ pub fn run(opts: &ExpertOptions, stop: Arc<AtomicBool>) -> Result<()> {
             Ok(BatchMessage::Step(sec) | BatchMessage::Fresh(sec)) => sec,
             Ok(BatchMessage::Hello { .. } | BatchMessage::Bye) => continue,
             Err(why) => {
-                let sender = format!("sim {} (pid {})", h.actor_id, h.pid);
+                let sender = h.sender();
                 if let Some(n) = drops.note(&sender, Instant::now()) {
                     eprintln!(
                         "expert {}: dropping a batch of {sender}: {why}{}",

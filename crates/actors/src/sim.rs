@@ -137,6 +137,18 @@ fn label_rows(env: &VecEnv, local_to_job: &[u32], sec: &mut BatchSectionsMut<'_>
     }
 }
 
+/// Writes why each env's episode ended in the step just taken (0 where it
+/// goes on), from the flags that step wrote.
+fn end_rows(env: &VecEnv, sec: &mut BatchSectionsMut<'_>) {
+    for (i, e) in env.envs().iter().enumerate() {
+        let ended = sec.terminated[i] != 0 || sec.truncated[i] != 0;
+        sec.ended[i] = match e.stats().last_episode_end {
+            Some(end) if ended => end.wire_code(),
+            _ => 0,
+        };
+    }
+}
+
 /// One lane of a sim actor: its envs, its actor id and its action stream.
 struct Lane {
     id: u32,
@@ -242,6 +254,7 @@ impl Shared<'_> {
                         sec.reward.fill(0.0);
                         sec.terminated.fill(0);
                         sec.truncated.fill(0);
+                        sec.ended.fill(0);
                         label_rows(env, local_to_job, &mut sec);
                         Ok(())
                     })?;
@@ -275,6 +288,7 @@ impl Shared<'_> {
                             },
                         )?);
                         label_rows(env, local_to_job, &mut sec);
+                        end_rows(env, &mut sec);
                         Ok(())
                     })?;
                 if let Some(s) = summary {

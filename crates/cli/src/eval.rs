@@ -353,6 +353,10 @@ fn print_table(
                 .map(|x| format!("{x:.1}"))
                 .collect();
             println!("    median d by round (mean): {}", m.join(" "));
+            println!("    episodes ended (mean): {}", s.ends);
+        }
+        if let Some(s) = &r.saturate_sampled {
+            println!("    episodes ended (sampled): {}", s.ends);
         }
     }
 }

@@ -1,24 +1,18 @@
 //! `VecEnv` as the learner's `VecEnvironment`: the in-process yardstick
 //! (the learner process will feed the same trait from shared memory).
 
-use std::collections::VecDeque;
-
 use pedigree_learn::runner::{Curricula, EnvStepBuffers, SegmentStep, VecEnvironment};
 use pedigree_learn::{EnvSpec, LearnError};
-use pedigree_proto::EnvConfig;
-use pedigree_sim::{EnvSnapshot, EpisodeEnd, EpisodeEnds, StepBuffers, VecEnv};
-
-/// How many of the last episodes `episode/ended/<cause>` covers: the
-/// runner's window for the mean return and length.
-const RECENT_ENDS: usize = 100;
+use pedigree_proto::{EnvConfig, RecentEnds};
+use pedigree_sim::{EnvSnapshot, StepBuffers, VecEnv};
 
 /// A local `VecEnv` with its terrain-id buffer.
 pub struct SimEnv {
     /// The envs.
     pub env: VecEnv,
     terrain_id: Vec<u32>,
-    /// Why the last [`RECENT_ENDS`] episodes ended, oldest first.
-    recent_ends: VecDeque<EpisodeEnd>,
+    /// Why the last episodes ended (`episode/ended/<cause>`).
+    recent_ends: RecentEnds,
 }
 
 impl SimEnv {
@@ -30,19 +24,8 @@ impl SimEnv {
         Ok(SimEnv {
             env,
             terrain_id: vec![0; n],
-            recent_ends: VecDeque::with_capacity(RECENT_ENDS),
+            recent_ends: RecentEnds::default(),
         })
-    }
-
-    fn remember(&mut self, ends: &EpisodeEnds) {
-        for end in EpisodeEnd::ALL {
-            for _ in 0..ends.of(end) {
-                if self.recent_ends.len() == RECENT_ENDS {
-                    self.recent_ends.pop_front();
-                }
-                self.recent_ends.push_back(end);
-            }
-        }
     }
 }
 
@@ -85,7 +68,7 @@ impl VecEnvironment for SimEnv {
                 },
             )
             .map(|summary| {
-                self.remember(&summary.ends);
+                self.recent_ends.remember(&summary.ends);
                 SegmentStep::Stepped(0)
             })
             .map_err(|e| LearnError::Env(e.to_string()))
@@ -111,19 +94,7 @@ impl Curricula for SimEnv {
     }
 
     fn metrics(&self) -> Vec<(String, f64)> {
-        let mut m = Vec::new();
-        // Every cause has its column from the first row on (the first row
-        // fixes the CSV's columns); NaN before any episode has ended.
-        let mut recent = EpisodeEnds::default();
-        for &end in &self.recent_ends {
-            recent.count(end);
-        }
-        for end in EpisodeEnd::ALL {
-            m.push((
-                format!("episode/ended/{}", end.name()),
-                recent.of(end) as f64 / self.recent_ends.len() as f64,
-            ));
-        }
+        let mut m = self.recent_ends.metrics();
         for s in self.env.terrain_scores() {
             let name = s.genome.label();
             m.push((format!("terrain/{name}/median_d"), s.median_distance as f64));
@@ -150,6 +121,7 @@ impl Curricula for SimEnv {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use pedigree_proto::EpisodeEnd;
 
     /// `episode/ended/<cause>` of `env`'s metrics, by cause name.
     fn ended(env: &SimEnv) -> Vec<(String, f64)> {

@@ -172,7 +172,10 @@ pub fn ipc_message(data: &[u8]) -> bool {
                     ] {
                         assert_eq!(section, b, "a per-env section");
                     }
-                    assert_eq!((sec.terminated.len(), sec.truncated.len()), (b, b));
+                    assert_eq!(
+                        (sec.terminated.len(), sec.truncated.len(), sec.ended.len()),
+                        (b, b, b)
+                    );
                     true
                 }
                 Ok(_) => true,

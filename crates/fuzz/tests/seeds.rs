@@ -158,6 +158,11 @@ fn write_ipc_seeds(dir: &Path) {
         sec.level.copy_from_slice(&[0, 4, 9]);
         sec.terminated.copy_from_slice(&[0, 1, 0]);
         sec.truncated.copy_from_slice(&[0, 0, 1]);
+        // Env 1 ended by base contact, env 2 by its time limit.
+        use pedigree_proto::EpisodeEnd;
+        let (contact, limit) = (EpisodeEnd::BaseContact, EpisodeEnd::TimeLimit);
+        sec.ended
+            .copy_from_slice(&[0, contact.wire_code(), limit.wire_code()]);
     }
     let payload: &[u8] = bytemuck::cast_slice(&words);
     let k = ipc_kind::BATCH;

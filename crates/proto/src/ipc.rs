@@ -33,6 +33,7 @@
 //! | level (terrain level, `task.terrain_levels`; 0 when off) | u32 | B |
 //! | terminated | u8 | B |
 //! | truncated | u8 | B |
+//! | ended (why the episode ended this step: 0 when it goes on, else [`EpisodeEnd::wire_code`]) | u8 | B |
 //!
 //! # Label bytes (`K` labelled envs, `A` actions)
 //!
@@ -48,8 +49,10 @@ use bytemuck::{Pod, Zeroable};
 use iceoryx2_bb_derive_macros::ZeroCopySend;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 
+use crate::episode::EpisodeEnd;
+
 /// Version of every layout in this module; bumped on any change.
-pub const IPC_LAYOUT_VERSION: u32 = 2;
+pub const IPC_LAYOUT_VERSION: u32 = 3;
 
 /// `pedigree/<job>/<stream>`.
 pub fn service_name(job: &str, stream: &str) -> String {
@@ -133,6 +136,13 @@ pub struct BatchHeader {
     pub policy_version: u64,
     /// `CLOCK_MONOTONIC` at send, ns.
     pub sent_ns: u64,
+}
+
+impl BatchHeader {
+    /// The sender as logs name it, `sim <id> (pid <pid>)`.
+    pub fn sender(&self) -> String {
+        format!("sim {} (pid {})", self.actor_id, self.pid)
+    }
 }
 
 /// What an action message tells a sim actor.
@@ -239,6 +249,9 @@ pub struct BatchSectionsMut<'a> {
     pub terminated: &'a mut [u8],
     /// `[B]`.
     pub truncated: &'a mut [u8],
+    /// `[B]`: 0, or the [`EpisodeEnd::wire_code`] of the episode that
+    /// ended this step.
+    pub ended: &'a mut [u8],
 }
 
 /// Views of an obs batch's sections.
@@ -258,6 +271,9 @@ pub struct BatchSections<'a> {
     pub terminated: &'a [u8],
     /// `[B]`.
     pub truncated: &'a [u8],
+    /// `[B]`: 0, or the [`EpisodeEnd::wire_code`] of the episode that
+    /// ended this step ([`read_batch`] has checked every byte).
+    pub ended: &'a [u8],
 }
 
 impl BatchLayout {
@@ -274,8 +290,8 @@ impl BatchLayout {
             .checked_add(b.checked_mul(4)?)?;
         words
             .checked_mul(4)?
-            // The flags, padded to a word.
-            .checked_add(b.checked_mul(2)?.checked_add(3)? / 4 * 4)
+            // The three flag sections, padded to a word.
+            .checked_add(b.checked_mul(3)?.checked_add(3)? / 4 * 4)
     }
 
     /// `checked_bytes`, or the error a receiver reports.
@@ -302,6 +318,7 @@ impl BatchLayout {
         let (distance, rest) = rest.split_at_mut(b);
         let (terrain, level) = rest.split_at_mut(b);
         let (terminated, rest) = flags.split_at_mut(b);
+        let (truncated, rest) = rest.split_at_mut(b);
         Ok(BatchSectionsMut {
             obs: bytemuck::cast_slice_mut(obs),
             reward: bytemuck::cast_slice_mut(reward),
@@ -309,7 +326,8 @@ impl BatchLayout {
             terrain,
             level,
             terminated,
-            truncated: &mut rest[..b],
+            truncated,
+            ended: &mut rest[..b],
         })
     }
 
@@ -325,6 +343,7 @@ impl BatchLayout {
         let (distance, rest) = rest.split_at(b);
         let (terrain, level) = rest.split_at(b);
         let (terminated, rest) = flags.split_at(b);
+        let (truncated, rest) = rest.split_at(b);
         Ok(BatchSections {
             obs: bytemuck::cast_slice(obs),
             reward: bytemuck::cast_slice(reward),
@@ -332,7 +351,8 @@ impl BatchLayout {
             terrain,
             level,
             terminated,
-            truncated: &rest[..b],
+            truncated,
+            ended: &rest[..b],
         })
     }
 }
@@ -545,7 +565,17 @@ pub fn read_batch<'a>(
                 "obs batch of {envs} envs, at most {MAX_ENVS_PER_ACTOR} per actor"
             ));
         }
-        BatchLayout { envs, obs_dim }.split(payload)
+        let sec = BatchLayout { envs, obs_dim }.split(payload)?;
+        // Every consumer may then name a cause without a check of its own.
+        if let Some((i, why)) = sec
+            .ended
+            .iter()
+            .enumerate()
+            .find_map(|(i, &c)| EpisodeEnd::from_wire_code(c).err().map(|e| (i, e)))
+        {
+            return Err(format!("obs batch, env {i}: {why}"));
+        }
+        Ok(sec)
     };
     Ok(match kind {
         // The roster answers a hello of a size it refuses, so it is read.
@@ -753,6 +783,8 @@ mod tests {
         s.terrain.copy_from_slice(&[0, 2, 1]);
         s.level.copy_from_slice(&[3, 0, 9]);
         s.truncated.copy_from_slice(&[0, 1, 0]);
+        s.ended
+            .copy_from_slice(&[0, EpisodeEnd::TimeLimit.wire_code(), 0]);
         let r = layout.split(bytes).unwrap();
         assert_eq!(r.obs[5], 6.0);
         assert_eq!(r.reward, [0.5, -0.5, 1.5]);
@@ -762,6 +794,7 @@ mod tests {
         assert_eq!(carried.distance, [1.0, 1.5, 2.0]);
         assert_eq!(carried.level, [3, 0, 9]);
         assert_eq!(r.truncated, [0, 1, 0]);
+        assert_eq!(r.ended, [0, 1, 0]);
         assert!(layout.split(&bytes[..layout.bytes() - 1]).is_err());
         // Sizes from a corrupt header are an error, not an overflow.
         let huge = BatchLayout {
@@ -809,6 +842,12 @@ mod tests {
         assert!(err(&old, bytes, 3).contains("IPC layout version"));
         let odd = BatchHeader { kind: 9, ..step };
         assert!(err(&odd, bytes, 3).contains("unknown batch kind 9"));
+        // An end code that names no cause.
+        let mut odd_end = words.clone();
+        let bytes_mut: &mut [u8] = bytemuck::cast_slice_mut(&mut odd_end);
+        layout.split_mut(bytes_mut).unwrap().ended[1] = 99;
+        let odd_end: &[u8] = bytemuck::cast_slice(&odd_end);
+        assert!(err(&step, odd_end, 3).contains("env 1: episode end code 99"));
         let many = batch_header(BatchKind::Fresh, u32::MAX, 3);
         assert!(err(&many, bytes, 3).contains("at most 65536"));
         // Hellos and goodbyes carry no payload; a hello's size is the roster's.

@@ -1,11 +1,12 @@
 //! pedigree's contracts: the config schema and its validation, the terrain
-//! genome, the observation layout (with the hash every process checks) and
-//! the terrain score with its interval.
+//! genome, the observation layout (with the hash every process checks), why
+//! episodes end, and the terrain score with its interval.
 //!
 //! This crate depends on nothing of pedigree's; everything else depends on it.
 
 pub mod commands;
 pub mod config;
+pub mod episode;
 pub mod error;
 pub mod ipc;
 pub mod obs;
@@ -17,6 +18,7 @@ pub use config::{
     CurriculumConfig, EnvConfig, JointModel, MeshCollision, ObsConfig, PgsIterations,
     PhysicsConfig, RewardWeights, RobotConfig, TaskConfig, TerrainLevelsConfig,
 };
+pub use episode::{EpisodeEnd, EpisodeEnds, RecentEnds};
 pub use error::ConfigError;
 pub use obs::{ObsField, ObsLayout};
 pub use score::{Censoring, ScoreInterval, TerrainEval, Verdict};

@@ -3,6 +3,7 @@
 
 use std::sync::Arc;
 
+pub use pedigree_proto::episode::{EpisodeEnd, EpisodeEnds};
 use pedigree_proto::obs::scales;
 use pedigree_proto::{EnvConfig, ObsLayout, TerrainGenome};
 use rand::{Rng, SeedableRng};
@@ -57,134 +58,6 @@ impl RewardTerms {
 /// `task.reward.feet_air_time`, s: legged_gym's 0.5 s, used there for
 /// ANYmal and the A1 alike.
 pub const FEET_AIR_TIME_TARGET_S: f32 = 0.5;
-
-/// Why an episode ended. When several terminations hold at once, the first
-/// of this order is the one named.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum EpisodeEnd {
-    /// The time limit: a truncation, not a termination.
-    TimeLimit,
-    /// The base fell into a pit, more than 0.5 m below the ground under it.
-    Fell,
-    /// The base left the map.
-    OffMap,
-    /// The base tilted past `task.max_tilt_deg`.
-    Tilt,
-    /// The base touched the ground.
-    BaseContact,
-    /// A knee came within `task.min_link_height` of the ground.
-    Knee,
-    /// The state went non-finite; the env was reset.
-    NonFinite,
-}
-
-/// How many episodes ended for each [`EpisodeEnd`].
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub struct EpisodeEnds {
-    /// Ran to the time limit.
-    pub time_limit: u32,
-    /// Fell into a pit.
-    pub fell: u32,
-    /// Left the map.
-    pub off_map: u32,
-    /// Tilted too far.
-    pub tilt: u32,
-    /// The base touched the ground.
-    pub base_contact: u32,
-    /// A knee came down.
-    pub knee: u32,
-    /// Went non-finite.
-    pub non_finite: u32,
-}
-
-impl EpisodeEnd {
-    /// Every cause, in the order of the enum.
-    pub const ALL: [EpisodeEnd; 7] = [
-        EpisodeEnd::TimeLimit,
-        EpisodeEnd::Fell,
-        EpisodeEnd::OffMap,
-        EpisodeEnd::Tilt,
-        EpisodeEnd::BaseContact,
-        EpisodeEnd::Knee,
-        EpisodeEnd::NonFinite,
-    ];
-
-    /// The name the JSON and the Python package use, e.g. `"base_contact"`.
-    pub fn name(self) -> &'static str {
-        match self {
-            EpisodeEnd::TimeLimit => "time_limit",
-            EpisodeEnd::Fell => "fell",
-            EpisodeEnd::OffMap => "off_map",
-            EpisodeEnd::Tilt => "tilt",
-            EpisodeEnd::BaseContact => "base_contact",
-            EpisodeEnd::Knee => "knee",
-            EpisodeEnd::NonFinite => "non_finite",
-        }
-    }
-}
-
-impl EpisodeEnds {
-    /// How many ended by `end`.
-    pub fn of(&self, end: EpisodeEnd) -> u32 {
-        let mut copy = *self;
-        *copy.slot(end)
-    }
-
-    /// Adds `other`'s counts to these.
-    pub fn add(&mut self, other: &EpisodeEnds) {
-        for end in EpisodeEnd::ALL {
-            *self.slot(end) += other.of(end);
-        }
-    }
-
-    fn slot(&mut self, end: EpisodeEnd) -> &mut u32 {
-        match end {
-            EpisodeEnd::TimeLimit => &mut self.time_limit,
-            EpisodeEnd::Fell => &mut self.fell,
-            EpisodeEnd::OffMap => &mut self.off_map,
-            EpisodeEnd::Tilt => &mut self.tilt,
-            EpisodeEnd::BaseContact => &mut self.base_contact,
-            EpisodeEnd::Knee => &mut self.knee,
-            EpisodeEnd::NonFinite => &mut self.non_finite,
-        }
-    }
-
-    /// Counts one episode that ended by `end`.
-    pub fn count(&mut self, end: EpisodeEnd) {
-        *self.slot(end) += 1;
-    }
-
-    /// The counts with their names, in [`EpisodeEnd`]'s order.
-    pub fn by_name(&self) -> [(&'static str, u32); 7] {
-        [
-            ("time limit", self.time_limit),
-            ("fell", self.fell),
-            ("off map", self.off_map),
-            ("tilt", self.tilt),
-            ("base contact", self.base_contact),
-            ("knee", self.knee),
-            ("non-finite", self.non_finite),
-        ]
-    }
-}
-
-impl std::fmt::Display for EpisodeEnds {
-    /// The causes that occurred, e.g. `time limit 12, tilt 30`.
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let parts: Vec<String> = self
-            .by_name()
-            .iter()
-            .filter(|(_, n)| *n > 0)
-            .map(|(name, n)| format!("{name} {n}"))
-            .collect();
-        if parts.is_empty() {
-            write!(f, "none")
-        } else {
-            write!(f, "{}", parts.join(", "))
-        }
-    }
-}
 
 /// What one policy step of one env produced besides its observation.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]

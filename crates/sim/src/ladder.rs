@@ -11,7 +11,7 @@
 use pedigree_proto::{EnvConfig, ScoreInterval, TerrainGenome};
 use serde::{Deserialize, Serialize};
 
-use crate::env::{EnvSnapshot, EnvStats};
+use crate::env::{EnvSnapshot, EnvStats, EpisodeEnds};
 use crate::error::SimError;
 use crate::score::{median_with_interval, EpisodeOutcome};
 use crate::vec_env::VecEnv;
@@ -216,6 +216,9 @@ pub struct SaturateScore {
     pub treats_per_episode: f64,
     /// Episodes finished in all.
     pub episodes: u64,
+    /// How they ended (absent from reports written before it was counted).
+    #[serde(default)]
+    pub ends: EpisodeEnds,
 }
 
 /// PG-1's procedure: `envs` envs of `genome` run the eq.-1 curriculum from
@@ -249,10 +252,11 @@ pub fn run_saturate(
     let mut history: Vec<Vec<f64>> = Vec::new();
     let mut median_by_round = Vec::new();
     let (mut best, mut since_best) = (f64::NEG_INFINITY, 0);
+    let mut ends = EpisodeEnds::default();
     for _ in 0..max_rounds {
         for _ in 0..steps_per_round {
             policy.act(&obs, &mut actions);
-            env.step(&actions, out.buffers())?;
+            ends.add(&env.step(&actions, out.buffers())?.ends);
             obs.copy_from_slice(&out.obs);
         }
         let ds: Vec<f64> = env
@@ -287,5 +291,6 @@ pub fn run_saturate(
         median_by_round,
         treats_per_episode: fetches as f64 / episodes.max(1) as f64,
         episodes,
+        ends,
     })
 }

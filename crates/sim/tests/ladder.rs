@@ -140,4 +140,7 @@ fn saturate_stops_once_d_stops_rising_and_scores_where_it_settled() {
     assert_eq!(s.score.d_star, 0.5);
     assert_eq!(s.treats_per_episode, 0.0);
     assert_eq!(s.episodes, 16);
+    // Standing, every episode runs to its time limit.
+    assert_eq!(s.ends.time_limit, 16, "{}", s.ends);
+    assert_eq!(s.ends.to_string(), "time limit 16");
 }

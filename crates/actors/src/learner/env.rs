@@ -21,7 +21,9 @@ use pedigree_learn::Labeller;
 use pedigree_learn::RunFolder;
 use pedigree_learn::{EnvSpec, LearnError, RolloutStorage};
 use pedigree_proto::ipc::{ActionKind, ActorCurricula, BatchHeader, BatchLayout, LabelHeader};
-use pedigree_proto::{ObsLayout, TerrainGenome, TerrainLevelsConfig, TrainConfig};
+use pedigree_proto::{
+    EpisodeEnd, ObsLayout, RecentEnds, TerrainGenome, TerrainLevelsConfig, TrainConfig,
+};
 
 use super::figures::{mean_difficulties, median_distances, Figures};
 use super::labels::{ActorSteps, LabelBook};
@@ -59,6 +61,8 @@ pub struct IpcEnv {
     /// Lines about unreadable messages, rate-limited per sender.
     pub(super) drops: DropLog,
     pub(super) liveness_checked: Instant,
+    /// Why the attached envs' last episodes ended (`episode/ended/<cause>`).
+    pub(super) recent_ends: RecentEnds,
 }
 
 pub(super) fn env_err(e: impl std::fmt::Display) -> LearnError {
@@ -139,6 +143,7 @@ impl IpcEnv {
             membership_log,
             drops: DropLog::default(),
             liveness_checked: Instant::now(),
+            recent_ends: RecentEnds::default(),
         };
         let deadline = Instant::now() + Duration::from_secs_f64(cfg.graph.connect_timeout_s);
         // The experts subscribe first: a batch sent before an expert's
@@ -361,6 +366,14 @@ impl VecEnvironment for IpcEnv {
                 out.reward[r.clone()].copy_from_slice(sec.reward);
                 out.terminated[r.clone()].copy_from_slice(sec.terminated);
                 out.truncated[r].copy_from_slice(sec.truncated);
+                // `read_batch` has checked every code.
+                for end in sec
+                    .ended
+                    .iter()
+                    .filter_map(|&c| EpisodeEnd::from_wire_code(c).ok().flatten())
+                {
+                    self.recent_ends.push(end);
+                }
                 let envs = a.envs as f64;
                 self.record_figures(|f| f.steps += envs);
                 return Ok(SegmentStep::Stepped(k));
@@ -492,7 +505,8 @@ impl Curricula for IpcEnv {
     }
 
     fn metrics(&self) -> Vec<(String, f64)> {
-        let mut m = self.medians();
+        let mut m = self.recent_ends.metrics();
+        m.extend(self.medians());
         if self.terrain_levels.enabled() {
             // As `pedigree train` logs it: the mean difficulty each
             // terrain's envs train on now.

@@ -50,7 +50,7 @@ impl IpcEnv {
             let msg = match read_batch(&h, s.payload(), self.spec.obs_dim) {
                 Ok(msg) => msg,
                 Err(why) => {
-                    let sender = format!("sim {} (pid {})", h.actor_id, h.pid);
+                    let sender = h.sender();
                     self.log_drop(&sender, "a batch", &why.to_string());
                     continue;
                 }
@@ -58,17 +58,14 @@ impl IpcEnv {
             match msg {
                 BatchMessage::Hello { envs } => {
                     if let Hello::Refused(why) = self.roster.hello(who, envs, h.layout_hash) {
-                        self.log(&format!(
-                            "refused sim {} (pid {}): {why}",
-                            h.actor_id, h.pid
-                        ));
+                        self.log(&format!("refused {}: {why}", h.sender()));
                         self.refuse(h.actor_id, h.pid);
                     }
                 }
                 BatchMessage::Bye => {
                     let left = self.roster.bye(who).is_some();
                     if left {
-                        self.log(&format!("sim {} (pid {}) left", h.actor_id, h.pid));
+                        self.log(&format!("{} left", h.sender()));
                     }
                 }
                 BatchMessage::Step(sec) | BatchMessage::Fresh(sec) => {
