@@ -50,6 +50,26 @@ def test_gymnasium_checker_passes_on_one_pup():
     check_env(env, skip_render_check=True)
 
 
+def test_one_pup_ends_its_episode_and_hands_over_the_next():
+    # 0.2 s: ten steps, standing still, to the time limit.
+    env = pedigree.make_env("[task]\nepisode_s = 0.2\n", seed=4)
+    env.reset(seed=4)
+    zero = np.zeros(env.action_space.shape, dtype=np.float32)
+    for t in range(10):
+        obs, reward, terminated, truncated, info = env.step(zero)
+        assert not terminated
+        assert truncated == (t == 9)
+    assert env.observation_space.contains(obs)
+    assert info["final_info"]["end"] == "time_limit"
+    assert info["final_info"]["fetches"] == 0
+    # reset() gives the first observation of the episode Rust began, not
+    # the last one of the episode that ended.
+    first, _ = env.reset()
+    assert not np.array_equal(first, obs)
+    obs, _, terminated, truncated, info = env.step(zero)
+    assert not (terminated or truncated) and "final_info" not in info
+
+
 def test_a_seed_gives_what_the_rust_side_gives_bit_for_bit():
     n, steps = 3, 40
     terrains = ["flat:0.0", "rough:0.5"]

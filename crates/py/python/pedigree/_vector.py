@@ -218,7 +218,12 @@ class PupEnv(gym.Env):
 
     @staticmethod
     def _single(info: dict) -> dict:
-        return {k: v[0] for k, v in info.items() if not k.startswith("_")}
+        # `final_info` is a dict of per-env arrays itself.
+        return {
+            k: PupEnv._single(v) if isinstance(v, dict) else v[0]
+            for k, v in info.items()
+            if not k.startswith("_")
+        }
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self._vec.step(
