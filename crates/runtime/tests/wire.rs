@@ -113,7 +113,11 @@ async fn ask(s: &zenoh::Session, key: &str, payload: Vec<u8>) -> Option<Vec<u8>>
 }
 
 async fn wait_for_manager(s: &zenoh::Session, keys: &Keys) {
-    for _ in 0..100 {
+    // A readiness wait, not a speed bound: a query with no manager yet
+    // returns at once, so the tries are paced and the wait has a deadline
+    // that a loaded machine's slow start stays well inside.
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    while std::time::Instant::now() < deadline {
         let r = s
             .liveliness()
             .get(keys.manager())
@@ -125,8 +129,9 @@ async fn wait_for_manager(s: &zenoh::Session, keys: &Keys) {
                 return;
             }
         }
+        tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    panic!("no manager token");
+    panic!("no manager token within 60 s");
 }
 
 /// A worker's session as `pedigree worker` opens it: it waits for the
