@@ -8,7 +8,7 @@ use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use pedigree_proto::BlendSchedule;
+use pedigree_proto::{BlendSchedule, RecentEnds};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -625,8 +625,11 @@ impl<E: VecEnvironment + Curricula> Runner<E> {
     }
 }
 
+/// Keeps the last episodes' figures, as many as `metrics.csv`'s
+/// `episode/ended/<cause>` window covers, so the columns describe the same
+/// episodes.
 fn push_recent(q: &mut VecDeque<f64>, x: f64) {
-    if q.len() == 100 {
+    if q.len() == RecentEnds::WINDOW {
         q.pop_front();
     }
     q.push_back(x);
