@@ -104,6 +104,11 @@ pub struct EvaluationConfig {
     /// Score sampled actions only, instead of the policy mean (the
     /// headline) and sampled actions.
     pub stochastic: bool,
+    /// Checkpoints scored along each training run too (the sweep's
+    /// efficiency claim); off unless set. Not written when off, so a run
+    /// stored before it existed resumes unchanged.
+    #[serde(skip_serializing_if = "AlongConfig::is_off")]
+    pub along: AlongConfig,
 }
 
 impl Default for EvaluationConfig {
@@ -114,7 +119,42 @@ impl Default for EvaluationConfig {
             max_distance: 40.0,
             seed: 1000,
             stochastic: false,
+            along: AlongConfig::default(),
         }
+    }
+}
+
+/// Intermediate checkpoints of a training run scored on its own training
+/// terrains, with the headline's actions on a smaller ladder (the final
+/// checkpoint keeps the full one): how soon a run reaches a level, which a
+/// final score alone cannot tell.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AlongConfig {
+    /// Checkpoints scored, evenly spaced over the run (0 = none). Only
+    /// checkpoints the learner wrote (every `job.checkpoint_every`
+    /// iterations) can be scored: the nearest one to each even share is.
+    pub checkpoints: usize,
+    /// Ladder rungs, from d_min to `evaluation.max_distance`.
+    pub rungs: usize,
+    /// Envs (one episode each) per rung.
+    pub envs_per_rung: usize,
+}
+
+impl Default for AlongConfig {
+    fn default() -> Self {
+        AlongConfig {
+            checkpoints: 0,
+            rungs: 8,
+            envs_per_rung: 4,
+        }
+    }
+}
+
+impl AlongConfig {
+    /// True when no checkpoint along the way is scored.
+    pub fn is_off(&self) -> bool {
+        self.checkpoints == 0
     }
 }
 
@@ -487,6 +527,19 @@ impl EvolveConfig {
         let e = &self.evaluation;
         if e.rungs == 0 || e.envs_per_rung == 0 {
             bail!("evaluation.rungs and evaluation.envs_per_rung must be at least 1");
+        }
+        if !e.along.is_off() {
+            if e.along.checkpoints > 64 {
+                bail!(
+                    "evaluation.along.checkpoints: {} is more than 64",
+                    e.along.checkpoints
+                );
+            }
+            if e.along.rungs == 0 || e.along.envs_per_rung == 0 {
+                bail!(
+                    "evaluation.along.rungs and evaluation.along.envs_per_rung must be at least 1"
+                );
+            }
         }
         if !(e.max_distance.is_finite() && e.max_distance > 0.0 && e.max_distance <= 98.0) {
             bail!(

@@ -5,7 +5,7 @@
 use pedigree_proto::{ScoreInterval, TerrainGenome};
 use serde::{Deserialize, Serialize};
 
-use crate::config::LearnerDevice;
+use crate::config::{AlongConfig, LearnerDevice};
 use crate::ids::{JobId, SpeciesId, TerrainId};
 
 /// A terrain of the pool as jobs see it.
@@ -76,6 +76,22 @@ pub struct EvalSpec {
     pub seed: u64,
     /// Score sampled actions only, instead of the policy mean and samples.
     pub stochastic: bool,
+    /// A train job's checkpoints scored along the way (off for an
+    /// evaluate job).
+    #[serde(default)]
+    pub along: AlongConfig,
+}
+
+/// The scores of one checkpoint along a training run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AlongPoint {
+    /// Learner iterations done at the checkpoint.
+    pub iteration: u64,
+    /// Env steps consumed by then.
+    pub env_steps: u64,
+    /// d\* with its interval on each training terrain (the headline's
+    /// actions, the smaller ladder of `evaluation.along`).
+    pub scores: Vec<(TerrainId, ScoreInterval)>,
 }
 
 /// What a job does.

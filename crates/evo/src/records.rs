@@ -7,7 +7,7 @@ use pedigree_proto::{BlendSchedule, BudgetConfig, ScoreInterval, TerrainGenome};
 use serde::{Deserialize, Serialize};
 
 use crate::ids::{JobId, SpeciesId, TerrainId};
-use crate::job::{JobSpec, Progress};
+use crate::job::{AlongPoint, JobSpec, Progress};
 
 /// A terrain's place in the pool.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -81,11 +81,64 @@ pub struct Provenance {
     pub env_steps: u64,
     /// Training wall-clock seconds.
     pub train_s: f64,
+    /// Wall-clock seconds of scoring it after training (0 when not
+    /// recorded: imported, or stored before it was).
+    #[serde(default)]
+    pub eval_s: f64,
     /// The worker that trained it.
     pub worker: String,
     /// sha256 of its training log blob (`metrics.csv`), when uploaded.
     #[serde(default)]
     pub log: Option<String>,
+    /// Checkpoints scored along the way (`evaluation.along`), oldest first.
+    #[serde(default)]
+    pub along: Vec<AlongPoint>,
+}
+
+/// What ended a species' training.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BudgetStop {
+    /// Its budget's iterations, as planned.
+    Iterations,
+    /// Its budget's env steps, as planned.
+    EnvSteps,
+    /// The minutes cap, before the iterations or env steps: the science
+    /// of this species depends on the machine's speed.
+    Minutes,
+    /// Brought in as a checkpoint, not trained by the run.
+    Imported,
+}
+
+impl BudgetStop {
+    /// As the reports print it.
+    pub fn words(self) -> &'static str {
+        match self {
+            BudgetStop::Iterations => "iterations",
+            BudgetStop::EnvSteps => "env steps",
+            BudgetStop::Minutes => "**minutes cap**",
+            BudgetStop::Imported => "imported",
+        }
+    }
+}
+
+impl Provenance {
+    /// The worker name of a species brought in as a checkpoint.
+    pub const IMPORTED: &'static str = "import";
+
+    /// What ended its training: the planned iterations or env steps, or
+    /// the minutes cap before either (the only other way a learner stops
+    /// short of its budget).
+    pub fn stopped_by(&self) -> BudgetStop {
+        if self.worker == Self::IMPORTED {
+            BudgetStop::Imported
+        } else if self.iterations >= self.budget.iterations {
+            BudgetStop::Iterations
+        } else if self.budget.env_steps.is_some_and(|e| self.env_steps >= e) {
+            BudgetStop::EnvSteps
+        } else {
+            BudgetStop::Minutes
+        }
+    }
 }
 
 /// A species row.

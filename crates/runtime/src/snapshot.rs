@@ -8,6 +8,7 @@ use std::fmt::Write as _;
 use anyhow::Result;
 use pedigree_proto::ScoreInterval;
 
+use pedigree_evo::config::EvolveConfig;
 use pedigree_evo::ids::{SpeciesId, TerrainId};
 use pedigree_evo::records::{Edge, Job, JobState, ScoreMatrix, Species, Terrain, TerrainStatus};
 
@@ -31,6 +32,10 @@ pub struct Snapshot {
     pub name: String,
     /// Whether the manager marked it complete.
     pub complete: bool,
+    /// The run config's `pool.master_threshold` (m): a species whose d\*
+    /// on a terrain reaches it has mastered that terrain. `None` when the
+    /// store holds no readable config.
+    pub master_threshold: Option<f64>,
 }
 
 impl Snapshot {
@@ -49,7 +54,39 @@ impl Snapshot {
             events: store.events()?,
             name: store.meta("name")?.unwrap_or_default(),
             complete: store.meta("complete")?.is_some(),
+            master_threshold: store
+                .meta("config")?
+                .and_then(|text| toml::from_str::<EvolveConfig>(&text).ok())
+                .map(|cfg| cfg.pool.master_threshold),
         })
+    }
+
+    /// d\* on the terrains a species trained on (the mean over its niche,
+    /// errors in quadrature); `None` until each is scored.
+    pub fn own_interval(&self, species: &Species) -> Option<ScoreInterval> {
+        let s: Option<Vec<ScoreInterval>> = species
+            .niche
+            .iter()
+            .map(|t| self.scores.get(&(species.id, *t)).map(|e| e.interval))
+            .collect();
+        ScoreInterval::mean_of(&s?)
+    }
+
+    /// Whether a species mastered its own terrains: d\* at or above the
+    /// run's `master_threshold` on each of them (the pool's rule).
+    /// `None` when a niche terrain is unscored or the threshold unknown.
+    pub fn mastered_own(&self, species: &Species, threshold: Option<f64>) -> Option<bool> {
+        let threshold = threshold.or(self.master_threshold)?;
+        species
+            .niche
+            .iter()
+            .map(|t| {
+                self.scores
+                    .get(&(species.id, *t))
+                    .map(|e| e.score >= threshold)
+            })
+            .collect::<Option<Vec<bool>>>()
+            .map(|v| v.iter().all(|&m| m))
     }
 
     /// Terrains shown in the matrix: active ones, then archived.

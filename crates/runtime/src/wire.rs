@@ -3,12 +3,12 @@
 //! the size before anything else, so a malformed or oversized message is a
 //! counted [`WireError`], never a crash or an allocation bomb.
 
-use pedigree_evo::job::{JobSpec, Score};
+use pedigree_evo::job::{AlongPoint, JobSpec, Score};
 use pedigree_evo::JobId;
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
 /// Bumped whenever a message's meaning or layout changes.
-pub const WIRE_VERSION: u16 = 5;
+pub const WIRE_VERSION: u16 = 6;
 /// Largest control message (claims, offers, progress, results).
 pub const MAX_CONTROL_BYTES: usize = 4 << 20;
 /// Largest blob message (a checkpoint bundle).
@@ -179,11 +179,16 @@ pub enum Outcome {
         env_steps: u64,
         /// Wall-clock seconds of training.
         train_s: f64,
+        /// Wall-clock seconds of scoring the product (and its checkpoints
+        /// along the way): what `--dry-run` estimates evaluations from.
+        eval_s: f64,
         /// sha256 of the uploaded training log (the learner's
         /// `metrics.csv`: the curves a sweep's report draws).
         log: Option<String>,
         /// Scores of the product.
         scores: Vec<Score>,
+        /// Checkpoints scored along the way (`evaluation.along`).
+        along: Vec<AlongPoint>,
     },
     /// Scores of an evaluate job.
     Evaluated {

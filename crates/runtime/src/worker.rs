@@ -19,7 +19,7 @@ use pedigree_learn::RunFolder;
 use pedigree_proto::commands::{Actions, Command as _, EvalArgs, LaunchArgs, RunArgs, WorkerArgs};
 use pedigree_proto::{CheckpointRef, TerrainEval, TrainConfig};
 
-use pedigree_evo::job::{EvalSpec, JobSpec, Progress, Score, TrainSpec};
+use pedigree_evo::job::{AlongPoint, EvalSpec, JobSpec, Progress, Score, TerrainRef, TrainSpec};
 use pedigree_evo::SpeciesId;
 
 use crate::blob::{self, BlobError, BlobStore};
@@ -577,9 +577,14 @@ impl Worker {
             pedigree_learn::checkpoint::read_manifest(&ckpt).context("the trained checkpoint")?;
         let done = manifest.provenance.iteration;
         self.set_progress(lease, "eval", done, iterations, 0.0);
+        let scoring = Instant::now();
         let scores = self
             .evaluate(lease, &ckpt, SpeciesId::PRODUCT, eval)
             .await?;
+        let along = self
+            .evaluate_along(lease, &run_dir.checkpoints(), train, eval)
+            .await?;
+        let eval_s = scoring.elapsed().as_secs_f64();
         self.set_progress(lease, "upload", done, iterations, 0.0);
         // The log first: a result names only blobs the manager holds.
         let log = match std::fs::read(&metrics) {
@@ -600,8 +605,10 @@ impl Worker {
             iterations: manifest.provenance.iteration,
             env_steps: manifest.provenance.env_steps,
             train_s,
+            eval_s,
             log,
             scores,
+            along,
         })
     }
 
@@ -649,33 +656,100 @@ impl Worker {
         species: SpeciesId,
         eval: &EvalSpec,
     ) -> Result<Vec<Score>> {
-        let dir = self.job_dir(lease);
-        std::fs::create_dir_all(&dir).with_context(|| dir.display().to_string())?;
-        let mut env: toml::Table = toml::from_str(&eval.env_toml).context("the job's env TOML")?;
-        let terrains: Vec<toml::Value> = eval
-            .terrains
-            .iter()
-            .map(|t| toml::Value::try_from(t.genome))
-            .collect::<Result<_, _>>()?;
-        env.insert("terrains".into(), toml::Value::Array(terrains));
-        let env_file = dir.join(format!("eval-env-{species}.toml"));
-        std::fs::write(&env_file, toml::to_string(&env)?)
-            .with_context(|| env_file.display().to_string())?;
-        let log_path = dir.join(format!("eval-{species}.log"));
-        let out_path = dir.join(format!("eval-{species}.json"));
-        let args = EvalArgs {
-            env: Some(env_file),
+        let ladder = Ladder {
+            tag: species.to_string(),
+            terrains: &eval.terrains,
             rungs: eval.rungs,
             envs_per_rung: eval.envs_per_rung,
-            max_distance: eval.max_distance,
-            seed: eval.seed,
-            json: true,
-            out: Some(out_path.clone()),
             actions: if eval.stochastic {
                 Actions::Sampled
             } else {
                 Actions::Both
             },
+        };
+        self.score_on(lease, manifest, species, eval, &ladder).await
+    }
+
+    /// Scores the checkpoints along a finished run that `eval.along` asks
+    /// for, on its training terrains, with the headline's actions alone.
+    async fn evaluate_along(
+        &self,
+        lease: &Lease,
+        checkpoints: &Path,
+        train: &TrainSpec,
+        eval: &EvalSpec,
+    ) -> Result<Vec<AlongPoint>> {
+        if eval.along.is_off() {
+            return Ok(Vec::new());
+        }
+        let terrains: Vec<TerrainRef> = eval
+            .terrains
+            .iter()
+            .filter(|t| train.terrains.iter().any(|x| x.id == t.id))
+            .cloned()
+            .collect();
+        let mut points = Vec::new();
+        for (iteration, manifest) in along_checkpoints(checkpoints, eval.along.checkpoints)? {
+            let env_steps = pedigree_learn::checkpoint::read_manifest(&manifest)
+                .with_context(|| format!("checkpoint along the way {}", manifest.display()))?
+                .provenance
+                .env_steps;
+            let ladder = Ladder {
+                tag: format!("along-{iteration}"),
+                terrains: &terrains,
+                rungs: eval.along.rungs,
+                envs_per_rung: eval.along.envs_per_rung,
+                actions: if eval.stochastic {
+                    Actions::Sampled
+                } else {
+                    Actions::Mean
+                },
+            };
+            let scores = self
+                .score_on(lease, &manifest, SpeciesId::PRODUCT, eval, &ladder)
+                .await?;
+            points.push(AlongPoint {
+                iteration,
+                env_steps,
+                scores: scores.iter().map(|s| (s.terrain, s.score)).collect(),
+            });
+        }
+        Ok(points)
+    }
+
+    /// Scores one checkpoint with `pedigree eval` on `ladder`.
+    async fn score_on(
+        &self,
+        lease: &Lease,
+        manifest: &Path,
+        species: SpeciesId,
+        eval: &EvalSpec,
+        ladder: &Ladder<'_>,
+    ) -> Result<Vec<Score>> {
+        let dir = self.job_dir(lease);
+        std::fs::create_dir_all(&dir).with_context(|| dir.display().to_string())?;
+        let mut env: toml::Table = toml::from_str(&eval.env_toml).context("the job's env TOML")?;
+        let terrains: Vec<toml::Value> = ladder
+            .terrains
+            .iter()
+            .map(|t| toml::Value::try_from(t.genome))
+            .collect::<Result<_, _>>()?;
+        env.insert("terrains".into(), toml::Value::Array(terrains));
+        let tag = &ladder.tag;
+        let env_file = dir.join(format!("eval-env-{tag}.toml"));
+        std::fs::write(&env_file, toml::to_string(&env)?)
+            .with_context(|| env_file.display().to_string())?;
+        let log_path = dir.join(format!("eval-{tag}.log"));
+        let out_path = dir.join(format!("eval-{tag}.json"));
+        let args = EvalArgs {
+            env: Some(env_file),
+            rungs: ladder.rungs,
+            envs_per_rung: ladder.envs_per_rung,
+            max_distance: eval.max_distance,
+            seed: eval.seed,
+            json: true,
+            out: Some(out_path.clone()),
+            actions: ladder.actions,
             ..EvalArgs::new(manifest)
         };
         let mut cmd = Command::new(&self.opts.binary);
@@ -707,15 +781,15 @@ impl Worker {
         let rows = serde_json::from_str::<EvalFile>(&text)
             .with_context(|| format!("{}: not the JSON of `pedigree eval`", out_path.display()))?
             .terrains;
-        if rows.len() != eval.terrains.len() {
+        if rows.len() != ladder.terrains.len() {
             bail!(
                 "{}: {} terrain rows for {} terrains",
                 out_path.display(),
                 rows.len(),
-                eval.terrains.len()
+                ladder.terrains.len()
             );
         }
-        Ok(eval
+        Ok(ladder
             .terrains
             .iter()
             .zip(rows)
@@ -731,7 +805,62 @@ impl Worker {
     }
 }
 
-/// The iteration and env steps/s of the last row of a learner's metrics.csv.
+/// One ladder a checkpoint is scored on.
+struct Ladder<'a> {
+    /// Names the eval's files in the job folder (`eval-<tag>.json`).
+    tag: String,
+    terrains: &'a [TerrainRef],
+    rungs: usize,
+    envs_per_rung: usize,
+    actions: Actions,
+}
+
+/// The checkpoints of a finished run's `checkpoints/` folder to score along
+/// the way: for each of `count` even shares of the last iteration, the
+/// written checkpoint nearest to it (never the last one, which the full
+/// ladder scores), each once, oldest first.
+fn along_checkpoints(dir: &Path, count: usize) -> Result<Vec<(u64, PathBuf)>> {
+    let mut written: Vec<(u64, PathBuf)> = Vec::new();
+    for entry in std::fs::read_dir(dir).with_context(|| dir.display().to_string())? {
+        let path = entry?.path();
+        let iteration = path
+            .file_name()
+            .and_then(|n| n.to_str())
+            .and_then(|n| n.strip_prefix("ckpt_"))
+            .and_then(|n| n.strip_suffix(".json"))
+            .and_then(|n| n.parse::<u64>().ok());
+        if let Some(i) = iteration {
+            written.push((i, path));
+        }
+    }
+    written.sort();
+    Ok(pick_along(&written, count))
+}
+
+/// [`along_checkpoints`]'s choice among `written` (sorted by iteration).
+fn pick_along(written: &[(u64, PathBuf)], count: usize) -> Vec<(u64, PathBuf)> {
+    let Some(&(last, _)) = written.last() else {
+        return Vec::new();
+    };
+    let earlier = &written[..written.len() - 1];
+    let mut out: Vec<(u64, PathBuf)> = Vec::new();
+    for k in 1..=count {
+        let want = last as f64 * k as f64 / (count + 1) as f64;
+        let nearest = earlier.iter().min_by(|a, b| {
+            (a.0 as f64 - want)
+                .abs()
+                .total_cmp(&(b.0 as f64 - want).abs())
+        });
+        if let Some(c) = nearest {
+            if !out.iter().any(|o| o.0 == c.0) {
+                out.push(c.clone());
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
 /// A blob transfer's log line: `fetched blob 1a2b3c4d (1.23 MB) in 0.045 s:
 /// 27.3 MB/s` (the cluster tests read the rate from it).
 fn transfer(what: &str, sha: &str, bytes: usize, took: Duration) -> String {
@@ -744,6 +873,7 @@ fn transfer(what: &str, sha: &str, bytes: usize, took: Duration) -> String {
     )
 }
 
+/// The iteration and env steps/s of the last row of a learner's metrics.csv.
 fn last_iteration(path: &Path) -> Option<(u64, f64)> {
     let m = Metrics::read_last(path)?;
     let iteration = *m.column(column::ITERATION)?.last()?;
@@ -769,4 +899,58 @@ fn tail(path: &Path, n: usize) -> String {
     let text = tail_text(path, 16 * 1024).unwrap_or_default();
     let lines: Vec<&str> = text.lines().collect();
     lines[lines.len().saturating_sub(n)..].join("\n")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn written(iterations: &[u64]) -> Vec<(u64, PathBuf)> {
+        iterations
+            .iter()
+            .map(|&i| (i, PathBuf::from(format!("ckpt_{i:06}.json"))))
+            .collect()
+    }
+
+    fn picked(iterations: &[u64], count: usize) -> Vec<u64> {
+        pick_along(&written(iterations), count)
+            .into_iter()
+            .map(|p| p.0)
+            .collect()
+    }
+
+    #[test]
+    fn checkpoints_along_the_way_are_the_nearest_to_even_shares_and_never_the_last() {
+        // Every 50 of 400: shares 100, 200, 300.
+        assert_eq!(
+            picked(&[50, 100, 150, 200, 250, 300, 350, 400], 3),
+            [100, 200, 300]
+        );
+        // Fewer written than asked: each once, and not the last.
+        assert_eq!(picked(&[100, 200], 3), [100]);
+        assert!(picked(&[400], 3).is_empty());
+        assert!(picked(&[], 3).is_empty());
+        assert!(picked(&[100, 200, 300], 0).is_empty());
+    }
+
+    #[test]
+    fn the_folder_is_read_by_checkpoint_file_name_alone() {
+        let dir = std::env::temp_dir().join(format!("pedigree-along-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        for name in [
+            "ckpt_000100.json",
+            "ckpt_000100.safetensors",
+            "ckpt_000200.json",
+            "ckpt_000300.json",
+            "ckpt_000400.json",
+            "latest.json",
+            "notes.json",
+        ] {
+            std::fs::write(dir.join(name), "{}").unwrap();
+        }
+        let got = along_checkpoints(&dir, 1).unwrap();
+        assert_eq!(got, vec![(200, dir.join("ckpt_000200.json"))]);
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert!(along_checkpoints(&dir, 1).is_err());
+    }
 }

@@ -244,8 +244,10 @@ impl Manager {
                 iterations: manifest.provenance.iteration,
                 env_steps: manifest.provenance.env_steps,
                 train_s: 0.0,
-                worker: "import".into(),
+                eval_s: 0.0,
+                worker: Provenance::IMPORTED.into(),
                 log: None,
+                along: Vec::new(),
             },
             parents: Vec::new(),
         };

@@ -18,6 +18,7 @@ impl Manager {
             env_toml: toml::to_string(&self.cfg.job.env)?,
             seed: e.seed,
             stochastic: e.stochastic,
+            along: e.along,
         })
     }
 

@@ -167,8 +167,10 @@ impl Manager {
                     iterations,
                     env_steps,
                     train_s,
+                    eval_s,
                     log,
                     scores,
+                    along,
                 },
                 JobSpec::Train { train, eval },
             ) => self.accept_trained(
@@ -178,8 +180,8 @@ impl Manager {
                 train,
                 eval,
                 (blob, log.as_deref()),
-                (*iterations, *env_steps, *train_s),
-                scores,
+                (*iterations, *env_steps, *train_s, *eval_s),
+                (scores, along),
             ),
             (Outcome::Evaluated { scores }, JobSpec::Evaluate(eval)) => {
                 self.accept_evaluated(job, attempt, worker, eval, scores)
@@ -226,8 +228,8 @@ impl Manager {
         train: &TrainSpec,
         eval: &EvalSpec,
         (blob, log): (&str, Option<&str>),
-        (iterations, env_steps, train_s): (u64, u64, f64),
-        scores: &[job::Score],
+        (iterations, env_steps, train_s, eval_s): (u64, u64, f64, f64),
+        (scores, along): (&[job::Score], &[job::AlongPoint]),
     ) -> Result<String, String> {
         if let Err(e) = self.blobs.get(blob) {
             return Err(format!("its checkpoint was not uploaded intact: {e}"));
@@ -238,6 +240,7 @@ impl Manager {
             }
         }
         check_scores(&[SpeciesId::PRODUCT], eval, scores)?;
+        check_along(train, eval, iterations, along)?;
         let job_file = toml::from_str::<pedigree_proto::TrainConfig>(&train.job_toml)
             .map_err(|e| format!("job file: {e}"))?;
         let parents: Vec<(SpeciesId, Vec<TerrainId>)> = train
@@ -267,8 +270,10 @@ impl Manager {
                 iterations,
                 env_steps,
                 train_s,
+                eval_s,
                 worker: worker.to_string(),
                 log: log.map(str::to_string),
+                along: along.to_vec(),
             },
             parents,
         };
@@ -429,6 +434,60 @@ fn check_scores(
             "the scores lack species {s} on terrain {t} ({} missing)",
             want.len()
         ));
+    }
+    Ok(())
+}
+
+/// Checks a train job's scores along the way: no more points than asked,
+/// iterations rising and before the last, one finite score per training
+/// terrain that was scored.
+fn check_along(
+    train: &TrainSpec,
+    eval: &EvalSpec,
+    iterations: u64,
+    along: &[job::AlongPoint],
+) -> Result<(), String> {
+    if along.len() > eval.along.checkpoints {
+        return Err(format!(
+            "{} checkpoints scored along the way, {} asked for",
+            along.len(),
+            eval.along.checkpoints
+        ));
+    }
+    let mut want: Vec<TerrainId> = eval
+        .terrains
+        .iter()
+        .map(|t| t.id)
+        .filter(|t| train.terrains.iter().any(|x| x.id == *t))
+        .collect();
+    want.sort();
+    let mut previous = None;
+    for p in along {
+        if previous.is_some_and(|q| p.iteration <= q) || p.iteration >= iterations {
+            return Err(format!(
+                "checkpoint along the way at iteration {} is out of order (runs of {iterations} iterations, points rising)",
+                p.iteration
+            ));
+        }
+        previous = Some(p.iteration);
+        let mut got: Vec<TerrainId> = p.scores.iter().map(|s| s.0).collect();
+        got.sort();
+        if got != want {
+            return Err(format!(
+                "checkpoint along the way at iteration {}: scores on terrains {got:?}, the training terrains are {want:?}",
+                p.iteration
+            ));
+        }
+        if let Some((t, _)) = p
+            .scores
+            .iter()
+            .find(|(_, s)| !(s.d_star.is_finite() && s.lo.is_finite() && s.hi.is_finite()))
+        {
+            return Err(format!(
+                "checkpoint along the way at iteration {}: the score on terrain {t} is not finite",
+                p.iteration
+            ));
+        }
     }
     Ok(())
 }

@@ -16,6 +16,7 @@ fn eval_job() -> JobSpec {
         env_toml: String::new(),
         seed: 0,
         stochastic: false,
+        along: Default::default(),
     })
 }
 
@@ -26,8 +27,10 @@ fn provenance() -> Provenance {
         iterations: 1,
         env_steps: 1,
         train_s: 1.0,
+        eval_s: 0.0,
         worker: "w".into(),
         log: None,
+        along: Vec::new(),
     }
 }
 
