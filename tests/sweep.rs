@@ -37,6 +37,7 @@ listen = "tls/127.0.0.1:{port}"
 rungs = 2
 envs_per_rung = 1
 max_distance = 2.0
+along = {{ checkpoints = 2, rungs = 2, envs_per_rung = 1 }}
 [jobs]
 lease_s = 30
 progress_s = 0.5
@@ -44,7 +45,7 @@ envs_per_sim = 4
 max_attempts = 2
 [job]
 threads = 1
-checkpoint_every = 1000
+checkpoint_every = 2
 [job.env.task]
 episode_s = 1.0
 [job.policy]
@@ -160,6 +161,7 @@ early_transition = 2
         "fig3_fr.png",
         "fig2_fr.csv",
         "fig3_fr.csv",
+        "along_fr.csv",
         "table_fr.csv",
         "summary.md",
         "sweep.json",
@@ -269,19 +271,43 @@ early_transition = 2
             );
         }
     }
-    // Each claim has a verdict; with both baselines and early (≤ 2) and
-    // late transitions, all three can be tested.
+    // Checkpoints 2 and 4 of each 6-iteration child were scored along
+    // the way (32 env steps an iteration), then its end: 64, 128, 192.
+    let along = csv(&report.join("along_fr.csv"));
+    let mut steps: HashMap<(String, String), Vec<u64>> = HashMap::new();
+    for r in &along {
+        steps
+            .entry((r["arm"].clone(), r["seed_index"].clone()))
+            .or_default()
+            .push(r["env_steps"].parse().unwrap());
+        assert!(
+            r["union_d_star"].parse::<f64>().unwrap().is_finite(),
+            "{r:?}"
+        );
+    }
+    assert_eq!(steps.len(), 8, "{steps:?}");
+    assert!(steps.values().all(|v| v == &[64, 128, 192]), "{steps:?}");
+    // The species table says what ended each one's training.
+    assert!(summary.contains("| stopped by |"), "{summary}");
+    assert!(
+        summary.contains("## Policy mean against sampled actions"),
+        "{summary}"
+    );
+
+    // Each claim has a verdict; with both baselines, transitions at two
+    // points and checkpoints along the way, all four can be tested.
     let claims: Value =
         serde_json::from_str(&std::fs::read_to_string(report.join("sweep.json")).unwrap()).unwrap();
     let claims = claims["fr"]["claims"].as_array().unwrap();
-    assert_eq!(claims.len(), 3);
+    assert_eq!(claims.len(), 4);
     for (i, c) in claims.iter().enumerate() {
-        // (1) and (2) compare scores: shown only when the intervals
-        // separate; (3) is a trend of the BC loss.
-        let allowed: &[&str] = if i < 2 {
-            &["Shown", "NotShown"]
-        } else {
+        // (1), (2) and (4) compare scores or env steps: shown only when
+        // the intervals (or the seeds' ranges) separate; (3) is a trend
+        // of the BC loss.
+        let allowed: &[&str] = if i == 2 {
             &["Holds", "DoesNotHold"]
+        } else {
+            &["Shown", "NotShown"]
         };
         assert!(allowed.contains(&c["verdict"].as_str().unwrap()), "{c}");
         let text = c["text"].as_str().unwrap();

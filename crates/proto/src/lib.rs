@@ -21,7 +21,7 @@ pub use config::{
 pub use episode::{EpisodeEnd, EpisodeEnds, RecentEnds};
 pub use error::ConfigError;
 pub use obs::{ObsField, ObsLayout};
-pub use score::{Censoring, ScoreInterval, TerrainEval, Verdict};
+pub use score::{t_quantile_975, Censoring, ScoreInterval, TerrainEval, Verdict};
 pub use terrain::{TerrainGenome, TerrainKind, TerrainParams};
 pub use train::{
     Activation, BlendSchedule, BudgetConfig, CheckpointRef, ExpertConfig, GraphConfig, LrSchedule,

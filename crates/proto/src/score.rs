@@ -106,6 +106,47 @@ impl ScoreInterval {
             censored,
         })
     }
+
+    /// The mean over seeds, each seed one sample of the policy a run
+    /// trains: `mean ± t₀.₉₇₅(n−1)·sd/√n` (Student's t over the seeds'
+    /// point estimates), never narrower than [`Self::mean_of`]'s interval
+    /// from the ladders alone, so three seeds that happen to agree do not
+    /// claim more than their episodes can show. One seed gives its own
+    /// interval.
+    pub fn over_seeds(seeds: &[ScoreInterval]) -> Option<ScoreInterval> {
+        let ladder = Self::mean_of(seeds)?;
+        let n = seeds.len();
+        if n < 2 {
+            return Some(ladder);
+        }
+        let mean = ladder.d_star;
+        let sd =
+            (seeds.iter().map(|s| (s.d_star - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
+        let half = t_quantile_975(n - 1) * sd / (n as f64).sqrt();
+        Some(ScoreInterval {
+            lo: ladder.lo.min(mean - half),
+            hi: ladder.hi.max(mean + half),
+            ..ladder
+        })
+    }
+}
+
+/// The 97.5th percentile of Student's t with `df` degrees of freedom: the
+/// half-width of a two-sided 95% interval in standard errors (1.96 for a
+/// large sample; 4.30 for three seeds). `df = 0` gives infinity.
+pub fn t_quantile_975(df: usize) -> f64 {
+    const TABLE: [f64; 30] = [
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+        2.052, 2.048, 2.045, 2.042,
+    ];
+    match df {
+        0 => f64::INFINITY,
+        1..=30 => TABLE[df - 1],
+        31..=60 => 2.042 - (2.042 - 2.000) * (df - 30) as f64 / 30.0,
+        61..=120 => 2.000 - (2.000 - 1.980) * (df - 60) as f64 / 60.0,
+        _ => 1.960,
+    }
 }
 
 impl fmt::Display for ScoreInterval {
@@ -185,6 +226,39 @@ mod tests {
             lo,
             hi,
             censored: Censoring::None,
+        }
+    }
+
+    #[test]
+    fn the_interval_over_seeds_is_students_t_but_never_narrower_than_the_ladders() {
+        // Three seeds at 4, 6 and 8 m, each ±0.3: sd 2, t(2) = 4.303, so
+        // the half-width is 4.303 · 2 / √3 = 4.969.
+        let seeds = [s(4.0, 3.7, 4.3), s(6.0, 5.7, 6.3), s(8.0, 7.7, 8.3)];
+        let u = ScoreInterval::over_seeds(&seeds).unwrap();
+        assert!((u.d_star - 6.0).abs() < 1e-12);
+        assert!((u.lo - (6.0 - 4.969)).abs() < 1e-3, "{u}");
+        assert!((u.hi - (6.0 + 4.969)).abs() < 1e-3, "{u}");
+        // Seeds that agree keep the ladders' own (quadrature) interval.
+        let same = [s(5.0, 4.0, 6.0); 3];
+        assert_eq!(
+            ScoreInterval::over_seeds(&same),
+            ScoreInterval::mean_of(&same)
+        );
+        // One seed is its own interval; none is none.
+        assert_eq!(ScoreInterval::over_seeds(&seeds[..1]), Some(seeds[0]));
+        assert_eq!(ScoreInterval::over_seeds(&[]), None);
+    }
+
+    #[test]
+    fn t_quantiles_fall_from_the_table_towards_the_normal() {
+        assert_eq!(t_quantile_975(2), 4.303);
+        assert_eq!(t_quantile_975(30), 2.042);
+        assert!(t_quantile_975(0).is_infinite());
+        let mut last = f64::INFINITY;
+        for df in 1..200 {
+            let t = t_quantile_975(df);
+            assert!(t <= last && t >= 1.96, "df {df}: {t}");
+            last = t;
         }
     }
 

@@ -14,10 +14,12 @@ use plotters::prelude::*;
 
 use pedigree_evo::ids::{SpeciesId, TerrainId};
 use pedigree_evo::pool::annecs;
-use pedigree_evo::records::{Job, JobState, Species, TerrainStatus};
+use pedigree_evo::records::{BudgetStop, Job, JobState, Species, TerrainStatus};
 use pedigree_proto::commands::{Command as _, RecordArgs};
 use pedigree_runtime::snapshot::Snapshot;
 use pedigree_runtime::store::Store;
+
+use crate::lifelong;
 
 /// Colours by generation (colour-blind friendly, Okabe–Ito).
 const GENERATION_COLOURS: [&str; 8] = [
@@ -93,8 +95,15 @@ fn xml(s: &str) -> String {
 }
 
 /// The pedigree as a standalone SVG: one row per generation, edges from
-/// parents down to children.
+/// parents down to children, nodes coloured by generation.
 pub fn svg(snap: &Snapshot) -> String {
+    svg_with(snap, "coloured by generation", &|s: &Species| {
+        colour(s.generation).to_string()
+    })
+}
+
+/// [`svg`] with each node filled by `fill`, which `subtitle` explains.
+pub fn svg_with(snap: &Snapshot, subtitle: &str, fill: &dyn Fn(&Species) -> String) -> String {
     let (w_node, h_node, gap_x, gap_y, margin) = (230.0, 62.0, 30.0, 70.0, 20.0);
     let mut rows: BTreeMap<u32, Vec<&Species>> = BTreeMap::new();
     for s in &snap.species {
@@ -126,10 +135,11 @@ pub fn svg(snap: &Snapshot) -> String {
     let _ = writeln!(out, r#"<rect width="100%" height="100%" fill="white"/>"#);
     let _ = writeln!(
         out,
-        r#"<text x="{margin}" y="{}" font-size="16" font-weight="bold">pedigree of {}: {} species</text>"#,
+        r#"<text x="{margin}" y="{}" font-size="16" font-weight="bold">pedigree of {}: {} species, {}</text>"#,
         margin + 12.0,
         xml(&snap.name),
-        snap.species.len()
+        snap.species.len(),
+        xml(subtitle)
     );
     for e in &snap.edges {
         let (Some(&(px, py)), Some(&(cx, cy))) = (pos.get(&e.parent), pos.get(&e.child)) else {
@@ -153,7 +163,7 @@ pub fn svg(snap: &Snapshot) -> String {
             out,
             r##"<g><title>{}</title><rect x="{x:.1}" y="{y:.1}" width="{w_node}" height="{h_node}" rx="8" fill="{}" stroke="#333"/>"##,
             xml(&format!("{} blob {}", s.name, s.blob)),
-            colour(s.generation)
+            fill(s)
         );
         for (i, (text, size)) in [(a, 13), (b, 11), (c, 11)].iter().enumerate() {
             let _ = writeln!(
@@ -404,9 +414,11 @@ pub fn summary(snap: &Snapshot, report: &Path) -> String {
     );
     let _ = writeln!(
         out,
-        "Files: `pedigree.svg`, `pedigree.dot`, `scores.csv`, `scores.png`, `annecs.csv`.\n"
+        "Files: `pedigree.svg`, `pedigree-margin.svg`, `pedigree.dot`, `scores.csv`, `scores.png`, `annecs.csv`, `generations.csv`, `generations.png`, `margins.csv`.\n"
     );
-    let _ = writeln!(out, "## Best species per terrain\n");
+    let _ = writeln!(out, "## Species\n");
+    out.push_str(&species_table(snap, None));
+    let _ = writeln!(out, "\n## Best species per terrain\n");
     out.push_str(&best_table(snap, report));
     let _ = writeln!(
         out,
@@ -414,7 +426,7 @@ pub fn summary(snap: &Snapshot, report: &Path) -> String {
     );
     let _ = writeln!(
         out,
-        "d* in m with its 95% interval; a child is *shown* to beat its parents only when its interval lies above both of theirs.\n"
+        "d* in m with its 95% interval; a child is *shown* to beat its parents only when its interval lies above both of theirs, and the win is PG-1's effect only when both parents mastered their own terrains (otherwise: *parents unfinished*).\n"
     );
     let _ = writeln!(out, "| child | parents | child union d* | parents' union d* | beats both |\n|---|---|---|---|---|");
     for s in snap.species.iter().filter(|s| s.generation > 0) {
@@ -427,9 +439,15 @@ pub fn summary(snap: &Snapshot, report: &Path) -> String {
         let child = snap.union_interval(s.id);
         let of_parents: Option<Vec<ScoreInterval>> =
             parents.iter().map(|p| snap.union_interval(*p)).collect();
+        let unfinished: Vec<String> = parents
+            .iter()
+            .filter_map(|p| snap.species.iter().find(|x| x.id == *p))
+            .filter(|p| snap.mastered_own(p, None) != Some(true))
+            .map(|p| p.name.clone())
+            .collect();
         let beats = match (&child, &of_parents) {
-            (Some(c), Some(p)) => Verdict::above_all(c, p).words(),
-            _ => "–",
+            (Some(c), Some(p)) => parents_verdict(Verdict::above_all(c, p), &unfinished),
+            _ => "–".into(),
         };
         let names: Vec<String> = parents.iter().map(|p| format!("s{p}")).collect();
         let _ = writeln!(
@@ -448,6 +466,10 @@ pub fn summary(snap: &Snapshot, report: &Path) -> String {
             ),
         );
     }
+    let _ = writeln!(out, "\n## Generations\n");
+    out.push_str(&lifelong::summary(snap));
+    let _ = writeln!(out, "\n## Policy mean against sampled actions\n");
+    out.push_str(&mean_vs_sampled(snap));
     let _ = writeln!(
         out,
         "\n## ANNECS (admitted terrains passing the minimal criterion, cumulative)\n"
@@ -472,6 +494,128 @@ pub fn summary(snap: &Snapshot, report: &Path) -> String {
     for (_, e) in &snap.events {
         let _ = writeln!(out, "- {e}");
     }
+    out
+}
+
+/// A child's verdict against its parents, saying when a parent had not
+/// mastered its own terrains (then a win is not PG-1's effect).
+pub fn parents_verdict(v: Verdict, unfinished: &[String]) -> String {
+    match (v, unfinished.is_empty()) {
+        (_, true) => v.words().to_string(),
+        (Verdict::Shown, false) => format!(
+            "{}, but parents unfinished ({} did not master its own terrain)",
+            v.words(),
+            unfinished.join(", ")
+        ),
+        (Verdict::NotShown, false) => {
+            format!(
+                "{} (parents unfinished: {})",
+                v.words(),
+                unfinished.join(", ")
+            )
+        }
+    }
+}
+
+/// Every species: what it trained on, how long (iterations and env steps,
+/// and what stopped it: a minutes cap that binds makes its science depend
+/// on the machine), and whether it mastered its own terrains (d\* ≥
+/// `threshold`, or the run's `pool.master_threshold`).
+pub fn species_table(snap: &Snapshot, threshold: Option<f64>) -> String {
+    let threshold = threshold.or(snap.master_threshold);
+    let mut out = format!(
+        "| species | gen | trained on | iterations (budget) | env steps | minutes | stopped by | own d* (m) [95%] | mastered own (d* ≥ {}) |\n|---|---|---|---|---|---|---|---|---|\n",
+        threshold.map_or("?".to_string(), |t| format!("{t} m"))
+    );
+    for s in &snap.species {
+        let p = &s.provenance;
+        let niche: Vec<String> = s.niche.iter().map(|t| snap.label(*t)).collect();
+        let own = snap
+            .own_interval(s)
+            .map_or_else(|| "–".to_string(), |o| o.to_string());
+        let mastered = match snap.mastered_own(s, threshold) {
+            Some(true) => "yes",
+            Some(false) => "**no**",
+            None => "–",
+        };
+        let stop = p.stopped_by();
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {} ({}) | {} | {:.1} | {} | {own} | {mastered} |",
+            s.name,
+            s.generation,
+            niche.join(" + "),
+            p.iterations,
+            if stop == BudgetStop::Imported {
+                "–".to_string()
+            } else {
+                p.budget.iterations.to_string()
+            },
+            p.env_steps,
+            p.train_s / 60.0,
+            stop.words(),
+        );
+    }
+    let capped: Vec<&str> = snap
+        .species
+        .iter()
+        .filter(|s| s.provenance.stopped_by() == BudgetStop::Minutes)
+        .map(|s| s.name.as_str())
+        .collect();
+    if !capped.is_empty() {
+        let _ = writeln!(
+            out,
+            "\nThe minutes cap bound for {}: they trained less than their budget, so this run's results depend on the machine's speed.",
+            capped.join(", ")
+        );
+    }
+    out
+}
+
+/// d\* of the policy mean against sampled actions on the same ladder, for
+/// every (species, terrain) scored both ways: which one is *shown* higher.
+pub fn mean_vs_sampled(snap: &Snapshot) -> String {
+    let mut rows: Vec<(&Species, TerrainId, ScoreInterval, ScoreInterval)> = Vec::new();
+    for s in &snap.species {
+        for t in snap.matrix_terrains() {
+            if let Some(e) = snap.scores.get(&(s.id, t.id)) {
+                if let Some(sampled) = e.sampled {
+                    rows.push((s, t.id, e.interval, sampled));
+                }
+            }
+        }
+    }
+    if rows.is_empty() {
+        return "No species was scored with sampled actions too.\n".into();
+    }
+    let (mut mean_up, mut sampled_up) = (0, 0);
+    let mut out = String::from(
+        "| species | terrain | own | mean d* (m) [95%] | sampled d* (m) [95%] | shown higher |\n|---|---|---|---|---|---|\n",
+    );
+    for (s, t, mean, sampled) in &rows {
+        let higher = if Verdict::above_all(mean, &[*sampled]) == Verdict::Shown {
+            mean_up += 1;
+            "mean"
+        } else if Verdict::above_all(sampled, &[*mean]) == Verdict::Shown {
+            sampled_up += 1;
+            "**sampled**"
+        } else {
+            "neither"
+        };
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} | {mean} | {sampled} | {higher} |",
+            s.name,
+            snap.label(*t),
+            if s.niche.contains(t) { "yes" } else { "" },
+        );
+    }
+    let _ = writeln!(
+        out,
+        "\nOf {} scores, the mean is shown higher in {mean_up}, sampled actions in {sampled_up}, neither in {}.",
+        rows.len(),
+        rows.len() - mean_up - sampled_up
+    );
     out
 }
 
@@ -568,7 +712,11 @@ pub fn write_files(run_dir: &Path, store: &Store, summary_name: &str) -> Result<
         let _ = writeln!(a, "{g},{n}");
     }
     put("annecs.csv", a)?;
+    put("generations.csv", lifelong::generations_csv(&snap))?;
+    put("margins.csv", lifelong::margins_csv(&snap))?;
+    put("pedigree-margin.svg", lifelong::svg_by_margin(&snap))?;
     put(summary_name, summary(&snap, &dir))?;
     heatmap_png(&snap, &dir.join("scores.png"))?;
+    lifelong::generations_png(&snap, &dir.join("generations.png"))?;
     Ok(dir)
 }

@@ -7,8 +7,14 @@
 //!   best species' recorded episodes) and `pedigree tree`'s renderings.
 //! * [`sweep`]: a sweep's figures (Fig. 2 and Fig. 3 analogues), tables and
 //!   `summary.md`, with the pedigree files beside them.
+//! * [`lifelong`]: an evolution generation by generation: the best union
+//!   with intervals, ANNECS, the hardest terrain, each child's margin over
+//!   its better parent.
 //! * [`claims`]: the paper's claims judged on one family, shown or not.
+//! * [`compare`]: two runs' scores side by side (`pedigree compare`).
 
 pub mod claims;
+pub mod compare;
 pub mod evolution;
+pub mod lifelong;
 pub mod sweep;

@@ -111,14 +111,29 @@ pub struct ChildBudget {
 #[serde(deny_unknown_fields, default)]
 pub struct ReportConfig {
     /// A transition at or before this iteration hands over "early" (the
-    /// paper's ~200 of 1,500 iterations).
+    /// paper's ~200 of 1,500 iterations): the summary's early and late
+    /// means beside the slope that judges claim (2).
     pub early_transition: u64,
+    /// A parent whose d\* on each of its niche terrains reaches this (m)
+    /// mastered its niche; a child's win over a parent that did not is
+    /// reported as "parents unfinished", not as PG-1's effect. Not
+    /// written at its default, so sweeps stored before it resume.
+    #[serde(skip_serializing_if = "is_default_master")]
+    pub master_threshold: f64,
+}
+
+/// The evolution's quickstart threshold: d\* ≥ 4 m.
+const DEFAULT_MASTER_THRESHOLD: f64 = 4.0;
+
+fn is_default_master(t: &f64) -> bool {
+    *t == DEFAULT_MASTER_THRESHOLD
 }
 
 impl Default for ReportConfig {
     fn default() -> Self {
         ReportConfig {
             early_transition: 200,
+            master_threshold: DEFAULT_MASTER_THRESHOLD,
         }
     }
 }
@@ -378,6 +393,10 @@ impl SweepConfig {
         }
         if self.budget.env_steps == 0 {
             bail!("budget.env_steps: must be positive");
+        }
+        let m = self.report.master_threshold;
+        if !(m.is_finite() && m > 0.0) {
+            bail!("report.master_threshold: {m} m is not a positive distance");
         }
         // The shortest child (the family with the most terrains) sets the bar.
         let iterations = (0..self.families.len())

@@ -102,7 +102,35 @@ pub fn fig2_png(fam: &FamilyResult, path: &Path) -> Result<()> {
                 (a, smooth(&c, w))
             })
             .collect();
-        let (lo, hi) = range_of(curves.iter().flat_map(|(_, c)| c.iter().map(|p| p.1)));
+        // Seed bands (lowest to highest seed) for the best transition and
+        // the baselines: shading every arm's would hide the curves.
+        let bands: Vec<(&ArmResult, Vec<(f64, f64, f64)>)> = curves
+            .iter()
+            .filter(|(a, _)| {
+                a.arm.variant != Variant::Transition || fam.shade(&a.arm.label) == Some(0.0)
+            })
+            .map(|(a, _)| {
+                let band = a.seed_band(m);
+                let w = (band.len() / 60).max(1);
+                let lo = smooth(&band.iter().map(|b| (b.0, b.1)).collect::<Vec<_>>(), w);
+                let hi = smooth(&band.iter().map(|b| (b.0, b.2)).collect::<Vec<_>>(), w);
+                (
+                    *a,
+                    lo.iter().zip(&hi).map(|(l, h)| (l.0, l.1, h.1)).collect(),
+                )
+            })
+            .filter(|(_, b): &(&ArmResult, Vec<(f64, f64, f64)>)| !b.is_empty())
+            .collect();
+        let (lo, hi) = range_of(
+            curves
+                .iter()
+                .flat_map(|(_, c)| c.iter().map(|p| p.1))
+                .chain(
+                    bands
+                        .iter()
+                        .flat_map(|(_, b)| b.iter().flat_map(|p| [p.1, p.2])),
+                ),
+        );
         let mut chart = ChartBuilder::on(panel)
             .caption(format!("{} — {}", fam.name, m.title()), ("sans-serif", 16))
             .margin(12)
@@ -123,6 +151,16 @@ pub fn fig2_png(fam: &FamilyResult, path: &Path) -> Result<()> {
             .label_style(("sans-serif", 12))
             .draw()
             .map_err(|e| err(e.to_string()))?;
+        for (a, band) in &bands {
+            let mut outline: Vec<(f64, f64)> = band.iter().map(|p| (p.0, p.2)).collect();
+            outline.extend(band.iter().rev().map(|p| (p.0, p.1)));
+            chart
+                .draw_series(std::iter::once(Polygon::new(
+                    outline,
+                    arm_colour(fam, a).mix(0.22).filled(),
+                )))
+                .map_err(|e| err(e.to_string()))?;
+        }
         for (a, pts) in &curves {
             let colour = arm_colour(fam, a);
             let width = if a.arm.variant == Variant::Transition {
@@ -242,12 +280,17 @@ pub fn fig3_png(fam: &FamilyResult, path: &Path) -> Result<()> {
         points
             .iter()
             .flat_map(|p| [p.3, p.4])
+            .chain(
+                points
+                    .iter()
+                    .flat_map(|p| p.0.unions.iter().map(|u| u.d_star)),
+            )
             .chain(baselines.iter().map(|b| b.1)),
     );
     let mut chart = ChartBuilder::on(&top)
         .caption(
             format!(
-                "{} — transition point vs final union d* (mean over seeds, bars: 95% interval)",
+                "{} — transition point vs final union d* (mean over seeds, bars: 95% interval over seeds; small rings: each seed)",
                 fam.name
             ),
             ("sans-serif", 16),
@@ -284,6 +327,14 @@ pub fn fig3_png(fam: &FamilyResult, path: &Path) -> Result<()> {
     }
     for (a, x, u, lo, hi) in &points {
         let c = rank_colour(fam.shade(&a.arm.label).unwrap_or(0.5));
+        // Each seed, small and hollow, beside the mean.
+        chart
+            .draw_series(
+                a.unions
+                    .iter()
+                    .map(|s| Circle::new((*x * 1.06, s.d_star), 3, BLACK.stroke_width(1))),
+            )
+            .map_err(|e| err(e.to_string()))?;
         chart
             .draw_series(std::iter::once(PathElement::new(
                 vec![(*x, *lo), (*x, *hi)],
@@ -381,6 +432,30 @@ pub fn fig3_csv(fam: &FamilyResult) -> String {
                 .collect::<Vec<_>>()
                 .join(" ")
         );
+    }
+    out
+}
+
+/// The CSV behind the efficiency claim: each run's union d\* at each
+/// checkpoint scored along the way and at its end.
+pub fn along_csv(fam: &FamilyResult) -> String {
+    let mut out =
+        String::from("family,arm,kind,seed_index,env_steps,union_d_star,union_lo,union_hi\n");
+    for a in &fam.arms {
+        for (k, points) in a.along.iter().enumerate() {
+            for (steps, u) in points {
+                let _ = writeln!(
+                    out,
+                    "{},{},{},{k},{steps},{:.3},{:.3},{:.3}",
+                    fam.name,
+                    a.arm.label,
+                    kind_name(a.arm.variant),
+                    u.d_star,
+                    u.lo,
+                    u.hi
+                );
+            }
+        }
     }
     out
 }

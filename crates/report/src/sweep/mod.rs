@@ -35,7 +35,7 @@ use crate::evolution as report;
 mod figures;
 mod tables;
 
-pub use figures::{fig2_csv, fig2_png, fig3_csv, fig3_png};
+pub use figures::{along_csv, fig2_csv, fig2_png, fig3_csv, fig3_png};
 pub use tables::{summary, table, table_csv, TableRow};
 
 /// One curve of a training log.
@@ -105,14 +105,15 @@ pub struct Stat {
     pub sd: f64,
     /// Seeds.
     pub n: usize,
-    /// The interval of the mean over seeds (errors in quadrature, see
-    /// [`ScoreInterval::mean_of`]; for one seed, its own).
+    /// The 95% interval of the mean over seeds, each seed one sample
+    /// (Student's t over the seeds, never narrower than the ladders'
+    /// own: [`ScoreInterval::over_seeds`]; for one seed, its own).
     pub interval: ScoreInterval,
 }
 
 impl Stat {
     fn of(xs: &[ScoreInterval]) -> Option<Stat> {
-        let interval = ScoreInterval::mean_of(xs)?;
+        let interval = ScoreInterval::over_seeds(xs)?;
         let n = xs.len();
         let mean = interval.d_star;
         let sd = if n > 1 {
@@ -163,6 +164,10 @@ pub struct ArmResult {
     pub unions: Vec<ScoreInterval>,
     /// Per seed: training curve.
     pub curves: Vec<Curve>,
+    /// Per seed with a union score: the union d\* at each checkpoint
+    /// scored along the way and at the end, by env steps, oldest first
+    /// (the efficiency claim).
+    pub along: Vec<Vec<(u64, ScoreInterval)>>,
     /// Runs not done, with their state.
     pub missing: Vec<(String, String)>,
 }
@@ -177,6 +182,33 @@ impl ArmResult {
     pub fn terrain(&self, t: usize) -> Option<Stat> {
         let xs: Vec<ScoreInterval> = self.scores.iter().filter_map(|s| s[t]).collect();
         Stat::of(&xs)
+    }
+
+    /// The lowest and highest seed's value of `m` at each iteration, cut
+    /// to the shortest seed (the band Fig. 2 shades); empty below two seeds.
+    pub(crate) fn seed_band(&self, m: Metric) -> Vec<(f64, f64, f64)> {
+        if self.curves.len() < 2 {
+            return Vec::new();
+        }
+        let len = self
+            .curves
+            .iter()
+            .map(|c| c.iteration.len())
+            .min()
+            .unwrap_or(0);
+        (0..len)
+            .filter_map(|i| {
+                let xs: Vec<f64> = self
+                    .curves
+                    .iter()
+                    .map(|c| c.metric(m)[i])
+                    .filter(|x| x.is_finite())
+                    .collect();
+                let lo = xs.iter().copied().fold(f64::INFINITY, f64::min);
+                let hi = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                (xs.len() >= 2).then_some((self.curves[0].iteration[i], lo, hi))
+            })
+            .collect()
     }
 
     /// The mean curve over seeds of `m`, cut to the shortest seed.
@@ -214,6 +246,11 @@ pub struct ParentResult {
     pub scores: Vec<Option<ScoreInterval>>,
     /// Union score.
     pub union: Option<ScoreInterval>,
+    /// d\* on its own niche (the mean over its niche terrains).
+    pub own: Option<ScoreInterval>,
+    /// Whether it mastered its own niche (d\* ≥ `report.master_threshold`
+    /// on each niche terrain); `None` until scored.
+    pub mastered: Option<bool>,
 }
 
 /// Everything a family's figures, table and claims are made of.
@@ -290,10 +327,23 @@ pub fn collect(run_dir: &Path, store: &Store, cfg: &SweepConfig) -> Result<Vec<F
                 let p = &parents[cfg.parent_of(f, k)];
                 let sp = named.species(&p.name);
                 let scores = sp.map(|s| scores_of(s.id)).unwrap_or(vec![None; ids.len()]);
+                let niche: Vec<Option<ScoreInterval>> = genomes
+                    .iter()
+                    .zip(&scores)
+                    .filter(|(g, _)| p.config.terrains.contains(g))
+                    .map(|(_, s)| *s)
+                    .collect();
+                let threshold = cfg.report.master_threshold;
                 ParentResult {
                     name: p.name.clone(),
                     species: sp.map(|s| s.name.clone()),
                     union: union(&scores),
+                    own: union(&niche),
+                    mastered: niche
+                        .iter()
+                        .map(|s| s.map(|s| s.d_star >= threshold))
+                        .collect::<Option<Vec<bool>>>()
+                        .map(|v| v.iter().all(|&m| m)),
                     scores,
                 }
             })
@@ -305,6 +355,7 @@ pub fn collect(run_dir: &Path, store: &Store, cfg: &SweepConfig) -> Result<Vec<F
                 scores: Vec::new(),
                 unions: Vec::new(),
                 curves: Vec::new(),
+                along: Vec::new(),
                 missing: Vec::new(),
             };
             for run in runs
@@ -323,6 +374,23 @@ pub fn collect(run_dir: &Path, store: &Store, cfg: &SweepConfig) -> Result<Vec<F
                 let sc = scores_of(s.id);
                 if let Some(u) = union(&sc) {
                     r.unions.push(u);
+                    let mut points: Vec<(u64, ScoreInterval)> = s
+                        .provenance
+                        .along
+                        .iter()
+                        .filter_map(|p| {
+                            let on: Option<Vec<ScoreInterval>> = ids
+                                .iter()
+                                .map(|t| {
+                                    let t = (*t)?;
+                                    p.scores.iter().find(|x| x.0 == t).map(|x| x.1)
+                                })
+                                .collect();
+                            Some((p.env_steps, ScoreInterval::mean_of(&on?)?))
+                        })
+                        .collect();
+                    points.push((s.provenance.env_steps, u));
+                    r.along.push(points);
                 }
                 r.scores.push(sc);
                 if let Some(log) = &s.provenance.log {
@@ -369,6 +437,7 @@ pub fn write(run_dir: &Path, store: &Store, cfg: &SweepConfig) -> Result<PathBuf
     for fam in &families {
         put(&format!("fig2_{}.csv", fam.name), fig2_csv(fam))?;
         put(&format!("fig3_{}.csv", fam.name), fig3_csv(fam))?;
+        put(&format!("along_{}.csv", fam.name), along_csv(fam))?;
         put(
             &format!("table_{}.csv", fam.name),
             table_csv(fam, &table(fam)),
@@ -383,7 +452,7 @@ pub fn write(run_dir: &Path, store: &Store, cfg: &SweepConfig) -> Result<PathBuf
             fam.name.clone(),
             serde_json::json!({
                 "terrains": fam.terrains,
-                "claims": claims(fam, cfg.report.early_transition)
+                "claims": claims(fam, &cfg.report)
                     .iter()
                     .map(|(v, t)| serde_json::json!({"verdict": format!("{v:?}"), "text": t}))
                     .collect::<Vec<_>>(),
@@ -426,6 +495,7 @@ pub(crate) mod fixtures {
             scores: vec![vec![Some(union)]],
             unions: vec![union],
             curves: Vec::new(),
+            along: vec![vec![(1000, union)]],
             missing: Vec::new(),
         }
     }
@@ -438,6 +508,8 @@ pub(crate) mod fixtures {
             species: None,
             scores: vec![Some(u)],
             union: Some(u),
+            own: Some(u),
+            mastered: Some(u.d_star >= 4.0),
         };
         FamilyResult {
             name: "f".into(),

@@ -133,7 +133,7 @@ pub fn summary(
         .sum::<usize>();
     let _ = writeln!(
         out,
-        "{} of {} children trained ({} arms × {} seed(s) × {} famil{}); every child {} env steps. Scores: d* (m), the treat distance fetched with probability ½, from a ladder of {} rungs up to {} m × {} episodes each per terrain, {}, with 95% intervals; union = mean over the family's terrains (their independent errors in quadrature). A comparison is *shown* only when the intervals separate.{}\n",
+        "{} of {} children trained ({} arms × {} seed(s) × {} famil{}); every child {} env steps. Scores: d* (m), the treat distance fetched with probability ½, from a ladder of {} rungs up to {} m × {} episodes each per terrain, {}, with 95% intervals; union = mean over the family's terrains (their independent errors in quadrature). An arm's interval is over its seeds, each seed one sample (Student's t on the seeds' union d*, never narrower than the ladders' own interval). A comparison is *shown* only when the intervals separate.{}\n",
         done,
         runs.len(),
         cfg.arms().len(),
@@ -172,7 +172,7 @@ pub fn summary(
         );
         let _ = writeln!(
             out,
-            "Figures: `fig2_{0}.png` (CSV `fig2_{0}.csv`), `fig3_{0}.png` (CSV `fig3_{0}.csv`); table `table_{0}.csv`.\n",
+            "Figures: `fig2_{0}.png` (CSV `fig2_{0}.csv`), `fig3_{0}.png` (CSV `fig3_{0}.csv`); table `table_{0}.csv`; union d* along each run `along_{0}.csv`.\n",
             fam.name
         );
         let rows = table(fam);
@@ -194,7 +194,7 @@ pub fn summary(
             "\n(d* in m: mean over seeds, ± sample sd where there is more than one seed, [95% interval]; ≥ / ≤: beyond the ladder's last / first rung)\n"
         );
         let _ = writeln!(out, "Claims of the paper, on this sweep:\n");
-        for (v, text) in claims(fam, cfg.report.early_transition) {
+        for (v, text) in claims(fam, &cfg.report) {
             let _ = writeln!(out, "- {} — {text}", v.text());
         }
         let ranked = fam.ranked();
@@ -240,6 +240,14 @@ pub fn summary(
     if !failed.is_empty() {
         let _ = writeln!(out, "## Failed jobs\n\n{}\n", failed.join("\n"));
     }
+    let _ = writeln!(out, "## Species\n");
+    out.push_str(&report::species_table(
+        snap,
+        Some(cfg.report.master_threshold),
+    ));
+    let _ = writeln!(out, "\n## Policy mean against sampled actions\n");
+    out.push_str(&report::mean_vs_sampled(snap));
+    out.push('\n');
     let _ = writeln!(out, "## Watch the best species walk\n");
     out.push_str(&report::best_table(snap, report_dir));
     let _ = writeln!(
@@ -261,7 +269,9 @@ mod tests {
         top.lo = 18.0;
         top.censored = Censoring::Above;
         assert_eq!(Stat::text(Stat::of(&[top])), "≥ 20.000 [18.00, 20.00]");
+        // Two seeds 2 m apart: Student's t with one degree of freedom
+        // (12.706 · 1.414 / √2 = 12.71), far wider than the ladders' ±0.35.
         let two = Stat::of(&[s(2.0, 0.5), s(4.0, 0.5)]).unwrap();
-        assert_eq!(Stat::text(Some(two)), "3.000 ± 1.414 [2.65, 3.35]");
+        assert_eq!(Stat::text(Some(two)), "3.000 ± 1.414 [-9.71, 15.71]");
     }
 }
