@@ -397,6 +397,90 @@ fn evolve_stopped_with_sigterm_gives_jobs_back_and_resumes_to_completion() {
 }
 
 #[test]
+fn a_tiny_four_generation_evolution_reaches_generation_three_and_reports_each() {
+    let _g = serial();
+    let run = Run::from_tiny(&Tiny {
+        name: "lifelong",
+        seed: 1,
+        port: 17513,
+        iterations: 6,
+        limits: "max_species = 8\nmax_mutations = 1",
+        extra: "workers = 2",
+        max_generations: 3,
+        lease_s: 10.0,
+        max_attempts: 2,
+        checkpoint_every: 1000,
+    });
+    let dry = succeed(
+        pedigree()
+            .arg("evolve")
+            .arg(&run.config)
+            .arg("--out")
+            .arg(run.out())
+            .arg("--dry-run"),
+    );
+    let dry = String::from_utf8_lossy(&dry.stdout);
+    assert!(
+        dry.contains("evolution lifelong") && dry.contains("estimated: "),
+        "{dry}"
+    );
+    assert!(!run.run_dir().exists(), "a dry run made the run folder");
+    let mut evolve = run.evolve("evolve.log");
+    assert!(evolve.wait("evolve").success(), "{}", read(&evolve.log));
+    let s = run.status().unwrap();
+    assert_eq!(s["complete"], true, "{s:#}");
+    let sp = species(&s);
+    let deepest = sp
+        .iter()
+        .map(|x| x["generation"].as_u64().unwrap())
+        .max()
+        .unwrap();
+    assert_eq!(deepest, 3, "grandchildren of grandparents: {s:#}");
+    let report = run.run_dir().join("report");
+    // One row per generation, 0 to 3, each with its best union.
+    let generations = read(&report.join("generations.csv"));
+    let rows: Vec<&str> = generations.lines().skip(1).collect();
+    assert_eq!(rows.len(), 4, "{generations}");
+    for (g, row) in rows.iter().enumerate() {
+        assert!(row.starts_with(&format!("{g},")), "{generations}");
+        let best_union: f64 = row.split(',').nth(3).unwrap().parse().unwrap();
+        assert!(best_union.is_finite(), "{generations}");
+    }
+    // A margin for every child, its interval around it.
+    let margins = read(&report.join("margins.csv"));
+    let children = sp.iter().filter(|x| x["generation"] != 0).count();
+    assert_eq!(margins.lines().count(), children + 1, "{margins}");
+    for row in margins.lines().skip(1) {
+        let v: Vec<f64> = row.split(',').skip(2).map(|x| x.parse().unwrap()).collect();
+        assert!(
+            v[7] <= v[6] && v[6] <= v[8],
+            "margin outside its interval: {row}"
+        );
+        assert!(
+            (v[6] - (v[0] - v[3])).abs() < 2e-3,
+            "margin is child − parent: {row}"
+        );
+    }
+    let png = png::Decoder::new(std::fs::File::open(report.join("generations.png")).unwrap())
+        .read_info()
+        .unwrap();
+    assert!(png.info().width > 100 && png.info().height > 100);
+    let svg = read(&report.join("pedigree-margin.svg"));
+    assert!(svg.contains("coloured by margin"), "{svg}");
+    let summary = read(&report.join("summary.md"));
+    for section in [
+        "## Species",
+        "## Generations",
+        "## Policy mean against sampled actions",
+    ] {
+        assert!(summary.contains(section), "{section} missing:\n{summary}");
+    }
+    // Every species' iterations and what ended them: here its iterations.
+    assert!(summary.contains("| 6 (6) |"), "{summary}");
+    assert!(!summary.contains("minutes cap**"), "{summary}");
+}
+
+#[test]
 fn over_mutual_tls_only_certified_workers_get_jobs() {
     let _g = serial();
     let tmp = tempfile::tempdir().unwrap();

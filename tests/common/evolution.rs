@@ -187,6 +187,19 @@ minibatches = 2
 }
 
 impl Run {
+    /// A run of the tiny evolution `tiny` describes.
+    pub fn from_tiny(tiny: &Tiny) -> Run {
+        let dir = tempfile::tempdir().unwrap();
+        let config = dir.path().join(format!("{}.toml", tiny.name));
+        std::fs::write(&config, tiny.toml()).unwrap();
+        Run {
+            dir,
+            name: tiny.name.into(),
+            port: tiny.port,
+            config,
+        }
+    }
+
     /// A tiny evolution ([`Tiny`]) of one generation, seed 1, with 5 s
     /// leases and 2 attempts a job; `extra` is TOML spliced into the top of
     /// the file.
