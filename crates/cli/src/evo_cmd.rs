@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, Context, Result};
 use pedigree_evo::config::{ClusterConfig, ClusterEngine};
+use pedigree_evo::estimate::{self, Costs};
 use pedigree_evo::sweep::SweepConfig;
 use pedigree_evo::{EvolveConfig, RunDefinition};
 use pedigree_learn::session::stop_flag;
@@ -32,6 +33,10 @@ pub struct EvolveArgs {
     /// Where the workers run.
     #[command(flatten)]
     cluster: ClusterArgs,
+    /// Print the most the run can cost (jobs, env steps, estimated time
+    /// from the costs a finished run in `--out` measured) and train nothing.
+    #[arg(long)]
+    dry_run: bool,
 }
 
 /// Where the workers run: overrides of the config's `[cluster]`
@@ -107,6 +112,11 @@ pub struct SweepArgs {
     /// species' episodes it lacks); train nothing.
     #[arg(long)]
     report: bool,
+    /// Print the grid (every job, its env steps and scoring episodes) and
+    /// its estimated time from the costs a finished run in `--out`
+    /// measured; train nothing.
+    #[arg(long, conflicts_with = "report")]
+    dry_run: bool,
 }
 
 /// Arguments of `pedigree status`.
@@ -139,6 +149,28 @@ pub fn verify(args: &VerifyArgs) -> Result<()> {
     }
     if !v.ok() {
         std::process::exit(1);
+    }
+    Ok(())
+}
+
+/// Arguments of `pedigree compare`.
+#[derive(clap::Args)]
+pub struct CompareArgs {
+    /// Run folder A (runs/<name>).
+    a: PathBuf,
+    /// Run folder B.
+    b: PathBuf,
+    /// Also write the comparison (markdown) to this file.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+/// `pedigree compare`.
+pub fn compare(args: &CompareArgs) -> Result<()> {
+    let text = pedigree_report::compare::compare(&args.a, &args.b)?;
+    print!("{text}");
+    if let Some(out) = &args.out {
+        std::fs::write(out, &text).with_context(|| out.display().to_string())?;
     }
     Ok(())
 }
@@ -216,8 +248,58 @@ fn run_here(
     )
 }
 
+/// The per-job costs of the run in `out` with the most trained species
+/// that recorded them (the run `name` first, when it has any), else the
+/// reference costs.
+fn measured_costs(out: &Path, name: &str) -> Costs {
+    let mut folders = vec![out.join(name)];
+    if let Ok(entries) = std::fs::read_dir(out) {
+        folders.extend(entries.filter_map(|e| e.ok()).map(|e| e.path()));
+    }
+    let mut best: Option<(usize, Costs)> = None;
+    for (i, dir) in folders.iter().enumerate() {
+        if !store::store_path(dir).exists() {
+            continue;
+        }
+        let Ok(snap) = store::open_run(dir).and_then(|s| Snapshot::read(&s)) else {
+            continue;
+        };
+        let what = format!("measured by run {}", dir.display());
+        if let Some(c) = Costs::measured(&snap.species, &snap.jobs, &what) {
+            // The named run wins whenever it measured anything.
+            let n = if i == 0 {
+                usize::MAX
+            } else {
+                snap.species.len()
+            };
+            if best.as_ref().is_none_or(|(m, _)| n > *m) {
+                best = Some((n, c));
+            }
+        }
+    }
+    best.map_or_else(Costs::reference, |(_, c)| c)
+}
+
 /// `pedigree evolve`.
 pub fn evolve(args: &EvolveArgs) -> Result<i32> {
+    if args.dry_run {
+        let cfg = EvolveConfig::from_file(&args.config)?;
+        let workers = args.workers.unwrap_or(cfg.workers);
+        let plan = estimate::evolution_plan(&cfg);
+        print!(
+            "{}",
+            estimate::text(
+                &format!(
+                    "evolution {} (at most: breeding depends on the scores)",
+                    cfg.name
+                ),
+                &plan,
+                &measured_costs(&args.out, &cfg.name),
+                workers
+            )
+        );
+        return Ok(0);
+    }
     run_here(
         &args.config,
         &args.out,
@@ -230,6 +312,26 @@ pub fn evolve(args: &EvolveArgs) -> Result<i32> {
 
 /// `pedigree sweep`.
 pub fn sweep(args: &SweepArgs) -> Result<i32> {
+    if args.dry_run {
+        let cfg = SweepConfig::from_file(&args.config)?;
+        let workers = args.workers.unwrap_or(cfg.workers);
+        print!(
+            "{}",
+            estimate::text(
+                &format!(
+                    "sweep {} ({} families × {} arms × {} seeds)",
+                    cfg.name,
+                    cfg.families.len(),
+                    cfg.arms().len(),
+                    cfg.seeds.len()
+                ),
+                &estimate::sweep_plan(&cfg),
+                &measured_costs(&args.out, &cfg.name),
+                workers
+            )
+        );
+        return Ok(0);
+    }
     if args.report {
         let cfg = SweepConfig::from_file(&args.config)?;
         let dir = args.out.join(&cfg.name);

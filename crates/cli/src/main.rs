@@ -51,6 +51,10 @@ enum Command {
     Status(evo_cmd::StatusArgs),
     /// A run's pedigree as DOT, JSON or SVG.
     Tree(evo_cmd::TreeArgs),
+    /// Two runs' scores side by side (two sweeps arm by arm, or two
+    /// evolutions terrain by terrain and generation by generation), each
+    /// row with whether one is shown above the other.
+    Compare(evo_cmd::CompareArgs),
     /// Checks that a run folder is whole: the store (SQLite's integrity
     /// and foreign-key checks), the pedigree, one species per finished
     /// job, every blob by its sha256, every checkpoint's weights; exits 1
@@ -257,6 +261,7 @@ fn main() -> Result<()> {
         Command::Worker(args) => evo_cmd::worker(&args),
         Command::Status(args) => evo_cmd::status(&args),
         Command::Tree(args) => evo_cmd::tree(&args),
+        Command::Compare(args) => evo_cmd::compare(&args),
         Command::Verify(args) => evo_cmd::verify(&args),
         Command::Rollout(args) => rollout::run(&args),
         Command::Act(args) => act::act(&args),

@@ -17,9 +17,11 @@
 //! | [`pool`] | the terrain pool: minimal criterion, novelty, admission, ANNECS |
 //! | [`sweep`] | PG-1's transition sweep: its config and its policy |
 //! | [`run`] | a run as the manager opens it |
+//! | [`estimate`] | a run's jobs and their cost before it runs (`--dry-run`) |
 
 pub mod config;
 pub mod dag;
+pub mod estimate;
 pub mod ids;
 pub mod job;
 pub mod pool;
