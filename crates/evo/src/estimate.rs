@@ -123,9 +123,10 @@ pub fn evolution_plan(cfg: &EvolveConfig) -> Vec<PlannedJob> {
         .collect();
     let children = cfg.limits.max_species.saturating_sub(gen0);
     for c in 0..children {
-        // Each child waits for the job before it: breeding reads the
-        // scores of every species made so far.
-        let after = vec![plan.len() - 1];
+        // Children wait for the specialists; later ones are bred from
+        // earlier ones, but the workers keep busy with whichever pair is
+        // ready, so the plan lays them side by side.
+        let after = (0..gen0).collect();
         plan.push(PlannedJob {
             name: format!("child {}", c + 1),
             terrains: active,
@@ -167,13 +168,14 @@ pub struct Costs {
 }
 
 impl Costs {
-    /// Measured on the 2-core VM (2026-12-20) by the standard sweep, two
-    /// workers sharing its cores: docs/sweep.md. The fallback when no
-    /// finished run is at hand.
+    /// Measured on the 2-core VM (2026-12-20) by the standard sweep's
+    /// parents, two workers sharing its cores: 1.15 M env steps in 722 and
+    /// 750 s, 448 scored episodes in 29 and 34 s (docs/sweep.md). The
+    /// fallback when no finished run is at hand.
     pub fn reference() -> Costs {
         Costs {
-            train_steps_per_s: 3_500.0,
-            eval_s_per_episode: 0.25,
+            train_steps_per_s: 1_560.0,
+            eval_s_per_episode: 0.07,
             source: "the reference costs of docs/sweep.md (2-core VM, 2026-12-20)".into(),
         }
     }

@@ -292,3 +292,55 @@ pub struct Job {
     /// The current lease, when leased.
     pub lease: Option<LeaseRow>,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn trained(iterations: u64, env_steps: u64, budget: BudgetConfig) -> Provenance {
+        Provenance {
+            schedule: BlendSchedule::Constant { weight: 0.0 },
+            budget,
+            iterations,
+            env_steps,
+            train_s: 60.0,
+            eval_s: 5.0,
+            worker: "w0".into(),
+            log: None,
+            along: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn what_stopped_a_training_is_read_off_its_budget() {
+        let budget = |iterations, env_steps, max_minutes| BudgetConfig {
+            iterations,
+            env_steps,
+            max_minutes,
+        };
+        assert_eq!(
+            trained(100, 7_680, budget(100, None, Some(1.0))).stopped_by(),
+            BudgetStop::Iterations
+        );
+        assert_eq!(
+            trained(40, 3_072, budget(100, Some(3_000), None)).stopped_by(),
+            BudgetStop::EnvSteps
+        );
+        // Short of both with a cap set: the cap bound.
+        assert_eq!(
+            trained(40, 3_072, budget(100, Some(9_000), Some(1.0))).stopped_by(),
+            BudgetStop::Minutes
+        );
+        let mut imported = trained(40, 3_072, budget(100, None, None));
+        imported.worker = Provenance::IMPORTED.into();
+        assert_eq!(imported.stopped_by(), BudgetStop::Imported);
+        assert_eq!(BudgetStop::Minutes.words(), "**minutes cap**");
+    }
+
+    #[test]
+    fn provenance_stored_before_along_and_eval_s_still_reads() {
+        let old = r#"{"schedule":{"kind":"constant","weight":0.0},"budget":{"iterations":3,"max_minutes":null,"env_steps":null},"iterations":3,"env_steps":96,"train_s":1.0,"worker":"w0"}"#;
+        let p: Provenance = serde_json::from_str(old).unwrap();
+        assert!(p.along.is_empty() && p.eval_s == 0.0 && p.log.is_none());
+    }
+}

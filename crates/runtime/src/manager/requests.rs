@@ -491,3 +491,85 @@ fn check_along(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod along_tests {
+    use super::*;
+    use pedigree_evo::config::{AlongConfig, LearnerDevice};
+    use pedigree_proto::{ScoreInterval, TerrainGenome, TerrainKind};
+
+    fn terrain(id: i64) -> TerrainRef {
+        TerrainRef {
+            id: TerrainId(id),
+            genome: TerrainGenome::new(TerrainKind::Flat, 0.0, id as u64),
+        }
+    }
+
+    /// A child trained on terrains 1 and 2, scored on 1, 2 and 3, with
+    /// two checkpoints along the way asked for.
+    fn specs() -> (TrainSpec, EvalSpec) {
+        let train = TrainSpec {
+            name: "c".into(),
+            generation: 1,
+            terrains: vec![terrain(1), terrain(2)],
+            parents: Vec::new(),
+            job_toml: String::new(),
+            learner_device: LearnerDevice::Cpu,
+        };
+        let eval = EvalSpec {
+            species: Vec::new(),
+            terrains: vec![terrain(1), terrain(2), terrain(3)],
+            rungs: 2,
+            envs_per_rung: 1,
+            max_distance: 2.0,
+            env_toml: String::new(),
+            seed: 0,
+            stochastic: false,
+            along: AlongConfig {
+                checkpoints: 2,
+                ..AlongConfig::default()
+            },
+        };
+        (train, eval)
+    }
+
+    fn point(iteration: u64, terrains: &[i64], d: f64) -> job::AlongPoint {
+        job::AlongPoint {
+            iteration,
+            env_steps: iteration * 10,
+            scores: terrains
+                .iter()
+                .map(|&t| (TerrainId(t), ScoreInterval::exact(d)))
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn points_along_the_way_are_checked_before_they_are_stored() {
+        let (train, eval) = specs();
+        let ok = [point(100, &[1, 2], 1.0), point(200, &[2, 1], 2.0)];
+        assert_eq!(check_along(&train, &eval, 300, &ok), Ok(()));
+        assert_eq!(check_along(&train, &eval, 300, &[]), Ok(()));
+        let err = |points: &[job::AlongPoint]| check_along(&train, &eval, 300, points).unwrap_err();
+        let e = err(&[
+            point(100, &[1, 2], 1.0),
+            point(200, &[1, 2], 1.0),
+            point(250, &[1, 2], 1.0),
+        ]);
+        assert!(
+            e.contains("3 checkpoints") && e.contains("2 asked for"),
+            "{e}"
+        );
+        let e = err(&[point(200, &[1, 2], 1.0), point(100, &[1, 2], 1.0)]);
+        assert!(e.contains("out of order"), "{e}");
+        let e = err(&[point(300, &[1, 2], 1.0)]);
+        assert!(e.contains("out of order"), "{e}");
+        // Terrain 3 was scored at the end, but not trained on.
+        let e = err(&[point(100, &[1, 2, 3], 1.0)]);
+        assert!(e.contains("training terrains"), "{e}");
+        let e = err(&[point(100, &[1], 1.0)]);
+        assert!(e.contains("training terrains"), "{e}");
+        let e = err(&[point(100, &[1, 2], f64::NAN)]);
+        assert!(e.contains("not finite"), "{e}");
+    }
+}
