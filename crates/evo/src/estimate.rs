@@ -43,21 +43,7 @@ fn episodes(e: &EvaluationConfig, terrains: usize, train_terrains: usize) -> u64
 /// The jobs of a sweep: its parents, then every child, seed-major.
 pub fn sweep_plan(cfg: &SweepConfig) -> Vec<PlannedJob> {
     let parents = cfg.parents();
-    let all_terrains = {
-        let mut v = Vec::new();
-        for f in 0..cfg.families.len() {
-            for t in cfg.family_terrains(f) {
-                if !v.contains(&t) {
-                    v.push(t);
-                }
-            }
-        }
-        v.len()
-    };
-    let per_iteration = |terrains: usize| {
-        (terrains * cfg.jobs.sims_per_terrain * cfg.jobs.envs_per_sim) as u64
-            * cfg.job.ppo.steps_per_env as u64
-    };
+    let all_terrains = cfg.all_terrains().len();
     let mut plan: Vec<PlannedJob> = parents
         .iter()
         .filter(|p| p.config.checkpoint.is_none())
@@ -67,7 +53,7 @@ pub fn sweep_plan(cfg: &SweepConfig) -> Vec<PlannedJob> {
                 name: p.name.clone(),
                 terrains: n,
                 iterations: cfg.specialist.iterations,
-                env_steps: cfg.specialist.iterations * per_iteration(n),
+                env_steps: cfg.specialist.iterations * cfg.batch(n),
                 episodes: episodes(&cfg.evaluation, all_terrains, n),
                 after: Vec::new(),
             }

@@ -541,9 +541,23 @@ impl SweepConfig {
     }
 
     /// Env steps per iteration of a child on `terrains` terrains.
-    fn batch(&self, terrains: usize) -> u64 {
+    pub(crate) fn batch(&self, terrains: usize) -> u64 {
         (terrains * self.jobs.sims_per_terrain * self.jobs.envs_per_sim) as u64
             * self.job.ppo.steps_per_env as u64
+    }
+
+    /// Every family's terrains, each once, in order of first appearance:
+    /// the sweep's pool.
+    pub fn all_terrains(&self) -> Vec<TerrainGenome> {
+        let mut terrains: Vec<TerrainGenome> = Vec::new();
+        for f in 0..self.families.len() {
+            for t in self.family_terrains(f) {
+                if !terrains.contains(&t) {
+                    terrains.push(t);
+                }
+            }
+        }
+        terrains
     }
 
     /// A child's budget: `budget.env_steps`, as whole iterations.
@@ -560,14 +574,7 @@ impl SweepConfig {
     /// The evolution config the manager runs the sweep with: the pool is
     /// every family's terrains, no mutation, room for every run.
     pub fn evolve_config(&self) -> Result<EvolveConfig> {
-        let mut terrains: Vec<TerrainGenome> = Vec::new();
-        for f in 0..self.families.len() {
-            for t in self.family_terrains(f) {
-                if !terrains.contains(&t) {
-                    terrains.push(t);
-                }
-            }
-        }
+        let terrains = self.all_terrains();
         let species = self.parents().len() + self.runs().len();
         let cfg = EvolveConfig {
             name: self.name.clone(),
