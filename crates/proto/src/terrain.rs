@@ -122,6 +122,11 @@ pub struct TerrainGenome {
 }
 
 impl TerrainGenome {
+    /// The largest seed: TOML's integers are `i64`, and every genome is
+    /// written into a job or env file (a larger seed made the file
+    /// unwritable and the mutation round that needed it fail).
+    pub const MAX_SEED: u64 = i64::MAX as u64;
+
     /// A genome with default parameters.
     pub fn new(kind: TerrainKind, difficulty: f32, seed: u64) -> Self {
         TerrainGenome {
@@ -135,6 +140,12 @@ impl TerrainGenome {
     /// Checks every field's range; `path` prefixes the field names.
     pub fn validate(&self, path: &str) -> Result<(), FieldError> {
         check_range(&format!("{path}.difficulty"), self.difficulty, 0.0, 1.0)?;
+        check_range(
+            &format!("{path}.seed"),
+            self.seed,
+            0,
+            TerrainGenome::MAX_SEED,
+        )?;
         let (lo, hi) = TerrainParams::NOISE_RANGE;
         check_range(&format!("{path}.params.noise"), self.params.noise, lo, hi)?;
         let (lo, hi) = TerrainParams::FEATURE_SCALE_RANGE;
@@ -159,7 +170,7 @@ impl TerrainGenome {
         child.params.feature_scale =
             (self.params.feature_scale * rng.random_range(0.85..=1.15_f32)).clamp(lo, hi);
         if rng.random_bool(0.5) {
-            child.seed = rng.random();
+            child.seed = rng.random_range(0..=TerrainGenome::MAX_SEED);
         }
         child
     }
@@ -247,6 +258,15 @@ mod tests {
         assert!(e.contains("difficulty") && e.contains("outside"), "{e}");
         let e = "rough:x".parse::<TerrainGenome>().unwrap_err().to_string();
         assert!(e.contains("not a number"), "{e}");
+        // A seed TOML cannot hold.
+        let e = format!("rough:0.5:{}", TerrainGenome::MAX_SEED + 1)
+            .parse::<TerrainGenome>()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("genome.seed") && e.contains("outside"), "{e}");
+        assert!(format!("rough:0.5:{}", TerrainGenome::MAX_SEED)
+            .parse::<TerrainGenome>()
+            .is_ok());
     }
 
     #[test]
@@ -256,6 +276,9 @@ mod tests {
         for _ in 0..1000 {
             let child = g.mutate(&mut rng, 0.1);
             child.validate("child").unwrap();
+            // Every mutant can be written into a job file and read back.
+            let text = toml::to_string(&child).unwrap();
+            assert_eq!(toml::from_str::<TerrainGenome>(&text).unwrap(), child);
             assert_eq!(child.kind, g.kind);
             assert!((child.difficulty - g.difficulty).abs() <= 0.1 + 1e-6);
             g = child;
