@@ -336,6 +336,66 @@ print(n)
 }
 
 #[test]
+fn a_name_that_cannot_be_a_path_is_refused_by_every_command_with_one_rule() {
+    let rule = "a name is 1–64 ASCII letters, digits";
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().join("runs");
+    let long = "n".repeat(65);
+    let refusals = [
+        ("", "is empty"),
+        (".", "starts with `.`"),
+        ("..", "starts with `.`"),
+        (".hidden", "starts with `.`"),
+        ("-flag", "starts with `-`"),
+        ("a/b", "a path separator"),
+        ("..\\b", "a path separator"),
+        (long.as_str(), "is 65 bytes long"),
+    ];
+    // In a job file: `train` and `launch` take the run and job name from it,
+    // so a name that trains in process also launches as a graph.
+    let job = tiny_job(dir.path(), "named", "");
+    let text = std::fs::read_to_string(&job).unwrap();
+    for (bad, why) in &refusals {
+        let escaped = bad.replace('\\', "\\\\");
+        std::fs::write(
+            &job,
+            text.replace("name = \"named\"", &format!("name = \"{escaped}\"")),
+        )
+        .unwrap();
+        for command in ["train", "launch"] {
+            let err = fail(pedigree().arg(command).arg(&job).arg("--out").arg(&runs));
+            assert!(
+                err.contains("named.toml") && err.contains(why) && err.contains(rule),
+                "{command} with name {bad:?}: {err}"
+            );
+        }
+    }
+    assert!(!runs.exists(), "a refused name leaves no folder");
+    // On a command line: every flag that names a job, run or worker.
+    let good = tiny_job(dir.path(), "good", "");
+    for (bad, why) in &refusals {
+        let value = |flag: &str| format!("{flag}={bad}");
+        let commands: [Vec<std::ffi::OsString>; 6] = [
+            vec!["launch".into(), good.clone().into(), value("--job").into()],
+            vec!["worker".into(), value("--run").into()],
+            vec![
+                "worker".into(),
+                "--run".into(),
+                "q".into(),
+                value("--id").into(),
+            ],
+            vec!["sim".into(), value("--job").into()],
+            vec!["top".into(), value("--job").into(), "--once".into()],
+            vec!["ipc".into(), "ls".into(), value("--job").into()],
+        ];
+        for argv in commands {
+            let err = fail(pedigree().args(&argv));
+            assert!(err.contains(why) && err.contains(rule), "{argv:?}: {err}");
+        }
+    }
+}
+
+#[test]
 fn train_refuses_a_bad_job_and_a_missing_parent_clearly() {
     let dir = tempfile::tempdir().unwrap();
     let job = tiny_job(dir.path(), "bad", "clip = -1\n");
@@ -480,4 +540,55 @@ fn act_prints_the_policy_on_given_observations_and_refuses_bad_rows() {
         obs.as_os_str(),
     ]));
     assert!(err.contains("not a JSON array of rows of numbers"), "{err}");
+}
+
+#[test]
+fn completions_man_pages_and_version_come_from_the_clap_structs() {
+    let out = succeed(pedigree().arg("--version"));
+    let version = String::from_utf8_lossy(&out.stdout);
+    // `pedigree 0.1.0 (<git describe>)`.
+    assert!(
+        version.starts_with(&format!("pedigree {} (", env!("CARGO_PKG_VERSION")))
+            && version.trim_end().ends_with(')'),
+        "{version}"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    for shell in ["bash", "zsh", "fish"] {
+        let out = succeed(pedigree().args(["completions", shell]));
+        let script = String::from_utf8_lossy(&out.stdout);
+        // Every subcommand, and flags of nested ones.
+        for word in [
+            "evolve",
+            "sweep",
+            "worker",
+            "learn-curve",
+            "dry-run",
+            "envs-per-rung",
+        ] {
+            assert!(script.contains(word), "{shell}: no `{word}`");
+        }
+        if shell == "bash" {
+            let path = dir.path().join("pedigree.bash");
+            std::fs::write(&path, script.as_bytes()).unwrap();
+            succeed(Command::new("bash").arg("-n").arg(&path));
+        }
+    }
+    let err = fail(pedigree().args(["completions", "tcsh"]));
+    assert!(err.contains("tcsh") && err.contains("bash"), "{err}");
+    let man = dir.path().join("man");
+    let out = succeed(pedigree().args(["man", "--out"]).arg(&man));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("man pages in"));
+    for page in [
+        "pedigree.1",
+        "pedigree-evolve.1",
+        "pedigree-bench-sim.1",
+        "pedigree-ipc-ls.1",
+    ] {
+        let text =
+            std::fs::read_to_string(man.join(page)).unwrap_or_else(|e| panic!("{page}: {e}"));
+        assert!(text.contains(".TH"), "{page} is not a man page");
+    }
+    // The page of a command documents its flags.
+    let evolve = std::fs::read_to_string(man.join("pedigree-evolve.1")).unwrap();
+    assert!(evolve.contains("dry\\-run"), "{evolve}");
 }

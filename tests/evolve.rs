@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use common::evolution::*;
-use common::{episode_links, pedigree, succeed};
+use common::{episode_links, pedigree, report_page, succeed};
 
 #[test]
 fn a_tiny_evolution_completes_with_a_manager_and_two_workers() {
@@ -475,9 +475,23 @@ fn a_tiny_four_generation_evolution_reaches_generation_three_and_reports_each() 
     ] {
         assert!(summary.contains(section), "{section} missing:\n{summary}");
     }
+    assert!(
+        summary.contains("Generation 3's best against generation 0's: "),
+        "{summary}"
+    );
     // Every species' iterations and what ended them: here its iterations.
     assert!(summary.contains("| 6 (6) |"), "{summary}");
     assert!(!summary.contains("minutes cap**"), "{summary}");
+    // The page that ties the report together renders whole.
+    let page = report_page(&report.join("index.html"));
+    assert_eq!(page["title"], "Evolution run lifelong", "{page}");
+    assert_eq!(
+        page["nodes"].as_u64().unwrap() as usize,
+        2 * sp.len(),
+        "{page}"
+    );
+    assert!(page["images"].as_u64().unwrap() >= 1, "{page}");
+    assert_eq!(page["cells"], page["cell_titles"], "{page}");
 }
 
 #[test]

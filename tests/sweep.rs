@@ -10,7 +10,7 @@ use std::process::Stdio;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use common::{episode_links, fail, pedigree, png_rgb, succeed, train};
+use common::{episode_links, fail, pedigree, png_rgb, report_page, succeed, train};
 use serde_json::Value;
 
 /// Each test runs a whole sweep: one at a time on a small machine.
@@ -319,6 +319,43 @@ early_transition = 2
     let again = status(&run).unwrap();
     assert_eq!(again["jobs"].as_array().unwrap().len(), jobs.len());
     succeed(sweep(&cfg, &out).arg("--report"));
+
+    // `pedigree report` rewrites the same report and names its page, which
+    // renders in headless Chromium with every link and figure in place.
+    let printed = succeed(pedigree().arg("report").arg(&run).arg("--no-record"));
+    let index = PathBuf::from(String::from_utf8_lossy(&printed.stdout).trim());
+    assert_eq!(
+        index,
+        std::path::absolute(report.join("index.html")).unwrap()
+    );
+    let page = report_page(&index);
+    assert_eq!(page["title"], "Sweep tiny-sweep", "{page}");
+    let sections: Vec<&str> = page["sections"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    assert_eq!(
+        sections,
+        ["Pedigree", "Scores", "Figures", "Summaries", "Files"]
+    );
+    // Both drawings hold every species; the best ones link their episodes.
+    let species = again["species"].as_array().unwrap().len();
+    assert_eq!(page["svgs"], 2, "{page}");
+    assert_eq!(
+        page["nodes"].as_u64().unwrap() as usize,
+        2 * species,
+        "{page}"
+    );
+    assert!(page["node_links"].as_u64().unwrap() >= 2, "{page}");
+    // Every score cell carries its interval; both figures are embedded.
+    let cells = page["cells"].as_u64().unwrap();
+    assert!(
+        cells > species as u64 && page["cell_titles"] == cells,
+        "{page}"
+    );
+    assert!(page["images"].as_u64().unwrap() >= 2, "{page}");
 }
 
 /// The newest `latest.json` under `dir`.

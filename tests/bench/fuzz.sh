@@ -18,7 +18,7 @@ seconds="${1:-600}"
 shift || true
 targets=("$@")
 if [ ${#targets[@]} -eq 0 ]; then
-    targets=(wire config genome bundle manifest episode ipc weights)
+    targets=(wire config genome bundle manifest episode ipc weights name)
 fi
 cargo +nightly fuzz build -O
 logs="$(mktemp -d)"

@@ -24,6 +24,21 @@ pub fn succeed(cmd: &mut Command) -> std::process::Output {
     out
 }
 
+/// Opens a report's `index.html` in headless Chromium
+/// (`crates/viewer/web/test/report-page.mjs`), which fails on a console
+/// error, a network request, a broken link or an image that did not load;
+/// returns what the page shows (sections, drawings, nodes, cells, links).
+pub fn report_page(index: &Path) -> serde_json::Value {
+    assert!(
+        Path::new("/usr/bin/chromium").exists(),
+        "the report page test needs Debian's chromium (launch/setup installs it as root: apt-get install chromium)"
+    );
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../viewer/web/test/report-page.mjs");
+    let out = succeed(Command::new("node").arg(script).arg(index));
+    let line = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str(line.trim()).unwrap_or_else(|e| panic!("{e}: {line}"))
+}
+
 /// Runs `cmd`, asserts that it failed and returns its stderr.
 pub fn fail(cmd: &mut Command) -> String {
     let out = cmd.output().unwrap();

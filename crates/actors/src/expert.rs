@@ -15,6 +15,7 @@ use pedigree_learn::EnvSpec;
 use pedigree_proto::ipc::{
     read_batch, BatchMessage, LabelHeader, LabelLayout, Role, IPC_LAYOUT_VERSION,
 };
+use pedigree_proto::Name;
 use tch::{Device, Kind, Tensor};
 
 use crate::drops::{self, DropLog};
@@ -25,7 +26,7 @@ use crate::metrics::Reporter;
 #[derive(Debug, Clone)]
 pub struct ExpertOptions {
     /// Job (service namespace).
-    pub job: String,
+    pub job: Name,
     /// Index of this parent in the job's `[[experts]]`.
     pub index: u32,
     /// Its checkpoint.

@@ -19,8 +19,8 @@ use pedigree_learn::RunFolder;
 use pedigree_proto::commands::{
     Command as _, ExpertArgs, LaunchArgs, LearnArgs, SimArgs, DEFAULT_CONNECT_TIMEOUT_S,
 };
-use pedigree_proto::ipc::{check_job_name, Role};
-use pedigree_proto::TrainConfig;
+use pedigree_proto::ipc::Role;
+use pedigree_proto::{Name, TrainConfig};
 
 use crate::ipc;
 use crate::metrics::Reporter;
@@ -106,8 +106,12 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
     if let Some(why) = cfg.graph_envs_mismatch() {
         eprintln!("launcher: warning: {}: {why}", args.config.display());
     }
-    let job = args.job.clone().unwrap_or_else(|| cfg.name.clone());
-    check_job_name(&job).map_err(|e| anyhow!(e))?;
+    let job = match &args.job {
+        Some(job) => job.clone(),
+        // TrainConfig::validate checked it by the same rule.
+        None => Name::new(cfg.name.as_str())
+            .map_err(|e| anyhow!("{}: name: {e}", args.config.display()))?,
+    };
     let folder = RunFolder::of_graph_job(&args.out, &cfg.name, &job);
     let job_dir = folder.path();
     let logs = folder.logs();

@@ -21,7 +21,7 @@ use pedigree_proto::ipc::{
     read_actions, ActionHeader, ActionMessage, BatchHeader, BatchKind, BatchLayout,
     BatchSectionsMut, Role, IPC_LAYOUT_VERSION,
 };
-use pedigree_proto::{EnvConfig, TerrainGenome, TrainConfig};
+use pedigree_proto::{EnvConfig, Name, TerrainGenome, TrainConfig};
 use pedigree_sim::{StepBuffers, VecEnv};
 
 use crate::ipc::{self, ActionService, Ipc, ObsService};
@@ -31,7 +31,7 @@ use crate::metrics::Reporter;
 #[derive(Debug, Clone)]
 pub struct SimOptions {
     /// Job (service namespace).
-    pub job: String,
+    pub job: Name,
     /// Actor id (unique among the job's live sims).
     pub id: u32,
     /// Envs `B`.

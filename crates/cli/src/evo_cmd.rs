@@ -384,7 +384,8 @@ pub fn worker(args: &WorkerArgs) -> Result<()> {
     let dir = args.dir.clone().unwrap_or_else(|| {
         PathBuf::from("runs").join(&args.run).join("workers").join(
             args.id
-                .clone()
+                .as_ref()
+                .map(|id| id.to_string())
                 .unwrap_or_else(|| format!("pid{}", std::process::id())),
         )
     });
@@ -455,6 +456,53 @@ fn record_missing(
     let binary = std::env::current_exe()?;
     for problem in report::record_best(run, store, env, &binary, 10.0)? {
         eprintln!("{who}: {problem}");
+    }
+    Ok(())
+}
+
+/// Arguments of `pedigree report`.
+#[derive(clap::Args)]
+pub struct ReportArgs {
+    /// Run folder (runs/<name>), an evolution's or a sweep's.
+    run: PathBuf,
+    /// Open report/index.html in a browser (xdg-open) where there is one.
+    #[arg(long)]
+    open: bool,
+    /// Do not record the episodes of best species the report lacks.
+    #[arg(long)]
+    no_record: bool,
+}
+
+/// `pedigree report`: (re)writes a run's report/ from its store, an
+/// evolution's or a sweep's as the store says, and prints the path of
+/// its index.html.
+pub fn report_cmd(args: &ReportArgs) -> Result<()> {
+    let store = store::open_run(&args.run)?;
+    if !args.no_record {
+        let text = store
+            .meta("config")?
+            .ok_or_else(|| anyhow!("{}: the store holds no config", args.run.display()))?;
+        let cfg: EvolveConfig = toml::from_str(&text)
+            .map_err(|e| anyhow!("{}: the stored config: {e}", args.run.display()))?;
+        record_missing(&args.run, &store, &cfg.job.env, "warning")?;
+    }
+    let dir = match pedigree_report::sweep::stored_config(&args.run, &store)? {
+        Some(sweep) => pedigree_report::sweep::write(&args.run, &store, &sweep)?,
+        None => report::write(&args.run, &store)?,
+    };
+    let index = std::path::absolute(dir.join("index.html"))?;
+    println!("{}", index.display());
+    if args.open {
+        // Detached: the browser outlives this command.
+        let opened = std::process::Command::new("xdg-open")
+            .arg(&index)
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn();
+        if opened.is_err() {
+            eprintln!("report: no browser here (xdg-open); open the path above in one");
+        }
     }
     Ok(())
 }

@@ -8,6 +8,7 @@ use pedigree_actors::{expert, ipc, launcher, learner, sim, top};
 use pedigree_learn::session::stop_flag;
 
 use pedigree_proto::commands::{ExpertArgs, LaunchArgs, LearnArgs, SimArgs};
+use pedigree_proto::Name;
 
 fn parse_list(s: &str) -> Result<Vec<usize>, String> {
     if s.trim().is_empty() {
@@ -27,7 +28,7 @@ fn parse_list(s: &str) -> Result<Vec<usize>, String> {
 pub struct TopArgs {
     /// Job to watch.
     #[arg(long)]
-    job: String,
+    job: Name,
     /// Print one table (after listening for `--collect` seconds) and exit.
     #[arg(long)]
     once: bool,
@@ -49,7 +50,7 @@ pub enum IpcCommand {
     Ls {
         /// Job.
         #[arg(long)]
-        job: String,
+        job: Name,
     },
     /// Remove the shared memory of dead processes.
     Clean,

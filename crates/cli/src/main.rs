@@ -12,6 +12,7 @@ mod graph;
 mod record;
 mod robot_cmd;
 mod rollout;
+mod shell;
 mod sim_env;
 mod terrain_cmd;
 mod train;
@@ -23,9 +24,18 @@ use clap::{Parser, Subcommand};
 use pedigree_proto::commands;
 use pedigree_proto::{EnvConfig, JointModel, TerrainGenome};
 
+/// `pedigree --version`: the crate's version and the git description of
+/// the tree it was built from (as checkpoints record it).
+const VERSION: &str = concat!(
+    env!("CARGO_PKG_VERSION"),
+    " (",
+    env!("PEDIGREE_GIT_REV"),
+    ")"
+);
+
 /// pedigree: evolve legged-robot locomotion policies by parental guidance.
 #[derive(Parser)]
-#[command(version, about)]
+#[command(version = VERSION, about)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -55,6 +65,9 @@ enum Command {
     /// evolutions terrain by terrain and generation by generation), each
     /// row with whether one is shown above the other.
     Compare(evo_cmd::CompareArgs),
+    /// (Re)writes a run's report/ from its store and prints the path of
+    /// its index.html, the page that ties it together (`--open` opens it).
+    Report(evo_cmd::ReportArgs),
     /// Checks that a run folder is whole: the store (SQLite's integrity
     /// and foreign-key checks), the pedigree, one species per finished
     /// job, every blob by its sha256, every checkpoint's weights; exits 1
@@ -74,6 +87,18 @@ enum Command {
     Bench {
         #[command(subcommand)]
         command: BenchCommand,
+    },
+    /// Print a shell completion script: `source <(pedigree completions
+    /// bash)`, or save it where your shell loads completions from.
+    Completions {
+        /// The shell (bash, zsh, fish, elvish, powershell).
+        shell: clap_complete::Shell,
+    },
+    /// Write a man page per command into a folder (`man -l DIR/pedigree.1`).
+    Man {
+        /// The folder.
+        #[arg(long, default_value = "man")]
+        out: PathBuf,
     },
     /// Roll out a random policy on terrains: per-terrain curriculum report,
     /// terrain pictures and a JSON summary.
@@ -263,6 +288,9 @@ fn main() -> Result<()> {
         Command::Tree(args) => evo_cmd::tree(&args),
         Command::Compare(args) => evo_cmd::compare(&args),
         Command::Verify(args) => evo_cmd::verify(&args),
+        Command::Report(args) => evo_cmd::report_cmd(&args),
+        Command::Completions { shell } => shell::completions(shell),
+        Command::Man { out } => shell::man(&out),
         Command::Rollout(args) => rollout::run(&args),
         Command::Act(args) => act::act(&args),
         Command::Train(args) => train::train(&args),

@@ -58,6 +58,15 @@ pub struct LimitsConfig {
     pub max_species: usize,
     /// Terrains admitted by mutation.
     pub max_mutations: usize,
+    /// Terrains admitted by mutation while the pedigree's deepest
+    /// generation is the same (unset: no limit). Mutation rounds come
+    /// before breeding, so without it specialists that master their
+    /// terrains spend every mutation in generation 0; with 1, the pool
+    /// grows by at most one terrain a generation and keeps growing as
+    /// children master it. Not written when unset, so a run stored before
+    /// it existed resumes unchanged.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_mutations_per_generation: Option<usize>,
 }
 
 impl Default for LimitsConfig {
@@ -66,6 +75,7 @@ impl Default for LimitsConfig {
             max_generations: 3,
             max_species: 12,
             max_mutations: 4,
+            max_mutations_per_generation: None,
         }
     }
 }
@@ -489,7 +499,7 @@ impl EvolveConfig {
 
     /// Checks ranges and cross-field rules.
     pub fn validate(&self) -> Result<()> {
-        pedigree_proto::ipc::check_job_name(&self.name).map_err(|e| anyhow!("name: {e}"))?;
+        pedigree_proto::Name::new(self.name.as_str()).map_err(|e| anyhow!("name: {e}"))?;
         let p = &self.pool;
         if p.terrains.is_empty() {
             bail!("pool.terrains: at least one gen-0 terrain is needed");

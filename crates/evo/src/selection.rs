@@ -298,6 +298,20 @@ impl State<'_> {
     pub fn admitted(&self) -> usize {
         self.terrains.iter().filter(|t| t.admitted).count()
     }
+
+    /// Terrains admitted by mutation while the deepest generation was
+    /// `generation`.
+    pub fn admitted_in(&self, generation: u32) -> usize {
+        self.terrains
+            .iter()
+            .filter(|t| t.admitted && t.generation == generation)
+            .count()
+    }
+
+    /// The pedigree's deepest generation so far (0 before any species).
+    pub fn deepest_generation(&self) -> u32 {
+        self.species.iter().map(|s| s.generation).max().unwrap_or(0)
+    }
 }
 
 /// The default policy, in order of priority:
@@ -309,7 +323,9 @@ impl State<'_> {
 ///    terrain), one evaluate job per terrain;
 /// 3. with the matrix complete: a mutation round when a species has
 ///    mastered (`pool.master_threshold`) a terrain not yet mutated, one
-///    round at a time, up to `limits.max_mutations` admissions;
+///    round at a time, up to `limits.max_mutations` admissions (and
+///    `limits.max_mutations_per_generation` while the deepest generation
+///    stays the same);
 /// 4. with the matrix complete: a child of the best complementary pair
 ///    ([`State::best_pair`]: niche holders first, then the largest union of
 ///    niches), trained on that union with each terrain relabelled by the
@@ -348,7 +364,12 @@ impl SelectionPolicy for DefaultPolicy {
         if evaluating {
             return None;
         }
-        if !s.candidates_pending() && s.admitted() < cfg.limits.max_mutations {
+        let this_generation = s.admitted_in(s.deepest_generation());
+        let generation_room = cfg
+            .limits
+            .max_mutations_per_generation
+            .is_none_or(|n| this_generation < n);
+        if !s.candidates_pending() && s.admitted() < cfg.limits.max_mutations && generation_room {
             for t in s.active() {
                 if t.mutated {
                     continue;
@@ -431,6 +452,65 @@ mod tests {
             scores,
             jobs: &[],
         }
+    }
+
+    #[test]
+    fn mutations_per_generation_leave_the_rest_for_later_generations() {
+        let mut c = cfg();
+        c.limits.max_mutations = 4;
+        // As configs/lifelong.toml: the best species holds a mutant's niche.
+        c.policy.specialists_on_new_terrains = false;
+        let dag = {
+            let mut d = Pedigree::new();
+            d.insert(S(1), 0, &[]).unwrap();
+            d.insert(S(2), 0, &[]).unwrap();
+            d
+        };
+        // Flat was mastered and mutated in generation 0: t3 admitted.
+        let mut ts = vec![
+            terrain(1, TerrainKind::Flat, 0.0, TerrainStatus::Active),
+            terrain(2, TerrainKind::Rough, 0.5, TerrainStatus::Active),
+            terrain(3, TerrainKind::Flat, 0.1, TerrainStatus::Active),
+        ];
+        ts[0].mutated = true;
+        ts[2].parent = Some(T(1));
+        ts[2].admitted = true;
+        let sp = vec![species(1, vec![1]), species(2, vec![2])];
+        // Rough is mastered now (2.5 ≥ 2) and not yet mutated.
+        let full = scores(&[
+            (1, 1, 2.5),
+            (1, 2, 1.0),
+            (1, 3, 2.2),
+            (2, 1, 0.5),
+            (2, 2, 2.5),
+            (2, 3, 0.4),
+        ]);
+        let mut p = DefaultPolicy;
+        let st = state(&c, &dag, &sp, &ts, &full);
+        assert_eq!(
+            p.next(&st),
+            Some(Action::Mutate { terrain: T(2) }),
+            "no limit: mutate first"
+        );
+        c.limits.max_mutations_per_generation = Some(1);
+        let st = state(&c, &dag, &sp, &ts, &full);
+        assert!(
+            matches!(p.next(&st), Some(Action::Breed { generation: 1, .. })),
+            "generation 0 has had its mutation: breed"
+        );
+        // A generation-1 child exists: the pool may grow again.
+        let mut dag1 = dag.clone();
+        dag1.insert(S(3), 1, &[S(1), S(2)]).unwrap();
+        let mut sp1 = sp.clone();
+        let mut child = species(3, vec![1, 2, 3]);
+        child.generation = 1;
+        sp1.push(child);
+        let mut all = full.clone();
+        for t in 1..=3 {
+            all.extend(scores(&[(3, t, 1.0)]));
+        }
+        let st = state(&c, &dag1, &sp1, &ts, &all);
+        assert_eq!(p.next(&st), Some(Action::Mutate { terrain: T(2) }));
     }
 
     #[test]

@@ -18,13 +18,13 @@ use serde::de::DeserializeOwned;
 use serde::Serialize;
 
 /// The fuzz targets, by name (a folder of `fuzz/corpus/` each).
-pub const TARGETS: [&str; 8] = [
-    "wire", "config", "genome", "bundle", "manifest", "episode", "ipc", "weights",
+pub const TARGETS: [&str; 9] = [
+    "wire", "config", "genome", "bundle", "manifest", "episode", "ipc", "weights", "name",
 ];
 
-/// Runs `data` through target `name`'s decoder; whether it was accepted.
-pub fn run(name: &str, data: &[u8]) -> bool {
-    match name {
+/// Runs `data` through the decoder of the fuzz target named `target`; whether it was accepted.
+pub fn run(target: &str, data: &[u8]) -> bool {
+    match target {
         "wire" => wire_message(data),
         "config" => config_toml(data),
         "genome" => genome(data),
@@ -33,7 +33,8 @@ pub fn run(name: &str, data: &[u8]) -> bool {
         "episode" => episode(data),
         "ipc" => ipc_message(data),
         "weights" => weights(data),
-        _ => panic!("no fuzz target `{name}`"),
+        "name" => name(data),
+        _ => panic!("no fuzz target `{target}`"),
     }
 }
 
@@ -233,4 +234,37 @@ pub fn weights(data: &[u8]) -> bool {
         return false;
     };
     POLICY.with(|policy| pedigree_learn::checkpoint::fit_tensors(policy, &tensors).is_ok())
+}
+
+/// A run, job, species or worker name, as a config file or an argv gives
+/// it. What is accepted is one plain path component (never `.`, `..` or a
+/// separator), not a flag, within the length cap; the job names a worker
+/// derives from it are names too; it reads back from JSON as itself.
+pub fn name(data: &[u8]) -> bool {
+    use pedigree_proto::Name;
+    use std::path::Component;
+    let Ok(text) = std::str::from_utf8(data) else {
+        return false;
+    };
+    let Ok(name) = Name::new(text) else {
+        return false;
+    };
+    let parts: Vec<Component> = Path::new(name.as_str()).components().collect();
+    assert!(
+        matches!(parts[..], [Component::Normal(_)]),
+        "{name:?} is not one path component: {parts:?}"
+    );
+    assert!(
+        name.len() <= Name::MAX_LEN && !name.starts_with('-'),
+        "{name:?}"
+    );
+    // The longest suffix a worker adds: `-j<u64>a<u32>`.
+    let job = name
+        .with_suffix(&format!("-j{}a{}", u64::MAX, u32::MAX))
+        .unwrap_or_else(|e| panic!("{name:?} makes no job name: {e}"));
+    assert!(job.len() <= Name::MAX_LEN, "{job:?}");
+    let json = serde_json::to_string(&name).expect("a name is a JSON string");
+    let back: Name = serde_json::from_str(&json).expect("a written name reads back");
+    assert_eq!(back, name);
+    true
 }

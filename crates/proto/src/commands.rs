@@ -7,7 +7,7 @@
 use std::ffi::OsString;
 use std::path::PathBuf;
 
-use crate::TerrainGenome;
+use crate::{Name, TerrainGenome};
 
 /// A subcommand whose argv a process builds for another.
 pub trait Command: clap::Args + clap::FromArgMatches + Sized {
@@ -111,7 +111,7 @@ impl Command for ManagerArgs {
 pub struct WorkerArgs {
     /// The run's name (the config's `name`).
     #[arg(long)]
-    pub run: String,
+    pub run: Name,
     /// The manager's zenoh endpoint (`tcp/…` only for a manager with
     /// `control.auth = "none"`).
     #[arg(long, default_value = "tls/127.0.0.1:7447")]
@@ -131,7 +131,7 @@ pub struct WorkerArgs {
     pub dir: Option<PathBuf>,
     /// Worker id (default: <host>-<pid>).
     #[arg(long)]
-    pub id: Option<String>,
+    pub id: Option<Name>,
     /// Exit after this many jobs.
     #[arg(long)]
     pub max_jobs: Option<usize>,
@@ -198,7 +198,7 @@ pub struct LaunchArgs {
     pub config: PathBuf,
     /// Job name for the services and the job folder (default: the file's `name`).
     #[arg(long)]
-    pub job: Option<String>,
+    pub job: Option<Name>,
     /// Where run folders go: `<out>/<name>/jobs/<job>/`.
     #[arg(long, default_value = "runs")]
     pub out: PathBuf,
@@ -225,7 +225,7 @@ pub struct LearnArgs {
     pub config: PathBuf,
     /// Job name.
     #[arg(long)]
-    pub job: String,
+    pub job: Name,
     /// Job folder.
     #[arg(long)]
     pub dir: PathBuf,
@@ -257,7 +257,7 @@ pub const DEFAULT_CONNECT_TIMEOUT_S: f64 = 60.0;
 pub struct SimArgs {
     /// Job to join.
     #[arg(long)]
-    pub job: String,
+    pub job: Name,
     /// Actor id (default: this process's pid).
     #[arg(long)]
     pub id: Option<u32>,
@@ -313,7 +313,7 @@ impl Command for SimArgs {
 pub struct ExpertArgs {
     /// Job to serve.
     #[arg(long)]
-    pub job: String,
+    pub job: Name,
     /// Index in the job's `[[experts]]`.
     #[arg(long)]
     pub index: u32,
@@ -521,6 +521,10 @@ impl Command for RecordArgs {
 mod tests {
     use super::*;
 
+    fn name(text: &str) -> Name {
+        Name::new(text).unwrap()
+    }
+
     /// Every argv parses back into the struct it was built from.
     fn round_trip<C: Command + PartialEq + std::fmt::Debug>(args: C) {
         let argv = args.argv();
@@ -539,7 +543,7 @@ mod tests {
         };
         round_trip(LaunchArgs {
             config: "configs/jobs/child.toml".into(),
-            job: Some("s3".into()),
+            job: Some(name("s3")),
             out: "runs/q/workers/w0/jobs".into(),
             run: run.clone(),
         });
@@ -554,13 +558,13 @@ mod tests {
         });
         round_trip(LearnArgs {
             config: "/abs/j.toml".into(),
-            job: "j".into(),
+            job: name("j"),
             dir: "runs/j/jobs/j".into(),
             expect_sims: 4,
             run,
         });
         round_trip(SimArgs {
-            job: "j".into(),
+            job: name("j"),
             id: Some(3),
             envs: 8,
             lanes: 2,
@@ -572,7 +576,7 @@ mod tests {
             connect_timeout: 5.5,
         });
         round_trip(ExpertArgs {
-            job: "j".into(),
+            job: name("j"),
             index: 1,
             checkpoint: "p/manifest.json".into(),
             terrains: "1".into(),
@@ -620,18 +624,18 @@ mod tests {
             sweep: false,
         });
         round_trip(WorkerArgs {
-            run: "quickstart".into(),
+            run: name("quickstart"),
             connect: "tcp/127.0.0.1:7447".into(),
             credentials: None,
             zenoh_config: Some("tls.json5".into()),
             dir: Some("runs/q/workers/w0".into()),
-            id: Some("w0".into()),
+            id: Some(name("w0")),
             max_jobs: Some(3),
             manager_timeout_s: 12.5,
             progress_s: 0.25,
         });
         round_trip(WorkerArgs {
-            run: "quickstart".into(),
+            run: name("quickstart"),
             connect: "tls/10.0.0.1:7447".into(),
             credentials: Some("creds/worker".into()),
             zenoh_config: None,
@@ -641,5 +645,22 @@ mod tests {
             manager_timeout_s: 60.0,
             progress_s: 2.0,
         });
+    }
+
+    #[test]
+    fn a_name_that_cannot_be_a_path_is_refused_where_the_argv_is_parsed() {
+        let argv = |args: &[&str]| -> Vec<OsString> { args.iter().map(OsString::from).collect() };
+        for (bad, why) in [
+            ("..", "starts with `.`"),
+            ("a/b", "path separator"),
+            ("", "is empty"),
+        ] {
+            let e = parse::<LaunchArgs>(&argv(&["launch", "j.toml", "--job", bad])).unwrap_err();
+            assert!(e.to_string().contains(why), "--job {bad:?}: {e}");
+            let e = parse::<WorkerArgs>(&argv(&["worker", "--run", bad])).unwrap_err();
+            assert!(e.to_string().contains(why), "--run {bad:?}: {e}");
+            let e = parse::<SimArgs>(&argv(&["sim", "--job", bad])).unwrap_err();
+            assert!(e.to_string().contains(why), "sim --job {bad:?}: {e}");
+        }
     }
 }

@@ -64,21 +64,6 @@ pub fn actions_stream(actor_id: u32, pid: u32) -> String {
     format!("actions/{actor_id}-{pid}")
 }
 
-/// Checks a job name for use in service names and paths.
-pub fn check_job_name(job: &str) -> Result<(), String> {
-    if job.is_empty()
-        || job.len() > 64
-        || !job
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.')
-    {
-        return Err(format!(
-            "job name `{job}`: 1–64 characters of letters, digits, `-`, `_` and `.`"
-        ));
-    }
-    Ok(())
-}
-
 /// What an obs batch is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u32)]
@@ -955,12 +940,5 @@ mod tests {
             ..h
         };
         assert!(read_labels(&many, &[], 3).is_err_and(|e| e.contains("at most 65536")));
-    }
-
-    #[test]
-    fn job_names_are_checked() {
-        assert!(check_job_name("child-a_b.1").is_ok());
-        assert!(check_job_name("a/b").is_err());
-        assert!(check_job_name("").is_err());
     }
 }

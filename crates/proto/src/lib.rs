@@ -9,6 +9,7 @@ pub mod config;
 pub mod episode;
 pub mod error;
 pub mod ipc;
+pub mod name;
 pub mod obs;
 pub mod score;
 pub mod terrain;
@@ -20,6 +21,7 @@ pub use config::{
 };
 pub use episode::{EpisodeEnd, EpisodeEnds, RecentEnds};
 pub use error::ConfigError;
+pub use name::{Name, NameError};
 pub use obs::{ObsField, ObsLayout};
 pub use score::{t_quantile_975, Censoring, ScoreInterval, TerrainEval, Verdict};
 pub use terrain::{TerrainGenome, TerrainKind, TerrainParams};

@@ -576,21 +576,8 @@ impl TrainConfig {
             field: field.into(),
             message,
         };
-        if self.name.is_empty()
-            || !self
-                .name
-                .chars()
-                .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
-            || self.name.starts_with('.')
-        {
-            return Err(bad(
-                "name",
-                format!(
-                    "`{}` must be non-empty ASCII letters, digits, `-`, `_`, `.`",
-                    self.name
-                ),
-            ));
-        }
+        // The run folder and, as a process graph, the job's services.
+        crate::Name::new(self.name.as_str()).map_err(|e| bad("name", e.to_string()))?;
         check_range("threads", self.threads, 1, 256)?;
         check_range("torch_threads", self.torch_threads, 1, 256)?;
         check_range("checkpoint_every", self.checkpoint_every, 1, u64::MAX)?;

@@ -9,7 +9,6 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use anyhow::{anyhow, Result};
-use pedigree_evo::sweep::SweepConfig;
 use pedigree_proto::ScoreInterval;
 use pedigree_runtime::snapshot::Snapshot;
 use pedigree_runtime::store;
@@ -135,18 +134,10 @@ pub fn text(a: &Path, b: &Path, rows: &[Row], note: &str) -> String {
     out
 }
 
-/// The sweep config a run folder's store was started with, if it is a sweep.
-fn stored_sweep(run: &Path, s: &store::Store) -> Result<Option<SweepConfig>> {
-    match s.meta("run_config")? {
-        None => Ok(None),
-        Some(text) => SweepConfig::from_toml_str(&text, &store::store_path(run)).map(Some),
-    }
-}
-
 /// Compares two run folders (both sweeps, or both evolutions).
 pub fn compare(a: &Path, b: &Path) -> Result<String> {
     let (sa, sb) = (store::open_run(a)?, store::open_run(b)?);
-    match (stored_sweep(a, &sa)?, stored_sweep(b, &sb)?) {
+    match (sweep::stored_config(a, &sa)?, sweep::stored_config(b, &sb)?) {
         (Some(ca), Some(cb)) => {
             let fa = sweep::collect(a, &sa, &ca)?;
             let fb = sweep::collect(b, &sb, &cb)?;

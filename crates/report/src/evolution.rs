@@ -26,7 +26,7 @@ const GENERATION_COLOURS: [&str; 8] = [
     "#E69F00", "#56B4E9", "#009E73", "#F0E442", "#0072B2", "#D55E00", "#CC79A7", "#999999",
 ];
 
-fn colour(generation: u32) -> &'static str {
+pub(crate) fn colour(generation: u32) -> &'static str {
     GENERATION_COLOURS[generation as usize % GENERATION_COLOURS.len()]
 }
 
@@ -87,7 +87,7 @@ fn esc(s: &str) -> String {
     s.replace('\\', "\\\\").replace('"', "\\\"")
 }
 
-fn xml(s: &str) -> String {
+pub(crate) fn xml(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
@@ -104,13 +104,31 @@ pub fn svg(snap: &Snapshot) -> String {
 
 /// [`svg`] with each node filled by `fill`, which `subtitle` explains.
 pub fn svg_with(snap: &Snapshot, subtitle: &str, fill: &dyn Fn(&Species) -> String) -> String {
+    svg_linked(snap, subtitle, fill, &|_| None)
+}
+
+/// [`svg_with`] where a node is a link to `href`'s page for its species,
+/// when there is one (the report's index links recorded episodes).
+pub fn svg_linked(
+    snap: &Snapshot,
+    subtitle: &str,
+    fill: &dyn Fn(&Species) -> String,
+    href: &dyn Fn(&Species) -> Option<String>,
+) -> String {
     let (w_node, h_node, gap_x, gap_y, margin) = (230.0, 62.0, 30.0, 70.0, 20.0);
     let mut rows: BTreeMap<u32, Vec<&Species>> = BTreeMap::new();
     for s in &snap.species {
         rows.entry(s.generation).or_default().push(s);
     }
     let widest = rows.values().map(|r| r.len()).max().unwrap_or(1).max(1) as f64;
-    let width = margin * 2.0 + widest * w_node + (widest - 1.0) * gap_x;
+    let title = format!(
+        "pedigree of {}: {} species, {subtitle}",
+        snap.name,
+        snap.species.len()
+    );
+    // Wide enough for the title too (16 px bold: ~9.5 px a character).
+    let width = (margin * 2.0 + widest * w_node + (widest - 1.0) * gap_x)
+        .max(margin * 2.0 + title.chars().count() as f64 * 9.5);
     let height = margin * 2.0 + 30.0 + rows.len().max(1) as f64 * (h_node + gap_y);
     let mut pos: HashMap<SpeciesId, (f64, f64)> = HashMap::new();
     for (row, (_, members)) in rows.iter().enumerate() {
@@ -135,11 +153,9 @@ pub fn svg_with(snap: &Snapshot, subtitle: &str, fill: &dyn Fn(&Species) -> Stri
     let _ = writeln!(out, r#"<rect width="100%" height="100%" fill="white"/>"#);
     let _ = writeln!(
         out,
-        r#"<text x="{margin}" y="{}" font-size="16" font-weight="bold">pedigree of {}: {} species, {}</text>"#,
+        r#"<text x="{margin}" y="{}" font-size="16" font-weight="bold">{}</text>"#,
         margin + 12.0,
-        xml(&snap.name),
-        snap.species.len(),
-        xml(subtitle)
+        xml(&title)
     );
     for e in &snap.edges {
         let (Some(&(px, py)), Some(&(cx, cy))) = (pos.get(&e.parent), pos.get(&e.child)) else {
@@ -159,6 +175,10 @@ pub fn svg_with(snap: &Snapshot, subtitle: &str, fill: &dyn Fn(&Species) -> Stri
     for s in &snap.species {
         let (x, y) = pos[&s.id];
         let (a, b, c) = node_label(snap, s);
+        let link = href(s);
+        if let Some(h) = &link {
+            let _ = writeln!(out, r#"<a href="{}">"#, xml(h));
+        }
         let _ = writeln!(
             out,
             r##"<g><title>{}</title><rect x="{x:.1}" y="{y:.1}" width="{w_node}" height="{h_node}" rx="8" fill="{}" stroke="#333"/>"##,
@@ -175,6 +195,9 @@ pub fn svg_with(snap: &Snapshot, subtitle: &str, fill: &dyn Fn(&Species) -> Stri
             );
         }
         let _ = writeln!(out, "</g>");
+        if link.is_some() {
+            let _ = writeln!(out, "</a>");
+        }
     }
     let _ = writeln!(out, "</svg>");
     out
@@ -347,7 +370,7 @@ pub fn heatmap_png(snap: &Snapshot, path: &Path) -> Result<()> {
 }
 
 /// A dark-purple → teal → yellow ramp (viridis' endpoints).
-fn ramp(f: f64) -> RGBColor {
+pub(crate) fn ramp(f: f64) -> RGBColor {
     let stops = [
         (68.0, 1.0, 84.0),
         (33.0, 145.0, 140.0),
@@ -718,5 +741,17 @@ pub fn write_files(run_dir: &Path, store: &Store, summary_name: &str) -> Result<
     put(summary_name, summary(&snap, &dir))?;
     heatmap_png(&snap, &dir.join("scores.png"))?;
     lifelong::generations_png(&snap, &dir.join("generations.png"))?;
+    crate::page::write(
+        &dir,
+        &snap,
+        &crate::page::Index {
+            title: format!("Evolution run {}", snap.name),
+            summaries: vec![summary_name.to_string()],
+            figures: vec![(
+                "generations.png".into(),
+                "The best union d* of each generation, with its 95% interval".into(),
+            )],
+        },
+    )?;
     Ok(dir)
 }

@@ -12,9 +12,11 @@
 //!   its better parent.
 //! * [`claims`]: the paper's claims judged on one family, shown or not.
 //! * [`compare`]: two runs' scores side by side (`pedigree compare`).
+//! * [`page`]: `report/index.html`, the page that ties a report together.
 
 pub mod claims;
 pub mod compare;
 pub mod evolution;
 pub mod lifelong;
+pub mod page;
 pub mod sweep;

@@ -210,6 +210,20 @@ pub fn summary(snap: &Snapshot) -> String {
         out,
         "\nA generation's best is shown above the one before in {shown} of {compared} steps.\n"
     );
+    // Steps too small to separate can still add up over the generations.
+    if let (Some(first), Some(last)) = (rows.first(), rows.last()) {
+        if let (Some((s0, u0)), Some((sl, ul))) = (first.best, last.best) {
+            if last.generation > first.generation {
+                let _ = writeln!(
+                    out,
+                    "Generation {}'s best against generation {}'s: {} (s{sl} {ul} against s{s0} {u0}).\n",
+                    last.generation,
+                    first.generation,
+                    Verdict::above_all(&ul, &[u0]).words()
+                );
+            }
+        }
+    }
     let _ = writeln!(out, "Each child against its better parent, on the child's own union (the terrains it trained on); the margin's interval adds both errors in quadrature.\n");
     let _ = writeln!(out, "| child | gen | better parent | child d* | parent d* | margin [95%] | verdict |\n|---|---|---|---|---|---|---|");
     for m in margins(snap) {
@@ -313,12 +327,17 @@ pub fn margin_colour(margin: Option<f64>, scale: f64) -> String {
 /// The pedigree with each child coloured by its margin over its better
 /// parent (green above, red below; gen-0 specialists grey).
 pub fn svg_by_margin(snap: &Snapshot) -> String {
+    svg_by_margin_linked(snap, &|_| None)
+}
+
+/// [`svg_by_margin`] with nodes linked as [`report::svg_linked`] does.
+pub fn svg_by_margin_linked(snap: &Snapshot, href: &dyn Fn(&Species) -> Option<String>) -> String {
     let m = margins(snap);
     let scale = m
         .iter()
         .map(|x| x.margin.d_star.abs())
         .fold(1.0f64, f64::max);
-    report::svg_with(
+    report::svg_linked(
         snap,
         &format!("coloured by margin over the better parent (±{scale:.1} m at full colour)"),
         &|s: &Species| {
@@ -327,6 +346,7 @@ pub fn svg_by_margin(snap: &Snapshot) -> String {
                 scale,
             )
         },
+        href,
     )
 }
 

@@ -21,6 +21,7 @@ use pedigree_evo::config::{ClusterConfig, ClusterEngine, ControlAuth, EvolveConf
 use pedigree_evo::records::JobState;
 use pedigree_learn::folder_lock::FolderLock;
 use pedigree_proto::commands::{Command as _, ManagerArgs, WorkerArgs, DEFAULT_MANAGER_TIMEOUT_S};
+use pedigree_proto::Name;
 
 use crate::store::{self, Store};
 
@@ -81,13 +82,15 @@ pub fn run(cfg: &EvolveConfig, opts: &EvolveOptions, stop: Arc<AtomicBool>) -> R
     // The manager of a killed evolve got SIGTERM from its parent's death and
     // may still be stopping when the same command is run again: let it.
     drop(FolderLock::acquire(&dir, "manager", PREVIOUS_MANAGER_WAIT)?);
+    // The config's validation checked it by the same rule.
+    let run = Name::new(cfg.name.as_str()).context("the config's name")?;
     let mut manager = spawn(
         &opts.binary,
         &manager_args.argv(),
         &logs.join("manager.log"),
     )?;
-    let worker_args = |connect: String, id: Option<String>| WorkerArgs {
-        run: cfg.name.clone(),
+    let worker_args = |connect: String, id: Option<Name>| WorkerArgs {
+        run: run.clone(),
         connect,
         credentials: credentials.clone(),
         // Absolute: a Slurm task starts in the run folder, not here.
@@ -106,11 +109,11 @@ pub fn run(cfg: &EvolveConfig, opts: &EvolveOptions, stop: Arc<AtomicBool>) -> R
         ClusterEngine::Local => {
             let mut children = Vec::new();
             for i in 0..count {
-                let id = format!("w{i}");
+                let id = Name::new(format!("w{i}"))?;
                 let args = worker_args(listen.clone(), Some(id.clone()));
                 let log = logs.join(format!("worker-{id}.log"));
                 match spawn(&opts.binary, &args.argv(), &log) {
-                    Ok(child) => children.push((id, child)),
+                    Ok(child) => children.push((id.to_string(), child)),
                     Err(e) => {
                         terminate(&manager);
                         return Err(e);

@@ -361,12 +361,12 @@ mod tests {
 
     fn worker() -> WorkerArgs {
         WorkerArgs {
-            run: "q".into(),
+            run: pedigree_proto::Name::new("q").unwrap(),
             connect: "tls/login1:7447".into(),
             credentials: Some("/runs/q/credentials/worker".into()),
             zenoh_config: None,
             dir: Some("/ignored".into()),
-            id: Some("ignored".into()),
+            id: Some(pedigree_proto::Name::new("ignored").unwrap()),
             max_jobs: None,
             manager_timeout_s: 60.0,
             progress_s: 2.0,

@@ -17,7 +17,7 @@ use pedigree_learn::checkpoint::sha256_hex;
 use pedigree_learn::log::{column, Metrics};
 use pedigree_learn::RunFolder;
 use pedigree_proto::commands::{Actions, Command as _, EvalArgs, LaunchArgs, RunArgs, WorkerArgs};
-use pedigree_proto::{CheckpointRef, TerrainEval, TrainConfig};
+use pedigree_proto::{CheckpointRef, Name, TerrainEval, TrainConfig};
 
 use pedigree_evo::job::{AlongPoint, EvalSpec, JobSpec, Progress, Score, TerrainRef, TrainSpec};
 use pedigree_evo::SpeciesId;
@@ -83,21 +83,10 @@ fn log(id: &str, text: &str) {
 /// with none (a manager with `control.auth = "none"`), and `--zenoh-config`
 /// brings TLS of one's own.
 pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
-    let id = opts.args.id.clone().unwrap_or_else(|| {
-        // Key expressions take no dots or slashes: `node1.lab` → `node1-lab`.
-        let host: String = control::host_name()
-            .chars()
-            .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
-            .collect();
-        format!("{host}-{}", std::process::id())
-    });
-    if id.is_empty()
-        || !id
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_')
-    {
-        bail!("--id `{id}`: use letters, digits, `-` and `_`");
-    }
+    let id: String = match &opts.args.id {
+        Some(id) => id.to_string(),
+        None => default_id()?.to_string(),
+    };
     let mut opts = opts;
     std::fs::create_dir_all(&opts.dir).with_context(|| opts.dir.display().to_string())?;
     // Job files name unpacked parents by path; relative paths would be
@@ -151,6 +140,19 @@ pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
         let _ = w.session.close().await;
         result
     })
+}
+
+/// `<host>-<pid>`, the host name made a [`Name`]: `node1.lab` → `node1-lab`
+/// (a dotted host reads as one name), cut so the pid fits.
+fn default_id() -> Result<Name> {
+    let host: String = control::host_name()
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
+        .take(Name::MAX_LEN - 11)
+        .collect();
+    let host = host.trim_start_matches('-');
+    let host = if host.is_empty() { "worker" } else { host };
+    Name::new(format!("{host}-{}", std::process::id())).context("the default worker id")
 }
 
 /// The run's worker credentials when the endpoint is `tls/` and no zenoh
@@ -529,9 +531,15 @@ impl Worker {
         let dir = self.job_dir(lease);
         std::fs::create_dir_all(&dir).with_context(|| dir.display().to_string())?;
         let job_file = dir.join(format!("{}.toml", train.name));
-        std::fs::write(&job_file, toml::to_string(&job)?)
-            .with_context(|| job_file.display().to_string())?;
-        let job_name = format!("{}-j{}a{}", self.opts.args.run, lease.job, lease.attempt);
+        let text =
+            toml::to_string(&job).with_context(|| format!("writing {}", job_file.display()))?;
+        std::fs::write(&job_file, text).with_context(|| job_file.display().to_string())?;
+        // Unique on the host: two runs' workers may share it.
+        let job_name = self
+            .opts
+            .args
+            .run
+            .with_suffix(&format!("-j{}a{}", lease.job, lease.attempt))?;
         let log_path = dir.join("launch.log");
         let started = Instant::now();
         let launch = LaunchArgs {
@@ -737,8 +745,9 @@ impl Worker {
         env.insert("terrains".into(), toml::Value::Array(terrains));
         let tag = &ladder.tag;
         let env_file = dir.join(format!("eval-env-{tag}.toml"));
-        std::fs::write(&env_file, toml::to_string(&env)?)
-            .with_context(|| env_file.display().to_string())?;
+        let text =
+            toml::to_string(&env).with_context(|| format!("writing {}", env_file.display()))?;
+        std::fs::write(&env_file, text).with_context(|| env_file.display().to_string())?;
         let log_path = dir.join(format!("eval-{tag}.log"));
         let out_path = dir.join(format!("eval-{tag}.json"));
         let args = EvalArgs {

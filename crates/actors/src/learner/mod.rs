@@ -18,12 +18,12 @@ use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 
-use anyhow::{anyhow, Context, Result};
+use anyhow::{Context, Result};
 use pedigree_learn::checkpoint;
 use pedigree_learn::session::{Session, SessionPlan};
 use pedigree_learn::EnvSpec;
 use pedigree_learn::RunFolder;
-use pedigree_proto::TrainConfig;
+use pedigree_proto::{Name, TrainConfig};
 use tch::Device;
 
 mod env;
@@ -39,7 +39,7 @@ use figures::{spawn_metrics, Figures};
 #[derive(Debug, Clone)]
 pub struct LearnerOptions {
     /// Job (service namespace).
-    pub job: String,
+    pub job: Name,
     /// The job file.
     pub config: PathBuf,
     /// The job folder: config.toml, metrics.csv, tb/, checkpoints/, metrics/.
@@ -71,7 +71,6 @@ pub fn run(opts: &LearnerOptions, stop: Arc<AtomicBool>) -> Result<()> {
     cfg.validate()
         .map_err(|e| e.in_file(&opts.config))
         .context("after command-line overrides")?;
-    pedigree_proto::ipc::check_job_name(&opts.job).map_err(|e| anyhow!(e))?;
     tch::set_num_threads(cfg.torch_threads as i32);
     std::fs::create_dir_all(&opts.dir).with_context(|| opts.dir.display().to_string())?;
     let plan = SessionPlan::new(
@@ -84,7 +83,7 @@ pub fn run(opts: &LearnerOptions, stop: Arc<AtomicBool>) -> Result<()> {
     let figures = Arc::new(Mutex::new(Figures::default()));
     let metrics_stop = Arc::new(AtomicBool::new(false));
     spawn_metrics(
-        opts.job.clone(),
+        opts.job.to_string(),
         RunFolder::new(&opts.dir).process_metrics(),
         figures.clone(),
         metrics_stop.clone(),

@@ -314,20 +314,18 @@ impl SweepConfig {
     /// Checks the sweep's own fields; the evolution config it makes checks
     /// the rest (job template, leases, evaluation).
     pub fn validate(&self) -> Result<()> {
-        pedigree_proto::ipc::check_job_name(&self.name).map_err(|e| anyhow!("name: {e}"))?;
+        pedigree_proto::Name::new(self.name.as_str()).map_err(|e| anyhow!("name: {e}"))?;
         if self.families.is_empty() {
             bail!("families: at least one family is needed");
         }
         for (i, f) in self.families.iter().enumerate() {
             let field = format!("families[{i}]");
-            if f.name.is_empty()
-                || !f
-                    .name
-                    .chars()
-                    .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
-            {
+            // Run names are `<family>.<arm>.s<seed>`: a dot in the family
+            // would make them ambiguous.
+            pedigree_proto::Name::new(f.name.as_str()).map_err(|e| anyhow!("{field}.name: {e}"))?;
+            if f.name.contains('.') {
                 bail!(
-                    "{field}.name: `{}` must be ASCII letters, digits, `-` or `_`",
+                    "{field}.name: `{}` holds a `.`, which separates a family from its arm in run names",
                     f.name
                 );
             }
@@ -419,6 +417,13 @@ impl SweepConfig {
                 self.budget.env_steps
             );
         }
+        // Each names a species' job, folder and services: a long family
+        // name or a parent of many terrains could make one too long.
+        let names = self.parents().into_iter().map(|p| p.name);
+        for name in names.chain(self.runs().into_iter().map(|r| r.name)) {
+            pedigree_proto::Name::new(name)
+                .map_err(|e| anyhow!("families: a run name made of them: {e}"))?;
+        }
         Ok(())
     }
 
@@ -484,7 +489,7 @@ impl SweepConfig {
                     continue;
                 }
                 let niche: Vec<String> = p.terrains.iter().map(genome_name).collect();
-                let mut name = format!("parent.{}", niche.join("+"));
+                let mut name = format!("parent.{}", niche.join("_"));
                 if out.iter().any(|q| q.name == name) {
                     name = format!("{name}.{}", out.len());
                 }
@@ -589,6 +594,7 @@ impl SweepConfig {
                 max_generations: 1,
                 max_species: species,
                 max_mutations: 0,
+                max_mutations_per_generation: None,
             },
             policy: PolicyChoices::default(),
             evaluation: self.evaluation.clone(),
@@ -737,7 +743,24 @@ iterations = 10
         let e = err(&|t| t.replace("\"rough\", difficulty = 0.5", "\"flat\", difficulty = 0.0"));
         assert!(e.contains("both parents"), "{e}");
         let e = err(&|t| t.replace("name = \"fr\"", "name = \"f r\""));
-        assert!(e.contains("families[0].name"), "{e}");
+        assert!(
+            e.contains("families[0].name") && e.contains("white space"),
+            "{e}"
+        );
+        let e = err(&|t| t.replace("name = \"fr\"", "name = \"f.r\""));
+        assert!(
+            e.contains("families[0].name") && e.contains("separates"),
+            "{e}"
+        );
+        // 60 characters are a name, but `<family>.exp-t10.s1` is not.
+        let long = "f".repeat(60);
+        let e = err(&|t| t.replace("name = \"fr\"", &format!("name = \"{long}\"")));
+        assert!(
+            e.contains("a run name made of them") && e.contains("bytes long"),
+            "{e}"
+        );
+        let e = err(&|t| t.replace("name = \"sw\"", "name = \"..\""));
+        assert!(e.contains("name: name \"..\" starts with `.`"), "{e}");
         let e = err(&|t| format!("{t}\n[baselines]\npure_rl_from = [2]\n"));
         assert!(e.contains("baselines.pure_rl_from"), "{e}");
         let e = err(&|t| t.replace("[budget]", "[budget]\nbogus = 1"));

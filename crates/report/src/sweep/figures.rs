@@ -14,6 +14,9 @@ use pedigree_evo::sweep::Variant;
 use super::{ArmResult, FamilyResult, Metric, Stat};
 use crate::evolution as report;
 
+/// A curve's band over the seeds: (iteration, lowest, highest).
+type Band = Vec<(f64, f64, f64)>;
+
 fn rank_colour(shade: f64) -> RGBColor {
     let v = (shade.clamp(0.0, 1.0) * 255.0).round() as u8;
     RGBColor(v, v, v)
@@ -104,7 +107,7 @@ pub fn fig2_png(fam: &FamilyResult, path: &Path) -> Result<()> {
             .collect();
         // Seed bands (lowest to highest seed) for the best transition and
         // the baselines: shading every arm's would hide the curves.
-        let bands: Vec<(&ArmResult, Vec<(f64, f64, f64)>)> = curves
+        let bands: Vec<(&ArmResult, Band)> = curves
             .iter()
             .filter(|(a, _)| {
                 a.arm.variant != Variant::Transition || fam.shade(&a.arm.label) == Some(0.0)

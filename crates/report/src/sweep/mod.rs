@@ -460,7 +460,42 @@ pub fn write(run_dir: &Path, store: &Store, cfg: &SweepConfig) -> Result<PathBuf
         );
     }
     put("sweep.json", serde_json::to_string_pretty(&by_family)?)?;
+    let mut figures = Vec::new();
+    for fam in &families {
+        figures.push((
+            format!("fig2_{}.png", fam.name),
+            format!("Fig. 2 analogue, family {}: terrain score, BC loss and reward against iteration (transitions black = best to white = worst, pure BC purple, pure RL blue)", fam.name),
+        ));
+        figures.push((
+            format!("fig3_{}.png", fam.name),
+            format!(
+                "Fig. 3 analogue, family {}: the transition point against the final union score",
+                fam.name
+            ),
+        ));
+    }
+    // Written again over the evolution's page: the sweep's comes first.
+    crate::page::write(
+        &dir,
+        &snap,
+        &crate::page::Index {
+            title: format!("Sweep {}", snap.name),
+            summaries: vec!["summary.md".into(), "pedigree.md".into()],
+            figures,
+        },
+    )?;
     Ok(dir)
+}
+
+/// The sweep config a run folder's store was started with; `None` for an
+/// evolution's store.
+pub fn stored_config(run: &Path, store: &Store) -> Result<Option<SweepConfig>> {
+    match store.meta("run_config")? {
+        None => Ok(None),
+        Some(text) => {
+            SweepConfig::from_toml_str(&text, &pedigree_runtime::store::store_path(run)).map(Some)
+        }
+    }
 }
 
 /// Families and scores made up for the tests of this crate.

@@ -12,22 +12,7 @@ import { mkdtempSync, rmSync, existsSync } from 'node:fs';
 import { tmpdir } from 'node:os';
 import { join, resolve } from 'node:path';
 import { pathToFileURL } from 'node:url';
-
-// Headless Chromium without a GPU: --disable-gpu leaves WebGL to SwiftShader
-// (software) through ANGLE, which newer Chromium only allows for WebGL when
-// asked explicitly (--enable-unsafe-swiftshader). --use-angle=swiftshader
-// picks that backend directly instead of probing for a GPU first.
-export const CHROMIUM_ARGS = [
-  '--no-sandbox',
-  '--disable-gpu',
-  '--use-angle=swiftshader',
-  '--enable-unsafe-swiftshader',
-  '--disable-quic',
-  '--no-first-run',
-  '--disable-background-networking',
-  '--disable-component-update',
-  '--disable-sync',
-];
+import { CHROMIUM_ARGS } from './chromium.mjs';
 
 function usage() {
   console.error('usage: node test/screenshot.mjs PAGE.html OUT_PREFIX [--chromium /usr/bin/chromium] [--timeout-ms MS] [--frames A,B,...]');
