@@ -479,12 +479,7 @@ pub struct ReportArgs {
 pub fn report_cmd(args: &ReportArgs) -> Result<()> {
     let store = store::open_run(&args.run)?;
     if !args.no_record {
-        let text = store
-            .meta("config")?
-            .ok_or_else(|| anyhow!("{}: the store holds no config", args.run.display()))?;
-        let cfg: EvolveConfig = toml::from_str(&text)
-            .map_err(|e| anyhow!("{}: the stored config: {e}", args.run.display()))?;
-        record_missing(&args.run, &store, &cfg.job.env, "warning")?;
+        record_missing_for_stored(&args.run, &store)?;
     }
     let dir = match pedigree_report::sweep::stored_config(&args.run, &store)? {
         Some(sweep) => pedigree_report::sweep::write(&args.run, &store, &sweep)?,
@@ -507,6 +502,16 @@ pub fn report_cmd(args: &ReportArgs) -> Result<()> {
     Ok(())
 }
 
+/// [`record_missing`] in the env of the config the run's store holds.
+fn record_missing_for_stored(run: &Path, store: &store::Store) -> Result<()> {
+    let text = store
+        .meta("config")?
+        .ok_or_else(|| anyhow!("{}: the store holds no config", run.display()))?;
+    let cfg: EvolveConfig =
+        toml::from_str(&text).map_err(|e| anyhow!("{}: the stored config: {e}", run.display()))?;
+    record_missing(run, store, &cfg.job.env, "warning")
+}
+
 /// `pedigree tree`.
 pub fn tree(args: &TreeArgs) -> Result<()> {
     let store = store::open_run(&args.run)?;
@@ -517,12 +522,7 @@ pub fn tree(args: &TreeArgs) -> Result<()> {
         TreeFormat::Json => println!("{}", serde_json::to_string_pretty(&report::json(&snap))?),
     }
     if args.report {
-        let text = store
-            .meta("config")?
-            .ok_or_else(|| anyhow!("{}: the store holds no config", args.run.display()))?;
-        let cfg: EvolveConfig = toml::from_str(&text)
-            .map_err(|e| anyhow!("{}: the stored config: {e}", args.run.display()))?;
-        record_missing(&args.run, &store, &cfg.job.env, "warning")?;
+        record_missing_for_stored(&args.run, &store)?;
         let dir = report::write(&args.run, &store)?;
         eprintln!("report written to {}", dir.display());
     }

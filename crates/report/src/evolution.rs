@@ -300,14 +300,7 @@ pub fn heatmap_png(snap: &Snapshot, path: &Path) -> Result<()> {
     let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
     let err = |e: String| anyhow!("{}: {e}", path.display());
     root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-    let (lo, hi) = snap
-        .scores
-        .values()
-        .map(|e| e.score)
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
-            (a.min(x), b.max(x))
-        });
-    let span = if hi > lo { hi - lo } else { 1.0 };
+    let (lo, hi, span) = score_span(snap);
     let title = ("sans-serif", 18).into_font();
     root.draw(&Text::new(
         format!("score matrix of {} (d*, m: fetched with P = ½)", snap.name),
@@ -367,6 +360,19 @@ pub fn heatmap_png(snap: &Snapshot, path: &Path) -> Result<()> {
     .map_err(|e| err(e.to_string()))?;
     root.present().map_err(|e| err(e.to_string()))?;
     Ok(())
+}
+
+/// The lowest and highest score of the matrix and the span between them
+/// (1 when they are equal): what the heatmaps' colour ramp runs over.
+pub(crate) fn score_span(snap: &Snapshot) -> (f64, f64, f64) {
+    let (lo, hi) = snap
+        .scores
+        .values()
+        .map(|e| e.score)
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
+            (a.min(x), b.max(x))
+        });
+    (lo, hi, if hi > lo { hi - lo } else { 1.0 })
 }
 
 /// A dark-purple → teal → yellow ramp (viridis' endpoints).

@@ -14,7 +14,7 @@ use base64::Engine as _;
 use pedigree_evo::records::{Evaluation, JobState, Species, TerrainStatus};
 use pedigree_runtime::snapshot::Snapshot;
 
-use crate::evolution::{colour, episode_dir, ramp, xml};
+use crate::evolution::{colour, episode_dir, ramp, score_span, xml};
 use crate::{evolution, lifelong};
 
 /// What a page holds beside the pedigree and the score matrix.
@@ -162,14 +162,7 @@ fn episode_of(dir: &Path, snap: &Snapshot, s: &Species) -> Option<String> {
 /// The score matrix as a table coloured like `scores.png`.
 fn matrix(snap: &Snapshot) -> String {
     let terrains = snap.matrix_terrains();
-    let (lo, hi) = snap
-        .scores
-        .values()
-        .map(|e| e.score)
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| {
-            (a.min(x), b.max(x))
-        });
-    let span = if hi > lo { hi - lo } else { 1.0 };
+    let (lo, _, span) = score_span(snap);
     let fill = |d: f64| {
         let f = ((d - lo) / span).clamp(0.0, 1.0);
         let c = ramp(f);
