@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{anyhow, bail, Context, Result};
-use pedigree_proto::{BlendSchedule, BudgetConfig, TerrainGenome, TrainConfig};
+use pedigree_proto::{BlendSchedule, BudgetConfig, MutationDirection, TerrainGenome, TrainConfig};
 use serde::{Deserialize, Serialize};
 
 /// The terrain pool and POET-style coevolution.
@@ -24,6 +24,12 @@ pub struct PoolConfig {
     pub candidates: usize,
     /// `TerrainGenome::mutate` step (difficulty moves by at most this).
     pub mutation_step: f32,
+    /// Which way mutants' difficulty moves: `either` (POET's symmetric
+    /// step; the default) or `harder` (only up, and flat becomes another
+    /// kind), so the pool's frontier moves outward. Not written when
+    /// `either`, so a run stored before it existed resumes unchanged.
+    #[serde(skip_serializing_if = "is_either")]
+    pub mutation_direction: MutationDirection,
     /// Minimal criterion: a candidate is admitted only if some current
     /// species scores within [mc_low, mc_high] on it.
     pub mc_low: f64,
@@ -31,6 +37,10 @@ pub struct PoolConfig {
     pub mc_high: f64,
     /// Nearest neighbours (active and archived terrains) averaged for novelty.
     pub novelty_k: usize,
+}
+
+fn is_either(d: &MutationDirection) -> bool {
+    *d == MutationDirection::Either
 }
 
 impl Default for PoolConfig {
@@ -41,6 +51,7 @@ impl Default for PoolConfig {
             master_threshold: 3.0,
             candidates: 4,
             mutation_step: 0.2,
+            mutation_direction: MutationDirection::Either,
             mc_low: 1.0,
             mc_high: 6.0,
             novelty_k: 3,
@@ -676,6 +687,25 @@ mod tests {
             back.experts[1].checkpoint,
             pedigree_proto::CheckpointRef::Blob { blob: "cd".into() }
         );
+    }
+
+    #[test]
+    fn the_shipped_evolutions_parse_and_lifelong_mutates_harder() {
+        let configs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        for name in ["quickstart", "lifelong", "paper"] {
+            let path = configs.join(format!("{name}.toml"));
+            let c = EvolveConfig::from_file(&path).unwrap_or_else(|e| panic!("{name}: {e:#}"));
+            let harder = c.pool.mutation_direction == MutationDirection::Harder;
+            assert_eq!(harder, name == "lifelong", "{name}");
+        }
+    }
+
+    #[test]
+    fn a_stored_config_without_a_mutation_direction_keeps_its_text() {
+        let c = EvolveConfig::from_toml_str(MINIMAL, Path::new("t.toml")).unwrap();
+        assert_eq!(c.pool.mutation_direction, MutationDirection::Either);
+        let text = toml::to_string(&c).unwrap();
+        assert!(!text.contains("mutation_direction"), "{text}");
     }
 
     #[test]

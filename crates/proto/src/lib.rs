@@ -24,7 +24,7 @@ pub use error::ConfigError;
 pub use name::{Name, NameError};
 pub use obs::{ObsField, ObsLayout};
 pub use score::{t_quantile_975, Censoring, ScoreInterval, TerrainEval, Verdict};
-pub use terrain::{TerrainGenome, TerrainKind, TerrainParams};
+pub use terrain::{MutationDirection, TerrainGenome, TerrainKind, TerrainParams};
 pub use train::{
     Activation, BlendSchedule, BudgetConfig, CheckpointRef, ExpertConfig, GraphConfig, LrSchedule,
     PolicyConfig, PpoConfig, SimActorPlan, SimGroupConfig, StdParam, TrainConfig,

@@ -104,6 +104,19 @@ impl Default for TerrainParams {
     }
 }
 
+/// Which way [`TerrainGenome::mutate`] moves a terrain's difficulty.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MutationDirection {
+    /// Up or down (POET's symmetric perturbation): the pool grows, but an
+    /// admitted mutant is as often easier than its parent as harder.
+    #[default]
+    Either,
+    /// Only up, so every admitted mutant is harder than the mastered
+    /// terrain it came from and the pool's frontier moves outward.
+    Harder,
+}
+
 /// A terrain genome: (type, difficulty, seed, parameters). The same genome
 /// always generates the same heightfield.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -157,13 +170,35 @@ impl TerrainGenome {
         )
     }
 
-    /// A nearby genome: same type, difficulty moved by at most ±`step`
-    /// (default use: 0.1), knobs nudged within their bounds, and a fresh seed
-    /// half of the time. Always valid.
-    pub fn mutate<R: Rng + ?Sized>(&self, rng: &mut R, step: f32) -> TerrainGenome {
+    /// A nearby genome. [`MutationDirection::Either`]: same type, difficulty
+    /// moved by at most ±`step`. [`MutationDirection::Harder`]: difficulty
+    /// raised by `step/2..=step` (capped at 1); a flat terrain, whose
+    /// difficulty shapes nothing, becomes another type at that difficulty.
+    /// Either way the knobs are nudged within their bounds and the seed is
+    /// fresh half of the time. Always valid.
+    pub fn mutate<R: Rng + ?Sized>(
+        &self,
+        rng: &mut R,
+        step: f32,
+        direction: MutationDirection,
+    ) -> TerrainGenome {
         let step = step.clamp(0.0, 1.0);
         let mut child = *self;
-        child.difficulty = (self.difficulty + rng.random_range(-step..=step)).clamp(0.0, 1.0);
+        match direction {
+            MutationDirection::Either => {
+                child.difficulty =
+                    (self.difficulty + rng.random_range(-step..=step)).clamp(0.0, 1.0);
+            }
+            MutationDirection::Harder if self.kind == TerrainKind::Flat => {
+                let others = &TerrainKind::ALL[1..];
+                child.kind = others[rng.random_range(0..others.len())];
+                child.difficulty = rng.random_range(0.5 * step..=step);
+            }
+            MutationDirection::Harder => {
+                child.difficulty =
+                    (self.difficulty + rng.random_range(0.5 * step..=step)).clamp(0.0, 1.0);
+            }
+        }
         let (lo, hi) = TerrainParams::NOISE_RANGE;
         child.params.noise = (self.params.noise + rng.random_range(-0.01..=0.01_f32)).clamp(lo, hi);
         let (lo, hi) = TerrainParams::FEATURE_SCALE_RANGE;
@@ -274,7 +309,7 @@ mod tests {
         let mut rng = rand::rngs::StdRng::seed_from_u64(1);
         let mut g = TerrainGenome::new(TerrainKind::Rough, 0.95, 3);
         for _ in 0..1000 {
-            let child = g.mutate(&mut rng, 0.1);
+            let child = g.mutate(&mut rng, 0.1, MutationDirection::Either);
             child.validate("child").unwrap();
             // Every mutant can be written into a job file and read back.
             let text = toml::to_string(&child).unwrap();
@@ -283,6 +318,50 @@ mod tests {
             assert!((child.difficulty - g.difficulty).abs() <= 0.1 + 1e-6);
             g = child;
         }
+    }
+
+    #[test]
+    fn harder_mutants_are_harder_and_flat_becomes_another_kind() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(2);
+        let rough = TerrainGenome::new(TerrainKind::Rough, 0.5, 3);
+        let flat = TerrainGenome::new(TerrainKind::Flat, 0.0, 3);
+        let mut kinds = std::collections::BTreeSet::new();
+        for _ in 0..500 {
+            let child = rough.mutate(&mut rng, 0.2, MutationDirection::Harder);
+            child.validate("child").unwrap();
+            assert_eq!(child.kind, TerrainKind::Rough);
+            assert!(
+                (0.6 - 1e-6..=0.7 + 1e-6).contains(&child.difficulty),
+                "{child}"
+            );
+            let top = TerrainGenome::new(TerrainKind::StairsUp, 0.95, 1).mutate(
+                &mut rng,
+                0.2,
+                MutationDirection::Harder,
+            );
+            assert_eq!(top.difficulty, 1.0, "capped at 1");
+            let from_flat = flat.mutate(&mut rng, 0.2, MutationDirection::Harder);
+            from_flat.validate("from_flat").unwrap();
+            assert_ne!(from_flat.kind, TerrainKind::Flat);
+            assert!((0.1 - 1e-6..=0.2 + 1e-6).contains(&from_flat.difficulty));
+            kinds.insert(from_flat.kind);
+        }
+        assert_eq!(kinds.len(), TerrainKind::ALL.len() - 1, "every other kind");
+    }
+
+    #[test]
+    fn mutation_direction_reads_from_toml() {
+        #[derive(Deserialize)]
+        struct Pool {
+            mutation_direction: MutationDirection,
+        }
+        let p: Pool = toml::from_str("mutation_direction = \"harder\"").unwrap();
+        assert_eq!(p.mutation_direction, MutationDirection::Harder);
+        let e = toml::from_str::<Pool>("mutation_direction = \"up\"")
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("either") && e.contains("harder"), "{e}");
     }
 
     #[test]

@@ -205,9 +205,11 @@ impl Manager {
             if candidates.len() == self.cfg.pool.candidates {
                 break;
             }
-            let g = source
-                .genome
-                .mutate(&mut self.rng, self.cfg.pool.mutation_step);
+            let g = source.genome.mutate(
+                &mut self.rng,
+                self.cfg.pool.mutation_step,
+                self.cfg.pool.mutation_direction,
+            );
             if !existing.contains(&g) && !candidates.contains(&g) {
                 candidates.push(g);
             }
