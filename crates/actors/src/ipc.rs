@@ -130,6 +130,161 @@ pub fn job_services(job: &str) -> Vec<String> {
     out
 }
 
+/// What [`reap_job_services`] found and did.
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct Reaped {
+    /// Dead nodes whose resources were removed.
+    pub dead_nodes: usize,
+    /// Services of the job that no live process used, removed by force
+    /// (`name (pattern)`).
+    pub orphans: Vec<String>,
+    /// Half-made static files of the job's fixed streams (a creator killed
+    /// between creating the file and writing it), removed.
+    pub half_made: Vec<String>,
+    /// Services of the job a live process still uses, left alone.
+    pub in_use: Vec<String>,
+}
+
+impl Reaped {
+    /// Whether anything was removed.
+    pub fn removed_any(&self) -> bool {
+        self.dead_nodes > 0 || !self.orphans.is_empty() || !self.half_made.is_empty()
+    }
+}
+
+/// The streams every job has (the action streams are per actor).
+const FIXED_STREAMS: [&str; 3] = ["obs", "labels", "metrics"];
+
+/// Removes every iceoryx2 service of `job` that no live process uses, for
+/// the supervisor that owns the job (the launcher when it starts and exits,
+/// the worker after an attempt). Dead-node clean-up alone does not do it:
+/// a process killed while it cleaned up another dead node, or inside a
+/// service's removal, leaves a service no dead node owns (or a dead node
+/// no cleaner can take again), and a creator killed between creating a
+/// service's static file and writing it leaves a file `Service::list`
+/// skips but that blocks the name. So: (1) dead nodes are cleaned; (2)
+/// each service of the job whose registered nodes are all dead (or that
+/// has no dynamic part) is removed by force; (3) half-made static files of
+/// the fixed streams at least `half_made_age` old are deleted.
+///
+/// Call it only when none of the job's processes can be starting: a
+/// service between its static and its dynamic part looks orphaned.
+pub fn reap_job_services(job: &str, half_made_age: Duration) -> Result<Reaped> {
+    quiet();
+    let config = Config::global_config();
+    let mut reaped = Reaped {
+        dead_nodes: clean_dead_nodes(),
+        ..Reaped::default()
+    };
+    let prefix = format!("pedigree/{job}/");
+    let mut found = Vec::new();
+    Ipc::list(config, |s| {
+        let name = s.static_details.name();
+        if name.as_str().starts_with(&prefix) {
+            let live = s.dynamic_details.as_ref().is_some_and(|d| {
+                d.nodes
+                    .iter()
+                    .any(|n| matches!(n, NodeState::Alive(_) | NodeState::Inaccessible(_)))
+            });
+            found.push((
+                name.clone(),
+                pattern_of(s.static_details.messaging_pattern()),
+                live,
+            ));
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| anyhow!("listing the iceoryx2 services of job {job}: {e:?}"))?;
+    let reaper = node("pedigree-reaper")?;
+    for (name, pattern, live) in found {
+        let Some(pattern) = pattern else {
+            continue;
+        };
+        let label = format!("{} ({pattern:?})", name.as_str());
+        if live {
+            reaped.in_use.push(label);
+            continue;
+        }
+        // SAFETY: no live process is registered with the service: every
+        // node of its dynamic part is dead, or it has none.
+        match unsafe { reaper.force_remove_service(&name, pattern) } {
+            Ok(true) => reaped.orphans.push(label),
+            Ok(false) => {}
+            Err(e) => bail!("removing the orphaned iceoryx2 service {label}: {e:?}"),
+        }
+    }
+    for stream in FIXED_STREAMS {
+        let name = name_of(job, stream)?;
+        for pattern in [MessagingPattern::PublishSubscribe, MessagingPattern::Event] {
+            let path = static_service_file(config, &name, pattern);
+            if remove_if_half_made(&path, half_made_age)
+                .with_context(|| format!("half-made service file {}", path.display()))?
+            {
+                reaped
+                    .half_made
+                    .push(format!("{} ({pattern:?})", name.as_str()));
+            }
+        }
+    }
+    Ok(reaped)
+}
+
+/// The pattern a service was created with (`None`: one this version of
+/// pedigree never creates).
+fn pattern_of(
+    p: &iceoryx2::service::static_config::messaging_pattern::MessagingPattern,
+) -> Option<MessagingPattern> {
+    use iceoryx2::service::static_config::messaging_pattern::MessagingPattern as Static;
+    match p {
+        Static::PublishSubscribe(_) => Some(MessagingPattern::PublishSubscribe),
+        Static::Event(_) => Some(MessagingPattern::Event),
+        Static::RequestResponse(_) => Some(MessagingPattern::RequestResponse),
+        Static::Blackboard(_) => Some(MessagingPattern::Blackboard),
+        _ => None,
+    }
+}
+
+/// Where iceoryx2 keeps the static description of `name` (its file name is
+/// the service hash, as iceoryx2 computes it).
+pub fn static_service_file(
+    config: &Config,
+    name: &ServiceName,
+    pattern: MessagingPattern,
+) -> std::path::PathBuf {
+    use iceoryx2::service::service_hash::ServiceHash;
+    type Hasher = <Ipc as iceoryx2::service::Service>::ServiceNameHasher;
+    let hash = ServiceHash::new::<Hasher>(name, pattern);
+    let global = &config.global;
+    std::path::PathBuf::from(global.service_dir().to_string()).join(format!(
+        "{}{}{}",
+        global.prefix,
+        hash.as_str(),
+        global.service.static_config_storage_suffix
+    ))
+}
+
+/// Deletes `path` when it is a static service file still writable by its
+/// owner (iceoryx2 makes it read-only once it is written: a writable one
+/// was left by a creator that died) and at least `min_age` old.
+fn remove_if_half_made(path: &std::path::Path, min_age: Duration) -> std::io::Result<bool> {
+    use std::os::unix::fs::PermissionsExt;
+    let meta = match std::fs::metadata(path) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
+        Err(e) => return Err(e),
+    };
+    let writable = meta.permissions().mode() & 0o200 != 0;
+    let age = meta.modified()?.elapsed().unwrap_or(Duration::ZERO);
+    if !writable || age < min_age {
+        return Ok(false);
+    }
+    match std::fs::remove_file(path) {
+        Ok(()) => Ok(true),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
+        Err(e) => Err(e),
+    }
+}
+
 /// What the learner declares on the obs service and every actor checks.
 #[derive(Debug, Clone, PartialEq)]
 pub struct JobAttributes {
@@ -445,3 +600,6 @@ pub fn drain(listener: &Listener<Ipc>) -> Result<()> {
         .context("draining wake-ups")?;
     Ok(())
 }
+
+#[cfg(test)]
+mod reap_tests;

@@ -119,9 +119,14 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
     for d in [&logs, &metrics_dir] {
         std::fs::create_dir_all(d).with_context(|| d.display().to_string())?;
     }
-    let cleaned = ipc::clean_dead_nodes();
-    if cleaned > 0 {
-        eprintln!("launcher: removed the resources of {cleaned} dead iceoryx2 node(s)");
+    // What an earlier graph of this job left (a killed launcher, a process
+    // killed mid-creation) would read as "already running" below.
+    match ipc::reap_job_services(&job, HALF_MADE_AGE) {
+        Ok(reaped) if reaped.removed_any() => {
+            eprintln!("launcher: {}", describe_reaped(&job, &reaped))
+        }
+        Ok(_) => {}
+        Err(e) => eprintln!("launcher: warning: cleaning up job {job}'s iceoryx2 services: {e:#}"),
     }
     let existing = ipc::job_services(&job);
     if existing
@@ -311,13 +316,21 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
     }
     drop(metrics);
     drop(node);
-    ipc::clean_dead_nodes();
-    let left = ipc::job_services(&job);
-    if !left.is_empty() {
-        eprintln!(
-            "launcher: warning: iceoryx2 services of job {job} remain: {}",
-            left.join(", ")
-        );
+    // Every process of the graph has ended: whatever of the job is left
+    // with no live owner is garbage now.
+    match ipc::reap_job_services(&job, Duration::ZERO) {
+        Ok(reaped) => {
+            if reaped.removed_any() {
+                eprintln!("launcher: {}", describe_reaped(&job, &reaped));
+            }
+            if !reaped.in_use.is_empty() {
+                eprintln!(
+                    "launcher: warning: iceoryx2 services of job {job} are still in use by live processes (an attached sim?): {}",
+                    reaped.in_use.join(", ")
+                );
+            }
+        }
+        Err(e) => eprintln!("launcher: warning: cleaning up job {job}'s iceoryx2 services: {e:#}"),
     }
     eprintln!(
         "launcher: job {job}: learner ended with {}",
@@ -326,4 +339,27 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
     Ok(learner_status
         .code()
         .unwrap_or_else(|| 128 + learner_status.signal().unwrap_or(0)))
+}
+
+/// How old a half-made service file must be before a starting launcher
+/// deletes it: well past iceoryx2's creation timeout (1 s), so a creator
+/// still at work is never mistaken for a dead one.
+const HALF_MADE_AGE: Duration = Duration::from_secs(10);
+
+/// One line on what [`ipc::reap_job_services`] removed.
+fn describe_reaped(job: &str, r: &ipc::Reaped) -> String {
+    let mut parts = Vec::new();
+    if r.dead_nodes > 0 {
+        parts.push(format!(
+            "the resources of {} dead iceoryx2 node(s)",
+            r.dead_nodes
+        ));
+    }
+    if !r.orphans.is_empty() {
+        parts.push(format!("orphaned services {}", r.orphans.join(", ")));
+    }
+    if !r.half_made.is_empty() {
+        parts.push(format!("half-made services {}", r.half_made.join(", ")));
+    }
+    format!("job {job}: removed {}", parts.join("; "))
 }

@@ -1,13 +1,13 @@
 //! The process-graph subcommands: `launch`, `learn`, `sim`, `expert`, `top`
 //! and `ipc` (wiring only; the bodies are in `pedigree-actors`).
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Result};
 use pedigree_actors::{expert, ipc, launcher, learner, sim, top};
 use pedigree_learn::session::stop_flag;
 
-use pedigree_proto::commands::{ExpertArgs, LaunchArgs, LearnArgs, SimArgs};
+use pedigree_proto::commands::{ExpertArgs, IpcCleanArgs, LaunchArgs, LearnArgs, SimArgs};
 use pedigree_proto::Name;
 
 fn parse_list(s: &str) -> Result<Vec<usize>, String> {
@@ -52,8 +52,9 @@ pub enum IpcCommand {
         #[arg(long)]
         job: Name,
     },
-    /// Remove the shared memory of dead processes.
-    Clean,
+    /// Remove the shared memory of dead processes; with `--job`, also
+    /// every service of that job no live process uses.
+    Clean(IpcCleanArgs),
 }
 
 /// `pedigree launch`.
@@ -150,7 +151,38 @@ pub fn ipc_cmd(cmd: &IpcCommand) -> Result<()> {
                 println!("{s}");
             }
         }
-        IpcCommand::Clean => println!("cleaned {} dead node(s)", ipc::clean_dead_nodes()),
+        IpcCommand::Clean(IpcCleanArgs { job: None, .. }) => {
+            println!("cleaned {} dead node(s)", ipc::clean_dead_nodes())
+        }
+        IpcCommand::Clean(IpcCleanArgs {
+            job: Some(job),
+            wait_s,
+        }) => {
+            let deadline = Instant::now() + Duration::from_secs_f64(wait_s.max(0.0));
+            let mut r = ipc::reap_job_services(job, Duration::ZERO)?;
+            while !r.in_use.is_empty() && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(200));
+                let again = ipc::reap_job_services(job, Duration::ZERO)?;
+                r.dead_nodes += again.dead_nodes;
+                r.orphans.extend(again.orphans);
+                r.half_made.extend(again.half_made);
+                r.in_use = again.in_use;
+            }
+            println!(
+                "cleaned {} dead node(s); job {job}: removed {} orphaned and {} half-made service(s){}",
+                r.dead_nodes,
+                r.orphans.len(),
+                r.half_made.len(),
+                if r.in_use.is_empty() {
+                    String::new()
+                } else {
+                    format!("; in use by live processes: {}", r.in_use.join(", "))
+                }
+            );
+            for s in r.orphans.iter().chain(&r.half_made) {
+                println!("  removed {s}");
+            }
+        }
     }
     Ok(())
 }

@@ -218,6 +218,31 @@ impl Command for LaunchArgs {
     }
 }
 
+/// Arguments of `pedigree ipc clean` (run by a worker after an attempt
+/// whose launcher did not clean up after itself). The argv starts at
+/// `clean`: the caller puts `ipc` before it.
+#[derive(clap::Args, Debug, Clone, PartialEq)]
+pub struct IpcCleanArgs {
+    /// Also remove every service of this job that no live process uses
+    /// (only when none of the job's processes can be starting).
+    #[arg(long)]
+    pub job: Option<Name>,
+    /// With `--job`: while live processes (still stopping) use some of its
+    /// services, clean again until none does or this many seconds passed.
+    #[arg(long, default_value_t = 0.0)]
+    pub wait_s: f64,
+}
+
+impl Command for IpcCleanArgs {
+    const NAME: &'static str = "clean";
+    fn argv(&self) -> Vec<OsString> {
+        Argv::new(Self::NAME)
+            .opt_some("--job", self.job.as_ref())
+            .opt("--wait-s", text(self.wait_s))
+            .build()
+    }
+}
+
 /// Arguments of `pedigree learn` (spawned by the launcher).
 #[derive(clap::Args, Debug, Clone, PartialEq)]
 pub struct LearnArgs {
@@ -607,6 +632,18 @@ mod tests {
         round_trip(record.clone());
         record.checkpoint = None;
         round_trip(record);
+    }
+
+    #[test]
+    fn ipc_clean_argv_round_trips() {
+        round_trip(IpcCleanArgs {
+            job: Some(name("q-j3a1")),
+            wait_s: 10.0,
+        });
+        round_trip(IpcCleanArgs {
+            job: None,
+            wait_s: 0.0,
+        });
     }
 
     #[test]

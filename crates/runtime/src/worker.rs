@@ -16,7 +16,9 @@ use anyhow::{anyhow, bail, Context, Result};
 use pedigree_learn::checkpoint::sha256_hex;
 use pedigree_learn::log::{column, Metrics};
 use pedigree_learn::RunFolder;
-use pedigree_proto::commands::{Actions, Command as _, EvalArgs, LaunchArgs, RunArgs, WorkerArgs};
+use pedigree_proto::commands::{
+    Actions, Command as _, EvalArgs, IpcCleanArgs, LaunchArgs, RunArgs, WorkerArgs,
+};
 use pedigree_proto::{CheckpointRef, Name, TerrainEval, TrainConfig};
 
 use pedigree_evo::job::{AlongPoint, EvalSpec, JobSpec, Progress, Score, TerrainRef, TrainSpec};
@@ -479,6 +481,13 @@ impl Worker {
         }
     }
 
+    /// `pedigree ipc clean --job NAME` after an attempt whose launcher did
+    /// not end cleanly (see [`clean_job_services`]).
+    async fn clean_job_services(&self, job: &Name, log: &Path) {
+        let (binary, job, log) = (self.opts.binary.clone(), job.clone(), log.to_path_buf());
+        let _ = tokio::task::spawn_blocking(move || clean_job_services(&binary, &job, &log)).await;
+    }
+
     fn job_dir(&self, lease: &Lease) -> PathBuf {
         self.opts
             .dir
@@ -566,6 +575,7 @@ impl Worker {
             if self.stop.load(Ordering::Relaxed) {
                 terminate(&child);
                 let _ = child.wait();
+                self.clean_job_services(&job_name, &log_path).await;
                 bail!("the worker was stopped");
             }
             let (it, sps) = last_iteration(&metrics).unwrap_or((0, 0.0));
@@ -574,6 +584,9 @@ impl Worker {
         };
         let train_s = started.elapsed().as_secs_f64();
         if !status.success() {
+            // A launcher that crashed or was killed left its graph's
+            // services behind; a launcher that exited cleaned them itself.
+            self.clean_job_services(&job_name, &log_path).await;
             bail!(
                 "pedigree launch exited with {status}; the end of {}:\n{}",
                 log_path.display(),
@@ -908,6 +921,34 @@ fn tail(path: &Path, n: usize) -> String {
     let text = tail_text(path, 16 * 1024).unwrap_or_default();
     let lines: Vec<&str> = text.lines().collect();
     lines[lines.len().saturating_sub(n)..].join("\n")
+}
+
+/// How long a worker waits for a dead launcher's children to stop before
+/// it gives up cleaning their services (they clean their own on a normal
+/// exit; what a kill leaves, the next clean of the same host removes).
+const CLEAN_WAIT_S: f64 = 10.0;
+
+/// Runs `pedigree ipc clean --job JOB` and appends what it said to `log`:
+/// removes the job's iceoryx2 services that no live process uses, waiting
+/// for processes still stopping. A failure is only reported there.
+fn clean_job_services(binary: &Path, job: &Name, log: &Path) {
+    let clean = IpcCleanArgs {
+        job: Some(job.clone()),
+        wait_s: CLEAN_WAIT_S,
+    };
+    let said = match Command::new(binary).arg("ipc").args(clean.argv()).output() {
+        Ok(out) => format!(
+            "worker: `pedigree ipc clean --job {job}`{}: {} {}",
+            if out.status.success() { "" } else { " failed" },
+            String::from_utf8_lossy(&out.stdout).trim(),
+            String::from_utf8_lossy(&out.stderr).trim()
+        ),
+        Err(e) => format!("worker: could not run `pedigree ipc clean --job {job}`: {e}"),
+    };
+    if let Ok(mut f) = std::fs::File::options().append(true).open(log) {
+        use std::io::Write as _;
+        let _ = writeln!(f, "{said}");
+    }
 }
 
 #[cfg(test)]
