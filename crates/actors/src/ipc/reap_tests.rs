@@ -67,6 +67,12 @@ fn reap_and_reuse(job: &str) -> Result<()> {
     clean_dead_nodes();
     let left = job_services(job);
     println!("left-by-cleanup: {}", left.join(", "));
+    let mut dead = 0;
+    let _ = Node::<Ipc>::list(Config::global_config(), |state| {
+        dead += matches!(state, NodeState::Dead(_)) as usize;
+        CallbackProgression::Continue
+    });
+    println!("dead-nodes-left: {dead}");
     let reaped = reap_job_services(job, Duration::ZERO)?;
     println!(
         "reaped: {}",
@@ -209,6 +215,8 @@ fn a_process_killed_at_any_iceoryx2_step_leaves_nothing_the_reaper_misses() {
     let (status, out) = child(dir, "victim", job, &[]);
     assert_eq!(status.signal(), Some(libc::SIGKILL), "victim: {out}");
     let (mut left_by_cleanup, mut reaped) = (Vec::new(), Vec::new());
+    let mut dead_nodes_left = 0;
+    // `PEDIGREE_KILL_FROM=N` starts at step N (to look at one step).
     let first = std::env::var("PEDIGREE_KILL_FROM")
         .ok()
         .and_then(|s| s.parse().ok())
@@ -240,6 +248,7 @@ fn a_process_killed_at_any_iceoryx2_step_leaves_nothing_the_reaper_misses() {
                 .unwrap_or_default()
                 .to_string()
         };
+        dead_nodes_left = said("dead-nodes-left: ").parse().unwrap_or(0);
         for (prefix, list) in [
             ("left-by-cleanup: ", &mut left_by_cleanup),
             ("reaped: ", &mut reaped),
@@ -253,7 +262,7 @@ fn a_process_killed_at_any_iceoryx2_step_leaves_nothing_the_reaper_misses() {
     // For the record (docs/process-graph.md): what dead-node clean-up
     // alone left, and what only the reaper removed.
     println!(
-        "killed at {} of {steps} steps; dead-node clean-up alone left listed services after {} of them, the reaper removed services after {}:\n{}\n{}",
+        "killed at {} of {steps} steps; dead-node clean-up alone left listed services after {} of them, the reaper removed services after {}; {dead_nodes_left} dead node(s) no clean-up could take at the end:\n{}\n{}",
         tried.len(),
         left_by_cleanup.len(),
         reaped.len(),
