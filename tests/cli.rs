@@ -375,7 +375,7 @@ fn a_name_that_cannot_be_a_path_is_refused_by_every_command_with_one_rule() {
     let good = tiny_job(dir.path(), "good", "");
     for (bad, why) in &refusals {
         let value = |flag: &str| format!("{flag}={bad}");
-        let commands: [Vec<std::ffi::OsString>; 6] = [
+        let commands: [Vec<std::ffi::OsString>; 7] = [
             vec!["launch".into(), good.clone().into(), value("--job").into()],
             vec!["worker".into(), value("--run").into()],
             vec![
@@ -387,6 +387,7 @@ fn a_name_that_cannot_be_a_path_is_refused_by_every_command_with_one_rule() {
             vec!["sim".into(), value("--job").into()],
             vec!["top".into(), value("--job").into(), "--once".into()],
             vec!["ipc".into(), "ls".into(), value("--job").into()],
+            vec!["ipc".into(), "clean".into(), value("--job").into()],
         ];
         for argv in commands {
             let err = fail(pedigree().args(&argv));
@@ -591,4 +592,14 @@ fn completions_man_pages_and_version_come_from_the_clap_structs() {
     // The page of a command documents its flags.
     let evolve = std::fs::read_to_string(man.join("pedigree-evolve.1")).unwrap();
     assert!(evolve.contains("dry\\-run"), "{evolve}");
+}
+
+#[test]
+fn ipc_clean_of_a_job_says_what_it_removed() {
+    let out = succeed(pedigree().args(["ipc", "clean", "--job", "cli-clean-none"]));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("job cli-clean-none: removed 0 orphaned and 0 half-made service(s)"),
+        "{text}"
+    );
 }

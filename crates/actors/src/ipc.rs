@@ -157,12 +157,13 @@ const FIXED_STREAMS: [&str; 3] = ["obs", "labels", "metrics"];
 
 /// Removes every iceoryx2 service of `job` that no live process uses, for
 /// the supervisor that owns the job (the launcher when it starts and exits,
-/// the worker after an attempt). Dead-node clean-up alone does not do it:
-/// a process killed while it cleaned up another dead node, or inside a
-/// service's removal, leaves a service no dead node owns (or a dead node
-/// no cleaner can take again), and a creator killed between creating a
-/// service's static file and writing it leaves a file `Service::list`
-/// skips but that blocks the name. So: (1) dead nodes are cleaned; (2)
+/// the worker after an attempt). Dead-node clean-up alone does not do it
+/// (the kill test in `ipc/reap_tests.rs` shows both): a creator killed
+/// between creating a service's static file and writing it leaves a file
+/// `Service::list` skips but that blocks the name, and a cleaner killed
+/// while it cleaned up a dead node leaves a dead node that iceoryx2 lets no
+/// later cleaner take, with whatever it was still registered in. So: (1)
+/// dead nodes are cleaned; (2)
 /// each service of the job whose registered nodes are all dead (or that
 /// has no dynamic part) is removed by force; (3) half-made static files of
 /// the fixed streams at least `half_made_age` old are deleted.
@@ -187,7 +188,7 @@ pub fn reap_job_services(job: &str, half_made_age: Duration) -> Result<Reaped> {
                     .any(|n| matches!(n, NodeState::Alive(_) | NodeState::Inaccessible(_)))
             });
             found.push((
-                name.clone(),
+                *name,
                 pattern_of(s.static_details.messaging_pattern()),
                 live,
             ));
@@ -246,7 +247,7 @@ fn pattern_of(
 
 /// Where iceoryx2 keeps the static description of `name` (its file name is
 /// the service hash, as iceoryx2 computes it).
-pub fn static_service_file(
+fn static_service_file(
     config: &Config,
     name: &ServiceName,
     pattern: MessagingPattern,

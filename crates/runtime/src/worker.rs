@@ -925,7 +925,8 @@ fn tail(path: &Path, n: usize) -> String {
 
 /// How long a worker waits for a dead launcher's children to stop before
 /// it gives up cleaning their services (they clean their own on a normal
-/// exit; what a kill leaves, the next clean of the same host removes).
+/// exit; what one killed after that leaves stays until `pedigree ipc
+/// clean --job` runs again).
 const CLEAN_WAIT_S: f64 = 10.0;
 
 /// Runs `pedigree ipc clean --job JOB` and appends what it said to `log`:
