@@ -11,7 +11,9 @@ root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$root"
 source launch/env
 export PEDIGREE_CHAOS_MINUTES="${1:-10}" PEDIGREE_CHAOS_SEED="${2:-7}"
+# --workspace, as ./launch/test builds: `-p pedigree` would build the
+# dependencies again with other features.
 status=0
-cargo test --release -p pedigree --test chaos long -- --ignored --nocapture 2>&1 |
+cargo test --release --workspace --test chaos long -- --ignored --nocapture 2>&1 |
     grep -v -E '^(it |evolve: |  ?[0-9]+/)' || status=${PIPESTATUS[0]}
 exit "$status"
