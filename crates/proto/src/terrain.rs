@@ -190,6 +190,7 @@ impl TerrainGenome {
                     (self.difficulty + rng.random_range(-step..=step)).clamp(0.0, 1.0);
             }
             MutationDirection::Harder if self.kind == TerrainKind::Flat => {
+                // ALL starts with Flat: the others are the rest.
                 let others = &TerrainKind::ALL[1..];
                 child.kind = others[rng.random_range(0..others.len())];
                 child.difficulty = rng.random_range(0.5 * step..=step);
