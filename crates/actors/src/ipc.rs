@@ -196,7 +196,9 @@ pub fn reap_job_services(job: &str, half_made_age: Duration) -> Result<Reaped> {
         CallbackProgression::Continue
     })
     .map_err(|e| anyhow!("listing the iceoryx2 services of job {job}: {e:?}"))?;
-    let reaper = node("pedigree-reaper")?;
+    // A node only when something is to be removed: the launcher reaps at
+    // every start and exit, and usually finds nothing.
+    let mut reaper = None;
     for (name, pattern, live) in found {
         let Some(pattern) = pattern else {
             continue;
@@ -208,6 +210,10 @@ pub fn reap_job_services(job: &str, half_made_age: Duration) -> Result<Reaped> {
         }
         // SAFETY: no live process is registered with the service: every
         // node of its dynamic part is dead, or it has none.
+        let reaper = match &mut reaper {
+            Some(n) => n,
+            None => reaper.insert(node("pedigree-reaper")?),
+        };
         match unsafe { reaper.force_remove_service(&name, pattern) } {
             Ok(true) => reaped.orphans.push(label),
             Ok(false) => {}
