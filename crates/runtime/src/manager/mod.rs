@@ -76,6 +76,9 @@ pub struct Manager {
     alive: HashSet<(String, String)>,
     /// Until then, leases of workers not (yet) seen are not released.
     grace_until: f64,
+    /// When [`Manager::tick`] last ran (by the monotonic clock, which goes
+    /// on while the process is stopped).
+    last_tick: Option<Instant>,
     /// Messages dropped as malformed or oversized.
     pub malformed: u64,
     complete: bool,
@@ -171,6 +174,7 @@ impl Manager {
             rng: ChaCha8Rng::seed_from_u64(seed),
             alive: HashSet::new(),
             grace_until,
+            last_tick: None,
             malformed,
             complete: false,
             view: View::default(),

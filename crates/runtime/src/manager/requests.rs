@@ -3,6 +3,13 @@
 
 use super::*;
 
+/// How often [`Manager::tick`] is called, s.
+pub const TICK_S: f64 = 1.0;
+
+/// A tick this much later than due (or half a lease, if less) means the
+/// manager itself did not run, s.
+const STALL_S: f64 = 2.0;
+
 /// How [`Manager::release_where`] ends a lease.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Release {
@@ -369,10 +376,38 @@ impl Manager {
     /// Once a second: expire leases without progress, and (after the
     /// start-up grace) release leases of workers not seen alive.
     pub fn tick(&mut self) -> Result<()> {
-        let now = self.store.now();
+        let now = Instant::now();
+        let not_run_s = self
+            .last_tick
+            .replace(now)
+            .map_or(0.0, |t| now.duration_since(t).as_secs_f64() - TICK_S);
+        self.tick_after(not_run_s)
+    }
+
+    /// [`Manager::tick`], `not_run_s` seconds later than the tick before
+    /// was due to follow it. A manager that did not run (frozen, starved
+    /// of CPU, its host suspended) saw no progress for that long because
+    /// it looked at none: the leases' clocks move on by as much first, so
+    /// the jobs are not failed for the manager's own stall.
+    pub(super) fn tick_after(&mut self, not_run_s: f64) -> Result<()> {
         let lease_s = self.cfg.jobs.lease_s;
+        if not_run_s > STALL_S.min(0.5 * lease_s) {
+            self.store.shift_leases(not_run_s)?;
+            self.store.event(&format!(
+                "the manager did not run for {not_run_s:.1} s; the leases' clocks moved on by as much"
+            ))?;
+            self.reload()?;
+        }
+        let now = self.store.now();
+        // Only a session this manager has seen alive is failed for no
+        // progress: one not seen since a restart may still be reconnecting,
+        // and the grace rule below gives it back uncounted if it never does.
+        let alive = self.alive.clone();
         self.release_where(
-            |l| now - l.last_seen > lease_s,
+            |l| {
+                now - l.last_seen > lease_s
+                    && alive.contains(&(l.worker.clone(), l.session.clone()))
+            },
             &format!("no progress for {lease_s} s"),
             Release::Failed,
         )?;
@@ -381,7 +416,6 @@ impl Manager {
             // came back: what became of them while no manager was up is
             // unknown (a killed host, a full disk that stopped both), so
             // they are not held against the job.
-            let alive = self.alive.clone();
             self.release_where(
                 |l| !alive.contains(&(l.worker.clone(), l.session.clone())),
                 "its worker is not alive (not seen since the manager started)",

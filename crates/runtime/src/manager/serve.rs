@@ -96,7 +96,7 @@ async fn serve(
         .declare_token(keys.manager())
         .await
         .map_err(z)?;
-    let mut tick = tokio::time::interval(Duration::from_secs(1));
+    let mut tick = tokio::time::interval(Duration::from_secs_f64(requests::TICK_S));
     let mut complete_since: Option<Instant> = None;
     let worker_prefix = format!("{}/", keys.workers().trim_end_matches("/*/*"));
     loop {

@@ -101,6 +101,30 @@ fn a_lease_without_progress_expires_and_the_job_goes_to_the_next_worker() {
 }
 
 #[test]
+fn a_manager_that_did_not_run_does_not_fail_the_leases_it_did_not_watch() {
+    let Fixture { clock, mut m, .. } = fixture();
+    let lease = claim(&mut m, "w1");
+    // Frozen for 61 s (SIGSTOP, a suspended host): no progress was looked
+    // at, so none is missed.
+    clock.advance(61.0);
+    m.tick_after(61.0).unwrap();
+    assert_eq!(job(&m, lease.job).state, JobState::Leased);
+    let events = m.store.events().unwrap();
+    assert!(
+        events
+            .iter()
+            .any(|(_, e)| e.contains("did not run for 61.0 s")),
+        "{events:#?}"
+    );
+    // Running again and still no progress: the lease expires as ever.
+    clock.advance(61.0);
+    m.tick_after(0.0).unwrap();
+    let j = job(&m, lease.job);
+    assert_eq!(j.state, JobState::Queued);
+    assert_eq!(j.failures, ["attempt 1: no progress for 60 s"]);
+}
+
+#[test]
 fn progress_keeps_a_lease_alive() {
     let Fixture { clock, mut m, .. } = fixture();
     let lease = claim(&mut m, "w1");

@@ -223,6 +223,16 @@ impl Store {
         Ok(())
     }
 
+    /// Moves every live lease's last sign of life `seconds` later: the
+    /// time its manager did not run, when nobody watched.
+    pub fn shift_leases(&mut self, seconds: f64) -> Result<()> {
+        self.conn.execute(
+            "UPDATE leases SET last_seen = last_seen + ?1 WHERE job IN (SELECT id FROM jobs WHERE state = 'leased')",
+            [seconds],
+        )?;
+        Ok(())
+    }
+
     /// Ends the lease of `(job, attempt)` with a failure: the job is queued
     /// again, or failed once it has failed `max_attempts` times. Returns the
     /// new state, or `None` when that lease was not live.
