@@ -4,16 +4,26 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Result;
-use pedigree_proto::{JointModel, TerrainGenome, TerrainKind};
+use pedigree_proto::{JointModel, PdLaw, TerrainGenome, TerrainKind};
 use pedigree_sim::{StepOutputs, VecEnv};
 use rand::{Rng, SeedableRng};
 
 /// Arguments of `pedigree bench sim`.
 #[derive(clap::Args)]
 pub struct SimArgs {
-    /// Number of envs in the (single-threaded) VecEnv.
+    /// Number of envs in the VecEnv.
     #[arg(long, default_value_t = 16)]
     envs: usize,
+    /// Threads the VecEnv steps its worlds on.
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    /// Pups per rapier world (default: the config's
+    /// `physics.pups_per_world`); must divide `--envs`.
+    #[arg(long)]
+    pups_per_world: Option<u32>,
+    /// Where the PD law runs (default: the config's `robot.pd_law`).
+    #[arg(long, value_parser = parse_pd_law)]
+    pd_law: Option<PdLaw>,
     /// Terrain, as kind[:difficulty[:seed]].
     #[arg(long, default_value = "rough")]
     terrain: TerrainGenome,
@@ -66,7 +76,14 @@ pub fn sim(args: &SimArgs) -> Result<()> {
     if let Some(m) = args.joint_model {
         cfg.physics.joint_model = m;
     }
+    if let Some(n) = args.pups_per_world {
+        cfg.physics.pups_per_world = n;
+    }
+    if let Some(law) = args.pd_law {
+        cfg.robot.pd_law = law;
+    }
     let mut env = VecEnv::new(cfg.clone())?;
+    env.set_threads(args.threads);
     let mut buf = Buffers::new(&env);
     let mut rng = rand::rngs::StdRng::seed_from_u64(1);
     for _ in 0..25 {
@@ -83,6 +100,8 @@ pub fn sim(args: &SimArgs) -> Result<()> {
     let env_steps = steps * args.envs as u64;
     let env_steps_per_s = env_steps as f64 / elapsed;
     let physics_steps_per_s = env_steps_per_s * cfg.physics.decimation as f64;
+    let threads = args.threads.max(1);
+    let pd_law = format!("{:?}", cfg.robot.pd_law).to_lowercase();
     let us_per_env_step = 1e6 / env_steps_per_s;
     if args.json {
         let out = serde_json::json!({
@@ -91,10 +110,13 @@ pub fn sim(args: &SimArgs) -> Result<()> {
             "joint_model": format!("{:?}", cfg.physics.joint_model).to_lowercase(),
             "solver_iterations": cfg.physics.solver_iterations,
             "decimation": cfg.physics.decimation,
-            "threads": 1,
+            "threads": threads,
+            "pups_per_world": env.pups_per_world(),
+            "pd_law": pd_law,
             "seconds": elapsed,
             "env_steps": env_steps,
-            "env_steps_per_s_per_core": env_steps_per_s,
+            "env_steps_per_s": env_steps_per_s,
+            "env_steps_per_s_per_core": env_steps_per_s / threads as f64,
             "physics_steps_per_s": physics_steps_per_s,
             "us_per_env_step": us_per_env_step,
             "nan_resets": nan,
@@ -102,8 +124,11 @@ pub fn sim(args: &SimArgs) -> Result<()> {
         println!("{out}");
     } else {
         println!(
-            "{} envs on {} ({:?} joints, 1 core): {env_steps_per_s:.0} env steps/s, {physics_steps_per_s:.0} physics steps/s, {us_per_env_step:.1} µs per env step, {nan} non-finite resets",
-            args.envs, args.terrain, cfg.physics.joint_model
+            "{} envs on {} ({:?} joints, {pd_law} PD, {} per world, {threads} thread(s)): {env_steps_per_s:.0} env steps/s, {physics_steps_per_s:.0} physics steps/s, {us_per_env_step:.1} µs per env step, {nan} non-finite resets",
+            args.envs,
+            args.terrain,
+            cfg.physics.joint_model,
+            env.pups_per_world()
         );
     }
     Ok(())
@@ -138,8 +163,13 @@ pub fn joints(args: &JointsArgs) -> Result<()> {
     }
     for kind in TerrainKind::ALL {
         for model in [JointModel::Impulse, JointModel::Multibody] {
+            if model == JointModel::Multibody && base.robot.pd_law == PdLaw::Explicit {
+                // The explicit law drives impulse joints only.
+                continue;
+            }
             let mut cfg = base.clone();
             cfg.num_envs = 1;
+            cfg.physics.pups_per_world = 1;
             cfg.terrains = vec![TerrainGenome::new(kind, args.difficulty, 1)];
             cfg.physics.joint_model = model;
             let mut env = VecEnv::new(cfg.clone())?;
@@ -156,7 +186,7 @@ pub fn joints(args: &JointsArgs) -> Result<()> {
                 nan += s.nan_resets as u64;
                 falls += buf.out.done[0] as u64;
                 let e = &env.envs()[0];
-                drift = drift.max(e.robot().max_anchor_drift(e.world()));
+                drift = drift.max(e.robot().max_anchor_drift(env.world_of(0)));
                 for (q, j) in e.joint_positions().iter().zip(&env.robot().joints) {
                     overshoot = overshoot.max(q - j.upper).max(j.lower - q);
                 }
@@ -188,4 +218,12 @@ pub fn joints(args: &JointsArgs) -> Result<()> {
         }
     }
     Ok(())
+}
+
+fn parse_pd_law(s: &str) -> Result<PdLaw, String> {
+    match s {
+        "implicit" => Ok(PdLaw::Implicit),
+        "explicit" => Ok(PdLaw::Explicit),
+        other => Err(format!("{other:?}: expected implicit or explicit")),
+    }
 }

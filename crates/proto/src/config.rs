@@ -27,6 +27,27 @@ pub enum JointModel {
     Multibody,
 }
 
+/// Where the PD law `τ = clip(Kp·(q* − q) − Kd·q̇, ±effort)` is applied.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum PdLaw {
+    /// Inside rapier's joint motors (force-based): implicit in the solver,
+    /// but rapier solves a joint with a motor only in scalar form.
+    #[default]
+    Implicit,
+    /// By pedigree before every physics step, as equal and opposite
+    /// torques on each joint's two bodies (legged_gym's way): no motor
+    /// rows, so the joints can share the solver's SIMD lanes. Impulse
+    /// joints only.
+    Explicit,
+}
+
+impl PdLaw {
+    fn is_implicit(&self) -> bool {
+        *self == PdLaw::Implicit
+    }
+}
+
 /// How a mesh in a URDF `<collision>` becomes a collision shape.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -137,6 +158,23 @@ pub struct PhysicsConfig {
     pub joint_model: JointModel,
     /// Friction coefficient of feet and ground.
     pub friction: f32,
+    /// Pups that share one rapier world (1 to [`MAX_PUPS_PER_WORLD`]),
+    /// each on its own terrain collider, kept apart by collision groups.
+    /// Packed, their joints fill the solver's SIMD lanes (rapier batches a
+    /// colour of joints only from 64 up, and never a joint with a motor, so
+    /// packing pays with `robot.pd_law = "explicit"`). `num_envs` must be a
+    /// multiple of it. Not written when 1, so stored configs read back as
+    /// they were.
+    #[serde(skip_serializing_if = "is_one")]
+    pub pups_per_world: u32,
+}
+
+/// The most pups one world holds: each needs two of rapier's 32 collision
+/// group bits (its robot's and its terrain's).
+pub const MAX_PUPS_PER_WORLD: u32 = 16;
+
+fn is_one(n: &u32) -> bool {
+    *n == 1
 }
 
 impl Default for PhysicsConfig {
@@ -150,6 +188,7 @@ impl Default for PhysicsConfig {
             pgs_iterations: PgsIterations::Auto,
             joint_model: JointModel::Impulse,
             friction: 1.0,
+            pups_per_world: 1,
         }
     }
 }
@@ -166,6 +205,10 @@ pub struct RobotConfig {
     pub kp: f32,
     /// Derivative gain, N·m·s/rad.
     pub kd: f32,
+    /// Where the PD law is applied. Not written when implicit, so configs
+    /// stored before it existed read back as they were.
+    #[serde(skip_serializing_if = "PdLaw::is_implicit")]
+    pub pd_law: PdLaw,
     /// Action → joint-target scale, rad.
     pub action_scale: f32,
     /// Actions are clipped to ±this before use.
@@ -241,6 +284,7 @@ impl Default for RobotConfig {
             urdf: None,
             kp: 40.0,
             kd: 1.0,
+            pd_law: PdLaw::Implicit,
             action_scale: 0.25,
             action_clip: 10.0,
             default_joint_pos: BTreeMap::new(),
@@ -582,9 +626,32 @@ impl EnvConfig {
             check_range("physics.pgs_iterations", n, 1, 50)?;
         }
         check_range("physics.friction", p.friction, 0.0, 5.0)?;
+        check_range(
+            "physics.pups_per_world",
+            p.pups_per_world,
+            1,
+            MAX_PUPS_PER_WORLD,
+        )?;
+        if self.num_envs % p.pups_per_world as usize != 0 {
+            return Err(FieldError {
+                field: "physics.pups_per_world".into(),
+                message: format!(
+                    "{} does not divide num_envs = {}: every world holds the same number of pups",
+                    p.pups_per_world, self.num_envs
+                ),
+            });
+        }
         let r = &self.robot;
         check_range("robot.kp", r.kp, 0.0, 1e4)?;
         check_range("robot.kd", r.kd, 0.0, 1e3)?;
+        if r.pd_law == PdLaw::Explicit && p.joint_model != JointModel::Impulse {
+            return Err(FieldError {
+                field: "robot.pd_law".into(),
+                message: "\"explicit\" needs physics.joint_model = \"impulse\" \
+                          (a multibody joint is driven through its motor)"
+                    .into(),
+            });
+        }
         check_range("robot.action_scale", r.action_scale, 0.0, 10.0)?;
         check_range("robot.action_clip", r.action_clip, 0.0, 1e3)?;
         check_range("robot.spawn_height", r.spawn_height, 0.01, 5.0)?;

@@ -16,7 +16,7 @@ pub mod terrain;
 pub mod train;
 
 pub use config::{
-    CurriculumConfig, EnvConfig, JointModel, MeshCollision, ObsConfig, PgsIterations,
+    CurriculumConfig, EnvConfig, JointModel, MeshCollision, ObsConfig, PdLaw, PgsIterations,
     PhysicsConfig, RewardWeights, RobotConfig, TaskConfig, TerrainLevelsConfig,
 };
 pub use episode::{EpisodeEnd, EpisodeEnds, RecentEnds};

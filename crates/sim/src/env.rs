@@ -1,17 +1,21 @@
-//! One pup in one world: PD control, observation, reward, termination and
-//! the treat curriculum.
+//! One pup: PD control, observation, reward, termination and the treat
+//! curriculum. A pup lives in a rapier world that it may share with other
+//! pups (`physics.pups_per_world`): the world is not its own, so every
+//! method that touches physics takes it, and stepping is split into the
+//! phases a shared world needs (before physics, around each physics step,
+//! after physics; see `VecEnv`'s stepping of one world).
 
 use std::sync::Arc;
 
 pub use pedigree_proto::episode::{EpisodeEnd, EpisodeEnds};
 use pedigree_proto::obs::scales;
-use pedigree_proto::{EnvConfig, ObsLayout, TerrainGenome};
+use pedigree_proto::{EnvConfig, ObsLayout, PdLaw, TerrainGenome};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::*;
 
 use crate::curriculum::Curriculum;
-use crate::robot::{RobotHandles, RobotModel, ROBOT_GROUP, TERRAIN_GROUP};
+use crate::robot::{slot_groups, RobotHandles, RobotModel};
 use crate::terrain::HeightMap;
 
 /// Reward terms of the last step, each already weighted (their sum is the
@@ -147,9 +151,27 @@ impl State {
     }
 }
 
-/// One env: its own world, terrain, robot and curriculum.
+/// A rapier world set up for `cfg`'s physics, empty.
+pub fn new_world(cfg: &EnvConfig) -> PhysicsWorld {
+    let mut world = PhysicsWorld::new();
+    world.gravity = Vector::new(0.0, 0.0, -9.81);
+    world.integration_parameters.dt = cfg.physics.dt;
+    world.integration_parameters.num_solver_iterations = cfg.physics.solver_iterations as usize;
+    world.integration_parameters.num_internal_pgs_iterations =
+        cfg.physics.pgs_iterations.count() as usize;
+    world
+}
+
+/// One env: its terrain, robot and curriculum, in a world it may share
+/// with other pups (in `slot` of it).
 pub struct PupEnv {
-    world: PhysicsWorld,
+    /// Its place among the pups of its world (which collision groups it
+    /// has).
+    slot: usize,
+    /// Whether it is alone in its world (then a new level gets it a fresh
+    /// world, as before worlds were shared).
+    alone: bool,
+    ground: RigidBodyHandle,
     robot: RobotHandles,
     terrain_collider: ColliderHandle,
     terrain: EnvTerrain,
@@ -170,6 +192,9 @@ pub struct PupEnv {
     /// Each motor's torque bound this step (its effort, or 0 past its
     /// velocity limit when the PD torque would speed it up).
     max_torques: Vec<f32>,
+    /// The torques the explicit PD law applied at the last physics step
+    /// (N·m; zeros under the implicit law, whose torques rapier keeps).
+    torques: Vec<f32>,
     /// `robot.enforce_velocity_limits`, and some joint has a limit.
     velocity_limited: bool,
     state: State,
@@ -190,8 +215,14 @@ pub struct PupEnv {
 
 impl PupEnv {
     /// Builds an env on `terrain` at `level` (clamped to its levels),
-    /// seeded with `seed`.
-    pub fn new(
+    /// seeded with `seed`, in `slot` of `world` (a world of
+    /// [`new_world`]; slots below [`pedigree_proto::config::MAX_PUPS_PER_WORLD`],
+    /// each used once); `alone` when it is the world's only pup.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new_in(
+        world: &mut PhysicsWorld,
+        slot: usize,
+        alone: bool,
         cfg: Arc<EnvConfig>,
         model: Arc<RobotModel>,
         terrain: EnvTerrain,
@@ -200,24 +231,19 @@ impl PupEnv {
     ) -> PupEnv {
         let level = level.min(terrain.levels.len().saturating_sub(1));
         let map = terrain.levels[level].clone();
-        let mut world = PhysicsWorld::new();
-        world.gravity = Vector::new(0.0, 0.0, -9.81);
-        world.integration_parameters.dt = cfg.physics.dt;
-        world.integration_parameters.num_solver_iterations = cfg.physics.solver_iterations as usize;
-        world.integration_parameters.num_internal_pgs_iterations =
-            cfg.physics.pgs_iterations.count() as usize;
+        let (robot_group, terrain_group) = slot_groups(slot);
         let ground = world.insert_body(RigidBodyBuilder::fixed());
         let terrain_collider = world.insert_collider(
             map.collider()
                 .friction(cfg.physics.friction)
                 .collision_groups(InteractionGroups::new(
-                    TERRAIN_GROUP,
-                    ROBOT_GROUP,
+                    terrain_group,
+                    robot_group,
                     InteractionTestMode::And,
                 )),
             Some(ground),
         );
-        let robot = model.spawn(&mut world, cfg.physics.joint_model, Pose::IDENTITY);
+        let robot = model.spawn(world, cfg.physics.joint_model, Pose::IDENTITY, slot);
         let n = model.num_joints();
         let layout = cfg.obs_layout(&model.joint_names());
         // The feet are looked up only when their air time is rewarded.
@@ -228,7 +254,9 @@ impl PupEnv {
         };
         let air_timed = air_timed_feet.len();
         let mut env = PupEnv {
-            world,
+            slot,
+            alone,
+            ground,
             robot,
             terrain_collider,
             terrain,
@@ -244,6 +272,7 @@ impl PupEnv {
             last_action: vec![0.0; n],
             targets: vec![0.0; n],
             max_torques: model.joints.iter().map(|j| j.effort).collect(),
+            torques: vec![0.0; n],
             velocity_limited: model.config.enforce_velocity_limits
                 && model.joints.iter().any(|j| j.velocity.is_some()),
             state: State {
@@ -269,8 +298,19 @@ impl PupEnv {
             model,
             cfg,
         };
-        env.reset();
+        env.reset(world);
         env
+    }
+
+    /// Takes this pup out of `world`: its robot, terrain and ground, last
+    /// made first, so that the arena slots they free are the ones a new
+    /// pup made next takes, in the same order.
+    fn remove_from(&self, world: &mut PhysicsWorld) {
+        for &b in self.robot.bodies.iter().rev() {
+            world.remove_body(b);
+        }
+        world.remove_collider(self.terrain_collider);
+        world.remove_body(self.ground);
     }
 
     /// The observation layout.
@@ -328,9 +368,9 @@ impl PupEnv {
         self.state.pos.into()
     }
 
-    /// The world (for viewers and tests).
-    pub fn world(&self) -> &PhysicsWorld {
-        &self.world
+    /// Its terrain's collider.
+    pub fn terrain_collider(&self) -> ColliderHandle {
+        self.terrain_collider
     }
 
     /// The robot's handles in this world.
@@ -340,12 +380,12 @@ impl PupEnv {
 
     /// Every link's world pose (position x, y, z and quaternion x, y, z,
     /// w), in the robot model's link order.
-    pub fn link_poses(&self) -> Vec<[f32; 7]> {
+    pub fn link_poses(&self, world: &PhysicsWorld) -> Vec<[f32; 7]> {
         self.robot
             .bodies
             .iter()
             .map(|&b| {
-                let rb = &self.world.bodies[b];
+                let rb = &world.bodies[b];
                 let t = rb.translation();
                 let r = rb.rotation();
                 [t.x, t.y, t.z, r.x, r.y, r.z, r.w]
@@ -354,14 +394,14 @@ impl PupEnv {
     }
 
     /// Links (model order) with a collider in contact with the terrain.
-    pub fn link_contacts(&self) -> Vec<usize> {
+    pub fn link_contacts(&self, world: &PhysicsWorld) -> Vec<usize> {
         let mut out: Vec<usize> = self
             .robot
             .colliders
             .iter()
-            .filter(|&&c| self.touches_ground(c))
+            .filter(|&&c| self.touches_ground(world, c))
             .filter_map(|&c| {
-                let body = self.world.colliders[c].parent()?;
+                let body = world.colliders[c].parent()?;
                 self.robot.bodies.iter().position(|&b| b == body)
             })
             .collect();
@@ -370,11 +410,11 @@ impl PupEnv {
     }
 
     /// Whether any collider of link `l` (model order) touches the ground.
-    fn link_on_ground(&self, l: usize) -> bool {
-        self.world.bodies[self.robot.bodies[l]]
+    fn link_on_ground(&self, world: &PhysicsWorld, l: usize) -> bool {
+        world.bodies[self.robot.bodies[l]]
             .colliders()
             .iter()
-            .any(|&c| self.touches_ground(c))
+            .any(|&c| self.touches_ground(world, c))
     }
 
     /// legged_gym's feet air time, before its weight and `dt`: over the
@@ -383,10 +423,10 @@ impl PupEnv {
     /// touches the ground now or did at the end of the last step, which
     /// keeps a contact that flickers for a step from counting as a swing
     /// (legged_gym's `contact_filt`).
-    fn feet_air_time(&mut self, dt: f32) -> f32 {
+    fn feet_air_time(&mut self, world: &PhysicsWorld, dt: f32) -> f32 {
         let mut sum = 0.0;
         for (k, &l) in self.air_timed_feet.iter().enumerate() {
-            let down = self.link_on_ground(l);
+            let down = self.link_on_ground(world, l);
             let counts_down = down || self.feet_were_down[k];
             self.feet_air_s[k] += dt;
             if counts_down {
@@ -401,16 +441,16 @@ impl PupEnv {
     }
 
     /// How many `robot.penalised` links touch the ground.
-    fn penalised_on_ground(&self) -> usize {
+    fn penalised_on_ground(&self, world: &PhysicsWorld) -> usize {
         self.penalised_links
             .iter()
-            .filter(|&&l| self.link_on_ground(l))
+            .filter(|&&l| self.link_on_ground(world, l))
             .count()
     }
 
     /// Whether collider `c` is in contact with the terrain.
-    fn touches_ground(&self, c: ColliderHandle) -> bool {
-        self.world
+    fn touches_ground(&self, world: &PhysicsWorld, c: ColliderHandle) -> bool {
+        world
             .narrow_phase
             .contact_pair(c, self.terrain_collider)
             .is_some_and(|p| p.has_any_active_contact())
@@ -440,6 +480,12 @@ impl PupEnv {
         changed
     }
 
+    /// The torques the explicit PD law applied at the last physics step,
+    /// N·m (zeros under the implicit law).
+    pub fn applied_torques(&self) -> &[f32] {
+        &self.torques
+    }
+
     /// Joint velocities of the last step, rad/s.
     pub fn joint_velocities(&self) -> &[f32] {
         &self.state.qd
@@ -447,48 +493,58 @@ impl PupEnv {
 
     /// Moves the base horizontally to `(x, y)`, keeping its height above the
     /// terrain and its velocity (for tests and demonstrations).
-    pub fn place_base(&mut self, x: f32, y: f32) {
+    pub fn place_base(&mut self, world: &mut PhysicsWorld, x: f32, y: f32) {
         let dz = self.map.height_at(x, y) - self.map.height_at(self.state.pos.x, self.state.pos.y);
         let shift = Vector::new(x - self.state.pos.x, y - self.state.pos.y, dz);
         for &b in &self.robot.bodies {
-            let rb = &mut self.world.bodies[b];
+            let rb = &mut world.bodies[b];
             let mut p = *rb.position();
             p.translation += shift;
             rb.set_position(p, true);
         }
-        self.robot.sync_multibody_root(&mut self.world);
-        self.read_state();
+        self.robot.sync_multibody_root(world);
+        self.read_state(world);
     }
 
     /// Overwrites the base's linear velocity (tests use it to force a
     /// non-finite state).
-    pub fn set_base_velocity(&mut self, v: [f32; 3]) {
-        self.world.bodies[self.robot.base].set_linvel(Vector::from(v), true);
+    pub fn set_base_velocity(&mut self, world: &mut PhysicsWorld, v: [f32; 3]) {
+        world.bodies[self.robot.base].set_linvel(Vector::from(v), true);
     }
 
     /// Starts a new episode: robot in its default stance at the centre with
     /// a random heading, and a treat at the curriculum distance.
-    pub fn reset(&mut self) {
-        self.reset_episode();
+    pub fn reset(&mut self, world: &mut PhysicsWorld) {
+        self.reset_episode(world);
     }
 
-    /// Rebuilds the env with `seed` and starts a fresh episode, keeping the curriculum
-    /// distance and the counters: after `restart(s)` an env's future depends
-    /// only on `s` and [`PupEnv::snapshot`], which is what makes a resumed
-    /// training run exact.
-    pub fn restart(&mut self, seed: u64) {
-        // A fresh world, not a reset: rapier keeps solver and contact caches
-        // across a reset, so only a new world is a function of the seed.
-        let snapshot = self.snapshot();
-        *self = PupEnv::new(
+    /// The env rebuilt with `seed` in `slot` of `world` (a fresh world:
+    /// rapier keeps solver and contact caches across a reset, so only a new
+    /// world is a function of the seed), on this one's level, keeping the
+    /// curriculum distance and the counters, on a fresh episode: after a
+    /// restart an env's future depends only on the seeds, the order the
+    /// world's pups were made in and [`PupEnv::snapshot`], which is what
+    /// makes a resumed training run exact.
+    pub fn restarted_in(
+        &self,
+        world: &mut PhysicsWorld,
+        slot: usize,
+        alone: bool,
+        seed: u64,
+    ) -> PupEnv {
+        let mut env = PupEnv::new_in(
+            world,
+            slot,
+            alone,
             self.cfg.clone(),
             self.model.clone(),
             self.terrain.clone(),
             self.level,
             seed,
         );
-        self.restore(&snapshot);
-        self.reset_episode();
+        env.restore(world, &self.snapshot());
+        env.reset_episode(world);
+        env
     }
 
     /// What outlives episodes: the curriculum distance, the terrain level
@@ -504,28 +560,37 @@ impl PupEnv {
     /// Restores a [`PupEnv::snapshot`]; the distance takes effect at the
     /// next episode, a different level at once (a new world on its map and
     /// a new episode).
-    pub fn restore(&mut self, s: &EnvSnapshot) {
+    pub fn restore(&mut self, world: &mut PhysicsWorld, s: &EnvSnapshot) {
         self.curriculum.set_distance(s.distance);
         self.stats = s.stats;
         let level = (s.level as usize).min(self.terrain.levels.len() - 1);
         if level != self.level {
-            self.move_to_level(level, s.distance);
+            self.move_to_level(world, level, s.distance);
         }
     }
 
-    /// Rebuilds the world on `level`'s map and starts a new episode with
-    /// the treat at `distance`, keeping the random stream and the counters.
-    /// A new world rather than a swapped collider, so that an env's future
-    /// is the same whether it reached a level by playing or by
-    /// [`PupEnv::restart`] from a snapshot.
-    fn move_to_level(&mut self, level: usize, distance: f32) {
+    /// Rebuilds the pup on `level`'s map and starts a new episode with the
+    /// treat at `distance`, keeping the random stream and the counters. The
+    /// pup is made anew (in a fresh world when it is alone in its own, as
+    /// [`PupEnv::restarted_in`] makes it), not given a swapped collider,
+    /// so that its future is the same whether it reached a level by playing
+    /// or by a restart from a snapshot.
+    fn move_to_level(&mut self, world: &mut PhysicsWorld, level: usize, distance: f32) {
         let snapshot = EnvSnapshot {
             level: level as u32,
             distance,
             ..self.snapshot()
         };
         let rng = self.rng.clone();
-        *self = PupEnv::new(
+        if self.alone {
+            *world = new_world(&self.cfg);
+        } else {
+            self.remove_from(world);
+        }
+        *self = PupEnv::new_in(
+            world,
+            self.slot,
+            self.alone,
             self.cfg.clone(),
             self.model.clone(),
             self.terrain.clone(),
@@ -533,8 +598,8 @@ impl PupEnv {
             0,
         );
         self.rng = rng;
-        self.restore(&snapshot);
-        self.reset_episode();
+        self.restore(world, &snapshot);
+        self.reset_episode(world);
     }
 
     /// The level after an episode whose farthest fetched treat had spawned
@@ -553,7 +618,7 @@ impl PupEnv {
         }
     }
 
-    fn reset_episode(&mut self) {
+    fn reset_episode(&mut self, world: &mut PhysicsWorld) {
         let yaw = self
             .rng
             .random_range(-std::f32::consts::PI..std::f32::consts::PI);
@@ -568,13 +633,13 @@ impl PupEnv {
             Vector::new(0.0, 0.0, ground + self.model.config.spawn_height),
             Rotation::from_rotation_z(yaw),
         );
-        self.robot.reset(&mut self.world, base);
+        self.robot.reset(world, base);
         let defaults: Vec<f32> = self.model.joints.iter().map(|j| j.default_pos).collect();
         for (max, j) in self.max_torques.iter_mut().zip(&self.model.joints) {
             *max = j.effort;
         }
         self.robot.set_targets(
-            &mut self.world,
+            world,
             &defaults,
             &self.max_torques,
             self.model.config.kp,
@@ -585,7 +650,7 @@ impl PupEnv {
         // Every foot starts the episode standing.
         self.feet_air_s.fill(0.0);
         self.feet_were_down.fill(true);
-        self.read_state();
+        self.read_state(world);
         let d = self.curriculum.distance();
         self.spawn_treat(d);
     }
@@ -635,32 +700,57 @@ impl PupEnv {
         (dx * dx + dy * dy).sqrt()
     }
 
-    fn read_state(&mut self) {
-        let base = &self.world.bodies[self.robot.base];
+    fn read_state(&mut self, world: &PhysicsWorld) {
+        let base = &world.bodies[self.robot.base];
         self.state.pos = base.translation();
         self.state.rot = *base.rotation();
         self.state.linvel = base.linvel();
         self.state.angvel = base.angvel();
         self.robot
-            .read_joints(&self.world, &mut self.state.q, &mut self.state.qd);
+            .read_joints(world, &mut self.state.q, &mut self.state.qd);
     }
 
     /// Applies `action`, steps physics `decimation` times, writes the next
     /// observation into `obs` (after an automatic reset when the episode
-    /// ended) and returns the step's reward and flags.
-    pub fn step(&mut self, action: &[f32], obs: &mut [f32]) -> StepInfo {
-        self.step_keeping_final(action, obs, None)
+    /// ended) and returns the step's reward and flags. For a pup alone in
+    /// `world`; pups that share one are stepped together by [`step_world`].
+    pub fn step(&mut self, world: &mut PhysicsWorld, action: &[f32], obs: &mut [f32]) -> StepInfo {
+        self.step_keeping_final(world, action, obs, None)
     }
 
     /// [`PupEnv::step`], also writing into `final_obs`, when the episode
     /// ended, its last observation (before the reset; after a non-finite
     /// state, which has none, the first one of the next episode).
+    ///
+    /// # Panics
+    /// When the pup shares its world: a step of that world moves the
+    /// others too ([`step_world`] steps them all).
     pub fn step_keeping_final(
         &mut self,
+        world: &mut PhysicsWorld,
         action: &[f32],
         obs: &mut [f32],
         final_obs: Option<&mut [f32]>,
     ) -> StepInfo {
+        assert!(
+            self.alone,
+            "one pup of a shared world cannot be stepped alone (physics.pups_per_world > 1)"
+        );
+        let mut info = [StepInfo::default()];
+        step_world(
+            world,
+            std::slice::from_mut(self),
+            action,
+            obs,
+            final_obs,
+            &mut info,
+        );
+        info[0]
+    }
+
+    /// Before the physics steps of a policy step: the PD targets from
+    /// `action`. Returns the action-rate sum the reward needs.
+    fn begin_step(&mut self, world: &mut PhysicsWorld, action: &[f32]) -> f32 {
         let rc = &self.model.config;
         let (kp, kd) = (rc.kp, rc.kd);
         let mut action_rate = 0.0;
@@ -680,36 +770,70 @@ impl PupEnv {
             self.limit_torques();
         }
         self.robot
-            .set_targets(&mut self.world, &self.targets, &self.max_torques, kp, kd);
-        // Rapier quarantines (rolls back and disables) bodies whose state
-        // went non-finite; that counts as non-finite here too.
-        let mut quarantined = false;
-        for k in 0..self.cfg.physics.decimation {
-            // A light shin reaches 40 rad/s within one policy step, so the
-            // velocity limits are checked at every physics step: no torque
-            // that would speed a joint past its limit, and after the step
-            // (below) what contacts and gravity added is taken off again.
-            if k > 0 && self.velocity_limited {
-                self.robot
-                    .read_joints(&self.world, &mut self.state.q, &mut self.state.qd);
-                if self.limit_torques() {
-                    self.robot
-                        .set_max_torques(&mut self.world, &self.max_torques);
-                }
-            }
-            self.world.step();
-            if !self.world.quarantine().is_empty() {
-                quarantined = true;
-                break;
-            }
-            if self.velocity_limited {
-                self.robot.clamp_joint_speeds(
-                    &mut self.world,
-                    self.model.joints.iter().map(|j| j.velocity),
-                );
+            .set_targets(world, &self.targets, &self.max_torques, kp, kd);
+        action_rate
+    }
+
+    /// Before physics step `k` of a policy step.
+    fn before_physics(&mut self, world: &mut PhysicsWorld, k: u32) {
+        let explicit = self.model.config.pd_law == PdLaw::Explicit;
+        // A light shin reaches 40 rad/s within one policy step, so the
+        // velocity limits are checked at every physics step: no torque
+        // that would speed a joint past its limit, and after the step
+        // (below) what contacts and gravity added is taken off again.
+        // The explicit PD law needs the joint state at every physics
+        // step anyway.
+        if k > 0 && (self.velocity_limited || explicit) {
+            self.robot
+                .read_joints(world, &mut self.state.q, &mut self.state.qd);
+            if self.velocity_limited && self.limit_torques() {
+                self.robot.set_max_torques(world, &self.max_torques);
             }
         }
-        self.read_state();
+        if explicit {
+            let gains = (self.model.config.kp, self.model.config.kd);
+            self.robot.apply_pd_torques(
+                world,
+                &self.state.q,
+                &self.state.qd,
+                &self.targets,
+                &self.max_torques,
+                gains,
+                &mut self.torques,
+            );
+        }
+    }
+
+    /// After a physics step that left the pup finite.
+    fn after_physics(&mut self, world: &mut PhysicsWorld) {
+        if self.velocity_limited {
+            self.robot
+                .clamp_joint_speeds(world, self.model.joints.iter().map(|j| j.velocity));
+        }
+    }
+
+    /// Whether rapier quarantined (rolled back and disabled, for a state
+    /// gone non-finite) a body or collider of this pup in the last step.
+    fn quarantined(&self, world: &PhysicsWorld) -> bool {
+        let q = world.quarantine();
+        q.bodies().iter().any(|b| self.robot.bodies.contains(b))
+            || q.colliders()
+                .iter()
+                .any(|c| self.robot.colliders.contains(c) || *c == self.terrain_collider)
+    }
+
+    /// After the physics steps of a policy step: reward, termination, the
+    /// next observation.
+    fn end_step(
+        &mut self,
+        world: &mut PhysicsWorld,
+        action_rate: f32,
+        quarantined: bool,
+        obs: &mut [f32],
+        final_obs: Option<&mut [f32]>,
+    ) -> StepInfo {
+        let (kp, kd) = (self.model.config.kp, self.model.config.kd);
+        self.read_state(world);
         self.step_in_episode += 1;
 
         let mut info = StepInfo::default();
@@ -718,7 +842,7 @@ impl PupEnv {
             info.nan_reset = true;
             info.done = true;
             info.end = Some(EpisodeEnd::NonFinite);
-            self.end_episode(EpisodeEnd::NonFinite);
+            self.end_episode(world, EpisodeEnd::NonFinite);
             self.write_obs(obs);
             if let Some(f) = final_obs {
                 f.copy_from_slice(obs);
@@ -727,7 +851,7 @@ impl PupEnv {
         }
 
         let dt = self.cfg.policy_dt();
-        let air_time = self.feet_air_time(dt);
+        let air_time = self.feet_air_time(world, dt);
         let w = &self.cfg.task.reward;
         let mut torque_sq = 0.0;
         for (i, &max) in self.max_torques.iter().enumerate() {
@@ -745,7 +869,7 @@ impl PupEnv {
             orientation: -w.orientation * (gravity.x * gravity.x + gravity.y * gravity.y) * dt,
             fetch: 0.0,
             termination: 0.0,
-            link_contact: -w.link_contact * self.penalised_on_ground() as f32 * dt,
+            link_contact: -w.link_contact * self.penalised_on_ground(world) as f32 * dt,
             feet_air_time: w.feet_air_time * air_time * dt,
         };
         self.prev_dist = dist;
@@ -758,13 +882,13 @@ impl PupEnv {
         }
 
         let half = 0.5 * self.map.size() - 0.5;
-        let base_contact = self.touches_ground(self.robot.base_collider);
+        let base_contact = self.touches_ground(world, self.robot.base_collider);
         let tilted = -gravity.z < self.cos_max_tilt;
         let off_map = self.state.pos.x.abs() > half || self.state.pos.y.abs() > half;
         let fell = self.state.pos.z < self.map.height_at(self.state.pos.x, self.state.pos.y) - 0.5;
         let clearance = self.cfg.task.min_link_height;
         info.knelt = self.kneeling_links.iter().copied().find(|&l| {
-            let t = self.world.bodies[self.robot.bodies[l]].translation();
+            let t = world.bodies[self.robot.bodies[l]].translation();
             t.z - self.map.height_at(t.x, t.y) < clearance
         });
         info.end = if fell {
@@ -794,25 +918,25 @@ impl PupEnv {
             if let Some(f) = final_obs {
                 self.write_obs(f);
             }
-            self.end_episode(end);
+            self.end_episode(world, end);
         }
         self.write_obs(obs);
         info
     }
 
-    fn end_episode(&mut self, end: EpisodeEnd) {
+    fn end_episode(&mut self, world: &mut PhysicsWorld, end: EpisodeEnd) {
         self.stats.episodes += 1;
         let next = self.next_level(self.curriculum.farthest_this_episode());
         self.stats.last_episode_fetches = self.curriculum.on_episode_end();
         self.stats.last_episode_end = Some(end);
         if next == self.level {
-            self.reset();
+            self.reset(world);
         } else {
             // The treat curriculum starts again on the new level: carried
             // over, a `d` of 8 m would make the first episode there a climb
             // of the whole pyramid, and its likely miss a move straight
             // back (measured: envs then stayed on levels 0–4 of 10).
-            self.move_to_level(next, self.cfg.task.curriculum.d_init);
+            self.move_to_level(world, next, self.cfg.task.curriculum.d_init);
         }
     }
 
@@ -866,5 +990,64 @@ impl PupEnv {
             }
         }
         debug_assert_eq!(k, self.layout.obs_dim());
+    }
+}
+
+/// Steps every pup of one world once: each with its slice of `actions`
+/// (`envs.len() × action_dim`), physics `decimation` times for all of them
+/// together, then each one's reward, flags and next observation into its
+/// rows of `obs` (and of `final_obs`, as [`PupEnv::step_keeping_final`]
+/// writes them) and `infos`. The pups must be every pup of `world`.
+pub fn step_world(
+    world: &mut PhysicsWorld,
+    envs: &mut [PupEnv],
+    actions: &[f32],
+    obs: &mut [f32],
+    mut final_obs: Option<&mut [f32]>,
+    infos: &mut [StepInfo],
+) {
+    let n = envs.len();
+    let a = actions.len() / n.max(1);
+    let d = obs.len() / n.max(1);
+    let decimation = envs.first().map_or(0, |e| e.cfg.physics.decimation);
+    let mut rates = [0.0f32; pedigree_proto::config::MAX_PUPS_PER_WORLD as usize];
+    let mut quarantined = [false; pedigree_proto::config::MAX_PUPS_PER_WORLD as usize];
+    for (i, env) in envs.iter_mut().enumerate() {
+        rates[i] = env.begin_step(world, &actions[i * a..(i + 1) * a]);
+    }
+    for k in 0..decimation {
+        for (i, env) in envs.iter_mut().enumerate() {
+            if !quarantined[i] {
+                env.before_physics(world, k);
+            }
+        }
+        world.step();
+        // Rapier quarantines (rolls back and disables) bodies whose state
+        // went non-finite; that counts as non-finite here too. A pup alone
+        // in its world stops there; in a shared one the others go on.
+        let any = !world.quarantine().is_empty();
+        for (i, env) in envs.iter_mut().enumerate() {
+            if quarantined[i] {
+                continue;
+            }
+            if any && env.quarantined(world) {
+                quarantined[i] = true;
+            } else {
+                env.after_physics(world);
+            }
+        }
+        if quarantined[..n].iter().all(|&q| q) {
+            break;
+        }
+    }
+    for (i, env) in envs.iter_mut().enumerate() {
+        let f = final_obs.as_deref_mut().map(|f| &mut f[i * d..(i + 1) * d]);
+        infos[i] = env.end_step(
+            world,
+            rates[i],
+            quarantined[i],
+            &mut obs[i * d..(i + 1) * d],
+            f,
+        );
     }
 }

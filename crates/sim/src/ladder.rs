@@ -94,6 +94,8 @@ pub fn scoring_config(
     let mut cfg = base.clone();
     cfg.terrains = vec![genome];
     cfg.num_envs = envs;
+    // The ladder steps each env on its own (their episodes end apart).
+    cfg.physics.pups_per_world = 1;
     cfg.seed = seed;
     cfg.task.terrain_levels = Default::default();
     let c = &mut cfg.task.curriculum;
@@ -123,7 +125,7 @@ pub fn run_episodes(
     }
     let (d, a) = (env.obs_dim(), env.action_dim());
     for (i, &r) in distances.iter().enumerate() {
-        let e = env.env_mut(i);
+        let mut e = env.env_mut(i);
         e.restore(&EnvSnapshot {
             distance: r,
             stats: EnvStats::default(),

@@ -29,4 +29,4 @@ pub use robot::{LinkVisuals, RobotHandles, RobotModel, Visual, VisualShape};
 pub use score::{EpisodeOutcome, LadderScore, RungPoint};
 pub use stand::{stand_check, StandReport, StandVerdict};
 pub use terrain::{generate, HeightMap};
-pub use vec_env::{StepBuffers, StepOutputs, StepSummary, TerrainScore, VecEnv};
+pub use vec_env::{EnvMut, StepBuffers, StepOutputs, StepSummary, TerrainScore, VecEnv};

@@ -1,13 +1,16 @@
 //! The robot: a URDF loaded with rapier3d-urdf, its actuated joints in URDF
 //! order, and per-world handles to read joint state and drive the PD motors.
 //!
-//! PD control runs inside rapier's joint motors (force-based model), so the
-//! solver applies `τ = clip(Kp·(target − q) − Kd·q̇, ±effort)` implicitly at
-//! every physics step; that is stabler than an explicit torque at dt 0.005.
+//! The PD law `τ = clip(Kp·(target − q) − Kd·q̇, ±effort)` runs either
+//! inside rapier's joint motors (force-based model, `robot.pd_law =
+//! "implicit"`), so the solver applies it implicitly at every physics step,
+//! or explicitly (`"explicit"`): [`RobotHandles::apply_pd_torques`] puts the
+//! torque on each joint's two bodies before every physics step, which leaves
+//! the joints without motor rows, so rapier may solve them in SIMD lanes.
 
 use std::path::{Path, PathBuf};
 
-use pedigree_proto::{JointModel, MeshCollision, RobotConfig};
+use pedigree_proto::{JointModel, MeshCollision, PdLaw, RobotConfig};
 use rapier3d::prelude::*;
 use rapier3d_urdf::{UrdfLoaderOptions, UrdfMultibodyOptions, UrdfRobot};
 
@@ -17,10 +20,22 @@ use crate::error::SimError;
 /// runs from anywhere.
 pub const PUP_URDF: &str = include_str!("../../../configs/robots/pup.urdf");
 
-/// Collision group of robot links.
+/// Collision group of robot links (of the pup in slot 0 of its world).
 pub const ROBOT_GROUP: Group = Group::GROUP_1;
-/// Collision group of the terrain.
+/// Collision group of the terrain (of the pup in slot 0 of its world).
 pub const TERRAIN_GROUP: Group = Group::GROUP_2;
+
+/// The collision groups `(robot, terrain)` of the pup in `slot` of a world
+/// shared by several (two bits of 32 each, so 16 slots): a pup's links
+/// touch its own terrain only, never another pup or another's terrain.
+/// Slot 0 has [`ROBOT_GROUP`] and [`TERRAIN_GROUP`].
+pub fn slot_groups(slot: usize) -> (Group, Group) {
+    assert!(slot < 16, "a world holds at most 16 pups (slot {slot})");
+    (
+        Group::from_bits_truncate(1 << (2 * slot)),
+        Group::from_bits_truncate(1 << (2 * slot + 1)),
+    )
+}
 
 /// One actuated joint, as read from the URDF.
 #[derive(Debug, Clone, PartialEq)]
@@ -656,15 +671,35 @@ impl RobotModel {
             .collect()
     }
 
-    /// Inserts one copy of the robot into `world` with the root at `base`.
-    pub fn spawn(&self, world: &mut PhysicsWorld, model: JointModel, base: Pose) -> RobotHandles {
+    /// Inserts one copy of the robot into `world` with the root at `base`,
+    /// with the collision groups of `slot` ([`slot_groups`]).
+    pub fn spawn(
+        &self,
+        world: &mut PhysicsWorld,
+        model: JointModel,
+        base: Pose,
+        slot: usize,
+    ) -> RobotHandles {
         let mut robot = self.template.clone();
         for (link, stance) in robot.links.iter_mut().zip(&self.stance) {
             link.body.set_position(base * *stance, false);
         }
+        if slot != 0 {
+            let (robot_group, terrain_group) = slot_groups(slot);
+            let groups =
+                InteractionGroups::new(robot_group, terrain_group, InteractionTestMode::And);
+            for link in &mut robot.links {
+                for c in &mut link.colliders {
+                    c.collider.set_collision_groups(groups);
+                }
+            }
+        }
         let spec = |i: usize| &self.joints[i];
-        // Configure every actuated joint's motor before insertion.
-        for (a, &k) in self.joint_index.iter().enumerate() {
+        // Configure every actuated joint's motor before insertion; under
+        // the explicit law a joint has none (a motor row would keep it out
+        // of the solver's SIMD lanes).
+        let motors = self.config.pd_law == PdLaw::Implicit;
+        for (a, &k) in self.joint_index.iter().enumerate().filter(|_| motors) {
             let data = &mut robot.joints[k].joint;
             data.set_motor_model(JointAxis::AngX, MotorModel::ForceBased);
             data.set_motor_max_force(JointAxis::AngX, spec(a).effort);
@@ -751,6 +786,7 @@ impl RobotModel {
             stance: self.stance.clone(),
             default_pos: self.joints.iter().map(|j| j.default_pos).collect(),
             model,
+            pd_law: self.config.pd_law,
         };
         // Multibody links follow their joint coordinates, which start at 0.
         handles.reset(world, base);
@@ -843,6 +879,8 @@ pub struct RobotHandles {
     default_pos: Vec<f32>,
     /// The joint formulation in use.
     pub model: JointModel,
+    /// Where the PD law is applied.
+    pub pd_law: PdLaw,
 }
 
 impl RobotHandles {
@@ -871,6 +909,11 @@ impl RobotHandles {
         }
     }
 
+    /// The parent and child bodies of actuated joint `i` (URDF order).
+    pub fn joint_bodies(&self, i: usize) -> (RigidBodyHandle, RigidBodyHandle) {
+        (self.joints[i].body1, self.joints[i].body2)
+    }
+
     /// The largest distance, m, between the two bodies' anchors of any
     /// actuated joint: zero for an exact joint, the constraint drift for
     /// impulse joints.
@@ -886,7 +929,8 @@ impl RobotHandles {
     }
 
     /// Sets every actuated joint's PD target (rad) and the most torque its
-    /// motor may apply (N·m).
+    /// motor may apply (N·m). Does nothing under the explicit law, whose
+    /// torques [`RobotHandles::apply_pd_torques`] applies.
     pub fn set_targets(
         &self,
         world: &mut PhysicsWorld,
@@ -895,6 +939,9 @@ impl RobotHandles {
         kp: f32,
         kd: f32,
     ) {
+        if self.pd_law == PdLaw::Explicit {
+            return;
+        }
         for ((j, &target), &max) in self.joints.iter().zip(targets).zip(max_torques) {
             if let Some(data) = motor_mut(world, j.handle) {
                 data.set_motor_position(JointAxis::AngX, target, kp, kd);
@@ -932,11 +979,47 @@ impl RobotHandles {
     }
 
     /// Sets the most torque each actuated joint's motor may apply (N·m).
+    /// Does nothing under the explicit law.
     pub fn set_max_torques(&self, world: &mut PhysicsWorld, max_torques: &[f32]) {
+        if self.pd_law == PdLaw::Explicit {
+            return;
+        }
         for (j, &max) in self.joints.iter().zip(max_torques) {
             if let Some(data) = motor_mut(world, j.handle) {
                 data.set_motor_max_force(JointAxis::AngX, max);
             }
+        }
+    }
+
+    /// The explicit PD law for the next physics step: from the joint angles
+    /// `q` and velocities `qd` (as [`RobotHandles::read_joints`] gives
+    /// them), each joint's torque `τ = clip(kp·(target − q) − kd·qd,
+    /// ±max_torque)` about its axis, on its child body and the opposite on
+    /// its parent, in place of the torques of the step before. Writes the
+    /// torques into `torques`. Impulse joints only (the config refuses the
+    /// explicit law with multibody joints).
+    #[allow(clippy::too_many_arguments)]
+    pub fn apply_pd_torques(
+        &self,
+        world: &mut PhysicsWorld,
+        q: &[f32],
+        qd: &[f32],
+        targets: &[f32],
+        max_torques: &[f32],
+        gains: (f32, f32),
+        torques: &mut [f32],
+    ) {
+        let (kp, kd) = gains;
+        for &b in &self.bodies {
+            world.bodies[b].reset_torques(false);
+        }
+        for (i, j) in self.joints.iter().enumerate() {
+            let max = max_torques[i];
+            let tau = (kp * (targets[i] - q[i]) - kd * qd[i]).clamp(-max, max);
+            torques[i] = tau;
+            let axis = *world.bodies[j.body1].rotation() * j.frame1.rotation * Vector::X;
+            world.bodies[j.body2].add_torque(axis * tau, false);
+            world.bodies[j.body1].add_torque(-(axis * tau), false);
         }
     }
 
@@ -1203,7 +1286,7 @@ mod tests {
         for model in [JointModel::Impulse, JointModel::Multibody] {
             let mut world = PhysicsWorld::new();
             let base = Pose::from_translation(Vector::new(0.0, 0.0, 1.0));
-            let r = m.spawn(&mut world, model, base);
+            let r = m.spawn(&mut world, model, base, 0);
             world.step();
             let mut q = vec![0.0; 12];
             let mut qd = vec![0.0; 12];

@@ -89,6 +89,7 @@ impl StandVerdict {
 pub fn stand_check(cfg: &EnvConfig, seconds: f32) -> Result<StandReport, SimError> {
     let mut cfg = cfg.clone();
     cfg.num_envs = 1;
+    cfg.physics.pups_per_world = 1;
     cfg.terrains = vec![TerrainGenome::new(TerrainKind::Flat, 0.0, 0)];
     // Only a fall may end the episode, not its time limit (within the
     // longest episode the config allows).
@@ -109,12 +110,12 @@ pub fn stand_check(cfg: &EnvConfig, seconds: f32) -> Result<StandReport, SimErro
     let mut low = vec![0usize; model.links.len()];
     let mut obs = vec![0.0f32; vec.obs_dim()];
     let action = vec![0.0f32; vec.action_dim()];
-    let env = vec.env_mut(0);
+    let mut env = vec.env_mut(0);
     let height = |env: &crate::env::PupEnv| {
         let p = env.base_position();
         p[2] - env.map().height_at(p[0], p[1])
     };
-    let start_height = height(env);
+    let start_height = height(&env);
     let (mut min_height, mut max_tilt, mut terminations, mut nan_resets, mut knee_endings) =
         (start_height, 0.0f32, 0u64, 0u64, 0u64);
     let clearance = match env_cfg_clearance {
@@ -133,7 +134,7 @@ pub fn stand_check(cfg: &EnvConfig, seconds: f32) -> Result<StandReport, SimErro
             knee_endings += 1;
             low[l] += 1;
         }
-        min_height = min_height.min(height(env));
+        min_height = min_height.min(height(&env));
         let poses = env.link_poses();
         for (l, p) in poses.iter().enumerate() {
             let above = p[2] - env.map().height_at(p[0], p[1]);
@@ -149,7 +150,7 @@ pub fn stand_check(cfg: &EnvConfig, seconds: f32) -> Result<StandReport, SimErro
             touching[l] += 1;
         }
     }
-    let end_height = height(env);
+    let end_height = height(&env);
     let max_joint_error = env
         .joint_positions()
         .iter()

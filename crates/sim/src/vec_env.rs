@@ -1,14 +1,15 @@
-//! `VecEnv`: B envs, each its own world, stepped in turn on one thread or
-//! split over a few (each env is independent, so results do not depend on
-//! the thread count).
+//! `VecEnv`: B envs in worlds of `physics.pups_per_world` pups each, the
+//! worlds stepped in turn on one thread or split over a few (each world is
+//! independent, so results do not depend on the thread count).
 //! Results go into slices the caller owns, so a sim actor can hand it
 //! shared memory directly.
 
 use std::sync::Arc;
 
 use pedigree_proto::{EnvConfig, ObsLayout, TerrainGenome};
+use rapier3d::prelude::PhysicsWorld;
 
-use crate::env::{EnvSnapshot, EnvTerrain, PupEnv, StepInfo};
+use crate::env::{new_world, step_world, EnvSnapshot, EnvTerrain, PupEnv, StepInfo};
 use crate::error::SimError;
 use crate::robot::RobotModel;
 use crate::terrain;
@@ -110,7 +111,10 @@ pub struct TerrainScore {
 
 /// A batch of pup envs.
 pub struct VecEnv {
+    /// Env `i` lives in `worlds[i / per_world]`.
     envs: Vec<PupEnv>,
+    worlds: Vec<PhysicsWorld>,
+    per_world: usize,
     seeds: Vec<u64>,
     threads: usize,
     cfg: Arc<EnvConfig>,
@@ -168,22 +172,36 @@ impl VecEnv {
         let seeds: Vec<u64> = (0..cfg.num_envs)
             .map(|i| splitmix64(cfg.seed ^ splitmix64(i as u64)))
             .collect();
-        let envs = (0..cfg.num_envs)
-            .map(|i| {
+        // A count that does not divide the envs leaves the last world
+        // fuller ones' remainder (configs are refused such a count; a sim
+        // actor given a share of a job's envs may meet one).
+        let per_world = (cfg.physics.pups_per_world as usize).clamp(1, cfg.num_envs.max(1));
+        let mut envs = Vec::with_capacity(cfg.num_envs);
+        let mut worlds = Vec::new();
+        for first in (0..cfg.num_envs).step_by(per_world) {
+            let mut world = new_world(&cfg);
+            let count = per_world.min(cfg.num_envs - first);
+            for (slot, i) in (first..first + count).enumerate() {
                 let t = i % terrains.len();
                 let level = terrain_levels.initial_level(seeds[i]);
-                PupEnv::new(
+                envs.push(PupEnv::new_in(
+                    &mut world,
+                    slot,
+                    count == 1,
                     cfg.clone(),
                     model.clone(),
                     terrains[t].clone(),
                     level,
                     seeds[i],
-                )
-            })
-            .collect();
+                ));
+            }
+            worlds.push(world);
+        }
         let layout = cfg.obs_layout(&model.joint_names());
         Ok(VecEnv {
             envs,
+            worlds,
+            per_world,
             seeds,
             threads: 1,
             cfg,
@@ -227,9 +245,22 @@ impl VecEnv {
         &self.envs
     }
 
-    /// Mutable access to one env (tests and viewers).
-    pub fn env_mut(&mut self, i: usize) -> &mut PupEnv {
-        &mut self.envs[i]
+    /// The world env `i` lives in (for viewers and tests).
+    pub fn world_of(&self, i: usize) -> &PhysicsWorld {
+        &self.worlds[i / self.per_world]
+    }
+
+    /// Pups per world.
+    pub fn pups_per_world(&self) -> usize {
+        self.per_world
+    }
+
+    /// Mutable access to one env and its world (tests and viewers).
+    pub fn env_mut(&mut self, i: usize) -> EnvMut<'_> {
+        EnvMut {
+            env: &mut self.envs[i],
+            world: &mut self.worlds[i / self.per_world],
+        }
     }
 
     /// Writes the current observations (e.g. the first ones, before any step).
@@ -258,11 +289,29 @@ impl VecEnv {
         Ok(())
     }
 
-    /// Restarts every env (see [`PupEnv::restart`]) with a seed derived from
-    /// its own and `epoch`.
+    /// Restarts every env (see [`PupEnv::restarted_in`]) with a seed
+    /// derived from its own and `epoch`, each world made anew with its
+    /// pups in the same order.
     pub fn restart(&mut self, epoch: u64) {
-        for (env, &seed) in self.envs.iter_mut().zip(&self.seeds) {
-            env.restart(splitmix64(seed ^ splitmix64(epoch.wrapping_add(0x5eed))));
+        let per = self.per_world;
+        for (w, (world, envs)) in self
+            .worlds
+            .iter_mut()
+            .zip(self.envs.chunks_mut(per))
+            .enumerate()
+        {
+            let mut fresh = new_world(&self.cfg);
+            let alone = envs.len() == 1;
+            for (slot, env) in envs.iter_mut().enumerate() {
+                let seed = self.seeds[w * per + slot];
+                *env = env.restarted_in(
+                    &mut fresh,
+                    slot,
+                    alone,
+                    splitmix64(seed ^ splitmix64(epoch.wrapping_add(0x5eed))),
+                );
+            }
+            *world = fresh;
         }
     }
 
@@ -274,8 +323,9 @@ impl VecEnv {
     /// Restores [`VecEnv::snapshot`]; the count must match.
     pub fn restore(&mut self, snapshots: &[EnvSnapshot]) -> Result<(), SimError> {
         check("snapshots", snapshots.len(), self.num_envs())?;
-        for (env, s) in self.envs.iter_mut().zip(snapshots) {
-            env.restore(s);
+        let per = self.per_world;
+        for (i, (env, s)) in self.envs.iter_mut().zip(snapshots).enumerate() {
+            env.restore(&mut self.worlds[i / per], s);
         }
         Ok(())
     }
@@ -292,20 +342,34 @@ impl VecEnv {
         if let Some(f) = &out.final_obs {
             check("final_obs", f.len(), b * d)?;
         }
-        let per = b.div_ceil(self.threads.min(b).max(1));
-        if per >= b {
-            return Ok(step_chunk(&mut self.envs, actions, out, d, a));
+        let (pw, nw) = (self.per_world, self.worlds.len());
+        // Whole worlds per thread.
+        let per = nw.div_ceil(self.threads.min(nw).max(1));
+        if per >= nw {
+            return Ok(step_chunk(
+                &mut self.worlds,
+                &mut self.envs,
+                pw,
+                actions,
+                out,
+                d,
+                a,
+            ));
         }
         let mut rest = Some(out);
         let mut chunks = Vec::new();
+        let mut worlds = self.worlds.as_mut_slice();
         let mut envs = self.envs.as_mut_slice();
         let mut acts = actions;
-        while !envs.is_empty() {
-            let n = per.min(envs.len());
+        while !worlds.is_empty() {
+            let n_worlds = per.min(worlds.len());
+            let n = (n_worlds * pw).min(envs.len());
+            let (w, w_rest) = worlds.split_at_mut(n_worlds);
             let (e, e_rest) = envs.split_at_mut(n);
             let (x, x_rest) = acts.split_at(n * a);
             let (o, o_rest) = rest.take().expect("buffers left").split(n, d);
-            chunks.push((e, x, o));
+            chunks.push((w, e, x, o));
+            worlds = w_rest;
             envs = e_rest;
             acts = x_rest;
             rest = Some(o_rest);
@@ -313,7 +377,7 @@ impl VecEnv {
         let summaries: Vec<StepSummary> = std::thread::scope(|scope| {
             let handles: Vec<_> = chunks
                 .into_iter()
-                .map(|(e, x, o)| scope.spawn(move || step_chunk(e, x, o, d, a)))
+                .map(|(w, e, x, o)| scope.spawn(move || step_chunk(w, e, pw, x, o, d, a)))
                 .collect();
             handles
                 .into_iter()
@@ -366,9 +430,12 @@ impl VecEnv {
     }
 }
 
-/// Steps `envs` in turn, writing into `out` (sized for exactly these envs).
+/// Steps `worlds` in turn, each with its `per_world` envs of `envs`,
+/// writing into `out` (sized for exactly these envs).
 fn step_chunk(
+    worlds: &mut [PhysicsWorld],
     envs: &mut [PupEnv],
+    per_world: usize,
     actions: &[f32],
     out: StepBuffers<'_>,
     d: usize,
@@ -376,13 +443,27 @@ fn step_chunk(
 ) -> StepSummary {
     let mut summary = StepSummary::default();
     let mut final_obs = out.final_obs;
-    for (i, env) in envs.iter_mut().enumerate() {
-        let rows = i * d..(i + 1) * d;
-        let info: StepInfo = env.step_keeping_final(
-            &actions[i * a..(i + 1) * a],
-            &mut out.obs[rows.clone()],
-            final_obs.as_deref_mut().map(|f| &mut f[rows]),
+    let mut infos = vec![StepInfo::default(); envs.len()];
+    for (w, (world, pups)) in worlds
+        .iter_mut()
+        .zip(envs.chunks_mut(per_world))
+        .enumerate()
+    {
+        let first = w * per_world;
+        let (env_rows, obs_rows) = (
+            first..first + pups.len(),
+            first * d..(first + pups.len()) * d,
         );
+        step_world(
+            world,
+            pups,
+            &actions[env_rows.start * a..env_rows.end * a],
+            &mut out.obs[obs_rows.clone()],
+            final_obs.as_deref_mut().map(|f| &mut f[obs_rows]),
+            &mut infos[env_rows],
+        );
+    }
+    for (i, (env, info)) in envs.iter().zip(&infos).enumerate() {
         out.reward[i] = info.reward;
         out.done[i] = info.done as u8;
         out.truncated[i] = info.truncated as u8;
@@ -442,5 +523,71 @@ fn check(name: &'static str, got: usize, expected: usize) -> Result<(), SimError
             got,
             expected,
         })
+    }
+}
+
+/// One env of a [`VecEnv`] and the world it lives in.
+pub struct EnvMut<'a> {
+    env: &'a mut PupEnv,
+    world: &'a mut PhysicsWorld,
+}
+
+impl EnvMut<'_> {
+    /// [`PupEnv::step`] in its world (a pup alone in it only).
+    pub fn step(&mut self, action: &[f32], obs: &mut [f32]) -> StepInfo {
+        self.env.step(self.world, action, obs)
+    }
+
+    /// [`PupEnv::step_keeping_final`] in its world (a pup alone in it only).
+    pub fn step_keeping_final(
+        &mut self,
+        action: &[f32],
+        obs: &mut [f32],
+        final_obs: Option<&mut [f32]>,
+    ) -> StepInfo {
+        self.env
+            .step_keeping_final(self.world, action, obs, final_obs)
+    }
+
+    /// [`PupEnv::place_base`].
+    pub fn place_base(&mut self, x: f32, y: f32) {
+        self.env.place_base(self.world, x, y);
+    }
+
+    /// [`PupEnv::set_base_velocity`].
+    pub fn set_base_velocity(&mut self, v: [f32; 3]) {
+        self.env.set_base_velocity(self.world, v);
+    }
+
+    /// [`PupEnv::restore`].
+    pub fn restore(&mut self, s: &EnvSnapshot) {
+        self.env.restore(self.world, s);
+    }
+
+    /// [`PupEnv::reset`].
+    pub fn reset(&mut self) {
+        self.env.reset(self.world);
+    }
+
+    /// The world it lives in.
+    pub fn world(&self) -> &PhysicsWorld {
+        self.world
+    }
+
+    /// [`PupEnv::link_poses`] in its world.
+    pub fn link_poses(&self) -> Vec<[f32; 7]> {
+        self.env.link_poses(self.world)
+    }
+
+    /// [`PupEnv::link_contacts`] in its world.
+    pub fn link_contacts(&self) -> Vec<usize> {
+        self.env.link_contacts(self.world)
+    }
+}
+
+impl std::ops::Deref for EnvMut<'_> {
+    type Target = PupEnv;
+    fn deref(&self) -> &PupEnv {
+        self.env
     }
 }

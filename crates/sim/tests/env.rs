@@ -3,7 +3,7 @@
 mod common;
 
 use common::{config, noise, Rollout};
-use pedigree_proto::{JointModel, RobotConfig};
+use pedigree_proto::{JointModel, PdLaw, RobotConfig};
 
 #[test]
 fn pup_stands_still_under_zero_action_with_both_joint_models() {
@@ -50,8 +50,8 @@ fn every_terrain_type_at_difficulty_one_stays_finite_under_random_actions() {
         );
     }
     assert_eq!(nan_resets, 0, "physics went non-finite");
-    for e in r.env.envs() {
-        let drift = e.robot().max_anchor_drift(e.world());
+    for (i, e) in r.env.envs().iter().enumerate() {
+        let drift = e.robot().max_anchor_drift(r.env.world_of(i));
         assert!(
             drift < 0.05,
             "{}: joint anchors {drift} m apart",
@@ -487,9 +487,10 @@ fn feet_air_time_pays_each_touchdown_its_swing_beyond_half_a_second() {
 /// The mean and the largest joint speed (rad/s) of the pup's env 0 over 30
 /// policy steps of alternating full actions, with every joint's velocity
 /// limit `limit`, under joint model `model`.
-fn joint_speeds(model: JointModel, limit: Option<f32>) -> (f32, f32) {
+fn joint_speeds(model: JointModel, law: PdLaw, limit: Option<f32>) -> (f32, f32) {
     let mut cfg = config(&["flat:0"], 1);
     cfg.physics.joint_model = model;
+    cfg.robot.pd_law = law;
     if let Some(v) = limit {
         cfg.robot.enforce_velocity_limits = true;
         for leg in ["fl", "fr", "rl", "rr"] {
@@ -505,7 +506,7 @@ fn joint_speeds(model: JointModel, limit: Option<f32>) -> (f32, f32) {
     let (mut sum, mut max) = (0.0f32, 0.0f32);
     for step in 0..30 {
         let a = if step % 6 < 3 { 4.0 } else { -4.0 };
-        let e = env.env_mut(0);
+        let mut e = env.env_mut(0);
         e.step(&[a; 12], &mut obs);
         for v in e.joint_velocities() {
             sum += v.abs();
@@ -517,27 +518,31 @@ fn joint_speeds(model: JointModel, limit: Option<f32>) -> (f32, f32) {
 
 #[test]
 fn joints_past_their_velocity_limits_are_not_driven_faster() {
-    for model in [JointModel::Impulse, JointModel::Multibody] {
-        let (free, free_max) = joint_speeds(model, None);
-        let (limited, limited_max) = joint_speeds(model, Some(3.0));
+    for (model, law) in [
+        (JointModel::Impulse, PdLaw::Implicit),
+        (JointModel::Multibody, PdLaw::Implicit),
+        (JointModel::Impulse, PdLaw::Explicit),
+    ] {
+        let (free, free_max) = joint_speeds(model, law, None);
+        let (limited, limited_max) = joint_speeds(model, law, Some(3.0));
         assert!(
             free > 10.0,
-            "{model:?}: the swing is too slow to test: {free}"
+            "{model:?} {law:?}: the swing is too slow to test: {free}"
         );
         assert!(
             free_max > 20.0,
-            "{model:?}: no joint past 20 rad/s: {free_max}"
+            "{model:?} {law:?}: no joint past 20 rad/s: {free_max}"
         );
         // A hard limit: after every physics step no joint is faster than
         // 3 rad/s (a hair over where slowing one joint nudged its neighbour
         // in the last of the three sweeps).
         assert!(
             limited_max <= 3.0 * 1.01,
-            "{model:?}: {limited_max} rad/s at a 3 rad/s limit"
+            "{model:?} {law:?}: {limited_max} rad/s at a 3 rad/s limit"
         );
         assert!(
             limited < 0.3 * free,
-            "{model:?}: {limited} rad/s vs {free} unlimited"
+            "{model:?} {law:?}: {limited} rad/s vs {free} unlimited"
         );
     }
     // Not enforced unless asked: the limits alone change nothing.

@@ -365,6 +365,7 @@ pub fn env_for(base: &EnvConfig, terrain: TerrainGenome, seed: u64) -> Result<En
     cfg.terrains = vec![terrain];
     cfg.task.terrain_levels = Default::default();
     cfg.num_envs = 1;
+    cfg.physics.pups_per_world = 1;
     cfg.seed = seed;
     cfg.validate()
         .map_err(|e| anyhow!("the recording's env: {}: {}", e.field, e.message))?;
@@ -634,7 +635,7 @@ fn run_episode(env: &mut VecEnv, policy: &Policy, steps: usize, seed: u64) -> Re
             }
         }
         let e = &env.envs()[0];
-        let poses = e.link_poses();
+        let poses = e.link_poses(env.world_of(0));
         for &i in &order {
             let p = poses[i];
             out.poses.extend(
@@ -654,7 +655,11 @@ fn run_episode(env: &mut VecEnv, policy: &Policy, steps: usize, seed: u64) -> Re
         out.treat.extend(treat.iter().map(|&x| round(x, 1e-4)));
         out.ring_center.extend(ring.iter().map(|&x| round(x, 1e-4)));
         out.d.push(round(e.curriculum().distance(), 1e-4));
-        let mut c: Vec<u32> = e.link_contacts().iter().map(|&i| inverse[i]).collect();
+        let mut c: Vec<u32> = e
+            .link_contacts(env.world_of(0))
+            .iter()
+            .map(|&i| inverse[i])
+            .collect();
         c.sort_unstable();
         out.contacts.push(c);
         out.rewards.extend(terms.iter().map(|&x| round(x, 1e-6)));
@@ -745,7 +750,7 @@ mod tests {
             if frame > 0 {
                 env.env_mut(0).step(&zero, &mut obs);
             }
-            let poses = env.envs()[0].link_poses();
+            let poses = env.envs()[0].link_poses(env.world_of(0));
             for (k, &i) in order.iter().enumerate() {
                 let got = ep.pose(frame, links, k);
                 for (a, b) in got.iter().zip(&poses[i]) {

@@ -1,0 +1,259 @@
+//! Pups that share a world (`physics.pups_per_world`) and the explicit PD
+//! law (`robot.pd_law = "explicit"`): the torque law by hand, limits,
+//! collision groups, what packing changes and does not, resume, and the
+//! errors for a packing that does not fit.
+
+mod common;
+
+use common::{config, noise, Rollout};
+use pedigree_proto::{EnvConfig, JointModel, PdLaw, RobotConfig};
+use pedigree_sim::robot::RobotModel;
+use rapier3d::prelude::*;
+
+/// `envs` envs on flat and rough ground, `per_world` to a world, with the
+/// explicit PD law.
+fn packed(envs: usize, per_world: u32) -> EnvConfig {
+    let mut cfg = config(&["flat:0", "rough:0.5"], envs);
+    cfg.robot.pd_law = PdLaw::Explicit;
+    cfg.physics.pups_per_world = per_world;
+    cfg
+}
+
+/// Observations of `steps` steps of seeded noise actions.
+fn rollout(cfg: EnvConfig, steps: usize) -> Vec<Vec<f32>> {
+    let mut r = Rollout::new(cfg);
+    let mut state = 11u64;
+    let mut actions = vec![0.0; r.env.num_envs() * r.env.action_dim()];
+    (0..steps)
+        .map(|_| {
+            noise(&mut state, &mut actions);
+            r.step(&actions);
+            r.out.obs.clone()
+        })
+        .collect()
+}
+
+#[test]
+fn the_explicit_law_applies_the_hand_computed_torque_within_the_effort() {
+    let cfg = RobotConfig {
+        pd_law: PdLaw::Explicit,
+        ..RobotConfig::default()
+    };
+    let model = RobotModel::load(&cfg, 1.0).unwrap();
+    let mut world = PhysicsWorld::new();
+    let robot = model.spawn(
+        &mut world,
+        JointModel::Impulse,
+        Pose::from_translation(Vector::new(0.0, 0.0, 1.0)),
+        0,
+    );
+    // No motor on any joint: that is what lets rapier batch them.
+    for (_, j) in world.impulse_joints.iter() {
+        assert!(j.data.motor_axes.is_empty(), "{:?}", j.data.motor_axes);
+    }
+    let n = model.num_joints();
+    let (mut q, mut qd) = (vec![0.0; n], vec![0.0; n]);
+    robot.read_joints(&world, &mut q, &mut qd);
+    let index = |name: &str| model.joints.iter().position(|j| j.name == name).unwrap();
+    let (calf, thigh, hip) = (index("fl_calf"), index("fr_thigh"), index("rl_hip"));
+    // One joint a little off its target, one far off (clipped to its
+    // effort), one moving; the rest at rest on target.
+    let mut targets = q.clone();
+    targets[calf] += 0.1;
+    targets[thigh] -= 3.0;
+    qd[hip] = 2.0;
+    let effort: Vec<f32> = model.joints.iter().map(|j| j.effort).collect();
+    let mut torques = vec![0.0; n];
+    let (kp, kd) = (cfg.kp, cfg.kd);
+    robot.apply_pd_torques(
+        &mut world,
+        &q,
+        &qd,
+        &targets,
+        &effort,
+        (kp, kd),
+        &mut torques,
+    );
+    assert!((torques[calf] - kp * 0.1).abs() < 1e-5, "{}", torques[calf]);
+    assert_eq!(torques[thigh], -effort[thigh]);
+    assert_eq!(torques[hip], -kd * 2.0);
+    for (i, t) in torques.iter().enumerate() {
+        if ![calf, thigh, hip].contains(&i) {
+            assert_eq!(*t, 0.0, "{}", model.joints[i].name);
+        }
+    }
+    // On the bodies: the shin (a leaf: no other actuated joint acts on it)
+    // gets the torque about the joint's axis, and the torques on all the
+    // bodies sum to zero (each pair equal and opposite).
+    let (_, shin) = robot.joint_bodies(calf);
+    let on_shin = world.bodies[shin].user_torque();
+    assert!(
+        (on_shin.length() - torques[calf]).abs() < 1e-5,
+        "{on_shin:?}"
+    );
+    let sum = robot
+        .bodies
+        .iter()
+        .fold(Vector::ZERO, |acc, &b| acc + world.bodies[b].user_torque());
+    assert!(sum.length() < 1e-4, "{sum:?}");
+}
+
+#[test]
+fn pups_sharing_a_world_touch_only_their_own_terrain() {
+    let mut r = Rollout::new(packed(4, 4));
+    let mut state = 5u64;
+    let mut actions = vec![0.0; 4 * 12];
+    for _ in 0..60 {
+        noise(&mut state, &mut actions);
+        r.step(&actions);
+    }
+    let world = r.env.world_of(0);
+    // Every collider's pup, and whether it is that pup's terrain.
+    let owner = |c: ColliderHandle| {
+        (0..4)
+            .find_map(|i| {
+                let e = &r.env.envs()[i];
+                if e.robot().colliders.contains(&c) {
+                    Some((i, false))
+                } else if e.terrain_collider() == c {
+                    Some((i, true))
+                } else {
+                    None
+                }
+            })
+            .expect("every collider is a pup's")
+    };
+    let mut touching = [0; 4];
+    for pair in world.contact_pairs().filter(|p| p.has_any_active_contact()) {
+        let ((i, terrain1), (j, terrain2)) = (owner(pair.collider1), owner(pair.collider2));
+        assert_eq!(i, j, "pups {i} and {j} touch");
+        assert_ne!(
+            terrain1, terrain2,
+            "pup {i} touches itself, or terrains touch"
+        );
+        touching[i] += 1;
+    }
+    assert!(
+        touching.iter().all(|&n| n > 0),
+        "{touching:?}: not every pup stands on its terrain"
+    );
+}
+
+#[test]
+fn packing_keeps_a_pups_statistics_and_a_packed_run_is_deterministic() {
+    // Not the bits: rapier orders one world's constraints by its own
+    // traversal of every collider, so a packed pup's contacts are swept
+    // in another order than when alone, and its unconverged PGS (8 sweeps)
+    // lands elsewhere within a few steps (docs/performance.md). What must
+    // hold is the distribution: falls and stance under the same random
+    // actions, pooled over three seeds, and a packed run is a function of
+    // its seeds.
+    let stats = |per_world: u32| {
+        let (mut ended, mut height) = (0u32, 0.0f64);
+        for seed in 0..3 {
+            let mut cfg = packed(16, per_world);
+            cfg.terrains.truncate(1);
+            cfg.seed = seed;
+            let mut r = Rollout::new(cfg);
+            let mut state = 11 + seed;
+            let mut actions = vec![0.0; 16 * 12];
+            for _ in 0..300 {
+                noise(&mut state, &mut actions);
+                ended += r.step(&actions).episodes_ended;
+                height += r
+                    .env
+                    .envs()
+                    .iter()
+                    .map(|e| f64::from(e.base_position()[2]))
+                    .sum::<f64>();
+            }
+        }
+        (f64::from(ended), height / (3.0 * 16.0 * 300.0))
+    };
+    let ((ended_alone, height_alone), (ended_packed, height_packed)) = (stats(1), stats(16));
+    assert!(
+        (ended_packed - ended_alone).abs() <= 0.1 * ended_alone,
+        "episodes ended: {ended_packed} packed, {ended_alone} alone"
+    );
+    assert!(
+        (height_packed - height_alone).abs() <= 0.005,
+        "mean base height: {height_packed} m packed, {height_alone} m alone"
+    );
+    let once = rollout(packed(8, 8), 30);
+    let again = rollout(packed(8, 8), 30);
+    assert_eq!(first_difference(&once, &again, 8), None);
+}
+
+/// The first (step, env, largest difference) where two rollouts of `envs`
+/// envs differ.
+fn first_difference(a: &[Vec<f32>], b: &[Vec<f32>], envs: usize) -> Option<(usize, usize, f32)> {
+    a.iter().zip(b).enumerate().find_map(|(step, (x, y))| {
+        let d = x.len() / envs;
+        (0..envs).find_map(|e| {
+            let rows = e * d..(e + 1) * d;
+            let worst = x[rows.clone()]
+                .iter()
+                .zip(&y[rows])
+                .map(|(p, q)| (p - q).abs())
+                .fold(0.0f32, f32::max);
+            (worst > 0.0).then_some((step, e, worst))
+        })
+    })
+}
+
+#[test]
+fn a_packed_run_restarts_from_a_snapshot_exactly() {
+    let cfg = packed(4, 4);
+    let mut a = Rollout::new(cfg.clone());
+    let mut state = 4u64;
+    let mut actions = vec![0.0; 4 * a.env.action_dim()];
+    for _ in 0..30 {
+        noise(&mut state, &mut actions);
+        a.step(&actions);
+    }
+    let snap = a.env.snapshot();
+    a.env.restart(7);
+    let mut b = Rollout::new(cfg);
+    b.env.restore(&snap).unwrap();
+    b.env.restart(7);
+    let save = state;
+    for _ in 0..30 {
+        noise(&mut state, &mut actions);
+        a.step(&actions);
+    }
+    state = save;
+    for _ in 0..30 {
+        noise(&mut state, &mut actions);
+        b.step(&actions);
+    }
+    assert_eq!(a.out.obs, b.out.obs);
+    assert_eq!(a.env.snapshot(), b.env.snapshot());
+}
+
+#[test]
+fn a_packing_that_does_not_fit_is_refused_with_its_field() {
+    for (per_world, envs, says) in [
+        (0, 4, "physics.pups_per_world"),
+        (17, 17, "physics.pups_per_world"),
+        (3, 4, "does not divide num_envs = 4"),
+    ] {
+        let mut cfg = packed(envs, per_world);
+        cfg.terrains.truncate(1);
+        let e = cfg.validate().unwrap_err();
+        let e = format!("{}: {}", e.field, e.message);
+        assert!(e.contains(says), "{per_world} of {envs}: {e}");
+    }
+    let mut multibody = packed(4, 4);
+    multibody.physics.joint_model = JointModel::Multibody;
+    let e = multibody.validate().unwrap_err();
+    let e = format!("{}: {}", e.field, e.message);
+    assert!(e.contains("robot.pd_law") && e.contains("impulse"), "{e}");
+}
+
+#[test]
+#[should_panic(expected = "cannot be stepped alone")]
+fn one_pup_of_a_shared_world_cannot_be_stepped_alone() {
+    let mut r = Rollout::new(packed(2, 2));
+    let mut obs = vec![0.0; r.env.obs_dim()];
+    r.env.env_mut(0).step(&[0.0; 12], &mut obs);
+}
