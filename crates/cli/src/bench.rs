@@ -146,6 +146,14 @@ pub struct JointsArgs {
     /// Env config TOML.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Envs, each with its own random actions: falls and non-finite
+    /// resets are then per env (the total ÷ the envs, rounded up), drift
+    /// and overshoot the largest of any, µs per env and physics step.
+    #[arg(long, default_value_t = 1)]
+    envs: u32,
+    /// Pups sharing one world (must divide `--envs`).
+    #[arg(long, default_value_t = 1)]
+    pups_per_world: u32,
     /// Print JSON lines instead of a table.
     #[arg(long)]
     json: bool,
@@ -168,8 +176,9 @@ pub fn joints(args: &JointsArgs) -> Result<()> {
                 continue;
             }
             let mut cfg = base.clone();
-            cfg.num_envs = 1;
-            cfg.physics.pups_per_world = 1;
+            let pups = args.envs.max(1);
+            cfg.num_envs = pups as usize;
+            cfg.physics.pups_per_world = args.pups_per_world;
             cfg.terrains = vec![TerrainGenome::new(kind, args.difficulty, 1)];
             cfg.physics.joint_model = model;
             let mut env = VecEnv::new(cfg.clone())?;
@@ -184,14 +193,17 @@ pub fn joints(args: &JointsArgs) -> Result<()> {
                 let s = buf.step_random(&mut env, &mut rng)?;
                 busy += t.elapsed().as_secs_f64();
                 nan += s.nan_resets as u64;
-                falls += buf.out.done[0] as u64;
-                let e = &env.envs()[0];
-                drift = drift.max(e.robot().max_anchor_drift(env.world_of(0)));
-                for (q, j) in e.joint_positions().iter().zip(&env.robot().joints) {
-                    overshoot = overshoot.max(q - j.upper).max(j.lower - q);
+                falls += buf.out.done.iter().map(|&d| d as u64).sum::<u64>();
+                for (i, e) in env.envs().iter().enumerate() {
+                    drift = drift.max(e.robot().max_anchor_drift(env.world_of(i)));
+                    for (q, j) in e.joint_positions().iter().zip(&env.robot().joints) {
+                        overshoot = overshoot.max(q - j.upper).max(j.lower - q);
+                    }
                 }
             }
-            let us = busy * 1e6 / (policy_steps * cfg.physics.decimation) as f64;
+            let us = busy * 1e6 / (policy_steps * cfg.physics.decimation * pups) as f64;
+            // Per env, rounded up: one fall among 16 envs still shows.
+            let (nan, falls) = (nan.div_ceil(pups as u64), falls.div_ceil(pups as u64));
             let model_name = format!("{model:?}").to_lowercase();
             if args.json {
                 println!(

@@ -632,7 +632,7 @@ impl EnvConfig {
             1,
             MAX_PUPS_PER_WORLD,
         )?;
-        if self.num_envs % p.pups_per_world as usize != 0 {
+        if !self.num_envs.is_multiple_of(p.pups_per_world as usize) {
             return Err(FieldError {
                 field: "physics.pups_per_world".into(),
                 message: format!(

@@ -3,7 +3,7 @@
 //! pups (`physics.pups_per_world`): the world is not its own, so every
 //! method that touches physics takes it, and stepping is split into the
 //! phases a shared world needs (before physics, around each physics step,
-//! after physics; see `VecEnv`'s stepping of one world).
+//! after physics; see [`step_world`]).
 
 use std::sync::Arc;
 
