@@ -571,10 +571,10 @@ impl PupEnv {
 
     /// Rebuilds the pup on `level`'s map and starts a new episode with the
     /// treat at `distance`, keeping the random stream and the counters. The
-    /// pup is made anew (in a fresh world when it is alone in its own, as
-    /// [`PupEnv::restarted_in`] makes it), not given a swapped collider,
-    /// so that its future is the same whether it reached a level by playing
-    /// or by a restart from a snapshot.
+    /// pup is made anew rather than given a swapped collider: alone, in a
+    /// fresh world, so that its future is the same whether it reached the
+    /// level by playing or by a restart from a snapshot; in a shared world,
+    /// taken out and made again in its slot (the others' physics goes on).
     fn move_to_level(&mut self, world: &mut PhysicsWorld, level: usize, distance: f32) {
         let snapshot = EnvSnapshot {
             level: level as u32,
