@@ -7,7 +7,9 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use common::evolution::*;
-use common::{episode_links, pedigree, report_page, succeed};
+use common::{
+    dashboard_metrics, episode_links, pedigree, report_page, sample, scrape, succeed, Sample,
+};
 
 #[test]
 fn a_tiny_evolution_completes_with_a_manager_and_two_workers() {
@@ -366,13 +368,26 @@ fn evolve_stopped_with_sigterm_gives_jobs_back_and_resumes_to_completion() {
         "max_species = 3\nmax_mutations = 0",
         "workers = 2",
     );
-    let mut first = run.evolve("evolve1.log");
+    // The manager, the workers and their jobs' processes serve Prometheus
+    // metrics, each on a port of its own.
+    let targets = run.dir.path().join("targets");
+    let mut first = run.evolve_with(
+        "evolve1.log",
+        &[
+            "--metrics-addr",
+            "127.0.0.1:0",
+            "--metrics-targets",
+            targets.to_str().unwrap(),
+        ],
+        &[],
+    );
     run.wait_for("a job in training", |s| {
         jobs(s).iter().any(|j| {
             j["state"] == "leased" && j["worker"].as_str().is_some_and(|w| w.starts_with('w'))
         })
     });
     std::thread::sleep(Duration::from_millis(1500));
+    a_run_s_processes_serve_metrics_that_move(&targets);
     // A second evolve of the live run is refused, naming the first.
     assert_refused_as_second(run.evolve("evolve-dup.log"), "evolve", first.child.id());
     succeed(
@@ -381,6 +396,12 @@ fn evolve_stopped_with_sigterm_gives_jobs_back_and_resumes_to_completion() {
             .arg(first.child.id().to_string()),
     );
     first.wait("evolve after SIGTERM");
+    let left: Vec<_> = std::fs::read_dir(&targets)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name())
+        .collect();
+    assert!(left.is_empty(), "metrics targets left behind: {left:?}");
     let s = run.status().unwrap();
     assert_eq!(s["complete"], false, "{s:#}");
     // Given back, not failed: no job is leased or carries a failure.
@@ -394,6 +415,74 @@ fn evolve_stopped_with_sigterm_gives_jobs_back_and_resumes_to_completion() {
     assert_eq!(s["complete"], true, "{s:#}");
     assert_eq!(species(&s).len(), 3, "{s:#}");
     assert!(run.run_dir().join("report").join("summary.md").exists());
+}
+
+/// The manager and both workers serve their gauges under the run's name;
+/// a worker's job iteration moves while it trains; every manager and
+/// worker metric the Grafana dashboard asks for is served.
+fn a_run_s_processes_serve_metrics_that_move(targets: &Path) {
+    let of = |scraped: &[(String, Vec<Sample>)], role: &str| -> Vec<Vec<Sample>> {
+        scraped
+            .iter()
+            .map(|(_, s)| s.clone())
+            .filter(|s| {
+                sample(s, "process_cpu_seconds_total", &[("pedigree_role", role)]).is_some()
+            })
+            .collect()
+    };
+    let start = Instant::now();
+    let first = loop {
+        let s = scrape(targets);
+        let training = of(&s, "worker")
+            .iter()
+            .any(|w| sample(w, "pedigree_worker_job_iteration", &[]).is_some_and(|i| i >= 1.0));
+        if of(&s, "manager").len() == 1 && of(&s, "worker").len() == 2 && training {
+            break s;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(240),
+            "no training worker's metrics: {s:?}"
+        );
+        std::thread::sleep(Duration::from_millis(300));
+    };
+    let manager = &of(&first, "manager")[0];
+    let run = [("pedigree_run", "stopgo")];
+    assert_eq!(
+        sample(manager, "pedigree_manager_workers_alive", &run),
+        Some(2.0)
+    );
+    assert!(sample(manager, "pedigree_manager_leases", &run).unwrap() >= 1.0);
+    assert!(sample(manager, "pedigree_manager_jobs", &[("state", "leased")]).unwrap() >= 1.0);
+    let iteration = |s: &[(String, Vec<Sample>)]| -> f64 {
+        of(s, "worker")
+            .iter()
+            .filter_map(|w| sample(w, "pedigree_worker_job_iteration", &run))
+            .sum()
+    };
+    let before = iteration(&first);
+    let second = loop {
+        std::thread::sleep(Duration::from_millis(500));
+        let s = scrape(targets);
+        if iteration(&s) > before {
+            break s;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(240),
+            "the workers' iterations did not move"
+        );
+    };
+    let served: std::collections::BTreeSet<String> = second
+        .iter()
+        .flat_map(|(_, s)| s.iter().map(|x| x.name.clone()))
+        .collect();
+    for name in dashboard_metrics() {
+        if name.starts_with("pedigree_manager_") || name.starts_with("pedigree_worker_") {
+            assert!(
+                served.contains(&name),
+                "the dashboard asks for {name}, which no process serves"
+            );
+        }
+    }
 }
 
 #[test]

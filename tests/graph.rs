@@ -80,8 +80,13 @@ fn launch(job: &Path, out: &Path) -> Command {
 }
 
 fn spawn_launch(job: &Path, out: &Path, log: &Path) -> Child {
+    spawn_launch_with(job, out, log, &[])
+}
+
+fn spawn_launch_with(job: &Path, out: &Path, log: &Path, extra: &[&str]) -> Child {
     let f = std::fs::File::create(log).unwrap();
     launch(job, out)
+        .args(extra)
         .stdout(f.try_clone().unwrap())
         .stderr(f)
         .stdin(Stdio::null())
@@ -217,13 +222,26 @@ fn a_child_job_runs_as_a_graph_and_its_checkpoint_names_both_parents() {
 #[test]
 fn a_running_job_survives_a_killed_sim_takes_attached_ones_and_stops_cleanly() {
     let dir = tempfile::tempdir().unwrap();
-    let job = child_job(dir.path(), "g-life", 1_000_000, "");
+    // Every process serves Prometheus metrics on a port of its own.
+    let job = child_job(
+        dir.path(),
+        "g-life",
+        1_000_000,
+        "metrics_addr = \"127.0.0.1:0\"",
+    );
     let runs = dir.path().join("runs");
     let run = runs.join("g-life");
     let log = dir.path().join("launch.log");
-    let mut launcher = spawn_launch(&job, &runs, &log);
+    let targets = dir.path().join("targets");
+    let mut launcher = spawn_launch_with(
+        &job,
+        &runs,
+        &log,
+        &["--metrics-targets", targets.to_str().unwrap()],
+    );
     let iteration = || last(&job_csv(&run, "g-life"), "iteration").unwrap_or(0.0);
     wait_for("the first iterations", &log, || iteration() >= 3.0);
+    every_process_serves_metrics_that_move(&targets, &log, &iteration);
 
     // kill -9 one sim actor mid-iteration.
     let mut procs = Vec::new();
@@ -238,6 +256,15 @@ fn a_running_job_survives_a_killed_sim_takes_attached_ones_and_stops_cleanly() {
         std::fs::read_to_string(&log)
             .unwrap()
             .contains("restarting sim 1")
+    });
+    // The killed sim's target file is removed by its launcher; its
+    // successor writes its own.
+    wait_for("the restarted sim's metrics target", &log, || {
+        let files = target_files(&targets);
+        !files
+            .iter()
+            .any(|f| f.ends_with(&format!("-{victim}.json")))
+            && files.iter().filter(|f| f.starts_with("sim-1-")).count() == 1
     });
     let membership = run.join("jobs").join("g-life").join("membership.log");
     wait_for(
@@ -311,6 +338,11 @@ fn a_running_job_survives_a_killed_sim_takes_attached_ones_and_stops_cleanly() {
         assert!(!alive(pid), "process {pid} outlived the launcher");
     }
     assert_eq!(services("g-life"), "", "iceoryx2 services left behind");
+    assert_eq!(
+        target_files(&targets),
+        Vec::<String>::new(),
+        "metrics targets left behind"
+    );
     let membership = std::fs::read_to_string(&membership).unwrap();
     for event in [
         "joined",
@@ -320,6 +352,112 @@ fn a_running_job_survives_a_killed_sim_takes_attached_ones_and_stops_cleanly() {
         "continues the curricula",
     ] {
         assert!(membership.contains(event), "no `{event}` in\n{membership}");
+    }
+}
+
+/// The file_sd target files in `targets`, by name.
+fn target_files(targets: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(targets)
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.ends_with(".json"))
+                .collect()
+        })
+        .unwrap_or_default();
+    names.sort();
+    names
+}
+
+/// Every process of the job (launcher, learner, two experts, two sims)
+/// has its target file, and its endpoint parses as Prometheus text with
+/// its labels; between two reads the sims' batch counts, the learner's
+/// iteration and the training gauges move; every metric the Grafana
+/// dashboard asks of a job is served.
+fn every_process_serves_metrics_that_move(targets: &Path, log: &Path, iteration: &dyn Fn() -> f64) {
+    wait_for("six metrics targets", log, || {
+        target_files(targets).len() == 6
+    });
+    let roles = |scraped: &[(String, Vec<Sample>)]| {
+        let mut r: Vec<String> = scraped
+            .iter()
+            .map(|(t, s)| {
+                let role = s
+                    .iter()
+                    .find_map(|x| x.labels.get("pedigree_role").cloned())
+                    .unwrap_or_else(|| panic!("{t} serves no pedigree_role"));
+                assert!(
+                    s.iter().all(|x| x.labels.get("pedigree_job").map(String::as_str)
+                        == Some("g-life")),
+                    "{t}: a series without pedigree_job=\"g-life\""
+                );
+                assert!(sample(s, "process_cpu_seconds_total", &[]).is_some(), "{t}");
+                assert!(
+                    sample(s, "process_resident_memory_bytes", &[]).unwrap() > 1e6,
+                    "{t}"
+                );
+                role
+            })
+            .collect();
+        r.sort();
+        r
+    };
+    // Each process reports once a second, the learner's training gauges
+    // after its first logged iteration.
+    let first = loop {
+        let s = scrape(targets);
+        let reported = s
+            .iter()
+            .all(|(_, x)| x.iter().any(|x| x.name == "pedigree_steps_per_second"));
+        if reported
+            && s.iter()
+                .flat_map(|(_, x)| x)
+                .any(|x| x.name == "pedigree_train_kl")
+        {
+            break s;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert_eq!(
+        roles(&first),
+        ["expert", "expert", "launcher", "learner", "sim", "sim"]
+    );
+    let at = iteration();
+    wait_for("two more iterations", log, || iteration() >= at + 2.0);
+    std::thread::sleep(Duration::from_millis(1500));
+    let second = scrape(targets);
+    let all = |scraped: &[(String, Vec<Sample>)]| -> Vec<Sample> {
+        scraped.iter().flat_map(|(_, s)| s.clone()).collect()
+    };
+    let (a, b) = (all(&first), all(&second));
+    for id in ["0", "1"] {
+        let sim = [("pedigree_role", "sim"), ("pedigree_id", id)];
+        let batches = |s: &[Sample]| sample(s, "pedigree_sim_batches_total", &sim).unwrap();
+        assert!(batches(&b) > batches(&a), "sim {id}'s batches did not move");
+        assert_eq!(sample(&b, "pedigree_sim_envs", &sim), Some(4.0));
+    }
+    let learner = [("pedigree_role", "learner")];
+    let it = |s: &[Sample]| sample(s, "pedigree_learner_iteration", &learner).unwrap();
+    assert!(it(&b) >= it(&a) + 2.0, "{} → {}", it(&a), it(&b));
+    let env_steps = |s: &[Sample]| sample(s, "pedigree_train_env_steps", &learner).unwrap();
+    assert!(env_steps(&b) > env_steps(&a));
+    let terrains: std::collections::BTreeSet<&str> = b
+        .iter()
+        .filter(|s| s.name == "pedigree_train_terrain_median_d")
+        .filter_map(|s| s.labels.get("terrain").map(String::as_str))
+        .collect();
+    assert_eq!(terrains.len(), 2, "a median d per terrain: {terrains:?}");
+    assert!(sample(&b, "pedigree_expert_labels_total", &[("pedigree_id", "0")]).unwrap() > 0.0);
+    assert_eq!(sample(&b, "pedigree_launcher_children", &[]), Some(5.0));
+    let served: std::collections::BTreeSet<&str> = b.iter().map(|s| s.name.as_str()).collect();
+    for name in dashboard_metrics() {
+        if name.starts_with("pedigree_manager_") || name.starts_with("pedigree_worker_") {
+            continue; // tests/evolve.rs asks a run's processes for these
+        }
+        assert!(
+            served.contains(name.as_str()),
+            "the dashboard asks for {name}, which no process serves"
+        );
     }
 }
 

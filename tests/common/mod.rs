@@ -182,3 +182,98 @@ pub fn live_processes(ours: impl Fn(&[String]) -> bool) -> Vec<(i32, Vec<String>
     }
     out
 }
+
+/// One sample of a scraped endpoint: its name, labels and value (`None`
+/// for NaN).
+#[derive(Debug, Clone, serde::Deserialize)]
+pub struct Sample {
+    pub name: String,
+    pub labels: std::collections::BTreeMap<String, String>,
+    pub value: Option<f64>,
+}
+
+/// Every endpoint named by the Prometheus file_sd target files in
+/// `targets` (as `--metrics-targets` writes them), read at `/metrics` and
+/// parsed by Python's `prometheus_client` text parser: (target, samples).
+/// Panics naming the endpoint when one does not parse.
+pub fn scrape(targets: &Path) -> Vec<(String, Vec<Sample>)> {
+    let python = std::env::var("VIRTUAL_ENV")
+        .map(|v| format!("{v}/bin/python"))
+        .unwrap_or_else(|_| "python3".into());
+    let script = r#"
+import glob, json, math, sys, urllib.request
+from prometheus_client.parser import text_string_to_metric_families
+out = []
+for f in sorted(glob.glob(sys.argv[1] + "/*.json")):
+    for group in json.load(open(f)):
+        for t in group["targets"]:
+            text = urllib.request.urlopen("http://" + t + "/metrics", timeout=20).read().decode()
+            samples = []
+            for fam in text_string_to_metric_families(text):
+                for s in fam.samples:
+                    v = s.value if math.isfinite(s.value) else None
+                    samples.append({"name": s.name, "labels": s.labels, "value": v})
+            out.append([t, samples])
+print(json.dumps(out))
+"#;
+    let out = Command::new(&python)
+        .args(["-c", script])
+        .arg(targets)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "scraping the endpoints in {} (prometheus_client: ./launch/setup --tests installs it): {}",
+        targets.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+/// The value of `name` with the labels `want` (a subset) in `samples`.
+pub fn sample(samples: &[Sample], name: &str, want: &[(&str, &str)]) -> Option<f64> {
+    samples
+        .iter()
+        .find(|s| {
+            s.name == name
+                && want
+                    .iter()
+                    .all(|(k, v)| s.labels.get(*k).map(String::as_str) == Some(*v))
+        })
+        .and_then(|s| s.value)
+}
+
+/// The metric names the Grafana dashboard in configs/monitoring asks of
+/// Prometheus (`pedigree_*` and `process_*`, label names left out).
+pub fn dashboard_metrics() -> Vec<String> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../configs/monitoring/grafana-dashboard.json");
+    let dash: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let mut names = Vec::new();
+    for panel in dash["panels"].as_array().unwrap() {
+        for t in panel["targets"].as_array().unwrap() {
+            let expr = t["expr"].as_str().unwrap();
+            let mut rest = expr;
+            while let Some(i) = rest.find(|c: char| c.is_ascii_lowercase()) {
+                rest = &rest[i..];
+                let end = rest
+                    .find(|c: char| !(c.is_ascii_alphanumeric() || c == '_'))
+                    .unwrap_or(rest.len());
+                let word = &rest[..end];
+                if (word.starts_with("pedigree_") || word.starts_with("process_"))
+                    && !word.starts_with("pedigree_job")
+                    && !word.starts_with("pedigree_run")
+                    && !word.starts_with("pedigree_role")
+                    && !word.starts_with("pedigree_id")
+                {
+                    names.push(word.to_string());
+                }
+                rest = &rest[end..];
+            }
+        }
+    }
+    names.sort();
+    names.dedup();
+    names
+}

@@ -22,6 +22,8 @@ use pedigree_proto::commands::{
 use pedigree_proto::ipc::Role;
 use pedigree_proto::{Name, TrainConfig};
 
+use pedigree_monitor::{prune_dead_targets, Endpoint, Identity};
+
 use crate::ipc;
 use crate::metrics::Reporter;
 
@@ -140,6 +142,26 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
     }
     let config =
         std::fs::canonicalize(&args.config).with_context(|| args.config.display().to_string())?;
+    // The command line's endpoint, else the job's: the launcher's own, and
+    // the range its children take theirs from.
+    let metrics_args = args.metrics.or_addr(cfg.graph.metrics_addr);
+    if metrics_args.metrics_addr.is_none() && metrics_args.metrics_targets.is_some() {
+        bail!(
+            "--metrics-targets needs an address to serve: --metrics-addr, or [graph] metrics_addr in {}",
+            args.config.display()
+        );
+    }
+    let endpoint = Endpoint::serve(
+        &metrics_args,
+        &Identity {
+            role: "launcher",
+            id: "0".into(),
+            scope: ("pedigree_job", job.to_string()),
+        },
+    )?;
+    if let Some(e) = &endpoint {
+        eprintln!("launcher: metrics at http://{}/metrics", e.addr());
+    }
     let sims = cfg.sim_actors();
     let learner = LearnArgs {
         config: config.clone(),
@@ -148,6 +170,7 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
         // Each lane joins as an actor of its own.
         expect_sims: sims.iter().map(|p| p.lanes).sum(),
         run: args.run.clone(),
+        metrics: metrics_args.clone(),
     };
     let proc = |role, index, args, log| Proc {
         role,
@@ -175,6 +198,7 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
             terrains: indices(&e.terrains),
             metrics_dir: Some(metrics_dir.clone()),
             connect_timeout: DEFAULT_CONNECT_TIMEOUT_S,
+            metrics: metrics_args.clone(),
         };
         let log = logs.join(format!("expert-{i}.log"));
         procs.push(proc(Role::Expert, i as u32, expert.argv(), Some(log)));
@@ -191,6 +215,7 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
             env: None,
             metrics_dir: Some(metrics_dir.clone()),
             connect_timeout: DEFAULT_CONNECT_TIMEOUT_S,
+            metrics: metrics_args.clone(),
         };
         let log = logs.join(format!("sim-{}.log", plan.id));
         procs.push(proc(Role::Sim, plan.id, sim.argv(), Some(log)));
@@ -209,6 +234,12 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
     let mut metrics = Reporter::new(&node, &job, Role::Launcher, 0, Some(&metrics_dir))?;
     let mut total_restarts = 0u32;
     let mut forwarded = false;
+    // A child that was killed could not remove its metrics target file.
+    let forget = || {
+        if let Some(dir) = &metrics_args.metrics_targets {
+            prune_dead_targets(dir);
+        }
+    };
     let learner_status = loop {
         if stop.load(Ordering::Relaxed) && !forwarded {
             eprintln!("launcher: stopping job {job}: the learner writes a final checkpoint");
@@ -219,6 +250,7 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
         }
         if let Some(c) = procs[0].child.as_mut() {
             if let Some(status) = c.try_wait()? {
+                forget();
                 break status;
             }
         }
@@ -238,6 +270,7 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
             let Some(status) = c.try_wait()? else {
                 continue;
             };
+            forget();
             p.child = None;
             if forwarded {
                 continue;
@@ -297,6 +330,7 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
         for p in procs.iter_mut().skip(1) {
             if let Some(c) = p.child.as_mut() {
                 if c.try_wait()?.is_some() {
+                    forget();
                     p.child = None;
                 } else {
                     running += 1;
@@ -315,6 +349,7 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
         std::thread::sleep(Duration::from_millis(50));
     }
     drop(metrics);
+    drop(endpoint);
     drop(node);
     // Every process of the graph has ended: whatever of the job is left
     // with no live owner is garbage now.

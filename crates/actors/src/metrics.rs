@@ -1,6 +1,8 @@
 //! Per-process metrics: every actor publishes one [`MetricsRecord`] a second
-//! on `pedigree/<job>/metrics` and appends it to
-//! `<job dir>/metrics/<role>-<id>.csv`.
+//! on `pedigree/<job>/metrics`, appends it to
+//! `<job dir>/metrics/<role>-<id>.csv` and sets the same figures as
+//! Prometheus gauges and counters (served where the process has an
+//! endpoint, `pedigree_monitor`; a no-op elsewhere).
 
 use std::fs::{File, OpenOptions};
 use std::io::Write;
@@ -9,62 +11,44 @@ use std::time::{Duration, Instant};
 
 use anyhow::{anyhow, Context, Result};
 use iceoryx2::port::publisher::Publisher;
+use pedigree_monitor::process::ProcUnits;
 use pedigree_proto::ipc::{MetricsRecord, Role, IPC_LAYOUT_VERSION, METRIC_COUNTERS};
 
 use crate::ipc::{metrics_service, Ipc};
 
-/// CPU time and resident memory of this process, from `/proc/self`.
+/// CPU use over each window and resident memory of this process.
 struct ProcSampler {
-    ticks_per_s: f64,
-    page_bytes: f64,
-    last_ticks: Option<(f64, Instant)>,
+    units: ProcUnits,
+    last_cpu: Option<(f64, Instant)>,
 }
 
 impl ProcSampler {
     fn new() -> ProcSampler {
-        // SAFETY: sysconf only reads configuration values.
-        let (ticks, page) = unsafe {
-            (
-                libc::sysconf(libc::_SC_CLK_TCK),
-                libc::sysconf(libc::_SC_PAGESIZE),
-            )
-        };
         ProcSampler {
-            ticks_per_s: if ticks > 0 { ticks as f64 } else { 100.0 },
-            page_bytes: if page > 0 { page as f64 } else { 4096.0 },
-            last_ticks: None,
+            units: ProcUnits::new(),
+            last_cpu: None,
         }
-    }
-
-    fn cpu_ticks() -> Option<f64> {
-        let s = std::fs::read_to_string("/proc/self/stat").ok()?;
-        // Fields after the parenthesised name: state is field 3, utime 14, stime 15.
-        let rest = s.rsplit_once(')')?.1;
-        let f: Vec<&str> = rest.split_whitespace().collect();
-        Some(f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?)
     }
 
     /// (% of one core since the last call, resident MiB).
     fn sample(&mut self) -> (f64, f64) {
         let now = Instant::now();
-        let cpu = match (Self::cpu_ticks(), self.last_ticks) {
+        let cpu = match (self.units.cpu_seconds(), self.last_cpu) {
             (Some(t), Some((t0, at))) => {
                 let dt = now.duration_since(at).as_secs_f64().max(1e-6);
-                self.last_ticks = Some((t, now));
-                100.0 * (t - t0) / self.ticks_per_s / dt
+                self.last_cpu = Some((t, now));
+                100.0 * (t - t0) / dt
             }
             (Some(t), None) => {
-                self.last_ticks = Some((t, now));
+                self.last_cpu = Some((t, now));
                 0.0
             }
             _ => f64::NAN,
         };
-        let rss = std::fs::read_to_string("/proc/self/statm")
-            .ok()
-            .and_then(|s| s.split_whitespace().nth(1)?.parse::<f64>().ok())
-            .map_or(f64::NAN, |pages| {
-                pages * self.page_bytes / (1024.0 * 1024.0)
-            });
+        let rss = self
+            .units
+            .resident_bytes()
+            .map_or(f64::NAN, |b| b / (1024.0 * 1024.0));
         (cpu, rss)
     }
 }
@@ -90,7 +74,7 @@ pub struct Reporter {
     wait_since: Option<Instant>,
     steps: f64,
     rtt_us: Vec<f64>,
-    /// Role-specific counters (see [`Role::counter_names`]); the owner
+    /// Role-specific counters (see [`Role::counters`]); the owner
     /// writes them, the reporter sends them as they are.
     pub counters: [f64; METRIC_COUNTERS],
     /// The last record sent.
@@ -126,9 +110,9 @@ impl Reporter {
                     .with_context(|| path.display().to_string())?;
                 if fresh {
                     let mut header = "unix_ms,pid,steps_per_s,rtt_p50_us,rtt_p99_us,work_frac,wait_frac,cpu_pct,rss_mib".to_string();
-                    for c in role.counter_names() {
+                    for c in role.counters() {
                         header.push(',');
-                        header.push_str(c);
+                        header.push_str(c.name);
                     }
                     writeln!(f, "{header}").with_context(|| path.display().to_string())?;
                 }
@@ -138,6 +122,7 @@ impl Reporter {
         };
         let mut proc = ProcSampler::new();
         proc.sample();
+        describe(role);
         Ok(Reporter {
             role,
             id,
@@ -239,16 +224,66 @@ impl Reporter {
                 rec.cpu_pct,
                 rec.rss_mib
             );
-            for c in &rec.counters[..self.role.counter_names().len()] {
+            for c in &rec.counters[..self.role.counters().len()] {
                 line.push_str(&format!(",{c}"));
             }
             let _ = writeln!(f, "{line}");
         }
+        export(&rec, self.role);
         self.last = Some(rec);
         self.window_start = Instant::now();
         self.waiting = Duration::ZERO;
         self.steps = 0.0;
         self.rtt_us.clear();
+    }
+}
+
+/// The `# HELP` of every metric [`export`] sets for `role`.
+fn describe(role: Role) {
+    metrics::describe_gauge!(
+        "pedigree_steps_per_second",
+        "Env steps (sim), labels (expert) or env steps served (learner) in the last second."
+    );
+    metrics::describe_gauge!(
+        "pedigree_batch_round_trip_p50_seconds",
+        "Median batch round trip in the last second, s."
+    );
+    metrics::describe_gauge!(
+        "pedigree_batch_round_trip_p99_seconds",
+        "99th percentile batch round trip in the last second, s."
+    );
+    metrics::describe_gauge!(
+        "pedigree_busy_ratio",
+        "Fraction of the last second spent working."
+    );
+    metrics::describe_gauge!(
+        "pedigree_waiting_ratio",
+        "Fraction of the last second spent waiting."
+    );
+    for c in role.counters() {
+        if c.total {
+            metrics::describe_counter!(c.metric, c.help);
+        } else {
+            metrics::describe_gauge!(c.metric, c.help);
+        }
+    }
+}
+
+/// Sets the record's figures as Prometheus metrics, the role's counters
+/// by their [`Role::counters`] names.
+fn export(rec: &MetricsRecord, role: Role) {
+    metrics::gauge!("pedigree_steps_per_second").set(rec.steps_per_s);
+    metrics::gauge!("pedigree_batch_round_trip_p50_seconds").set(rec.rtt_p50_us * 1e-6);
+    metrics::gauge!("pedigree_batch_round_trip_p99_seconds").set(rec.rtt_p99_us * 1e-6);
+    metrics::gauge!("pedigree_busy_ratio").set(rec.work_frac);
+    metrics::gauge!("pedigree_waiting_ratio").set(rec.wait_frac);
+    for (c, v) in role.counters().iter().zip(rec.counters) {
+        let v = v * c.scale;
+        if c.total {
+            metrics::counter!(c.metric).absolute(v.max(0.0).round() as u64);
+        } else {
+            metrics::gauge!(c.metric).set(v);
+        }
     }
 }
 

@@ -15,8 +15,8 @@ pub fn record_json(r: &MetricsRecord) -> serde_json::Value {
     let role = Role::from_u32(r.role);
     let mut counters = serde_json::Map::new();
     if let Some(role) = role {
-        for (name, v) in role.counter_names().iter().zip(r.counters) {
-            counters.insert(name.to_string(), serde_json::json!(v));
+        for (c, v) in role.counters().iter().zip(r.counters) {
+            counters.insert(c.name.to_string(), serde_json::json!(v));
         }
     }
     let num = |x: f64| {
@@ -72,10 +72,10 @@ fn table(job: &str, rows: &BTreeMap<(u32, u32, u32), (MetricsRecord, Instant)>) 
         let role = Role::from_u32(r.role);
         let counters: Vec<String> = role
             .map(|role| {
-                role.counter_names()
+                role.counters()
                     .iter()
                     .zip(r.counters)
-                    .map(|(n, v)| format!("{n}={}", compact(v)))
+                    .map(|(c, v)| format!("{}={}", c.name, compact(v)))
                     .collect()
             })
             .unwrap_or_default();

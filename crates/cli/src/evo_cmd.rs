@@ -11,7 +11,7 @@ use pedigree_evo::estimate::{self, Costs};
 use pedigree_evo::sweep::SweepConfig;
 use pedigree_evo::{EvolveConfig, RunDefinition};
 use pedigree_learn::session::stop_flag;
-use pedigree_proto::commands::{ManagerArgs, WorkerArgs};
+use pedigree_proto::commands::{ManagerArgs, MetricsArgs, WorkerArgs};
 use pedigree_report::evolution as report;
 use pedigree_runtime::snapshot::{self, Snapshot};
 use pedigree_runtime::{evolve, manager, slurm, store, worker};
@@ -37,6 +37,9 @@ pub struct EvolveArgs {
     /// from the costs a finished run in `--out` measured) and train nothing.
     #[arg(long)]
     dry_run: bool,
+    /// Prometheus metrics of the manager, the workers and their jobs.
+    #[command(flatten)]
+    metrics: MetricsArgs,
 }
 
 /// Where the workers run: overrides of the config's `[cluster]`
@@ -117,6 +120,9 @@ pub struct SweepArgs {
     /// measured; train nothing.
     #[arg(long, conflicts_with = "report")]
     dry_run: bool,
+    /// Prometheus metrics of the manager, the workers and their jobs.
+    #[command(flatten)]
+    metrics: MetricsArgs,
 }
 
 /// Arguments of `pedigree status`.
@@ -223,12 +229,14 @@ fn run_here(
     workers: Option<usize>,
     cluster: &ClusterArgs,
     sweep: bool,
+    metrics: &MetricsArgs,
 ) -> Result<i32> {
     let manager = ManagerArgs {
         config: config.to_path_buf(),
         out: out.to_path_buf(),
         listen,
         sweep,
+        metrics: metrics.clone(),
     };
     let (run, _) = run_definition(&manager.config, sweep)?;
     let cluster = cluster
@@ -307,6 +315,7 @@ pub fn evolve(args: &EvolveArgs) -> Result<i32> {
         args.workers,
         &args.cluster,
         false,
+        &args.metrics,
     )
 }
 
@@ -348,6 +357,7 @@ pub fn sweep(args: &SweepArgs) -> Result<i32> {
         args.workers,
         &args.cluster,
         true,
+        &args.metrics,
     )
 }
 
@@ -358,6 +368,14 @@ pub fn manager(args: &ManagerArgs) -> Result<()> {
     let (run, sweep) = run_definition(&args.config, args.sweep)?;
     let env = run.config.job.env.clone();
     let stop = stop_flag()?;
+    let _endpoint = pedigree_monitor::Endpoint::serve(
+        &args.metrics,
+        &pedigree_monitor::Identity {
+            role: "manager",
+            id: run.config.name.to_string(),
+            scope: ("pedigree_run", run.config.name.to_string()),
+        },
+    )?;
     let opts = manager::ManagerOptions {
         out: args.out.clone(),
         listen: args.listen.clone(),

@@ -7,8 +7,29 @@ use anyhow::{anyhow, Result};
 use pedigree_actors::{expert, ipc, launcher, learner, sim, top};
 use pedigree_learn::session::stop_flag;
 
-use pedigree_proto::commands::{ExpertArgs, IpcCleanArgs, LaunchArgs, LearnArgs, SimArgs};
+use pedigree_monitor::{Endpoint, Identity};
+use pedigree_proto::commands::{
+    ExpertArgs, IpcCleanArgs, LaunchArgs, LearnArgs, MetricsArgs, SimArgs,
+};
 use pedigree_proto::Name;
+
+/// The Prometheus endpoint of a job's process, when asked for; one that
+/// cannot serve says so and goes on (see [`Endpoint::serve_or_warn`]).
+fn job_endpoint(
+    args: &MetricsArgs,
+    role: &'static str,
+    id: String,
+    job: &Name,
+) -> Option<Endpoint> {
+    Endpoint::serve_or_warn(
+        args,
+        &Identity {
+            role,
+            id,
+            scope: ("pedigree_job", job.to_string()),
+        },
+    )
+}
 
 fn parse_list(s: &str) -> Result<Vec<usize>, String> {
     if s.trim().is_empty() {
@@ -72,6 +93,7 @@ pub fn launch(args: &LaunchArgs) -> Result<i32> {
 /// `pedigree learn`.
 pub fn learn(args: &LearnArgs) -> Result<()> {
     let stop = stop_flag()?;
+    let _endpoint = job_endpoint(&args.metrics, "learner", "0".into(), &args.job);
     learner::run(
         &learner::LearnerOptions {
             job: args.job.clone(),
@@ -94,10 +116,12 @@ pub fn sim(args: &SimArgs) -> Result<()> {
     if args.envs == 0 {
         return Err(anyhow!("--envs must be at least 1"));
     }
+    let id = args.id.unwrap_or_else(std::process::id);
+    let _endpoint = job_endpoint(&args.metrics, "sim", id.to_string(), &args.job);
     sim::run(
         &sim::SimOptions {
             job: args.job.clone(),
-            id: args.id.unwrap_or_else(std::process::id),
+            id,
             envs: args.envs,
             lanes: args.lanes,
             terrain_indices: parse_list(&args.terrain_index)
@@ -115,6 +139,7 @@ pub fn sim(args: &SimArgs) -> Result<()> {
 /// `pedigree expert`.
 pub fn expert(args: &ExpertArgs) -> Result<()> {
     let stop = stop_flag()?;
+    let _endpoint = job_endpoint(&args.metrics, "expert", args.index.to_string(), &args.job);
     expert::run(
         &expert::ExpertOptions {
             job: args.job.clone(),

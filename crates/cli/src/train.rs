@@ -8,7 +8,8 @@ use pedigree_learn::checkpoint;
 use pedigree_learn::runner::VecEnvironment;
 use pedigree_learn::session::{stop_flag, Session, SessionPlan};
 use pedigree_learn::Expert;
-use pedigree_proto::commands::RunArgs;
+use pedigree_monitor::{Endpoint, Identity};
+use pedigree_proto::commands::{MetricsArgs, RunArgs};
 use pedigree_proto::TrainConfig;
 use tch::Device;
 
@@ -24,6 +25,9 @@ pub struct TrainArgs {
     out: PathBuf,
     #[command(flatten)]
     run: RunArgs,
+    /// Prometheus metrics endpoint (the training gauges, `pedigree_train_*`).
+    #[command(flatten)]
+    metrics: MetricsArgs,
 }
 
 /// Resolves `--device`.
@@ -57,6 +61,14 @@ pub fn train(args: &TrainArgs) -> Result<()> {
         eprintln!("warning: {}: {why}", args.config.display());
     }
     let dev = device(&args.run.device)?;
+    let _endpoint = Endpoint::serve(
+        &args.metrics,
+        &Identity {
+            role: "learner",
+            id: "0".into(),
+            scope: ("pedigree_job", cfg.name.to_string()),
+        },
+    )?;
     tch::set_num_threads(cfg.torch_threads as i32);
     let plan = SessionPlan::new(
         args.out.join(&cfg.name),

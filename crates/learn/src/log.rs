@@ -110,8 +110,43 @@ impl RunLog {
             .map(|(k, v)| (k.as_str(), *v as f32))
             .collect();
         self.tb.scalars(step as i64, &tb)?;
+        export(scalars);
         self.tb.flush()
     }
+}
+
+/// Sets each logged scalar as a Prometheus gauge (served where the process
+/// has an endpoint, a no-op elsewhere): `terrain/<label>/<stat>` as
+/// `pedigree_train_terrain_<stat>{terrain="<label>"}`, any other column as
+/// `pedigree_train_<column>`, with every character Prometheus does not
+/// allow in a name made `_`.
+pub fn export(scalars: &[(String, f64)]) {
+    for (name, v) in scalars {
+        match name
+            .strip_prefix("terrain/")
+            .and_then(|r| r.rsplit_once('/'))
+        {
+            Some((label, stat)) => metrics::gauge!(
+                format!("pedigree_train_terrain_{}", metric_word(stat)),
+                "terrain" => label.to_string()
+            )
+            .set(*v),
+            None => metrics::gauge!(format!("pedigree_train_{}", metric_word(name))).set(*v),
+        }
+    }
+}
+
+/// `text` with every character but ASCII letters, digits and `_` made `_`.
+fn metric_word(text: &str) -> String {
+    text.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
 }
 
 /// The names of `metrics.csv`'s fixed columns, as the runner writes them
@@ -276,6 +311,13 @@ impl Metrics {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn columns_become_prometheus_names() {
+        assert_eq!(metric_word("policy/mean_std"), "policy_mean_std");
+        assert_eq!(metric_word("perf/steps_per_s"), "perf_steps_per_s");
+        assert_eq!(metric_word("rough:0.50"), "rough_0_50");
+    }
 
     #[test]
     fn metrics_read_columns_by_name_and_name_what_is_wrong() {

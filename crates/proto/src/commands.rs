@@ -7,7 +7,7 @@
 use std::ffi::OsString;
 use std::path::PathBuf;
 
-use crate::{Name, TerrainGenome};
+use crate::{MetricsAddr, Name, TerrainGenome};
 
 /// A subcommand whose argv a process builds for another.
 pub trait Command: clap::Args + clap::FromArgMatches + Sized {
@@ -77,6 +77,39 @@ fn text(v: impl ToString) -> OsString {
     v.to_string().into()
 }
 
+/// Where a long-lived process serves its metrics for Prometheus: shared by
+/// `manager`, `worker`, `launch`, `learn`, `sim` and `expert`, and passed on
+/// by each to the processes it starts, so one range serves a whole tree.
+#[derive(clap::Args, Debug, Clone, PartialEq, Default)]
+pub struct MetricsArgs {
+    /// Serve Prometheus metrics at http://ADDR/metrics: HOST:PORT, or
+    /// HOST:FIRST-LAST for the first free port of a range (the processes
+    /// this one starts take theirs from the same range). Off by default.
+    #[arg(long, value_name = "ADDR")]
+    pub metrics_addr: Option<MetricsAddr>,
+    /// Write a Prometheus file_sd target file for each endpoint into this
+    /// folder (`<role>-<id>-<pid>.json`, removed when the process exits).
+    /// Needs an address (this flag's, or for `launch` the job's).
+    #[arg(long, value_name = "DIR")]
+    pub metrics_targets: Option<PathBuf>,
+}
+
+impl MetricsArgs {
+    /// Appends the flags that are set.
+    pub fn push(&self, argv: Argv) -> Argv {
+        argv.opt_some("--metrics-addr", self.metrics_addr.map(text))
+            .opt_some("--metrics-targets", self.metrics_targets.as_ref())
+    }
+
+    /// These, with `addr` in place of a missing address (a config's).
+    pub fn or_addr(&self, addr: Option<MetricsAddr>) -> MetricsArgs {
+        MetricsArgs {
+            metrics_addr: self.metrics_addr.or(addr),
+            metrics_targets: self.metrics_targets.clone(),
+        }
+    }
+}
+
 /// Arguments of `pedigree manager`.
 #[derive(clap::Args, Debug, Clone, PartialEq)]
 pub struct ManagerArgs {
@@ -92,17 +125,20 @@ pub struct ManagerArgs {
     /// CONFIG is a sweep (as `pedigree sweep` starts it).
     #[arg(long)]
     pub sweep: bool,
+    /// Prometheus metrics endpoint.
+    #[command(flatten)]
+    pub metrics: MetricsArgs,
 }
 
 impl Command for ManagerArgs {
     const NAME: &'static str = "manager";
     fn argv(&self) -> Vec<OsString> {
-        Argv::new(Self::NAME)
+        let argv = Argv::new(Self::NAME)
             .arg(&self.config)
             .opt("--out", &self.out)
             .opt_some("--listen", self.listen.as_ref())
-            .flag("--sweep", self.sweep)
-            .build()
+            .flag("--sweep", self.sweep);
+        self.metrics.push(argv).build()
     }
 }
 
@@ -141,12 +177,15 @@ pub struct WorkerArgs {
     /// Seconds between progress messages (keep well under the lease).
     #[arg(long, default_value_t = 2.0)]
     pub progress_s: f64,
+    /// Prometheus metrics endpoint.
+    #[command(flatten)]
+    pub metrics: MetricsArgs,
 }
 
 impl Command for WorkerArgs {
     const NAME: &'static str = "worker";
     fn argv(&self) -> Vec<OsString> {
-        Argv::new(Self::NAME)
+        let argv = Argv::new(Self::NAME)
             .opt("--run", &self.run)
             .opt("--connect", &self.connect)
             .opt_some("--credentials", self.credentials.as_ref())
@@ -155,8 +194,8 @@ impl Command for WorkerArgs {
             .opt_some("--id", self.id.as_ref())
             .opt_some("--max-jobs", self.max_jobs.map(text))
             .opt("--manager-timeout-s", text(self.manager_timeout_s))
-            .opt("--progress-s", text(self.progress_s))
-            .build()
+            .opt("--progress-s", text(self.progress_s));
+        self.metrics.push(argv).build()
     }
 }
 
@@ -205,6 +244,9 @@ pub struct LaunchArgs {
     /// Learner overrides.
     #[command(flatten)]
     pub run: RunArgs,
+    /// Prometheus metrics endpoint.
+    #[command(flatten)]
+    pub metrics: MetricsArgs,
 }
 
 impl Command for LaunchArgs {
@@ -214,7 +256,7 @@ impl Command for LaunchArgs {
             .arg(&self.config)
             .opt_some("--job", self.job.as_ref())
             .opt("--out", &self.out);
-        self.run.push(argv).build()
+        self.metrics.push(self.run.push(argv)).build()
     }
 }
 
@@ -260,6 +302,9 @@ pub struct LearnArgs {
     /// Learner overrides.
     #[command(flatten)]
     pub run: RunArgs,
+    /// Prometheus metrics endpoint.
+    #[command(flatten)]
+    pub metrics: MetricsArgs,
 }
 
 impl Command for LearnArgs {
@@ -270,7 +315,7 @@ impl Command for LearnArgs {
             .opt("--job", &self.job)
             .opt("--dir", &self.dir)
             .opt("--expect-sims", text(self.expect_sims));
-        self.run.push(argv).build()
+        self.metrics.push(self.run.push(argv)).build()
     }
 }
 
@@ -311,6 +356,9 @@ pub struct SimArgs {
     /// Seconds to wait for the job's learner.
     #[arg(long, default_value_t = DEFAULT_CONNECT_TIMEOUT_S)]
     pub connect_timeout: f64,
+    /// Prometheus metrics endpoint.
+    #[command(flatten)]
+    pub metrics: MetricsArgs,
 }
 
 impl Command for SimArgs {
@@ -324,12 +372,13 @@ impl Command for SimArgs {
         for t in &self.terrain {
             argv = argv.opt("--terrain", t);
         }
-        argv.opt("--terrain-index", &self.terrain_index)
+        let argv = argv
+            .opt("--terrain-index", &self.terrain_index)
             .opt_some("--config", self.config.as_ref())
             .opt_some("--env", self.env.as_ref())
             .opt_some("--metrics-dir", self.metrics_dir.as_ref())
-            .opt("--connect-timeout", text(self.connect_timeout))
-            .build()
+            .opt("--connect-timeout", text(self.connect_timeout));
+        self.metrics.push(argv).build()
     }
 }
 
@@ -354,19 +403,22 @@ pub struct ExpertArgs {
     /// Seconds to wait for the job's learner.
     #[arg(long, default_value_t = DEFAULT_CONNECT_TIMEOUT_S)]
     pub connect_timeout: f64,
+    /// Prometheus metrics endpoint.
+    #[command(flatten)]
+    pub metrics: MetricsArgs,
 }
 
 impl Command for ExpertArgs {
     const NAME: &'static str = "expert";
     fn argv(&self) -> Vec<OsString> {
-        Argv::new(Self::NAME)
+        let argv = Argv::new(Self::NAME)
             .opt("--job", &self.job)
             .opt("--index", text(self.index))
             .opt("--checkpoint", &self.checkpoint)
             .opt("--terrains", &self.terrains)
             .opt_some("--metrics-dir", self.metrics_dir.as_ref())
-            .opt("--connect-timeout", text(self.connect_timeout))
-            .build()
+            .opt("--connect-timeout", text(self.connect_timeout));
+        self.metrics.push(argv).build()
     }
 }
 
@@ -571,6 +623,10 @@ mod tests {
             job: Some(name("s3")),
             out: "runs/q/workers/w0/jobs".into(),
             run: run.clone(),
+            metrics: MetricsArgs {
+                metrics_addr: Some("127.0.0.1:9100-9131".parse().unwrap()),
+                metrics_targets: Some("runs/prometheus".into()),
+            },
         });
         round_trip(LaunchArgs {
             config: "j.toml".into(),
@@ -580,6 +636,7 @@ mod tests {
                 device: "cpu".into(),
                 ..RunArgs::default()
             },
+            metrics: MetricsArgs::default(),
         });
         round_trip(LearnArgs {
             config: "/abs/j.toml".into(),
@@ -587,6 +644,10 @@ mod tests {
             dir: "runs/j/jobs/j".into(),
             expect_sims: 4,
             run,
+            metrics: MetricsArgs {
+                metrics_addr: Some("[::1]:0".parse().unwrap()),
+                metrics_targets: None,
+            },
         });
         round_trip(SimArgs {
             job: name("j"),
@@ -599,6 +660,10 @@ mod tests {
             env: None,
             metrics_dir: Some("m".into()),
             connect_timeout: 5.5,
+            metrics: MetricsArgs {
+                metrics_addr: Some("0.0.0.0:9100".parse().unwrap()),
+                metrics_targets: Some("t".into()),
+            },
         });
         round_trip(ExpertArgs {
             job: name("j"),
@@ -607,6 +672,7 @@ mod tests {
             terrains: "1".into(),
             metrics_dir: None,
             connect_timeout: DEFAULT_CONNECT_TIMEOUT_S,
+            metrics: MetricsArgs::default(),
         });
     }
 
@@ -653,12 +719,17 @@ mod tests {
             out: "runs x".into(),
             listen: Some("tcp/127.0.0.1:7999".into()),
             sweep: true,
+            metrics: MetricsArgs {
+                metrics_addr: Some("127.0.0.1:9100".parse().unwrap()),
+                metrics_targets: Some("runs/prometheus".into()),
+            },
         });
         round_trip(ManagerArgs {
             config: "c.toml".into(),
             out: "runs".into(),
             listen: None,
             sweep: false,
+            metrics: MetricsArgs::default(),
         });
         round_trip(WorkerArgs {
             run: name("quickstart"),
@@ -670,6 +741,10 @@ mod tests {
             max_jobs: Some(3),
             manager_timeout_s: 12.5,
             progress_s: 0.25,
+            metrics: MetricsArgs {
+                metrics_addr: Some("127.0.0.1:9101-9199".parse().unwrap()),
+                metrics_targets: None,
+            },
         });
         round_trip(WorkerArgs {
             run: name("quickstart"),
@@ -681,6 +756,7 @@ mod tests {
             max_jobs: None,
             manager_timeout_s: 60.0,
             progress_s: 2.0,
+            metrics: MetricsArgs::default(),
         });
     }
 
@@ -699,5 +775,8 @@ mod tests {
             let e = parse::<SimArgs>(&argv(&["sim", "--job", bad])).unwrap_err();
             assert!(e.to_string().contains(why), "sim --job {bad:?}: {e}");
         }
+        let e = parse::<SimArgs>(&argv(&["sim", "--job", "j", "--metrics-addr", "127.0.0.1"]))
+            .unwrap_err();
+        assert!(e.to_string().contains("has no port"), "{e}");
     }
 }

@@ -449,23 +449,146 @@ impl Role {
         }
     }
 
-    /// Names of the role-specific counters of [`MetricsRecord::counters`].
-    pub fn counter_names(self) -> &'static [&'static str] {
+    /// The role-specific counters of [`MetricsRecord::counters`], in order:
+    /// the one list their CSV columns, `pedigree top` and the Prometheus
+    /// endpoint all read.
+    pub fn counters(self) -> &'static [CounterSpec] {
         match self {
-            Role::Sim => &["envs", "resets", "nan_resets", "fetches", "mean_d", "seq"],
-            Role::Expert => &["labels_served", "batches_seen", "label_ms"],
-            Role::Learner => &[
-                "iteration",
-                "envs",
-                "actors",
-                "bc_weight",
-                "lr",
-                "loss_surrogate",
-                "loss_bc_mu",
-                "loss_value",
-            ],
-            Role::Launcher => &["children", "restarts"],
+            Role::Sim => SIM_COUNTERS,
+            Role::Expert => EXPERT_COUNTERS,
+            Role::Learner => LEARNER_COUNTERS,
+            Role::Launcher => LAUNCHER_COUNTERS,
         }
+    }
+}
+
+const SIM_COUNTERS: &[CounterSpec] = &[
+    CounterSpec::gauge("envs", "pedigree_sim_envs", "Envs this sim actor steps."),
+    CounterSpec::total("resets", "pedigree_sim_resets_total", "Episodes reset."),
+    CounterSpec::total(
+        "nan_resets",
+        "pedigree_sim_nan_resets_total",
+        "Episodes reset after a non-finite physics state.",
+    ),
+    CounterSpec::total("fetches", "pedigree_sim_fetches_total", "Treats fetched."),
+    CounterSpec::gauge(
+        "mean_d",
+        "pedigree_sim_mean_distance_meters",
+        "Mean curriculum distance of this actor's envs, m.",
+    ),
+    CounterSpec::total(
+        "seq",
+        "pedigree_sim_batches_total",
+        "Batches sent to the learner.",
+    ),
+];
+
+const EXPERT_COUNTERS: &[CounterSpec] = &[
+    CounterSpec::total(
+        "labels_served",
+        "pedigree_expert_labels_total",
+        "Envs labelled.",
+    ),
+    CounterSpec::total(
+        "batches_seen",
+        "pedigree_expert_batches_seen_total",
+        "Obs batches read.",
+    ),
+    CounterSpec::gauge(
+        "label_ms",
+        "pedigree_expert_label_seconds",
+        "Time to label the last batch, s.",
+    )
+    .scaled(1e-3),
+];
+
+const LEARNER_COUNTERS: &[CounterSpec] = &[
+    CounterSpec::gauge(
+        "iteration",
+        "pedigree_learner_iteration",
+        "Iterations done.",
+    ),
+    CounterSpec::gauge(
+        "envs",
+        "pedigree_learner_envs",
+        "Envs in the last iteration.",
+    ),
+    CounterSpec::gauge(
+        "actors",
+        "pedigree_learner_actors",
+        "Sim actors (lanes) joined.",
+    ),
+    CounterSpec::gauge(
+        "bc_weight",
+        "pedigree_learner_bc_weight",
+        "The BC weight w_i.",
+    ),
+    CounterSpec::gauge(
+        "lr",
+        "pedigree_learner_learning_rate",
+        "Learning rate in force.",
+    ),
+    CounterSpec::gauge(
+        "loss_surrogate",
+        "pedigree_learner_loss_surrogate",
+        "PPO's clipped surrogate loss.",
+    ),
+    CounterSpec::gauge(
+        "loss_bc_mu",
+        "pedigree_learner_loss_bc_mu",
+        "BC loss on the parents' means.",
+    ),
+    CounterSpec::gauge("loss_value", "pedigree_learner_loss_value", "Value loss."),
+];
+
+const LAUNCHER_COUNTERS: &[CounterSpec] = &[
+    CounterSpec::gauge(
+        "children",
+        "pedigree_launcher_children",
+        "Child processes alive.",
+    ),
+    CounterSpec::total(
+        "restarts",
+        "pedigree_launcher_restarts_total",
+        "Restarts of crashed sim and expert actors.",
+    ),
+];
+
+/// One role-specific counter of a [`MetricsRecord`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CounterSpec {
+    /// Its column in `metrics/<role>-<id>.csv` and its name in `pedigree top`.
+    pub name: &'static str,
+    /// Its Prometheus name (units in the name, `_total` for a count).
+    pub metric: &'static str,
+    /// A count that only grows (a Prometheus counter), else a gauge.
+    pub total: bool,
+    /// What the record's value is multiplied by for `metric` (ms → s).
+    pub scale: f64,
+    /// Its Prometheus `# HELP` text.
+    pub help: &'static str,
+}
+
+impl CounterSpec {
+    const fn gauge(name: &'static str, metric: &'static str, help: &'static str) -> CounterSpec {
+        CounterSpec {
+            name,
+            metric,
+            total: false,
+            scale: 1.0,
+            help,
+        }
+    }
+
+    const fn total(name: &'static str, metric: &'static str, help: &'static str) -> CounterSpec {
+        CounterSpec {
+            total: true,
+            ..CounterSpec::gauge(name, metric, help)
+        }
+    }
+
+    const fn scaled(self, scale: f64) -> CounterSpec {
+        CounterSpec { scale, ..self }
     }
 }
 
@@ -502,7 +625,7 @@ pub struct MetricsRecord {
     pub cpu_pct: f64,
     /// Resident memory, MiB.
     pub rss_mib: f64,
-    /// Role-specific counters, named by [`Role::counter_names`].
+    /// Role-specific counters, named by [`Role::counters`].
     pub counters: [f64; METRIC_COUNTERS],
 }
 
@@ -940,5 +1063,30 @@ mod tests {
             ..h
         };
         assert!(read_labels(&many, &[], 3).is_err_and(|e| e.contains("at most 65536")));
+    }
+
+    #[test]
+    fn every_role_s_counters_fit_the_record_and_follow_prometheus_naming() {
+        for role in [Role::Sim, Role::Expert, Role::Learner, Role::Launcher] {
+            let c = role.counters();
+            assert!(c.len() <= METRIC_COUNTERS, "{role:?}");
+            for (i, a) in c.iter().enumerate() {
+                assert!(c[i + 1..]
+                    .iter()
+                    .all(|b| b.name != a.name && b.metric != a.metric));
+                assert!(
+                    a.metric.starts_with(&format!("pedigree_{}_", role.name())),
+                    "{a:?}"
+                );
+                assert!(
+                    a.metric
+                        .chars()
+                        .all(|ch| ch.is_ascii_lowercase() || ch.is_ascii_digit() || ch == '_'),
+                    "{a:?}"
+                );
+                assert_eq!(a.total, a.metric.ends_with("_total"), "{a:?}");
+                assert!(!a.help.is_empty() && a.scale > 0.0);
+            }
+        }
     }
 }

@@ -9,6 +9,7 @@ pub mod config;
 pub mod episode;
 pub mod error;
 pub mod ipc;
+pub mod metrics_addr;
 pub mod name;
 pub mod obs;
 pub mod score;
@@ -21,6 +22,7 @@ pub use config::{
 };
 pub use episode::{EpisodeEnd, EpisodeEnds, RecentEnds};
 pub use error::ConfigError;
+pub use metrics_addr::{MetricsAddr, MetricsAddrError};
 pub use name::{Name, NameError};
 pub use obs::{ObsField, ObsLayout};
 pub use score::{t_quantile_975, Censoring, ScoreInterval, TerrainEval, Verdict};

@@ -387,6 +387,12 @@ pub struct GraphConfig {
     pub restart_limit: u32,
     /// First restart delay, s; doubled at each restart of the same actor.
     pub restart_backoff_s: f64,
+    /// Where every process of the graph serves its metrics for Prometheus
+    /// (`HOST:FIRST-LAST`, each process taking the first free port; give
+    /// as many ports as processes). None by default; `pedigree launch
+    /// --metrics-addr` overrides it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub metrics_addr: Option<crate::MetricsAddr>,
 }
 
 impl Default for GraphConfig {
@@ -399,6 +405,7 @@ impl Default for GraphConfig {
             connect_timeout_s: 60.0,
             restart_limit: 5,
             restart_backoff_s: 0.5,
+            metrics_addr: None,
         }
     }
 }

@@ -104,6 +104,7 @@ pub fn run(cfg: &EvolveConfig, opts: &EvolveOptions, stop: Arc<AtomicBool>) -> R
         max_jobs: None,
         manager_timeout_s: DEFAULT_MANAGER_TIMEOUT_S,
         progress_s: cfg.jobs.progress_s,
+        metrics: opts.manager.metrics.clone(),
     };
     let mut workers = match opts.cluster.engine {
         ClusterEngine::Local => {
@@ -214,6 +215,10 @@ pub fn run(cfg: &EvolveConfig, opts: &EvolveOptions, stop: Arc<AtomicBool>) -> R
     display.finish();
     // Workers leave on `Done`; give them a moment, then stop the rest.
     workers.finish(what, Instant::now() + Duration::from_secs(20));
+    if let Some(dir) = &opts.manager.metrics.metrics_targets {
+        // What a killed manager, worker or job process could not remove.
+        pedigree_monitor::prune_dead_targets(dir);
+    }
     if code == 0 {
         if let Ok(store) = Store::open_read_only(&db) {
             if let Ok(snap) = Snapshot::read(&store) {

@@ -370,6 +370,7 @@ mod tests {
             max_jobs: None,
             manager_timeout_s: 60.0,
             progress_s: 2.0,
+            metrics: Default::default(),
         }
     }
 

@@ -98,6 +98,15 @@ pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
         .worker_threads(2)
         .enable_all()
         .build()?;
+    let _endpoint = pedigree_monitor::Endpoint::serve(
+        &opts.args.metrics,
+        &pedigree_monitor::Identity {
+            role: "worker",
+            id: id.clone(),
+            scope: ("pedigree_run", opts.args.run.to_string()),
+        },
+    )?;
+    describe_gauges();
     let credentials = worker_credentials(&opts.args)?;
     let security = Security::of(
         opts.args.zenoh_config.as_deref(),
@@ -142,6 +151,54 @@ pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
         let _ = w.session.close().await;
         result
     })
+}
+
+/// The `# HELP` of the worker's metrics, which start at zero.
+fn describe_gauges() {
+    metrics::describe_gauge!("pedigree_worker_busy", "1 while the worker runs a job.");
+    metrics::describe_gauge!(
+        "pedigree_worker_job",
+        "Id of the job it runs (or ran last)."
+    );
+    metrics::describe_gauge!(
+        "pedigree_worker_job_iteration",
+        "The job's last reported iteration."
+    );
+    metrics::describe_gauge!(
+        "pedigree_worker_job_iterations",
+        "The job's iteration budget."
+    );
+    metrics::describe_gauge!(
+        "pedigree_worker_job_steps_per_second",
+        "The job's env steps per second at its last report."
+    );
+    metrics::describe_counter!("pedigree_worker_jobs_done_total", "Attempts that finished.");
+    metrics::describe_counter!(
+        "pedigree_worker_attempts_failed_total",
+        "Attempts that failed."
+    );
+    metrics::describe_counter!(
+        "pedigree_worker_attempts_abandoned_total",
+        "Attempts given back (the worker stopped, a full disk)."
+    );
+    metrics::gauge!("pedigree_worker_busy").set(0.0);
+    for c in [
+        "pedigree_worker_jobs_done_total",
+        "pedigree_worker_attempts_failed_total",
+        "pedigree_worker_attempts_abandoned_total",
+    ] {
+        metrics::counter!(c).absolute(0);
+    }
+}
+
+/// Counts an attempt's end.
+fn count_outcome(outcome: &Outcome) {
+    let name = match outcome {
+        Outcome::Trained { .. } | Outcome::Evaluated { .. } => "pedigree_worker_jobs_done_total",
+        Outcome::Failed { .. } => "pedigree_worker_attempts_failed_total",
+        Outcome::Abandoned { .. } => "pedigree_worker_attempts_abandoned_total",
+    };
+    metrics::counter!(name).increment(1);
 }
 
 /// `<host>-<pid>`, the host name made a [`Name`]: `node1.lab` → `node1-lab`
@@ -208,6 +265,11 @@ impl Worker {
     }
 
     fn set_progress(&self, lease: &Lease, phase: &str, iteration: u64, iterations: u64, sps: f64) {
+        metrics::gauge!("pedigree_worker_busy").set(1.0);
+        metrics::gauge!("pedigree_worker_job").set(lease.job.0 as f64);
+        metrics::gauge!("pedigree_worker_job_iteration").set(iteration as f64);
+        metrics::gauge!("pedigree_worker_job_iterations").set(iterations as f64);
+        metrics::gauge!("pedigree_worker_job_steps_per_second").set(sps);
         *self.progress.lock().unwrap() = Some(Progress {
             worker: self.id.clone(),
             job: lease.job,
@@ -356,11 +418,17 @@ impl Worker {
                             }
                         },
                     };
+                    count_outcome(&outcome);
                     self.send_report(&lease, outcome).await?;
                     if let Some(hint) = disk_full {
                         bail!("stopping: {hint}");
                     }
                     *self.progress.lock().unwrap() = None;
+                    metrics::gauge!("pedigree_worker_busy").set(0.0);
+                    if let Some(dir) = &self.opts.args.metrics.metrics_targets {
+                        // What a killed launcher's graph could not remove.
+                        pedigree_monitor::prune_dead_targets(dir);
+                    }
                     if self.stop.load(Ordering::Relaxed) {
                         log(&self.id, "stopping (signal)");
                         return Ok(());
@@ -559,6 +627,7 @@ impl Worker {
                 device: self.learner_device(train)?.into(),
                 ..RunArgs::default()
             },
+            metrics: self.opts.args.metrics.clone(),
         };
         let mut child = spawn_logged(
             Command::new(&self.opts.binary).args(launch.argv()),

@@ -308,6 +308,55 @@ impl Manager {
         Ok(())
     }
 
+    /// Sets the run's figures as Prometheus gauges (served where the
+    /// manager has an endpoint, a no-op elsewhere); once a second, from
+    /// the view it already holds.
+    pub(super) fn export_gauges(&self) {
+        let v = &self.view;
+        let g = |name: &'static str, value: f64| metrics::gauge!(name).set(value);
+        g("pedigree_manager_species", v.species.len() as f64);
+        g(
+            "pedigree_manager_generation",
+            v.species.iter().map(|s| s.generation).max().unwrap_or(0) as f64,
+        );
+        g(
+            "pedigree_manager_annecs",
+            v.terrains.iter().filter(|t| t.admitted).count() as f64,
+        );
+        g(
+            "pedigree_manager_terrains_active",
+            v.terrains
+                .iter()
+                .filter(|t| t.status == TerrainStatus::Active)
+                .count() as f64,
+        );
+        for state in [
+            JobState::Queued,
+            JobState::Leased,
+            JobState::Done,
+            JobState::Failed,
+        ] {
+            let n = v.jobs.iter().filter(|j| j.state == state).count();
+            metrics::gauge!("pedigree_manager_jobs", "state" => state.as_str()).set(n as f64);
+        }
+        let now = self.store.now();
+        let leases: Vec<&LeaseRow> = v.jobs.iter().filter_map(|j| j.lease.as_ref()).collect();
+        g("pedigree_manager_leases", leases.len() as f64);
+        g(
+            "pedigree_manager_lease_silence_max_seconds",
+            leases
+                .iter()
+                .map(|l| (now - l.last_seen).max(0.0))
+                .fold(0.0, f64::max),
+        );
+        g("pedigree_manager_workers_alive", self.alive.len() as f64);
+        g(
+            "pedigree_manager_complete",
+            if self.complete { 1.0 } else { 0.0 },
+        );
+        metrics::counter!("pedigree_manager_messages_dropped_total").absolute(self.malformed);
+    }
+
     pub(super) fn state(&self) -> State<'_> {
         state_of(&self.cfg, &self.view)
     }

@@ -422,6 +422,7 @@ impl Manager {
                 Release::GivenBack,
             )?;
         }
+        self.export_gauges();
         Ok(())
     }
 
