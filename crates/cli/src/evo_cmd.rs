@@ -231,12 +231,20 @@ fn run_here(
     sweep: bool,
     metrics: &MetricsArgs,
 ) -> Result<i32> {
+    // Absolute: a Slurm task starts in the run folder, not here.
+    let metrics = MetricsArgs {
+        metrics_targets: metrics
+            .metrics_targets
+            .as_ref()
+            .map(|d| std::path::absolute(d).unwrap_or_else(|_| d.clone())),
+        ..metrics.clone()
+    };
     let manager = ManagerArgs {
         config: config.to_path_buf(),
         out: out.to_path_buf(),
         listen,
         sweep,
-        metrics: metrics.clone(),
+        metrics,
     };
     let (run, _) = run_definition(&manager.config, sweep)?;
     let cluster = cluster
