@@ -69,7 +69,7 @@ pub struct TopArgs {
 pub enum IpcCommand {
     /// List a job's iceoryx2 services on this host.
     Ls {
-        /// Job.
+        /// The job whose services to list.
         #[arg(long)]
         job: Name,
     },

@@ -451,7 +451,7 @@ pub struct EvolveConfig {
     pub cluster: ClusterConfig,
     /// Gen-0 specialists.
     pub specialist: TrainKindConfig,
-    /// Children.
+    /// Children of later generations.
     pub child: TrainKindConfig,
     /// The training-job template (a job file's fields; name, terrains,
     /// experts, schedule, budget and graph are set per job).

@@ -26,17 +26,17 @@ pub enum DagError {
     /// The edge would close a cycle.
     #[error("edge {parent} → {child} would make a cycle")]
     Cycle {
-        /// Parent.
+        /// The edge's parent.
         parent: SpeciesId,
-        /// Child.
+        /// The edge's child.
         child: SpeciesId,
     },
     /// The same edge twice.
     #[error("edge {parent} → {child} is already there")]
     DuplicateEdge {
-        /// Parent.
+        /// The edge's parent.
         parent: SpeciesId,
-        /// Child.
+        /// The edge's child.
         child: SpeciesId,
     },
 }

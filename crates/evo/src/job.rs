@@ -140,7 +140,7 @@ impl JobSpec {
 /// Worker → manager (put on `progress/<worker>`): still alive, this far.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Progress {
-    /// Who.
+    /// The worker's id, as in its claim.
     pub worker: String,
     /// Job id.
     pub job: JobId,

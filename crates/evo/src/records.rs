@@ -48,9 +48,9 @@ impl TerrainStatus {
 /// A terrain row.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Terrain {
-    /// Id.
+    /// Its row id in the store.
     pub id: TerrainId,
-    /// Genome.
+    /// What the terrain is: kind, difficulty and seed.
     pub genome: TerrainGenome,
     /// The terrain it mutated from.
     pub parent: Option<TerrainId>,
@@ -144,11 +144,11 @@ impl Provenance {
 /// A species row.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Species {
-    /// Id.
+    /// Its row id in the store (the `3` of `s3`).
     pub id: SpeciesId,
     /// Name (`s<id>`).
     pub name: String,
-    /// Generation.
+    /// Its generation: 0 for a specialist, one past its oldest parent's for a child.
     pub generation: u32,
     /// sha256 of its checkpoint bundle in `blobs/`.
     pub blob: String,
@@ -181,9 +181,9 @@ pub type ScoreMatrix = std::collections::HashMap<(SpeciesId, TerrainId), Evaluat
 /// An evaluation row.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Evaluation {
-    /// Species.
+    /// The species scored.
     pub species: SpeciesId,
-    /// Terrain.
+    /// The terrain it was scored on.
     pub terrain: TerrainId,
     /// d\*, metres: `interval.d_star`, what niches, mastery and the minimal
     /// criterion compare.
@@ -194,7 +194,7 @@ pub struct Evaluation {
     pub sampled: Option<ScoreInterval>,
     /// Treats per episode.
     pub treats_per_episode: f64,
-    /// Episodes.
+    /// Episodes the score was measured from.
     pub episodes: u64,
 }
 
@@ -253,7 +253,7 @@ impl JobState {
 pub struct LeaseRow {
     /// Attempt it fences.
     pub attempt: u32,
-    /// Holder.
+    /// The id of the worker that holds it.
     pub worker: String,
     /// The holder's zenoh session: the lease ends with it, not with
     /// another session under the same worker id.
@@ -271,11 +271,11 @@ pub struct LeaseRow {
 /// A job row.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Job {
-    /// Id.
+    /// Its row id in the store: the queue's order.
     pub id: JobId,
     /// What it does.
     pub spec: JobSpec,
-    /// State.
+    /// Where it is: queued, leased, done or failed.
     pub state: JobState,
     /// Attempts granted so far.
     pub attempt: u32,

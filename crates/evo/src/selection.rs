@@ -48,9 +48,9 @@ pub enum Action {
     },
     /// Score `species` on `terrain`.
     Evaluate {
-        /// Who.
+        /// The species to score.
         species: Vec<SpeciesId>,
-        /// Where.
+        /// The terrain they are scored on.
         terrain: TerrainId,
     },
     /// Propose mutants of a mastered terrain and evaluate them for the

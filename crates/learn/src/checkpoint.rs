@@ -150,7 +150,7 @@ pub struct Manifest {
     pub format_version: u32,
     /// Observation/action spec.
     pub spec: EnvSpec,
-    /// Architecture.
+    /// The network's shape (layers, activation, σ parameterisation).
     pub policy: PolicyConfig,
     /// Trainable scalars.
     pub parameters: i64,
@@ -304,7 +304,7 @@ pub struct SaveRequest<'a> {
     pub stem: &'a str,
     /// Spec of the envs trained on.
     pub spec: &'a EnvSpec,
-    /// Provenance.
+    /// Where the weights came from: config, parents, iteration, code.
     pub provenance: Provenance,
     /// Learner RNG.
     pub rng: &'a ChaCha8Rng,

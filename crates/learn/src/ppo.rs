@@ -134,7 +134,7 @@ pub struct UpdateStats {
     pub surrogate: f64,
     /// Value loss.
     pub value: f64,
-    /// Entropy.
+    /// Mean entropy of the policy over the update's samples.
     pub entropy: f64,
     /// KL[π_old ‖ π].
     pub kl: f64,

@@ -737,7 +737,7 @@ impl ActorCurricula {
         }
     }
 
-    /// Envs.
+    /// The number of envs the sections hold.
     pub fn len(&self) -> usize {
         self.distance.len()
     }

@@ -16,15 +16,15 @@ use crate::store::Store;
 
 /// Everything a report shows, read from the store once.
 pub struct Snapshot {
-    /// Species.
+    /// Every species, in id order.
     pub species: Vec<Species>,
-    /// Edges.
+    /// The pedigree's parent → child edges.
     pub edges: Vec<Edge>,
     /// Terrains (any status).
     pub terrains: Vec<Terrain>,
     /// Scores by (species, terrain).
     pub scores: ScoreMatrix,
-    /// Jobs.
+    /// Every job, in queue order, with its state and lease.
     pub jobs: Vec<Job>,
     /// Event log.
     pub events: Vec<(f64, String)>,

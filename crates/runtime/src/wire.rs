@@ -159,7 +159,7 @@ pub enum ClaimReply {
     },
     /// Nothing to hand out now: ask again after this many seconds.
     Wait {
-        /// Seconds.
+        /// How long to wait before asking again, s.
         retry_s: f64,
     },
     /// The run is complete: exit.
@@ -192,7 +192,7 @@ pub enum Outcome {
     },
     /// Scores of an evaluate job.
     Evaluated {
-        /// Scores.
+        /// One per (species, terrain) the job asked for.
         scores: Vec<Score>,
     },
     /// The job failed on this worker.
@@ -203,7 +203,7 @@ pub enum Outcome {
     /// The worker was told to stop: the job goes back to the queue without
     /// counting as a failed attempt.
     Abandoned {
-        /// Why.
+        /// Why it was given back, for the run's log.
         reason: String,
     },
 }
@@ -211,7 +211,7 @@ pub enum Outcome {
 /// Worker → manager (query `report`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct JobReport {
-    /// Who.
+    /// The reporting worker's id, as in its claim.
     pub worker: String,
     /// The lease it worked under.
     pub lease: Lease,

@@ -109,7 +109,7 @@ pub struct EnvStats {
 pub struct EnvSnapshot {
     /// Curriculum distance `d`.
     pub distance: f32,
-    /// Counters.
+    /// Its episode counters (resets, fetches, ends by cause).
     pub stats: EnvStats,
     /// Terrain level (`task.terrain_levels`; 0 when it is off). Checkpoints
     /// written before levels existed have none and read as 0.

@@ -97,7 +97,7 @@ pub enum VisualShape {
 /// its colour when the URDF gives one.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Visual {
-    /// Shape.
+    /// Its primitive or mesh, with sizes in metres.
     pub shape: VisualShape,
     /// Origin position in the link frame.
     pub xyz: [f32; 3],

@@ -19,7 +19,7 @@ use crate::terrain;
 pub struct StepBuffers<'a> {
     /// Observations after the step (after automatic resets).
     pub obs: &'a mut [f32],
-    /// Rewards.
+    /// Each env's reward for the step.
     pub reward: &'a mut [f32],
     /// 1 where the episode terminated.
     pub done: &'a mut [u8],
@@ -39,7 +39,7 @@ pub struct StepBuffers<'a> {
 pub struct StepOutputs {
     /// Observations, `num_envs × obs_dim`.
     pub obs: Vec<f32>,
-    /// Rewards.
+    /// Each env's reward for the step.
     pub reward: Vec<f32>,
     /// 1 where the episode terminated.
     pub done: Vec<u8>,

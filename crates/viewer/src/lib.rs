@@ -94,7 +94,7 @@ pub struct RobotData {
 pub struct LinkData {
     /// URDF name.
     pub name: String,
-    /// Visuals.
+    /// What is drawn of the link, in the link's frame.
     pub visuals: Vec<VisualData>,
 }
 
@@ -143,7 +143,7 @@ pub enum Shape {
 /// A visual: geometry, origin in the link frame, optional colour.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct VisualData {
-    /// Geometry.
+    /// Its shape and size (a box, sphere, capsule, cylinder or mesh).
     #[serde(flatten)]
     pub shape: Shape,
     /// Origin position.

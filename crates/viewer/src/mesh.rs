@@ -71,7 +71,7 @@ pub struct Loaded {
 }
 
 impl Loaded {
-    /// Triangles.
+    /// How many triangles the mesh has.
     pub fn triangles(&self) -> usize {
         self.indices.len() / 3
     }

@@ -166,7 +166,7 @@ pub struct SweepConfig {
     /// Budget of the parents the sweep trains itself.
     #[serde(default)]
     pub specialist: BudgetConfig,
-    /// Scoring.
+    /// How every species is scored (protocol, rungs, episodes).
     #[serde(default)]
     pub evaluation: EvaluationConfig,
     /// Leases and job shape.
@@ -228,7 +228,7 @@ pub struct SweepRun {
     pub family: usize,
     /// The arm.
     pub arm: Arm,
-    /// Seed.
+    /// The seed of this arm's run (its env and learner seeds).
     pub seed: u64,
 }
 

@@ -103,7 +103,7 @@ pub struct Stat {
     pub mean: f64,
     /// Sample standard deviation (0 for one seed).
     pub sd: f64,
-    /// Seeds.
+    /// Seeds the mean is over.
     pub n: usize,
     /// The 95% interval of the mean over seeds, each seed one sample
     /// (Student's t over the seeds, never narrower than the ladders'

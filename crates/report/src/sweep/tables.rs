@@ -21,7 +21,7 @@ pub struct TableRow {
     pub who: String,
     /// Per terrain.
     pub terrains: Vec<Option<Stat>>,
-    /// Union.
+    /// Over the union of the family's terrains.
     pub union: Option<Stat>,
 }
 

@@ -18,13 +18,13 @@ pub enum Fence {
 /// A species to insert with a train job's result.
 #[derive(Debug, Clone)]
 pub struct NewSpecies {
-    /// Generation.
+    /// Its generation (0 for a specialist).
     pub generation: u32,
     /// Blob sha (already in `blobs/`).
     pub blob: String,
     /// Training terrain ids.
     pub niche: Vec<TerrainId>,
-    /// Provenance.
+    /// How it was trained: schedule, budget, parents' weights.
     pub provenance: Provenance,
     /// `(parent id, terrain ids it relabelled)`.
     pub parents: Vec<(SpeciesId, Vec<TerrainId>)>,
