@@ -196,7 +196,7 @@ print(n)
         .unwrap();
     assert!(
         out.status.success(),
-        "tensorboard could not read the events (launch/setup installs it into .venv): {}",
+        "tensorboard could not read the events (launch/setup --tests installs it into .venv): {}",
         String::from_utf8_lossy(&out.stderr)
     );
     assert_eq!(

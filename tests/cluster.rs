@@ -653,7 +653,7 @@ fn the_kubernetes_example_is_valid_against_the_schemas_of_its_objects() {
     let validate = root.join(".venv/bin/kubernetes-validate");
     assert!(
         validate.exists(),
-        "{} is missing: ./launch/setup installs kubernetes-validate into .venv",
+        "{} is missing: ./launch/setup --tests installs kubernetes-validate into .venv",
         validate.display()
     );
     // The oldest Kubernetes it is for (backoffLimitPerIndex) and the newest

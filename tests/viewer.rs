@@ -19,7 +19,7 @@ fn screenshot_script() -> PathBuf {
 fn screenshots(page: &Path, prefix: &Path) -> serde_json::Value {
     assert!(
         Path::new("/usr/bin/chromium").exists(),
-        "the viewer test needs Debian's chromium (launch/setup installs it as root: apt-get install chromium)"
+        "the viewer test needs Debian's chromium (launch/setup --tests installs it as root: apt-get install chromium)"
     );
     let out = succeed(
         std::process::Command::new("node")

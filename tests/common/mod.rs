@@ -31,7 +31,7 @@ pub fn succeed(cmd: &mut Command) -> std::process::Output {
 pub fn report_page(index: &Path) -> serde_json::Value {
     assert!(
         Path::new("/usr/bin/chromium").exists(),
-        "the report page test needs Debian's chromium (launch/setup installs it as root: apt-get install chromium)"
+        "the report page test needs Debian's chromium (launch/setup --tests installs it as root: apt-get install chromium)"
     );
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../viewer/web/test/report-page.mjs");
     let out = succeed(Command::new("node").arg(script).arg(index));

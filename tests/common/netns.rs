@@ -17,7 +17,7 @@ pub struct Hosts {
 
 fn ip(args: &[&str]) {
     let out = Command::new("ip").args(args).output().unwrap_or_else(|e| {
-        panic!("ip (iproute2) could not run: {e}; the cluster tests need it (./launch/setup installs it as root)")
+        panic!("ip (iproute2) could not run: {e}; the cluster tests need it (./launch/setup --tests installs it as root)")
     });
     assert!(
         out.status.success(),
@@ -158,7 +158,7 @@ impl Hosts {
                     c.wait_with_output()
                 })
                 .unwrap_or_else(|e| {
-                    panic!("nft (nftables) could not run: {e}; ./launch/setup installs it as root")
+                    panic!("nft (nftables) could not run: {e}; ./launch/setup --tests installs it as root")
                 });
             assert!(
                 out.status.success(),

@@ -1,5 +1,5 @@
 //! A real one-node Slurm cluster for a test: Debian's munged, slurmctld and
-//! slurmd (installed by `launch/setup`) started as this test's own
+//! slurmd (installed by `launch/setup --tests`) started as this test's own
 //! processes, with a generated `slurm.conf` and all their state in a temp
 //! dir, and stopped by pid when the test ends.
 
@@ -26,7 +26,7 @@ fn need(program: &str) -> PathBuf {
             return p;
         }
     }
-    panic!("{program} is not installed: the Slurm tests need Debian's slurmctld, slurmd, slurm-client and munge (./launch/setup installs them as root)");
+    panic!("{program} is not installed: the Slurm tests need Debian's slurmctld, slurmd, slurm-client and munge (./launch/setup --tests installs them as root)");
 }
 
 impl Cluster {
