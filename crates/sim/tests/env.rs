@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{config, noise, Rollout};
+use common::{config, noise, replay_from_snapshot, Rollout};
 use pedigree_proto::{JointModel, PdLaw, RobotConfig};
 
 #[test]
@@ -351,31 +351,7 @@ fn reseeding_gives_the_envs_a_fresh_build_gives() {
 
 #[test]
 fn restart_from_a_snapshot_reproduces_the_run() {
-    let cfg = config(&["flat:0"], 2);
-    let mut a = Rollout::new(cfg.clone());
-    let mut state = 4u64;
-    let mut actions = vec![0.0; 2 * a.env.action_dim()];
-    for _ in 0..30 {
-        noise(&mut state, &mut actions);
-        a.step(&actions);
-    }
-    let snap = a.env.snapshot();
-    a.env.restart(7);
-    // A fresh VecEnv given the snapshot and the same epoch is the same env.
-    let mut b = Rollout::new(cfg);
-    b.env.restore(&snap).unwrap();
-    b.env.restart(7);
-    assert_eq!(b.env.snapshot(), snap);
-    let save = state;
-    for _ in 0..30 {
-        noise(&mut state, &mut actions);
-        a.step(&actions);
-    }
-    state = save;
-    for _ in 0..30 {
-        noise(&mut state, &mut actions);
-        b.step(&actions);
-    }
+    let (a, mut b, snap) = replay_from_snapshot(config(&["flat:0"], 2));
     assert_eq!(a.out.obs, b.out.obs);
     assert!(
         b.env.restore(&snap[..1]).is_err(),

@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{config, noise, Rollout};
+use common::{config, noise, replay_from_snapshot, Rollout};
 use pedigree_proto::{EnvConfig, JointModel, PdLaw, RobotConfig};
 use pedigree_sim::robot::RobotModel;
 use rapier3d::prelude::*;
@@ -203,29 +203,7 @@ fn first_difference(a: &[Vec<f32>], b: &[Vec<f32>], envs: usize) -> Option<(usiz
 
 #[test]
 fn a_packed_run_restarts_from_a_snapshot_exactly() {
-    let cfg = packed(4, 4);
-    let mut a = Rollout::new(cfg.clone());
-    let mut state = 4u64;
-    let mut actions = vec![0.0; 4 * a.env.action_dim()];
-    for _ in 0..30 {
-        noise(&mut state, &mut actions);
-        a.step(&actions);
-    }
-    let snap = a.env.snapshot();
-    a.env.restart(7);
-    let mut b = Rollout::new(cfg);
-    b.env.restore(&snap).unwrap();
-    b.env.restart(7);
-    let save = state;
-    for _ in 0..30 {
-        noise(&mut state, &mut actions);
-        a.step(&actions);
-    }
-    state = save;
-    for _ in 0..30 {
-        noise(&mut state, &mut actions);
-        b.step(&actions);
-    }
+    let (a, b, _) = replay_from_snapshot(packed(4, 4));
     assert_eq!(a.out.obs, b.out.obs);
     assert_eq!(a.env.snapshot(), b.env.snapshot());
 }
