@@ -195,19 +195,37 @@ pub struct Sample {
 /// Every endpoint named by the Prometheus file_sd target files in
 /// `targets` (as `--metrics-targets` writes them), read at `/metrics` and
 /// parsed by Python's `prometheus_client` text parser: (target, samples).
-/// Panics naming the endpoint when one does not parse.
+/// A process that exits while it is being scraped takes its file with it,
+/// as Prometheus would see it: a file gone before it is read, or an
+/// endpoint that refuses once its file or its process is gone, is left out.
+/// Panics naming the endpoint when a live one does not answer or parse.
 pub fn scrape(targets: &Path) -> Vec<(String, Vec<Sample>)> {
     let python = std::env::var("VIRTUAL_ENV")
         .map(|v| format!("{v}/bin/python"))
         .unwrap_or_else(|_| "python3".into());
     let script = r#"
-import glob, json, math, sys, urllib.request
+import glob, http.client, json, math, os, sys, urllib.request
 from prometheus_client.parser import text_string_to_metric_families
+def alive(pid):
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return False
+    return True
 out = []
 for f in sorted(glob.glob(sys.argv[1] + "/*.json")):
-    for group in json.load(open(f)):
+    try:
+        groups = json.load(open(f))
+    except FileNotFoundError:
+        continue
+    for group in groups:
         for t in group["targets"]:
-            text = urllib.request.urlopen("http://" + t + "/metrics", timeout=20).read().decode()
+            try:
+                text = urllib.request.urlopen("http://" + t + "/metrics", timeout=20).read().decode()
+            except (OSError, http.client.HTTPException):
+                if os.path.exists(f) and alive(group["labels"]["__meta_pedigree_pid"]):
+                    raise
+                continue
             samples = []
             for fam in text_string_to_metric_families(text):
                 for s in fam.samples:
