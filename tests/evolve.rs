@@ -828,3 +828,53 @@ fn a_full_disk_stops_the_run_with_its_path_damages_nothing_and_the_run_resumes()
         String::from_utf8_lossy(&check.stdout)
     );
 }
+
+#[test]
+fn the_control_plane_benchmark_counts_every_job_once_with_and_without_a_manager_kill() {
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("control.csv");
+    let out = succeed(
+        pedigree()
+            .args([
+                "bench",
+                "control-plane",
+                "--workers",
+                "3",
+                "--jobs-per-worker",
+            ])
+            .args([
+                "4",
+                "--job-s",
+                "0.2",
+                "--progress-s",
+                "0.1",
+                "--port",
+                "17514",
+            ])
+            .arg("--out")
+            .arg(dir.path().join("runs"))
+            .arg("--csv")
+            .arg(&csv),
+    );
+    let table = String::from_utf8_lossy(&out.stdout);
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |row: &[&str], name: &str| -> String {
+        row[header.iter().position(|h| *h == name).unwrap()].to_string()
+    };
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 2, "{table}");
+    for (row, killed) in rows.iter().zip(["no", "yes"]) {
+        assert_eq!(col(row, "killed"), killed, "{table}");
+        assert_eq!(col(row, "jobs"), "12", "{table}");
+        assert_eq!(col(row, "lost_or_doubled"), "0", "{table}");
+        assert_eq!(col(row, "verify"), "whole", "{table}");
+        let p99: f64 = col(row, "claim_p99_ms").parse().unwrap();
+        assert!(p99 > 0.0, "{table}");
+    }
+    // The killed run's manager really was killed and restarted.
+    let log = std::fs::read_to_string(dir.path().join("runs/load-3-kill.manager.log")).unwrap();
+    assert_eq!(log.matches("listening on").count(), 2, "{log}");
+}

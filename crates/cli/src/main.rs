@@ -3,6 +3,7 @@
 
 mod act;
 mod bench;
+mod bench_control;
 mod bench_curve;
 mod bench_learn;
 mod bench_pipeline;
@@ -176,6 +177,14 @@ enum BenchCommand {
     /// The process graph against the in-process loop: env steps/s, their
     /// ratio, batch round trip, and 1 → 2 sim actors scaling.
     Pipeline(bench_pipeline::PipelineArgs),
+    /// The manager under N simulated workers on loopback (32 to 256 by
+    /// default): claims/s, claim, upload and report latency p50/p99, its
+    /// CPU, RSS and store size, with and without a kill halfway; fails if a
+    /// job was lost or counted twice.
+    ControlPlane(bench_control::ControlPlaneArgs),
+    /// The manager process of one control-plane benchmark run.
+    #[command(hide = true)]
+    ControlPlaneManager(bench_control::LoadManagerArgs),
     /// The answering side of the pipeline benchmark's bare ping-pong.
     #[command(hide = true)]
     Pong {
@@ -263,6 +272,8 @@ fn main() -> Result<()> {
             BenchCommand::Learn(args) => bench_learn::learn(&args),
             BenchCommand::LearnCurve(args) => bench_curve::learn_curve(&args),
             BenchCommand::Pipeline(args) => bench_pipeline::pipeline(&args),
+            BenchCommand::ControlPlane(args) => bench_control::control_plane(&args),
+            BenchCommand::ControlPlaneManager(args) => bench_control::serve_manager(&args),
             BenchCommand::Pong {
                 tag,
                 bytes,

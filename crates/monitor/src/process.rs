@@ -1,4 +1,5 @@
-//! This process's CPU time and resident memory, read from `/proc/self`:
+//! This process's CPU time and resident memory, read from `/proc/self`
+//! (another's from `/proc/<pid>`, for benchmarks that watch a child):
 //! the per-second figures of the metrics records and the `process_*`
 //! metrics Prometheus expects of every target.
 
@@ -27,7 +28,31 @@ impl ProcUnits {
 
     /// User and system CPU time this process has used, seconds.
     pub fn cpu_seconds(&self) -> Option<f64> {
-        let s = std::fs::read_to_string("/proc/self/stat").ok()?;
+        self.cpu_seconds_at("/proc/self")
+    }
+
+    /// User and system CPU time process `pid` has used, seconds (`None`
+    /// once it has gone).
+    pub fn cpu_seconds_of(&self, pid: u32) -> Option<f64> {
+        self.cpu_seconds_at(&format!("/proc/{pid}"))
+    }
+
+    /// The most memory process `pid` has held resident, bytes (`VmHWM`).
+    pub fn peak_resident_bytes_of(pid: u32) -> Option<f64> {
+        let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+        let kb = s.lines().find_map(|l| l.strip_prefix("VmHWM:"))?;
+        Some(
+            kb.trim()
+                .trim_end_matches("kB")
+                .trim()
+                .parse::<f64>()
+                .ok()?
+                * 1024.0,
+        )
+    }
+
+    fn cpu_seconds_at(&self, proc_dir: &str) -> Option<f64> {
+        let s = std::fs::read_to_string(format!("{proc_dir}/stat")).ok()?;
         // Fields after the parenthesised name: state is field 3, utime 14, stime 15.
         let rest = s.rsplit_once(')')?.1;
         let f: Vec<&str> = rest.split_whitespace().collect();
@@ -64,5 +89,8 @@ mod tests {
         std::hint::black_box(x);
         assert!(u.cpu_seconds().unwrap() >= t0);
         assert!(u.resident_bytes().unwrap() > 1e6);
+        let me = std::process::id();
+        assert!(u.cpu_seconds_of(me).unwrap() >= t0);
+        assert!(ProcUnits::peak_resident_bytes_of(me).unwrap() >= 1e6);
     }
 }

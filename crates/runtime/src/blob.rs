@@ -151,8 +151,7 @@ pub fn pack_checkpoint(manifest: &Path) -> Result<Vec<u8>> {
     } else {
         manifest.to_path_buf()
     };
-    let mut m = read_manifest(&path)?;
-    m.train = None;
+    let m = read_manifest(&path)?;
     let weights_path = path
         .parent()
         .unwrap_or(Path::new("."))
@@ -165,6 +164,14 @@ pub fn pack_checkpoint(manifest: &Path) -> Result<Vec<u8>> {
             weights_path.display()
         );
     }
+    pack_manifest(&m, weights)
+}
+
+/// Bundles manifest `m` (its training state left out: a species is its
+/// policy) with the weights it names, which the caller has checked.
+pub fn pack_manifest(m: &pedigree_learn::Manifest, weights: Vec<u8>) -> Result<Vec<u8>> {
+    let mut m = m.clone();
+    m.train = None;
     let bundle = Bundle {
         manifest_json: serde_json::to_string_pretty(&m)?,
         weights_file: m.weights.file.clone(),

@@ -18,12 +18,14 @@
 //! | [`snapshot`] | one consistent read of a run's store, and its status text |
 //! | [`verify`] | `pedigree verify`: store, pedigree, jobs, blobs and checkpoints checked whole |
 //! | [`proc`] | spawning and stopping child processes |
+//! | [`loadtest`] | the manager under N simulated workers: latencies, and nothing lost or doubled |
 
 pub mod blob;
 pub mod control;
 pub mod credentials;
 pub mod disk;
 pub mod evolve;
+pub mod loadtest;
 pub mod manager;
 pub mod proc;
 pub mod slurm;
