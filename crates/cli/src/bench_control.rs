@@ -18,7 +18,7 @@ use pedigree_learn::checkpoint::{self, Provenance, SaveRequest};
 use pedigree_learn::{ActorCritic, EnvSpec, Ppo};
 use pedigree_monitor::process::ProcUnits;
 use pedigree_proto::{BlendSchedule, EnvConfig, PolicyConfig, PpoConfig};
-use pedigree_runtime::loadtest::{self, quantile, LoadOptions, Tally, Verdict};
+use pedigree_runtime::loadtest::{self, quantile, LoadOptions, Midway, Tally, Verdict};
 use pedigree_runtime::{credentials, manager};
 use rand::SeedableRng;
 
@@ -299,7 +299,7 @@ fn one_run(
             }
         })
     };
-    let midway: Option<Box<dyn FnOnce() + Send>> = killed.then(|| {
+    let midway: Option<Midway> = killed.then(|| {
         let (proc, cpu_now, manager_args, log) = (
             proc.clone(),
             cpu_now.clone(),
@@ -317,7 +317,7 @@ fn one_run(
                 Ok(c) => p.child = c,
                 Err(e) => eprintln!("control plane: restarting the manager: {e:#}"),
             }
-        }) as Box<dyn FnOnce() + Send>
+        }) as Midway
     });
     let started = Instant::now();
     let tally = loadtest::drive(

@@ -162,15 +162,14 @@ impl Tally {
     }
 }
 
+/// What [`drive`] calls once halfway through a run.
+pub type Midway = Box<dyn FnOnce() + Send>;
+
 /// Runs `opts.workers` simulated workers against the manager until each
 /// hears that the run is complete (or the deadline). `midway` is called
 /// once, off the workers' threads, when half of `jobs` reports have been
 /// accepted (the benchmark kills and restarts the manager there).
-pub fn drive(
-    opts: &LoadOptions,
-    jobs: usize,
-    midway: Option<Box<dyn FnOnce() + Send>>,
-) -> Result<Tally> {
+pub fn drive(opts: &LoadOptions, jobs: usize, midway: Option<Midway>) -> Result<Tally> {
     let credentials = Credentials::load(&credentials::worker_dir(&opts.run_dir), Role::Worker)?;
     let zcfg = control::session_config(
         Security::Run {
@@ -217,7 +216,7 @@ struct SimWorker {
     until: Instant,
     accepted: Arc<AtomicUsize>,
     half: usize,
-    midway: Arc<Mutex<Option<Box<dyn FnOnce() + Send>>>>,
+    midway: Arc<Mutex<Option<Midway>>>,
 }
 
 impl SimWorker {

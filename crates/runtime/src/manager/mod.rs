@@ -276,16 +276,43 @@ impl Manager {
         &self.dir
     }
 
+    /// Reloads the jobs and their leases alone: after a change that
+    /// touched nothing else (a lease granted, released or moved on, a job
+    /// queued). At hundreds of workers the full [`Manager::reload`] after
+    /// every claim was most of the manager's time.
+    pub(super) fn reload_jobs(&mut self) -> Result<()> {
+        self.view.jobs = self.store.jobs()?;
+        Ok(())
+    }
+
+    /// Reloads job `id` alone (new, or changed by a lease or a result).
+    pub(super) fn reload_job(&mut self, id: JobId) -> Result<()> {
+        let job = self.store.job(id)?;
+        match self.view.jobs.binary_search_by_key(&id, |j| j.id) {
+            Ok(i) => self.view.jobs[i] = job,
+            Err(i) => self.view.jobs.insert(i, job),
+        }
+        Ok(())
+    }
+
+    /// Reloads the whole view from the store.
     pub(super) fn reload(&mut self) -> Result<()> {
+        self.reload_records()?;
+        self.reload_jobs()
+    }
+
+    /// Reloads all but the jobs: species, pedigree, terrains, scores (a
+    /// result came in; its job is reloaded on its own).
+    pub(super) fn reload_records(&mut self) -> Result<()> {
         let species = self.store.species()?;
-        let edges = self.store.edges()?;
+        let mut parents_of: std::collections::HashMap<SpeciesId, Vec<SpeciesId>> =
+            Default::default();
+        for e in self.store.edges()? {
+            parents_of.entry(e.child).or_default().push(e.parent);
+        }
         let mut dag = Pedigree::new();
         for s in &species {
-            let parents: Vec<SpeciesId> = edges
-                .iter()
-                .filter(|e| e.child == s.id)
-                .map(|e| e.parent)
-                .collect();
+            let parents = parents_of.remove(&s.id).unwrap_or_default();
             dag.insert(s.id, s.generation, &parents).map_err(|e| {
                 anyhow!(
                     "{}: the stored pedigree is broken: {e}",
@@ -293,18 +320,15 @@ impl Manager {
                 )
             })?;
         }
-        self.view = View {
-            dag,
-            species,
-            terrains: self.store.terrains()?,
-            scores: self
-                .store
-                .evaluations()?
-                .into_iter()
-                .map(|e| ((e.species, e.terrain), e))
-                .collect(),
-            jobs: self.store.jobs()?,
-        };
+        self.view.dag = dag;
+        self.view.species = species;
+        self.view.terrains = self.store.terrains()?;
+        self.view.scores = self
+            .store
+            .evaluations()?
+            .into_iter()
+            .map(|e| ((e.species, e.terrain), e))
+            .collect();
         Ok(())
     }
 

@@ -115,12 +115,13 @@ impl Manager {
         for _ in 0..1000 {
             let action = self.policy.next(&state_of(&self.cfg, &self.view));
             let Some(action) = action else { break };
-            match action {
+            let queued = match action {
                 Action::Specialist { terrain } => {
                     let spec = self.train_job(vec![terrain], Vec::new(), 0)?;
                     let id = self.store.insert_job(&spec)?;
                     self.store
                         .event(&format!("job {id}: specialist on terrain {terrain}"))?;
+                    id
                 }
                 Action::Breed {
                     parents,
@@ -144,6 +145,7 @@ impl Manager {
                             selection::Routing::Specialist => "no complementary pair: each terrain relabelled by the parent trained on it",
                         }
                     ))?;
+                    id
                 }
                 Action::Evaluate { species, terrain } => {
                     let srefs = species
@@ -155,8 +157,14 @@ impl Manager {
                     self.store.event(&format!(
                         "job {id}: evaluate species {species:?} on terrain {terrain}"
                     ))?;
+                    id
                 }
-                Action::Mutate { terrain } => self.propose_mutants(terrain)?,
+                Action::Mutate { terrain } => {
+                    self.propose_mutants(terrain)?;
+                    // New candidate terrains as well as their job.
+                    self.reload()?;
+                    continue;
+                }
                 Action::Run(plan) => {
                     let spec = self.run_job(&plan)?;
                     let id = self.store.insert_job(&spec)?;
@@ -177,9 +185,11 @@ impl Manager {
                             )
                         }
                     ))?;
+                    id
                 }
-            }
-            self.reload()?;
+            };
+            // The other actions queued a job and changed nothing else.
+            self.reload_job(queued)?;
         }
         let open = self
             .view

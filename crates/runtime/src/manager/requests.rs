@@ -50,7 +50,7 @@ impl Manager {
                     req.host,
                     req.resources
                 ))?;
-                self.reload()?;
+                self.reload_job(job)?;
                 Ok(ClaimReply::Job {
                     lease: Lease {
                         job,
@@ -95,7 +95,11 @@ impl Manager {
                 .and_then(|j| j.lease.as_mut())
             {
                 l.last_seen = now;
-                l.progress = Some(p.clone());
+                // As the store keeps it: without the lease's key.
+                l.progress = Some(Progress {
+                    lease_key: 0,
+                    ..p.clone()
+                });
                 // Only the holder knows the key: its session is alive.
                 self.alive.insert((l.worker.clone(), l.session.clone()));
             }
@@ -163,7 +167,7 @@ impl Manager {
                     "job {job} attempt {attempt} given back by {worker} ({reason}); queued again"
                 ))?;
             }
-            self.reload()?;
+            self.reload_job(job)?;
             return Ok(Ack::Accepted);
         }
         let verdict = match (&r.outcome, &spec) {
@@ -221,7 +225,8 @@ impl Manager {
                 Ack::Accepted
             }
         };
-        self.reload()?;
+        self.reload_records()?;
+        self.reload_job(job)?;
         self.plan()?;
         Ok(ack)
     }
@@ -310,7 +315,9 @@ impl Manager {
         self.store
             .complete_eval(job, attempt, worker, scores)
             .map_err(|e| format!("{e:#}"))?;
-        self.reload().map_err(|e| format!("{e:#}"))?;
+        self.reload_records()
+            .and_then(|_| self.reload_job(job))
+            .map_err(|e| format!("{e:#}"))?;
         self.settle(eval).map_err(|e| format!("{e:#}"))?;
         Ok(format!("job {job}: {} scores in", scores.len()))
     }
@@ -351,6 +358,7 @@ impl Manager {
         if victims.is_empty() {
             return Ok(());
         }
+        let ids: Vec<JobId> = victims.iter().map(|v| v.0).collect();
         for (job, attempt, worker) in victims {
             let outcome = if how == Release::Failed {
                 match self
@@ -369,7 +377,9 @@ impl Manager {
                 "job {job} attempt {attempt} ({worker}) released: {why}; {outcome}"
             ))?;
         }
-        self.reload()?;
+        for id in ids {
+            self.reload_job(id)?;
+        }
         self.plan()
     }
 
@@ -396,7 +406,7 @@ impl Manager {
             self.store.event(&format!(
                 "the manager did not run for {not_run_s:.1} s; the leases' clocks moved on by as much"
             ))?;
-            self.reload()?;
+            self.reload_jobs()?;
         }
         let now = self.store.now();
         // Only a session this manager has seen alive is failed for no

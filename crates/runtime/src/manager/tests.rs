@@ -334,3 +334,37 @@ fn learner_devices_map_to_what_a_worker_has() {
     assert_eq!(Cuda.on(1), Some("cuda"));
     assert_eq!(Cuda.on(0), None);
 }
+
+#[test]
+fn the_view_updated_job_by_job_matches_the_store() {
+    let Fixture { clock, mut m, .. } = fixture();
+    let same = |m: &Manager, when: &str| {
+        assert_eq!(m.view.jobs, m.store.jobs().unwrap(), "after {when}");
+        assert_eq!(m.view.species, m.store.species().unwrap(), "after {when}");
+    };
+    same(&m, "opening");
+    let a = claim(&mut m, "w1");
+    same(&m, "a claim");
+    progress(&mut m, "w1", &a);
+    same(&m, "progress");
+    m.report(&failed("w1", &a)).unwrap();
+    same(&m, "a failure");
+    let b = claim(&mut m, "w2");
+    let given_back = JobReport {
+        worker: "w2".into(),
+        lease: b.clone(),
+        outcome: Outcome::Abandoned {
+            reason: "stopped".into(),
+        },
+    };
+    m.report(&given_back).unwrap();
+    same(&m, "a job given back");
+    let c = claim(&mut m, "w3");
+    m.worker_down("w3", "w3-session").unwrap();
+    same(&m, "a worker gone");
+    let _d = claim(&mut m, "w4");
+    clock.advance(61.0);
+    m.tick().unwrap();
+    same(&m, "a lease expired");
+    assert_ne!(job(&m, c.job).state, JobState::Leased);
+}

@@ -50,6 +50,11 @@ pub struct Store {
     conn: Connection,
     path: PathBuf,
     clock: std::sync::Arc<dyn Clock>,
+    /// Every job's spec read so far, by id. A spec never changes once its
+    /// job is inserted and ids only grow, so [`Store::jobs`] parses each
+    /// spec once (the manager reloads every job after each change: at
+    /// hundreds of workers, parsing them again was most of its CPU).
+    specs: std::sync::Mutex<std::collections::BTreeMap<i64, JobSpec>>,
 }
 
 fn json<T: Serialize>(v: &T) -> String {
@@ -76,10 +81,16 @@ impl Store {
         conn.pragma_update(None, "journal_mode", "WAL")?;
         conn.pragma_update(None, "synchronous", "FULL")?;
         conn.pragma_update(None, "foreign_keys", true)?;
+        // The manager reads every job after each change: a page cache (of
+        // up to 64 MiB) that holds the store saves re-reading it from the
+        // OS each time (a fifth of its time at 256 workers with the
+        // default 2 MiB).
+        conn.pragma_update(None, "cache_size", -65536)?;
         let mut store = Store {
             conn,
             path: path.to_path_buf(),
             clock,
+            specs: Default::default(),
         };
         store.migrate()?;
         Ok(store)
@@ -100,6 +111,7 @@ impl Store {
             conn,
             path: path.to_path_buf(),
             clock: std::sync::Arc::new(SystemClock),
+            specs: Default::default(),
         };
         let v = store.schema_version()?;
         if v != SCHEMA_VERSION {

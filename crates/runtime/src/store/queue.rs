@@ -74,16 +74,31 @@ impl Store {
 
     /// All jobs with their leases.
     pub fn jobs(&self) -> Result<Vec<Job>> {
-        let mut st = self.conn.prepare(
-            "SELECT j.id, j.spec, j.state, j.attempt, j.failures, j.done_attempt, j.done_worker, j.created_at, j.finished_at,
+        self.jobs_where("?2 IS NULL", None)
+    }
+
+    /// Job `id` with its lease.
+    pub fn job(&self, id: JobId) -> Result<Job> {
+        self.jobs_where("j.id = ?2", Some(id.0))?
+            .pop()
+            .ok_or_else(|| anyhow!("store: no job {id}"))
+    }
+
+    /// The jobs `filter` (an SQL condition on `?2`, given `id`) picks.
+    fn jobs_where(&self, filter: &str, id: Option<i64>) -> Result<Vec<Job>> {
+        let mut specs = self.specs.lock().unwrap_or_else(|e| e.into_inner());
+        // Specs up to the highest id read before are in the cache.
+        let known = specs.keys().next_back().copied().unwrap_or(0);
+        let mut st = self.conn.prepare_cached(&format!(
+            "SELECT j.id, CASE WHEN j.id <= ?1 THEN NULL ELSE j.spec END, j.state, j.attempt, j.failures, j.done_attempt, j.done_worker, j.created_at, j.finished_at,
                     l.attempt, l.worker, l.granted_at, l.last_seen, l.progress, l.session, l.lease_key
-             FROM jobs j LEFT JOIN leases l ON l.job = j.id ORDER BY j.id",
-        )?;
-        let rows = st.query_map([], |r| {
+             FROM jobs j LEFT JOIN leases l ON l.job = j.id WHERE {filter} ORDER BY j.id"
+        ))?;
+        let rows = st.query_map(params![known, id], |r| {
             Ok((
                 (
                     r.get::<_, i64>(0)?,
-                    r.get::<_, String>(1)?,
+                    r.get::<_, Option<String>>(1)?,
                     r.get::<_, String>(2)?,
                     r.get::<_, u32>(3)?,
                     r.get::<_, String>(4)?,
@@ -124,9 +139,26 @@ impl Store {
                 }
                 _ => None,
             };
+            let spec: JobSpec = match spec {
+                Some(text) => {
+                    let spec: JobSpec = unjson(&text, "job spec")?;
+                    specs.insert(id, spec.clone());
+                    spec
+                }
+                None => match specs.get(&id) {
+                    Some(spec) => spec.clone(),
+                    // Under the highest id read, yet never read itself.
+                    None => {
+                        drop(specs);
+                        let spec = cached_spec(&self.specs, &self.conn, id)?;
+                        specs = self.specs.lock().unwrap_or_else(|e| e.into_inner());
+                        spec
+                    }
+                },
+            };
             out.push(Job {
                 id: JobId(id),
-                spec: unjson(&spec, "job spec")?,
+                spec,
                 state: JobState::parse(&state)?,
                 attempt,
                 failures: unjson(&failures, "job failures")?,
@@ -150,13 +182,13 @@ impl Store {
         accepts: impl Fn(&JobSpec) -> bool,
     ) -> Result<Option<(JobId, u32, u64, JobSpec)>> {
         let tx = self.conn.transaction()?;
-        let queued: Vec<(i64, u32, String)> = tx
-            .prepare("SELECT id, attempt, spec FROM jobs WHERE state = 'queued' ORDER BY id")?
-            .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))?
+        let queued: Vec<(i64, u32)> = tx
+            .prepare_cached("SELECT id, attempt FROM jobs WHERE state = 'queued' ORDER BY id")?
+            .query_map([], |r| Ok((r.get(0)?, r.get(1)?)))?
             .collect::<rusqlite::Result<_>>()?;
         let mut next = None;
-        for (id, attempt, text) in queued {
-            let spec: JobSpec = unjson(&text, "job spec")?;
+        for (id, attempt) in queued {
+            let spec = cached_spec(&self.specs, &tx, id)?;
             if accepts(&spec) {
                 next = Some((id, attempt, spec));
                 break;
@@ -422,4 +454,22 @@ fn fence(
             }
         }
     }
+}
+
+/// Job `id`'s spec, parsed once (see [`Store::specs`]).
+fn cached_spec(
+    specs: &std::sync::Mutex<std::collections::BTreeMap<i64, JobSpec>>,
+    conn: &Connection,
+    id: i64,
+) -> Result<JobSpec> {
+    let mut specs = specs.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(spec) = specs.get(&id) {
+        return Ok(spec.clone());
+    }
+    let text: String = conn
+        .prepare_cached("SELECT spec FROM jobs WHERE id = ?1")?
+        .query_row([id], |r| r.get(0))?;
+    let spec: JobSpec = unjson(&text, "job spec")?;
+    specs.insert(id, spec.clone());
+    Ok(spec)
 }
