@@ -228,6 +228,32 @@ fn spawn_manager(args: &[String], log: &Path) -> Result<Child> {
         .spawn()?)
 }
 
+/// Waits until the manager says it listens; one that exits first (a
+/// port in use, a bad folder) fails the run with its log, rather than
+/// leaving the workers to wait for it until the deadline.
+fn wait_listening(child: &mut Child, log: &Path) -> Result<()> {
+    let until = Instant::now() + Duration::from_secs(120);
+    loop {
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        if text.contains("listening on") {
+            return Ok(());
+        }
+        if let Some(status) = child.try_wait()? {
+            bail!(
+                "the manager exited ({status}) before it listened; {}:\n{text}",
+                log.display()
+            );
+        }
+        if Instant::now() > until {
+            bail!(
+                "the manager did not listen within 120 s; {}:\n{text}",
+                log.display()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 fn one_run(
     args: &ControlPlaneArgs,
     out: &Path,
@@ -272,8 +298,10 @@ fn one_run(
         log.display()
     );
     let units = ProcUnits::new();
+    let mut child = spawn_manager(&manager_args, &log)?;
+    wait_listening(&mut child, &log)?;
     let proc = Arc::new(Mutex::new(ManagerProc {
-        child: spawn_manager(&manager_args, &log)?,
+        child,
         cpu_before_s: 0.0,
         peak_rss: 0.0,
     }));

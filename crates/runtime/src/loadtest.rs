@@ -209,6 +209,9 @@ pub fn drive(opts: &LoadOptions, jobs: usize, midway: Option<Midway>) -> Result<
     })
 }
 
+/// How long a simulated worker waits for a manager that is not there.
+const MANAGER_TIMEOUT: Duration = Duration::from_secs(60);
+
 struct SimWorker {
     id: String,
     keys: Keys,
@@ -277,9 +280,18 @@ impl SimWorker {
         result
     }
 
-    /// As `pedigree worker` does before each claim: the manager's token.
+    /// As `pedigree worker` does before each claim: the manager's token,
+    /// waited for a minute at most (as `--manager-timeout-s` bounds it).
     async fn wait_for_manager(&self, session: &zenoh::Session) -> Result<()> {
+        let since = Instant::now();
         while Instant::now() < self.until {
+            if since.elapsed() > MANAGER_TIMEOUT {
+                bail!(
+                    "no manager answered at {} for {} s",
+                    self.opts.connect,
+                    MANAGER_TIMEOUT.as_secs()
+                );
+            }
             let replies = session
                 .liveliness()
                 .get(self.keys.manager())

@@ -295,6 +295,41 @@ impl Manager {
         Ok(())
     }
 
+    /// Adds to the view what a train result added to the store: the
+    /// species newer than the view's newest, their parents and their
+    /// scores (species rows never change once inserted). Reading every
+    /// species and score after each result was what the manager spent
+    /// longest on at 256 workers once claims reloaded one job.
+    pub(super) fn reload_new_species(&mut self) -> Result<()> {
+        let newest = SpeciesId(self.view.species.last().map_or(0, |s| s.id.0));
+        let added = self.store.species_after(newest)?;
+        if added.is_empty() {
+            return Ok(());
+        }
+        let mut parents_of: std::collections::HashMap<SpeciesId, Vec<SpeciesId>> =
+            Default::default();
+        for e in self.store.edges_to_species_after(newest)? {
+            parents_of.entry(e.child).or_default().push(e.parent);
+        }
+        for s in added {
+            let parents = parents_of.remove(&s.id).unwrap_or_default();
+            self.view
+                .dag
+                .insert(s.id, s.generation, &parents)
+                .map_err(|e| {
+                    anyhow!(
+                        "{}: the stored pedigree is broken: {e}",
+                        self.store.path().display()
+                    )
+                })?;
+            self.view.species.push(s);
+        }
+        for e in self.store.evaluations_of_species_after(newest)? {
+            self.view.scores.insert((e.species, e.terrain), e);
+        }
+        Ok(())
+    }
+
     /// Reloads the whole view from the store.
     pub(super) fn reload(&mut self) -> Result<()> {
         self.reload_records()?;

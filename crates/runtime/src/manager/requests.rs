@@ -225,7 +225,13 @@ impl Manager {
                 Ack::Accepted
             }
         };
-        self.reload_records()?;
+        match &r.outcome {
+            // A species and its scores, or nothing.
+            Outcome::Trained { .. } => self.reload_new_species()?,
+            Outcome::Failed { .. } => {}
+            // Scores of older species, and candidates settled.
+            _ => self.reload_records()?,
+        }
         self.reload_job(job)?;
         self.plan()?;
         Ok(ack)

@@ -341,6 +341,14 @@ fn the_view_updated_job_by_job_matches_the_store() {
     let same = |m: &Manager, when: &str| {
         assert_eq!(m.view.jobs, m.store.jobs().unwrap(), "after {when}");
         assert_eq!(m.view.species, m.store.species().unwrap(), "after {when}");
+        let scores: ScoreMatrix = m
+            .store
+            .evaluations()
+            .unwrap()
+            .into_iter()
+            .map(|e| ((e.species, e.terrain), e))
+            .collect();
+        assert_eq!(m.view.scores, scores, "after {when}");
     };
     same(&m, "opening");
     let a = claim(&mut m, "w1");
@@ -367,4 +375,62 @@ fn the_view_updated_job_by_job_matches_the_store() {
     m.tick().unwrap();
     same(&m, "a lease expired");
     assert_ne!(job(&m, c.job).state, JobState::Leased);
+}
+
+#[test]
+fn the_view_grown_result_by_result_matches_the_store() {
+    // The run folder is kept: the blobs go into it.
+    let Fixture {
+        _dir: _kept, mut m, ..
+    } = fixture();
+    let leases = [claim(&mut m, "w5"), claim(&mut m, "w6")];
+    // The two specialists' products join the pedigree, one at a time.
+    for (lease, worker) in leases.into_iter().zip(["w5", "w6"]) {
+        let JobSpec::Train { eval, .. } = job(&m, lease.job).spec else {
+            panic!("a specialist job first");
+        };
+        let blob = m
+            .blobs
+            .put(format!("weights of {worker}").as_bytes())
+            .unwrap();
+        let scores = eval
+            .terrains
+            .iter()
+            .map(|t| job::Score {
+                species: SpeciesId::PRODUCT,
+                terrain: t.id,
+                score: pedigree_proto::ScoreInterval::exact(2.0),
+                sampled: None,
+                treats_per_episode: 1.0,
+                episodes: 4,
+            })
+            .collect();
+        let trained = JobReport {
+            worker: worker.into(),
+            lease,
+            outcome: Outcome::Trained {
+                blob,
+                iterations: 3,
+                env_steps: 100,
+                train_s: 1.0,
+                eval_s: 0.0,
+                log: None,
+                scores,
+                along: Vec::new(),
+            },
+        };
+        assert_eq!(m.report(&trained).unwrap(), Ack::Accepted);
+        assert_eq!(m.view.jobs, m.store.jobs().unwrap(), "after {worker}");
+        assert_eq!(m.view.species, m.store.species().unwrap(), "after {worker}");
+        let scores: ScoreMatrix = m
+            .store
+            .evaluations()
+            .unwrap()
+            .into_iter()
+            .map(|e| ((e.species, e.terrain), e))
+            .collect();
+        assert_eq!(m.view.scores, scores, "after {worker}");
+    }
+    assert_eq!(m.view.species.len(), 2);
+    assert_eq!(m.view.scores.len(), 4);
 }

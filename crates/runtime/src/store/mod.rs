@@ -52,8 +52,8 @@ pub struct Store {
     clock: std::sync::Arc<dyn Clock>,
     /// Every job's spec read so far, by id. A spec never changes once its
     /// job is inserted and ids only grow, so [`Store::jobs`] parses each
-    /// spec once (the manager reloads every job after each change: at
-    /// hundreds of workers, parsing them again was most of its CPU).
+    /// spec once (when the manager re-read every job after each change,
+    /// parsing the specs again was most of its CPU at hundreds of workers).
     specs: std::sync::Mutex<std::collections::BTreeMap<i64, JobSpec>>,
 }
 
@@ -81,9 +81,9 @@ impl Store {
         conn.pragma_update(None, "journal_mode", "WAL")?;
         conn.pragma_update(None, "synchronous", "FULL")?;
         conn.pragma_update(None, "foreign_keys", true)?;
-        // The manager reads every job after each change: a page cache (of
-        // up to 64 MiB) that holds the store saves re-reading it from the
-        // OS each time (a fifth of its time at 256 workers with the
+        // The manager reads whole tables after each result: a page cache
+        // (of up to 64 MiB) that holds the store saves re-reading it from
+        // the OS each time (a fifth of its time at 256 workers with the
         // default 2 MiB).
         conn.pragma_update(None, "cache_size", -65536)?;
         let mut store = Store {

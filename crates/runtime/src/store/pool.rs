@@ -100,10 +100,16 @@ impl Store {
 
     /// All species by id.
     pub fn species(&self) -> Result<Vec<Species>> {
-        let mut st = self.conn.prepare(
-            "SELECT id, name, generation, blob, niche, provenance, job, created_at FROM species ORDER BY id",
+        self.species_after(SpeciesId(0))
+    }
+
+    /// The species with ids above `id`, by id (those added since a
+    /// reader last saw `id`: species rows never change once inserted).
+    pub fn species_after(&self, id: SpeciesId) -> Result<Vec<Species>> {
+        let mut st = self.conn.prepare_cached(
+            "SELECT id, name, generation, blob, niche, provenance, job, created_at FROM species WHERE id > ?1 ORDER BY id",
         )?;
-        let rows = st.query_map([], |r| {
+        let rows = st.query_map([id.0], |r| {
             Ok((
                 r.get::<_, i64>(0)?,
                 r.get::<_, String>(1)?,
@@ -134,10 +140,15 @@ impl Store {
 
     /// All edges.
     pub fn edges(&self) -> Result<Vec<Edge>> {
-        let mut st = self.conn.prepare(
-            "SELECT parent, child, schedule, terrains FROM edges ORDER BY child, parent",
+        self.edges_to_species_after(SpeciesId(0))
+    }
+
+    /// The edges into species with ids above `id`.
+    pub fn edges_to_species_after(&self, id: SpeciesId) -> Result<Vec<Edge>> {
+        let mut st = self.conn.prepare_cached(
+            "SELECT parent, child, schedule, terrains FROM edges WHERE child > ?1 ORDER BY child, parent",
         )?;
-        let rows = st.query_map([], |r| {
+        let rows = st.query_map([id.0], |r| {
             Ok((
                 r.get::<_, i64>(0)?,
                 r.get::<_, i64>(1)?,
@@ -160,11 +171,16 @@ impl Store {
 
     /// All evaluations.
     pub fn evaluations(&self) -> Result<Vec<Evaluation>> {
-        let mut st = self.conn.prepare(
+        self.evaluations_of_species_after(SpeciesId(0))
+    }
+
+    /// The evaluations of species with ids above `id`.
+    pub fn evaluations_of_species_after(&self, id: SpeciesId) -> Result<Vec<Evaluation>> {
+        let mut st = self.conn.prepare_cached(
             "SELECT species, terrain, score, treats_per_episode, episodes, lo, hi, censored, sampled
-             FROM evaluations ORDER BY species, terrain",
+             FROM evaluations WHERE species > ?1 ORDER BY species, terrain",
         )?;
-        let rows = st.query_map([], |r| {
+        let rows = st.query_map([id.0], |r| {
             let score: f64 = r.get(2)?;
             let censored: String = r.get(7)?;
             let sampled: Option<String> = r.get(8)?;
