@@ -209,6 +209,40 @@ pub async fn open(config: zenoh::Config, what: &str) -> Result<zenoh::Session> {
         .context("is another manager already listening on that endpoint? (--listen)")
 }
 
+/// One query with one reply; `None` when nobody answered within
+/// `timeout` (a query nobody answers ends with no reply, not an error).
+pub async fn ask(
+    session: &zenoh::Session,
+    key: &str,
+    payload: Vec<u8>,
+    timeout: std::time::Duration,
+) -> Result<Option<Vec<u8>>> {
+    let replies = session
+        .get(key)
+        .payload(payload)
+        .timeout(timeout)
+        .await
+        .map_err(|e| anyhow!("zenoh query {key}: {e}"))?;
+    while let Ok(r) = replies.recv_async().await {
+        if let Ok(sample) = r.result() {
+            return Ok(Some(sample.payload().to_bytes().into_owned()));
+        }
+    }
+    Ok(None)
+}
+
+/// Whether the manager of `keys`' run shows its liveliness token within a
+/// second.
+pub async fn manager_alive(session: &zenoh::Session, keys: &Keys) -> Result<bool> {
+    let replies = session
+        .liveliness()
+        .get(keys.manager())
+        .timeout(std::time::Duration::from_secs(1))
+        .await
+        .map_err(|e| anyhow!("zenoh: {e}"))?;
+    Ok(matches!(replies.recv_async().await, Ok(r) if r.result().is_ok()))
+}
+
 /// This host's name, for status displays.
 pub fn host_name() -> String {
     std::fs::read_to_string("/proc/sys/kernel/hostname")

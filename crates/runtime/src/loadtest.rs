@@ -256,7 +256,14 @@ impl SimWorker {
             }
             self.wait_for_manager(&session).await?;
             let started = Instant::now();
-            let Some(bytes) = ask(&session, &self.keys.claim(), claim.clone(), 10.0).await? else {
+            let Some(bytes) = control::ask(
+                &session,
+                &self.keys.claim(),
+                claim.clone(),
+                Duration::from_secs(10),
+            )
+            .await?
+            else {
                 tally.unanswered += 1;
                 continue;
             };
@@ -292,16 +299,8 @@ impl SimWorker {
                     MANAGER_TIMEOUT.as_secs()
                 );
             }
-            let replies = session
-                .liveliness()
-                .get(self.keys.manager())
-                .timeout(Duration::from_secs(1))
-                .await
-                .map_err(|e| anyhow!("zenoh: {e}"))?;
-            if let Ok(r) = replies.recv_async().await {
-                if r.result().is_ok() {
-                    return Ok(());
-                }
+            if control::manager_alive(session, &self.keys).await? {
+                return Ok(());
             }
             tokio::time::sleep(Duration::from_millis(200)).await;
         }
@@ -413,7 +412,14 @@ impl SimWorker {
         });
         while Instant::now() < self.until {
             let started = Instant::now();
-            let Some(reply) = ask(session, &self.keys.upload(), msg.clone(), 20.0).await? else {
+            let Some(reply) = control::ask(
+                session,
+                &self.keys.upload(),
+                msg.clone(),
+                Duration::from_secs(20),
+            )
+            .await?
+            else {
                 tally.unanswered += 1;
                 self.wait_for_manager(session).await?;
                 continue;
@@ -447,7 +453,14 @@ impl SimWorker {
         });
         while Instant::now() < self.until {
             let started = Instant::now();
-            let Some(reply) = ask(session, &self.keys.report(), msg.clone(), 20.0).await? else {
+            let Some(reply) = control::ask(
+                session,
+                &self.keys.report(),
+                msg.clone(),
+                Duration::from_secs(20),
+            )
+            .await?
+            else {
                 tally.unanswered += 1;
                 self.wait_for_manager(session).await?;
                 continue;
@@ -474,27 +487,6 @@ impl SimWorker {
         }
         Ok(())
     }
-}
-
-/// One query with one reply; `None` when nobody answered in `timeout_s`.
-async fn ask(
-    session: &zenoh::Session,
-    key: &str,
-    payload: Vec<u8>,
-    timeout_s: f64,
-) -> Result<Option<Vec<u8>>> {
-    let replies = session
-        .get(key)
-        .payload(payload)
-        .timeout(Duration::from_secs_f64(timeout_s))
-        .await
-        .map_err(|e| anyhow!("zenoh query {key}: {e}"))?;
-    while let Ok(r) = replies.recv_async().await {
-        if let Ok(sample) = r.result() {
-            return Ok(Some(sample.payload().to_bytes().into_owned()));
-        }
-    }
-    Ok(None)
 }
 
 /// What the store says after a load test, against what the workers saw.

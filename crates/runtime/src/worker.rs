@@ -290,17 +290,8 @@ impl Worker {
                 // The caller sees the flag and leaves.
                 return Ok(());
             }
-            let replies = self
-                .session
-                .liveliness()
-                .get(self.keys.manager())
-                .timeout(Duration::from_secs(1))
-                .await
-                .map_err(|e| anyhow!("zenoh: {e}"))?;
-            if let Ok(r) = replies.recv_async().await {
-                if r.result().is_ok() {
-                    return Ok(());
-                }
+            if control::manager_alive(&self.session, &self.keys).await? {
+                return Ok(());
             }
             if start.elapsed().as_secs_f64() > self.opts.args.manager_timeout_s {
                 bail!(
@@ -328,19 +319,7 @@ impl Worker {
 
     /// One query with one reply; `None` when nobody answered in time.
     async fn ask(&self, key: &str, payload: Vec<u8>, timeout: Duration) -> Result<Option<Vec<u8>>> {
-        let replies = self
-            .session
-            .get(key)
-            .payload(payload)
-            .timeout(timeout)
-            .await
-            .map_err(|e| anyhow!("zenoh query {key}: {e}"))?;
-        while let Ok(r) = replies.recv_async().await {
-            if let Ok(sample) = r.result() {
-                return Ok(Some(sample.payload().to_bytes().into_owned()));
-            }
-        }
-        Ok(None)
+        control::ask(&self.session, key, payload, timeout).await
     }
 
     async fn main_loop(&mut self) -> Result<()> {

@@ -339,31 +339,12 @@ impl Manager {
     /// Reloads all but the jobs: species, pedigree, terrains, scores (a
     /// result came in; its job is reloaded on its own).
     pub(super) fn reload_records(&mut self) -> Result<()> {
-        let species = self.store.species()?;
-        let mut parents_of: std::collections::HashMap<SpeciesId, Vec<SpeciesId>> =
-            Default::default();
-        for e in self.store.edges()? {
-            parents_of.entry(e.child).or_default().push(e.parent);
-        }
-        let mut dag = Pedigree::new();
-        for s in &species {
-            let parents = parents_of.remove(&s.id).unwrap_or_default();
-            dag.insert(s.id, s.generation, &parents).map_err(|e| {
-                anyhow!(
-                    "{}: the stored pedigree is broken: {e}",
-                    self.store.path().display()
-                )
-            })?;
-        }
-        self.view.dag = dag;
-        self.view.species = species;
+        self.view.dag = Pedigree::new();
+        self.view.species.clear();
+        self.view.scores.clear();
+        // Every species is newer than none.
+        self.reload_new_species()?;
         self.view.terrains = self.store.terrains()?;
-        self.view.scores = self
-            .store
-            .evaluations()?
-            .into_iter()
-            .map(|e| ((e.species, e.terrain), e))
-            .collect();
         Ok(())
     }
 

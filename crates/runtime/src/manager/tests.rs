@@ -335,21 +335,25 @@ fn learner_devices_map_to_what_a_worker_has() {
     assert_eq!(Cuda.on(0), None);
 }
 
+/// The manager's view (jobs, species, scores) against a fresh read of
+/// its store.
+fn assert_view_is_the_store(m: &Manager, when: &str) {
+    assert_eq!(m.view.jobs, m.store.jobs().unwrap(), "after {when}");
+    assert_eq!(m.view.species, m.store.species().unwrap(), "after {when}");
+    let scores: ScoreMatrix = m
+        .store
+        .evaluations()
+        .unwrap()
+        .into_iter()
+        .map(|e| ((e.species, e.terrain), e))
+        .collect();
+    assert_eq!(m.view.scores, scores, "after {when}");
+}
+
 #[test]
 fn the_view_updated_job_by_job_matches_the_store() {
     let Fixture { clock, mut m, .. } = fixture();
-    let same = |m: &Manager, when: &str| {
-        assert_eq!(m.view.jobs, m.store.jobs().unwrap(), "after {when}");
-        assert_eq!(m.view.species, m.store.species().unwrap(), "after {when}");
-        let scores: ScoreMatrix = m
-            .store
-            .evaluations()
-            .unwrap()
-            .into_iter()
-            .map(|e| ((e.species, e.terrain), e))
-            .collect();
-        assert_eq!(m.view.scores, scores, "after {when}");
-    };
+    let same = assert_view_is_the_store;
     same(&m, "opening");
     let a = claim(&mut m, "w1");
     same(&m, "a claim");
@@ -420,16 +424,7 @@ fn the_view_grown_result_by_result_matches_the_store() {
             },
         };
         assert_eq!(m.report(&trained).unwrap(), Ack::Accepted);
-        assert_eq!(m.view.jobs, m.store.jobs().unwrap(), "after {worker}");
-        assert_eq!(m.view.species, m.store.species().unwrap(), "after {worker}");
-        let scores: ScoreMatrix = m
-            .store
-            .evaluations()
-            .unwrap()
-            .into_iter()
-            .map(|e| ((e.species, e.terrain), e))
-            .collect();
-        assert_eq!(m.view.scores, scores, "after {worker}");
+        assert_view_is_the_store(&m, &format!("{worker}'s product"));
     }
     assert_eq!(m.view.species.len(), 2);
     assert_eq!(m.view.scores.len(), 4);

@@ -139,23 +139,7 @@ impl Store {
                 }
                 _ => None,
             };
-            let spec: JobSpec = match spec {
-                Some(text) => {
-                    let spec: JobSpec = unjson(&text, "job spec")?;
-                    specs.insert(id, spec.clone());
-                    spec
-                }
-                None => match specs.get(&id) {
-                    Some(spec) => spec.clone(),
-                    // Under the highest id read, yet never read itself.
-                    None => {
-                        drop(specs);
-                        let spec = cached_spec(&self.specs, &self.conn, id)?;
-                        specs = self.specs.lock().unwrap_or_else(|e| e.into_inner());
-                        spec
-                    }
-                },
-            };
+            let spec = spec_of(&mut specs, &self.conn, id, spec)?;
             out.push(Job {
                 id: JobId(id),
                 spec,
@@ -186,9 +170,10 @@ impl Store {
             .prepare_cached("SELECT id, attempt FROM jobs WHERE state = 'queued' ORDER BY id")?
             .query_map([], |r| Ok((r.get(0)?, r.get(1)?)))?
             .collect::<rusqlite::Result<_>>()?;
+        let mut specs = self.specs.lock().unwrap_or_else(|e| e.into_inner());
         let mut next = None;
         for (id, attempt) in queued {
-            let spec = cached_spec(&self.specs, &tx, id)?;
+            let spec = spec_of(&mut specs, &tx, id, None)?;
             if accepts(&spec) {
                 next = Some((id, attempt, spec));
                 break;
@@ -456,19 +441,24 @@ fn fence(
     }
 }
 
-/// Job `id`'s spec, parsed once (see [`Store::specs`]).
-fn cached_spec(
-    specs: &std::sync::Mutex<std::collections::BTreeMap<i64, JobSpec>>,
+/// Job `id`'s spec, parsed once (see [`Store::specs`]): from `text` when
+/// the caller read it, else from the cache, else read by id.
+fn spec_of(
+    specs: &mut std::collections::BTreeMap<i64, JobSpec>,
     conn: &Connection,
     id: i64,
+    text: Option<String>,
 ) -> Result<JobSpec> {
-    let mut specs = specs.lock().unwrap_or_else(|e| e.into_inner());
-    if let Some(spec) = specs.get(&id) {
-        return Ok(spec.clone());
-    }
-    let text: String = conn
-        .prepare_cached("SELECT spec FROM jobs WHERE id = ?1")?
-        .query_row([id], |r| r.get(0))?;
+    let text = match text {
+        Some(text) => text,
+        None => {
+            if let Some(spec) = specs.get(&id) {
+                return Ok(spec.clone());
+            }
+            conn.prepare_cached("SELECT spec FROM jobs WHERE id = ?1")?
+                .query_row([id], |r| r.get(0))?
+        }
+    };
     let spec: JobSpec = unjson(&text, "job spec")?;
     specs.insert(id, spec.clone());
     Ok(spec)
