@@ -13,7 +13,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use pedigree_learn::checkpoint;
 use pedigree_learn::EnvSpec;
 use pedigree_proto::ipc::{
-    read_batch, BatchMessage, LabelHeader, LabelLayout, Role, IPC_LAYOUT_VERSION,
+    read_batch, BatchMessage, ExpertCounters, LabelHeader, LabelLayout, Role, IPC_LAYOUT_VERSION,
 };
 use pedigree_proto::Name;
 use tch::{Device, Kind, Tensor};
@@ -104,7 +104,12 @@ pub fn run(opts: &ExpertOptions, stop: Arc<AtomicBool>) -> Result<()> {
             eprintln!("expert {}: signalled, leaving", opts.index);
             return Ok(());
         }
-        metrics.counters[..3].copy_from_slice(&[served as f64, seen as f64, label_ms]);
+        metrics.counters = ExpertCounters {
+            labels_served: served as f64,
+            batches_seen: seen as f64,
+            label_ms,
+        }
+        .values();
         if metrics.tick() && !ipc::pid_alive(attrs.learner_pid) {
             eprintln!(
                 "expert {}: the learner (pid {}) is gone; leaving",
@@ -159,7 +164,7 @@ pub fn run(opts: &ExpertOptions, stop: Arc<AtomicBool>) -> Result<()> {
         }
         let k = rows.len();
         let x = Tensor::from_slice(&raw).view([k as i64, d as i64]);
-        let label = policy.label(&x);
+        let label = policy.infer(&x);
         let out = LabelLayout {
             count: k,
             action_dim: a,

@@ -19,7 +19,7 @@ use pedigree_learn::RunFolder;
 use pedigree_proto::commands::{
     Command as _, ExpertArgs, LaunchArgs, LearnArgs, SimArgs, DEFAULT_CONNECT_TIMEOUT_S,
 };
-use pedigree_proto::ipc::Role;
+use pedigree_proto::ipc::{LauncherCounters, Role};
 use pedigree_proto::{Name, TrainConfig};
 
 use pedigree_monitor::{prune_dead_targets, Endpoint, Identity};
@@ -313,7 +313,11 @@ pub fn run(opts: &LaunchOptions, stop: Arc<AtomicBool>) -> Result<i32> {
             p.restart_at = Some(Instant::now() + Duration::from_secs_f64(delay));
         }
         let alive = procs.iter().filter(|p| p.child.is_some()).count();
-        metrics.counters[..2].copy_from_slice(&[alive as f64, total_restarts as f64]);
+        metrics.counters = LauncherCounters {
+            children: alive as f64,
+            restarts: total_restarts as f64,
+        }
+        .values();
         metrics.tick();
         metrics.wait_begin();
         std::thread::sleep(Duration::from_millis(50));

@@ -19,7 +19,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use pedigree_proto::ipc::{
     read_actions, ActionHeader, ActionMessage, BatchHeader, BatchKind, BatchLayout,
-    BatchSectionsMut, Role, IPC_LAYOUT_VERSION,
+    BatchSectionsMut, Role, SimCounters, IPC_LAYOUT_VERSION,
 };
 use pedigree_proto::{EnvConfig, Name, TerrainGenome, TrainConfig};
 use pedigree_sim::{StepBuffers, VecEnv};
@@ -281,7 +281,7 @@ impl Shared<'_> {
                             StepBuffers {
                                 obs: &mut *sec.obs,
                                 reward: &mut *sec.reward,
-                                done: &mut *sec.terminated,
+                                terminated: &mut *sec.terminated,
                                 truncated: &mut *sec.truncated,
                                 terrain_id: &mut *sec.terrain,
                                 final_obs: None,
@@ -467,14 +467,15 @@ pub fn run(opts: &SimOptions, stop: Arc<AtomicBool>) -> Result<()> {
             .map(|e| e.curriculum().distance() as f64)
             .sum::<f64>()
             / envs;
-        metrics.counters[..6].copy_from_slice(&[
+        metrics.counters = SimCounters {
             envs,
-            shared.resets as f64,
-            shared.nan_resets as f64,
-            shared.fetches as f64,
+            resets: shared.resets as f64,
+            nan_resets: shared.nan_resets as f64,
+            fetches: shared.fetches as f64,
             mean_d,
-            lanes.iter().map(|l| l.seq).sum::<u64>() as f64,
-        ]);
+            seq: lanes.iter().map(|l| l.seq).sum::<u64>() as f64,
+        }
+        .values();
         if metrics.tick() && !ipc::pid_alive(attrs.learner_pid) {
             bail!("sim {ids}: the learner (pid {}) is gone", attrs.learner_pid);
         }

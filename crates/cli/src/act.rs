@@ -46,7 +46,7 @@ pub fn act(args: &ActArgs) -> Result<()> {
     let x = Tensor::from_slice(&flat).view([rows.len() as i64, d as i64]);
     let policy = &loaded.policy;
     let (mean, std, value) = tch::no_grad(|| {
-        let dist = policy.label(&x);
+        let dist = policy.infer(&x);
         let value = policy.value(&policy.normalize(&x));
         (dist.mean, dist.std, value)
     });

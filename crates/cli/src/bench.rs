@@ -193,7 +193,7 @@ pub fn joints(args: &JointsArgs) -> Result<()> {
                 let s = buf.step_random(&mut env, &mut rng)?;
                 busy += t.elapsed().as_secs_f64();
                 nan += s.nan_resets as u64;
-                falls += buf.out.done.iter().map(|&d| d as u64).sum::<u64>();
+                falls += buf.out.terminated.iter().map(|&d| d as u64).sum::<u64>();
                 for (i, e) in env.envs().iter().enumerate() {
                     drift = drift.max(e.robot().max_anchor_drift(env.world_of(i)));
                     for (q, j) in e.joint_positions().iter().zip(&env.robot().joints) {

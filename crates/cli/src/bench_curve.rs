@@ -149,7 +149,7 @@ pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
         max_distance: args.max_distance,
         ..EvalArgs::new(&args.job)
     };
-    crate::eval::checked_ladder_plan(&scoring, &cfg.env)?;
+    pedigree_eval::checked_ladder_plan(&scoring, &cfg.env)?;
     std::fs::create_dir_all(&args.out).with_context(|| args.out.display().to_string())?;
     let exe = std::env::current_exe()?;
     let mut results = Vec::new();
@@ -182,7 +182,7 @@ pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
             bail!("pedigree train {} exited with {status}", file.display());
         }
         eprintln!("learn-curve: seed {seed}: scoring {}", run.display());
-        let scores = crate::eval::ladder_of_checkpoint(
+        let scores = pedigree_eval::ladder_of_checkpoint(
             &RunFolder::new(&run).checkpoints(),
             &cfg.env,
             args.eval_seed,

@@ -16,7 +16,7 @@ use pedigree_proto::ipc::Role;
 use pedigree_proto::{GraphConfig, SimGroupConfig, TrainConfig};
 use tch::Device;
 
-use crate::sim_env::SimEnv;
+use pedigree_eval::SimEnv;
 
 /// Arguments of `pedigree bench pipeline`.
 #[derive(clap::Args)]

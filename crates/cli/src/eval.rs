@@ -3,70 +3,13 @@
 //! mean and for sampled actions.
 
 use anyhow::{bail, Context, Result};
+use pedigree_eval::scorer::{checked_ladder_plan, score_terrains};
 use pedigree_learn::checkpoint;
-use pedigree_learn::ActorCritic;
 use pedigree_proto::commands::{Actions, EvalArgs, Protocol};
-use pedigree_proto::{EnvConfig, TerrainEval, TerrainGenome};
-use pedigree_sim::ladder::{self, BatchPolicy, LadderPlan};
-use pedigree_sim::score::ladder_score;
-use pedigree_sim::{LadderScore, SaturateScore, VecEnv};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, StandardNormal};
-use tch::{Device, Kind, Tensor};
-
-/// A loaded policy as the protocols' batch policy: the mean action, or a
-/// sample from the Gaussian with its own seeded noise stream.
-struct NetPolicy<'a> {
-    net: &'a ActorCritic,
-    noise: Option<ChaCha8Rng>,
-    obs_dim: usize,
-    action_dim: usize,
-}
-
-impl BatchPolicy for NetPolicy<'_> {
-    fn act(&mut self, obs: &[f32], actions: &mut [f32]) {
-        let k = (obs.len() / self.obs_dim) as i64;
-        let dev = self.net.device();
-        let eps = self.noise.as_mut().map(|rng| {
-            let z: Vec<f32> = (0..actions.len())
-                .map(|_| StandardNormal.sample(rng))
-                .collect();
-            Tensor::from_slice(&z)
-                .view([k, self.action_dim as i64])
-                .to_device(dev)
-        });
-        tch::no_grad(|| {
-            let x = Tensor::from_slice(obs)
-                .view([k, self.obs_dim as i64])
-                .to_device(dev);
-            let dist = self.net.label(&x);
-            let a = match &eps {
-                Some(e) => &dist.mean + &dist.std * e,
-                None => dist.mean,
-            };
-            a.to_device(Device::Cpu)
-                .to_kind(Kind::Float)
-                .contiguous()
-                .copy_data(actions, actions.len());
-        });
-    }
-}
-
-/// One terrain's results, per protocol and actions.
-#[derive(serde::Serialize)]
-struct TerrainReport {
-    #[serde(flatten)]
-    headline: TerrainEval,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    ladder_mean: Option<LadderScore>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    ladder_sampled: Option<LadderScore>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    saturate_mean: Option<SaturateScore>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    saturate_sampled: Option<SaturateScore>,
-}
+use pedigree_proto::eval::{EvalReport, LadderPlan, TerrainReport};
+use pedigree_sim::ladder;
+use pedigree_sim::VecEnv;
+use tch::Device;
 
 /// `pedigree eval`.
 pub fn eval(args: &EvalArgs) -> Result<()> {
@@ -105,15 +48,15 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         Actions::Mean => &[false],
         Actions::Sampled => &[true],
     };
-    let reports = score_terrains(args, &env_cfg, &plan, &loaded.policy, &spec, modes)?;
+    let reports = score_terrains(args, &env_cfg, &plan, &loaded.policy, modes)?;
     if args.json {
-        let text = serde_json::to_string_pretty(&serde_json::json!({
-            "checkpoint": loaded.path,
-            "iteration": loaded.manifest.provenance.iteration,
-            "protocol": args.protocol,
-            "ladder": plan,
-            "terrains": reports,
-        }))?;
+        let text = serde_json::to_string_pretty(&EvalReport {
+            checkpoint: loaded.path.clone(),
+            iteration: loaded.manifest.provenance.iteration,
+            protocol: args.protocol,
+            ladder: plan,
+            terrains: reports,
+        })?;
         match &args.out {
             Some(path) => checkpoint::write_atomic(path, text.as_bytes())?,
             None => println!("{text}"),
@@ -122,175 +65,6 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     }
     print_table(args, &loaded, &plan, &reports);
     Ok(())
-}
-
-/// Scores `net` on every terrain of `env_cfg` with the protocol of `args`,
-/// for each kind of actions in `modes` (`true` = sampled); the first mode
-/// is the headline.
-fn score_terrains(
-    args: &EvalArgs,
-    env_cfg: &EnvConfig,
-    plan: &LadderPlan,
-    net: &ActorCritic,
-    spec: &pedigree_learn::EnvSpec,
-    modes: &[bool],
-) -> Result<Vec<TerrainReport>> {
-    let mut reports = Vec::new();
-    for (t, genome) in env_cfg.terrains.iter().enumerate() {
-        let mut report = TerrainReport {
-            headline: TerrainEval {
-                terrain: genome.to_string(),
-                score: pedigree_proto::ScoreInterval::exact(0.0),
-                actions: String::new(),
-                treats_per_episode: 0.0,
-                mean_return: None,
-                episodes: 0,
-                sampled: None,
-            },
-            ladder_mean: None,
-            ladder_sampled: None,
-            saturate_mean: None,
-            saturate_sampled: None,
-        };
-        for (m, &sampled) in modes.iter().enumerate() {
-            // Every species meets the same envs; sampled actions get their
-            // own noise stream.
-            let seed = args.seed.wrapping_add(t as u64 * 7919);
-            let mut policy = NetPolicy {
-                net,
-                noise: sampled.then(|| ChaCha8Rng::seed_from_u64(seed ^ 0x5a3d)),
-                obs_dim: spec.obs_dim,
-                action_dim: spec.action_dim,
-            };
-            let (score, treats, ret, episodes) = run_protocol(
-                args,
-                env_cfg,
-                *genome,
-                plan,
-                seed,
-                &mut policy,
-                &mut report,
-                sampled,
-            )?;
-            if m == 0 {
-                report.headline.score = score;
-                report.headline.actions = if sampled { "sampled" } else { "mean" }.into();
-                report.headline.treats_per_episode = treats;
-                report.headline.mean_return = ret;
-                report.headline.episodes = episodes;
-            } else {
-                report.headline.sampled = Some(score);
-            }
-        }
-        reports.push(report);
-    }
-    Ok(reports)
-}
-
-/// d\* of a checkpoint on `terrains` by the default ladder up to
-/// `max_distance`, policy mean then sampled actions: what `pedigree bench
-/// learn-curve` scores a run by.
-pub fn ladder_of_checkpoint(
-    checkpoint: &std::path::Path,
-    env_cfg: &EnvConfig,
-    seed: u64,
-    max_distance: f32,
-) -> Result<Vec<TerrainEval>> {
-    let args = EvalArgs {
-        seed,
-        max_distance,
-        ..EvalArgs::new(checkpoint)
-    };
-    let plan = checked_ladder_plan(&args, env_cfg)?;
-    let layout = VecEnv::layout_of(env_cfg)?;
-    let spec = pedigree_learn::EnvSpec::of_layout(&layout);
-    let loaded = checkpoint::load(checkpoint, &spec, Device::Cpu)
-        .with_context(|| format!("checkpoint {}", checkpoint.display()))?;
-    Ok(
-        score_terrains(&args, env_cfg, &plan, &loaded.policy, &spec, &[false, true])?
-            .into_iter()
-            .map(|r| r.headline)
-            .collect(),
-    )
-}
-
-/// [`ladder_plan`], refused with the flag at fault when the scoring map
-/// cannot hold it or its rungs do not fit above the curriculum's d_min.
-pub fn checked_ladder_plan(args: &EvalArgs, env_cfg: &EnvConfig) -> Result<LadderPlan> {
-    if !(args.max_distance.is_finite() && args.max_distance <= 98.0) {
-        bail!(
-            "--max-distance {}: at most 98 m (the scoring map must hold it)",
-            args.max_distance
-        );
-    }
-    let plan = ladder_plan(args, env_cfg);
-    plan.validate()
-        .map_err(|e| anyhow::anyhow!("{e} (--max-distance and the env's task.curriculum.d_min)"))?;
-    Ok(plan)
-}
-
-/// The ladder `args` ask for on `env_cfg`: from its curriculum's d_min
-/// (at least 0.1 m) to `--max-distance`.
-fn ladder_plan(args: &EvalArgs, env_cfg: &EnvConfig) -> LadderPlan {
-    LadderPlan {
-        min: env_cfg.task.curriculum.d_min.max(0.1),
-        max: args.max_distance,
-        rungs: args.rungs,
-        envs_per_rung: args.envs_per_rung,
-    }
-}
-
-/// Runs the chosen protocol for one terrain and one kind of actions, keeps
-/// its details in `report`, and returns the score, treats per episode, mean
-/// return and episodes.
-#[allow(clippy::too_many_arguments)]
-fn run_protocol(
-    args: &EvalArgs,
-    env_cfg: &EnvConfig,
-    genome: TerrainGenome,
-    plan: &LadderPlan,
-    seed: u64,
-    policy: &mut NetPolicy<'_>,
-    report: &mut TerrainReport,
-    sampled: bool,
-) -> Result<(pedigree_proto::ScoreInterval, f64, Option<f64>, u64)> {
-    match args.protocol {
-        Protocol::Ladder => {
-            let outcomes = ladder::run_ladder(env_cfg, genome, plan, seed, policy)?;
-            let s = ladder_score(&outcomes, 1000, seed).expect("the plan has episodes");
-            let out = (
-                s.score,
-                s.treats_per_episode,
-                Some(s.mean_return),
-                s.episodes as u64,
-            );
-            if sampled {
-                report.ladder_sampled = Some(s);
-            } else {
-                report.ladder_mean = Some(s);
-            }
-            Ok(out)
-        }
-        Protocol::Saturate => {
-            let s = ladder::run_saturate(
-                env_cfg,
-                genome,
-                args.envs,
-                args.max_distance,
-                args.patience,
-                args.max_rounds,
-                seed,
-                policy,
-            )?;
-            let out = (s.score, s.treats_per_episode, None, s.episodes);
-            if sampled {
-                report.saturate_sampled = Some(s);
-            } else {
-                report.saturate_mean = Some(s);
-            }
-            Ok(out)
-        }
-    }
 }
 
 fn print_table(

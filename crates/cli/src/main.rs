@@ -14,7 +14,6 @@ mod record;
 mod robot_cmd;
 mod rollout;
 mod shell;
-mod sim_env;
 mod terrain_cmd;
 mod train;
 

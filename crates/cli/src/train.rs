@@ -13,7 +13,7 @@ use pedigree_proto::commands::{MetricsArgs, RunArgs};
 use pedigree_proto::TrainConfig;
 use tch::Device;
 
-use crate::sim_env::SimEnv;
+use pedigree_eval::SimEnv;
 
 /// Arguments of `pedigree train`.
 #[derive(clap::Args)]

@@ -5,8 +5,11 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{anyhow, bail, Context, Result};
-use pedigree_proto::{BlendSchedule, BudgetConfig, MutationDirection, TerrainGenome, TrainConfig};
+use anyhow::{Context, Result};
+use pedigree_proto::error::FieldError;
+use pedigree_proto::{
+    BlendSchedule, BudgetConfig, ConfigError, MutationDirection, TerrainGenome, TrainConfig,
+};
 use serde::{Deserialize, Serialize};
 
 /// The terrain pool and POET-style coevolution.
@@ -283,18 +286,20 @@ pub enum ControlAuth {
 
 impl ControlConfig {
     /// Checks that `listen` (the config's or an override) suits `auth`.
-    pub fn check_listen(&self, listen: &str) -> Result<()> {
+    pub fn check_listen(&self, listen: &str) -> Result<(), FieldError> {
         if self.zenoh_config.is_some() {
             return Ok(());
         }
         let address = listen.split_once('/').map_or(listen, |(_, a)| a);
         match self.auth {
-            ControlAuth::Run if !listen.starts_with("tls/") => bail!(
-                "control.listen: {listen} is not authenticated; with control.auth = \"run\" (the default) the manager listens over mutual TLS with the run's own credentials: write tls/{address}, or set control.auth = \"none\" to let anyone who reaches it in"
-            ),
-            ControlAuth::None if !listen.starts_with("tcp/") => bail!(
-                "control.listen: {listen} needs certificates; with control.auth = \"none\" write tcp/{address}"
-            ),
+            ControlAuth::Run if !listen.starts_with("tls/") => Err(bad(
+                "control.listen",
+                format!("{listen} is not authenticated; with control.auth = \"run\" (the default) the manager listens over mutual TLS with the run's own credentials: write tls/{address}, or set control.auth = \"none\" to let anyone who reaches it in"),
+            )),
+            ControlAuth::None if !listen.starts_with("tcp/") => Err(bad(
+                "control.listen",
+                format!("{listen} needs certificates; with control.auth = \"none\" write tcp/{address}"),
+            )),
             _ => Ok(()),
         }
     }
@@ -360,15 +365,18 @@ impl ClusterConfig {
     }
 
     /// Checks the values `sbatch` would otherwise refuse later.
-    pub fn validate(&self) -> Result<()> {
+    pub fn validate(&self) -> Result<(), FieldError> {
         if self.worker_cpus == 0 || self.worker_cpus > 4096 {
-            bail!(
-                "cluster.worker_cpus: {} is not in 1..=4096",
-                self.worker_cpus
-            );
+            return Err(bad(
+                "cluster.worker_cpus",
+                format!("{} is not in 1..=4096", self.worker_cpus),
+            ));
         }
         if self.worker_gpus > 64 {
-            bail!("cluster.worker_gpus: {} is not in 0..=64", self.worker_gpus);
+            return Err(bad(
+                "cluster.worker_gpus",
+                format!("{} is not in 0..=64", self.worker_gpus),
+            ));
         }
         let plain = |s: &str| {
             !s.is_empty()
@@ -377,17 +385,28 @@ impl ClusterConfig {
         };
         if let Some(p) = &self.partition {
             if !plain(p) {
-                bail!("cluster.partition: `{p}` is not a partition name");
+                return Err(bad(
+                    "cluster.partition",
+                    format!("`{p}` is not a partition name"),
+                ));
             }
         }
         if let Some(t) = &self.time {
             if !plain(t) {
-                bail!("cluster.time: `{t}` is not a Slurm time (e.g. 04:00:00 or 2-00:00:00)");
+                return Err(bad(
+                    "cluster.time",
+                    format!("`{t}` is not a Slurm time (e.g. 04:00:00 or 2-00:00:00)"),
+                ));
             }
         }
         for (i, a) in self.sbatch_args.iter().enumerate() {
             if !a.starts_with('-') {
-                bail!("cluster.sbatch_args[{i}]: `{a}` is not an option (write `--account=lab`, one string per option)");
+                return Err(bad(
+                    format!("cluster.sbatch_args[{i}]"),
+                    format!(
+                        "`{a}` is not an option (write `--account=lab`, one string per option)"
+                    ),
+                ));
             }
             for own in [
                 "--array",
@@ -398,7 +417,10 @@ impl ClusterConfig {
                 "--chdir",
             ] {
                 if a == own || a.starts_with(&format!("{own}=")) {
-                    bail!("cluster.sbatch_args[{i}]: `{a}` is set by pedigree itself");
+                    return Err(bad(
+                        format!("cluster.sbatch_args[{i}]"),
+                        format!("`{a}` is set by pedigree itself"),
+                    ));
                 }
             }
         }
@@ -481,16 +503,27 @@ pub(crate) fn resolve_run_paths(origin: &Path, control: &mut ControlConfig, job:
     }
 }
 
-/// Parses TOML and checks it; errors start with `origin`.
+/// Parses TOML and checks it; errors name `origin` and, for a value that
+/// parsed but cannot be used, the field (proto's [`ConfigError`]).
 pub(crate) fn parse_checked<T: serde::de::DeserializeOwned>(
     text: &str,
     origin: &Path,
-    check: impl FnOnce(&T) -> Result<()>,
+    check: impl FnOnce(&T) -> Result<(), FieldError>,
 ) -> Result<T> {
-    let cfg: T = toml::from_str(text)
-        .map_err(|e| anyhow!("{}: {}", origin.display(), e.to_string().trim_end()))?;
-    check(&cfg).map_err(|e| anyhow!("{}: {e}", origin.display()))?;
+    let cfg: T = toml::from_str(text).map_err(|e| ConfigError::Parse {
+        file: origin.to_path_buf(),
+        message: e.to_string().trim_end().to_string(),
+    })?;
+    check(&cfg).map_err(|e| e.in_file(origin))?;
     Ok(cfg)
+}
+
+/// A config check's refusal of `field`.
+pub(crate) fn bad(field: impl Into<String>, message: impl Into<String>) -> FieldError {
+    FieldError {
+        field: field.into(),
+        message: message.into(),
+    }
 }
 
 impl EvolveConfig {
@@ -508,100 +541,121 @@ impl EvolveConfig {
         parse_checked(text, origin, EvolveConfig::validate)
     }
 
-    /// Checks ranges and cross-field rules.
-    pub fn validate(&self) -> Result<()> {
-        pedigree_proto::Name::new(self.name.as_str()).map_err(|e| anyhow!("name: {e}"))?;
+    /// Checks ranges and cross-field rules; the error names the field.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        pedigree_proto::Name::new(self.name.as_str()).map_err(|e| bad("name", e.to_string()))?;
         let p = &self.pool;
         if p.terrains.is_empty() {
-            bail!("pool.terrains: at least one gen-0 terrain is needed");
+            return Err(bad("pool.terrains", "at least one gen-0 terrain is needed"));
         }
         for (i, t) in p.terrains.iter().enumerate() {
-            t.validate(&format!("pool.terrains[{i}]"))
-                .map_err(|e| anyhow!("{}: {}", e.field, e.message))?;
+            t.validate(&format!("pool.terrains[{i}]"))?;
             if p.terrains[..i].contains(t) {
-                bail!("pool.terrains[{i}]: the same genome is listed twice");
+                return Err(bad(
+                    format!("pool.terrains[{i}]"),
+                    "the same genome is listed twice",
+                ));
             }
         }
         if p.max_active < p.terrains.len() {
-            bail!(
-                "pool.max_active: {} is less than the {} gen-0 terrains",
-                p.max_active,
-                p.terrains.len()
-            );
+            return Err(bad(
+                "pool.max_active",
+                format!(
+                    "{} is less than the {} gen-0 terrains",
+                    p.max_active,
+                    p.terrains.len()
+                ),
+            ));
         }
         if p.mc_low.is_nan() || p.mc_high.is_nan() || p.mc_low > p.mc_high {
-            bail!(
-                "pool.mc_low: {} must not exceed pool.mc_high {}",
-                p.mc_low,
-                p.mc_high
-            );
+            return Err(bad(
+                "pool.mc_low",
+                format!("{} must not exceed pool.mc_high {}", p.mc_low, p.mc_high),
+            ));
         }
         if !(0.0..=1.0).contains(&p.mutation_step) {
-            bail!("pool.mutation_step: {} is not in [0, 1]", p.mutation_step);
+            return Err(bad(
+                "pool.mutation_step",
+                format!("{} is not in [0, 1]", p.mutation_step),
+            ));
         }
         if p.candidates == 0 {
-            bail!("pool.candidates: must be at least 1");
+            return Err(bad("pool.candidates", "must be at least 1"));
         }
         if self.workers == 0 || self.workers > 64 {
-            bail!("workers: {} is not in 1..=64", self.workers);
+            return Err(bad("workers", format!("{} is not in 1..=64", self.workers)));
         }
         let e = &self.evaluation;
         if e.rungs == 0 || e.envs_per_rung == 0 {
-            bail!("evaluation.rungs and evaluation.envs_per_rung must be at least 1");
+            return Err(bad(
+                "evaluation.rungs",
+                "evaluation.rungs and evaluation.envs_per_rung must be at least 1",
+            ));
         }
         if !e.along.is_off() {
             if e.along.checkpoints > 64 {
-                bail!(
-                    "evaluation.along.checkpoints: {} is more than 64",
-                    e.along.checkpoints
-                );
+                return Err(bad(
+                    "evaluation.along.checkpoints",
+                    format!("{} is more than 64", e.along.checkpoints),
+                ));
             }
             if e.along.rungs == 0 || e.along.envs_per_rung == 0 {
-                bail!(
-                    "evaluation.along.rungs and evaluation.along.envs_per_rung must be at least 1"
-                );
+                return Err(bad(
+                    "evaluation.along.rungs",
+                    "evaluation.along.rungs and evaluation.along.envs_per_rung must be at least 1",
+                ));
             }
         }
         if !(e.max_distance.is_finite() && e.max_distance > 0.0 && e.max_distance <= 98.0) {
-            bail!(
-                "evaluation.max_distance: {} m is not in (0, 98]",
-                e.max_distance
-            );
+            return Err(bad(
+                "evaluation.max_distance",
+                format!("{} m is not in (0, 98]", e.max_distance),
+            ));
         }
         let j = &self.jobs;
         if j.max_attempts == 0 {
-            bail!("jobs.max_attempts: must be at least 1");
+            return Err(bad("jobs.max_attempts", "must be at least 1"));
         }
         let positive = |x: f64| x.is_finite() && x > 0.0;
         if !positive(j.lease_s) || !positive(j.progress_s) || j.progress_s * 2.0 > j.lease_s {
-            bail!(
-                "jobs.lease_s ({}) must be positive and at least twice jobs.progress_s ({})",
-                j.lease_s,
-                j.progress_s
-            );
+            return Err(bad(
+                "jobs.lease_s",
+                format!(
+                    "jobs.lease_s ({}) must be positive and at least twice jobs.progress_s ({})",
+                    j.lease_s, j.progress_s
+                ),
+            ));
         }
         self.control.check_listen(&self.control.listen)?;
         self.cluster.validate()?;
         if j.sims_per_terrain == 0 || j.envs_per_sim == 0 {
-            bail!("jobs.sims_per_terrain and jobs.envs_per_sim must be at least 1");
+            return Err(bad(
+                "jobs.sims_per_terrain",
+                "jobs.sims_per_terrain and jobs.envs_per_sim must be at least 1",
+            ));
         }
         if self.specialist.schedule.uses_bc() {
-            bail!("specialist.schedule: a gen-0 specialist has no parents, so its schedule must give L_BC no weight (kind = \"constant\", weight = 0)");
+            return Err(bad("specialist.schedule", "a gen-0 specialist has no parents, so its schedule must give L_BC no weight (kind = \"constant\", weight = 0)"));
         }
         if self.limits.max_species < p.terrains.len() {
-            bail!(
-                "limits.max_species: {} leaves no room for the {} gen-0 specialists",
-                self.limits.max_species,
-                p.terrains.len()
-            );
+            return Err(bad(
+                "limits.max_species",
+                format!(
+                    "{} leaves no room for the {} gen-0 specialists",
+                    self.limits.max_species,
+                    p.terrains.len()
+                ),
+            ));
         }
         // The template must make a valid job once the per-job fields are in.
         let probe = self.train_config("probe", 0, &p.terrains[..1], &[], &self.specialist);
         probe.validate().map_err(|e| {
-            anyhow!(
-                "job.{}: {} (in the job template, once a specialist's fields are filled in)",
-                e.field,
-                e.message
+            bad(
+                format!("job.{}", e.field),
+                format!(
+                    "{} (in the job template, once a specialist's fields are filled in)",
+                    e.message
+                ),
             )
         })?;
         Ok(())

@@ -150,14 +150,74 @@ pub struct Progress {
     /// progress without it.
     #[serde(default)]
     pub lease_key: u64,
-    /// `fetch`, `train`, `eval` or `upload`.
-    pub phase: String,
+    /// What the worker is doing.
+    pub phase: Phase,
     /// Learner iterations done (train phase).
     pub iteration: u64,
     /// Iterations planned.
     pub iterations: u64,
     /// Env steps per second of the last iteration.
     pub steps_per_s: f64,
+}
+
+/// What a worker is doing with its job. On the wire and in the store it
+/// is its name (`fetch`, `train`, `eval`, `upload`), as it was when the
+/// phase was a free string, so old stores and messages read the same.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Phase {
+    /// Fetching the job's inputs (parents' checkpoints).
+    Fetch,
+    /// Training.
+    Train,
+    /// Scoring checkpoints.
+    Eval,
+    /// Uploading the products.
+    Upload,
+}
+
+impl Phase {
+    /// Every phase, in the order a job goes through them.
+    pub const ALL: [Phase; 4] = [Phase::Fetch, Phase::Train, Phase::Eval, Phase::Upload];
+
+    /// The phase's name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Phase::Fetch => "fetch",
+            Phase::Train => "train",
+            Phase::Eval => "eval",
+            Phase::Upload => "upload",
+        }
+    }
+}
+
+impl std::fmt::Display for Phase {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for Phase {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Phase, String> {
+        Phase::ALL
+            .into_iter()
+            .find(|p| p.as_str() == s)
+            .ok_or_else(|| format!("unknown phase {s:?} (fetch, train, eval or upload)"))
+    }
+}
+
+impl Serialize for Phase {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
+}
+
+impl<'de> Deserialize<'de> for Phase {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Phase, D::Error> {
+        let name = String::deserialize(d)?;
+        name.parse().map_err(serde::de::Error::custom)
+    }
 }
 
 /// One score.

@@ -84,7 +84,7 @@ fn write_generated_seeds() {
         job: JobId(3),
         attempt: 2,
         lease_key: 0x9e37_79b9_7f4a_7c15,
-        phase: "train".into(),
+        phase: pedigree_evo::job::Phase::Train,
         iteration: 40,
         iterations: 100,
         steps_per_s: 1234.5,

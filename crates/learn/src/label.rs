@@ -50,7 +50,7 @@ impl Labeller for InProcessParents {
             let x = Tensor::from_slice(&raw)
                 .view([idx.len() as i64, d as i64])
                 .to_device(dev);
-            let label = e.policy.label(&x);
+            let label = e.policy.infer(&x);
             let mut mu = vec![0.0f32; idx.len() * a];
             let mut sigma = vec![0.0f32; idx.len() * a];
             to_vec(&label.mean, &mut mu);

@@ -5,7 +5,22 @@
 //!
 //! It knows nothing of processes or IPC: envs come in through
 //! [`runner::VecEnvironment`].
+//!
+//! | module | holds |
+//! | --- | --- |
+//! | [`policy`] | the actor-critic and its observation normaliser |
+//! | [`actor`] | a policy acting: its mean or seeded samples |
+//! | [`storage`] | rollout storage with the parents' labels; GAE |
+//! | [`ppo`], [`adam`] | the combined loss and its update; Adam with its state in tensors |
+//! | [`label`] | who labels a rollout (DAgger relabelling by the parents) |
+//! | [`runner`] | the training loop over any [`runner::VecEnvironment`] |
+//! | [`session`] | one training session: folder, resume, budget, checkpoints |
+//! | [`checkpoint`], [`folder`], [`folder_lock`] | checkpoints, the run folder, one writer per folder |
+//! | [`log`], [`tb`] | `metrics.csv` and TensorBoard events |
+//! | [`pendulum`] | Pendulum-v1, PPO's sanity task |
+//! | [`error`] | the crate's error |
 
+pub mod actor;
 pub mod adam;
 pub mod checkpoint;
 pub mod error;
@@ -21,6 +36,7 @@ pub mod session;
 pub mod storage;
 pub mod tb;
 
+pub use actor::PolicyActor;
 pub use checkpoint::{EnvSpec, Manifest};
 pub use error::LearnError;
 pub use folder::RunFolder;

@@ -195,6 +195,20 @@ pub mod column {
     pub const UPDATE_S: &str = "perf/update_s";
     /// The envs' headline score (median curriculum distance over terrains).
     pub const SCORE: &str = "score";
+
+    /// The median curriculum distance `d` of one terrain's envs.
+    pub const MEDIAN_D: &str = "median_d";
+    /// Treats fetched per finished episode on one terrain.
+    pub const FETCHES_PER_EPISODE: &str = "fetches_per_episode";
+    /// The mean difficulty one terrain's envs train on (terrain levels).
+    pub const DIFFICULTY: &str = "difficulty";
+
+    /// The column of figure `metric` (one of the per-terrain names above)
+    /// of the terrain labelled `label` ([`pedigree_proto::TerrainGenome::label`]):
+    /// `terrain/<label>/<metric>`.
+    pub fn terrain(label: &str, metric: &str) -> String {
+        format!("terrain/{label}/{metric}")
+    }
 }
 
 /// A run's `metrics.csv` read back: its columns by name, one value per

@@ -255,9 +255,10 @@ impl ActorCritic {
         self.critic[last].forward(&x).squeeze_dim(-1)
     }
 
-    /// The distribution on raw observations, without gradients: what a
-    /// parent serves as its labels μ_E, σ_E.
-    pub fn label(&self, raw_obs: &Tensor) -> Dist {
+    /// The distribution on raw observations (normalised here), without
+    /// gradients: what a policy acts with and what a parent serves as its
+    /// labels μ_E, σ_E.
+    pub fn infer(&self, raw_obs: &Tensor) -> Dist {
         tch::no_grad(|| self.dist(&self.normalize(raw_obs)))
     }
 

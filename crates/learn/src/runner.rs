@@ -18,7 +18,6 @@ use tch::Tensor;
 use crate::checkpoint::{self, EnvSpec, Provenance, SaveRequest, TrainState};
 use crate::error::LearnError;
 use crate::label::{to_vec, Expert, InProcessParents, Labeller};
-use crate::policy::ActorCritic;
 use crate::ppo::{Ppo, UpdateStats};
 use crate::storage::{RolloutStorage, StepRecord};
 
@@ -633,69 +632,4 @@ fn push_recent(q: &mut VecDeque<f64>, x: f64) {
         q.pop_front();
     }
     q.push_back(x);
-}
-
-/// Runs `policy` on `env` for `steps` steps: the mean action when
-/// `deterministic`, else sampled with `seed`. Returns the mean per-step
-/// reward; the env keeps its own scores (read them with
-/// [`Curricula::metrics`]). The env
-/// must step as one segment (an env in this process).
-pub fn evaluate<E: VecEnvironment>(
-    policy: &ActorCritic,
-    env: &mut E,
-    steps: usize,
-    deterministic: bool,
-    seed: u64,
-) -> Result<f64, LearnError> {
-    if env.segments().len() != 1 {
-        return Err(LearnError::Invalid(
-            "evaluate steps all envs at once: it needs a one-segment env".into(),
-        ));
-    }
-    let spec = env.spec();
-    let (n, d, a) = (env.num_envs(), spec.obs_dim, spec.action_dim);
-    let dev = policy.device();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut obs = vec![0.0f32; n * d];
-    let mut next = vec![0.0f32; n * d];
-    let mut actions = vec![0.0f32; n * a];
-    let mut noise = vec![0.0f32; n * a];
-    let mut reward = vec![0.0f32; n];
-    let (mut term, mut trunc) = (vec![0u8; n], vec![0u8; n]);
-    env.observe(&mut obs)?;
-    let mut total = 0.0;
-    for _ in 0..steps {
-        if !deterministic {
-            for z in noise.iter_mut() {
-                *z = StandardNormal.sample(&mut rng);
-            }
-        }
-        tch::no_grad(|| {
-            let raw = Tensor::from_slice(&obs)
-                .view([n as i64, d as i64])
-                .to_device(dev);
-            let dist = policy.label(&raw);
-            let act = if deterministic {
-                dist.mean
-            } else {
-                let eps = Tensor::from_slice(&noise)
-                    .view([n as i64, a as i64])
-                    .to_device(dev);
-                &dist.mean + &dist.std * eps
-            };
-            to_vec(&act, &mut actions);
-        });
-        env.wait_step(
-            &actions,
-            EnvStepBuffers {
-                obs: &mut next,
-                reward: &mut reward,
-                terminated: &mut term,
-                truncated: &mut trunc,
-            },
-        )?;
-        std::mem::swap(&mut obs, &mut next);
-        total += reward.iter().map(|&r| r as f64).sum::<f64>();
-    }
-    Ok(total / (steps * n).max(1) as f64)
 }

@@ -4,7 +4,8 @@
 use pedigree_learn::checkpoint::{self, EnvSpec};
 use pedigree_learn::pendulum::{Pendulum, EPISODE_STEPS};
 use pedigree_learn::ppo::{loss_terms, Minibatch};
-use pedigree_learn::runner::{evaluate, Curricula, VecEnvironment};
+use pedigree_learn::runner::{Curricula, EnvStepBuffers, VecEnvironment};
+use pedigree_learn::PolicyActor;
 use pedigree_learn::{ActorCritic, LearnError, Ppo, RolloutStorage, Runner, RunnerConfig};
 use pedigree_proto::{Activation, BlendSchedule, LrSchedule, PolicyConfig, PpoConfig};
 use rand::{Rng, SeedableRng};
@@ -143,8 +144,8 @@ fn pure_bc_makes_the_student_match_the_parents_mean_and_std() {
         let raw = states(&mut rng, n, d);
         let mut s = RolloutStorage::new(1, n, d, a);
         let x = t(&raw, &[n as i64, d as i64]);
-        let label = expert.label(&x);
-        let own = learner.policy.label(&x);
+        let label = expert.infer(&x);
+        let own = learner.policy.infer(&x);
         s.obs = Vec::<f32>::try_from(learner.policy.normalize(&x).flatten(0, -1)).unwrap();
         s.raw_obs = raw;
         s.mu = Vec::<f32>::try_from(own.mean.flatten(0, -1)).unwrap();
@@ -156,7 +157,7 @@ fn pure_bc_makes_the_student_match_the_parents_mean_and_std() {
         assert!(stats.bc_mu.is_finite());
     }
     let x = t(&held_out, &[512, d as i64]);
-    let (e, s) = (expert.label(&x), learner.policy.label(&x));
+    let (e, s) = (expert.infer(&x), learner.policy.infer(&x));
     let mu_err = (&e.mean - &s.mean).abs().max().double_value(&[]);
     let sd_err = (&e.std - &s.std).abs().max().double_value(&[]);
     let mu_scale = e.mean.abs().mean(Kind::Float).double_value(&[]);
@@ -238,14 +239,7 @@ fn ppo_swings_up_the_pendulum_within_200k_steps() {
     // Deterministic evaluation over exactly one episode per env.
     r.env.restart(12345).unwrap();
     let _ = r.env.take_mean_return();
-    evaluate(
-        &r.learner.policy,
-        &mut r.env,
-        EPISODE_STEPS as usize,
-        true,
-        0,
-    )
-    .unwrap();
+    evaluate(&r.learner.policy, &mut r.env, EPISODE_STEPS as usize).unwrap();
     let ret = r.env.take_mean_return();
     let shown: Vec<String> = curve
         .iter()
@@ -479,4 +473,38 @@ fn every_sigma_parameterisation_starts_at_init_std_and_learns() {
             "{std_param:?}/{state_dependent}: no σ parameter got a gradient"
         );
     }
+}
+
+/// Runs `policy` on `env` for `steps` steps with its mean action (the env,
+/// one segment in this process, keeps its own scores: read them with
+/// [`Curricula`]).
+fn evaluate<E: VecEnvironment>(
+    policy: &ActorCritic,
+    env: &mut E,
+    steps: usize,
+) -> Result<(), LearnError> {
+    assert_eq!(env.segments().len(), 1, "a one-segment env");
+    let spec = env.spec();
+    let n = env.num_envs();
+    let mut actor = PolicyActor::mean(policy);
+    let mut obs = vec![0.0f32; n * spec.obs_dim];
+    let mut next = obs.clone();
+    let mut actions = vec![0.0f32; n * spec.action_dim];
+    let mut reward = vec![0.0f32; n];
+    let (mut term, mut trunc) = (vec![0u8; n], vec![0u8; n]);
+    env.observe(&mut obs)?;
+    for _ in 0..steps {
+        actor.act(&obs, &mut actions);
+        env.wait_step(
+            &actions,
+            EnvStepBuffers {
+                obs: &mut next,
+                reward: &mut reward,
+                terminated: &mut term,
+                truncated: &mut trunc,
+            },
+        )?;
+        std::mem::swap(&mut obs, &mut next);
+    }
+    Ok(())
 }

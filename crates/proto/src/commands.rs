@@ -423,7 +423,9 @@ impl Command for ExpertArgs {
 }
 
 /// How `pedigree eval` measures the score.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Protocol {
     /// One episode per env from fixed treat distances; d* where the fitted

@@ -43,7 +43,8 @@ pub enum ConfigError {
 }
 
 /// A field-level validation failure, before the file name is known.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("field `{field}`: {message}")]
 pub struct FieldError {
     /// Dotted path of the field.
     pub field: String,

@@ -289,7 +289,7 @@ impl Sim {
         let out = StepBuffers {
             obs: slice_mut(obs.as_slice_mut().map_err(err)?, "obs", b * d)?,
             reward: slice_mut(reward.as_slice_mut().map_err(err)?, "reward", b)?,
-            done: slice_mut(terminated.as_slice_mut().map_err(err)?, "terminated", b)?,
+            terminated: slice_mut(terminated.as_slice_mut().map_err(err)?, "terminated", b)?,
             truncated: slice_mut(truncated.as_slice_mut().map_err(err)?, "truncated", b)?,
             terrain_id: slice_mut(terrain.as_slice_mut().map_err(err)?, "terrain", b)?,
             final_obs: Some(slice_mut(

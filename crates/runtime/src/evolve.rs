@@ -532,8 +532,8 @@ impl Display {
                 Some(j) => {
                     let p = j.lease.as_ref().and_then(|l| l.progress.clone());
                     let (it, total, phase, sps) = p
-                        .map(|p| (p.iteration, p.iterations, p.phase, p.steps_per_s))
-                        .unwrap_or((0, 0, "starting".into(), 0.0));
+                        .map(|p| (p.iteration, p.iterations, p.phase.as_str(), p.steps_per_s))
+                        .unwrap_or((0, 0, "starting", 0.0));
                     bar.set_length(total.max(1));
                     bar.set_position(it);
                     let on = placement.map(|p| format!(" · {p}")).unwrap_or_default();

@@ -328,7 +328,7 @@ impl SimWorker {
                 job: lease.job,
                 attempt: lease.attempt,
                 lease_key: lease.key,
-                phase: "train".into(),
+                phase: pedigree_evo::job::Phase::Train,
                 iteration,
                 iterations: 3,
                 steps_per_s: 0.0,

@@ -324,6 +324,44 @@ mod tests {
     }
 
     #[test]
+    fn a_progress_phase_travels_as_its_name_as_the_free_string_did() {
+        use pedigree_evo::job::{Phase, Progress};
+        // The layout before `Phase` was an enum: the same fields, a string.
+        #[derive(Serialize)]
+        struct OldProgress {
+            worker: String,
+            job: JobId,
+            attempt: u32,
+            lease_key: u64,
+            phase: String,
+            iteration: u64,
+            iterations: u64,
+            steps_per_s: f64,
+        }
+        let old = |phase: &str| {
+            encode(&OldProgress {
+                worker: "w".into(),
+                job: JobId(4),
+                attempt: 1,
+                lease_key: 9,
+                phase: phase.into(),
+                iteration: 3,
+                iterations: 10,
+                steps_per_s: 5.0,
+            })
+        };
+        for phase in Phase::ALL {
+            let p = decode::<Progress>(&old(phase.as_str()), MAX_CONTROL_BYTES).unwrap();
+            assert_eq!(p.phase, phase);
+            assert_eq!(encode(&p), old(phase.as_str()));
+        }
+        assert!(matches!(
+            decode::<Progress>(&old("spoofed"), MAX_CONTROL_BYTES),
+            Err(WireError::Malformed(e)) if e.contains("spoofed")
+        ));
+    }
+
+    #[test]
     fn bad_messages_are_errors() {
         let bytes = encode(&ClaimRequest {
             worker: "w".into(),

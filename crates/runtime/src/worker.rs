@@ -19,9 +19,12 @@ use pedigree_learn::RunFolder;
 use pedigree_proto::commands::{
     Actions, Command as _, EvalArgs, IpcCleanArgs, LaunchArgs, RunArgs, WorkerArgs,
 };
-use pedigree_proto::{CheckpointRef, Name, TerrainEval, TrainConfig};
+use pedigree_proto::eval::{EvalReport, TerrainReport};
+use pedigree_proto::{CheckpointRef, Name, TrainConfig};
 
-use pedigree_evo::job::{AlongPoint, EvalSpec, JobSpec, Progress, Score, TerrainRef, TrainSpec};
+use pedigree_evo::job::{
+    AlongPoint, EvalSpec, JobSpec, Phase, Progress, Score, TerrainRef, TrainSpec,
+};
 use pedigree_evo::SpeciesId;
 
 use crate::blob::{self, BlobError, BlobStore};
@@ -264,7 +267,7 @@ impl Worker {
         })
     }
 
-    fn set_progress(&self, lease: &Lease, phase: &str, iteration: u64, iterations: u64, sps: f64) {
+    fn set_progress(&self, lease: &Lease, phase: Phase, iteration: u64, iterations: u64, sps: f64) {
         metrics::gauge!("pedigree_worker_busy").set(1.0);
         metrics::gauge!("pedigree_worker_job").set(lease.job.0 as f64);
         metrics::gauge!("pedigree_worker_job_iteration").set(iteration as f64);
@@ -275,7 +278,7 @@ impl Worker {
             job: lease.job,
             attempt: lease.attempt,
             lease_key: lease.key,
-            phase: phase.into(),
+            phase,
             iteration,
             iterations,
             steps_per_s: sps,
@@ -368,7 +371,7 @@ impl Worker {
                             lease.attempt
                         ),
                     );
-                    self.set_progress(&lease, "fetch", 0, 0, 0.0);
+                    self.set_progress(&lease, Phase::Fetch, 0, 0, 0.0);
                     let mut disk_full = None;
                     let outcome = match self.execute(&lease, &spec).await {
                         Ok(o) => o,
@@ -519,7 +522,7 @@ impl Worker {
             JobSpec::Evaluate(eval) => {
                 let mut scores = Vec::new();
                 for (i, s) in eval.species.iter().enumerate() {
-                    self.set_progress(lease, "eval", i as u64, eval.species.len() as u64, 0.0);
+                    self.set_progress(lease, Phase::Eval, i as u64, eval.species.len() as u64, 0.0);
                     let manifest = self.unpacked(&s.blob).await?;
                     scores.extend(self.evaluate(lease, &manifest, s.id, eval).await?);
                 }
@@ -627,7 +630,7 @@ impl Worker {
                 bail!("the worker was stopped");
             }
             let (it, sps) = last_iteration(&metrics).unwrap_or((0, 0.0));
-            self.set_progress(lease, "train", it, iterations, sps);
+            self.set_progress(lease, Phase::Train, it, iterations, sps);
             tokio::time::sleep(Duration::from_millis(500)).await;
         };
         let train_s = started.elapsed().as_secs_f64();
@@ -645,7 +648,7 @@ impl Worker {
         let manifest =
             pedigree_learn::checkpoint::read_manifest(&ckpt).context("the trained checkpoint")?;
         let done = manifest.provenance.iteration;
-        self.set_progress(lease, "eval", done, iterations, 0.0);
+        self.set_progress(lease, Phase::Eval, done, iterations, 0.0);
         let scoring = Instant::now();
         let scores = self
             .evaluate(lease, &ckpt, SpeciesId::PRODUCT, eval)
@@ -654,7 +657,7 @@ impl Worker {
             .evaluate_along(lease, &run_dir.checkpoints(), train, eval)
             .await?;
         let eval_s = scoring.elapsed().as_secs_f64();
-        self.set_progress(lease, "upload", done, iterations, 0.0);
+        self.set_progress(lease, Phase::Upload, done, iterations, 0.0);
         // The log first: a result names only blobs the manager holds.
         let log = match std::fs::read(&metrics) {
             Ok(bytes) => Some(self.upload(BlobKind::TrainingLog, bytes).await?),
@@ -842,14 +845,8 @@ impl Worker {
                 tail(&log_path, 12)
             );
         }
-        let text =
-            std::fs::read_to_string(&out_path).with_context(|| out_path.display().to_string())?;
-        #[derive(serde::Deserialize)]
-        struct EvalFile {
-            terrains: Vec<TerrainEval>,
-        }
-        let rows = serde_json::from_str::<EvalFile>(&text)
-            .with_context(|| format!("{}: not the JSON of `pedigree eval`", out_path.display()))?
+        let rows = EvalReport::read(&out_path)
+            .map_err(anyhow::Error::msg)?
             .terrains;
         if rows.len() != ladder.terrains.len() {
             bail!(
@@ -863,7 +860,7 @@ impl Worker {
             .terrains
             .iter()
             .zip(rows)
-            .map(|(t, r)| Score {
+            .map(|(t, TerrainReport { headline: r, .. })| Score {
                 species,
                 terrain: t.id,
                 score: r.score,

@@ -404,7 +404,7 @@ fn peers_without_the_run_s_credentials_see_nothing_and_change_nothing() {
             job: lease.job,
             attempt: lease.attempt,
             lease_key: lease.key,
-            phase: "train".into(),
+            phase: pedigree_evo::job::Phase::Train,
             iteration: 1,
             iterations: 3,
             steps_per_s: 1.0,
@@ -537,7 +537,7 @@ fn a_lease_is_bound_to_its_session_and_key() {
             job: lease.job,
             attempt: lease.attempt,
             lease_key: lease.key.wrapping_add(1),
-            phase: "spoofed".into(),
+            phase: pedigree_evo::job::Phase::Upload,
             iteration: 0,
             iterations: 0,
             steps_per_s: 0.0,
@@ -576,8 +576,8 @@ fn a_lease_is_bound_to_its_session_and_key() {
         .expect("w's lease survives the other session");
     assert_eq!((l.attempt, l.session.is_empty()), (lease.attempt, false));
     assert_ne!(
-        l.progress.as_ref().map(|p| p.phase.as_str()),
-        Some("spoofed")
+        l.progress.as_ref().map(|p| p.phase),
+        Some(pedigree_evo::job::Phase::Upload)
     );
     assert!(mine.failures.is_empty(), "{:?}", mine.failures);
     let other = jobs

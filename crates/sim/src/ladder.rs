@@ -8,10 +8,10 @@
 //! * **Saturate** (the check): PG-1's own procedure, the eq.-1 curriculum run
 //!   from `d_init` until the median `d` has stopped rising.
 
-use pedigree_proto::{EnvConfig, ScoreInterval, TerrainGenome};
-use serde::{Deserialize, Serialize};
+use pedigree_proto::eval::{LadderPlan, SaturateScore};
+use pedigree_proto::{EnvConfig, EpisodeEnds, TerrainGenome};
 
-use crate::env::{EnvSnapshot, EnvStats, EpisodeEnds};
+use crate::env::{EnvSnapshot, EnvStats};
 use crate::error::SimError;
 use crate::score::{median_with_interval, EpisodeOutcome};
 use crate::vec_env::VecEnv;
@@ -26,57 +26,6 @@ pub trait BatchPolicy {
 impl<F: FnMut(&[f32], &mut [f32])> BatchPolicy for F {
     fn act(&mut self, obs: &[f32], actions: &mut [f32]) {
         self(obs, actions)
-    }
-}
-
-/// Where the ladder's rungs are.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct LadderPlan {
-    /// Shortest rung, m (the curriculum's `d_min` by default).
-    pub min: f32,
-    /// Longest rung, m: beyond the training curriculum's `d_max`, so a
-    /// strong policy is not scored at a cap.
-    pub max: f32,
-    /// Rungs, evenly spaced from `min` to `max`.
-    pub rungs: usize,
-    /// Envs (episodes) per rung.
-    pub envs_per_rung: usize,
-}
-
-impl Default for LadderPlan {
-    fn default() -> Self {
-        LadderPlan {
-            min: 0.5,
-            max: 40.0,
-            rungs: 16,
-            envs_per_rung: 8,
-        }
-    }
-}
-
-impl LadderPlan {
-    /// The rung distances, increasing.
-    pub fn distances(&self) -> Vec<f32> {
-        if self.rungs <= 1 {
-            return vec![self.min];
-        }
-        (0..self.rungs)
-            .map(|i| self.min + (self.max - self.min) * i as f32 / (self.rungs - 1) as f32)
-            .collect()
-    }
-
-    /// Checks the plan, naming the bad argument.
-    pub fn validate(&self) -> Result<(), String> {
-        if self.rungs == 0 || self.envs_per_rung == 0 {
-            return Err("--rungs and --envs-per-rung must be at least 1".into());
-        }
-        if !(self.min > 0.0 && self.max >= self.min && self.max <= 500.0) {
-            return Err(format!(
-                "rungs from {} m to {} m: need 0 < min ≤ max ≤ 500",
-                self.min, self.max
-            ));
-        }
-        Ok(())
     }
 }
 
@@ -173,7 +122,7 @@ pub fn run_episodes(
             o.steps += 1;
             o.fetches += info.fetched as u32;
             o.episode_return += info.reward;
-            if info.done || info.truncated {
+            if info.end.is_some() {
                 o.end = info.end;
             } else {
                 still.push(i);
@@ -204,23 +153,6 @@ pub fn run_ladder(
     cfg.task.curriculum.d_min = cfg.task.curriculum.d_min.min(plan.min);
     let mut env = VecEnv::new(cfg)?;
     run_episodes(&mut env, &distances, policy)
-}
-
-/// What the saturate protocol measured.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct SaturateScore {
-    /// The median over envs of each env's mean `d` over the last `patience`
-    /// rounds, with a bootstrap interval over envs.
-    pub score: ScoreInterval,
-    /// Median `d` over the envs after each round (one episode length of steps).
-    pub median_by_round: Vec<f64>,
-    /// Treats per finished episode.
-    pub treats_per_episode: f64,
-    /// Episodes finished in all.
-    pub episodes: u64,
-    /// How they ended (absent from reports written before it was counted).
-    #[serde(default)]
-    pub ends: EpisodeEnds,
 }
 
 /// PG-1's procedure: `envs` envs of `genome` run the eq.-1 curriculum from

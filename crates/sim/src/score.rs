@@ -16,13 +16,12 @@
 //! (ladder to 20 m) it put d\* at 5.3 m where the saturating curriculum
 //! settled at 9.3 m; the free monotone fit gave 8.6 m. Pure arithmetic: no physics here.
 
-use pedigree_proto::{Censoring, ScoreInterval};
+use pedigree_proto::eval::{LadderScore, RungPoint};
+use pedigree_proto::{Censoring, EpisodeEnd, EpisodeEnds, ScoreInterval};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Beta, Distribution};
 use serde::{Deserialize, Serialize};
-
-use crate::env::{EpisodeEnd, EpisodeEnds};
 
 /// What one env did in its one episode from a rung.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -45,38 +44,6 @@ impl EpisodeOutcome {
     pub fn success(&self) -> bool {
         self.fetches > 0
     }
-}
-
-/// One rung of the fitted success curve.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct RungPoint {
-    /// Distance, m.
-    pub distance: f64,
-    /// Episodes started from it.
-    pub episodes: u32,
-    /// Episodes with at least one fetch.
-    pub successes: u32,
-    /// The monotone fit's P(fetch) there.
-    pub fitted: f64,
-}
-
-/// d\* of one policy on one terrain, and what it was computed from.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct LadderScore {
-    /// d\* with its 95% interval.
-    pub score: ScoreInterval,
-    /// The success curve, by rung.
-    pub curve: Vec<RungPoint>,
-    /// Treats per episode, over all rungs.
-    pub treats_per_episode: f64,
-    /// Mean episode return, over all rungs.
-    pub mean_return: f64,
-    /// Episodes run.
-    pub episodes: u32,
-    /// How they ended: a policy that scores low by falling at once reads
-    /// differently from one that stands still until the time limit.
-    #[serde(default)]
-    pub ends: EpisodeEnds,
 }
 
 /// The non-increasing least-squares fit of `y` with weights `w`

@@ -124,10 +124,10 @@ pub fn stand_check(cfg: &EnvConfig, seconds: f32) -> Result<StandReport, SimErro
     };
     for _ in 0..steps {
         let info = env.step(&action, &mut obs);
-        if info.done || info.nan_reset {
+        if info.terminated() {
             terminations += 1;
         }
-        if info.nan_reset {
+        if info.nan_reset() {
             nan_resets += 1;
         }
         if let Some(l) = info.knelt {

@@ -22,7 +22,7 @@ pub struct StepBuffers<'a> {
     /// Each env's reward for the step.
     pub reward: &'a mut [f32],
     /// 1 where the episode terminated.
-    pub done: &'a mut [u8],
+    pub terminated: &'a mut [u8],
     /// 1 where the episode hit its time limit.
     pub truncated: &'a mut [u8],
     /// Index of each env's terrain in the config's `terrains`.
@@ -42,7 +42,7 @@ pub struct StepOutputs {
     /// Each env's reward for the step.
     pub reward: Vec<f32>,
     /// 1 where the episode terminated.
-    pub done: Vec<u8>,
+    pub terminated: Vec<u8>,
     /// 1 where the episode hit its time limit.
     pub truncated: Vec<u8>,
     /// Terrain index per env.
@@ -56,7 +56,7 @@ impl StepOutputs {
         StepOutputs {
             obs: vec![0.0; b * env.obs_dim()],
             reward: vec![0.0; b],
-            done: vec![0; b],
+            terminated: vec![0; b],
             truncated: vec![0; b],
             terrain_id: vec![0; b],
         }
@@ -67,7 +67,7 @@ impl StepOutputs {
         StepBuffers {
             obs: &mut self.obs,
             reward: &mut self.reward,
-            done: &mut self.done,
+            terminated: &mut self.terminated,
             truncated: &mut self.truncated,
             terrain_id: &mut self.terrain_id,
             final_obs: None,
@@ -85,7 +85,7 @@ pub struct StepSummary {
     /// Envs reset because their state went non-finite.
     pub nan_resets: u32,
     /// The episodes that ended, by cause.
-    pub ends: crate::EpisodeEnds,
+    pub ends: pedigree_proto::EpisodeEnds,
 }
 
 /// Curriculum standing of the envs on one terrain.
@@ -336,7 +336,7 @@ impl VecEnv {
         check("actions", actions.len(), b * a)?;
         check("obs", out.obs.len(), b * d)?;
         check("reward", out.reward.len(), b)?;
-        check("done", out.done.len(), b)?;
+        check("terminated", out.terminated.len(), b)?;
         check("truncated", out.truncated.len(), b)?;
         check("terrain_id", out.terrain_id.len(), b)?;
         if let Some(f) = &out.final_obs {
@@ -465,12 +465,12 @@ fn step_chunk(
     }
     for (i, (env, info)) in envs.iter().zip(&infos).enumerate() {
         out.reward[i] = info.reward;
-        out.done[i] = info.done as u8;
-        out.truncated[i] = info.truncated as u8;
+        out.terminated[i] = info.terminated() as u8;
+        out.truncated[i] = info.truncated() as u8;
         out.terrain_id[i] = env.terrain_id();
         summary.fetches += info.fetched as u32;
-        summary.episodes_ended += (info.done || info.truncated) as u32;
-        summary.nan_resets += info.nan_reset as u32;
+        summary.episodes_ended += info.end.is_some() as u32;
+        summary.nan_resets += info.nan_reset() as u32;
         if let Some(end) = info.end {
             summary.ends.count(end);
         }
@@ -483,7 +483,7 @@ impl<'a> StepBuffers<'a> {
     fn split(self, n: usize, d: usize) -> (StepBuffers<'a>, StepBuffers<'a>) {
         let (o1, o2) = self.obs.split_at_mut(n * d);
         let (r1, r2) = self.reward.split_at_mut(n);
-        let (d1, d2) = self.done.split_at_mut(n);
+        let (d1, d2) = self.terminated.split_at_mut(n);
         let (t1, t2) = self.truncated.split_at_mut(n);
         let (i1, i2) = self.terrain_id.split_at_mut(n);
         let (f1, f2) = match self.final_obs {
@@ -497,7 +497,7 @@ impl<'a> StepBuffers<'a> {
             StepBuffers {
                 obs: o1,
                 reward: r1,
-                done: d1,
+                terminated: d1,
                 truncated: t1,
                 terrain_id: i1,
                 final_obs: f1,
@@ -505,7 +505,7 @@ impl<'a> StepBuffers<'a> {
             StepBuffers {
                 obs: o2,
                 reward: r2,
-                done: d2,
+                terminated: d2,
                 truncated: t2,
                 terrain_id: i2,
                 final_obs: f2,

@@ -14,7 +14,7 @@ fn pup_stands_still_under_zero_action_with_both_joint_models() {
         let zeros = vec![0.0; 2 * 12];
         for step in 0..150 {
             r.step(&zeros);
-            assert_eq!(r.out.done, [0, 0], "{model:?}: fell at step {step}");
+            assert_eq!(r.out.terminated, [0, 0], "{model:?}: fell at step {step}");
         }
         let z = r.env.envs()[0].base_position()[2];
         assert!((0.22..0.36).contains(&z), "{model:?}: base height {z}");
@@ -94,7 +94,7 @@ fn missed_episode_pulls_treat_closer() {
         r.step(&[0.0; 12]);
     }
     assert_eq!(r.out.truncated, [1], "time limit is a truncation");
-    assert_eq!(r.out.done, [0], "time limit is not a termination");
+    assert_eq!(r.out.terminated, [0], "time limit is not a termination");
     assert!((r.env.envs()[0].curriculum().distance() - 1.5).abs() < 1e-6);
 }
 
@@ -186,8 +186,8 @@ fn forced_non_finite_state_is_reset_flagged_and_counted() {
     r.env.env_mut(0).set_base_velocity([f32::NAN, 0.0, 0.0]);
     let s = r.step(&[0.0; 24]);
     assert_eq!(s.nan_resets, 1);
-    assert_eq!(r.out.done[0], 1, "the episode ends");
-    assert_eq!(r.out.done[1], 0, "the other env is untouched");
+    assert_eq!(r.out.terminated[0], 1, "the episode ends");
+    assert_eq!(r.out.terminated[1], 0, "the other env is untouched");
     assert!(r.out.obs.iter().all(|v| v.is_finite()));
     assert!(r.out.reward.iter().all(|v| v.is_finite()));
     assert_eq!(r.env.envs()[0].stats().nan_resets, 1);
@@ -307,7 +307,7 @@ fn final_observations_are_written_for_ended_episodes_only_and_change_nothing_els
         );
         for i in 0..b {
             let row = &final_obs[i * d..(i + 1) * d];
-            if keeping.out.done[i] == 1 || keeping.out.truncated[i] == 1 {
+            if keeping.out.terminated[i] == 1 || keeping.out.truncated[i] == 1 {
                 ended += 1;
                 assert!(row.iter().all(|x| x.is_finite() && *x != sentinel));
                 assert_ne!(row, &keeping.out.obs[i * d..(i + 1) * d]);

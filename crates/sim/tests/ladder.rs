@@ -4,10 +4,11 @@
 mod common;
 
 use common::{config, noise};
+use pedigree_proto::eval::LadderPlan;
+use pedigree_proto::EpisodeEnd;
 use pedigree_proto::{Censoring, EnvConfig, TerrainGenome};
 use pedigree_sim::ladder::{run_ladder, run_saturate, scoring_config};
 use pedigree_sim::score::ladder_score;
-use pedigree_sim::{EpisodeEnd, LadderPlan};
 
 fn short_episodes() -> EnvConfig {
     let mut cfg = config(&["flat:0"], 1);

@@ -431,8 +431,8 @@ impl VecEnvironment for IpcEnv {
         self.policy_version += 1;
         let (actors, envs) = (self.roster.members.len(), self.roster.total_envs());
         self.record_figures(|f| {
-            f.counters[1] = envs as f64;
-            f.counters[2] = actors as f64;
+            f.counters.envs = envs as f64;
+            f.counters.actors = actors as f64;
         });
         Ok(changed.then_some(origin))
     }

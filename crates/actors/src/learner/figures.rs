@@ -7,7 +7,8 @@ use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use pedigree_proto::ipc::{Role, METRIC_COUNTERS};
+use pedigree_learn::log::column;
+use pedigree_proto::ipc::{LearnerCounters, Role};
 use pedigree_proto::{TerrainGenome, TerrainLevelsConfig};
 
 use crate::ipc;
@@ -19,7 +20,7 @@ pub(super) struct Figures {
     pub steps: f64,
     pub rtt_us: Vec<f64>,
     pub waiting: Duration,
-    pub counters: [f64; METRIC_COUNTERS],
+    pub counters: LearnerCounters,
 }
 
 /// Publishes the learner's metrics once a second from a thread of its own,
@@ -45,7 +46,7 @@ pub(super) fn spawn_metrics(
                     rep.add_rtt_us(r);
                 }
                 rep.add_wait(f.waiting);
-                rep.counters = f.counters;
+                rep.counters = f.counters.values();
                 f.steps = 0.0;
                 f.rtt_us.clear();
                 f.waiting = Duration::ZERO;
@@ -75,12 +76,7 @@ fn per_terrain<T>(
         .iter()
         .zip(by_terrain)
         .filter(|(_, values)| !values.is_empty())
-        .map(|(g, values)| {
-            (
-                format!("terrain/{}/{metric}", g.label()),
-                summary(g, values),
-            )
-        })
+        .map(|(g, values)| (column::terrain(&g.label(), metric), summary(g, values)))
         .collect()
 }
 
@@ -91,7 +87,7 @@ pub(super) fn median_distances(
     terrains: &[TerrainGenome],
     envs: impl Iterator<Item = (usize, f32)>,
 ) -> Vec<(String, f64)> {
-    per_terrain(terrains, envs, "median_d", |_, mut d| {
+    per_terrain(terrains, envs, column::MEDIAN_D, |_, mut d| {
         pedigree_sim::score::median_f32(&mut d) as f64
     })
 }
@@ -104,7 +100,7 @@ pub(super) fn mean_difficulties(
     levels: &TerrainLevelsConfig,
     envs: impl Iterator<Item = (usize, u32)>,
 ) -> Vec<(String, f64)> {
-    per_terrain(terrains, envs, "difficulty", |g, l| {
+    per_terrain(terrains, envs, column::DIFFICULTY, |g, l| {
         let sum: f64 = l
             .iter()
             .map(|&level| levels.level_difficulty(g.difficulty, level as usize) as f64)

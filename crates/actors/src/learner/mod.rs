@@ -112,12 +112,13 @@ pub fn run(opts: &LearnerOptions, stop: Arc<AtomicBool>) -> Result<()> {
     let result = session.run(&stop, |rep| {
         if let Ok(mut f) = figures.lock() {
             let u = &rep.update;
-            f.counters[0] = rep.iteration as f64;
-            f.counters[3] = u.bc_weight;
-            f.counters[4] = u.learning_rate;
-            f.counters[5] = u.surrogate;
-            f.counters[6] = u.bc_mu;
-            f.counters[7] = u.value;
+            let c = &mut f.counters;
+            c.iteration = rep.iteration as f64;
+            c.bc_weight = u.bc_weight;
+            c.lr = u.learning_rate;
+            c.loss_surrogate = u.surrogate;
+            c.loss_bc_mu = u.bc_mu;
+            c.loss_value = u.value;
         }
     });
     metrics_stop.store(true, std::sync::atomic::Ordering::Relaxed);

@@ -11,12 +11,13 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{Context, Result};
+use pedigree_proto::error::FieldError;
 use pedigree_proto::{BlendSchedule, BudgetConfig, TerrainGenome, TrainConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{
-    beside, parse_checked, resolve_run_paths, ClusterConfig, ControlConfig, EvaluationConfig,
+    bad, beside, parse_checked, resolve_run_paths, ClusterConfig, ControlConfig, EvaluationConfig,
     EvolveConfig, JobsConfig, LimitsConfig, PolicyChoices, PoolConfig, TrainKindConfig,
 };
 use crate::run::{Import, RunDefinition};
@@ -313,88 +314,106 @@ impl SweepConfig {
 
     /// Checks the sweep's own fields; the evolution config it makes checks
     /// the rest (job template, leases, evaluation).
-    pub fn validate(&self) -> Result<()> {
-        pedigree_proto::Name::new(self.name.as_str()).map_err(|e| anyhow!("name: {e}"))?;
+    pub fn validate(&self) -> Result<(), FieldError> {
+        pedigree_proto::Name::new(self.name.as_str()).map_err(|e| bad("name", e.to_string()))?;
         if self.families.is_empty() {
-            bail!("families: at least one family is needed");
+            return Err(bad("families", "at least one family is needed"));
         }
         for (i, f) in self.families.iter().enumerate() {
             let field = format!("families[{i}]");
             // Run names are `<family>.<arm>.s<seed>`: a dot in the family
             // would make them ambiguous.
-            pedigree_proto::Name::new(f.name.as_str()).map_err(|e| anyhow!("{field}.name: {e}"))?;
+            pedigree_proto::Name::new(f.name.as_str())
+                .map_err(|e| bad(format!("{field}.name"), e.to_string()))?;
             if f.name.contains('.') {
-                bail!(
-                    "{field}.name: `{}` holds a `.`, which separates a family from its arm in run names",
-                    f.name
-                );
+                return Err(bad(
+                    format!("{field}.name"),
+                    format!(
+                        "`{}` holds a `.`, which separates a family from its arm in run names",
+                        f.name
+                    ),
+                ));
             }
             if self.families[..i].iter().any(|g| g.name == f.name) {
-                bail!("{field}.name: `{}` is used twice", f.name);
+                return Err(bad(
+                    format!("{field}.name"),
+                    format!("`{}` is used twice", f.name),
+                ));
             }
             if f.parents.len() != 2 {
-                bail!(
-                    "{field}.parents: a family has exactly two parents, not {}",
-                    f.parents.len()
-                );
+                return Err(bad(
+                    format!("{field}.parents"),
+                    format!("a family has exactly two parents, not {}", f.parents.len()),
+                ));
             }
             for (k, p) in f.parents.iter().enumerate() {
                 if p.terrains.is_empty() {
-                    bail!("{field}.parents[{k}].terrains: a parent needs its niche terrains");
+                    return Err(bad(
+                        format!("{field}.parents[{k}].terrains"),
+                        "a parent needs its niche terrains",
+                    ));
                 }
                 for (j, t) in p.terrains.iter().enumerate() {
-                    t.validate(&format!("{field}.parents[{k}].terrains[{j}]"))
-                        .map_err(|e| anyhow!("{}: {}", e.field, e.message))?;
+                    t.validate(&format!("{field}.parents[{k}].terrains[{j}]"))?;
                 }
             }
             let (a, b) = (&f.parents[0].terrains, &f.parents[1].terrains);
             if let Some(t) = a.iter().find(|t| b.contains(t)) {
-                bail!(
-                    "{field}.parents: terrain {t} is in both parents' niches; each terrain is relabelled by one parent"
-                );
+                return Err(bad(format!("{field}.parents"), format!("terrain {t} is in both parents' niches; each terrain is relabelled by one parent")));
             }
             for &p in &self.baselines.pure_rl_from {
                 if p >= 2 {
-                    bail!("baselines.pure_rl_from: parent index {p}, but a family has parents 0 and 1");
+                    return Err(bad(
+                        "baselines.pure_rl_from",
+                        format!("parent index {p}, but a family has parents 0 and 1"),
+                    ));
                 }
             }
         }
         if self.seeds.is_empty() {
-            bail!("seeds: at least one seed");
+            return Err(bad("seeds", "at least one seed"));
         }
         for (i, s) in self.seeds.iter().enumerate() {
             if self.seeds[..i].contains(s) {
-                bail!("seeds: {s} is listed twice");
+                return Err(bad("seeds", format!("{s} is listed twice")));
             }
         }
         if let Some(e) = &self.transitions.exp {
             if e.count == 0 || e.first == 0 || e.first > e.last {
-                bail!(
-                    "transitions.exp: need count ≥ 1 and 1 ≤ first ≤ last (got count {}, first {}, last {})",
-                    e.count,
-                    e.first,
-                    e.last
-                );
+                return Err(bad(
+                    "transitions.exp",
+                    format!(
+                        "need count ≥ 1 and 1 ≤ first ≤ last (got count {}, first {}, last {})",
+                        e.count, e.first, e.last
+                    ),
+                ));
             }
         }
         for (i, s) in self.transitions.schedules.iter().enumerate() {
             if let BlendSchedule::Exp { lambda } | BlendSchedule::Constant { weight: lambda } = *s {
                 if !(0.0..=1.0).contains(&lambda) {
-                    bail!("transitions.schedules[{i}]: {lambda} is not in [0, 1]");
+                    return Err(bad(
+                        format!("transitions.schedules[{i}]"),
+                        format!("{lambda} is not in [0, 1]"),
+                    ));
                 }
             }
         }
         if self.arms().iter().all(|a| a.variant != Variant::Transition) {
-            bail!(
-                "transitions: no BC→RL transition is configured (exp, step, linear or schedules)"
-            );
+            return Err(bad(
+                "transitions",
+                "no BC→RL transition is configured (exp, step, linear or schedules)",
+            ));
         }
         if self.budget.env_steps == 0 {
-            bail!("budget.env_steps: must be positive");
+            return Err(bad("budget.env_steps", "must be positive"));
         }
         let m = self.report.master_threshold;
         if !(m.is_finite() && m > 0.0) {
-            bail!("report.master_threshold: {m} m is not a positive distance");
+            return Err(bad(
+                "report.master_threshold",
+                format!("{m} m is not a positive distance"),
+            ));
         }
         // The shortest child (the family with the most terrains) sets the bar.
         let iterations = (0..self.families.len())
@@ -411,18 +430,15 @@ impl SweepConfig {
             .map(|a| a.label.clone())
             .collect();
         if !late.is_empty() {
-            bail!(
-                "transitions: {} hand over at or after the budget's last iteration ({iterations} with budget.env_steps = {}): they would be pure BC",
-                late.join(", "),
-                self.budget.env_steps
-            );
+            return Err(bad("transitions", format!("{} hand over at or after the budget's last iteration ({iterations} with budget.env_steps = {}): they would be pure BC", late.join(", "),
+                self.budget.env_steps)));
         }
         // Each names a species' job, folder and services: a long family
         // name or a parent of many terrains could make one too long.
         let names = self.parents().into_iter().map(|p| p.name);
         for name in names.chain(self.runs().into_iter().map(|r| r.name)) {
             pedigree_proto::Name::new(name)
-                .map_err(|e| anyhow!("families: a run name made of them: {e}"))?;
+                .map_err(|e| bad("families", format!("a run name made of them: {e}")))?;
         }
         Ok(())
     }
@@ -737,9 +753,12 @@ iterations = 10
                 .to_string()
         };
         let e = err(&|t| t.replace("env_steps = 3_000_000", "env_steps = 30_000"));
-        assert!(e.contains("s.toml") && e.contains("transitions:"), "{e}");
+        assert!(
+            e.contains("s.toml") && e.contains("field `transitions`:"),
+            "{e}"
+        );
         let e = err(&|t| t.replace("seeds = [1, 2]", "seeds = [1, 1]"));
-        assert!(e.contains("seeds:"), "{e}");
+        assert!(e.contains("field `seeds`:"), "{e}");
         let e = err(&|t| t.replace("\"rough\", difficulty = 0.5", "\"flat\", difficulty = 0.0"));
         assert!(e.contains("both parents"), "{e}");
         let e = err(&|t| t.replace("name = \"fr\"", "name = \"f r\""));
@@ -760,7 +779,10 @@ iterations = 10
             "{e}"
         );
         let e = err(&|t| t.replace("name = \"sw\"", "name = \"..\""));
-        assert!(e.contains("name: name \"..\" starts with `.`"), "{e}");
+        assert!(
+            e.contains("field `name`: name \"..\" starts with `.`"),
+            "{e}"
+        );
         let e = err(&|t| format!("{t}\n[baselines]\npure_rl_from = [2]\n"));
         assert!(e.contains("baselines.pure_rl_from"), "{e}");
         let e = err(&|t| t.replace("[budget]", "[budget]\nbogus = 1"));

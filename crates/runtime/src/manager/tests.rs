@@ -58,7 +58,7 @@ fn progress(m: &mut Manager, worker: &str, lease: &Lease) {
         job: lease.job,
         attempt: lease.attempt,
         lease_key: lease.key,
-        phase: "train".into(),
+        phase: pedigree_evo::job::Phase::Train,
         iteration: 1,
         iterations: 3,
         steps_per_s: 100.0,

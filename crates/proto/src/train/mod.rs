@@ -1,7 +1,9 @@
 //! The training-job schema: policy architecture, PPO hyper-parameters, the
 //! BC/RL blend schedule, the budget and the parents (experts) with their
 //! terrain routing. One TOML file (`configs/jobs/*.toml`) holds a whole job:
-//! its `[env]` table is an [`EnvConfig`].
+//! its `[env]` table is an [`EnvConfig`]. One file a section (`policy`,
+//! `ppo`, `schedule`, `parents`, `graph`, re-exported here); the budget
+//! and the job itself here.
 
 use std::path::{Path, PathBuf};
 
@@ -12,245 +14,17 @@ use crate::error::{
     check_range, parse_toml, read_config_text, resolve_beside, ConfigError, FieldError,
 };
 
-/// Hidden-layer non-linearity of the actor and critic MLPs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum Activation {
-    /// ELU (rsl_rl's default for legged robots).
-    #[default]
-    Elu,
-    /// ReLU.
-    Relu,
-    /// tanh.
-    Tanh,
-}
+mod graph;
+mod parents;
+mod policy;
+mod ppo;
+mod schedule;
 
-/// How the learnable state-independent std is stored.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum StdParam {
-    /// σ itself is the parameter (rsl_rl's `scalar`); clamped to stay positive.
-    #[default]
-    Scalar,
-    /// log σ is the parameter.
-    Log,
-}
-
-/// Actor-critic architecture.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct PolicyConfig {
-    /// Actor hidden sizes.
-    pub actor_hidden: Vec<usize>,
-    /// Critic hidden sizes (a separate network).
-    pub critic_hidden: Vec<usize>,
-    /// Hidden non-linearity.
-    pub activation: Activation,
-    /// Initial σ of every action dimension.
-    pub init_std: f32,
-    /// Parameterisation of the state-independent σ.
-    pub std_param: StdParam,
-    /// σ from a linear head on the actor's last hidden layer (log σ,
-    /// clamped) instead of a state-independent parameter.
-    pub state_dependent_std: bool,
-    /// Normalise observations by their running mean and std (the statistics
-    /// are kept and saved either way).
-    pub normalize_obs: bool,
-}
-
-impl Default for PolicyConfig {
-    fn default() -> Self {
-        PolicyConfig {
-            actor_hidden: vec![256, 128, 64],
-            critic_hidden: vec![256, 128, 64],
-            activation: Activation::Elu,
-            init_std: 1.0,
-            std_param: StdParam::Scalar,
-            state_dependent_std: false,
-            normalize_obs: true,
-        }
-    }
-}
-
-/// Learning-rate rule.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum LrSchedule {
-    /// rsl_rl's adaptive rule: ÷1.5 when KL > 2·target, ×1.5 when KL < target/2.
-    #[default]
-    Adaptive,
-    /// Constant learning rate.
-    Fixed,
-}
-
-/// PPO hyper-parameters; defaults are rsl_rl's.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct PpoConfig {
-    /// Rollout length per env per iteration.
-    pub steps_per_env: usize,
-    /// Passes over the rollout per update.
-    pub epochs: usize,
-    /// Minibatches per epoch.
-    pub minibatches: usize,
-    /// Surrogate and value clip ε.
-    pub clip: f32,
-    /// Discount γ.
-    pub gamma: f32,
-    /// GAE λ.
-    pub lam: f32,
-    /// Value-loss coefficient β.
-    pub value_coef: f32,
-    /// Clip the value loss around the rollout's values.
-    pub clip_value: bool,
-    /// Entropy bonus coefficient.
-    pub entropy_coef: f32,
-    /// Global gradient-norm clip.
-    pub max_grad_norm: f32,
-    /// Initial (or fixed) Adam learning rate.
-    pub learning_rate: f64,
-    /// Learning-rate rule.
-    pub lr_schedule: LrSchedule,
-    /// KL target of the adaptive rule.
-    pub desired_kl: f64,
-    /// The paper's `c` in `L_RL = L_surr − c·KL[π_old‖π] + β·L_value`, here
-    /// added as a penalty `+c·KL` on the minimised loss (0 = rsl_rl).
-    pub kl_coef: f32,
-}
-
-impl Default for PpoConfig {
-    fn default() -> Self {
-        PpoConfig {
-            steps_per_env: 24,
-            epochs: 5,
-            minibatches: 4,
-            clip: 0.2,
-            gamma: 0.99,
-            lam: 0.95,
-            value_coef: 1.0,
-            clip_value: true,
-            entropy_coef: 0.005,
-            max_grad_norm: 1.0,
-            learning_rate: 1e-3,
-            lr_schedule: LrSchedule::Adaptive,
-            desired_kl: 0.01,
-            kl_coef: 0.0,
-        }
-    }
-}
-
-/// The weight `w_i` of `L_BC` in `L = w_i·L_BC + (1 − w_i)·L_RL` at learner
-/// iteration `i` (counted from 0).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
-pub enum BlendSchedule {
-    /// `w_i = λ^i` (the paper's BC decay rate λ).
-    Exp {
-        /// λ in (0, 1].
-        lambda: f64,
-    },
-    /// `w_i = weight` (1 = pure BC, 0 = pure RL).
-    Constant {
-        /// The constant weight in [0, 1].
-        weight: f64,
-    },
-    /// `w_i = 1` for `i < k`, then 0.
-    Step {
-        /// First iteration of pure RL.
-        k: u64,
-    },
-    /// `w_i = 1 − i/k` until `k`, then 0.
-    Linear {
-        /// Iteration at which the weight reaches 0.
-        k: u64,
-    },
-}
-
-impl Default for BlendSchedule {
-    fn default() -> Self {
-        BlendSchedule::Constant { weight: 0.0 }
-    }
-}
-
-impl BlendSchedule {
-    /// `w_i`.
-    pub fn weight(&self, i: u64) -> f64 {
-        match *self {
-            BlendSchedule::Exp { lambda } => lambda.powf(i as f64),
-            BlendSchedule::Constant { weight } => weight,
-            BlendSchedule::Step { k } => {
-                if i < k {
-                    1.0
-                } else {
-                    0.0
-                }
-            }
-            BlendSchedule::Linear { k } => {
-                if k == 0 || i >= k {
-                    0.0
-                } else {
-                    1.0 - i as f64 / k as f64
-                }
-            }
-        }
-    }
-
-    /// Whether any iteration gives BC a non-zero weight (so experts are needed).
-    pub fn uses_bc(&self) -> bool {
-        match *self {
-            BlendSchedule::Exp { lambda } => lambda > 0.0,
-            BlendSchedule::Constant { weight } => weight > 0.0,
-            BlendSchedule::Step { k } | BlendSchedule::Linear { k } => k > 0,
-        }
-    }
-
-    /// The transition point: the first iteration whose `w_i` is below 0.5
-    /// (where RL takes over). `None` when BC never gives way (constant ≥ 0.5,
-    /// or λ = 1); `Some(0)` for a schedule that starts below 0.5.
-    pub fn transition(&self) -> Option<u64> {
-        match *self {
-            BlendSchedule::Exp { lambda } => {
-                if lambda >= 1.0 {
-                    None
-                } else if lambda <= 0.0 {
-                    Some(1)
-                } else {
-                    // λ^i < 0.5 ⇔ i > ln 0.5 / ln λ; step past float ties.
-                    let bound = 0.5f64.ln() / lambda.ln();
-                    let mut i = bound.floor().max(0.0) as u64;
-                    while self.weight(i) >= 0.5 {
-                        i += 1;
-                    }
-                    while i > 0 && self.weight(i - 1) < 0.5 {
-                        i -= 1;
-                    }
-                    Some(i)
-                }
-            }
-            BlendSchedule::Constant { weight } => (weight < 0.5).then_some(0),
-            BlendSchedule::Step { k } => Some(k),
-            // 1 − i/k < 0.5 ⇔ i > k/2.
-            BlendSchedule::Linear { k } => Some(if k == 0 { 0 } else { k / 2 + 1 }),
-        }
-    }
-
-    /// The `exp` schedule whose transition point is `iteration` (≥ 1):
-    /// λ = 0.5^(1/(t − ½)) puts λ^(t−1) above one half and λ^t below.
-    pub fn exp_with_transition(iteration: u64) -> BlendSchedule {
-        let t = iteration.max(1) as f64;
-        BlendSchedule::Exp {
-            lambda: 0.5f64.powf(1.0 / (t - 0.5)),
-        }
-    }
-
-    fn validate(&self) -> Result<(), FieldError> {
-        match *self {
-            BlendSchedule::Exp { lambda } => check_range("schedule.lambda", lambda, 0.0, 1.0),
-            BlendSchedule::Constant { weight } => check_range("schedule.weight", weight, 0.0, 1.0),
-            BlendSchedule::Step { .. } | BlendSchedule::Linear { .. } => Ok(()),
-        }
-    }
-}
+pub use graph::{GraphConfig, SimActorPlan, SimGroupConfig};
+pub use parents::{CheckpointRef, ExpertConfig};
+pub use policy::{Activation, PolicyConfig, StdParam};
+pub use ppo::{LrSchedule, PpoConfig};
+pub use schedule::BlendSchedule;
 
 /// When a job stops: whichever limit comes first.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -272,155 +46,6 @@ impl Default for BudgetConfig {
             env_steps: None,
         }
     }
-}
-
-/// Where a checkpoint is. In a job file it is a path (a manifest such as
-/// `…/ckpt_000100.json`, or its folder's `latest.json`); in the job an
-/// evolution's manager hands a worker it is a blob of the run's store,
-/// `{ blob = "<sha256>" }`, which the worker fetches, unpacks and replaces
-/// by the path before it launches the job.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(untagged)]
-pub enum CheckpointRef {
-    /// A manifest (or a checkpoints folder's `latest.json`) on this host.
-    Path(PathBuf),
-    /// A checkpoint bundle in the run's blob store.
-    Blob {
-        /// Its sha256, hex.
-        blob: String,
-    },
-}
-
-impl CheckpointRef {
-    /// The manifest to load; a blob is an error naming `field` (only a
-    /// worker resolves blobs).
-    pub fn local(&self, field: &str) -> Result<&Path, FieldError> {
-        match self {
-            CheckpointRef::Path(p) => Ok(p),
-            CheckpointRef::Blob { blob } => Err(FieldError {
-                field: field.to_string(),
-                message: format!(
-                    "names blob {blob} of a run's store; only `pedigree worker` resolves blobs (give a manifest path)"
-                ),
-            }),
-        }
-    }
-}
-
-impl From<PathBuf> for CheckpointRef {
-    fn from(p: PathBuf) -> CheckpointRef {
-        CheckpointRef::Path(p)
-    }
-}
-
-impl std::fmt::Display for CheckpointRef {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            CheckpointRef::Path(p) => write!(f, "{}", p.display()),
-            CheckpointRef::Blob { blob } => write!(f, "blob {blob}"),
-        }
-    }
-}
-
-/// One parent: a checkpoint and the terrains (indices into `env.terrains`)
-/// whose envs it labels.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ExpertConfig {
-    /// Its checkpoint.
-    pub checkpoint: CheckpointRef,
-    /// Indices into `env.terrains` routed to this parent.
-    pub terrains: Vec<usize>,
-}
-
-impl ExpertConfig {
-    /// The manifest of this parent, expert `index` of the job in `file`; a
-    /// blob is an error naming the field.
-    pub fn manifest(&self, index: usize, file: &Path) -> Result<&Path, ConfigError> {
-        let field = format!("experts[{index}].checkpoint");
-        self.checkpoint.local(&field).map_err(|e| e.in_file(file))
-    }
-}
-
-/// A group of identical sim actors of the process graph.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SimGroupConfig {
-    /// Actors in the group.
-    #[serde(default = "one")]
-    pub count: usize,
-    /// Envs per actor (`B`).
-    pub envs: usize,
-    /// Indices into `env.terrains` the actor's envs cycle through (empty:
-    /// all of them).
-    #[serde(default)]
-    pub terrains: Vec<usize>,
-}
-
-fn one() -> usize {
-    1
-}
-
-/// The job as a process graph (`pedigree launch`): sim actors, supervision
-/// and the learner's waits. `pedigree train` ignores it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct GraphConfig {
-    /// Sim actor groups; empty means one actor holding `env.num_envs` envs
-    /// on every terrain.
-    pub sims: Vec<SimGroupConfig>,
-    /// Lanes per sim actor: its envs split into this many batches that join
-    /// as actors of their own (ids `id`, `id + 1`, …), so the sim steps one
-    /// lane while the learner serves another. 1: the actor and the learner
-    /// take turns.
-    pub lanes: usize,
-    /// How long the learner waits at the end of an iteration for the
-    /// experts' labels, s.
-    pub label_timeout_s: f64,
-    /// How long the learner waits for a sim actor's step before dropping
-    /// it (a live actor that stopped answering), s.
-    pub actor_timeout_s: f64,
-    /// How long a sim or expert actor waits for the learner at start, s.
-    pub connect_timeout_s: f64,
-    /// Restarts of one crashed sim or expert actor before the launcher
-    /// gives up on it.
-    pub restart_limit: u32,
-    /// First restart delay, s; doubled at each restart of the same actor.
-    pub restart_backoff_s: f64,
-    /// Where every process of the graph serves its metrics for Prometheus
-    /// (`HOST:FIRST-LAST`, each process taking the first free port; give
-    /// as many ports as processes). None by default; `pedigree launch
-    /// --metrics-addr` overrides it.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub metrics_addr: Option<crate::MetricsAddr>,
-}
-
-impl Default for GraphConfig {
-    fn default() -> Self {
-        GraphConfig {
-            sims: Vec::new(),
-            lanes: 1,
-            label_timeout_s: 30.0,
-            actor_timeout_s: 60.0,
-            connect_timeout_s: 60.0,
-            restart_limit: 5,
-            restart_backoff_s: 0.5,
-            metrics_addr: None,
-        }
-    }
-}
-
-/// One sim actor of the graph: its id, env count and terrain indices.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct SimActorPlan {
-    /// Actor id (0-based, in file order); its lanes take `id..id + lanes`.
-    pub id: u32,
-    /// Envs `B`, over all lanes.
-    pub envs: usize,
-    /// Lanes (`graph.lanes`).
-    pub lanes: usize,
-    /// Indices into `env.terrains`.
-    pub terrains: Vec<usize>,
 }
 
 /// A whole training job.
@@ -483,7 +108,7 @@ impl Default for TrainConfig {
 
 impl TrainConfig {
     /// Reads and validates a job file; relative paths in it (URDF, expert
-    /// checkpoints) are taken from the file's folder.
+    /// checkpoints, its `base` file) are taken from the file's folder.
     pub fn from_file(path: impl AsRef<Path>) -> Result<TrainConfig, ConfigError> {
         let path = path.as_ref();
         let mut cfg = TrainConfig::from_toml_str(&read_config_text(path)?, path)?;
@@ -521,10 +146,22 @@ impl TrainConfig {
         cfg
     }
 
-    /// Parses and validates TOML; `origin` names it in errors.
+    /// Parses and validates TOML; `origin` names it in errors, and a
+    /// `base` file it names is taken from `origin`'s folder
+    /// ([`crate::base`]).
     pub fn from_toml_str(text: &str, origin: impl AsRef<Path>) -> Result<TrainConfig, ConfigError> {
         let origin = origin.as_ref();
-        let cfg: TrainConfig = parse_toml(text, origin)?;
+        let cfg: TrainConfig = match crate::base::merged_with_bases(text, origin)? {
+            Some(merged) => {
+                toml::Value::Table(merged)
+                    .try_into()
+                    .map_err(|e: toml::de::Error| ConfigError::Parse {
+                        file: origin.to_path_buf(),
+                        message: format!("{} (with its base files laid under it)", e.message()),
+                    })?
+            }
+            None => parse_toml(text, origin)?,
+        };
         cfg.validate().map_err(|e| e.in_file(origin))?;
         Ok(cfg)
     }
@@ -722,6 +359,32 @@ impl TrainConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn every_shipped_job_loads_and_its_base_gives_the_tuned_recipe() {
+        let jobs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs/jobs");
+        let mut with_base = 0;
+        for entry in std::fs::read_dir(&jobs).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_none_or(|e| e != "toml") {
+                continue;
+            }
+            let cfg = TrainConfig::from_file(&path).unwrap_or_else(|e| panic!("{e}"));
+            let text = std::fs::read_to_string(&path).unwrap();
+            if text.contains("base = \"../recipes/pup-ppo.toml\"") {
+                with_base += 1;
+                let at = path.display();
+                assert_eq!(cfg.ppo.lr_schedule, LrSchedule::Fixed, "{at}");
+                assert_eq!(cfg.ppo.learning_rate, 1e-4, "{at}");
+                assert_eq!(cfg.ppo.steps_per_env, 24, "{at}");
+                assert!(!cfg.policy.normalize_obs, "{at}");
+                assert_eq!(cfg.policy.actor_hidden, vec![256, 128, 64], "{at}");
+                // What the job itself says stays its own.
+                assert!(!cfg.env.terrains.is_empty(), "{at}");
+            }
+        }
+        assert!(with_base >= 8, "{with_base} shipped jobs name the recipe");
+    }
 
     #[test]
     fn a_run_folders_copy_names_its_files_absolutely() {

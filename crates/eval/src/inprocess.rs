@@ -1,6 +1,7 @@
-//! `VecEnv` as the learner's `VecEnvironment`: the in-process yardstick
+//! A `VecEnv` as the learner's `VecEnvironment`: the in-process yardstick
 //! (the learner process will feed the same trait from shared memory).
 
+use pedigree_learn::log::column;
 use pedigree_learn::runner::{Curricula, EnvStepBuffers, SegmentStep, VecEnvironment};
 use pedigree_learn::{EnvSpec, LearnError};
 use pedigree_proto::{EnvConfig, RecentEnds};
@@ -61,7 +62,7 @@ impl VecEnvironment for SimEnv {
                 StepBuffers {
                     obs: out.obs,
                     reward: out.reward,
-                    done: out.terminated,
+                    terminated: out.terminated,
                     truncated: out.truncated,
                     terrain_id: &mut self.terrain_id,
                     final_obs: None,
@@ -97,14 +98,17 @@ impl Curricula for SimEnv {
         let mut m = self.recent_ends.metrics();
         for s in self.env.terrain_scores() {
             let name = s.genome.label();
-            m.push((format!("terrain/{name}/median_d"), s.median_distance as f64));
             m.push((
-                format!("terrain/{name}/fetches_per_episode"),
+                column::terrain(&name, column::MEDIAN_D),
+                s.median_distance as f64,
+            ));
+            m.push((
+                column::terrain(&name, column::FETCHES_PER_EPISODE),
                 s.fetches_per_episode as f64,
             ));
             if self.env.config().task.terrain_levels.enabled() {
                 m.push((
-                    format!("terrain/{name}/difficulty"),
+                    column::terrain(&name, column::DIFFICULTY),
                     s.mean_difficulty as f64,
                 ));
             }
