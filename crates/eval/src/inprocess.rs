@@ -1,5 +1,5 @@
 //! A `VecEnv` as the learner's `VecEnvironment`: the in-process yardstick
-//! (the learner process will feed the same trait from shared memory).
+//! (the learner process feeds the same trait from shared memory).
 
 use pedigree_learn::log::column;
 use pedigree_learn::runner::{Curricula, EnvStepBuffers, SegmentStep, VecEnvironment};
