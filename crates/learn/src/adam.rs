@@ -111,7 +111,7 @@ impl Adam {
                 .iter()
                 .find(|(n, _)| n == key)
                 .map(|(_, t)| t)
-                .ok_or_else(|| LearnError::Invalid(format!("optimiser state lacks `{key}`")))
+                .ok_or_else(|| LearnError::OptimiserState(format!("optimiser state lacks `{key}`")))
         };
         tch::no_grad(|| -> Result<(), LearnError> {
             for (i, (name, p)) in self.params.iter().enumerate() {
@@ -121,7 +121,7 @@ impl Adam {
                 ] {
                     let t = find(&key)?;
                     if t.size() != p.size() {
-                        return Err(LearnError::Invalid(format!(
+                        return Err(LearnError::OptimiserState(format!(
                             "optimiser state `{key}` has shape {:?}, parameter has {:?}",
                             t.size(),
                             p.size()

@@ -36,12 +36,66 @@ pub enum LearnError {
         /// What the checkpoint has.
         found: String,
     },
-    /// The envs did something the learner cannot use.
+    /// The envs did something the learner cannot use. Its words come
+    /// from the env behind [`crate::runner::VecEnvironment`] (the sim in
+    /// process, or the sim actors over shared memory), which owns its own
+    /// error types.
     #[error("env: {0}")]
     Env(String),
-    /// A shape or argument does not fit.
+    /// The policy or a parent does not fit the envs' observation and
+    /// action sizes.
     #[error("{0}")]
-    Invalid(String),
+    Shape(String),
+    /// The job file (or a field of it) is not usable.
+    #[error(transparent)]
+    Config(#[from] pedigree_proto::ConfigError),
+    /// The job config would not serialise into the run folder.
+    #[error("job config does not serialise: {0}")]
+    ConfigSerialise(#[from] toml::ser::Error),
+    /// What a run starts from (`init_from`, `--resume`) cannot be used.
+    #[error("{from}: {message}")]
+    StartFrom {
+        /// `init_from <path>` or `--resume <path>`.
+        from: String,
+        /// Why.
+        message: String,
+    },
+    /// A new run's folder already holds checkpoints.
+    #[error("{} already holds checkpoints: pass --resume to continue that run, or give the job another `name`", dir.display())]
+    RunExists {
+        /// The run folder.
+        dir: PathBuf,
+    },
+    /// The runner's own state in a checkpoint does not read back.
+    #[error("checkpoint {0}")]
+    TrainState(String),
+    /// The optimiser state in a checkpoint is missing a tensor or has the
+    /// wrong shape.
+    #[error("{0}")]
+    OptimiserState(String),
+    /// A training log (`metrics.csv`) that does not read back.
+    #[error("{origin}: {message}")]
+    Log {
+        /// The log (its path, or what it was read from).
+        origin: String,
+        /// What is wrong, with the row and column.
+        message: String,
+    },
+    /// Another live process already writes the folder.
+    #[error("{} already has a live {role} ({holder}, holding {}): stop it first; only one {role} may write there", dir.display(), lock.display())]
+    Locked {
+        /// The folder.
+        dir: PathBuf,
+        /// The role that holds it (`learner`, `manager`, …).
+        role: String,
+        /// Who holds it, as its lock file says.
+        holder: String,
+        /// The lock file.
+        lock: PathBuf,
+    },
+    /// The stop signals could not be hooked.
+    #[error("signal handler: {0}")]
+    Signal(std::io::Error),
 }
 
 impl LearnError {

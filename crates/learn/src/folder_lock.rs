@@ -57,11 +57,12 @@ impl FolderLock {
             }
             let holder = holder_of(&mut file);
             if Instant::now() >= deadline {
-                return Err(LearnError::Invalid(format!(
-                    "{} already has a live {role} ({holder}, holding {}): stop it first; only one {role} may write there",
-                    dir.display(),
-                    path.display()
-                )));
+                return Err(LearnError::Locked {
+                    dir: dir.to_path_buf(),
+                    role: role.to_string(),
+                    holder,
+                    lock: path,
+                });
             }
             if !said {
                 eprintln!(

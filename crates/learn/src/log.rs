@@ -235,7 +235,10 @@ impl Metrics {
         let columns: Vec<String> = lines
             .next()
             .filter(|h| !h.is_empty())
-            .ok_or_else(|| LearnError::Invalid(format!("{origin}: empty training log")))?
+            .ok_or_else(|| LearnError::Log {
+                origin: origin.to_string(),
+                message: "empty training log".into(),
+            })?
             .split(',')
             .map(str::to_string)
             .collect();
@@ -253,10 +256,10 @@ impl Metrics {
                     }
                     x.parse().map_err(|e| {
                         let name = columns.get(i).map_or("?", String::as_str);
-                        LearnError::Invalid(format!(
-                            "{origin}: row {}, column `{name}`: `{x}`: {e}",
-                            n + 2
-                        ))
+                        LearnError::Log {
+                            origin: origin.to_string(),
+                            message: format!("row {}, column `{name}`: `{x}`: {e}", n + 2),
+                        }
                     })
                 })
                 .collect::<Result<Vec<f64>, LearnError>>()?;
@@ -317,8 +320,10 @@ impl Metrics {
 
     /// The column `name`, or an error naming the log and the column.
     pub fn require(&self, name: &str) -> Result<Vec<f64>, LearnError> {
-        self.column(name)
-            .ok_or_else(|| LearnError::Invalid(format!("{}: no `{name}` column", self.origin)))
+        self.column(name).ok_or_else(|| LearnError::Log {
+            origin: self.origin.clone(),
+            message: format!("no `{name}` column"),
+        })
     }
 }
 

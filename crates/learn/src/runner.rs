@@ -269,7 +269,7 @@ impl<E: VecEnvironment + Curricula> Runner<E> {
         let (n, d, a) = (env.num_envs(), spec.obs_dim, spec.action_dim);
         let p = &learner.policy;
         if p.obs_dim() != d || p.action_dim() != a {
-            return Err(LearnError::Invalid(format!(
+            return Err(LearnError::Shape(format!(
                 "policy is {}→{} but the envs are {d}→{a}",
                 p.obs_dim(),
                 p.action_dim()
@@ -277,7 +277,7 @@ impl<E: VecEnvironment + Curricula> Runner<E> {
         }
         for (i, e) in experts.iter().enumerate() {
             if e.policy.obs_dim() != d || e.policy.action_dim() != a {
-                return Err(LearnError::Invalid(format!(
+                return Err(LearnError::Shape(format!(
                     "expert {i} is {}→{} but the envs are {d}→{a}",
                     e.policy.obs_dim(),
                     e.policy.action_dim()
@@ -323,12 +323,12 @@ impl<E: VecEnvironment + Curricula> Runner<E> {
         self.rng = train
             .rng
             .restore()
-            .map_err(|e| LearnError::Invalid(format!("checkpoint train.rng: {e}")))?;
+            .map_err(|e| LearnError::TrainState(format!("train.rng: {e}")))?;
         let env_state = train.env_state.get("env").cloned().unwrap_or_default();
         self.env.load_state(&env_state)?;
         if let Some(s) = train.env_state.get("runner") {
             self.state = serde_json::from_value(s.clone())
-                .map_err(|e| LearnError::Invalid(format!("checkpoint runner state: {e}")))?;
+                .map_err(|e| LearnError::TrainState(format!("runner state: {e}")))?;
         }
         self.iteration = iteration;
         self.env_steps = env_steps;

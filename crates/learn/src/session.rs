@@ -58,10 +58,9 @@ impl SessionPlan {
         let resume_from = match resume {
             None => {
                 if folder.latest_checkpoint().exists() {
-                    return Err(LearnError::Invalid(format!(
-                        "{} already holds checkpoints: pass --resume to continue that run, or give the job another `name`",
-                        run_dir.display()
-                    )));
+                    return Err(LearnError::RunExists {
+                        dir: run_dir.to_path_buf(),
+                    });
                 }
                 None
             }
@@ -103,9 +102,8 @@ pub fn stop_flag() -> Result<Arc<AtomicBool>, LearnError> {
     for sig in [SIGINT, SIGTERM] {
         // Registered first, so it sees the flag as it was before this signal.
         signal_hook::flag::register_conditional_shutdown(sig, 130, flag.clone())
-            .map_err(|e| LearnError::Invalid(format!("signal handler: {e}")))?;
-        signal_hook::flag::register(sig, flag.clone())
-            .map_err(|e| LearnError::Invalid(format!("signal handler: {e}")))?;
+            .map_err(LearnError::Signal)?;
+        signal_hook::flag::register(sig, flag.clone()).map_err(LearnError::Signal)?;
     }
     Ok(flag)
 }
@@ -141,16 +139,18 @@ impl<E: VecEnvironment + Curricula> Session<E> {
                 let policy = match &cfg.init_from {
                     None => ActorCritic::new(&cfg.policy, spec.obs_dim, spec.action_dim, dev),
                     Some(from) => {
-                        let path = from.local("init_from").map_err(|e| {
-                            LearnError::Invalid(e.in_file(&plan.config_path).to_string())
-                        })?;
-                        let loaded = checkpoint::load(path, &spec, dev).map_err(|e| {
-                            LearnError::Invalid(format!("init_from {}: {e}", path.display()))
-                        })?;
+                        let path = from
+                            .local("init_from")
+                            .map_err(|e| e.in_file(&plan.config_path))?;
+                        let start_from = |message: String| LearnError::StartFrom {
+                            from: format!("init_from {}", path.display()),
+                            message,
+                        };
+                        let loaded = checkpoint::load(path, &spec, dev)
+                            .map_err(|e| start_from(e.to_string()))?;
                         if loaded.manifest.policy != cfg.policy {
-                            return Err(LearnError::Invalid(format!(
-                                "init_from {}: the checkpoint's [policy] differs from {}'s",
-                                path.display(),
+                            return Err(start_from(format!(
+                                "the checkpoint's [policy] differs from {}'s",
                                 plan.config_path.display()
                             )));
                         }
@@ -167,13 +167,15 @@ impl<E: VecEnvironment + Curricula> Session<E> {
                 (Runner::new(env, learner, experts, runner_cfg)?, 0.0)
             }
             Some(path) => {
-                let loaded = checkpoint::load(path, &spec, dev).map_err(|e| {
-                    LearnError::Invalid(format!("--resume {}: {e}", path.display()))
-                })?;
+                let start_from = |message: String| LearnError::StartFrom {
+                    from: format!("--resume {}", path.display()),
+                    message,
+                };
+                let loaded =
+                    checkpoint::load(path, &spec, dev).map_err(|e| start_from(e.to_string()))?;
                 if loaded.manifest.policy != cfg.policy {
-                    return Err(LearnError::Invalid(format!(
-                        "--resume {}: the checkpoint's [policy] differs from {}'s",
-                        path.display(),
+                    return Err(start_from(format!(
+                        "the checkpoint's [policy] differs from {}'s",
                         plan.config_path.display()
                     )));
                 }
@@ -223,8 +225,7 @@ impl<E: VecEnvironment + Curricula> Session<E> {
         let _lock = FolderLock::acquire(run_dir, "learner", Duration::ZERO)?;
         // Paths as the run used them, but absolute: the copy is read from
         // anywhere (`pedigree eval --env runs/<job>/config.toml`).
-        let text = toml::to_string_pretty(&cfg.with_absolute_paths())
-            .map_err(|e| LearnError::Invalid(format!("job config does not serialise: {e}")))?;
+        let text = toml::to_string_pretty(&cfg.with_absolute_paths())?;
         checkpoint::write_atomic(&folder.config(), text.as_bytes())?;
         let resumed_at = self.plan.resume_from.as_ref().map(|_| runner.iteration());
         let mut log = RunLog::open(run_dir, resumed_at)?;
