@@ -52,11 +52,12 @@ impl PupEnv {
 
     /// The step's reward terms but the termination penalty (which needs
     /// the end cause), and whether a treat was fetched (then the next one
-    /// is placed).
+    /// is placed). `gravity` is the world's down in the base frame.
     pub(super) fn rewards(
         &mut self,
         world: &PhysicsWorld,
         action_rate: f32,
+        gravity: Vector,
     ) -> (RewardTerms, bool) {
         let (kp, kd) = (self.model.config.kp, self.model.config.kd);
         let dt = self.cfg.policy_dt();
@@ -68,7 +69,6 @@ impl PupEnv {
                 (kp * (self.targets[i] - self.state.q[i]) - kd * self.state.qd[i]).clamp(-max, max);
             torque_sq += tau * tau;
         }
-        let gravity = self.state.rot.inverse() * Vector::NEG_Z;
         let dist = self.treat_distance();
         let mut terms = RewardTerms {
             progress: w.progress * (self.prev_dist - dist),
@@ -94,9 +94,12 @@ impl PupEnv {
 
     /// Why the episode ends at this step, if it does (the first cause that
     /// holds, terminations before the time limit), and the knee that came
-    /// down, if one did.
-    pub(super) fn end_cause(&self, world: &PhysicsWorld) -> (Option<EpisodeEnd>, Option<usize>) {
-        let gravity = self.state.rot.inverse() * Vector::NEG_Z;
+    /// down, if one did. `gravity` is the world's down in the base frame.
+    pub(super) fn end_cause(
+        &self,
+        world: &PhysicsWorld,
+        gravity: Vector,
+    ) -> (Option<EpisodeEnd>, Option<usize>) {
         let half = 0.5 * self.map.size() - 0.5;
         let base_contact = self.touches_ground(world, self.robot.base_collider);
         let tilted = -gravity.z < self.cos_max_tilt;

@@ -160,9 +160,12 @@ impl PupEnv {
             return info;
         }
 
-        let (mut terms, fetched) = self.rewards(world, action_rate);
+        // The reward's orientation term and the tilt check read the same
+        // projected gravity.
+        let gravity = self.state.rot.inverse() * Vector::NEG_Z;
+        let (mut terms, fetched) = self.rewards(world, action_rate, gravity);
         info.fetched = fetched;
-        (info.end, info.knelt) = self.end_cause(world);
+        (info.end, info.knelt) = self.end_cause(world, gravity);
         if info.terminated() {
             terms.termination = -self.cfg.task.reward.termination;
         }
