@@ -421,6 +421,73 @@ fn train_refuses_a_bad_job_and_a_missing_parent_clearly() {
     );
 }
 
+/// The columns of a run's `metrics.csv` that are functions of its seeds
+/// (every column but timings), row by row.
+fn learning_columns(run: &Path) -> Vec<(String, Vec<u64>)> {
+    let csv = read_csv(&run.join("metrics.csv"));
+    csv.0
+        .iter()
+        .filter(|name| {
+            !name.starts_with("perf/") && !name.contains("time") && !name.contains("elapsed")
+        })
+        .map(|name| {
+            let bits = column(&csv, name).iter().map(|v| v.to_bits()).collect();
+            (name.clone(), bits)
+        })
+        .collect()
+}
+
+#[test]
+fn checkpoints_leave_episodes_going_and_a_resume_retraces_the_run() {
+    // 0.4 s episodes are 20 steps, 5 iterations of 4: a checkpoint every
+    // iteration that cut them would leave no episode to reach its limit.
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().join("runs");
+    let job = |name: &str, every: u32| {
+        let path = tiny_job(dir.path(), name, "[env.task]\nepisode_s = 0.4\n");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let text = text.replace(
+            "checkpoint_every = 2",
+            &format!("checkpoint_every = {every}"),
+        );
+        std::fs::write(&path, text.replace("iterations = 3", "iterations = 12")).unwrap();
+        path
+    };
+    let (never, every) = (job("never", 100), job("every", 1));
+    succeed(&mut train(&never, &runs));
+    let out = succeed(train(&every, &runs).args(["--iterations", "7"]));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("episodes in progress kept in the checkpoint"),
+        "{stdout}"
+    );
+    succeed(train(&every, &runs).args(["--resume"]));
+    let (a, b) = (
+        learning_columns(&runs.join("never")),
+        learning_columns(&runs.join("every")),
+    );
+    assert_eq!(a.len(), b.len());
+    for ((name, x), (_, y)) in a.iter().zip(&b) {
+        assert_eq!(
+            x, y,
+            "`{name}` with a checkpoint every iteration and a resume at 7"
+        );
+    }
+    let csv = read_csv(&runs.join("never/metrics.csv"));
+    let timed_out = column(&csv, "episode/ended/time_limit");
+    assert!(
+        timed_out.last().is_some_and(|&f| f > 0.0),
+        "some episode ran to its time limit: {timed_out:?}"
+    );
+    // Only the newest checkpoint keeps its episodes (megabytes each).
+    let sims: Vec<String> = std::fs::read_dir(runs.join("every/checkpoints"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".sim"))
+        .collect();
+    assert_eq!(sims, ["ckpt_000012.sim"]);
+}
+
 #[test]
 fn sigint_stops_training_with_a_checkpoint_it_can_resume_from() {
     let dir = tempfile::tempdir().unwrap();

@@ -1,8 +1,13 @@
 //! A `VecEnv` as the learner's `VecEnvironment`: the in-process yardstick
 //! (the learner process feeds the same trait from shared memory).
 
+use std::path::Path;
+
+use pedigree_learn::checkpoint;
 use pedigree_learn::log::column;
-use pedigree_learn::runner::{Curricula, EnvStepBuffers, SegmentStep, VecEnvironment};
+use pedigree_learn::runner::{
+    Curricula, EnvStepBuffers, SavedEpisodes, SegmentStep, VecEnvironment,
+};
 use pedigree_learn::{EnvSpec, LearnError};
 use pedigree_proto::{EnvConfig, RecentEnds};
 use pedigree_sim::{EnvSnapshot, StepBuffers, VecEnv};
@@ -82,13 +87,53 @@ impl Curricula for SimEnv {
         Ok(())
     }
 
+    fn save_episodes(
+        &mut self,
+        dir: &Path,
+        stem: &str,
+    ) -> Result<Option<SavedEpisodes>, LearnError> {
+        let file = checkpoint::write_file_ref(dir, &format!("{stem}.sim"), &self.env.save_state())?;
+        Ok(Some(SavedEpisodes {
+            files: vec![file],
+            index: serde_json::Value::Null,
+        }))
+    }
+
+    fn load_episodes(&mut self, dir: &Path, saved: &SavedEpisodes) -> Result<(), LearnError> {
+        let [file] = &saved.files[..] else {
+            return Err(LearnError::TrainState(format!(
+                "episodes: {} files, an in-process run writes one",
+                saved.files.len()
+            )));
+        };
+        let bytes = checkpoint::read_file_ref(dir, dir, file)?;
+        self.env
+            .load_state(&bytes)
+            .map_err(|e| LearnError::Checkpoint {
+                path: dir.join(&file.file),
+                message: e.to_string(),
+            })
+    }
+
     fn state(&self) -> serde_json::Value {
-        serde_json::to_value(self.env.snapshot()).expect("snapshots serialise")
+        serde_json::json!({
+            "envs": self.env.snapshot(),
+            "recent_ends": self.recent_ends,
+        })
     }
 
     fn load_state(&mut self, state: &serde_json::Value) -> Result<(), LearnError> {
-        let snaps: Vec<EnvSnapshot> = serde_json::from_value(state.clone())
-            .map_err(|e| LearnError::Env(format!("env state in the checkpoint: {e}")))?;
+        let bad =
+            |e: serde_json::Error| LearnError::Env(format!("env state in the checkpoint: {e}"));
+        // Checkpoints before the window was kept hold the snapshots alone.
+        let (snaps, recent) = match state.get("envs") {
+            Some(envs) => (envs.clone(), state.get("recent_ends").cloned()),
+            None => (state.clone(), None),
+        };
+        let snaps: Vec<EnvSnapshot> = serde_json::from_value(snaps).map_err(bad)?;
+        if let Some(r) = recent {
+            self.recent_ends = serde_json::from_value(r).map_err(bad)?;
+        }
         self.env
             .restore(&snaps)
             .map_err(|e| LearnError::Env(format!("env state in the checkpoint: {e}")))

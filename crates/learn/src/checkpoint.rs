@@ -249,6 +249,18 @@ fn read_tensors(
     dir: &Path,
     r: &FileRef,
 ) -> Result<Vec<(String, Tensor)>, LearnError> {
+    let bytes = read_file_ref(manifest, dir, r)?;
+    // Hash verified: parse the bytes already in memory.
+    parse_tensors(&bytes).map_err(|message| LearnError::Checkpoint {
+        path: dir.join(&r.file),
+        message,
+    })
+}
+
+/// Reads the file `r` names in `dir`, refusing a name that is not a plain
+/// file name (naming `manifest`, where it was found), and a wrong size or
+/// hash (naming the file).
+pub fn read_file_ref(manifest: &Path, dir: &Path, r: &FileRef) -> Result<Vec<u8>, LearnError> {
     let path = dir.join(&r.file);
     let bad = |message: String| LearnError::Checkpoint {
         path: path.clone(),
@@ -257,7 +269,7 @@ fn read_tensors(
     if r.file.contains('/') || r.file.contains('\\') || r.file.starts_with('.') {
         return Err(LearnError::Checkpoint {
             path: manifest.to_path_buf(),
-            message: format!("tensor file name `{}` must be a plain file name", r.file),
+            message: format!("file name `{}` must be a plain file name", r.file),
         });
     }
     let bytes = std::fs::read(&path).map_err(|e| LearnError::io(&path, e))?;
@@ -275,8 +287,17 @@ fn read_tensors(
             r.sha256
         )));
     }
-    // Hash verified: parse the bytes already in memory.
-    parse_tensors(&bytes).map_err(bad)
+    Ok(bytes)
+}
+
+/// Writes `bytes` atomically as `file` in `dir` and describes it.
+pub fn write_file_ref(dir: &Path, file: &str, bytes: &[u8]) -> Result<FileRef, LearnError> {
+    write_atomic(&dir.join(file), bytes)?;
+    Ok(FileRef {
+        file: file.to_string(),
+        bytes: bytes.len() as u64,
+        sha256: sha256_hex(bytes),
+    })
 }
 
 /// Parses the bytes of a safetensors file into named CPU tensors: the one

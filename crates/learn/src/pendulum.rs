@@ -5,9 +5,11 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::checkpoint::EnvSpec;
+use std::path::Path;
+
+use crate::checkpoint::{self, EnvSpec};
 use crate::error::LearnError;
-use crate::runner::{Curricula, EnvStepBuffers, SegmentStep, VecEnvironment};
+use crate::runner::{Curricula, EnvStepBuffers, SavedEpisodes, SegmentStep, VecEnvironment};
 
 const MAX_SPEED: f32 = 8.0;
 const MAX_TORQUE: f32 = 2.0;
@@ -19,6 +21,7 @@ const L: f32 = 1.0;
 pub const EPISODE_STEPS: u32 = 200;
 
 /// `N` pendulums with gymnasium's dynamics, reward and 200-step limit.
+#[derive(serde::Serialize, serde::Deserialize)]
 pub struct Pendulum {
     /// Multiplies the reward the learner sees (not the returns reported by
     /// [`Pendulum::take_mean_return`]); 1 is gymnasium's.
@@ -143,6 +146,42 @@ impl Curricula for Pendulum {
         for i in 0..self.theta.len() {
             self.reset(i);
         }
+        Ok(())
+    }
+
+    fn save_episodes(
+        &mut self,
+        dir: &Path,
+        stem: &str,
+    ) -> Result<Option<SavedEpisodes>, LearnError> {
+        let json = serde_json::to_vec(self).expect("pendulums serialise");
+        let file = checkpoint::write_file_ref(dir, &format!("{stem}.pendulum"), &json)?;
+        Ok(Some(SavedEpisodes {
+            files: vec![file],
+            index: serde_json::Value::Null,
+        }))
+    }
+
+    fn load_episodes(&mut self, dir: &Path, saved: &SavedEpisodes) -> Result<(), LearnError> {
+        let [file] = &saved.files[..] else {
+            return Err(LearnError::TrainState(format!(
+                "episodes: {} files, the pendulums write one",
+                saved.files.len()
+            )));
+        };
+        let bytes = checkpoint::read_file_ref(dir, dir, file)?;
+        let p: Pendulum = serde_json::from_slice(&bytes).map_err(|e| LearnError::Checkpoint {
+            path: dir.join(&file.file),
+            message: e.to_string(),
+        })?;
+        if p.theta.len() != self.theta.len() {
+            return Err(LearnError::TrainState(format!(
+                "episodes: {} pendulums saved, these are {}",
+                p.theta.len(),
+                self.theta.len()
+            )));
+        }
+        *self = p;
         Ok(())
     }
 

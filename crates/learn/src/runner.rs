@@ -15,7 +15,7 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 use tch::Tensor;
 
-use crate::checkpoint::{self, EnvSpec, Provenance, SaveRequest, TrainState};
+use crate::checkpoint::{self, EnvSpec, FileRef, Provenance, SaveRequest, TrainState};
 use crate::error::LearnError;
 use crate::label::{to_vec, Expert, InProcessParents, Labeller};
 use crate::ppo::{Ppo, UpdateStats};
@@ -92,9 +92,31 @@ pub trait VecEnvironment {
 pub trait Curricula {
     /// Starts a fresh episode in every env, seeded by `epoch` and the env's
     /// own seed, keeping the state of [`Curricula::state`]. The runner
-    /// calls it at each checkpoint, so that a run resumed from one
+    /// calls it at each checkpoint of envs that cannot save their episodes
+    /// ([`Curricula::save_episodes`]), so that a run resumed from one
     /// continues exactly as the run that wrote it.
     fn restart(&mut self, epoch: u64) -> Result<(), LearnError>;
+    /// Writes every env's whole state (physics, episode clocks, random
+    /// streams) into files named `<stem>.…` in `dir`, so that a resumed
+    /// run goes on with the episodes in progress instead of cutting them at
+    /// each checkpoint. Returns the files and what
+    /// [`Curricula::load_episodes`] needs to read them; `None` (the
+    /// default) where these envs cannot, and the runner restarts them.
+    fn save_episodes(
+        &mut self,
+        _dir: &Path,
+        _stem: &str,
+    ) -> Result<Option<SavedEpisodes>, LearnError> {
+        Ok(None)
+    }
+    /// Restores [`Curricula::save_episodes`]'s files from `dir`, refusing
+    /// any whose size or hash is not the one saved
+    /// ([`checkpoint::read_file_ref`] checks both).
+    fn load_episodes(&mut self, _dir: &Path, _saved: &SavedEpisodes) -> Result<(), LearnError> {
+        Err(LearnError::TrainState(
+            "the checkpoint saved its envs' episodes, and these envs cannot load them".into(),
+        ))
+    }
     /// What outlives episodes (curricula, counters), for checkpoints.
     fn state(&self) -> serde_json::Value;
     /// Restores [`Curricula::state`].
@@ -225,6 +247,26 @@ impl Acted {
     }
 }
 
+/// What envs wrote with [`Curricula::save_episodes`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SavedEpisodes {
+    /// The files, named relative to the checkpoint's folder.
+    pub files: Vec<FileRef>,
+    /// What else the envs need to find their files again (which sim actor
+    /// wrote which, say); the runner does not read it.
+    #[serde(default)]
+    pub index: serde_json::Value,
+}
+
+/// A checkpoint's episodes in progress: the envs' files and the runner's
+/// own per-env sums (under `env_state.episodes`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct EpisodesInProgress {
+    saved: SavedEpisodes,
+    returns: Vec<f64>,
+    lengths: Vec<u64>,
+}
+
 /// Runner state that outlives iterations (checkpointed with the envs').
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 struct RunnerState {
@@ -254,6 +296,12 @@ pub struct Runner<E: VecEnvironment + Curricula> {
     episode_return: Vec<f64>,
     episode_length: Vec<u64>,
     state: RunnerState,
+    /// The episode files of the last checkpoint written or resumed from:
+    /// removed once a newer checkpoint has its own, since only the newest
+    /// is resumed from in practice and each is megabytes.
+    episode_files: Vec<PathBuf>,
+    /// Size (bytes) and write time (s) of the last checkpoint's episodes.
+    last_episodes_saved: Option<(u64, f64)>,
 }
 
 impl<E: VecEnvironment + Curricula> Runner<E> {
@@ -308,15 +356,22 @@ impl<E: VecEnvironment + Curricula> Runner<E> {
             episode_return: vec![0.0; n],
             episode_length: vec![0; n],
             state: RunnerState::default(),
+            episode_files: Vec::new(),
+            last_episodes_saved: None,
         })
     }
 
     /// Continues from a training checkpoint's state (the learner must
     /// already hold its weights and optimiser, see
-    /// [`checkpoint::restore_training`]).
+    /// [`checkpoint::restore_training`]); `dir` is the checkpoint's folder.
+    /// Where the checkpoint saved its envs' episodes they go on from where
+    /// they were; where it did not (older checkpoints, envs that cannot,
+    /// or files removed by a newer checkpoint) every env starts a fresh
+    /// episode, as the checkpoint's writer did.
     pub fn resume(
         &mut self,
         train: &TrainState,
+        dir: &Path,
         iteration: u64,
         env_steps: u64,
     ) -> Result<(), LearnError> {
@@ -332,7 +387,51 @@ impl<E: VecEnvironment + Curricula> Runner<E> {
         }
         self.iteration = iteration;
         self.env_steps = env_steps;
-        self.restart_envs()
+        let episodes = match train.env_state.get("episodes") {
+            None | Some(serde_json::Value::Null) => None,
+            Some(v) => Some(
+                serde_json::from_value::<EpisodesInProgress>(v.clone())
+                    .map_err(|e| LearnError::TrainState(format!("episodes: {e}")))?,
+            ),
+        };
+        let Some(episodes) = episodes else {
+            return self.restart_envs();
+        };
+        let n = self.env.num_envs();
+        if episodes.returns.len() != n || episodes.lengths.len() != n {
+            return Err(LearnError::TrainState(format!(
+                "episodes: sums for {} envs, these are {n}",
+                episodes.returns.len()
+            )));
+        }
+        let missing: Vec<&str> = episodes
+            .saved
+            .files
+            .iter()
+            .filter(|f| !dir.join(&f.file).exists())
+            .map(|f| f.file.as_str())
+            .collect();
+        if !missing.is_empty() {
+            // A newer checkpoint removed them (see `episode_files`).
+            eprintln!(
+                "warning: {} of {} is gone (a newer checkpoint's replaced it); every env starts a fresh episode",
+                missing.join(", "),
+                dir.display()
+            );
+            return self.restart_envs();
+        }
+        self.env.load_episodes(dir, &episodes.saved)?;
+        self.episode_files = episodes
+            .saved
+            .files
+            .iter()
+            .map(|f| dir.join(&f.file))
+            .collect();
+        self.episode_return = episodes.returns;
+        self.episode_length = episodes.lengths;
+        self.env.observe(&mut self.obs)?;
+        self.env.groups(&mut self.groups);
+        Ok(())
     }
 
     fn restart_envs(&mut self) -> Result<(), LearnError> {
@@ -582,18 +681,38 @@ impl<E: VecEnvironment + Curricula> Runner<E> {
         self.env.submit(segment, &out.actions)
     }
 
-    /// Writes a training checkpoint `ckpt_<iteration>` into `dir`, then
-    /// restarts the envs' episodes (see [`VecEnvironment::restart`]).
+    /// Writes a training checkpoint `ckpt_<iteration>` into `dir` with the
+    /// envs' episodes in progress ([`Curricula::save_episodes`]); envs
+    /// that cannot save them are restarted instead ([`Curricula::restart`]).
     pub fn checkpoint(&mut self, dir: &Path, elapsed_s: f64) -> Result<PathBuf, LearnError> {
+        let stem = format!("ckpt_{:06}", self.iteration);
+        std::fs::create_dir_all(dir).map_err(|e| LearnError::io(dir, e))?;
+        let t0 = Instant::now();
+        let saved = self.env.save_episodes(dir, &stem)?;
+        self.last_episodes_saved = saved.as_ref().map(|s| {
+            let bytes = s.files.iter().map(|f| f.bytes).sum();
+            (bytes, t0.elapsed().as_secs_f64())
+        });
+        let new_files: Vec<PathBuf> = saved
+            .iter()
+            .flat_map(|s| &s.files)
+            .map(|f| dir.join(&f.file))
+            .collect();
+        let episodes = saved.map(|saved| EpisodesInProgress {
+            saved,
+            returns: self.episode_return.clone(),
+            lengths: self.episode_length.clone(),
+        });
         let env_state = serde_json::json!({
             "env": self.env.state(),
             "runner": serde_json::to_value(&self.state).expect("runner state serialises"),
+            "episodes": episodes.as_ref().map(|e| serde_json::to_value(e).expect("sums serialise")),
         });
         let path = checkpoint::save(
             &self.learner,
             SaveRequest {
                 dir,
-                stem: &format!("ckpt_{:06}", self.iteration),
+                stem: &stem,
                 spec: &self.spec,
                 provenance: Provenance {
                     run: self.cfg.run.clone(),
@@ -619,8 +738,23 @@ impl<E: VecEnvironment + Curricula> Runner<E> {
                 elapsed_s,
             },
         )?;
-        self.restart_envs()?;
+        if episodes.is_none() {
+            self.restart_envs()?;
+        }
+        // The manifest that names the new files is down: the last
+        // checkpoint's episode files are no longer the newest.
+        for old in std::mem::replace(&mut self.episode_files, new_files) {
+            if !self.episode_files.contains(&old) {
+                let _ = std::fs::remove_file(old);
+            }
+        }
         Ok(path)
+    }
+
+    /// Size (bytes) and write time (s) of the episodes the last checkpoint
+    /// saved (`None`: it saved none, or none was written yet).
+    pub fn last_episodes_saved(&self) -> Option<(u64, f64)> {
+        self.last_episodes_saved
     }
 }
 

@@ -190,7 +190,8 @@ impl<E: VecEnvironment + Curricula> Session<E> {
                     );
                 }
                 let mut runner = Runner::new(env, learner, experts, runner_cfg)?;
-                runner.resume(&train, prov.iteration, prov.env_steps)?;
+                let dir = loaded.path.parent().unwrap_or(Path::new("."));
+                runner.resume(&train, dir, prov.iteration, prov.env_steps)?;
                 eprintln!(
                     "resuming {} at iteration {} ({} env steps)",
                     cfg.name, prov.iteration, prov.env_steps
@@ -304,6 +305,13 @@ impl<E: VecEnvironment + Curricula> Session<E> {
             elapsed(self.elapsed0) / 60.0,
             checkpoint.display()
         );
+        if let Some((bytes, s)) = runner.last_episodes_saved() {
+            println!(
+                "  episodes in progress kept in the checkpoint: {:.1} MB, written in {:.2} s",
+                bytes as f64 / 1e6,
+                s
+            );
+        }
         for (k, v) in runner.env.metrics() {
             println!("  {k} = {v:.3}");
         }

@@ -258,6 +258,104 @@ fn ppo_swings_up_the_pendulum_within_200k_steps() {
 }
 
 #[test]
+fn checkpoints_leave_the_episodes_in_progress_alone() {
+    // Pendulum episodes last 200 steps, 25 iterations of 8: a checkpoint
+    // that cut them (as each once did) would leave no episode finished.
+    let dir = tempfile::tempdir().unwrap();
+    let ppo = PpoConfig {
+        steps_per_env: 8,
+        epochs: 1,
+        minibatches: 2,
+        ..pendulum_ppo()
+    };
+    let policy = tiny_policy(8, 0.8);
+    let schedule = BlendSchedule::default();
+    let mut plain = runner(2, 3, ppo.clone(), &policy, schedule);
+    let mut checkpointed = runner(2, 3, ppo, &policy, schedule);
+    // Tests on other threads draw from torch's one generator too.
+    tch::no_grad(|| {
+        checkpointed
+            .learner
+            .policy
+            .vs
+            .copy(&plain.learner.policy.vs)
+    })
+    .unwrap();
+    let mut last = None;
+    for i in 0..30 {
+        let a = plain.iterate().unwrap();
+        let b = checkpointed.iterate().unwrap();
+        let path = checkpointed.checkpoint(dir.path(), 1.0).unwrap();
+        assert_eq!(
+            a.mean_reward.to_bits(),
+            b.mean_reward.to_bits(),
+            "iteration {i}"
+        );
+        assert_eq!(
+            a.mean_return.to_bits(),
+            b.mean_return.to_bits(),
+            "iteration {i}"
+        );
+        assert_eq!(
+            a.mean_episode_length.to_bits(),
+            b.mean_episode_length.to_bits(),
+            "iteration {i}"
+        );
+        last = Some((path, b));
+    }
+    let (path, b) = last.unwrap();
+    assert_eq!(
+        b.mean_episode_length, 200.0,
+        "episodes ran their whole length"
+    );
+    // Each checkpoint keeps its episodes until a newer one has its own.
+    let kept: Vec<String> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".pendulum"))
+        .collect();
+    assert_eq!(kept, vec!["ckpt_000030.pendulum".to_string()]);
+    assert!(path.ends_with("ckpt_000030.json"));
+}
+
+#[test]
+fn a_checkpoint_whose_episodes_are_gone_resumes_on_fresh_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let ppo = PpoConfig {
+        steps_per_env: 4,
+        epochs: 1,
+        minibatches: 1,
+        ..pendulum_ppo()
+    };
+    let policy = tiny_policy(8, 0.8);
+    let mut a = runner(2, 4, ppo.clone(), &policy, BlendSchedule::default());
+    a.iterate().unwrap();
+    let first = a.checkpoint(dir.path(), 1.0).unwrap();
+    a.iterate().unwrap();
+    a.checkpoint(dir.path(), 1.0).unwrap();
+    assert!(!dir.path().join("ckpt_000001.pendulum").exists());
+    let spec = a.env.spec();
+    let loaded = checkpoint::load(&first, &spec, Device::Cpu).unwrap();
+    let mut learner = Ppo::new(loaded.policy, ppo);
+    let train = checkpoint::restore_training(&loaded.manifest, &loaded.path, &mut learner).unwrap();
+    let mut b = runner(2, 4, learner.cfg.clone(), &policy, BlendSchedule::default());
+    b.learner = learner;
+    b.resume(&train, dir.path(), 1, 8).unwrap();
+    b.iterate().unwrap();
+
+    // A file that is there but not what the manifest says is refused.
+    let second = dir.path().join("ckpt_000002.json");
+    let loaded = checkpoint::load(&second, &spec, Device::Cpu).unwrap();
+    let mut learner = Ppo::new(loaded.policy, b.learner.cfg.clone());
+    let train = checkpoint::restore_training(&loaded.manifest, &loaded.path, &mut learner).unwrap();
+    std::fs::write(dir.path().join("ckpt_000002.pendulum"), b"{}").unwrap();
+    let mut c = runner(2, 4, learner.cfg.clone(), &policy, BlendSchedule::default());
+    let err = c.resume(&train, dir.path(), 2, 16).unwrap_err().to_string();
+    assert!(err.contains("ckpt_000002.pendulum"), "{err}");
+    assert!(err.contains("truncated or overwritten"), "{err}");
+}
+
+#[test]
 fn resume_from_a_checkpoint_continues_bit_identically() {
     let dir = tempfile::tempdir().unwrap();
     let ppo = PpoConfig {
@@ -300,7 +398,7 @@ fn resume_from_a_checkpoint_continues_bit_identically() {
         },
     )
     .unwrap();
-    b.resume(&train, iteration, env_steps).unwrap();
+    b.resume(&train, dir.path(), iteration, env_steps).unwrap();
     let tail_b: Vec<_> = (0..3).map(|_| b.iterate().unwrap()).collect();
     for (x, y) in tail_a.iter().zip(&tail_b) {
         assert_eq!(x.iteration, y.iteration);

@@ -165,7 +165,7 @@ impl EpisodeEnd {
 
 /// Why the last [`RecentEnds::WINDOW`] episodes ended: the window of the
 /// runner's mean return and length, as `metrics.csv` reports it.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RecentEnds {
     /// Oldest first.
     ends: VecDeque<EpisodeEnd>,

@@ -4,7 +4,7 @@ use pedigree_proto::CurriculumConfig;
 
 /// One env's curriculum: the current treat distance `d` and the treats
 /// fetched in the running episode.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Curriculum {
     d: f32,
     fetched_this_episode: u32,

@@ -38,6 +38,9 @@ pub enum SimError {
     /// A scoring protocol was asked for something it cannot do.
     #[error("scoring: {0}")]
     Scoring(String),
+    /// A saved sim state was refused (see [`crate::saved`]).
+    #[error("sim state: {0}")]
+    SavedState(String),
     /// Writing a picture failed.
     #[error("writing {file}: {message}")]
     Image {

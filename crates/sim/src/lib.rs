@@ -15,6 +15,7 @@
 //! | [`ladder`], [`score`] | the scoring protocols and the d\* estimator |
 //! | [`stand`], [`solver`] | does the robot stand; the PGS iteration count for `"auto"` |
 //! | [`decomposition`], [`disk_cache`] | convex decompositions of meshes, cached on disk |
+//! | [`saved`] | the envs' whole state as bytes, for checkpoints that keep episodes going |
 //! | [`render`] | a terrain as a PNG |
 //! | [`error`] | the crate's error |
 
@@ -26,6 +27,7 @@ pub mod error;
 pub mod ladder;
 pub mod render;
 pub mod robot;
+pub mod saved;
 pub mod score;
 pub mod solver;
 pub mod stand;

@@ -112,8 +112,8 @@ pub struct TerrainScore {
 /// A batch of pup envs.
 pub struct VecEnv {
     /// Env `i` lives in `worlds[i / per_world]`.
-    envs: Vec<PupEnv>,
-    worlds: Vec<PhysicsWorld>,
+    pub(crate) envs: Vec<PupEnv>,
+    pub(crate) worlds: Vec<PhysicsWorld>,
     per_world: usize,
     seeds: Vec<u64>,
     threads: usize,

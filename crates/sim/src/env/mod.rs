@@ -8,6 +8,7 @@
 mod episode;
 mod obs;
 mod rewards;
+pub(crate) mod saved;
 mod step;
 
 pub use step::step_world;
@@ -110,7 +111,7 @@ pub struct EnvTerrain {
 }
 
 /// The physical state read back after a step.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 struct State {
     pos: Vector,
     rot: Rotation,

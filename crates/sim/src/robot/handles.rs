@@ -5,7 +5,7 @@ use pedigree_proto::{JointModel, PdLaw};
 use rapier3d::prelude::*;
 
 /// The joint of an actuated joint in either formulation.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, serde::Serialize, serde::Deserialize)]
 pub(super) enum JointHandleKind {
     Impulse(ImpulseJointHandle),
     Multibody(MultibodyJointHandle),
@@ -67,8 +67,8 @@ fn motor_mut(world: &mut PhysicsWorld, handle: JointHandleKind) -> Option<&mut G
 
 /// An actuated joint of one robot in one world: its joint, the two
 /// bodies it joins and its frames on them.
-#[derive(Debug, Clone)]
-pub(super) struct ActuatedJoint {
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub(crate) struct ActuatedJoint {
     pub(super) handle: JointHandleKind,
     pub(super) body1: RigidBodyHandle,
     pub(super) body2: RigidBodyHandle,
@@ -76,8 +76,9 @@ pub(super) struct ActuatedJoint {
     pub(super) frame2: Pose,
 }
 
-/// One robot inside one world.
-#[derive(Debug, Clone)]
+/// One robot inside one world (its handles are saved with the world in a
+/// checkpoint: a pup moved to another level gets new ones).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct RobotHandles {
     /// The root (base) body.
     pub base: RigidBodyHandle,
@@ -87,7 +88,7 @@ pub struct RobotHandles {
     pub colliders: Vec<ColliderHandle>,
     /// Every link body, in template order.
     pub bodies: Vec<RigidBodyHandle>,
-    pub(super) joints: Vec<ActuatedJoint>,
+    pub(crate) joints: Vec<ActuatedJoint>,
     pub(super) stance: Vec<Pose>,
     pub(super) default_pos: Vec<f32>,
     /// The joint formulation in use.

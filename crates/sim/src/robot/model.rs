@@ -37,6 +37,9 @@ pub struct RobotModel {
     link_masses: Vec<f32>,
     /// The config it was built with.
     pub config: RobotConfig,
+    /// FNV-1a of the URDF's text: a saved sim state names the robot it
+    /// holds by it (the same path may hold another robot).
+    pub urdf_hash: u64,
 }
 
 impl RobotModel {
@@ -271,6 +274,7 @@ impl RobotModel {
             stance: Vec::new(),
             mass,
             config: cfg.clone(),
+            urdf_hash: pedigree_proto::obs::fnv1a64(text.as_bytes()),
         };
         model.stance = model.forward_kinematics();
         Ok(model)
