@@ -363,6 +363,157 @@ fn a_cut_link_ends_the_lease_requeues_the_job_and_the_late_result_is_refused() {
     run.assert_late_result_refused(&w0, victim, "h1");
 }
 
+/// What a stranger on the network tries against the manager at ADDR PORT:
+/// garbage over plain TCP, 200 TLS handshakes begun and never finished
+/// (held open until killed), and a flood of connections bounded in count
+/// and time. Prints one JSON line of what got through.
+const STRANGER: &str = r#"
+import json, os, socket, sys, time
+addr, port = sys.argv[1], int(sys.argv[2])
+def connect():
+    return socket.create_connection((addr, port), timeout=5)
+garbage = 0
+for _ in range(20):
+    s = connect()
+    s.sendall(os.urandom(4096))
+    s.settimeout(2)
+    try:
+        s.recv(64)
+    except OSError:
+        pass
+    s.close()
+    garbage += 1
+held = []
+for _ in range(200):
+    s = connect()
+    # A TLS record header announcing a 512-byte ClientHello, and 6 of its bytes.
+    s.sendall(bytes([0x16, 3, 1, 2, 0, 1, 0, 1, 0xfc, 3, 3]))
+    held.append(s)
+flood_ok = flood_refused = 0
+t0 = time.time()
+while flood_ok + flood_refused < 2000 and time.time() - t0 < 20:
+    try:
+        connect().close()
+        flood_ok += 1
+    except OSError:
+        flood_refused += 1
+print(json.dumps({"garbage": garbage, "held": len(held), "flood_ok": flood_ok,
+                  "flood_refused": flood_refused, "flood_s": round(time.time() - t0, 2)}), flush=True)
+time.sleep(600)
+"#;
+
+#[test]
+fn strangers_on_another_host_are_refused_while_the_real_worker_is_served() {
+    let _g = serial();
+    let hosts = netns::Hosts::new("s", 2);
+    let run = Run::new(
+        "netstranger",
+        17613,
+        3,
+        "max_species = 3\nmax_mutations = 0",
+        "",
+    );
+    let started = Instant::now();
+    let mut manager = manager_host(&run, &hosts);
+    let creds = run.worker_credentials();
+    // The stranger's host is h1's: it dials the manager's side of that link.
+    let (ns, target) = (&hosts.workers[1], hosts.manager_address(1));
+    let port = run.port.to_string();
+    let stranger_log = run.dir.path().join("stranger.log");
+    let mut stranger = hosts
+        .command(ns, Path::new("python3"))
+        .args(["-c", STRANGER, &target, &port])
+        .stdout(std::fs::File::create(&stranger_log).unwrap())
+        .stderr(std::process::Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut w0 = worker_host(&run, &hosts, 0);
+    // Workers that are not the run's, from the stranger's host: no TLS,
+    // another CA's certificate (same names, same layout), and the run's own
+    // worker certificate, stolen, under the live worker's id.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let foreign = run.dir.path().join("foreign-certs");
+    common::succeed(
+        std::process::Command::new(root.join("launch/make-certs"))
+            .arg(&foreign)
+            .arg(&target),
+    );
+    let stranger_worker = |id: &str, endpoint: String, creds: Option<&Path>| {
+        let mut args = vec![
+            "worker".to_string(),
+            "--run".into(),
+            run.name.clone(),
+            "--connect".into(),
+            endpoint,
+            "--id".into(),
+            id.into(),
+            "--dir".into(),
+            run.dir
+                .path()
+                .join(format!("stranger-{id}"))
+                .display()
+                .to_string(),
+            "--manager-timeout-s".into(),
+            "20".into(),
+        ];
+        if let Some(c) = creds {
+            args.extend(["--credentials".into(), c.display().to_string()]);
+        }
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let log = run
+            .dir
+            .path()
+            .join(format!("stranger-{id}-{}.log", args.len()));
+        spawn_in(&hosts, ns, &args, &log)
+    };
+    let mut plain = stranger_worker("plain", format!("tcp/{target}:{port}"), None);
+    let mut forged = stranger_worker("forged", format!("tls/{target}:{port}"), Some(&foreign));
+    let mut stolen = stranger_worker("h0", format!("tls/{target}:{port}"), Some(&creds));
+    assert!(
+        manager.wait("the manager").success(),
+        "{}\n{}",
+        read(&manager.log),
+        read(&w0.log)
+    );
+    let wall = started.elapsed();
+    assert!(w0.wait("h0").success(), "{}", read(&w0.log));
+    for (what, p) in [("no TLS", &mut plain), ("another CA", &mut forged)] {
+        assert!(!p.wait(what).success(), "{what}: {}", read(&p.log));
+        assert!(
+            read(&p.log).contains("no manager"),
+            "{what}: {}",
+            read(&p.log)
+        );
+    }
+    // The stolen certificate is the run's: the manager cannot tell it from
+    // a worker, but its session holds leases of its own, so the live
+    // worker's are never its to report or give back.
+    stolen.wait("the stolen certificate's worker");
+    let _ = stranger.kill();
+    let _ = stranger.wait();
+    let tried = std::fs::read_to_string(&stranger_log).unwrap();
+    let tried: serde_json::Value = serde_json::from_str(tried.trim())
+        .unwrap_or_else(|e| panic!("the stranger script printed no summary ({e}): {tried}"));
+    assert_eq!(tried["held"], 200, "{tried}");
+    assert_eq!(tried["garbage"], 20, "{tried}");
+    let s = run.status().unwrap();
+    assert_eq!(s["complete"], true, "{s:#}");
+    assert_eq!(species(&s).len(), 3, "{s:#}");
+    assert!(
+        jobs(&s)
+            .iter()
+            .all(|j| j["state"] == "done" && j["attempt"] == 1),
+        "every job done once, none retried: {s:#}"
+    );
+    eprintln!(
+        "strangers: {tried}; the run completed in {:.1} s with 200 handshakes held open",
+        wall.as_secs_f64()
+    );
+    for (verb, mb, rate) in transfers(&read(&w0.log)) {
+        eprintln!("h0 under strangers: {verb} {mb:.3} MB at {rate:.2} MB/s");
+    }
+}
+
 /// The checkpoint bundles (≥ 0.1 MB) a worker's log says it moved: (MB,
 /// MB/s) each.
 fn bundle_rates(log: &str) -> Vec<(f64, f64)> {
