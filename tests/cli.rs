@@ -489,6 +489,52 @@ fn checkpoints_leave_episodes_going_and_a_resume_retraces_the_run() {
 }
 
 #[test]
+fn a_run_killed_mid_training_resumes_to_the_same_log_as_one_never_stopped() {
+    let dir = tempfile::tempdir().unwrap();
+    let runs = dir.path().join("runs");
+    let job = |name: &str, every: u32| {
+        let path = tiny_job(dir.path(), name, "[env.task]\nepisode_s = 0.4\n");
+        let text = std::fs::read_to_string(&path).unwrap();
+        std::fs::write(
+            &path,
+            text.replace(
+                "checkpoint_every = 2",
+                &format!("checkpoint_every = {every}"),
+            ),
+        )
+        .unwrap();
+        path
+    };
+    let (killed, never) = (job("killed", 1), job("never", 100_000));
+    let mut child = train(&killed, &runs)
+        .args(["--iterations", "100000"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let csv = runs.join("killed/metrics.csv");
+    while read_rows(&csv) < 6 {
+        assert!(child.try_wait().unwrap().is_none(), "training exited early");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    // Wherever the kill fell (between a logged row and its checkpoint, in
+    // the middle of writing one), the resume starts from the newest whole
+    // checkpoint, and goes on to the same log as a run never stopped.
+    let to = (read_rows(&csv) + 6).to_string();
+    succeed(train(&killed, &runs).args(["--resume", "--iterations", &to]));
+    succeed(train(&never, &runs).args(["--iterations", &to]));
+    let (a, b) = (
+        learning_columns(&runs.join("never")),
+        learning_columns(&runs.join("killed")),
+    );
+    for ((name, x), (_, y)) in a.iter().zip(&b) {
+        assert_eq!(x, y, "`{name}` after a SIGKILL and a resume");
+    }
+}
+
+#[test]
 fn sigint_stops_training_with_a_checkpoint_it_can_resume_from() {
     let dir = tempfile::tempdir().unwrap();
     let runs = dir.path().join("runs");
