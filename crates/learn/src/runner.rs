@@ -420,7 +420,7 @@ impl<E: VecEnvironment + Curricula> Runner<E> {
         if !missing.is_empty() {
             // A newer checkpoint removed them (see `episode_files`).
             eprintln!(
-                "warning: {} of {} is gone (a newer checkpoint's replaced it); every env starts a fresh episode",
+                "warning: {} in {} is gone (each checkpoint removes the one before's); every env starts a fresh episode",
                 missing.join(", "),
                 dir.display()
             );
