@@ -99,11 +99,7 @@ impl Curricula for SimEnv {
         }))
     }
 
-    fn load_episodes(
-        &mut self,
-        dir: &Path,
-        saved: &SavedEpisodes,
-    ) -> Result<Vec<Option<usize>>, LearnError> {
+    fn load_episodes(&mut self, dir: &Path, saved: &SavedEpisodes) -> Result<(), LearnError> {
         let [file] = &saved.files[..] else {
             return Err(LearnError::TrainState(format!(
                 "episodes: {} files, an in-process run writes one",
@@ -116,8 +112,7 @@ impl Curricula for SimEnv {
             .map_err(|e| LearnError::Checkpoint {
                 path: dir.join(&file.file),
                 message: e.to_string(),
-            })?;
-        Ok((0..self.env.num_envs()).map(Some).collect())
+            })
     }
 
     fn state(&self) -> serde_json::Value {

@@ -162,11 +162,7 @@ impl Curricula for Pendulum {
         }))
     }
 
-    fn load_episodes(
-        &mut self,
-        dir: &Path,
-        saved: &SavedEpisodes,
-    ) -> Result<Vec<Option<usize>>, LearnError> {
+    fn load_episodes(&mut self, dir: &Path, saved: &SavedEpisodes) -> Result<(), LearnError> {
         let [file] = &saved.files[..] else {
             return Err(LearnError::TrainState(format!(
                 "episodes: {} files, the pendulums write one",
@@ -186,7 +182,7 @@ impl Curricula for Pendulum {
             )));
         }
         *self = p;
-        Ok((0..self.theta.len()).map(Some).collect())
+        Ok(())
     }
 
     fn state(&self) -> serde_json::Value {
