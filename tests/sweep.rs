@@ -233,14 +233,20 @@ early_transition = 2
                 "{who} {col}: summary says {cell}, CSV {mean}"
             );
             let (lo, hi) = (&row[&format!("{col} lo")], &row[&format!("{col} hi")]);
-            let interval = format!(
-                "[{:.2}, {:.2}]",
-                lo.parse::<f64>().unwrap(),
-                hi.parse::<f64>().unwrap()
-            );
+            let (lo, hi) = (lo.parse::<f64>().unwrap(), hi.parse::<f64>().unwrap());
+            // The summary rounds the exact bounds to 2 decimals, the CSV
+            // keeps more: compare within the summary's rounding, not by
+            // rounding the CSV's rounded text again.
+            let shown: Vec<f64> = cell
+                .rsplit_once('[')
+                .and_then(|(_, b)| b.strip_suffix(']'))
+                .map(|b| b.split(',').map(|x| x.trim().parse().unwrap()).collect())
+                .unwrap_or_default();
             assert!(
-                cell.ends_with(&interval),
-                "{who} {col}: {cell} vs interval {interval}"
+                shown.len() == 2
+                    && (shown[0] - lo).abs() <= 0.0051
+                    && (shown[1] - hi).abs() <= 0.0051,
+                "{who} {col}: {cell} vs interval [{lo}, {hi}]"
             );
             if row[&format!("{col} seeds")] == "2" {
                 let sd = &row[&format!("{col} sd")];
