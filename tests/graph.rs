@@ -586,7 +586,14 @@ fn a_graph_job_resumes_with_its_curricula() {
     let out = succeed(launch(&job, &runs).args(["--resume", "--iterations", "6"]));
     let text = String::from_utf8_lossy(&out.stderr);
     assert!(text.contains("resuming g-resume at iteration 4"), "{text}");
-    assert_eq!(text.matches("continues the curricula").count(), 2, "{text}");
+    // Each sim goes on with the episodes it saved at the checkpoint (its
+    // curricula with them).
+    assert_eq!(
+        text.matches("goes on with its episodes from ckpt_000004.sim-")
+            .count(),
+        2,
+        "{text}"
+    );
     let csv = read_csv(
         &runs
             .join("g-resume")
@@ -595,6 +602,48 @@ fn a_graph_job_resumes_with_its_curricula() {
             .join("metrics.csv"),
     );
     assert_eq!(column(&csv, "iteration"), [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+}
+
+#[test]
+fn a_graph_job_s_checkpoints_leave_its_episodes_going() {
+    // 0.4 s episodes are 20 steps, 5 iterations of 4: a checkpoint every
+    // iteration that restarted the sims (as each once did) would leave no
+    // episode to reach its time limit.
+    let dir = tempfile::tempdir().unwrap();
+    let job = child_job(dir.path(), "g-episodes", 8, "");
+    let text = std::fs::read_to_string(&job).unwrap();
+    std::fs::write(
+        &job,
+        format!(
+            "{}\n[env.task]\nepisode_s = 0.4\n",
+            text.replace("checkpoint_every = 2", "checkpoint_every = 1")
+        ),
+    )
+    .unwrap();
+    let runs = dir.path().join("runs");
+    succeed(&mut launch(&job, &runs));
+    let folder = runs.join("g-episodes").join("jobs").join("g-episodes");
+    let csv = job_csv(&runs.join("g-episodes"), "g-episodes");
+    let timed_out = last(&csv, "episode/ended/time_limit").unwrap_or_else(|| panic!("{:?}", csv.0));
+    assert!(timed_out > 0.0, "some episode ran to its time limit");
+    // Only the newest checkpoint keeps the sims' states.
+    let mut states: Vec<String> = std::fs::read_dir(folder.join("checkpoints"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(".sim-"))
+        .collect();
+    states.sort();
+    assert_eq!(states, ["ckpt_000008.sim-0", "ckpt_000008.sim-1"]);
+    let out = succeed(launch(&job, &runs).args(["--resume", "--iterations", "10"]));
+    let text = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(
+        text.matches("goes on with its episodes from ckpt_000008.sim-")
+            .count(),
+        2,
+        "{text}"
+    );
+    let csv = job_csv(&runs.join("g-episodes"), "g-episodes");
+    assert_eq!(column(&csv, "iteration").len(), 10);
 }
 
 #[test]
@@ -630,7 +679,12 @@ fn a_graph_job_resumes_with_its_terrain_levels() {
         assert!(l.iter().all(|x| x.as_u64().unwrap() <= 2), "{l:?}");
     }
     // Put every env of sim 0 on level 1 and of sim 1 on level 2: the sims
-    // of the resumed job must take them from the checkpoint.
+    // of the resumed job must take them from the checkpoint's curricula,
+    // as from one written before the sims saved their episodes (whose
+    // states, removed here, would hold the levels they had).
+    for id in 0..2 {
+        std::fs::remove_file(ckpts.join(format!("ckpt_000004.sim-{id}"))).unwrap();
+    }
     for name in ["ckpt_000004.json", "latest.json"] {
         let mut m = read(name);
         m["train"]["env_state"]["env"]["levels"] =

@@ -134,8 +134,10 @@ pub fn run(opts: &ExpertOptions, stop: Arc<AtomicBool>) -> Result<()> {
         // Hellos and goodbyes are the learner's; a batch that cannot be
         // read is dropped (the learner logs it too), not fatal to the expert.
         let sec = match read_batch(&h, sample.payload(), d) {
-            Ok(BatchMessage::Step(sec) | BatchMessage::Fresh(sec)) => sec,
-            Ok(BatchMessage::Hello { .. } | BatchMessage::Bye) => continue,
+            Ok(BatchMessage::Step(sec) | BatchMessage::Fresh { sections: sec, .. }) => sec,
+            Ok(BatchMessage::Hello { .. } | BatchMessage::Bye | BatchMessage::Saved { .. }) => {
+                continue
+            }
             Err(why) => {
                 let sender = h.sender();
                 if let Some(n) = drops.note(&sender, Instant::now()) {

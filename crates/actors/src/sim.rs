@@ -18,8 +18,9 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use pedigree_proto::ipc::{
-    read_actions, ActionHeader, ActionMessage, BatchHeader, BatchKind, BatchLayout,
-    BatchSectionsMut, Role, SimCounters, IPC_LAYOUT_VERSION,
+    read_actions, sim_state_file, ActionHeader, ActionMessage, ActorCurricula, BatchHeader,
+    BatchKind, BatchLayout, BatchSectionsMut, Role, SimCounters, FLAG_CONTINUED, FLAG_SAVE_FAILED,
+    IPC_LAYOUT_VERSION,
 };
 use pedigree_proto::{EnvConfig, Name, TerrainGenome, TrainConfig};
 use pedigree_sim::{StepBuffers, VecEnv};
@@ -171,6 +172,9 @@ struct Lane {
 /// counters the actor reports.
 struct Shared<'a> {
     opts: &'a SimOptions,
+    /// The job folder's `checkpoints/`, where each lane keeps its state for
+    /// a checkpoint ([`sim_state_file`]).
+    checkpoints: PathBuf,
     pid: u32,
     layout_hash: u64,
     obs_dim: usize,
@@ -194,20 +198,69 @@ impl Shared<'_> {
             envs: lane.batch.envs as u32,
             obs_dim: self.obs_dim as u32,
             action_dim: self.action_dim as u32,
-            reserved: 0,
+            flags: 0,
             policy_version,
             sent_ns: 0,
         }
     }
 
-    fn send_empty(&self, lane: &Lane, kind: BatchKind) -> Result<()> {
+    fn send_empty(&self, lane: &Lane, kind: BatchKind, flags: u32) -> Result<()> {
         let empty = BatchLayout {
             envs: 0,
             obs_dim: self.obs_dim,
         };
         // `envs` stays the lane's: a hello tells the learner the lane's size.
-        let h = self.header(lane, kind, 0);
+        let h = BatchHeader {
+            flags,
+            ..self.header(lane, kind, 0)
+        };
         publish_batch(&self.publisher, &self.notifier, empty, h, |_| Ok(())).map(|_| ())
+    }
+
+    /// Restarts the lane's episodes with `epoch`, at `curricula` where the
+    /// learner hands a predecessor's (or a checkpoint's) on.
+    fn restart(lane: &mut Lane, epoch: u64, curricula: Option<ActorCurricula>) -> Result<()> {
+        if let Some(c) = curricula {
+            let mut snaps = lane.env.snapshot();
+            for (snap, (&d, &level)) in snaps.iter_mut().zip(c.distance.iter().zip(&c.level)) {
+                snap.distance = d;
+                snap.level = level;
+            }
+            lane.env.restore(&snaps)?;
+        }
+        lane.env.restart(epoch);
+        Ok(())
+    }
+
+    /// Loads the lane's state for the checkpoint of `iteration`; says why
+    /// not where it cannot.
+    fn load(&self, lane: &mut Lane, iteration: u64) -> Result<(), String> {
+        let path = self.checkpoints.join(sim_state_file(iteration, lane.id));
+        let bytes = std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+        lane.env
+            .load_state(&bytes)
+            .map_err(|e| format!("{}: {e}", path.display()))
+    }
+
+    /// Publishes the lane's current observations as a fresh batch.
+    fn send_fresh(&self, lane: &mut Lane, policy_version: u64, continued: bool) -> Result<()> {
+        lane.seq += 1;
+        let fresh = BatchHeader {
+            flags: if continued { FLAG_CONTINUED } else { 0 },
+            ..self.header(lane, BatchKind::Fresh, policy_version)
+        };
+        let (env, local_to_job, batch) = (&mut lane.env, &lane.local_to_job, lane.batch);
+        lane.sent_at_ns =
+            publish_batch(&self.publisher, &self.notifier, batch, fresh, |mut sec| {
+                env.observe(sec.obs)?;
+                sec.reward.fill(0.0);
+                sec.terminated.fill(0);
+                sec.truncated.fill(0);
+                sec.ended.fill(0);
+                label_rows(env, local_to_job, &mut sec);
+                Ok(())
+            })?;
+        Ok(())
     }
 
     /// Handles one action message for `lane`. Returns the batch's round
@@ -233,31 +286,44 @@ impl Shared<'_> {
             }
             ActionMessage::Restart { epoch, curricula } => {
                 lane.joined = true;
-                if let Some(c) = curricula {
-                    // A predecessor's (or a checkpoint's) curricula.
-                    let mut snaps = lane.env.snapshot();
-                    for (snap, (&d, &level)) in
-                        snaps.iter_mut().zip(c.distance.iter().zip(&c.level))
-                    {
-                        snap.distance = d;
-                        snap.level = level;
+                Self::restart(lane, epoch, curricula)?;
+                self.send_fresh(lane, h.policy_version, false)?;
+                Ok(None)
+            }
+            ActionMessage::Load {
+                iteration,
+                curricula,
+            } => {
+                lane.joined = true;
+                let continued = match self.load(lane, iteration) {
+                    Ok(()) => {
+                        eprintln!(
+                            "sim {id}: episodes go on from the checkpoint of iteration {iteration}"
+                        );
+                        true
                     }
-                    lane.env.restore(&snaps)?;
-                }
-                lane.env.restart(epoch);
-                lane.seq += 1;
-                let fresh = self.header(lane, BatchKind::Fresh, h.policy_version);
-                let (env, local_to_job, batch) = (&mut lane.env, &lane.local_to_job, lane.batch);
-                lane.sent_at_ns =
-                    publish_batch(&self.publisher, &self.notifier, batch, fresh, |mut sec| {
-                        env.observe(sec.obs)?;
-                        sec.reward.fill(0.0);
-                        sec.terminated.fill(0);
-                        sec.truncated.fill(0);
-                        sec.ended.fill(0);
-                        label_rows(env, local_to_job, &mut sec);
-                        Ok(())
-                    })?;
+                    Err(why) => {
+                        eprintln!("sim {id}: cannot go on with the saved episodes ({why}); starting fresh ones");
+                        Self::restart(lane, iteration, curricula)?;
+                        false
+                    }
+                };
+                self.send_fresh(lane, h.policy_version, continued)?;
+                Ok(None)
+            }
+            ActionMessage::Save { iteration } => {
+                let path = self.checkpoints.join(sim_state_file(iteration, id));
+                let flags = match pedigree_learn::checkpoint::write_atomic(
+                    &path,
+                    &lane.env.save_state(),
+                ) {
+                    Ok(()) => 0,
+                    Err(e) => {
+                        eprintln!("sim {id}: cannot save the episodes for the checkpoint of iteration {iteration}: {e}");
+                        FLAG_SAVE_FAILED
+                    }
+                };
+                self.send_empty(lane, BatchKind::Saved, flags)?;
                 Ok(None)
             }
             ActionMessage::Act { seq, actions } => {
@@ -412,6 +478,7 @@ pub fn run(opts: &SimOptions, stop: Arc<AtomicBool>) -> Result<()> {
     let largest = lanes.iter().map(|l| l.batch.bytes()).max().unwrap_or(0);
     let mut shared = Shared {
         opts,
+        checkpoints: pedigree_learn::RunFolder::new(&attrs.dir).checkpoints(),
         pid,
         layout_hash,
         obs_dim: d,
@@ -441,7 +508,7 @@ pub fn run(opts: &SimOptions, stop: Arc<AtomicBool>) -> Result<()> {
     loop {
         if stop.load(Ordering::Relaxed) {
             for lane in lanes.iter().filter(|l| !l.done) {
-                shared.send_empty(lane, BatchKind::Bye)?;
+                shared.send_empty(lane, BatchKind::Bye, 0)?;
             }
             eprintln!("sim {ids}: signalled, leaving the job");
             return Ok(());
@@ -456,7 +523,7 @@ pub fn run(opts: &SimOptions, stop: Arc<AtomicBool>) -> Result<()> {
                     .is_none_or(|t| t.elapsed() >= Duration::from_millis(500))
             {
                 // Repeated until the learner answers: it may not subscribe yet.
-                shared.send_empty(lane, BatchKind::Hello)?;
+                shared.send_empty(lane, BatchKind::Hello, 0)?;
                 lane.last_hello = Some(Instant::now());
             }
         }

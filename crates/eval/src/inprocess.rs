@@ -99,7 +99,11 @@ impl Curricula for SimEnv {
         }))
     }
 
-    fn load_episodes(&mut self, dir: &Path, saved: &SavedEpisodes) -> Result<(), LearnError> {
+    fn load_episodes(
+        &mut self,
+        dir: &Path,
+        saved: &SavedEpisodes,
+    ) -> Result<Vec<Option<usize>>, LearnError> {
         let [file] = &saved.files[..] else {
             return Err(LearnError::TrainState(format!(
                 "episodes: {} files, an in-process run writes one",
@@ -112,7 +116,8 @@ impl Curricula for SimEnv {
             .map_err(|e| LearnError::Checkpoint {
                 path: dir.join(&file.file),
                 message: e.to_string(),
-            })
+            })?;
+        Ok((0..self.env.num_envs()).map(Some).collect())
     }
 
     fn state(&self) -> serde_json::Value {

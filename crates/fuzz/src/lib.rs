@@ -162,7 +162,7 @@ pub fn ipc_message(data: &[u8]) -> bool {
             };
             let payload = &bytemuck::cast_slice::<u64, u8>(&words)[..len];
             match read_batch(&h, payload, obs_dim) {
-                Ok(BatchMessage::Step(sec) | BatchMessage::Fresh(sec)) => {
+                Ok(BatchMessage::Step(sec) | BatchMessage::Fresh { sections: sec, .. }) => {
                     let b = h.envs as usize;
                     assert_eq!(sec.obs.len(), b * obs_dim, "obs section");
                     for section in [

@@ -136,7 +136,7 @@ fn write_ipc_seeds(dir: &Path) {
         envs: b as u32,
         obs_dim: d as u32,
         action_dim: a as u32,
-        reserved: 0,
+        flags: 0,
         policy_version: seq,
         sent_ns: 1_000_000 + seq,
     };
@@ -186,6 +186,11 @@ fn write_ipc_seeds(dir: &Path) {
         "batch_bye",
         &ipc_input(k, sizes, &batch(BatchKind::Bye, 9), &[]),
     );
+    write(
+        dir,
+        "batch_saved",
+        &ipc_input(k, sizes, &batch(BatchKind::Saved, 9), &[]),
+    );
 
     let act = |kind: ActionKind| ActionHeader {
         layout_version: IPC_LAYOUT_VERSION,
@@ -218,6 +223,21 @@ fn write_ipc_seeds(dir: &Path) {
         dir,
         "actions_stop",
         &ipc_input(k, sizes, &act(ActionKind::Stop), &[]),
+    );
+    write(
+        dir,
+        "actions_save",
+        &ipc_input(k, sizes, &act(ActionKind::Save), &[]),
+    );
+    write(
+        dir,
+        "actions_load",
+        &ipc_input(
+            k,
+            sizes,
+            &act(ActionKind::Load),
+            &bytes(&[1.0, 1.5, 2.0, 0.0, 4.0, 9.0]),
+        ),
     );
 
     let labels = LabelLayout {

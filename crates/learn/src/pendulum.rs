@@ -162,7 +162,11 @@ impl Curricula for Pendulum {
         }))
     }
 
-    fn load_episodes(&mut self, dir: &Path, saved: &SavedEpisodes) -> Result<(), LearnError> {
+    fn load_episodes(
+        &mut self,
+        dir: &Path,
+        saved: &SavedEpisodes,
+    ) -> Result<Vec<Option<usize>>, LearnError> {
         let [file] = &saved.files[..] else {
             return Err(LearnError::TrainState(format!(
                 "episodes: {} files, the pendulums write one",
@@ -182,7 +186,7 @@ impl Curricula for Pendulum {
             )));
         }
         *self = p;
-        Ok(())
+        Ok((0..self.theta.len()).map(Some).collect())
     }
 
     fn state(&self) -> serde_json::Value {

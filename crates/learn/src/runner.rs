@@ -111,8 +111,14 @@ pub trait Curricula {
     }
     /// Restores [`Curricula::save_episodes`]'s files from `dir`, refusing
     /// any whose size or hash is not the one saved
-    /// ([`checkpoint::read_file_ref`] checks both).
-    fn load_episodes(&mut self, _dir: &Path, _saved: &SavedEpisodes) -> Result<(), LearnError> {
+    /// ([`checkpoint::read_file_ref`] checks both). Returns, for each env
+    /// now, the env of the save whose episode it goes on with, or `None`
+    /// where it starts a fresh one (a sim actor that was not there, say).
+    fn load_episodes(
+        &mut self,
+        _dir: &Path,
+        _saved: &SavedEpisodes,
+    ) -> Result<Vec<Option<usize>>, LearnError> {
         Err(LearnError::TrainState(
             "the checkpoint saved its envs' episodes, and these envs cannot load them".into(),
         ))
@@ -397,11 +403,11 @@ impl<E: VecEnvironment + Curricula> Runner<E> {
         let Some(episodes) = episodes else {
             return self.restart_envs();
         };
-        let n = self.env.num_envs();
-        if episodes.returns.len() != n || episodes.lengths.len() != n {
+        let saved_envs = episodes.returns.len();
+        if episodes.lengths.len() != saved_envs {
             return Err(LearnError::TrainState(format!(
-                "episodes: sums for {} envs, these are {n}",
-                episodes.returns.len()
+                "episodes: returns for {saved_envs} envs, lengths for {}",
+                episodes.lengths.len()
             )));
         }
         let missing: Vec<&str> = episodes
@@ -420,15 +426,33 @@ impl<E: VecEnvironment + Curricula> Runner<E> {
             );
             return self.restart_envs();
         }
-        self.env.load_episodes(dir, &episodes.saved)?;
+        let origin = self.env.load_episodes(dir, &episodes.saved)?;
+        let n = self.env.num_envs();
+        if origin.len() != n {
+            return Err(LearnError::TrainState(format!(
+                "episodes: the envs placed {} of their {n} envs",
+                origin.len()
+            )));
+        }
+        if let Some(i) = origin.iter().flatten().find(|&&i| i >= saved_envs) {
+            return Err(LearnError::TrainState(format!(
+                "episodes: env {i} of the save, which holds {saved_envs}"
+            )));
+        }
         self.episode_files = episodes
             .saved
             .files
             .iter()
             .map(|f| dir.join(&f.file))
             .collect();
-        self.episode_return = episodes.returns;
-        self.episode_length = episodes.lengths;
+        self.episode_return = origin
+            .iter()
+            .map(|o| o.map_or(0.0, |i| episodes.returns[i]))
+            .collect();
+        self.episode_length = origin
+            .iter()
+            .map(|o| o.map_or(0, |i| episodes.lengths[i]))
+            .collect();
         self.env.observe(&mut self.obs)?;
         self.env.groups(&mut self.groups);
         Ok(())

@@ -8,7 +8,7 @@ use std::collections::HashMap;
 use std::fs::OpenOptions;
 use std::io::Write;
 use std::ops::Range;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -16,11 +16,16 @@ use anyhow::{anyhow, bail, Context, Result};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::PortFactory;
-use pedigree_learn::runner::{Curricula, EnvStepBuffers, SegmentStep, VecEnvironment};
+use pedigree_learn::checkpoint::{self, FileRef};
+use pedigree_learn::runner::{
+    Curricula, EnvStepBuffers, SavedEpisodes, SegmentStep, VecEnvironment,
+};
 use pedigree_learn::Labeller;
 use pedigree_learn::RunFolder;
 use pedigree_learn::{EnvSpec, LearnError, RolloutStorage};
-use pedigree_proto::ipc::{ActionKind, ActorCurricula, BatchHeader, BatchLayout, LabelHeader};
+use pedigree_proto::ipc::{
+    sim_state_file, ActionKind, ActorCurricula, BatchHeader, BatchLayout, LabelHeader,
+};
 use pedigree_proto::{
     EpisodeEnd, ObsLayout, RecentEnds, TerrainGenome, TerrainLevelsConfig, TrainConfig,
 };
@@ -63,6 +68,27 @@ pub struct IpcEnv {
     pub(super) liveness_checked: Instant,
     /// Why the attached envs' last episodes ended (`episode/ended/<cause>`).
     pub(super) recent_ends: RecentEnds,
+    /// The job folder's `checkpoints/`, where the sim actors keep their
+    /// states for a checkpoint.
+    pub(super) checkpoints: PathBuf,
+}
+
+/// Where one actor's envs were in a checkpoint's saved episodes.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+struct SavedActor {
+    id: u32,
+    envs: usize,
+    /// Its first env's row among the job's envs at the save.
+    first_row: usize,
+    /// Its state file, where it wrote one.
+    file: Option<String>,
+}
+
+/// [`SavedEpisodes::index`] of a process graph.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+struct SavedActors {
+    iteration: u64,
+    actors: Vec<SavedActor>,
 }
 
 pub(super) fn env_err(e: impl std::fmt::Display) -> LearnError {
@@ -144,6 +170,7 @@ impl IpcEnv {
             drops: DropLog::default(),
             liveness_checked: Instant::now(),
             recent_ends: RecentEnds::default(),
+            checkpoints: RunFolder::new(dir).checkpoints(),
         };
         let deadline = Instant::now() + Duration::from_secs_f64(cfg.graph.connect_timeout_s);
         // The experts subscribe first: a batch sent before an expert's
@@ -455,6 +482,111 @@ impl Curricula for IpcEnv {
             }
         }
         Ok(())
+    }
+
+    fn save_episodes(
+        &mut self,
+        dir: &Path,
+        stem: &str,
+    ) -> Result<Option<SavedEpisodes>, LearnError> {
+        // The actors write into their job folder's checkpoints, named by
+        // the iteration.
+        let same = |p: &Path| std::fs::canonicalize(p).ok();
+        let iteration = stem
+            .strip_prefix("ckpt_")
+            .and_then(|n| n.parse::<u64>().ok());
+        let (Some(iteration), true) = (iteration, same(dir) == same(&self.checkpoints)) else {
+            return Ok(None);
+        };
+        self.save_actors(iteration)?;
+        let (mut files, mut actors, mut row) = (Vec::new(), Vec::new(), 0);
+        let mut unsaved = Vec::new();
+        for a in &self.roster.members {
+            let file = (!a.gone && a.saved == Some(true)).then(|| sim_state_file(iteration, a.id));
+            if let Some(f) = &file {
+                let path = dir.join(f);
+                let bytes = std::fs::read(&path).map_err(|e| LearnError::io(&path, e))?;
+                files.push(FileRef {
+                    file: f.clone(),
+                    bytes: bytes.len() as u64,
+                    sha256: checkpoint::sha256_hex(&bytes),
+                });
+            } else if !a.gone {
+                unsaved.push(format!("sim {} (pid {})", a.id, a.pid));
+            }
+            actors.push(SavedActor {
+                id: a.id,
+                envs: a.envs,
+                first_row: row,
+                file,
+            });
+            row += a.envs;
+        }
+        if !unsaved.is_empty() {
+            self.log(&format!(
+                "{} saved no episodes for the checkpoint of iteration {iteration} (see their logs); a resume starts theirs afresh",
+                unsaved.join(", ")
+            ));
+        }
+        let index = serde_json::to_value(SavedActors { iteration, actors })
+            .expect("an actor index serialises");
+        Ok(Some(SavedEpisodes { files, index }))
+    }
+
+    fn load_episodes(
+        &mut self,
+        dir: &Path,
+        saved: &SavedEpisodes,
+    ) -> Result<Vec<Option<usize>>, LearnError> {
+        let index: SavedActors = serde_json::from_value(saved.index.clone())
+            .map_err(|e| LearnError::TrainState(format!("episodes: the sim actors' index: {e}")))?;
+        // Every file is checked before any actor is told to load it.
+        for f in &saved.files {
+            checkpoint::read_file_ref(dir, dir, f)?;
+        }
+        self.epoch = index.iteration;
+        let mut origin = Vec::with_capacity(self.roster.total_envs());
+        for i in 0..self.roster.members.len() {
+            let (id, pid, envs, gone) = {
+                let a = &self.roster.members[i];
+                (a.id, a.pid, a.envs, a.gone)
+            };
+            let entry = index
+                .actors
+                .iter()
+                .find(|s| s.id == id && s.envs == envs && s.file.is_some());
+            let rows = match entry {
+                _ if gone => None,
+                Some(s) => match self.load_actor(i, index.iteration)? {
+                    Some(true) => {
+                        self.log(&format!(
+                            "sim {id} (pid {pid}) goes on with its episodes from {}",
+                            s.file.as_deref().unwrap_or_default()
+                        ));
+                        Some(s.first_row)
+                    }
+                    Some(false) => {
+                        self.log(&format!(
+                            "sim {id} (pid {pid}) could not load {} (its log says why); its episodes start afresh",
+                            s.file.as_deref().unwrap_or_default()
+                        ));
+                        None
+                    }
+                    None => {
+                        self.log(&format!("sim {id} (pid {pid}) did not restart; dropped"));
+                        None
+                    }
+                },
+                None => {
+                    if !self.restart_actor(i)? {
+                        self.log(&format!("sim {id} (pid {pid}) did not restart; dropped"));
+                    }
+                    None
+                }
+            };
+            origin.extend((0..envs).map(|k| rows.map(|r| r + k)));
+        }
+        Ok(origin)
     }
 
     fn state(&self) -> serde_json::Value {

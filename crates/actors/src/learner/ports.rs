@@ -55,6 +55,13 @@ impl IpcEnv {
                     continue;
                 }
             };
+            let continued = matches!(
+                msg,
+                BatchMessage::Fresh {
+                    continued: true,
+                    ..
+                }
+            );
             match msg {
                 BatchMessage::Hello { envs } => {
                     if let Hello::Refused(why) = self.roster.hello(who, envs, h.layout_hash) {
@@ -68,7 +75,17 @@ impl IpcEnv {
                         self.log(&format!("{} left", h.sender()));
                     }
                 }
-                BatchMessage::Step(sec) | BatchMessage::Fresh(sec) => {
+                BatchMessage::Saved { written } => {
+                    if let Some(a) = self
+                        .roster
+                        .members
+                        .iter_mut()
+                        .find(|a| (a.id, a.pid) == who && !a.gone)
+                    {
+                        a.saved = Some(written);
+                    }
+                }
+                BatchMessage::Step(sec) | BatchMessage::Fresh { sections: sec, .. } => {
                     match self
                         .roster
                         .batch(who, sec.terrain.len(), h.layout_hash, h.seq)
@@ -88,6 +105,7 @@ impl IpcEnv {
                             a.ports.latest = Some(s);
                             a.awaiting_since = None;
                             a.ready = true;
+                            a.continued = continued;
                         }
                     }
                 }
@@ -122,6 +140,18 @@ impl IpcEnv {
         kind: ActionKind,
         actions: &[f32],
     ) -> Result<(), LearnError> {
+        self.send_at(a, kind, actions, self.epoch)
+    }
+
+    /// [`IpcEnv::send`] with the header's `epoch` given (a checkpoint's
+    /// iteration for `Save` and `Load`).
+    fn send_at(
+        &self,
+        a: &Actor,
+        kind: ActionKind,
+        actions: &[f32],
+        epoch: u64,
+    ) -> Result<(), LearnError> {
         let mut s = a
             .ports
             .publisher
@@ -134,7 +164,7 @@ impl IpcEnv {
             layout_hash: self.layout_hash,
             seq: a.seq(),
             policy_version: self.policy_version,
-            epoch: self.epoch,
+            epoch,
             service_ns: ipc::monotonic_ns().saturating_sub(a.received_ns),
         };
         s.send()
@@ -149,6 +179,22 @@ impl IpcEnv {
     /// Sends `Restart` to actor `i` (with its predecessor's curricula, if
     /// any) and waits for its fresh batch.
     pub(super) fn restart_actor(&mut self, i: usize) -> Result<bool, LearnError> {
+        Ok(self.start_actor(i, None)?.is_some())
+    }
+
+    /// Sends `Load` of the checkpoint of `iteration` to actor `i` (with its
+    /// predecessor's curricula, for a restart where the state does not
+    /// load) and waits for its fresh batch: whether its episodes go on
+    /// from the saved state, or `None` where it sent none.
+    pub(super) fn load_actor(
+        &mut self,
+        i: usize,
+        iteration: u64,
+    ) -> Result<Option<bool>, LearnError> {
+        self.start_actor(i, Some(iteration))
+    }
+
+    fn start_actor(&mut self, i: usize, load: Option<u64>) -> Result<Option<bool>, LearnError> {
         let (id, pid, envs) = {
             let a = &self.roster.members[i];
             (a.id, a.pid, a.envs)
@@ -158,8 +204,11 @@ impl IpcEnv {
             .as_ref()
             .map(ActorCurricula::to_wire)
             .unwrap_or_default();
-        self.send(&self.roster.members[i], ActionKind::Restart, &payload)?;
-        if curricula.is_some() {
+        match load {
+            None => self.send(&self.roster.members[i], ActionKind::Restart, &payload)?,
+            Some(it) => self.send_at(&self.roster.members[i], ActionKind::Load, &payload, it)?,
+        }
+        if curricula.is_some() && load.is_none() {
             self.log(&format!(
                 "sim {id} (pid {pid}) continues the curricula of its predecessor"
             ));
@@ -171,12 +220,39 @@ impl IpcEnv {
             let a = &mut self.roster.members[i];
             if a.ready {
                 a.ready = false;
-                return Ok(true);
+                return Ok(Some(a.continued));
             }
             if a.gone || !ipc::pid_alive(a.pid) || Instant::now() >= deadline {
                 a.gone = true;
                 a.awaiting_since = None;
-                return Ok(false);
+                return Ok(None);
+            }
+            let _ = self
+                .obs_listener
+                .timed_wait(|_| {}, Duration::from_millis(50));
+        }
+    }
+
+    /// Asks every live actor to save its state for the checkpoint of
+    /// `iteration` and waits (up to `graph.actor_timeout_s`) for the
+    /// answers: each member's `saved` says how it went (`None`: no answer).
+    pub(super) fn save_actors(&mut self, iteration: u64) -> Result<(), LearnError> {
+        for a in &mut self.roster.members {
+            a.saved = None;
+        }
+        for a in self.roster.members.iter().filter(|a| !a.gone) {
+            self.send_at(a, ActionKind::Save, &[], iteration)?;
+        }
+        let deadline = Instant::now() + self.actor_timeout;
+        loop {
+            self.poll()?;
+            let waiting = self
+                .roster
+                .members
+                .iter()
+                .any(|a| !a.gone && a.saved.is_none() && ipc::pid_alive(a.pid));
+            if !waiting || Instant::now() >= deadline {
+                return Ok(());
             }
             let _ = self
                 .obs_listener

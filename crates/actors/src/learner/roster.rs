@@ -38,6 +38,11 @@ pub(super) struct Member<P> {
     /// A step answer received but not yet handed to the runner.
     pub ready: bool,
     pub gone: bool,
+    /// The answer to the last save request: `Some(true)` once the state
+    /// file is written, `Some(false)` where it could not be.
+    pub saved: Option<bool>,
+    /// Its last fresh batch went on from a saved state.
+    pub continued: bool,
 }
 
 impl<P> Member<P> {
@@ -56,6 +61,8 @@ impl<P> Member<P> {
             seq_at_step: Vec::new(),
             awaiting_since: None,
             ready: false,
+            saved: None,
+            continued: false,
             gone: false,
         }
     }

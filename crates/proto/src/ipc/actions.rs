@@ -19,6 +19,15 @@ pub enum ActionKind {
     Stop = 2,
     /// Refused: the learner does not accept this actor (see the log).
     Refuse = 3,
+    /// Write the envs' whole state for the checkpoint of iteration `epoch`
+    /// ([`crate::ipc::sim_state_file`]) and answer
+    /// [`BatchKind::Saved`]; the episodes go on.
+    Save = 4,
+    /// Load the state saved for the checkpoint of iteration `epoch` and
+    /// send a [`BatchKind::Fresh`] batch of the episodes that go on; where
+    /// the state cannot be loaded, restart as [`ActionKind::Restart`] does
+    /// (the payload is its curricula).
+    Load = 5,
 }
 
 impl ActionKind {
@@ -29,6 +38,8 @@ impl ActionKind {
             1 => ActionKind::Restart,
             2 => ActionKind::Stop,
             3 => ActionKind::Refuse,
+            4 => ActionKind::Save,
+            5 => ActionKind::Load,
             _ => return None,
         })
     }
@@ -36,7 +47,8 @@ impl ActionKind {
 
 /// Header of an action message; the payload is `[B·A] f32` for
 /// [`ActionKind::Act`], empty or `[2·B] f32` (curriculum distances, then
-/// terrain levels) for [`ActionKind::Restart`], and empty otherwise.
+/// terrain levels) for [`ActionKind::Restart`] and [`ActionKind::Load`],
+/// and empty otherwise.
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
 #[repr(C)]
 #[type_name("pedigree::ActionHeader")]
@@ -51,7 +63,8 @@ pub struct ActionHeader {
     pub seq: u64,
     /// Policy version (learner iteration).
     pub policy_version: u64,
-    /// Restart epoch (for [`ActionKind::Restart`]).
+    /// Restart epoch ([`ActionKind::Restart`]); the checkpoint's iteration
+    /// ([`ActionKind::Save`], [`ActionKind::Load`]).
     pub epoch: u64,
     /// Time the learner spent between receiving the batch and sending
     /// these actions, ns: the sim subtracts it to get the transport's
@@ -74,6 +87,19 @@ pub enum ActionMessage<'a> {
     Restart {
         /// The restart epoch.
         epoch: u64,
+        /// Each env's curriculum distance and terrain level, or none.
+        curricula: Option<ActorCurricula>,
+    },
+    /// Save the envs' whole state for the checkpoint of `iteration`.
+    Save {
+        /// The checkpoint's iteration.
+        iteration: u64,
+    },
+    /// Load the state saved for the checkpoint of `iteration`; where it
+    /// cannot be, restart with epoch `iteration` at these curricula.
+    Load {
+        /// The checkpoint's iteration.
+        iteration: u64,
         /// Each env's curriculum distance and terrain level, or none.
         curricula: Option<ActorCurricula>,
     },
@@ -179,7 +205,7 @@ pub fn read_actions<'a>(
                 actions: payload,
             }
         }
-        ActionKind::Restart => {
+        ActionKind::Restart | ActionKind::Load => {
             let curricula = match payload.len() {
                 0 => None,
                 n if Some(n) == envs.checked_mul(2) => Some(ActorCurricula::from_wire(payload)?),
@@ -189,11 +215,19 @@ pub fn read_actions<'a>(
                     )))
                 }
             };
-            ActionMessage::Restart {
-                epoch: h.epoch,
-                curricula,
+            if kind == ActionKind::Load {
+                ActionMessage::Load {
+                    iteration: h.epoch,
+                    curricula,
+                }
+            } else {
+                ActionMessage::Restart {
+                    epoch: h.epoch,
+                    curricula,
+                }
             }
         }
+        ActionKind::Save => ActionMessage::Save { iteration: h.epoch },
         ActionKind::Stop => ActionMessage::Stop,
         ActionKind::Refuse => ActionMessage::Refuse,
     })

@@ -20,7 +20,19 @@ pub enum BatchKind {
     Fresh = 2,
     /// The actor leaves (SIGINT/SIGTERM or a stop command).
     Bye = 3,
+    /// The answer to [`crate::ipc::ActionKind::Save`]: the state file is
+    /// written ([`BatchHeader::flags`] holds [`FLAG_SAVE_FAILED`] where it
+    /// could not be); no payload sections are meaningful.
+    Saved = 4,
 }
+
+/// [`BatchHeader::flags`] of a [`BatchKind::Fresh`] batch: its episodes go
+/// on from a saved state ([`crate::ipc::ActionKind::Load`]) rather than
+/// starting afresh.
+pub const FLAG_CONTINUED: u32 = 1;
+/// [`BatchHeader::flags`] of a [`BatchKind::Saved`] batch: the state could
+/// not be written (the actor's log says why).
+pub const FLAG_SAVE_FAILED: u32 = 2;
 
 impl BatchKind {
     /// Parses the header field.
@@ -30,6 +42,7 @@ impl BatchKind {
             1 => BatchKind::Step,
             2 => BatchKind::Fresh,
             3 => BatchKind::Bye,
+            4 => BatchKind::Saved,
             _ => return None,
         })
     }
@@ -58,8 +71,8 @@ pub struct BatchHeader {
     pub obs_dim: u32,
     /// Action size `A`.
     pub action_dim: u32,
-    /// Padding (keeps the layout explicit).
-    pub reserved: u32,
+    /// [`FLAG_CONTINUED`], [`FLAG_SAVE_FAILED`] or 0.
+    pub flags: u32,
     /// Policy version (learner iteration) of the actions this step used.
     pub policy_version: u64,
     /// `CLOCK_MONOTONIC` at send, ns.
@@ -227,8 +240,19 @@ pub enum BatchMessage<'a> {
     Bye,
     /// A step's results and the observations to act on.
     Step(BatchSections<'a>),
-    /// Fresh episodes' observations.
-    Fresh(BatchSections<'a>),
+    /// Fresh episodes' observations, or those of episodes that go on from
+    /// a saved state (`continued`).
+    Fresh {
+        /// The observations and curricula.
+        sections: BatchSections<'a>,
+        /// The episodes go on from the saved state ([`FLAG_CONTINUED`]).
+        continued: bool,
+    },
+    /// The actor saved its state as asked (`written`) or could not.
+    Saved {
+        /// The file is written.
+        written: bool,
+    },
 }
 
 /// Reads an obs batch that another process wrote (header and payload come
@@ -276,6 +300,12 @@ pub fn read_batch<'a>(
         BatchKind::Hello => BatchMessage::Hello { envs },
         BatchKind::Bye => BatchMessage::Bye,
         BatchKind::Step => BatchMessage::Step(sections()?),
-        BatchKind::Fresh => BatchMessage::Fresh(sections()?),
+        BatchKind::Fresh => BatchMessage::Fresh {
+            sections: sections()?,
+            continued: h.flags & FLAG_CONTINUED != 0,
+        },
+        BatchKind::Saved => BatchMessage::Saved {
+            written: h.flags & FLAG_SAVE_FAILED == 0,
+        },
     })
 }

@@ -56,7 +56,7 @@ mod metrics;
 pub use actions::{read_actions, ActionHeader, ActionKind, ActionMessage, ActorCurricula};
 pub use batch::{
     read_batch, BatchHeader, BatchKind, BatchLayout, BatchMessage, BatchSections, BatchSectionsMut,
-    MAX_ENVS_PER_ACTOR,
+    FLAG_CONTINUED, FLAG_SAVE_FAILED, MAX_ENVS_PER_ACTOR,
 };
 pub use error::IpcError;
 pub use labels::{read_labels, LabelHeader, LabelLayout, LabelSections, LabelSectionsMut};
@@ -66,7 +66,14 @@ pub use metrics::{
 };
 
 /// Version of every layout in this module; bumped on any change.
-pub const IPC_LAYOUT_VERSION: u32 = 3;
+pub const IPC_LAYOUT_VERSION: u32 = 4;
+
+/// The file in which sim actor `actor` keeps its envs' whole state for the
+/// checkpoint of `iteration` ([`ActionKind::Save`]), in the job folder's
+/// `checkpoints/`: the learner and the actor both name it so.
+pub fn sim_state_file(iteration: u64, actor: u32) -> String {
+    format!("ckpt_{iteration:06}.sim-{actor}")
+}
 
 /// `pedigree/<job>/<stream>`.
 pub fn service_name(job: &str, stream: &str) -> String {
@@ -185,6 +192,37 @@ mod tests {
         ));
         let bye = batch_header(BatchKind::Bye, 2, 3);
         assert!(matches!(read_batch(&bye, &[], 3), Ok(BatchMessage::Bye)));
+        // A save's answer carries no payload; its flag says how it went.
+        let saved = batch_header(BatchKind::Saved, 2, 3);
+        assert!(matches!(
+            read_batch(&saved, &[], 3),
+            Ok(BatchMessage::Saved { written: true })
+        ));
+        let failed = BatchHeader {
+            flags: FLAG_SAVE_FAILED,
+            ..saved
+        };
+        assert!(matches!(
+            read_batch(&failed, &[], 3),
+            Ok(BatchMessage::Saved { written: false })
+        ));
+        // A fresh batch says whether its episodes went on from a save.
+        let fresh = batch_header(BatchKind::Fresh, 2, 3);
+        let continued = BatchHeader {
+            flags: FLAG_CONTINUED,
+            ..fresh
+        };
+        for (h, want) in [(fresh, false), (continued, true)] {
+            let Ok(BatchMessage::Fresh { continued, .. }) = read_batch(&h, bytes, 3) else {
+                panic!("a well-formed fresh batch is read");
+            };
+            assert_eq!(continued, want);
+        }
+    }
+
+    #[test]
+    fn a_sim_state_file_is_named_by_checkpoint_and_actor() {
+        assert_eq!(sim_state_file(40, 3), "ckpt_000040.sim-3");
     }
 
     #[test]
@@ -240,6 +278,32 @@ mod tests {
             .is_err_and(|e| e.to_string().contains("terrain level 2.5")));
         assert!(read_actions(&restart, &[1.5, f32::NAN, 0.0, 2.0], 2, 3)
             .is_err_and(|e| e.to_string().contains("curriculum distance NaN")));
+        // A save names its checkpoint by the epoch field; a load carries
+        // the curricula a restart would, for when the state does not load.
+        let save = ActionHeader {
+            kind: ActionKind::Save as u32,
+            epoch: 40,
+            ..act
+        };
+        assert_eq!(
+            read_actions(&save, &[], 2, 3),
+            Ok(ActionMessage::Save { iteration: 40 })
+        );
+        let load = ActionHeader {
+            kind: ActionKind::Load as u32,
+            ..save
+        };
+        assert_eq!(
+            read_actions(&load, &wire, 2, 3),
+            Ok(ActionMessage::Load {
+                iteration: 40,
+                curricula: Some(ActorCurricula {
+                    distance: vec![1.5, 8.0],
+                    level: vec![0, 7],
+                })
+            })
+        );
+        assert!(read_actions(&load, &six[..3], 2, 3).is_err());
         let odd = ActionHeader { kind: 8, ..act };
         assert!(read_actions(&odd, &[], 2, 3)
             .is_err_and(|e| e.to_string().contains("unknown action kind 8")));
