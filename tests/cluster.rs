@@ -372,6 +372,16 @@ import json, os, socket, sys, time
 addr, port = sys.argv[1], int(sys.argv[2])
 def connect():
     return socket.create_connection((addr, port), timeout=5)
+# The manager may not be listening yet: the stranger starts with it.
+t0 = time.time()
+while True:
+    try:
+        connect().close()
+        break
+    except OSError:
+        if time.time() - t0 > 60:
+            raise
+        time.sleep(0.2)
 garbage = 0
 for _ in range(20):
     s = connect()
@@ -389,6 +399,7 @@ for _ in range(200):
     # A TLS record header announcing a 512-byte ClientHello, and 6 of its bytes.
     s.sendall(bytes([0x16, 3, 1, 2, 0, 1, 0, 1, 0xfc, 3, 3]))
     held.append(s)
+print(json.dumps({"flood": "started"}), flush=True)
 flood_ok = flood_refused = 0
 t0 = time.time()
 while flood_ok + flood_refused < 2000 and time.time() - t0 < 20:
@@ -428,6 +439,38 @@ fn strangers_on_another_host_are_refused_while_the_real_worker_is_served() {
         .spawn()
         .unwrap();
     let mut w0 = worker_host(&run, &hosts, 0);
+    // A real worker that first dials the manager while the flood is on.
+    let flooding = Instant::now();
+    while !read(&stranger_log).contains("\"flood\"") {
+        assert!(
+            flooding.elapsed() < Duration::from_secs(120),
+            "the stranger never began its flood: {}",
+            read(&stranger_log)
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let late_log = run.dir.path().join("late-worker.log");
+    let late_dir = run.dir.path().join("late-worker");
+    let mut late = spawn_in(
+        &hosts,
+        &hosts.workers[0],
+        &[
+            "worker",
+            "--run",
+            &run.name,
+            "--connect",
+            &format!("tls/{}:{port}", hosts.manager_address(0)),
+            "--id",
+            "late",
+            "--dir",
+            &late_dir.display().to_string(),
+            "--credentials",
+            &creds.display().to_string(),
+            "--manager-timeout-s",
+            "30",
+        ],
+        &late_log,
+    );
     // Workers that are not the run's, from the stranger's host: no TLS,
     // another CA's certificate (same names, same layout), and the run's own
     // worker certificate, stolen, under the live worker's id.
@@ -492,7 +535,7 @@ fn strangers_on_another_host_are_refused_while_the_real_worker_is_served() {
     let _ = stranger.kill();
     let _ = stranger.wait();
     let tried = std::fs::read_to_string(&stranger_log).unwrap();
-    let tried: serde_json::Value = serde_json::from_str(tried.trim())
+    let tried: serde_json::Value = serde_json::from_str(tried.lines().last().unwrap_or_default())
         .unwrap_or_else(|e| panic!("the stranger script printed no summary ({e}): {tried}"));
     assert_eq!(tried["held"], 200, "{tried}");
     assert_eq!(tried["garbage"], 20, "{tried}");
@@ -505,13 +548,59 @@ fn strangers_on_another_host_are_refused_while_the_real_worker_is_served() {
             .all(|j| j["state"] == "done" && j["attempt"] == 1),
         "every job done once, none retried: {s:#}"
     );
+    // Each kind of refusal said once, the rest counted: thousands of
+    // refused connections make a handful of lines.
+    let said = read(&manager.log);
+    let refusals: Vec<&str> = said.lines().filter(|l| l.contains("refused")).collect();
+    // (A foreign CA's worker rejects the manager's certificate first and
+    // hangs up, so zenoh sees it close early, like a scan.)
+    for kind in ["not TLS", "closed before its TLS handshake"] {
+        assert!(
+            refusals
+                .iter()
+                .any(|l| l.contains(&format!("refused a connection: {kind}"))),
+            "{kind}: {said}"
+        );
+    }
+    assert!(refusals.len() <= 12, "not rate-limited: {said}");
+    // zenoh 1.10's TLS accept loop sleeps 100 ms after every refused
+    // handshake, so a worker that dials during a flood waits behind it (or
+    // gives up): reported, not asserted.
+    late.wait("the worker that dialled during the flood");
+    let late_said = read(&late_log);
+    let reached = late_said
+        .lines()
+        .find(|l| {
+            l.contains("answered after") || l.contains("no manager") || l.contains("complete")
+        })
+        .unwrap_or("nothing")
+        .to_string();
+    let claims = claim_ms(&read(&w0.log));
+    assert!(!claims.is_empty(), "{}", read(&w0.log));
     eprintln!(
-        "strangers: {tried}; the run completed in {:.1} s with 200 handshakes held open",
+        "strangers: {tried}; the run completed in {:.1} s with 200 handshakes held open; h0's claims took {claims:.1?} ms; a worker that dialled during the flood: {reached}",
         wall.as_secs_f64()
     );
+    for line in refusals {
+        eprintln!("  {line}");
+    }
     for (verb, mb, rate) in transfers(&read(&w0.log)) {
         eprintln!("h0 under strangers: {verb} {mb:.3} MB at {rate:.2} MB/s");
     }
+}
+
+/// How long each of a worker's claims took, ms, by its log.
+fn claim_ms(log: &str) -> Vec<f64> {
+    log.lines()
+        .filter_map(|l| {
+            l.split_once("(claimed in ")?
+                .1
+                .split_once(" ms)")?
+                .0
+                .parse()
+                .ok()
+        })
+        .collect()
 }
 
 /// The checkpoint bundles (≥ 0.1 MB) a worker's log says it moved: (MB,

@@ -10,6 +10,7 @@
 //! | [`wire`] | the control plane's messages and their codec |
 //! | [`control`] | zenoh sessions, their security and key expressions |
 //! | [`credentials`] | a run's own CA and mutual-TLS certificates |
+//! | [`strangers`] | the connections the manager's listener refused, logged once a kind and counted |
 //! | [`disk`] | telling a full disk from other failures |
 //! | [`manager`] | `pedigree manager`: the run's state machine and its zenoh loop |
 //! | [`worker`] | `pedigree worker`: claim, fetch, run, score, upload, report |
@@ -31,6 +32,7 @@ pub mod proc;
 pub mod slurm;
 pub mod snapshot;
 pub mod store;
+pub mod strangers;
 pub mod verify;
 pub mod wire;
 pub mod worker;

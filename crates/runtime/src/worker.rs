@@ -294,6 +294,15 @@ impl Worker {
                 return Ok(());
             }
             if control::manager_alive(&self.session, &self.keys).await? {
+                if said {
+                    log(
+                        &self.id,
+                        &format!(
+                            "the manager answered after {:.1} s",
+                            start.elapsed().as_secs_f64()
+                        ),
+                    );
+                }
                 return Ok(());
             }
             if start.elapsed().as_secs_f64() > self.opts.args.manager_timeout_s {
@@ -342,6 +351,7 @@ impl Worker {
                 session: self.session_id.clone(),
                 resources: self.resources,
             };
+            let asked = Instant::now();
             let Some(bytes) = self
                 .ask(
                     &self.keys.claim(),
@@ -352,6 +362,7 @@ impl Worker {
             else {
                 continue;
             };
+            let claim_ms = asked.elapsed().as_secs_f64() * 1e3;
             match wire::decode::<ClaimReply>(&bytes, MAX_CONTROL_BYTES) {
                 Err(e) => log(&self.id, &format!("dropped a malformed claim reply: {e}")),
                 Ok(ClaimReply::Done) => {
@@ -365,7 +376,7 @@ impl Worker {
                     log(
                         &self.id,
                         &format!(
-                            "job {} ({}) attempt {}",
+                            "job {} ({}) attempt {} (claimed in {claim_ms:.1} ms)",
                             lease.job,
                             spec.kind(),
                             lease.attempt

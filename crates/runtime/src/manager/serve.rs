@@ -3,6 +3,7 @@
 use super::*;
 use crate::control::Security;
 use crate::credentials::{self, Credentials, Role};
+use crate::strangers::StrangerLog;
 use pedigree_evo::config::ControlAuth;
 use pedigree_learn::folder_lock::FolderLock;
 
@@ -74,6 +75,8 @@ async fn serve(
     stop: Arc<AtomicBool>,
 ) -> Result<()> {
     let keys = Keys::new(run);
+    // Before the listener opens: it refuses strangers from its first second.
+    let strangers = StrangerLog::install("manager");
     let session = control::open(zcfg, &format!("manager on {listen}")).await?;
     let z = |e: zenoh::Error| anyhow!("zenoh: {e}");
     let claim = session.declare_queryable(keys.claim()).await.map_err(z)?;
@@ -160,9 +163,13 @@ async fn serve(
                     zenoh::sample::SampleKind::Delete => m.worker_down(id, session)?,
                 }
             }
-            _ = tick.tick() => m.tick()?,
+            _ = tick.tick() => {
+                m.tick()?;
+                strangers.flush_if_due();
+            }
         }
     }
+    strangers.flush();
     drop(_token);
     session.close().await.map_err(z)?;
     Ok(())

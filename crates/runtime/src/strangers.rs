@@ -1,0 +1,351 @@
+//! The connections the manager's zenoh listener refuses, logged for the
+//! operator: the first of each kind at once, then a count a minute.
+//!
+//! zenoh 1.10 refuses a connection that fails its TLS handshake (not TLS,
+//! a certificate not signed by the run's CA, a handshake never finished)
+//! inside its link layer, and says so only as a `tracing` warning from
+//! `zenoh_link_tls` without the peer's address (tls-listener's error holds
+//! it; zenoh's message drops it). So this is a `tracing` layer that hears
+//! those warnings, sorts them by kind and counts them; the manager's loop
+//! calls [`StrangerLog::flush_if_due`] on its tick. Nothing else of zenoh's
+//! logging is printed.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt::Write as _;
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::{Duration, Instant};
+
+use tracing::field::{Field, Visit};
+use tracing::level_filters::LevelFilter;
+use tracing::{Event, Level, Metadata, Subscriber};
+use tracing_subscriber::layer::{Context, Layer, SubscriberExt};
+
+/// How often a count of refusals is logged, at most.
+pub const SUMMARY_EVERY: Duration = Duration::from_secs(60);
+
+/// The `tracing` targets whose warnings are refused connections.
+const LINK_TARGETS: [&str; 2] = ["zenoh_link_tls", "zenoh_link_tcp"];
+
+/// Why a connection was refused, as far as zenoh's message tells.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Refusal {
+    /// A TLS handshake begun and never finished in zenoh's time.
+    UnfinishedHandshake,
+    /// A peer whose certificate the run's CA did not sign (or none).
+    ForeignCertificate,
+    /// Bytes that are not TLS: plain TCP, a zenoh client without TLS, garbage.
+    NotTls,
+    /// Closed before its TLS handshake was done (a scan, a flood).
+    ClosedEarly,
+    /// Any other failure zenoh reported while accepting a link.
+    Other,
+}
+
+impl Refusal {
+    /// Sorts one of zenoh's accept warnings.
+    pub fn of(message: &str) -> Refusal {
+        let m = message.to_ascii_lowercase();
+        if m.contains("timeout during tls handshake") {
+            Refusal::UnfinishedHandshake
+        } else if m.contains("certificate")
+            || m.contains("unknownissuer")
+            || m.contains("unknownca")
+            || m.contains("alert")
+        {
+            Refusal::ForeignCertificate
+        } else if m.contains("corrupt message") || m.contains("invalidcontenttype") {
+            Refusal::NotTls
+        } else if m.contains("eof") || m.contains("reset by peer") || m.contains("broken pipe") {
+            Refusal::ClosedEarly
+        } else {
+            Refusal::Other
+        }
+    }
+
+    /// Its words in the log, in the singular.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Refusal::UnfinishedHandshake => "a TLS handshake left unfinished",
+            Refusal::ForeignCertificate => "a certificate the run's CA did not sign",
+            Refusal::NotTls => "not TLS (plain TCP or garbage)",
+            Refusal::ClosedEarly => "closed before its TLS handshake",
+            Refusal::Other => "another link error",
+        }
+    }
+
+    /// Its label on the `pedigree_manager_refused_connections_total` counter.
+    pub fn label(self) -> &'static str {
+        match self {
+            Refusal::UnfinishedHandshake => "unfinished_handshake",
+            Refusal::ForeignCertificate => "foreign_certificate",
+            Refusal::NotTls => "not_tls",
+            Refusal::ClosedEarly => "closed_early",
+            Refusal::Other => "other",
+        }
+    }
+}
+
+#[derive(Default)]
+struct Tally {
+    /// Since the last summary line.
+    recent: BTreeMap<Refusal, u64>,
+    total: u64,
+    /// Kinds already logged in full once.
+    said: BTreeSet<Refusal>,
+    /// Lines waiting for the next flush (the layer does not print: it may
+    /// run inside zenoh's accept loop).
+    first_lines: Vec<String>,
+    last_summary: Option<Instant>,
+}
+
+/// The manager's log of refused connections; one per process.
+#[derive(Clone)]
+pub struct StrangerLog {
+    who: &'static str,
+    tally: Arc<Mutex<Tally>>,
+}
+
+impl StrangerLog {
+    /// Installs the layer as the process's `tracing` subscriber (once; a
+    /// later call returns the same log) and returns its handle. `who`
+    /// begins each line (`manager`).
+    pub fn install(who: &'static str) -> StrangerLog {
+        static LOG: OnceLock<StrangerLog> = OnceLock::new();
+        LOG.get_or_init(|| {
+            let log = StrangerLog::new(who);
+            let subscriber = tracing_subscriber::registry().with(log.clone());
+            // Another subscriber already set (an embedding program) keeps
+            // its own: then nothing is counted here, which is its choice.
+            let _ = tracing::subscriber::set_global_default(subscriber);
+            log
+        })
+        .clone()
+    }
+
+    /// A log not installed anywhere: tests feed it with [`StrangerLog::record`].
+    pub fn new(who: &'static str) -> StrangerLog {
+        StrangerLog {
+            who,
+            tally: Arc::new(Mutex::new(Tally::default())),
+        }
+    }
+
+    /// Counts one refusal with zenoh's message.
+    pub fn record(&self, message: &str) {
+        let kind = Refusal::of(message);
+        metrics::counter!("pedigree_manager_refused_connections_total", "kind" => kind.label())
+            .increment(1);
+        let mut t = self.tally.lock().unwrap_or_else(|e| e.into_inner());
+        t.total += 1;
+        if t.said.insert(kind) {
+            let line = format!(
+                "{}: refused a connection: {} (zenoh: {}; it does not say from where). \
+                 Further refusals are counted, one line a minute at most",
+                self.who,
+                kind.describe(),
+                message.trim_end_matches(". Hint: increase the system open file limit.")
+            );
+            t.first_lines.push(line);
+        } else {
+            *t.recent.entry(kind).or_default() += 1;
+        }
+    }
+
+    /// The lines due now: each kind's first refusal, and a count of the
+    /// rest once [`SUMMARY_EVERY`] has passed since the last count.
+    pub fn due(&self, now: Instant) -> Vec<String> {
+        let mut t = self.tally.lock().unwrap_or_else(|e| e.into_inner());
+        let mut lines = std::mem::take(&mut t.first_lines);
+        let last = *t.last_summary.get_or_insert(now);
+        if now.duration_since(last) >= SUMMARY_EVERY && !t.recent.is_empty() {
+            lines.push(summary(
+                self.who,
+                &t.recent,
+                t.total,
+                now.duration_since(last),
+            ));
+            t.recent.clear();
+            t.last_summary = Some(now);
+        }
+        lines
+    }
+
+    /// Prints what is due (the manager's tick).
+    pub fn flush_if_due(&self) {
+        for line in self.due(Instant::now()) {
+            eprintln!("{line}");
+        }
+    }
+
+    /// Prints what is due and any count not yet printed (at exit).
+    pub fn flush(&self) {
+        let now = Instant::now();
+        let mut lines = self.due(now);
+        let mut t = self.tally.lock().unwrap_or_else(|e| e.into_inner());
+        if !t.recent.is_empty() {
+            let since = now.duration_since(t.last_summary.unwrap_or(now));
+            lines.push(summary(self.who, &t.recent, t.total, since));
+            t.recent.clear();
+            t.last_summary = Some(now);
+        }
+        drop(t);
+        for line in lines {
+            eprintln!("{line}");
+        }
+    }
+
+    /// Refusals counted since the process started.
+    pub fn total(&self) -> u64 {
+        self.tally.lock().unwrap_or_else(|e| e.into_inner()).total
+    }
+}
+
+fn summary(who: &str, recent: &BTreeMap<Refusal, u64>, total: u64, over: Duration) -> String {
+    let n: u64 = recent.values().sum();
+    let mut line = format!(
+        "{who}: refused {n} more connection{} in the last {:.0} s:",
+        if n == 1 { "" } else { "s" },
+        over.as_secs_f64()
+    );
+    for (i, (kind, k)) in recent.iter().enumerate() {
+        let _ = write!(
+            line,
+            "{} {k} {}",
+            if i == 0 { "" } else { "," },
+            kind.describe()
+        );
+    }
+    let _ = write!(line, " ({total} since the manager started)");
+    line
+}
+
+fn is_link_warning(meta: &Metadata<'_>) -> bool {
+    *meta.level() <= Level::WARN && LINK_TARGETS.iter().any(|t| meta.target().starts_with(t))
+}
+
+impl<S: Subscriber> Layer<S> for StrangerLog {
+    fn register_callsite(&self, meta: &'static Metadata<'static>) -> tracing::subscriber::Interest {
+        // Decided once per call site, so zenoh's trace lines cost nothing.
+        if is_link_warning(meta) {
+            tracing::subscriber::Interest::always()
+        } else {
+            tracing::subscriber::Interest::never()
+        }
+    }
+
+    fn enabled(&self, meta: &Metadata<'_>, _: Context<'_, S>) -> bool {
+        is_link_warning(meta)
+    }
+
+    fn max_level_hint(&self) -> Option<LevelFilter> {
+        Some(LevelFilter::WARN)
+    }
+
+    fn on_event(&self, event: &Event<'_>, _: Context<'_, S>) {
+        if !is_link_warning(event.metadata()) {
+            return;
+        }
+        let mut message = Message::default();
+        event.record(&mut message);
+        self.record(&message.0);
+    }
+}
+
+/// The `message` field of an event.
+#[derive(Default)]
+struct Message(String);
+
+impl Visit for Message {
+    fn record_debug(&mut self, field: &Field, value: &dyn std::fmt::Debug) {
+        if field.name() == "message" {
+            self.0 = format!("{value:?}");
+        }
+    }
+
+    fn record_str(&mut self, field: &Field, value: &str) {
+        if field.name() == "message" {
+            self.0 = value.to_string();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn zenohs_accept_warnings_are_sorted_by_kind() {
+        let hint = ". Hint: increase the system open file limit.";
+        for (message, kind) in [
+            ("Timeout during TLS handshake", Refusal::UnfinishedHandshake),
+            (
+                "invalid peer certificate: UnknownIssuer",
+                Refusal::ForeignCertificate,
+            ),
+            (
+                "received fatal alert: UnknownCA",
+                Refusal::ForeignCertificate,
+            ),
+            (
+                "received corrupt message of type InvalidContentType",
+                Refusal::NotTls,
+            ),
+            ("tls handshake eof", Refusal::ClosedEarly),
+            (
+                "Connection reset by peer (os error 104)",
+                Refusal::ClosedEarly,
+            ),
+            ("Too many open files (os error 24)", Refusal::Other),
+        ] {
+            assert_eq!(Refusal::of(&format!("{message}{hint}")), kind, "{message}");
+        }
+    }
+
+    #[test]
+    fn each_kind_is_said_once_and_the_rest_counted_once_a_minute() {
+        let log = StrangerLog::new("manager");
+        let t0 = Instant::now();
+        assert!(log.due(t0).is_empty());
+        for _ in 0..200 {
+            log.record("Timeout during TLS handshake. Hint: increase the system open file limit.");
+        }
+        log.record("received corrupt message of type InvalidContentType");
+        let first = log.due(t0 + Duration::from_secs(1));
+        assert_eq!(first.len(), 2, "{first:?}");
+        assert!(
+            first[0].contains("a TLS handshake left unfinished"),
+            "{first:?}"
+        );
+        assert!(!first[0].contains("Hint"), "{first:?}");
+        assert!(first[1].contains("not TLS"), "{first:?}");
+        // Within the minute: the 199 others wait.
+        assert!(log.due(t0 + Duration::from_secs(30)).is_empty());
+        let counted = log.due(t0 + SUMMARY_EVERY);
+        assert_eq!(counted.len(), 1, "{counted:?}");
+        assert!(
+            counted[0].contains("refused 199 more connections in the last 60 s: 199 a TLS handshake left unfinished (201 since"),
+            "{counted:?}"
+        );
+        // Nothing new: nothing said.
+        assert!(log.due(t0 + SUMMARY_EVERY * 3).is_empty());
+        assert_eq!(log.total(), 201);
+    }
+
+    #[test]
+    fn the_layer_hears_link_warnings_and_nothing_else() {
+        let log = StrangerLog::new("manager");
+        let subscriber = tracing_subscriber::registry().with(log.clone());
+        tracing::subscriber::with_default(subscriber, || {
+            tracing::warn!(target: "zenoh_link_tls::unicast", "{}. Hint: increase the system open file limit.", "Timeout during TLS handshake");
+            tracing::debug!(target: "zenoh_link_tls::unicast", "Accepted TLS connection");
+            tracing::warn!(target: "zenoh_transport::unicast", "something else");
+        });
+        assert_eq!(log.total(), 1);
+        let lines = log.due(Instant::now());
+        assert_eq!(lines.len(), 1, "{lines:?}");
+        assert!(
+            lines[0].contains("zenoh: Timeout during TLS handshake;"),
+            "{lines:?}"
+        );
+    }
+}
