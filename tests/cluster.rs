@@ -385,9 +385,10 @@ while True:
 garbage = 0
 for _ in range(20):
     s = connect()
-    s.sendall(os.urandom(4096))
-    s.settimeout(2)
+    # The manager may hang up before all 4 KB are in: that is its answer.
     try:
+        s.sendall(os.urandom(4096))
+        s.settimeout(2)
         s.recv(64)
     except OSError:
         pass
@@ -397,7 +398,10 @@ held = []
 for _ in range(200):
     s = connect()
     # A TLS record header announcing a 512-byte ClientHello, and 6 of its bytes.
-    s.sendall(bytes([0x16, 3, 1, 2, 0, 1, 0, 1, 0xfc, 3, 3]))
+    try:
+        s.sendall(bytes([0x16, 3, 1, 2, 0, 1, 0, 1, 0xfc, 3, 3]))
+    except OSError:
+        pass
     held.append(s)
 print(json.dumps({"flood": "started"}), flush=True)
 flood_ok = flood_refused = 0
@@ -548,30 +552,38 @@ fn strangers_on_another_host_are_refused_while_the_real_worker_is_served() {
             .all(|j| j["state"] == "done" && j["attempt"] == 1),
         "every job done once, none retried: {s:#}"
     );
-    // Each kind of refusal said once, the rest counted: thousands of
-    // refused connections make a handful of lines.
+    // The stranger's address said once, the rest counted: thousands of
+    // refused connections make a handful of lines. The front door names
+    // the stranger's host; what passes it with a TLS hello and fails
+    // zenoh's mutual TLS (the foreign CA's worker, whose alert says it
+    // does not know the manager's CA) zenoh reports without an address.
     let said = read(&manager.log);
     let refusals: Vec<&str> = said.lines().filter(|l| l.contains("refused")).collect();
-    // (A foreign CA's worker rejects the manager's certificate first and
-    // hangs up, so zenoh sees it close early, like a scan.)
-    for kind in ["not TLS", "closed before its TLS handshake"] {
-        assert!(
-            refusals
-                .iter()
-                .any(|l| l.contains(&format!("refused a connection: {kind}"))),
-            "{kind}: {said}"
-        );
-    }
+    let stranger_host = format!("refused a connection from {}:", hosts.worker_address(1));
+    assert!(
+        refusals.iter().any(|l| l.contains(&stranger_host)),
+        "{stranger_host}: {said}"
+    );
+    assert!(
+        refusals
+            .iter()
+            .any(|l| l.contains("refused a connection: a certificate of another CA")),
+        "the foreign CA's worker: {said}"
+    );
     assert!(refusals.len() <= 12, "not rate-limited: {said}");
-    // zenoh 1.10's TLS accept loop sleeps 100 ms after every refused
-    // handshake, so a worker that dials during a flood waits behind it (or
-    // gives up): reported, not asserted.
-    late.wait("the worker that dialled during the flood");
+    // Strangers wait at the door, not in zenoh's queue: a worker that
+    // first dials mid-flood gets in.
+    assert!(
+        late.wait("the worker that dialled during the flood")
+            .success(),
+        "{}",
+        read(&late_log)
+    );
     let late_said = read(&late_log);
     let reached = late_said
         .lines()
         .find(|l| {
-            l.contains("answered after") || l.contains("no manager") || l.contains("complete")
+            l.contains("answered after") || l.contains("complete") || l.contains("claimed in")
         })
         .unwrap_or("nothing")
         .to_string();

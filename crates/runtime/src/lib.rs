@@ -10,6 +10,7 @@
 //! | [`wire`] | the control plane's messages and their codec |
 //! | [`control`] | zenoh sessions, their security and key expressions |
 //! | [`credentials`] | a run's own CA and mutual-TLS certificates |
+//! | [`front`] | the manager's front door: only TLS hellos reach zenoh's listener |
 //! | [`strangers`] | the connections the manager's listener refused, logged once a kind and counted |
 //! | [`disk`] | telling a full disk from other failures |
 //! | [`manager`] | `pedigree manager`: the run's state machine and its zenoh loop |
@@ -26,6 +27,7 @@ pub mod control;
 pub mod credentials;
 pub mod disk;
 pub mod evolve;
+pub mod front;
 pub mod loadtest;
 pub mod manager;
 pub mod proc;

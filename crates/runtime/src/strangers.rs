@@ -1,17 +1,21 @@
-//! The connections the manager's zenoh listener refuses, logged for the
-//! operator: the first of each kind at once, then a count a minute.
+//! The connections the manager refuses, logged for the operator: each
+//! stranger's address once, each kind zenoh reports once, then a count a
+//! minute.
 //!
-//! zenoh 1.10 refuses a connection that fails its TLS handshake (not TLS,
-//! a certificate not signed by the run's CA, a handshake never finished)
-//! inside its link layer, and says so only as a `tracing` warning from
-//! `zenoh_link_tls` without the peer's address (tls-listener's error holds
-//! it; zenoh's message drops it). So this is a `tracing` layer that hears
-//! those warnings, sorts them by kind and counts them; the manager's loop
-//! calls [`StrangerLog::flush_if_due`] on its tick. Nothing else of zenoh's
+//! Two sources. The manager's front door ([`crate::front`]) refuses what
+//! is not a TLS ClientHello and knows who sent it
+//! ([`StrangerLog::record_from`]). What passes it and then fails zenoh's
+//! mutual TLS (a certificate of another CA) zenoh 1.10 refuses
+//! inside its link layer and says only as a `tracing` warning from
+//! `zenoh_link_tls`, without the peer's address; so this is also a
+//! `tracing` layer that hears those warnings and sorts them by kind
+//! ([`StrangerLog::record`]). The manager's loop calls
+//! [`StrangerLog::flush_if_due`] on its tick. Nothing else of zenoh's
 //! logging is printed.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
+use std::net::{IpAddr, SocketAddr};
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
@@ -23,6 +27,13 @@ use tracing_subscriber::layer::{Context, Layer, SubscriberExt};
 /// How often a count of refusals is logged, at most.
 pub const SUMMARY_EVERY: Duration = Duration::from_secs(60);
 
+/// New strangers' addresses said in full per [`SUMMARY_EVERY`]; the rest
+/// are counted (a flood from many addresses stays a few lines).
+pub const ADDRESSES_SAID_PER_SUMMARY: usize = 20;
+
+/// Addresses remembered as already said; past it, new ones are counted.
+const ADDRESSES_REMEMBERED: usize = 4096;
+
 /// The `tracing` targets whose warnings are refused connections.
 const LINK_TARGETS: [&str; 2] = ["zenoh_link_tls", "zenoh_link_tcp"];
 
@@ -31,13 +42,17 @@ const LINK_TARGETS: [&str; 2] = ["zenoh_link_tls", "zenoh_link_tcp"];
 pub enum Refusal {
     /// A TLS handshake begun and never finished in zenoh's time.
     UnfinishedHandshake,
-    /// A peer whose certificate the run's CA did not sign (or none).
+    /// A peer of another CA: its certificate is not the run CA's, or it
+    /// does not trust the manager's.
     ForeignCertificate,
     /// Bytes that are not TLS: plain TCP, a zenoh client without TLS, garbage.
     NotTls,
     /// Closed before its TLS handshake was done (a scan, a flood).
     ClosedEarly,
-    /// Any other failure zenoh reported while accepting a link.
+    /// More connections awaiting their hello than one address may hold
+    /// ([`crate::front::MAX_PENDING_PER_ADDRESS`]).
+    TooManyPending,
+    /// Any other failure while accepting a link.
     Other,
 }
 
@@ -66,9 +81,10 @@ impl Refusal {
     pub fn describe(self) -> &'static str {
         match self {
             Refusal::UnfinishedHandshake => "a TLS handshake left unfinished",
-            Refusal::ForeignCertificate => "a certificate the run's CA did not sign",
+            Refusal::ForeignCertificate => "a certificate of another CA",
             Refusal::NotTls => "not TLS (plain TCP or garbage)",
             Refusal::ClosedEarly => "closed before its TLS handshake",
+            Refusal::TooManyPending => "more unfinished handshakes than one address may hold",
             Refusal::Other => "another link error",
         }
     }
@@ -80,6 +96,7 @@ impl Refusal {
             Refusal::ForeignCertificate => "foreign_certificate",
             Refusal::NotTls => "not_tls",
             Refusal::ClosedEarly => "closed_early",
+            Refusal::TooManyPending => "too_many_pending",
             Refusal::Other => "other",
         }
     }
@@ -90,8 +107,14 @@ struct Tally {
     /// Since the last summary line.
     recent: BTreeMap<Refusal, u64>,
     total: u64,
-    /// Kinds already logged in full once.
+    /// Kinds (of refusals without an address) already logged in full once.
     said: BTreeSet<Refusal>,
+    /// Addresses already logged in full once.
+    said_addresses: BTreeSet<IpAddr>,
+    /// Addresses said in full since the last summary.
+    addresses_said_now: usize,
+    /// Addresses of the refusals counted since the last summary.
+    recent_addresses: BTreeSet<IpAddr>,
     /// Lines waiting for the next flush (the layer does not print: it may
     /// run inside zenoh's accept loop).
     first_lines: Vec<String>,
@@ -151,21 +174,44 @@ impl StrangerLog {
         }
     }
 
+    /// Counts one connection refused before zenoh saw it, from `peer`.
+    pub fn record_from(&self, peer: SocketAddr, kind: Refusal) {
+        metrics::counter!("pedigree_manager_refused_connections_total", "kind" => kind.label())
+            .increment(1);
+        let mut t = self.tally.lock().unwrap_or_else(|e| e.into_inner());
+        t.total += 1;
+        let ip = peer.ip();
+        let new = !t.said_addresses.contains(&ip)
+            && t.said_addresses.len() < ADDRESSES_REMEMBERED
+            && t.addresses_said_now < ADDRESSES_SAID_PER_SUMMARY;
+        if new {
+            t.said_addresses.insert(ip);
+            t.addresses_said_now += 1;
+            let line = format!(
+                "{}: refused a connection from {peer}: {}. Further refusals from {ip} are counted, one line a minute at most",
+                self.who,
+                kind.describe(),
+            );
+            t.first_lines.push(line);
+        } else {
+            *t.recent.entry(kind).or_default() += 1;
+            if t.recent_addresses.len() < ADDRESSES_REMEMBERED {
+                t.recent_addresses.insert(ip);
+            }
+        }
+    }
+
     /// The lines due now: each kind's first refusal, and a count of the
     /// rest once [`SUMMARY_EVERY`] has passed since the last count.
     pub fn due(&self, now: Instant) -> Vec<String> {
         let mut t = self.tally.lock().unwrap_or_else(|e| e.into_inner());
         let mut lines = std::mem::take(&mut t.first_lines);
         let last = *t.last_summary.get_or_insert(now);
-        if now.duration_since(last) >= SUMMARY_EVERY && !t.recent.is_empty() {
-            lines.push(summary(
-                self.who,
-                &t.recent,
-                t.total,
-                now.duration_since(last),
-            ));
-            t.recent.clear();
-            t.last_summary = Some(now);
+        if now.duration_since(last) >= SUMMARY_EVERY {
+            if !t.recent.is_empty() {
+                lines.push(summary(self.who, &t, now.duration_since(last)));
+            }
+            t.end_window(now);
         }
         lines
     }
@@ -184,9 +230,8 @@ impl StrangerLog {
         let mut t = self.tally.lock().unwrap_or_else(|e| e.into_inner());
         if !t.recent.is_empty() {
             let since = now.duration_since(t.last_summary.unwrap_or(now));
-            lines.push(summary(self.who, &t.recent, t.total, since));
-            t.recent.clear();
-            t.last_summary = Some(now);
+            lines.push(summary(self.who, &t, since));
+            t.end_window(now);
         }
         drop(t);
         for line in lines {
@@ -200,7 +245,17 @@ impl StrangerLog {
     }
 }
 
-fn summary(who: &str, recent: &BTreeMap<Refusal, u64>, total: u64, over: Duration) -> String {
+impl Tally {
+    fn end_window(&mut self, now: Instant) {
+        self.recent.clear();
+        self.recent_addresses.clear();
+        self.addresses_said_now = 0;
+        self.last_summary = Some(now);
+    }
+}
+
+fn summary(who: &str, t: &Tally, over: Duration) -> String {
+    let (recent, total) = (&t.recent, t.total);
     let n: u64 = recent.values().sum();
     let mut line = format!(
         "{who}: refused {n} more connection{} in the last {:.0} s:",
@@ -214,6 +269,10 @@ fn summary(who: &str, recent: &BTreeMap<Refusal, u64>, total: u64, over: Duratio
             if i == 0 { "" } else { "," },
             kind.describe()
         );
+    }
+    if !t.recent_addresses.is_empty() {
+        let k = t.recent_addresses.len();
+        let _ = write!(line, "; from {k} address{}", if k == 1 { "" } else { "es" });
     }
     let _ = write!(line, " ({total} since the manager started)");
     line
@@ -329,6 +388,36 @@ mod tests {
         // Nothing new: nothing said.
         assert!(log.due(t0 + SUMMARY_EVERY * 3).is_empty());
         assert_eq!(log.total(), 201);
+    }
+
+    #[test]
+    fn each_strangers_address_is_said_once_and_a_flood_of_addresses_is_counted() {
+        let log = StrangerLog::new("manager");
+        let t0 = Instant::now();
+        let peer = |i: u32| SocketAddr::from((std::net::Ipv4Addr::from(0x0a00_0000 + i), 40_000));
+        for _ in 0..50 {
+            log.record_from(peer(1), Refusal::NotTls);
+        }
+        for i in 2..100 {
+            log.record_from(peer(i), Refusal::ClosedEarly);
+        }
+        let first = log.due(t0);
+        assert_eq!(first.len(), ADDRESSES_SAID_PER_SUMMARY, "{first:?}");
+        assert!(
+            first[0].contains("from 10.0.0.1:40000: not TLS"),
+            "{first:?}"
+        );
+        let counted = log.due(t0 + SUMMARY_EVERY);
+        assert_eq!(counted.len(), 1, "{counted:?}");
+        // 49 more from the first address, and the 79 others not said.
+        assert!(
+            counted[0].contains("refused 128 more connections")
+                && counted[0].contains("from 80 addresses"),
+            "{counted:?}"
+        );
+        // A new window says new addresses again.
+        log.record_from(peer(500), Refusal::NotTls);
+        assert_eq!(log.due(t0 + SUMMARY_EVERY).len(), 1);
     }
 
     #[test]

@@ -3,6 +3,7 @@
 use super::*;
 use crate::control::Security;
 use crate::credentials::{self, Credentials, Role};
+use crate::front;
 use crate::strangers::StrangerLog;
 use pedigree_evo::config::ControlAuth;
 use pedigree_learn::folder_lock::FolderLock;
@@ -46,7 +47,6 @@ pub fn run(
             cfg.name
         );
     }
-    let zcfg = control::session_config(security, Some(&listen), None)?;
     let mut manager = Manager::open(run, &dir)?;
     eprintln!(
         "manager: run {} in {}, listening on {listen}",
@@ -57,7 +57,7 @@ pub fn run(
         .worker_threads(2)
         .enable_all()
         .build()?;
-    if let Err(e) = rt.block_on(serve(&mut manager, &cfg.name, zcfg, &listen, stop)) {
+    if let Err(e) = rt.block_on(serve(&mut manager, &cfg.name, security, &listen, stop)) {
         // SQLite rolled the failed change back: say so, and where to make room.
         return Err(match crate::disk::full_disk_hint(&dir, &format!("{e:#}")) {
             Some(hint) => e.context(format!("{hint} (the store is intact)")),
@@ -70,13 +70,21 @@ pub fn run(
 async fn serve(
     m: &mut Manager,
     run: &str,
-    zcfg: zenoh::Config,
+    security: Security<'_>,
     listen: &str,
     stop: Arc<AtomicBool>,
 ) -> Result<()> {
     let keys = Keys::new(run);
     // Before the listener opens: it refuses strangers from its first second.
     let strangers = StrangerLog::install("manager");
+    // A TLS endpoint gets a front door that keeps strangers from zenoh's
+    // listener, which then listens on loopback only.
+    let front = match front::public_address(listen) {
+        Some(address) => Some(front::open(address, strangers.clone()).await?),
+        None => None,
+    };
+    let zenoh_listen = front.as_ref().map_or(listen, |f| f.inner.as_str());
+    let zcfg = control::session_config(security, Some(zenoh_listen), None)?;
     let session = control::open(zcfg, &format!("manager on {listen}")).await?;
     let z = |e: zenoh::Error| anyhow!("zenoh: {e}");
     let claim = session.declare_queryable(keys.claim()).await.map_err(z)?;
@@ -172,6 +180,7 @@ async fn serve(
     strangers.flush();
     drop(_token);
     session.close().await.map_err(z)?;
+    drop(front);
     Ok(())
 }
 
