@@ -52,6 +52,10 @@ pub struct ControlPlaneArgs {
     /// Also write the table as CSV here.
     #[arg(long)]
     csv: Option<PathBuf>,
+    /// Let zenoh listen on the port itself (`control.front_door = false`),
+    /// to measure what the manager's front door costs.
+    #[arg(long)]
+    without_front_door: bool,
 }
 
 /// Arguments of the hidden `pedigree bench control-plane-manager`: the
@@ -73,11 +77,20 @@ pub struct LoadManagerArgs {
     /// Jobs kept queued or leased.
     #[arg(long)]
     open: usize,
+    /// `control.front_door = false`.
+    #[arg(long)]
+    without_front_door: bool,
 }
 
 /// `pedigree bench control-plane-manager`.
 pub fn serve_manager(args: &LoadManagerArgs) -> Result<()> {
-    let run = loadtest::definition(&args.name, &args.listen, args.jobs, args.open)?;
+    let run = loadtest::definition(
+        &args.name,
+        &args.listen,
+        args.jobs,
+        args.open,
+        !args.without_front_door,
+    )?;
     let stop = pedigree_learn::session::stop_flag()?;
     let opts = manager::ManagerOptions {
         out: args.out.clone(),
@@ -271,7 +284,7 @@ fn one_run(
     credentials::ensure(&run_dir, &name)?;
     let jobs = workers * args.jobs_per_worker;
     let listen = format!("tls/127.0.0.1:{}", args.port);
-    let manager_args: Vec<String> = [
+    let mut manager_args: Vec<String> = [
         "bench",
         "control-plane-manager",
         "--out",
@@ -288,6 +301,9 @@ fn one_run(
     .iter()
     .map(|s| s.to_string())
     .collect();
+    if args.without_front_door {
+        manager_args.push("--without-front-door".into());
+    }
     eprintln!(
         "control plane: {workers} workers, {jobs} jobs{} (manager log {})",
         if killed {

@@ -260,6 +260,11 @@ pub struct ControlConfig {
     /// (`launch/make-certs`); its endpoints are overridden by
     /// `listen`/`--connect`.
     pub zenoh_config: Option<PathBuf>,
+    /// On a `tls/` endpoint, the manager owns the port and passes zenoh
+    /// (on loopback) only connections that open with a TLS ClientHello,
+    /// turning strangers away with their address logged (docs/cluster.md).
+    /// Off: zenoh listens on the endpoint itself.
+    pub front_door: bool,
 }
 
 impl Default for ControlConfig {
@@ -268,6 +273,7 @@ impl Default for ControlConfig {
             listen: "tls/127.0.0.1:7447".into(),
             auth: ControlAuth::Run,
             zenoh_config: None,
+            front_door: true,
         }
     }
 }

@@ -69,10 +69,16 @@ impl SelectionPolicy for LoadPolicy {
 /// The run a load test's manager opens: the smallest evolution's config
 /// (two terrains, so each report carries two scores) under `name`,
 /// listening on `listen`, with [`LoadPolicy`]. A restart must be given the
-/// same numbers.
-pub fn definition(name: &str, listen: &str, jobs: usize, open: usize) -> Result<RunDefinition> {
+/// same numbers. `front_door`: `control.front_door`.
+pub fn definition(
+    name: &str,
+    listen: &str,
+    jobs: usize,
+    open: usize,
+    front_door: bool,
+) -> Result<RunDefinition> {
     let text = format!(
-        "{}\n[control]\nlisten = {}\n[jobs]\nlease_s = 30\nmax_attempts = 3\n",
+        "{}\n[control]\nlisten = {}\nfront_door = {front_door}\n[jobs]\nlease_s = 30\nmax_attempts = 3\n",
         MINIMAL.replacen("name = \"t\"", &format!("name = {}", toml_str(name)), 1),
         toml_str(listen)
     );
@@ -609,7 +615,7 @@ mod tests {
     #[test]
     fn the_load_policy_keeps_its_queue_full_then_lets_the_run_end() {
         let dir = tempfile::tempdir().unwrap();
-        let def = definition("load-unit", "tls/127.0.0.1:7447", 5, 3).unwrap();
+        let def = definition("load-unit", "tls/127.0.0.1:7447", 5, 3, true).unwrap();
         let m = crate::manager::Manager::open(def, dir.path()).unwrap();
         let store = crate::store::open_run(dir.path()).unwrap();
         let jobs = store.jobs().unwrap();
@@ -618,7 +624,7 @@ mod tests {
         assert!(!m.is_complete());
         drop(m);
         // Another job count is another run.
-        let other = definition("load-unit", "tls/127.0.0.1:7447", 6, 3).unwrap();
+        let other = definition("load-unit", "tls/127.0.0.1:7447", 6, 3, true).unwrap();
         let err = crate::manager::Manager::open(other, dir.path())
             .err()
             .unwrap();

@@ -57,7 +57,14 @@ pub fn run(
         .worker_threads(2)
         .enable_all()
         .build()?;
-    if let Err(e) = rt.block_on(serve(&mut manager, &cfg.name, security, &listen, stop)) {
+    let door = cfg.control.front_door;
+    if let Err(e) = rt.block_on(serve(
+        &mut manager,
+        &cfg.name,
+        security,
+        (&listen, door),
+        stop,
+    )) {
         // SQLite rolled the failed change back: say so, and where to make room.
         return Err(match crate::disk::full_disk_hint(&dir, &format!("{e:#}")) {
             Some(hint) => e.context(format!("{hint} (the store is intact)")),
@@ -71,7 +78,7 @@ async fn serve(
     m: &mut Manager,
     run: &str,
     security: Security<'_>,
-    listen: &str,
+    (listen, door): (&str, bool),
     stop: Arc<AtomicBool>,
 ) -> Result<()> {
     let keys = Keys::new(run);
@@ -79,7 +86,7 @@ async fn serve(
     let strangers = StrangerLog::install("manager");
     // A TLS endpoint gets a front door that keeps strangers from zenoh's
     // listener, which then listens on loopback only.
-    let front = match front::public_address(listen) {
+    let front = match front::public_address(listen).filter(|_| door) {
         Some(address) => Some(front::open(address, strangers.clone()).await?),
         None => None,
     };
