@@ -156,10 +156,7 @@ impl StrangerLog {
     /// Counts one refusal with zenoh's message.
     pub fn record(&self, message: &str) {
         let kind = Refusal::of(message);
-        metrics::counter!("pedigree_manager_refused_connections_total", "kind" => kind.label())
-            .increment(1);
-        let mut t = self.tally.lock().unwrap_or_else(|e| e.into_inner());
-        t.total += 1;
+        let mut t = self.count(kind);
         if t.said.insert(kind) {
             let line = format!(
                 "{}: refused a connection: {} (zenoh: {}; it does not say from where). \
@@ -176,10 +173,7 @@ impl StrangerLog {
 
     /// Counts one connection refused before zenoh saw it, from `peer`.
     pub fn record_from(&self, peer: SocketAddr, kind: Refusal) {
-        metrics::counter!("pedigree_manager_refused_connections_total", "kind" => kind.label())
-            .increment(1);
-        let mut t = self.tally.lock().unwrap_or_else(|e| e.into_inner());
-        t.total += 1;
+        let mut t = self.count(kind);
         let ip = peer.ip();
         let new = !t.said_addresses.contains(&ip)
             && t.said_addresses.len() < ADDRESSES_REMEMBERED
@@ -201,15 +195,32 @@ impl StrangerLog {
         }
     }
 
+    /// One more refusal of `kind` in the counter and the total; the tally
+    /// for the caller to log it in.
+    fn count(&self, kind: Refusal) -> std::sync::MutexGuard<'_, Tally> {
+        metrics::counter!("pedigree_manager_refused_connections_total", "kind" => kind.label())
+            .increment(1);
+        let mut t = self.tally.lock().unwrap_or_else(|e| e.into_inner());
+        t.total += 1;
+        t
+    }
+
     /// The lines due now: each kind's first refusal, and a count of the
     /// rest once [`SUMMARY_EVERY`] has passed since the last count.
     pub fn due(&self, now: Instant) -> Vec<String> {
+        self.lines(now, false)
+    }
+
+    /// The lines due at `now`; with `all`, the count so far whether or not
+    /// a minute has passed.
+    fn lines(&self, now: Instant, all: bool) -> Vec<String> {
         let mut t = self.tally.lock().unwrap_or_else(|e| e.into_inner());
         let mut lines = std::mem::take(&mut t.first_lines);
         let last = *t.last_summary.get_or_insert(now);
-        if now.duration_since(last) >= SUMMARY_EVERY {
+        let over = now.duration_since(last);
+        if over >= SUMMARY_EVERY || (all && !t.recent.is_empty()) {
             if !t.recent.is_empty() {
-                lines.push(summary(self.who, &t, now.duration_since(last)));
+                lines.push(summary(self.who, &t, over));
             }
             t.end_window(now);
         }
@@ -225,16 +236,7 @@ impl StrangerLog {
 
     /// Prints what is due and any count not yet printed (at exit).
     pub fn flush(&self) {
-        let now = Instant::now();
-        let mut lines = self.due(now);
-        let mut t = self.tally.lock().unwrap_or_else(|e| e.into_inner());
-        if !t.recent.is_empty() {
-            let since = now.duration_since(t.last_summary.unwrap_or(now));
-            lines.push(summary(self.who, &t, since));
-            t.end_window(now);
-        }
-        drop(t);
-        for line in lines {
+        for line in self.lines(Instant::now(), true) {
             eprintln!("{line}");
         }
     }

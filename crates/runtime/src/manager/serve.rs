@@ -57,12 +57,12 @@ pub fn run(
         .worker_threads(2)
         .enable_all()
         .build()?;
-    let door = cfg.control.front_door;
     if let Err(e) = rt.block_on(serve(
         &mut manager,
         &cfg.name,
         security,
-        (&listen, door),
+        &listen,
+        cfg.control.front_door,
         stop,
     )) {
         // SQLite rolled the failed change back: say so, and where to make room.
@@ -78,7 +78,8 @@ async fn serve(
     m: &mut Manager,
     run: &str,
     security: Security<'_>,
-    (listen, door): (&str, bool),
+    listen: &str,
+    front_door: bool,
     stop: Arc<AtomicBool>,
 ) -> Result<()> {
     let keys = Keys::new(run);
@@ -86,7 +87,7 @@ async fn serve(
     let strangers = StrangerLog::install("manager");
     // A TLS endpoint gets a front door that keeps strangers from zenoh's
     // listener, which then listens on loopback only.
-    let front = match front::public_address(listen).filter(|_| door) {
+    let front = match front::public_address(listen).filter(|_| front_door) {
         Some(address) => Some(front::open(address, strangers.clone()).await?),
         None => None,
     };
