@@ -420,7 +420,9 @@ time.sleep(600)
 #[test]
 fn strangers_on_another_host_are_refused_while_the_real_worker_is_served() {
     let _g = serial();
-    let hosts = netns::Hosts::new("s", 2);
+    // h1 is the stranger's host; h2 another stranger's, for the foreign
+    // CA's worker (below).
+    let hosts = netns::Hosts::new("s", 3);
     let run = Run::new(
         "netstranger",
         17613,
@@ -478,14 +480,19 @@ fn strangers_on_another_host_are_refused_while_the_real_worker_is_served() {
     // Workers that are not the run's, from the stranger's host: no TLS,
     // another CA's certificate (same names, same layout), and the run's own
     // worker certificate, stolen, under the live worker's id.
+    // The foreign CA's worker dials from a host of its own: from the
+    // stranger's, the door keeps it out while that address's slots are
+    // full of the 200 held handshakes (10 s), and a run on a fast machine
+    // is over before they free, so zenoh never hears its certificate.
+    let (foreign_ns, foreign_target) = (&hosts.workers[2], hosts.manager_address(2));
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let foreign = run.dir.path().join("foreign-certs");
     common::succeed(
         std::process::Command::new(root.join("launch/make-certs"))
             .arg(&foreign)
-            .arg(&target),
+            .arg(&foreign_target),
     );
-    let stranger_worker = |id: &str, endpoint: String, creds: Option<&Path>| {
+    let stranger_worker = |ns: &str, id: &str, endpoint: String, creds: Option<&Path>| {
         let mut args = vec![
             "worker".to_string(),
             "--run".into(),
@@ -513,9 +520,14 @@ fn strangers_on_another_host_are_refused_while_the_real_worker_is_served() {
             .join(format!("stranger-{id}-{}.log", args.len()));
         spawn_in(&hosts, ns, &args, &log)
     };
-    let mut plain = stranger_worker("plain", format!("tcp/{target}:{port}"), None);
-    let mut forged = stranger_worker("forged", format!("tls/{target}:{port}"), Some(&foreign));
-    let mut stolen = stranger_worker("h0", format!("tls/{target}:{port}"), Some(&creds));
+    let mut plain = stranger_worker(ns, "plain", format!("tcp/{target}:{port}"), None);
+    let mut forged = stranger_worker(
+        foreign_ns,
+        "forged",
+        format!("tls/{foreign_target}:{port}"),
+        Some(&foreign),
+    );
+    let mut stolen = stranger_worker(ns, "h0", format!("tls/{target}:{port}"), Some(&creds));
     assert!(
         manager.wait("the manager").success(),
         "{}\n{}",
