@@ -360,6 +360,14 @@ fn a_cut_link_ends_the_lease_requeues_the_job_and_the_late_result_is_refused() {
     );
     assert!(w1.wait("h1").success(), "{}", read(&w1.log));
     w0.wait("h0");
+    // What the cut-off worker went through, for the record.
+    for l in read(&w0.log).lines().filter(|l| {
+        ["zenoh session", "answered after", "refused", "attempt"]
+            .iter()
+            .any(|w| l.contains(w))
+    }) {
+        eprintln!("  {l}");
+    }
     run.assert_late_result_refused(&w0, victim, "h1");
 }
 

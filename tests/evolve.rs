@@ -265,6 +265,56 @@ fn a_killed_manager_resumes_from_the_store_with_nothing_lost_or_run_twice() {
 }
 
 #[test]
+fn a_worker_whose_manager_is_gone_past_zenoh_s_lease_reopens_its_session_and_keeps_its_lease() {
+    let _g = serial();
+    let run = Run::new(
+        "reopen",
+        17515,
+        300,
+        "max_species = 2\nmax_mutations = 0",
+        "",
+    );
+    let mut manager = run.manager("manager.log");
+    let mut w0 = run.worker("w0", &[]);
+    let victim = run.wait_for_lease("w0");
+    manager.kill9();
+    // Longer than the silence after which a worker opens a new zenoh
+    // session (15 s) and the probe that finds it (3 s).
+    std::thread::sleep(Duration::from_secs(21));
+    let mut manager = run.manager("manager2.log");
+    assert!(
+        manager.wait("the manager").success(),
+        "{}",
+        read(&manager.log)
+    );
+    assert!(w0.wait("w0").success(), "{}", read(&w0.log));
+    let said = read(&w0.log);
+    assert!(said.contains("opening zenoh session 1"), "{said}");
+    for l in said
+        .lines()
+        .filter(|l| l.contains("zenoh session") || l.contains("attempt"))
+    {
+        eprintln!("  {l}");
+    }
+    // The new session's token carries the same session id, so the
+    // restarted manager finds the lease's holder alive: the job is done at
+    // its first attempt, by the worker that held it.
+    let s = run.status().unwrap();
+    assert_eq!(s["complete"], true, "{s:#}");
+    let j = jobs(&s).iter().find(|j| j["id"] == victim).unwrap();
+    assert_eq!(
+        (
+            j["state"].as_str(),
+            j["attempt"].as_i64(),
+            j["worker"].as_str()
+        ),
+        (Some("done"), Some(1), Some("w0")),
+        "{j:#}\n{said}\n{}",
+        read(&manager.log)
+    );
+}
+
+#[test]
 fn a_corrupt_blob_is_refused_and_replaced_or_fails_the_job_with_that_reason() {
     let _g = serial();
     // 1. A corrupt copy in the worker's cache: refused, a good copy fetched.

@@ -26,14 +26,18 @@ impl Keys {
     pub fn manager(&self) -> String {
         format!("{}/manager", self.prefix)
     }
-    /// A worker's liveliness token: its id and its session, so that a
-    /// token under the same id from another session is another token.
-    pub fn worker(&self, id: &str, session: &str) -> String {
-        format!("{}/worker/{id}/{session}", self.prefix)
+    /// A worker's liveliness token: its id, its session (what its leases
+    /// are bound to, so that a token under the same id from another
+    /// session is another token) and which of that session's zenoh
+    /// sessions declared it (a worker that reopens its zenoh session
+    /// declares the next before it closes the last, so the manager sees
+    /// the session alive throughout).
+    pub fn worker(&self, id: &str, session: &str, incarnation: u32) -> String {
+        format!("{}/worker/{id}/{session}/{incarnation}", self.prefix)
     }
     /// Every worker's token.
     pub fn workers(&self) -> String {
-        format!("{}/worker/*/*", self.prefix)
+        format!("{}/worker/*/*/*", self.prefix)
     }
     /// Queryable: claim a job.
     pub fn claim(&self) -> String {

@@ -12,6 +12,7 @@
 //! | [`credentials`] | a run's own CA and mutual-TLS certificates |
 //! | [`front`] | the manager's front door: only TLS hellos reach zenoh's listener |
 //! | [`strangers`] | the connections the manager's listener refused, logged once a kind and counted |
+//! | [`link`] | a worker's zenoh session, opened anew when the manager goes unheard |
 //! | [`disk`] | telling a full disk from other failures |
 //! | [`manager`] | `pedigree manager`: the run's state machine and its zenoh loop |
 //! | [`worker`] | `pedigree worker`: claim, fetch, run, score, upload, report |
@@ -28,6 +29,7 @@ pub mod credentials;
 pub mod disk;
 pub mod evolve;
 pub mod front;
+pub mod link;
 pub mod loadtest;
 pub mod manager;
 pub mod proc;

@@ -243,7 +243,7 @@ impl SimWorker {
         let z = |e: zenoh::Error| anyhow!("zenoh: {e}");
         let _token = session
             .liveliness()
-            .declare_token(self.keys.worker(&self.id, &session_id))
+            .declare_token(self.keys.worker(&self.id, &session_id, 0))
             .await
             .map_err(z)?;
         let claim = wire::encode(&ClaimRequest {

@@ -31,6 +31,7 @@ use crate::blob::{self, BlobError, BlobStore};
 use crate::control::{self, Keys, Security};
 use crate::credentials::{self, Credentials, Role};
 use crate::disk;
+use crate::link::Link;
 use crate::proc::{spawn_logged, terminate};
 use crate::wire::{
     self, Ack, BlobKind, BlobReply, ClaimReply, ClaimRequest, JobReport, Lease, Outcome, Resources,
@@ -52,10 +53,10 @@ pub struct WorkerOptions {
 struct Worker {
     opts: WorkerOptions,
     id: String,
-    /// The zenoh session's id, in the token and in every claim.
-    session_id: String,
     keys: Keys,
-    session: zenoh::Session,
+    /// The zenoh session (reopened when the manager goes unheard) and the
+    /// session id in the token and in every claim.
+    link: Arc<Link>,
     cache: BlobStore,
     stop: Arc<AtomicBool>,
     progress: Arc<Mutex<Option<Progress>>>,
@@ -118,15 +119,13 @@ pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
     );
     let zcfg = control::session_config(security, None, Some(&opts.args.connect))?;
     rt.block_on(async move {
-        let session = control::open(zcfg, &format!("worker {id} → {}", opts.args.connect)).await?;
         let keys = Keys::new(&opts.args.run);
-        // The session's own id: what binds this process's leases to it.
-        let session_id = session.zid().to_string();
-        let _token = session
-            .liveliness()
-            .declare_token(keys.worker(&id, &session_id))
-            .await
-            .map_err(|e| anyhow!("zenoh: {e}"))?;
+        let what = format!("worker {id} → {}", opts.args.connect);
+        let link = Arc::new(Link::open(zcfg, &what, keys.clone(), &id).await?);
+        let watcher = tokio::spawn(link.clone().watch({
+            let id = id.clone();
+            move |text: &str| log(&id, text)
+        }));
         let cache = BlobStore::open(opts.dir.join("cache"))?;
         let resources = resources();
         if resources.cuda_devices == 0 {
@@ -140,9 +139,8 @@ pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
         let mut w = Worker {
             opts,
             id,
-            session_id,
             keys,
-            session,
+            link,
             cache,
             stop,
             progress: Arc::new(Mutex::new(None)),
@@ -151,7 +149,8 @@ pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
         let publisher = w.spawn_progress();
         let result = w.main_loop().await;
         publisher.abort();
-        let _ = w.session.close().await;
+        watcher.abort();
+        w.link.close().await;
         result
     })
 }
@@ -252,7 +251,7 @@ fn worker_credentials(args: &WorkerArgs) -> Result<Option<Credentials>> {
 
 impl Worker {
     fn spawn_progress(&self) -> tokio::task::JoinHandle<()> {
-        let session = self.session.clone();
+        let link = self.link.clone();
         let key = self.keys.progress(&self.id);
         let state = self.progress.clone();
         let every = Duration::from_secs_f64(self.opts.args.progress_s);
@@ -261,7 +260,7 @@ impl Worker {
                 tokio::time::sleep(every).await;
                 let msg = state.lock().unwrap().clone();
                 if let Some(p) = msg {
-                    let _ = session.put(&key, wire::encode(&p)).await;
+                    let _ = link.session().put(&key, wire::encode(&p)).await;
                 }
             }
         })
@@ -293,7 +292,7 @@ impl Worker {
                 // The caller sees the flag and leaves.
                 return Ok(());
             }
-            if control::manager_alive(&self.session, &self.keys).await? {
+            if self.link.manager_alive().await? {
                 if said {
                     log(
                         &self.id,
@@ -331,7 +330,11 @@ impl Worker {
 
     /// One query with one reply; `None` when nobody answered in time.
     async fn ask(&self, key: &str, payload: Vec<u8>, timeout: Duration) -> Result<Option<Vec<u8>>> {
-        control::ask(&self.session, key, payload, timeout).await
+        let reply = control::ask(&self.link.session(), key, payload, timeout).await?;
+        if reply.is_some() {
+            self.link.heard();
+        }
+        Ok(reply)
     }
 
     async fn main_loop(&mut self) -> Result<()> {
@@ -348,7 +351,7 @@ impl Worker {
             let req = ClaimRequest {
                 worker: self.id.clone(),
                 host: control::host_name(),
-                session: self.session_id.clone(),
+                session: self.link.session_id().to_string(),
                 resources: self.resources,
             };
             let asked = Instant::now();

@@ -148,7 +148,7 @@ async fn worker_with_job(
     let session = w.zid().to_string();
     let token = w
         .liveliness()
-        .declare_token(keys.worker(id, &session))
+        .declare_token(keys.worker(id, &session, 0))
         .await
         .unwrap();
     let reply = ask(&w, &keys.claim(), claim_request(id, &session))
@@ -360,7 +360,7 @@ async fn intrude(
     drop((_sub, _tokens));
     let token = s
         .liveliness()
-        .declare_token(keys.worker(victim.0, victim.1))
+        .declare_token(keys.worker(victim.0, victim.1, 0))
         .await
         .unwrap();
     tokio::time::sleep(Duration::from_millis(500)).await;
@@ -520,7 +520,7 @@ fn a_lease_is_bound_to_its_session_and_key() {
         let other = s.zid().to_string();
         let t = s
             .liveliness()
-            .declare_token(keys.worker("w", &other))
+            .declare_token(keys.worker("w", &other, 0))
             .await
             .unwrap();
         // Its claim under w's id gets the other job, and leaves w's lease.

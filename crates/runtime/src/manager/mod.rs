@@ -11,7 +11,7 @@
 //! | `serve.rs` | the zenoh loop that feeds the state machine |
 //! | `tests.rs` | lease, fencing and retry rules under a manual clock |
 
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -72,8 +72,12 @@ pub struct Manager {
     blobs: BlobStore,
     policy: Box<dyn SelectionPolicy + Send>,
     rng: ChaCha8Rng,
-    /// Worker sessions `(id, session)` whose liveliness token is up.
+    /// Worker sessions `(id, session)` known to be alive: a token is up,
+    /// or it claimed or sent progress with its lease's key.
     alive: HashSet<(String, String)>,
+    /// The tokens up for each worker session, by incarnation: the
+    /// session is gone when the last of them is.
+    tokens: HashMap<(String, String), HashSet<String>>,
     /// Until then, leases of workers not (yet) seen are not released.
     grace_until: f64,
     /// When [`Manager::tick`] last ran (by the monotonic clock, which goes
@@ -173,6 +177,7 @@ impl Manager {
             policy,
             rng: ChaCha8Rng::seed_from_u64(seed),
             alive: HashSet::new(),
+            tokens: HashMap::new(),
             grace_until,
             last_tick: None,
             malformed,

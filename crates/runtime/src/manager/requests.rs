@@ -328,15 +328,31 @@ impl Manager {
         Ok(format!("job {job}: {} scores in", scores.len()))
     }
 
-    /// A worker's liveliness token (`worker/<id>/<session>`) appeared.
-    pub fn worker_up(&mut self, id: &str, session: &str) {
-        self.alive.insert((id.to_string(), session.to_string()));
+    /// A worker's liveliness token (`worker/<id>/<session>/<incarnation>`)
+    /// appeared.
+    pub fn worker_up(&mut self, id: &str, session: &str, incarnation: &str) {
+        let pair = (id.to_string(), session.to_string());
+        self.tokens
+            .entry(pair.clone())
+            .or_default()
+            .insert(incarnation.to_string());
+        self.alive.insert(pair);
     }
 
-    /// A worker's liveliness token vanished: the leases of that session
-    /// are released (not those of another session under the same id).
-    pub fn worker_down(&mut self, id: &str, session: &str) -> Result<()> {
-        self.alive.remove(&(id.to_string(), session.to_string()));
+    /// A worker's liveliness token vanished. When it was that session's
+    /// last, the leases of that session are released (not those of another
+    /// session under the same id); a worker that reopened its zenoh
+    /// session still holds the next incarnation's token.
+    pub fn worker_down(&mut self, id: &str, session: &str, incarnation: &str) -> Result<()> {
+        let pair = (id.to_string(), session.to_string());
+        if let Some(up) = self.tokens.get_mut(&pair) {
+            up.remove(incarnation);
+            if !up.is_empty() {
+                return Ok(());
+            }
+            self.tokens.remove(&pair);
+        }
+        self.alive.remove(&pair);
         self.release_where(
             |l| l.worker == id && l.session == session,
             &format!("worker {id} vanished"),

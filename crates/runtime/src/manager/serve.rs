@@ -117,7 +117,7 @@ async fn serve(
         .map_err(z)?;
     let mut tick = tokio::time::interval(Duration::from_secs_f64(requests::TICK_S));
     let mut complete_since: Option<Instant> = None;
-    let worker_prefix = format!("{}/", keys.workers().trim_end_matches("/*/*"));
+    let worker_prefix = format!("{}/", keys.workers().trim_end_matches("/*/*/*"));
     loop {
         if stop.load(Ordering::Relaxed) {
             eprintln!("manager: stopping (signal); the store holds the run");
@@ -173,10 +173,15 @@ async fn serve(
             s = workers.recv_async() => {
                 let Ok(s) = s else { break };
                 let rest = s.key_expr().as_str().strip_prefix(&worker_prefix).unwrap_or("");
-                let (id, session) = rest.split_once('/').unwrap_or((rest, ""));
+                let mut parts = rest.splitn(3, '/');
+                let (id, session, incarnation) = (
+                    parts.next().unwrap_or(""),
+                    parts.next().unwrap_or(""),
+                    parts.next().unwrap_or(""),
+                );
                 match s.kind() {
-                    zenoh::sample::SampleKind::Put => m.worker_up(id, session),
-                    zenoh::sample::SampleKind::Delete => m.worker_down(id, session)?,
+                    zenoh::sample::SampleKind::Put => m.worker_up(id, session, incarnation),
+                    zenoh::sample::SampleKind::Delete => m.worker_down(id, session, incarnation)?,
                 }
             }
             _ = tick.tick() => {

@@ -181,7 +181,7 @@ fn a_job_is_retried_until_max_attempts_then_failed_with_every_reason() {
 fn a_worker_that_goes_away_or_asks_again_gives_its_lease_back() {
     let Fixture { mut m, .. } = fixture();
     let held = claim(&mut m, "w1");
-    m.worker_down("w1", "w1-session").unwrap();
+    m.worker_down("w1", "w1-session", "0").unwrap();
     let j = job(&m, held.job);
     assert_eq!((j.state, j.failures.len()), (JobState::Queued, 1), "{j:?}");
     // Restarted, w1 asks for work: the lease it held before is not its
@@ -235,18 +235,33 @@ fn leases_of_unseen_workers_outlive_the_start_up_grace_then_go_back_uncounted() 
 }
 
 #[test]
+fn a_worker_that_reopens_its_zenoh_session_keeps_its_lease_until_its_last_token_goes() {
+    let Fixture { mut m, .. } = fixture();
+    m.worker_up("w1", "s1", "0");
+    let held = claim_in(&mut m, "w1", "s1");
+    // The next incarnation's token is up before the last one's goes.
+    m.worker_up("w1", "s1", "1");
+    m.worker_down("w1", "s1", "0").unwrap();
+    assert_eq!(job(&m, held.job).state, JobState::Leased);
+    // A token seen twice is still one token.
+    m.worker_up("w1", "s1", "1");
+    m.worker_down("w1", "s1", "1").unwrap();
+    assert_eq!(job(&m, held.job).state, JobState::Queued);
+}
+
+#[test]
 fn another_session_under_the_same_id_or_a_wrong_key_cannot_touch_a_lease() {
     let Fixture { clock, mut m, .. } = fixture();
-    m.worker_up("w1", "real");
+    m.worker_up("w1", "real", "0");
     let held = claim_in(&mut m, "w1", "real");
     // A second session claims under w1's id: it gets the next job, w1
     // keeps its own.
-    m.worker_up("w1", "other");
+    m.worker_up("w1", "other", "0");
     let next = claim_in(&mut m, "w1", "other");
     assert_ne!(next.job, held.job);
     assert_eq!(job(&m, held.job).state, JobState::Leased);
     // Its token going away ends its lease only.
-    m.worker_down("w1", "other").unwrap();
+    m.worker_down("w1", "other", "0").unwrap();
     assert_eq!(job(&m, held.job).state, JobState::Leased);
     assert_eq!(job(&m, next.job).state, JobState::Queued);
     // Progress without the key does not keep the lease alive; a result
@@ -372,7 +387,7 @@ fn the_view_updated_job_by_job_matches_the_store() {
     m.report(&given_back).unwrap();
     same(&m, "a job given back");
     let c = claim(&mut m, "w3");
-    m.worker_down("w3", "w3-session").unwrap();
+    m.worker_down("w3", "w3-session", "0").unwrap();
     same(&m, "a worker gone");
     let _d = claim(&mut m, "w4");
     clock.advance(61.0);
