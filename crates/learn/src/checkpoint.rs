@@ -196,10 +196,62 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 
 /// Writes `bytes` to `path` atomically (temp file in the same folder, fsync, rename).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), LearnError> {
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let mut tmp = tempfile::NamedTempFile::new_in(dir).map_err(|e| LearnError::io(dir, e))?;
+    let mut tmp = temp_beside(path)?;
     tmp.write_all(bytes).map_err(|e| LearnError::io(path, e))?;
     persist_synced(tmp, path)
+}
+
+/// Whether `name` is a temporary file a write of this module goes
+/// through (`.<target>.<random>.tmp`), or one of the older `.tmp<random>`
+/// names.
+pub fn is_temp_name(name: &str) -> bool {
+    name.starts_with(".tmp") || (name.starts_with('.') && name.ends_with(".tmp"))
+}
+
+/// The random characters of a temporary file's name.
+const TEMP_RANDOM_CHARS: usize = 8;
+
+/// The temporary file a write of `path` goes through,
+/// `.<name>.<random>.tmp` beside it. Such files that a killed writer of
+/// the same target left are removed first: a target has one writer at a
+/// time (the folder locks see to it), so any other is stale. So a killed
+/// checkpoint's bytes go the next time its target is written (`latest.json`
+/// at every checkpoint, an iteration's files when a resumed run reaches
+/// that iteration again).
+fn temp_beside(path: &Path) -> Result<tempfile::NamedTempFile, LearnError> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let dir = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let prefix = format!(".{name}.");
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for e in entries.flatten() {
+            let n = e.file_name();
+            let n = n.to_string_lossy();
+            let middle = n
+                .strip_prefix(&prefix)
+                .and_then(|rest| rest.strip_suffix(".tmp"));
+            // Exactly the random part: not another target's temp that
+            // shares this one's name as a prefix.
+            if middle.is_some_and(|m| {
+                m.len() == TEMP_RANDOM_CHARS && m.chars().all(|c| c.is_ascii_alphanumeric())
+            }) {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+    tempfile::Builder::new()
+        .prefix(&prefix)
+        .suffix(".tmp")
+        .rand_bytes(TEMP_RANDOM_CHARS)
+        .tempfile_in(dir)
+        .map_err(|e| LearnError::io(dir, e))
 }
 
 /// Syncs a finished temp file (in `path`'s folder) and renames it to `path`.
@@ -225,10 +277,7 @@ fn write_tensors(
     tensors: &[(String, Tensor)],
 ) -> Result<FileRef, LearnError> {
     let path = dir.join(file);
-    let tmp = tempfile::Builder::new()
-        .suffix(".safetensors")
-        .tempfile_in(dir)
-        .map_err(|e| LearnError::io(dir, e))?;
+    let tmp = temp_beside(&path)?;
     let cpu: Vec<(String, Tensor)> = tensors
         .iter()
         .map(|(n, t)| (n.clone(), t.to_device(Device::Cpu).contiguous()))
@@ -562,4 +611,43 @@ pub fn restore_training(
         })?;
     learner.learning_rate = train.learning_rate;
     Ok(train)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_write_removes_the_temporary_files_a_killed_writer_of_its_target_left() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        // What a writer killed before its rename leaves, for two targets,
+        // and another target whose name starts with this one's.
+        for stale in [
+            ".latest.json.Ab3dE6gH.tmp",
+            ".latest.json.zz00ZZ99.tmp",
+            ".it00050.safetensors.q1w2e3r4.tmp",
+            ".latest.json.bak.Ab3dE6gH.tmp",
+        ] {
+            std::fs::write(d.join(stale), b"half").unwrap();
+        }
+        write_atomic(&d.join("latest.json"), b"{}").unwrap();
+        let mut left: Vec<String> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        left.sort();
+        assert_eq!(
+            left,
+            [
+                ".it00050.safetensors.q1w2e3r4.tmp",
+                ".latest.json.bak.Ab3dE6gH.tmp",
+                "latest.json"
+            ],
+            "only latest.json's own leftovers go"
+        );
+        assert_eq!(std::fs::read(d.join("latest.json")).unwrap(), b"{}");
+        assert!(left[..2].iter().all(|n| is_temp_name(n)));
+        assert!(!is_temp_name("latest.json") && !is_temp_name(".hidden"));
+    }
 }

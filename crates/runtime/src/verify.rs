@@ -278,7 +278,7 @@ fn check_blob_folder(dir: &Path, blobs: &BlobStore) -> Check {
     for name in names {
         if name.ends_with(".corrupt") {
             c.notes.push(format!("{name}: quarantined earlier"));
-        } else if name.starts_with(".tmp") {
+        } else if pedigree_learn::checkpoint::is_temp_name(&name) {
             c.notes.push(format!(
                 "{name}: a temporary file an interrupted write left (never read)"
             ));
