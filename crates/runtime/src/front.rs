@@ -80,7 +80,7 @@ pub async fn open(address: &str, strangers: StrangerLog) -> Result<Front> {
                 Ok(x) => x,
                 Err(e) => {
                     // Out of file descriptors, most likely: say so, breathe.
-                    strangers.record(&format!("accepting a connection: {e}"));
+                    strangers.record_said_by("the front door's accept", &e.to_string());
                     tokio::time::sleep(Duration::from_millis(10)).await;
                     continue;
                 }

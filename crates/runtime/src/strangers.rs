@@ -155,11 +155,17 @@ impl StrangerLog {
 
     /// Counts one refusal with zenoh's message.
     pub fn record(&self, message: &str) {
+        self.record_said_by("zenoh", message);
+    }
+
+    /// Counts one refusal that `source` (zenoh, or the front door's own
+    /// accept) reported as `message`, without the peer's address.
+    pub fn record_said_by(&self, source: &str, message: &str) {
         let kind = Refusal::of(message);
         let mut t = self.count(kind);
         if t.said.insert(kind) {
             let line = format!(
-                "{}: refused a connection: {} (zenoh: {}; it does not say from where). \
+                "{}: refused a connection: {} ({source}: {}; it does not say from where). \
                  Further refusals are counted, one line a minute at most",
                 self.who,
                 kind.describe(),
@@ -371,8 +377,16 @@ mod tests {
             log.record("Timeout during TLS handshake. Hint: increase the system open file limit.");
         }
         log.record("received corrupt message of type InvalidContentType");
+        log.record_said_by(
+            "the front door's accept",
+            "Too many open files (os error 24)",
+        );
         let first = log.due(t0 + Duration::from_secs(1));
-        assert_eq!(first.len(), 2, "{first:?}");
+        assert_eq!(first.len(), 3, "{first:?}");
+        assert!(
+            first[2].contains("(the front door's accept: Too many open files (os error 24);"),
+            "{first:?}"
+        );
         assert!(
             first[0].contains("a TLS handshake left unfinished"),
             "{first:?}"
@@ -384,12 +398,12 @@ mod tests {
         let counted = log.due(t0 + SUMMARY_EVERY);
         assert_eq!(counted.len(), 1, "{counted:?}");
         assert!(
-            counted[0].contains("refused 199 more connections in the last 60 s: 199 a TLS handshake left unfinished (201 since"),
+            counted[0].contains("refused 199 more connections in the last 60 s: 199 a TLS handshake left unfinished (202 since"),
             "{counted:?}"
         );
         // Nothing new: nothing said.
         assert!(log.due(t0 + SUMMARY_EVERY * 3).is_empty());
-        assert_eq!(log.total(), 201);
+        assert_eq!(log.total(), 202);
     }
 
     #[test]
