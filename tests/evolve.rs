@@ -290,6 +290,10 @@ fn a_worker_whose_manager_is_gone_past_zenoh_s_lease_reopens_its_session_and_kee
     assert!(w0.wait("w0").success(), "{}", read(&w0.log));
     let said = read(&w0.log);
     assert!(said.contains("opening zenoh session 1"), "{said}");
+    assert!(
+        said.contains("the manager answered on zenoh session"),
+        "{said}"
+    );
     for l in said
         .lines()
         .filter(|l| l.contains("zenoh session") || l.contains("attempt"))

@@ -55,12 +55,16 @@ struct State {
     retired: Option<Incarnation>,
     last_heard: Instant,
     last_opened: Instant,
+    /// Sessions opened since the manager last answered on the current
+    /// one: the first is said, the rest only counted.
+    opened_in_silence: u32,
 }
 
 /// A worker's zenoh session, reopened when the manager goes unheard.
 pub struct Link {
     config: zenoh::Config,
     what: String,
+    log: Box<dyn Fn(&str) + Send + Sync>,
     keys: Keys,
     id: String,
     session_id: String,
@@ -69,8 +73,14 @@ pub struct Link {
 
 impl Link {
     /// Opens the first session and declares the token of worker `id`.
-    /// `what` names the endpoint in errors and the log.
-    pub async fn open(config: zenoh::Config, what: &str, keys: Keys, id: &str) -> Result<Link> {
+    /// `what` names the endpoint in errors; `log` says what the link does.
+    pub async fn open(
+        config: zenoh::Config,
+        what: &str,
+        keys: Keys,
+        id: &str,
+        log: impl Fn(&str) + Send + Sync + 'static,
+    ) -> Result<Link> {
         let session = control::open(config.clone(), what).await?;
         // The first zenoh session's id is the process's: random, and what
         // its leases are bound to for as long as it lives.
@@ -80,6 +90,7 @@ impl Link {
         Ok(Link {
             config,
             what: what.to_string(),
+            log: Box::new(log),
             keys,
             id: id.to_string(),
             session_id,
@@ -88,6 +99,7 @@ impl Link {
                 retired: None,
                 last_heard: now,
                 last_opened: now,
+                opened_in_silence: 0,
             }),
         })
     }
@@ -102,7 +114,8 @@ impl Link {
         &self.session_id
     }
 
-    /// Something came from the manager: the session works.
+    /// Something came from the manager (perhaps on the session before the
+    /// current one, so it closes nothing: [`Link::manager_alive`] does).
     pub fn heard(&self) {
         self.state.lock().unwrap().last_heard = Instant::now();
     }
@@ -110,14 +123,33 @@ impl Link {
     /// Whether the manager's token shows within a second on the current
     /// session. A yes closes the session before it, if one is kept.
     pub async fn manager_alive(&self) -> Result<bool> {
-        if !control::manager_alive(&self.session(), &self.keys).await? {
+        let session = self.session();
+        if !control::manager_alive(&session, &self.keys).await? {
             return Ok(false);
         }
-        let retired = {
+        let (retired, recovered) = {
             let mut s = self.state.lock().unwrap();
+            let silent = s.last_heard.elapsed();
             s.last_heard = Instant::now();
-            s.retired.take()
+            if s.current.session.zid() != session.zid() {
+                // A new session came while this one was asked: it is the
+                // new one's answer that lets the last one go.
+                return Ok(true);
+            }
+            let recovered = (s.opened_in_silence > 0).then_some((
+                s.current.number,
+                s.opened_in_silence,
+                silent,
+            ));
+            s.opened_in_silence = 0;
+            (s.retired.take(), recovered)
         };
+        if let Some((number, opened, silent)) = recovered {
+            (self.log)(&format!(
+                "the manager answered on zenoh session {number} ({} s after it was last heard; {opened} new session(s) opened meanwhile)",
+                silent.as_secs()
+            ));
+        }
         if let Some(old) = retired {
             old.close().await;
         }
@@ -125,26 +157,34 @@ impl Link {
     }
 
     /// Opens the next session when the manager has been unheard for
-    /// [`SILENCE`] (and no session was opened within as long); says so
-    /// through `log`. Whether it did.
-    pub async fn reopen_if_silent(&self, log: &(dyn Fn(&str) + Sync)) -> Result<bool> {
-        let (number, silent_s) = {
+    /// [`SILENCE`] (and no session was opened within as long); the first
+    /// of a silence is said, the rest counted. Whether it did.
+    pub async fn reopen_if_silent(&self) -> Result<bool> {
+        let (number, silent_s, first) = {
             let mut s = self.state.lock().unwrap();
             let now = Instant::now();
             if now - s.last_heard < SILENCE || now - s.last_opened < SILENCE {
                 return Ok(false);
             }
             s.last_opened = now;
-            (s.current.number + 1, (now - s.last_heard).as_secs_f64())
+            s.opened_in_silence += 1;
+            (
+                s.current.number + 1,
+                (now - s.last_heard).as_secs_f64(),
+                s.opened_in_silence == 1,
+            )
         };
-        log(&format!(
-            "the manager has not answered for {silent_s:.0} s: opening zenoh session {number}"
-        ));
+        if first {
+            (self.log)(&format!(
+                "the manager has not answered for {silent_s:.0} s: opening zenoh session {number} (and another every {} s while it stays silent)",
+                SILENCE.as_secs()
+            ));
+        }
         let session = control::open(self.config.clone(), &self.what).await?;
         let key = self.keys.worker(&self.id, &self.session_id, number);
         let next = declare(session, &key, number).await?;
-        // One session is kept behind the current one: a session before it
-        // was never answered on, so no manager holds its token alone.
+        // Only the last session is kept behind the current one: those
+        // before it were never answered on either.
         let displaced = {
             let mut s = self.state.lock().unwrap();
             let last = std::mem::replace(&mut s.current, next);
@@ -156,21 +196,22 @@ impl Link {
         Ok(true)
     }
 
-    /// Until `stop` resolves: asks for the manager's token every few
-    /// seconds while nothing else was heard, and reopens the session
-    /// after [`SILENCE`]. A failure to open is logged and tried again.
-    pub async fn watch(self: Arc<Self>, log: impl Fn(&str) + Sync) {
+    /// Runs until aborted: asks for the manager's token every few seconds
+    /// while nothing else was heard (or a session waits to be closed), and
+    /// reopens the session after [`SILENCE`]. A failure to open is logged
+    /// and tried again.
+    pub async fn watch(self: Arc<Self>) {
         loop {
             tokio::time::sleep(PROBE_EVERY).await;
-            let quiet = self.state.lock().unwrap().last_heard.elapsed() >= PROBE_EVERY;
-            if !quiet {
+            let probe = {
+                let s = self.state.lock().unwrap();
+                s.last_heard.elapsed() >= PROBE_EVERY || s.retired.is_some()
+            };
+            if !probe || matches!(self.manager_alive().await, Ok(true)) {
                 continue;
             }
-            if matches!(self.manager_alive().await, Ok(true)) {
-                continue;
-            }
-            if let Err(e) = self.reopen_if_silent(&log).await {
-                log(&format!("{e:#}"));
+            if let Err(e) = self.reopen_if_silent().await {
+                (self.log)(&format!("{e:#}"));
             }
         }
     }

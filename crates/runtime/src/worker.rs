@@ -121,11 +121,12 @@ pub fn run(opts: WorkerOptions, stop: Arc<AtomicBool>) -> Result<()> {
     rt.block_on(async move {
         let keys = Keys::new(&opts.args.run);
         let what = format!("worker {id} → {}", opts.args.connect);
-        let link = Arc::new(Link::open(zcfg, &what, keys.clone(), &id).await?);
-        let watcher = tokio::spawn(link.clone().watch({
+        let says = {
             let id = id.clone();
             move |text: &str| log(&id, text)
-        }));
+        };
+        let link = Arc::new(Link::open(zcfg, &what, keys.clone(), &id, says).await?);
+        let watcher = tokio::spawn(link.clone().watch());
         let cache = BlobStore::open(opts.dir.join("cache"))?;
         let resources = resources();
         if resources.cuda_devices == 0 {
