@@ -7,8 +7,10 @@ use pedigree_evo::job::{AlongPoint, JobSpec, Score};
 use pedigree_evo::JobId;
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 
-/// Bumped whenever a message's meaning or layout changes.
-pub const WIRE_VERSION: u16 = 6;
+/// Bumped whenever a message's meaning or layout changes, or the key
+/// expressions they travel on (7: a worker's token names its incarnation,
+/// so a worker of 6 would go unseen by a manager of 7).
+pub const WIRE_VERSION: u16 = 7;
 /// Largest control message (claims, offers, progress, results).
 pub const MAX_CONTROL_BYTES: usize = 4 << 20;
 /// Largest blob message (a checkpoint bundle).
