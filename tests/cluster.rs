@@ -485,13 +485,13 @@ fn strangers_on_another_host_are_refused_while_the_real_worker_is_served() {
         ],
         &late_log,
     );
-    // Workers that are not the run's, from the stranger's host: no TLS,
-    // another CA's certificate (same names, same layout), and the run's own
-    // worker certificate, stolen, under the live worker's id.
-    // The foreign CA's worker dials from a host of its own: from the
-    // stranger's, the door keeps it out while that address's slots are
-    // full of the 200 held handshakes (10 s), and a run on a fast machine
-    // is over before they free, so zenoh never hears its certificate.
+    // Workers that are not the run's: from the stranger's host, one
+    // without TLS and one with the run's own worker certificate, stolen,
+    // under the live worker's id; from a host of its own, one with another
+    // CA's certificate (same names, same layout). From the stranger's host
+    // the door would keep that one out while the address's slots are full
+    // of the 200 held handshakes (10 s), and a run on a fast machine is
+    // over before they free, so zenoh would never hear its certificate.
     let (foreign_ns, foreign_target) = (&hosts.workers[2], hosts.manager_address(2));
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
     let foreign = run.dir.path().join("foreign-certs");
