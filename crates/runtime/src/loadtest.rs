@@ -30,6 +30,7 @@ use pedigree_proto::ScoreInterval;
 
 use crate::control::{self, Keys, Security};
 use crate::credentials::{self, Credentials, Role};
+use crate::link::Link;
 use crate::wire::{
     self, Ack, BlobKind, ClaimReply, ClaimRequest, JobReport, Lease, Outcome, Resources, Upload,
     MAX_CONTROL_BYTES,
@@ -238,18 +239,15 @@ impl SimWorker {
     }
 
     async fn work(&self, zcfg: zenoh::Config, tally: &mut Tally) -> Result<()> {
-        let session = control::open(zcfg, &format!("{} → {}", self.id, self.opts.connect)).await?;
-        let session_id = session.zid().to_string();
-        let z = |e: zenoh::Error| anyhow!("zenoh: {e}");
-        let _token = session
-            .liveliness()
-            .declare_token(self.keys.worker(&self.id, &session_id, 0))
-            .await
-            .map_err(z)?;
+        // A real worker's line, without its watcher: these workers hear
+        // the manager at every step, so it would never reopen.
+        let what = format!("{} → {}", self.id, self.opts.connect);
+        let link = Link::open(zcfg, &what, self.keys.clone(), &self.id, |_: &str| {}).await?;
+        let session = link.session();
         let claim = wire::encode(&ClaimRequest {
             worker: self.id.clone(),
             host: control::host_name(),
-            session: session_id,
+            session: link.session_id().to_string(),
             resources: Resources {
                 cpus: 1,
                 cuda_devices: 0,
@@ -289,7 +287,7 @@ impl SimWorker {
                 }
             }
         };
-        let _ = session.close().await;
+        link.close().await;
         result
     }
 
