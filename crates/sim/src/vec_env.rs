@@ -88,6 +88,16 @@ pub struct StepSummary {
     pub ends: pedigree_proto::EpisodeEnds,
 }
 
+impl StepSummary {
+    /// Adds `other`'s counts to these.
+    pub fn add(&mut self, other: &StepSummary) {
+        self.fetches += other.fetches;
+        self.episodes_ended += other.episodes_ended;
+        self.nan_resets += other.nan_resets;
+        self.ends.add(&other.ends);
+    }
+}
+
 /// Curriculum standing of the envs on one terrain.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct TerrainScore {
@@ -343,9 +353,8 @@ impl VecEnv {
             check("final_obs", f.len(), b * d)?;
         }
         let (pw, nw) = (self.per_world, self.worlds.len());
-        // Whole worlds per thread.
-        let per = nw.div_ceil(self.threads.min(nw).max(1));
-        if per >= nw {
+        let threads = self.threads.min(nw).max(1);
+        if threads == 1 {
             return Ok(step_chunk(
                 &mut self.worlds,
                 &mut self.envs,
@@ -356,8 +365,15 @@ impl VecEnv {
                 a,
             ));
         }
+        // Worlds differ in cost (a pup lying on the ground has more
+        // contacts than one standing), so the threads share the worlds out
+        // as they go, a few at a time, rather than each taking a fixed half:
+        // the step waits only for the last few worlds, not for the slowest
+        // half. About four pieces per thread; the calling thread takes
+        // its share too. Which thread steps a world does not change it.
+        let per = nw.div_ceil(4 * threads);
         let mut rest = Some(out);
-        let mut chunks = Vec::new();
+        let mut pieces = Vec::new();
         let mut worlds = self.worlds.as_mut_slice();
         let mut envs = self.envs.as_mut_slice();
         let mut acts = actions;
@@ -368,31 +384,33 @@ impl VecEnv {
             let (e, e_rest) = envs.split_at_mut(n);
             let (x, x_rest) = acts.split_at(n * a);
             let (o, o_rest) = rest.take().expect("buffers left").split(n, d);
-            chunks.push((w, e, x, o));
+            pieces.push((w, e, x, o));
             worlds = w_rest;
             envs = e_rest;
             acts = x_rest;
             rest = Some(o_rest);
         }
-        let summaries: Vec<StepSummary> = std::thread::scope(|scope| {
-            let handles: Vec<_> = chunks
-                .into_iter()
-                .map(|(w, e, x, o)| scope.spawn(move || step_chunk(w, e, pw, x, o, d, a)))
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| h.join().expect("an env thread panicked"))
-                .collect()
-        });
-        Ok(summaries
-            .into_iter()
-            .fold(StepSummary::default(), |mut acc, s| {
-                acc.fetches += s.fetches;
-                acc.episodes_ended += s.episodes_ended;
-                acc.nan_resets += s.nan_resets;
-                acc.ends.add(&s.ends);
-                acc
-            }))
+        let queue = std::sync::Mutex::new(pieces.into_iter());
+        let work = || {
+            let mut total = StepSummary::default();
+            loop {
+                // Taken in its own statement, so the lock is let go before
+                // the piece is stepped.
+                let piece = queue.lock().expect("no thread panics holding it").next();
+                let Some((w, e, x, o)) = piece else {
+                    return total;
+                };
+                total.add(&step_chunk(w, e, pw, x, o, d, a));
+            }
+        };
+        Ok(std::thread::scope(|scope| {
+            let helpers: Vec<_> = (1..threads).map(|_| scope.spawn(work)).collect();
+            let mut total = work();
+            for h in helpers {
+                total.add(&h.join().expect("an env thread panicked"));
+            }
+            total
+        }))
     }
 
     /// Curriculum standing per terrain, in the order of the config's `terrains`.

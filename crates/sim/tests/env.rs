@@ -267,19 +267,27 @@ fn fetch_works_with_multibody_joints_too() {
 
 #[test]
 fn stepping_on_several_threads_gives_the_same_rollout() {
-    let cfg = config(&["rough:0.5", "flat:0"], 5);
-    let mut one = Rollout::new(cfg.clone());
-    let mut three = Rollout::new(cfg);
-    three.env.set_threads(3);
-    let mut state = 9u64;
-    let mut actions = vec![0.0; 5 * one.env.action_dim()];
-    for _ in 0..40 {
-        noise(&mut state, &mut actions);
-        one.step(&actions);
-        three.step(&actions);
-        assert_eq!(one.out.obs, three.out.obs);
-        assert_eq!(one.out.reward, three.out.reward);
-        assert_eq!(one.out.terrain_id, three.out.terrain_id);
+    // The threads share the worlds out as they go (whichever is free takes
+    // the next few), so which thread steps a world changes from step to
+    // step; five worlds of one pup, and four of two, on three threads.
+    for (envs, per_world) in [(5, 1), (8, 2)] {
+        let mut cfg = config(&["rough:0.5", "flat:0"], envs);
+        cfg.physics.pups_per_world = per_world;
+        let mut one = Rollout::new(cfg.clone());
+        let mut three = Rollout::new(cfg);
+        three.env.set_threads(3);
+        let mut state = 9u64;
+        let mut actions = vec![0.0; envs * one.env.action_dim()];
+        for _ in 0..40 {
+            noise(&mut state, &mut actions);
+            assert_eq!(one.step(&actions), three.step(&actions));
+            assert_eq!(one.out.obs, three.out.obs);
+            assert_eq!(one.out.reward, three.out.reward);
+            assert_eq!(one.out.terminated, three.out.terminated);
+            assert_eq!(one.out.truncated, three.out.truncated);
+            assert_eq!(one.out.terrain_id, three.out.terrain_id);
+        }
+        assert_eq!(one.env.snapshot(), three.env.snapshot());
     }
 }
 
