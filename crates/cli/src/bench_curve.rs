@@ -78,28 +78,16 @@ fn median(mut v: Vec<f64>) -> f64 {
     pedigree_sim::score::quantile(&v, 0.5)
 }
 
-/// The job file of one seed: the job with its name, learner seed and env seed set.
-fn seeded_job(job: &Path, seed: u64) -> Result<(String, String)> {
-    let text = std::fs::read_to_string(job).with_context(|| job.display().to_string())?;
-    let mut t: toml::Table = toml::from_str(&text).with_context(|| job.display().to_string())?;
-    let base = t
-        .get("name")
-        .and_then(|n| n.as_str())
-        .unwrap_or("job")
-        .to_string();
-    let name = format!("{base}-s{seed}");
-    t.insert("name".into(), name.clone().into());
-    t.insert("seed".into(), (seed as i64).into());
-    let env = t
-        .entry("env")
-        .or_insert_with(|| toml::Value::Table(toml::Table::new()));
-    match env.as_table_mut() {
-        Some(e) => {
-            e.insert("seed".into(), (seed as i64).into());
-        }
-        None => bail!("{}: `env` is not a table", job.display()),
-    }
-    Ok((name, toml::to_string(&t)?))
+/// The job file of one seed: the job as loaded (its base files laid under
+/// it, its paths absolute) with its name, learner seed and env seed set. It
+/// is written into `--out`, away from the job's folder, so a relative `base`,
+/// URDF or checkpoint copied as it was would be looked for there.
+fn seeded_job(cfg: &TrainConfig, seed: u64) -> Result<(String, String)> {
+    let mut seeded = cfg.with_absolute_paths();
+    seeded.name = format!("{}-s{seed}", cfg.name);
+    seeded.seed = seed;
+    seeded.env.seed = seed;
+    Ok((seeded.name.clone(), toml::to_string_pretty(&seeded)?))
 }
 
 fn summarise(run: &Path, seed: u64, minutes: f64, scores: Vec<TerrainEval>) -> Result<SeedResult> {
@@ -154,7 +142,7 @@ pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
     let exe = std::env::current_exe()?;
     let mut results = Vec::new();
     for seed in args.first_seed..args.first_seed.saturating_add(args.seeds) {
-        let (name, text) = seeded_job(&args.job, seed)?;
+        let (name, text) = seeded_job(&cfg, seed)?;
         let run = args.out.join(&name);
         if run.exists() {
             bail!(
@@ -272,4 +260,46 @@ pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_seeded_job_written_elsewhere_finds_the_base_and_robot_of_the_job_it_came_from() {
+        let dir = tempfile::tempdir().unwrap();
+        let (jobs, recipes, out) = (
+            dir.path().join("jobs"),
+            dir.path().join("recipes"),
+            dir.path().join("out"),
+        );
+        for d in [&jobs, &recipes, &out] {
+            std::fs::create_dir_all(d).unwrap();
+        }
+        std::fs::write(recipes.join("base.toml"), "[ppo]\nsteps_per_env = 7\n").unwrap();
+        std::fs::write(jobs.join("pup.urdf"), pedigree_sim::robot::PUP_URDF).unwrap();
+        let job = jobs.join("job.toml");
+        std::fs::write(
+            &job,
+            "base = \"../recipes/base.toml\"\nname = \"j\"\n[env]\nnum_envs = 4\n[env.robot]\nurdf = \"pup.urdf\"\n",
+        )
+        .unwrap();
+        let cfg = TrainConfig::from_file(&job).unwrap();
+        let (name, text) = seeded_job(&cfg, 3).unwrap();
+        assert_eq!(name, "j-s3");
+        let copy = out.join("j-s3.toml");
+        std::fs::write(&copy, text).unwrap();
+        let seeded = TrainConfig::from_file(&copy).unwrap();
+        assert_eq!((seeded.seed, seeded.env.seed), (3, 3));
+        assert_eq!(seeded.ppo.steps_per_env, 7, "the base's field");
+        let urdf = seeded.env.robot.urdf.clone().unwrap();
+        assert!(urdf.is_absolute() && urdf.exists(), "{}", urdf.display());
+        // Nothing else of the job changed.
+        let mut back = seeded.clone();
+        back.name = cfg.name.clone();
+        back.seed = cfg.seed;
+        back.env.seed = cfg.env.seed;
+        assert_eq!(back, cfg.with_absolute_paths());
+    }
 }
