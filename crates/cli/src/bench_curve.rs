@@ -3,7 +3,9 @@
 //! to itself) for a wall-clock budget; the bench reads its training log
 //! (time until the training curriculum's median d first reaches 3 m and
 //! 5 m, σ, learning rate, KL) and scores its last checkpoint by d* on the
-//! ladder, policy mean and sampled actions.
+//! ladder, policy mean and sampled actions, and the few written before it:
+//! a run's final policy has now and then just collapsed (docs/learning.md),
+//! so the median of the last few stands beside the last one's score.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -43,6 +45,12 @@ pub struct LearnCurveArgs {
     /// between the 0.5 m and 3.1 m rungs.
     #[arg(long, default_value_t = 40.0)]
     max_distance: f32,
+    /// How many of the last checkpoints to score (the job's
+    /// `checkpoint_every` iterations apart, the last included): their
+    /// median d* (policy mean) is reported beside the last one's, so one
+    /// collapsed final policy does not decide a run. 1 scores the last only.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=20))]
+    last_checkpoints: u64,
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
@@ -67,6 +75,44 @@ struct SeedResult {
     kl_median_last_half: f64,
     /// d* per terrain of the last checkpoint (policy mean, with sampled beside it).
     scores: Vec<TerrainEval>,
+    /// The checkpoints scored before the last, oldest first.
+    earlier: Vec<EarlierCheckpoint>,
+    /// Per terrain, the median d* (policy mean) of the earlier checkpoints
+    /// and the last together.
+    median_of_last: Vec<f64>,
+}
+
+/// One checkpoint written before a run's last, scored as the last is.
+#[derive(Debug, Serialize)]
+struct EarlierCheckpoint {
+    iteration: u64,
+    scores: Vec<TerrainEval>,
+}
+
+/// The manifests of the `count` checkpoints written just before the one
+/// with the highest iteration in `dir`, oldest first.
+fn earlier_checkpoints(dir: &Path, count: usize) -> Result<Vec<(u64, PathBuf)>> {
+    let mut written = pedigree_learn::folder::written_checkpoints(dir)
+        .with_context(|| dir.display().to_string())?;
+    written.pop();
+    let from = written.len().saturating_sub(count);
+    Ok(written.split_off(from))
+}
+
+/// Per terrain, the median d* (policy mean) over `last` and `earlier`.
+fn median_of_last(last: &[TerrainEval], earlier: &[EarlierCheckpoint]) -> Vec<f64> {
+    (0..last.len())
+        .map(|t| {
+            median(
+                earlier
+                    .iter()
+                    .filter_map(|e| e.scores.get(t))
+                    .chain(std::iter::once(&last[t]))
+                    .map(|s| s.score.d_star)
+                    .collect(),
+            )
+        })
+        .collect()
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -90,7 +136,13 @@ fn seeded_job(cfg: &TrainConfig, seed: u64) -> Result<(String, String)> {
     Ok((seeded.name.clone(), toml::to_string_pretty(&seeded)?))
 }
 
-fn summarise(run: &Path, seed: u64, minutes: f64, scores: Vec<TerrainEval>) -> Result<SeedResult> {
+fn summarise(
+    run: &Path,
+    seed: u64,
+    minutes: f64,
+    scores: Vec<TerrainEval>,
+    earlier: Vec<EarlierCheckpoint>,
+) -> Result<SeedResult> {
     let m = Metrics::read(&RunFolder::new(run).metrics_csv())?;
     let col = |name: &str| m.require(name);
     let (collect, update) = (col(column::COLLECT_S)?, col(column::UPDATE_S)?);
@@ -122,7 +174,9 @@ fn summarise(run: &Path, seed: u64, minutes: f64, scores: Vec<TerrainEval>) -> R
         lr_at_floor: lr.iter().filter(|&&x| x <= 1.01e-5).count() as f64 / m.len().max(1) as f64,
         lr_median_last_half: median(lr[half..].to_vec()),
         kl_median_last_half: median(kl[half..].to_vec()),
+        median_of_last: median_of_last(&scores, &earlier),
         scores,
+        earlier,
     })
 }
 
@@ -170,13 +224,27 @@ pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
             bail!("pedigree train {} exited with {status}", file.display());
         }
         eprintln!("learn-curve: seed {seed}: scoring {}", run.display());
-        let scores = pedigree_eval::ladder_of_checkpoint(
-            &RunFolder::new(&run).checkpoints(),
-            &cfg.env,
-            args.eval_seed,
-            args.max_distance,
-        )?;
-        results.push(summarise(&run, seed, args.minutes, scores)?);
+        let checkpoints = RunFolder::new(&run).checkpoints();
+        let score = |manifest: &Path| {
+            pedigree_eval::ladder_of_checkpoint(
+                manifest,
+                &cfg.env,
+                args.eval_seed,
+                args.max_distance,
+            )
+        };
+        let scores = score(&checkpoints)?;
+        let mut earlier = Vec::new();
+        for (iteration, manifest) in
+            earlier_checkpoints(&checkpoints, args.last_checkpoints as usize - 1)?
+        {
+            eprintln!("learn-curve: seed {seed}: scoring {}", manifest.display());
+            earlier.push(EarlierCheckpoint {
+                iteration,
+                scores: score(&manifest)?,
+            });
+        }
+        results.push(summarise(&run, seed, args.minutes, scores, earlier)?);
     }
     let per_terrain: Vec<serde_json::Value> = cfg
         .env
@@ -188,6 +256,7 @@ pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
                 "terrain": g.to_string(),
                 "median_d_star_mean": median(results.iter().map(|r| r.scores[t].score.d_star).collect()),
                 "median_d_star_sampled": median(results.iter().filter_map(|r| r.scores[t].sampled.map(|s| s.d_star)).collect()),
+                "median_of_last_d_star_mean": median(results.iter().map(|r| r.median_of_last[t]).collect()),
             })
         })
         .collect();
@@ -198,6 +267,7 @@ pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
                 "job": args.job,
                 "minutes": args.minutes,
                 "max_distance": args.max_distance,
+                "last_checkpoints": args.last_checkpoints,
                 "seeds": results,
                 "median_over_seeds": per_terrain,
             }))?
@@ -205,14 +275,15 @@ pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
         return Ok(());
     }
     println!(
-        "{}: {} seed(s) × {} min on this machine; d* (m) [95%] of the last checkpoint by the ladder to {} m",
+        "{}: {} seed(s) × {} min on this machine; d* (m) [95%] of the last checkpoint by the ladder to {} m, and the median d* mean of the last {} checkpoints",
         args.job.display(),
         args.seeds,
         args.minutes,
-        args.max_distance
+        args.max_distance,
+        args.last_checkpoints
     );
     println!(
-        "{:>4} {:>6} {:>9} {:>7} {:>7} {:>13} {:>9} {:>9} {:<26} {:<26}",
+        "{:>4} {:>6} {:>9} {:>7} {:>7} {:>13} {:>9} {:>9} {:<26} {:<26} {:>8}",
         "seed",
         "iters",
         "steps",
@@ -222,7 +293,8 @@ pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
         "lr floor",
         "kl",
         "d* mean",
-        "d* sampled"
+        "d* sampled",
+        "last N"
     );
     let opt = |x: Option<f64>| x.map_or_else(|| "–".into(), |m| format!("{m:.1}"));
     for r in &results {
@@ -244,19 +316,22 @@ pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
                 " ".repeat(78)
             };
             println!(
-                "{head} {:<26} {:<26} {}",
+                "{head} {:<26} {:<26} {:>8.2} {}",
                 s.score.to_string(),
                 s.sampled.map_or_else(|| "–".into(), |x| x.to_string()),
+                r.median_of_last[t],
                 s.terrain
             );
         }
     }
     for v in &per_terrain {
         println!(
-            "median over seeds on {}: d* mean {:.2} m, sampled {:.2} m",
+            "median over seeds on {}: d* mean {:.2} m, sampled {:.2} m; of the last {} checkpoints' medians {:.2} m",
             v["terrain"].as_str().unwrap_or(""),
             v["median_d_star_mean"].as_f64().unwrap_or(f64::NAN),
-            v["median_d_star_sampled"].as_f64().unwrap_or(f64::NAN)
+            v["median_d_star_sampled"].as_f64().unwrap_or(f64::NAN),
+            args.last_checkpoints,
+            v["median_of_last_d_star_mean"].as_f64().unwrap_or(f64::NAN)
         );
     }
     Ok(())
@@ -265,6 +340,53 @@ pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use pedigree_proto::ScoreInterval;
+
+    fn eval_of(d_star: f64) -> TerrainEval {
+        TerrainEval {
+            terrain: "flat:0:0".into(),
+            score: ScoreInterval::exact(d_star),
+            actions: "mean".into(),
+            treats_per_episode: 0.0,
+            mean_return: None,
+            episodes: 128,
+            sampled: None,
+        }
+    }
+
+    #[test]
+    fn the_earlier_checkpoints_are_the_ones_just_before_the_last() {
+        let dir = tempfile::tempdir().unwrap();
+        for f in [
+            "ckpt_000100.json",
+            "ckpt_000200.json",
+            "ckpt_000300.json",
+            "ckpt_000327.json",
+            "latest.json",
+        ] {
+            std::fs::write(dir.path().join(f), b"{}").unwrap();
+        }
+        let iterations = |n| -> Vec<u64> {
+            earlier_checkpoints(dir.path(), n)
+                .unwrap()
+                .into_iter()
+                .map(|(i, _)| i)
+                .collect()
+        };
+        assert_eq!(iterations(2), vec![200, 300]);
+        assert_eq!(iterations(0), Vec::<u64>::new(), "the last only");
+        assert_eq!(iterations(9), vec![100, 200, 300], "all there are");
+    }
+
+    #[test]
+    fn one_collapsed_last_checkpoint_does_not_decide_the_median_of_the_last() {
+        let earlier = [9.06, 3.13].map(|d| EarlierCheckpoint {
+            iteration: 0,
+            scores: vec![eval_of(d)],
+        });
+        assert_eq!(median_of_last(&[eval_of(0.5)], &earlier), vec![3.13]);
+        assert_eq!(median_of_last(&[eval_of(0.5)], &[]), vec![0.5]);
+    }
 
     #[test]
     fn a_seeded_job_written_elsewhere_finds_the_base_and_robot_of_the_job_it_came_from() {

@@ -11,6 +11,27 @@ pub fn process_metrics_file(role: &str, id: u32) -> String {
     format!("{role}-{id}.csv")
 }
 
+/// The checkpoint manifests written into a checkpoints folder
+/// (`ckpt_<iteration>.json`), with their iterations, oldest first;
+/// `latest.json` and any other file are left out.
+pub fn written_checkpoints(dir: &Path) -> std::io::Result<Vec<(u64, PathBuf)>> {
+    let mut written = Vec::new();
+    for entry in std::fs::read_dir(dir)? {
+        let path = entry?.path();
+        let iteration = path
+            .file_name()
+            .and_then(|n| n.to_str())
+            .and_then(|n| n.strip_prefix("ckpt_"))
+            .and_then(|n| n.strip_suffix(".json"))
+            .and_then(|n| n.parse::<u64>().ok());
+        if let Some(i) = iteration {
+            written.push((i, path));
+        }
+    }
+    written.sort();
+    Ok(written)
+}
+
 /// A run folder: `config.toml`, `metrics.csv`, `tb/`, `checkpoints/`, and
 /// for a process graph `metrics/`, `logs/` and `membership.log`.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -84,6 +105,36 @@ impl RunFolder {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_written_checkpoints_are_the_manifests_oldest_first() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("checkpoints");
+        std::fs::create_dir_all(&dir).unwrap();
+        for f in [
+            "ckpt_000200.json",
+            "ckpt_000100.json",
+            "ckpt_000100.safetensors",
+            "ckpt_000150.sim",
+            "latest.json",
+            "ckpt_x.json",
+        ] {
+            std::fs::write(dir.join(f), b"").unwrap();
+        }
+        let got = written_checkpoints(&dir).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert_eq!(
+            got,
+            vec![
+                (100, dir.join("ckpt_000100.json")),
+                (200, dir.join("ckpt_000200.json"))
+            ]
+        );
+        assert!(
+            written_checkpoints(&dir).is_err(),
+            "a folder that is not there"
+        );
+    }
 
     #[test]
     fn a_graph_job_lives_under_its_job_file_s_name() {

@@ -902,20 +902,8 @@ struct Ladder<'a> {
 /// written checkpoint nearest to it (never the last one, which the full
 /// ladder scores), each once, oldest first.
 fn along_checkpoints(dir: &Path, count: usize) -> Result<Vec<(u64, PathBuf)>> {
-    let mut written: Vec<(u64, PathBuf)> = Vec::new();
-    for entry in std::fs::read_dir(dir).with_context(|| dir.display().to_string())? {
-        let path = entry?.path();
-        let iteration = path
-            .file_name()
-            .and_then(|n| n.to_str())
-            .and_then(|n| n.strip_prefix("ckpt_"))
-            .and_then(|n| n.strip_suffix(".json"))
-            .and_then(|n| n.parse::<u64>().ok());
-        if let Some(i) = iteration {
-            written.push((i, path));
-        }
-    }
-    written.sort();
+    let written = pedigree_learn::folder::written_checkpoints(dir)
+        .with_context(|| dir.display().to_string())?;
     Ok(pick_along(&written, count))
 }
 
