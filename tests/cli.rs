@@ -304,6 +304,16 @@ print(n)
     );
     assert!(err.contains("--max-distance 500"), "{err}");
     assert!(!curve.exists(), "nothing was trained");
+    // It scores at least the last checkpoint.
+    let err = fail(
+        pedigree()
+            .args(["bench", "learn-curve"])
+            .arg(&child)
+            .args(["--last-checkpoints", "0", "--out"])
+            .arg(&curve),
+    );
+    assert!(err.contains("--last-checkpoints"), "{err}");
+    assert!(!curve.exists(), "nothing was trained");
 
     // An env whose observation layout differs is refused by the checkpoint.
     let other = dir.path().join("other_env.toml");
