@@ -293,27 +293,24 @@ print(n)
         );
         assert!(err.contains(words), "{args:?}: {err}");
     }
-    // learn-curve refuses a ladder it could not score before it trains.
+    // learn-curve refuses, before it trains, a ladder it could not score
+    // and a count of checkpoints without the last.
     let curve = dir.path().join("curve");
-    let err = fail(
-        pedigree()
-            .args(["bench", "learn-curve"])
-            .arg(&child)
-            .args(["--max-distance", "500", "--out"])
-            .arg(&curve),
-    );
-    assert!(err.contains("--max-distance 500"), "{err}");
-    assert!(!curve.exists(), "nothing was trained");
-    // It scores at least the last checkpoint.
-    let err = fail(
-        pedigree()
-            .args(["bench", "learn-curve"])
-            .arg(&child)
-            .args(["--last-checkpoints", "0", "--out"])
-            .arg(&curve),
-    );
-    assert!(err.contains("--last-checkpoints"), "{err}");
-    assert!(!curve.exists(), "nothing was trained");
+    for (args, words) in [
+        (["--max-distance", "500"], "--max-distance 500"),
+        (["--last-checkpoints", "0"], "--last-checkpoints"),
+    ] {
+        let err = fail(
+            pedigree()
+                .args(["bench", "learn-curve"])
+                .arg(&child)
+                .args(args)
+                .arg("--out")
+                .arg(&curve),
+        );
+        assert!(err.contains(words), "{args:?}: {err}");
+        assert!(!curve.exists(), "{args:?}: nothing was trained");
+    }
 
     // An env whose observation layout differs is refused by the checkpoint.
     let other = dir.path().join("other_env.toml");
