@@ -228,11 +228,11 @@ print(n)
     assert!(manifest.contains("\"parents\": [\n      \""), "{manifest}");
 
     // Eval prints per-terrain scores, deterministically.
-    let eval = |extra: &[&str]| {
+    let eval_at = |checkpoint: &Path, extra: &[&str]| {
         let out = succeed(
             pedigree()
                 .arg("eval")
-                .arg(&parent)
+                .arg(checkpoint)
                 .args([
                     "--terrains",
                     "flat:0",
@@ -249,6 +249,7 @@ print(n)
         );
         String::from_utf8(out.stdout).unwrap()
     };
+    let eval = |extra: &[&str]| eval_at(&parent, extra);
     let a = eval(&[]);
     let v: serde_json::Value = serde_json::from_str(&a).unwrap();
     let rows = v["terrains"].as_array().unwrap();
@@ -274,6 +275,41 @@ print(n)
         "another seed meets other episodes"
     );
 
+    // Every checkpoint of the run in turn (given the run folder), oldest
+    // first, scored as the one checkpoint is, and drawn.
+    let plot = dir.path().join("along.png");
+    let along = eval_at(
+        &run,
+        &["--all-checkpoints", "--plot", plot.to_str().unwrap()],
+    );
+    let v: serde_json::Value = serde_json::from_str(&along).unwrap();
+    let reports = v["reports"].as_array().unwrap();
+    let iterations: Vec<u64> = reports
+        .iter()
+        .map(|r| r["iteration"].as_u64().unwrap())
+        .collect();
+    assert_eq!(
+        iterations,
+        [2, 3, 4, 5],
+        "checkpoint_every 2, and each run's end"
+    );
+    let last: serde_json::Value = serde_json::from_str(&a).unwrap();
+    assert_eq!(
+        reports[3]["terrains"], last["terrains"],
+        "the last is scored as alone"
+    );
+    assert_eq!(&std::fs::read(&plot).unwrap()[..4], b"\x89PNG");
+    // --every keeps the multiples and the last.
+    let v: serde_json::Value =
+        serde_json::from_str(&eval_at(&run, &["--all-checkpoints", "--every", "4"])).unwrap();
+    let iterations: Vec<u64> = v["reports"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["iteration"].as_u64().unwrap())
+        .collect();
+    assert_eq!(iterations, [4, 5]);
+
     // Bad arguments are named.
     for (args, words) in [
         (&["--rungs", "0"][..], "--rungs"),
@@ -283,6 +319,9 @@ print(n)
             &["--protocol", "saturate", "--patience", "0"][..],
             "--patience",
         ),
+        (&["--all-checkpoints"][..], "is not a folder"),
+        (&["--all-checkpoints", "--every", "0"][..], "--every"),
+        (&["--plot", "along.png"][..], "--all-checkpoints"),
     ] {
         let err = fail(
             pedigree()

@@ -1,12 +1,16 @@
 //! `pedigree eval`: a checkpoint's terrain score d\* with its 95% interval,
 //! by the ladder (default) or by a saturating curriculum run, for the policy
-//! mean and for sampled actions.
+//! mean and for sampled actions; with `--all-checkpoints`, every checkpoint
+//! of a run in turn (a table row each, JSON, a plot).
+
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use pedigree_eval::scorer::{checked_ladder_plan, score_terrains};
 use pedigree_learn::checkpoint;
+use pedigree_learn::folder::{written_checkpoints, RunFolder};
 use pedigree_proto::commands::{Actions, EvalArgs, Protocol};
-use pedigree_proto::eval::{EvalReport, LadderPlan, TerrainReport};
+use pedigree_proto::eval::{EvalAlongRun, EvalReport, LadderPlan, TerrainReport};
 use pedigree_sim::ladder;
 use pedigree_sim::VecEnv;
 use tch::Device;
@@ -40,30 +44,113 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     }
     let layout = VecEnv::layout_of(&env_cfg)?;
     let spec = pedigree_learn::EnvSpec::of_layout(&layout);
-    let loaded = checkpoint::load(&args.checkpoint, &spec, Device::Cpu)
-        .with_context(|| format!("checkpoint {}", args.checkpoint.display()))?;
     tch::set_num_threads(1);
     let modes: &[bool] = match args.actions {
         Actions::Both => &[false, true],
         Actions::Mean => &[false],
         Actions::Sampled => &[true],
     };
-    let reports = score_terrains(args, &env_cfg, &plan, &loaded.policy, modes)?;
-    if args.json {
-        let text = serde_json::to_string_pretty(&EvalReport {
+    let score = |manifest: &Path| -> Result<(checkpoint::Loaded, EvalReport)> {
+        let loaded = checkpoint::load(manifest, &spec, Device::Cpu)
+            .with_context(|| format!("checkpoint {}", manifest.display()))?;
+        let terrains = score_terrains(args, &env_cfg, &plan, &loaded.policy, modes)?;
+        let report = EvalReport {
             checkpoint: loaded.path.clone(),
             iteration: loaded.manifest.provenance.iteration,
             protocol: args.protocol,
-            ladder: plan,
-            terrains: reports,
-        })?;
-        match &args.out {
-            Some(path) => checkpoint::write_atomic(path, text.as_bytes())?,
-            None => println!("{text}"),
-        }
-        return Ok(());
+            ladder: plan.clone(),
+            terrains,
+        };
+        Ok((loaded, report))
+    };
+    if args.all_checkpoints {
+        return eval_along(args, &plan, score);
     }
-    print_table(args, &loaded, &plan, &reports);
+    let (loaded, report) = score(&args.checkpoint)?;
+    if args.json {
+        return write_json(args, &report);
+    }
+    print_table(args, &loaded, &plan, &report.terrains);
+    Ok(())
+}
+
+/// Prints `value` as JSON, or writes it to `--out` atomically.
+fn write_json(args: &EvalArgs, value: &impl serde::Serialize) -> Result<()> {
+    let text = serde_json::to_string_pretty(value)?;
+    match &args.out {
+        Some(path) => checkpoint::write_atomic(path, text.as_bytes())?,
+        None => println!("{text}"),
+    }
+    Ok(())
+}
+
+/// The checkpoints folder `--all-checkpoints` reads: the one given, or the
+/// `checkpoints/` of the run folder given.
+fn checkpoints_folder(path: &Path) -> Result<PathBuf> {
+    if !path.is_dir() {
+        bail!(
+            "--all-checkpoints: {} is not a folder (give the run's checkpoints folder, or the run folder)",
+            path.display()
+        );
+    }
+    let inner = RunFolder::new(path).checkpoints();
+    Ok(if inner.is_dir() {
+        inner
+    } else {
+        path.to_path_buf()
+    })
+}
+
+/// The written checkpoints `--every` keeps: those at a multiple of it,
+/// and the last one always.
+fn every_nth(written: Vec<(u64, PathBuf)>, every: u64) -> Vec<(u64, PathBuf)> {
+    let last = written.last().map(|w| w.0);
+    written
+        .into_iter()
+        .filter(|(i, _)| i % every.max(1) == 0 || Some(*i) == last)
+        .collect()
+}
+
+/// `pedigree eval --all-checkpoints`: `score` applied to each checkpoint
+/// the run wrote, oldest first, one progress line each on stderr.
+fn eval_along(
+    args: &EvalArgs,
+    plan: &LadderPlan,
+    score: impl Fn(&Path) -> Result<(checkpoint::Loaded, EvalReport)>,
+) -> Result<()> {
+    let dir = checkpoints_folder(&args.checkpoint)?;
+    let written = written_checkpoints(&dir)
+        .with_context(|| format!("listing the checkpoints of {}", dir.display()))?;
+    if written.is_empty() {
+        bail!("{}: no checkpoint written there", dir.display());
+    }
+    let chosen = every_nth(written, args.every);
+    let mut along = EvalAlongRun {
+        checkpoints: dir,
+        reports: Vec::with_capacity(chosen.len()),
+    };
+    for (k, (iteration, manifest)) in chosen.iter().enumerate() {
+        eprintln!(
+            "eval: checkpoint {}/{} (iteration {iteration})",
+            k + 1,
+            chosen.len()
+        );
+        let (loaded, report) = score(manifest)?;
+        if !args.json {
+            if k == 0 {
+                print_header(args, &loaded, plan);
+            }
+            print_rows(&report.terrains, Some(*iteration));
+        }
+        along.reports.push(report);
+    }
+    if let Some(png) = &args.plot {
+        pedigree_report::along::along_png(&along, png)?;
+        eprintln!("eval: plot → {}", png.display());
+    }
+    if args.json {
+        write_json(args, &along)?;
+    }
     Ok(())
 }
 
@@ -73,33 +160,54 @@ fn print_table(
     plan: &LadderPlan,
     reports: &[TerrainReport],
 ) {
+    print_header(args, loaded, plan);
+    print_rows(reports, None);
+}
+
+/// What was scored and how, and the columns' names.
+fn print_header(args: &EvalArgs, loaded: &checkpoint::Loaded, plan: &LadderPlan) {
+    let what = if args.all_checkpoints {
+        format!(
+            "{} (every checkpoint from iteration {})",
+            args.checkpoint.display(),
+            loaded.manifest.provenance.iteration
+        )
+    } else {
+        format!(
+            "{} (iteration {})",
+            loaded.path.display(),
+            loaded.manifest.provenance.iteration
+        )
+    };
     match args.protocol {
         Protocol::Ladder => println!(
-            "{} (iteration {}): ladder, {} rungs {:.1}–{:.1} m × {} envs, one episode each; d* = where P(fetch) crosses ½, 95% interval",
-            loaded.path.display(),
-            loaded.manifest.provenance.iteration,
-            plan.rungs,
-            plan.min,
-            plan.max,
-            plan.envs_per_rung
+            "{what}: ladder, {} rungs {:.1}–{:.1} m × {} envs, one episode each; d* = where P(fetch) crosses ½, 95% interval",
+            plan.rungs, plan.min, plan.max, plan.envs_per_rung
         ),
         Protocol::Saturate => println!(
-            "{} (iteration {}): saturate, {} envs, curriculum up to {:.1} m until the median d stops rising ({} rounds)",
-            loaded.path.display(),
-            loaded.manifest.provenance.iteration,
-            args.envs,
-            args.max_distance,
-            args.patience
+            "{what}: saturate, {} envs, curriculum up to {:.1} m until the median d stops rising ({} rounds)",
+            args.envs, args.max_distance, args.patience
         ),
     }
+    let iteration = if args.all_checkpoints {
+        format!("{:>9} ", "iteration")
+    } else {
+        String::new()
+    };
     println!(
-        "{:<24} {:>8} {:<26} {:>10} {:>10} {:<26}",
+        "{iteration}{:<24} {:>8} {:<26} {:>10} {:>10} {:<26}",
         "terrain", "actions", "d* (m) [95%]", "treats/ep", "return", "sampled d* (m) [95%]"
     );
+}
+
+/// One row per terrain; with `iteration` (along a run) that column first
+/// and no per-rung detail (the JSON has it).
+fn print_rows(reports: &[TerrainReport], iteration: Option<u64>) {
     for r in reports {
         let h = &r.headline;
+        let first = iteration.map_or_else(String::new, |i| format!("{i:>9} "));
         println!(
-            "{:<24} {:>8} {:<26} {:>10.2} {:>10} {:<26}",
+            "{first}{:<24} {:>8} {:<26} {:>10.2} {:>10} {:<26}",
             h.terrain,
             h.actions,
             h.score.to_string(),
@@ -108,6 +216,9 @@ fn print_table(
                 .map_or_else(|| "–".to_string(), |x| format!("{x:.1}")),
             h.sampled.map_or_else(|| "–".to_string(), |s| s.to_string())
         );
+        if iteration.is_some() {
+            continue;
+        }
         if let Some(l) = &r.ladder_mean {
             let curve: Vec<String> = l
                 .curve

@@ -502,6 +502,20 @@ pub struct EvalArgs {
     /// Write the JSON to this file (atomically) instead of stdout.
     #[arg(long, requires = "json")]
     pub out: Option<PathBuf>,
+    /// Score every checkpoint the run wrote, oldest first: CHECKPOINT is
+    /// then its checkpoints folder or the run folder holding one. Shows
+    /// whether the last checkpoint is typical of the run's last iterations.
+    #[arg(long)]
+    pub all_checkpoints: bool,
+    /// With --all-checkpoints: only checkpoints whose iteration is a
+    /// multiple of this (the last one always).
+    #[arg(long, requires = "all_checkpoints", default_value_t = 1,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub every: u64,
+    /// With --all-checkpoints: draw d* with its 95% interval against the
+    /// iteration, per terrain, into this PNG.
+    #[arg(long, requires = "all_checkpoints")]
+    pub plot: Option<PathBuf>,
 }
 
 impl EvalArgs {
@@ -519,7 +533,8 @@ impl Command for EvalArgs {
         for t in &self.terrains {
             argv = argv.opt("--terrains", text(t));
         }
-        argv.opt_some("--env", self.env.as_ref())
+        argv = argv
+            .opt_some("--env", self.env.as_ref())
             .opt("--protocol", value_name(&self.protocol))
             .opt("--actions", value_name(&self.actions))
             .opt("--rungs", text(self.rungs))
@@ -531,7 +546,13 @@ impl Command for EvalArgs {
             .opt("--seed", text(self.seed))
             .flag("--json", self.json)
             .opt_some("--out", self.out.as_ref())
-            .build()
+            .flag("--all-checkpoints", self.all_checkpoints);
+        if self.all_checkpoints {
+            argv = argv
+                .opt("--every", text(self.every))
+                .opt_some("--plot", self.plot.as_ref());
+        }
+        argv.build()
     }
 }
 
@@ -690,6 +711,10 @@ mod tests {
         eval.max_distance = 12.5;
         eval.json = true;
         eval.out = Some("score.json".into());
+        round_trip(eval.clone());
+        eval.all_checkpoints = true;
+        eval.every = 20;
+        eval.plot = Some("along.png".into());
         round_trip(eval);
         let mut record = RecordArgs::new("ck/manifest.json");
         round_trip(record.clone());

@@ -165,6 +165,16 @@ impl EvalReport {
     }
 }
 
+/// `pedigree eval --all-checkpoints --json`: every checkpoint of one run
+/// scored the same way, oldest first.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalAlongRun {
+    /// The checkpoints folder they were read from.
+    pub checkpoints: PathBuf,
+    /// One report per checkpoint scored, by iteration.
+    pub reports: Vec<EvalReport>,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -13,7 +13,10 @@
 //! * [`claims`]: the paper's claims judged on one family, shown or not.
 //! * [`compare`]: two runs' scores side by side (`pedigree compare`).
 //! * [`page`]: `report/index.html`, the page that ties a report together.
+//! * [`along`]: one run's checkpoints scored in turn, as a plot
+//!   (`pedigree eval --all-checkpoints --plot`).
 
+pub mod along;
 pub mod claims;
 pub mod compare;
 pub mod evolution;
