@@ -135,10 +135,17 @@ fn eval_along(
             k + 1,
             chosen.len()
         );
-        let (loaded, report) = score(manifest)?;
+        let (_, report) = score(manifest)?;
         if !args.json {
             if k == 0 {
-                print_header(args, &loaded, plan);
+                let what = format!(
+                    "{}: {} checkpoint(s), iterations {}–{}",
+                    along.checkpoints.display(),
+                    chosen.len(),
+                    chosen[0].0,
+                    chosen[chosen.len() - 1].0
+                );
+                print_header(args, &what, plan);
             }
             print_rows(&report.terrains, Some(*iteration));
         }
@@ -160,25 +167,17 @@ fn print_table(
     plan: &LadderPlan,
     reports: &[TerrainReport],
 ) {
-    print_header(args, loaded, plan);
+    let what = format!(
+        "{} (iteration {})",
+        loaded.path.display(),
+        loaded.manifest.provenance.iteration
+    );
+    print_header(args, &what, plan);
     print_rows(reports, None);
 }
 
-/// What was scored and how, and the columns' names.
-fn print_header(args: &EvalArgs, loaded: &checkpoint::Loaded, plan: &LadderPlan) {
-    let what = if args.all_checkpoints {
-        format!(
-            "{} (every checkpoint from iteration {})",
-            args.checkpoint.display(),
-            loaded.manifest.provenance.iteration
-        )
-    } else {
-        format!(
-            "{} (iteration {})",
-            loaded.path.display(),
-            loaded.manifest.provenance.iteration
-        )
-    };
+/// What was scored (`what`) and how, and the columns' names.
+fn print_header(args: &EvalArgs, what: &str, plan: &LadderPlan) {
     match args.protocol {
         Protocol::Ladder => println!(
             "{what}: ladder, {} rungs {:.1}–{:.1} m × {} envs, one episode each; d* = where P(fetch) crosses ½, 95% interval",
