@@ -338,6 +338,7 @@ print(n)
     for (args, words) in [
         (["--max-distance", "500"], "--max-distance 500"),
         (["--last-checkpoints", "0"], "--last-checkpoints"),
+        (["--checkpoint-every", "0"], "--checkpoint-every"),
     ] {
         let err = fail(
             pedigree()

@@ -4,8 +4,9 @@
 //! (time until the training curriculum's median d first reaches 3 m and
 //! 5 m, σ, learning rate, KL) and scores its last checkpoint by d* on the
 //! ladder, policy mean and sampled actions, and the few written before it:
-//! a run's final policy has now and then just collapsed (docs/learning.md),
-//! so the median of the last few stands beside the last one's score.
+//! a run's final policy now and then sits in a passing dip
+//! (docs/learning.md), so the median of the last few stands beside the
+//! last one's score.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -51,6 +52,13 @@ pub struct LearnCurveArgs {
     /// collapsed final policy does not decide a run. 1 scores the last only.
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=20))]
     last_checkpoints: u64,
+    /// Write a checkpoint every N iterations instead of the job's
+    /// `checkpoint_every` (checkpoints do not change a run): how far apart
+    /// the last checkpoints scored are. The dips of docs/learning.md last
+    /// 20–40 iterations on flat ground, so 20 with `--last-checkpoints 5`
+    /// guards the last one by its neighbours, not by an earlier stage.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    checkpoint_every: Option<u64>,
     /// Print JSON instead of a table.
     #[arg(long)]
     json: bool,
@@ -125,14 +133,20 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 /// The job file of one seed: the job as loaded (its base files laid under
-/// it, its paths absolute) with its name, learner seed and env seed set. It
+/// it, its paths absolute) with its name, learner seed and env seed set,
+/// and `checkpoint_every` where one is given. It
 /// is written into `--out`, away from the job's folder, so a relative `base`,
 /// URDF or checkpoint copied as it was would be looked for there.
-fn seeded_job(cfg: &TrainConfig, seed: u64) -> Result<(String, String)> {
+fn seeded_job(
+    cfg: &TrainConfig,
+    seed: u64,
+    checkpoint_every: Option<u64>,
+) -> Result<(String, String)> {
     let mut seeded = cfg.with_absolute_paths();
     seeded.name = format!("{}-s{seed}", cfg.name);
     seeded.seed = seed;
     seeded.env.seed = seed;
+    seeded.checkpoint_every = checkpoint_every.unwrap_or(cfg.checkpoint_every);
     Ok((seeded.name.clone(), toml::to_string_pretty(&seeded)?))
 }
 
@@ -196,7 +210,7 @@ pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
     let exe = std::env::current_exe()?;
     let mut results = Vec::new();
     for seed in args.first_seed..args.first_seed.saturating_add(args.seeds) {
-        let (name, text) = seeded_job(&cfg, seed)?;
+        let (name, text) = seeded_job(&cfg, seed, args.checkpoint_every)?;
         let run = args.out.join(&name);
         if run.exists() {
             bail!(
@@ -268,6 +282,7 @@ pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
                 "minutes": args.minutes,
                 "max_distance": args.max_distance,
                 "last_checkpoints": args.last_checkpoints,
+                "checkpoint_every": args.checkpoint_every.unwrap_or(cfg.checkpoint_every),
                 "seeds": results,
                 "median_over_seeds": per_terrain,
             }))?
@@ -275,12 +290,13 @@ pub fn learn_curve(args: &LearnCurveArgs) -> Result<()> {
         return Ok(());
     }
     println!(
-        "{}: {} seed(s) × {} min on this machine; d* (m) [95%] of the last checkpoint by the ladder to {} m, and the median d* mean of the last {} checkpoints",
+        "{}: {} seed(s) × {} min on this machine; d* (m) [95%] of the last checkpoint by the ladder to {} m, and the median d* mean of the last {} checkpoints ({} iterations apart)",
         args.job.display(),
         args.seeds,
         args.minutes,
         args.max_distance,
-        args.last_checkpoints
+        args.last_checkpoints,
+        args.checkpoint_every.unwrap_or(cfg.checkpoint_every)
     );
     println!(
         "{:>4} {:>6} {:>9} {:>7} {:>7} {:>13} {:>9} {:>9} {:<26} {:<26} {:>8}",
@@ -408,7 +424,7 @@ mod tests {
         )
         .unwrap();
         let cfg = TrainConfig::from_file(&job).unwrap();
-        let (name, text) = seeded_job(&cfg, 3).unwrap();
+        let (name, text) = seeded_job(&cfg, 3, None).unwrap();
         assert_eq!(name, "j-s3");
         let copy = out.join("j-s3.toml");
         std::fs::write(&copy, text).unwrap();
@@ -423,5 +439,12 @@ mod tests {
         back.seed = cfg.seed;
         back.env.seed = cfg.env.seed;
         assert_eq!(back, cfg.with_absolute_paths());
+        // --checkpoint-every sets that field and no other.
+        let (_, text) = seeded_job(&cfg, 3, Some(20)).unwrap();
+        std::fs::write(&copy, text).unwrap();
+        let mut every = TrainConfig::from_file(&copy).unwrap();
+        assert_eq!(every.checkpoint_every, 20);
+        every.checkpoint_every = seeded.checkpoint_every;
+        assert_eq!(every, seeded);
     }
 }
