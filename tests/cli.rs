@@ -282,17 +282,22 @@ print(n)
         &run,
         &["--all-checkpoints", "--plot", plot.to_str().unwrap()],
     );
-    let v: serde_json::Value = serde_json::from_str(&along).unwrap();
-    let reports = v["reports"].as_array().unwrap();
-    let iterations: Vec<u64> = reports
-        .iter()
-        .map(|r| r["iteration"].as_u64().unwrap())
-        .collect();
+    let iterations = |json: &str| -> Vec<u64> {
+        let v: serde_json::Value = serde_json::from_str(json).unwrap();
+        v["reports"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| r["iteration"].as_u64().unwrap())
+            .collect()
+    };
     assert_eq!(
-        iterations,
+        iterations(&along),
         [2, 3, 4, 5],
         "checkpoint_every 2, and each run's end"
     );
+    let v: serde_json::Value = serde_json::from_str(&along).unwrap();
+    let reports = v["reports"].as_array().unwrap();
     let last: serde_json::Value = serde_json::from_str(&a).unwrap();
     assert_eq!(
         reports[3]["terrains"], last["terrains"],
@@ -300,15 +305,10 @@ print(n)
     );
     assert_eq!(&std::fs::read(&plot).unwrap()[..4], b"\x89PNG");
     // --every keeps the multiples and the last.
-    let v: serde_json::Value =
-        serde_json::from_str(&eval_at(&run, &["--all-checkpoints", "--every", "4"])).unwrap();
-    let iterations: Vec<u64> = v["reports"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|r| r["iteration"].as_u64().unwrap())
-        .collect();
-    assert_eq!(iterations, [4, 5]);
+    assert_eq!(
+        iterations(&eval_at(&run, &["--all-checkpoints", "--every", "4"])),
+        [4, 5]
+    );
 
     // Bad arguments are named.
     for (args, words) in [

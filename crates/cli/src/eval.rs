@@ -50,27 +50,31 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         Actions::Mean => &[false],
         Actions::Sampled => &[true],
     };
-    let score = |manifest: &Path| -> Result<(checkpoint::Loaded, EvalReport)> {
+    let score = |manifest: &Path| -> Result<EvalReport> {
         let loaded = checkpoint::load(manifest, &spec, Device::Cpu)
             .with_context(|| format!("checkpoint {}", manifest.display()))?;
-        let terrains = score_terrains(args, &env_cfg, &plan, &loaded.policy, modes)?;
-        let report = EvalReport {
-            checkpoint: loaded.path.clone(),
+        Ok(EvalReport {
+            terrains: score_terrains(args, &env_cfg, &plan, &loaded.policy, modes)?,
+            checkpoint: loaded.path,
             iteration: loaded.manifest.provenance.iteration,
             protocol: args.protocol,
             ladder: plan.clone(),
-            terrains,
-        };
-        Ok((loaded, report))
+        })
     };
     if args.all_checkpoints {
         return eval_along(args, &plan, score);
     }
-    let (loaded, report) = score(&args.checkpoint)?;
+    let report = score(&args.checkpoint)?;
     if args.json {
         return write_json(args, &report);
     }
-    print_table(args, &loaded, &plan, &report.terrains);
+    let what = format!(
+        "{} (iteration {})",
+        report.checkpoint.display(),
+        report.iteration
+    );
+    print_header(args, &what, &plan);
+    print_rows(&report.terrains, None);
     Ok(())
 }
 
@@ -116,7 +120,7 @@ fn every_nth(written: Vec<(u64, PathBuf)>, every: u64) -> Vec<(u64, PathBuf)> {
 fn eval_along(
     args: &EvalArgs,
     plan: &LadderPlan,
-    score: impl Fn(&Path) -> Result<(checkpoint::Loaded, EvalReport)>,
+    score: impl Fn(&Path) -> Result<EvalReport>,
 ) -> Result<()> {
     let dir = checkpoints_folder(&args.checkpoint)?;
     let written = written_checkpoints(&dir)
@@ -135,7 +139,7 @@ fn eval_along(
             k + 1,
             chosen.len()
         );
-        let (_, report) = score(manifest)?;
+        let report = score(manifest)?;
         if !args.json {
             if k == 0 {
                 let what = format!(
@@ -159,21 +163,6 @@ fn eval_along(
         write_json(args, &along)?;
     }
     Ok(())
-}
-
-fn print_table(
-    args: &EvalArgs,
-    loaded: &checkpoint::Loaded,
-    plan: &LadderPlan,
-    reports: &[TerrainReport],
-) {
-    let what = format!(
-        "{} (iteration {})",
-        loaded.path.display(),
-        loaded.manifest.provenance.iteration
-    );
-    print_header(args, &what, plan);
-    print_rows(reports, None);
 }
 
 /// What was scored (`what`) and how, and the columns' names.
