@@ -366,37 +366,53 @@ impl VecEnv {
             ));
         }
         // Worlds differ in cost (a pup lying on the ground has more
-        // contacts than one standing), so the threads share the worlds out
-        // as they go, a few at a time, rather than each taking a fixed half:
-        // the step waits only for the last few worlds, not for the slowest
-        // half. About four pieces per thread; the calling thread takes
-        // its share too. Which thread steps a world does not change it.
-        let per = nw.div_ceil(4 * threads);
+        // contacts than one standing), so a fixed share per thread would
+        // wait for the slowest share; but a world that moves between
+        // threads from step to step is pulled from the other core's cache.
+        // So each thread has a home run of worlds, the same at every step,
+        // which it steps from the front, and a thread done with its own
+        // takes worlds from the back of the others'. Which thread steps a
+        // world does not change it.
+        let mut homes: Vec<std::sync::Mutex<std::collections::VecDeque<_>>> = Vec::new();
+        let per_thread = nw.div_ceil(threads);
         let mut rest = Some(out);
-        let mut pieces = Vec::new();
         let mut worlds = self.worlds.as_mut_slice();
         let mut envs = self.envs.as_mut_slice();
         let mut acts = actions;
-        while !worlds.is_empty() {
-            let n_worlds = per.min(worlds.len());
-            let n = (n_worlds * pw).min(envs.len());
-            let (w, w_rest) = worlds.split_at_mut(n_worlds);
-            let (e, e_rest) = envs.split_at_mut(n);
-            let (x, x_rest) = acts.split_at(n * a);
-            let (o, o_rest) = rest.take().expect("buffers left").split(n, d);
-            pieces.push((w, e, x, o));
-            worlds = w_rest;
-            envs = e_rest;
-            acts = x_rest;
-            rest = Some(o_rest);
+        for _ in 0..threads {
+            let mut home = std::collections::VecDeque::new();
+            for _ in 0..per_thread.min(worlds.len()) {
+                let n = pw.min(envs.len());
+                let (w, w_rest) = worlds.split_at_mut(1);
+                let (e, e_rest) = envs.split_at_mut(n);
+                let (x, x_rest) = acts.split_at(n * a);
+                let (o, o_rest) = rest.take().expect("buffers left").split(n, d);
+                home.push_back((w, e, x, o));
+                worlds = w_rest;
+                envs = e_rest;
+                acts = x_rest;
+                rest = Some(o_rest);
+            }
+            homes.push(std::sync::Mutex::new(home));
         }
-        let queue = std::sync::Mutex::new(pieces.into_iter());
-        let work = || {
+        let homes = &homes;
+        let work = |me: usize| {
             let mut total = StepSummary::default();
             loop {
                 // Taken in its own statement, so the lock is let go before
-                // the piece is stepped.
-                let piece = queue.lock().expect("no thread panics holding it").next();
+                // the world is stepped.
+                let own = homes[me]
+                    .lock()
+                    .expect("no thread panics holding it")
+                    .pop_front();
+                let piece = own.or_else(|| {
+                    (1..threads).find_map(|k| {
+                        homes[(me + k) % threads]
+                            .lock()
+                            .expect("no thread panics holding it")
+                            .pop_back()
+                    })
+                });
                 let Some((w, e, x, o)) = piece else {
                     return total;
                 };
@@ -404,8 +420,8 @@ impl VecEnv {
             }
         };
         Ok(std::thread::scope(|scope| {
-            let helpers: Vec<_> = (1..threads).map(|_| scope.spawn(work)).collect();
-            let mut total = work();
+            let helpers: Vec<_> = (1..threads).map(|t| scope.spawn(move || work(t))).collect();
+            let mut total = work(0);
             for h in helpers {
                 total.add(&h.join().expect("an env thread panicked"));
             }

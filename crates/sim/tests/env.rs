@@ -267,9 +267,11 @@ fn fetch_works_with_multibody_joints_too() {
 
 #[test]
 fn stepping_on_several_threads_gives_the_same_rollout() {
-    // The threads share the worlds out as they go (whichever is free takes
-    // the next few), so which thread steps a world changes from step to
-    // step; five worlds of one pup, and four of two, on three threads.
+    // Each thread steps its own run of worlds and then takes worlds from
+    // the back of the others', so which thread steps a world changes with
+    // the load; five worlds of one pup (runs of 2, 2, 1), and four of two
+    // (runs of 2, 2 and none: the third thread only takes), on three
+    // threads.
     for (envs, per_world) in [(5, 1), (8, 2)] {
         let mut cfg = config(&["rough:0.5", "flat:0"], envs);
         cfg.physics.pups_per_world = per_world;
