@@ -24,6 +24,10 @@ pub struct SimArgs {
     /// Where the PD law runs (default: the config's `robot.pd_law`).
     #[arg(long, value_parser = parse_pd_law)]
     pd_law: Option<PdLaw>,
+    /// Each motor on a joint of its own (`physics.motors_apart`; implicit
+    /// law, impulse joints).
+    #[arg(long)]
+    motors_apart: bool,
     /// Terrain, as kind[:difficulty[:seed]].
     #[arg(long, default_value = "rough")]
     terrain: TerrainGenome,
@@ -82,6 +86,7 @@ pub fn sim(args: &SimArgs) -> Result<()> {
     if let Some(law) = args.pd_law {
         cfg.robot.pd_law = law;
     }
+    cfg.physics.motors_apart |= args.motors_apart;
     let mut env = VecEnv::new(cfg.clone())?;
     env.set_threads(args.threads);
     let mut buf = Buffers::new(&env);
@@ -113,6 +118,7 @@ pub fn sim(args: &SimArgs) -> Result<()> {
             "threads": threads,
             "pups_per_world": env.pups_per_world(),
             "pd_law": pd_law,
+            "motors_apart": cfg.physics.motors_apart,
             "seconds": elapsed,
             "env_steps": env_steps,
             "env_steps_per_s": env_steps_per_s,
@@ -124,10 +130,15 @@ pub fn sim(args: &SimArgs) -> Result<()> {
         println!("{out}");
     } else {
         println!(
-            "{} envs on {} ({:?} joints, {pd_law} PD, {} per world, {threads} thread(s)): {env_steps_per_s:.0} env steps/s, {physics_steps_per_s:.0} physics steps/s, {us_per_env_step:.1} µs per env step, {nan} non-finite resets",
+            "{} envs on {} ({:?} joints, {pd_law} PD{}, {} per world, {threads} thread(s)): {env_steps_per_s:.0} env steps/s, {physics_steps_per_s:.0} physics steps/s, {us_per_env_step:.1} µs per env step, {nan} non-finite resets",
             args.envs,
             args.terrain,
             cfg.physics.joint_model,
+            if cfg.physics.motors_apart {
+                " with motors apart"
+            } else {
+                ""
+            },
             env.pups_per_world()
         );
     }
@@ -171,8 +182,11 @@ pub fn joints(args: &JointsArgs) -> Result<()> {
     }
     for kind in TerrainKind::ALL {
         for model in [JointModel::Impulse, JointModel::Multibody] {
-            if model == JointModel::Multibody && base.robot.pd_law == PdLaw::Explicit {
-                // The explicit law drives impulse joints only.
+            if model == JointModel::Multibody
+                && (base.robot.pd_law == PdLaw::Explicit || base.physics.motors_apart)
+            {
+                // The explicit law, and motors apart, are for impulse
+                // joints only.
                 continue;
             }
             let mut cfg = base.clone();

@@ -189,10 +189,11 @@ impl VecEnv {
             env.check_saved(pup)
                 .map_err(|why| refused(format!("env {i}: {why}")))?;
         }
-        for (env, pup) in self.envs.iter_mut().zip(body.pups) {
-            env.load_saved(pup);
-        }
         self.worlds = body.worlds;
+        let per_world = self.pups_per_world();
+        for (i, (env, pup)) in self.envs.iter_mut().zip(body.pups).enumerate() {
+            env.load_saved(pup, &self.worlds[i / per_world]);
+        }
         Ok(())
     }
 }

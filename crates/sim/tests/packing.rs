@@ -1,12 +1,13 @@
-//! Pups that share a world (`physics.pups_per_world`) and the explicit PD
-//! law (`robot.pd_law = "explicit"`): the torque law by hand, limits,
-//! collision groups, what packing changes and does not, resume, and the
-//! errors for a packing that does not fit.
+//! Pups that share a world (`physics.pups_per_world`), the explicit PD
+//! law (`robot.pd_law = "explicit"`) and motors on joints of their own
+//! (`physics.motors_apart`): the torque law by hand, limits, collision
+//! groups, what packing changes and does not, resume, and the errors for a
+//! packing or a layout that does not fit.
 
 mod common;
 
 use common::{config, noise, replay_from_snapshot, Rollout};
-use pedigree_proto::{EnvConfig, JointModel, PdLaw, RobotConfig};
+use pedigree_proto::{EnvConfig, JointModel, PdLaw, PgsIterations, RobotConfig};
 use pedigree_sim::robot::RobotModel;
 use rapier3d::prelude::*;
 
@@ -44,6 +45,7 @@ fn the_explicit_law_applies_the_hand_computed_torque_within_the_effort() {
     let robot = model.spawn(
         &mut world,
         JointModel::Impulse,
+        false,
         Pose::from_translation(Vector::new(0.0, 0.0, 1.0)),
         0,
     );
@@ -226,6 +228,115 @@ fn a_packing_that_does_not_fit_is_refused_with_its_field() {
     let e = multibody.validate().unwrap_err();
     let e = format!("{}: {}", e.field, e.message);
     assert!(e.contains("robot.pd_law") && e.contains("impulse"), "{e}");
+    // Motors apart need motors (the implicit law) and impulse joints.
+    let mut explicit = packed(4, 4);
+    explicit.physics.motors_apart = true;
+    let mut multibody = apart(4, 4);
+    multibody.physics.joint_model = JointModel::Multibody;
+    for cfg in [explicit, multibody] {
+        let e = cfg.validate().unwrap_err();
+        assert_eq!(e.field, "physics.motors_apart", "{}", e.message);
+        assert!(e.message.contains("implicit"), "{}", e.message);
+    }
+    apart(4, 4).validate().unwrap();
+}
+
+/// `envs` envs on flat and rough ground, `per_world` to a world, under the
+/// implicit law with each motor on a joint of its own.
+fn apart(envs: usize, per_world: u32) -> EnvConfig {
+    let mut cfg = config(&["flat:0", "rough:0.5"], envs);
+    cfg.physics.pups_per_world = per_world;
+    cfg.physics.motors_apart = true;
+    cfg
+}
+
+#[test]
+fn motors_apart_leave_the_hinges_without_motors_and_drive_their_own_joints() {
+    let mut r = Rollout::new(apart(2, 2));
+    let action = [
+        0.4, -0.8, 0.2, 0.0, 1.0, -1.0, 0.3, -0.3, 0.6, -0.6, 0.1, 0.9,
+    ];
+    let actions: Vec<f32> = action.iter().chain(&action).copied().collect();
+    r.step(&actions);
+    let world = r.env.world_of(0);
+    let (mut hinges, mut motors) = (0, 0);
+    for (_, j) in world.impulse_joints.iter() {
+        if j.data.locked_axes.is_empty() {
+            motors += 1;
+            assert_eq!(j.data.motor_axes, JointAxesMask::ANG_X);
+            assert!(!j.data.contacts_enabled());
+        } else {
+            hinges += 1;
+            // A hinge with no motor is what rapier may batch in SIMD lanes.
+            assert!(j.data.motor_axes.is_empty(), "{:?}", j.data.motor_axes);
+        }
+    }
+    // Two pups of 12 actuated joints, each a hinge and a motor joint.
+    assert_eq!((hinges, motors), (24, 24));
+    // Each pup's motor joint between a hinge's two bodies holds the PD
+    // target of that joint: its default angle plus the scaled action,
+    // within its limits.
+    let robot = r.env.robot();
+    let (kp, kd) = (robot.config.kp, robot.config.kd);
+    for pup in r.env.envs() {
+        for (i, spec) in robot.joints.iter().enumerate() {
+            let (b1, b2) = pup.robot().joint_bodies(i);
+            let (_, motor) = world
+                .impulse_joints
+                .joints_between(b1, b2)
+                .find(|(_, j)| j.data.locked_axes.is_empty())
+                .expect("a motor joint beside every hinge");
+            let m = motor.data.motor(JointAxis::AngX).unwrap();
+            let target = (spec.default_pos + robot.config.action_scale * action[i])
+                .clamp(spec.lower, spec.upper);
+            assert!((m.target_pos - target).abs() < 1e-6, "{}", spec.name);
+            assert_eq!((m.stiffness, m.damping), (kp, kd), "{}", spec.name);
+            assert!(m.max_force <= spec.effort, "{}", spec.name);
+        }
+    }
+}
+
+#[test]
+fn motors_apart_drive_the_joints_as_the_motors_on_the_hinges_do() {
+    // The same law and the same implicit solve, the motor's row swept in
+    // another place. Dropped from 3 m (0.7 s in the air: no contact, and
+    // no stance to share out between four feet) and driven through three
+    // targets, the joints follow one path once the solver converges (50
+    // PGS sweeps). At the default 8 the two orders stop short of it in
+    // different places, the motors apart the nearer (docs/performance.md).
+    let path = |motors_apart: bool, sweeps: u32| {
+        let mut cfg = config(&["flat:0"], 1);
+        cfg.robot.spawn_height = 3.0;
+        cfg.physics.pgs_iterations = PgsIterations::Count(sweeps);
+        cfg.physics.motors_apart = motors_apart;
+        let mut r = Rollout::new(cfg);
+        let mut path = Vec::new();
+        for action in [0.8f32, -0.8, 0.3] {
+            for _ in 0..10 {
+                r.step(&[action; 12]);
+                path.extend_from_slice(r.env.envs()[0].joint_positions());
+            }
+        }
+        path
+    };
+    let apart_by = |a: &[f32], b: &[f32]| {
+        a.iter()
+            .zip(b)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0.0f32, f32::max)
+    };
+    let (hinge, apart) = (path(false, 50), path(true, 50));
+    let converged = apart_by(&hinge, &apart);
+    assert!(
+        converged < 0.003,
+        "converged, the paths differ by {converged} rad"
+    );
+    let (hinge_8, apart_8) = (path(false, 8), path(true, 8));
+    let (off_hinge, off_apart) = (apart_by(&hinge_8, &hinge), apart_by(&apart_8, &apart));
+    assert!(
+        off_apart <= off_hinge,
+        "at 8 sweeps {off_apart} rad off the converged path apart, {off_hinge} rad on the hinges"
+    );
 }
 
 #[test]

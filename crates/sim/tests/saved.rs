@@ -100,6 +100,19 @@ fn envs_on_terrain_levels_go_on_exactly_across_level_moves() {
     );
 }
 
+#[test]
+fn motors_apart_go_on_exactly_across_level_moves() {
+    // The motor joints' handles are not in the saved handles: a load finds
+    // them in the world again, pups made again on another level included.
+    let mut cfg = config(&["stairs_up:0.6"], 4);
+    cfg.task.terrain_levels.levels = 4;
+    cfg.task.terrain_levels.max_init_level = 3;
+    cfg.task.episode_s = 0.5;
+    cfg.physics.pups_per_world = 2;
+    cfg.physics.motors_apart = true;
+    goes_on_exactly(cfg, 110, 150);
+}
+
 fn refusal(saved: &[u8], cfg: EnvConfig) -> String {
     let mut env = VecEnv::new(cfg).unwrap();
     let before = env.save_state();

@@ -125,7 +125,7 @@ fn the_mini_cheetah_as_convex_decompositions_decomposes_each_mesh_file_once() {
     cfg.robot.mesh_collision = MeshCollision::ConvexDecomposition;
     let model = RobotModel::load(&cfg.robot, 1.0).unwrap();
     let mut world = PhysicsWorld::new();
-    let robot = model.spawn(&mut world, JointModel::Impulse, Pose::IDENTITY, 0);
+    let robot = model.spawn(&mut world, JointModel::Impulse, false, Pose::IDENTITY, 0);
     let (shapes, toes): (Vec<&SharedShape>, Vec<&SharedShape>) = robot
         .colliders
         .iter()

@@ -171,6 +171,15 @@ impl EnvConfig {
                     .into(),
             });
         }
+        if p.motors_apart && (r.pd_law != PdLaw::Implicit || p.joint_model != JointModel::Impulse) {
+            return Err(FieldError {
+                field: "physics.motors_apart".into(),
+                message: "needs robot.pd_law = \"implicit\" and physics.joint_model = \"impulse\" \
+                          (only an implicit law has motors, and only impulse joints can be \
+                          doubled by a motor joint)"
+                    .into(),
+            });
+        }
         check_range("robot.action_scale", r.action_scale, 0.0, 10.0)?;
         check_range("robot.action_clip", r.action_clip, 0.0, 1e3)?;
         check_range("robot.spawn_height", r.spawn_height, 0.01, 5.0)?;

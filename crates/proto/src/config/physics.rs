@@ -150,11 +150,21 @@ pub struct PhysicsConfig {
     /// each on its own terrain collider, kept apart by collision groups.
     /// Packed, their joints fill the solver's SIMD lanes (rapier batches a
     /// colour of joints only from 64 up, and never a joint with a motor, so
-    /// packing pays with `robot.pd_law = "explicit"`). `num_envs` must be a
+    /// packing pays with `robot.pd_law = "explicit"` or `motors_apart`). `num_envs` must be a
     /// multiple of it. Not written when 1, so stored configs read back as
     /// they were.
     #[serde(skip_serializing_if = "is_one")]
     pub pups_per_world: u32,
+    /// Under the implicit PD law, each actuated joint's motor on a rapier
+    /// joint of its own between the same two bodies (no locked axes, the
+    /// motor alone) instead of on the hinge. The law and its solve are the
+    /// same; the hinge (its locked axes and limit) then has no motor, so
+    /// with `pups_per_world` ≥ 13 it goes to the solver's SIMD lanes while
+    /// the motors stay scalar, one row each (docs/performance.md). Impulse
+    /// joints and the implicit law only. Not written when false, so stored
+    /// configs read back as they were.
+    #[serde(skip_serializing_if = "is_false")]
+    pub motors_apart: bool,
 }
 
 /// The most pups one world holds: each needs two of rapier's 32 collision
@@ -163,6 +173,10 @@ pub const MAX_PUPS_PER_WORLD: u32 = 16;
 
 fn is_one(n: &u32) -> bool {
     *n == 1
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 
 impl Default for PhysicsConfig {
@@ -177,6 +191,7 @@ impl Default for PhysicsConfig {
             joint_model: JointModel::Impulse,
             friction: 1.0,
             pups_per_world: 1,
+            motors_apart: false,
         }
     }
 }

@@ -223,7 +223,13 @@ impl PupEnv {
                 )),
             Some(ground),
         );
-        let robot = model.spawn(world, cfg.physics.joint_model, Pose::IDENTITY, slot);
+        let robot = model.spawn(
+            world,
+            cfg.physics.joint_model,
+            cfg.physics.motors_apart,
+            Pose::IDENTITY,
+            slot,
+        );
         let n = model.num_joints();
         let layout = cfg.obs_layout(&model.joint_names());
         // The feet are looked up only when their air time is rewarded.

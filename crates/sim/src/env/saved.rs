@@ -100,11 +100,12 @@ impl PupEnv {
     }
 
     /// Takes `s` (passed by [`PupEnv::check_saved`]) as this pup's state;
-    /// its world must be the one saved with it.
-    pub(crate) fn load_saved(&mut self, s: PupSaved) {
+    /// `world` must be the one saved with it.
+    pub(crate) fn load_saved(&mut self, s: PupSaved, world: &PhysicsWorld) {
         self.map = self.terrain.levels[s.level].clone();
         self.ground = s.ground;
         self.robot = s.robot;
+        self.robot.find_motor_joints(world);
         self.terrain_collider = s.terrain_collider;
         self.level = s.level;
         self.rng = s.rng;

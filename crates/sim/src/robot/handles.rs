@@ -53,9 +53,10 @@ fn clamp_joint_speed(world: &mut PhysicsWorld, j: &ActuatedJoint, limit: f32) ->
     }
 }
 
-/// The joint whose motor drives an actuated joint, in either formulation.
-fn motor_mut(world: &mut PhysicsWorld, handle: JointHandleKind) -> Option<&mut GenericJoint> {
-    match handle {
+/// The joint whose motor drives actuated joint `j`, in either formulation:
+/// its motor joint when the motor is apart, else the joint itself.
+fn motor_mut<'w>(world: &'w mut PhysicsWorld, j: &ActuatedJoint) -> Option<&'w mut GenericJoint> {
+    match j.motor.map_or(j.handle, JointHandleKind::Impulse) {
         JointHandleKind::Impulse(h) => world.impulse_joints.get_mut(h, false).map(|j| &mut j.data),
         JointHandleKind::Multibody(h) => world
             .multibody_joints
@@ -74,6 +75,12 @@ pub(crate) struct ActuatedJoint {
     pub(super) body2: RigidBodyHandle,
     pub(super) frame1: Pose,
     pub(super) frame2: Pose,
+    /// The joint of its own that holds the motor (`physics.motors_apart`),
+    /// or `None` when the motor is on `handle` (or there is none). Not
+    /// saved, so saved states keep their format: found again in the world
+    /// by [`RobotHandles::find_motor_joints`] after a load.
+    #[serde(skip)]
+    pub(super) motor: Option<ImpulseJointHandle>,
 }
 
 /// One robot inside one world (its handles are saved with the world in a
@@ -123,6 +130,29 @@ impl RobotHandles {
         }
     }
 
+    /// Finds each actuated joint's motor joint in `world` (a joint between
+    /// its two bodies with no locked axis and a motor about its axis, as
+    /// `physics.motors_apart` makes), or none: after a saved state is
+    /// loaded, whose handles do not carry them.
+    pub fn find_motor_joints(&mut self, world: &PhysicsWorld) {
+        for j in &mut self.joints {
+            j.motor = world
+                .impulse_joints
+                .joints_between(j.body1, j.body2)
+                .find(|(_, joint)| {
+                    joint.data.locked_axes.is_empty()
+                        && joint.data.motor_axes.contains(JointAxesMask::ANG_X)
+                })
+                .map(|(h, _)| h);
+        }
+    }
+
+    /// Whether the motors are on joints of their own
+    /// (`physics.motors_apart`).
+    pub fn motors_apart(&self) -> bool {
+        self.joints.iter().any(|j| j.motor.is_some())
+    }
+
     /// The parent and child bodies of actuated joint `i` (URDF order).
     pub fn joint_bodies(&self, i: usize) -> (RigidBodyHandle, RigidBodyHandle) {
         (self.joints[i].body1, self.joints[i].body2)
@@ -157,7 +187,7 @@ impl RobotHandles {
             return;
         }
         for ((j, &target), &max) in self.joints.iter().zip(targets).zip(max_torques) {
-            if let Some(data) = motor_mut(world, j.handle) {
+            if let Some(data) = motor_mut(world, j) {
                 data.set_motor_position(JointAxis::AngX, target, kp, kd);
                 data.set_motor_max_force(JointAxis::AngX, max);
             }
@@ -199,7 +229,7 @@ impl RobotHandles {
             return;
         }
         for (j, &max) in self.joints.iter().zip(max_torques) {
-            if let Some(data) = motor_mut(world, j.handle) {
+            if let Some(data) = motor_mut(world, j) {
                 data.set_motor_max_force(JointAxis::AngX, max);
             }
         }

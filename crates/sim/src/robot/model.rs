@@ -415,11 +415,14 @@ impl RobotModel {
     }
 
     /// Inserts one copy of the robot into `world` with the root at `base`,
-    /// with the collision groups of `slot` ([`slot_groups`]).
+    /// with the collision groups of `slot` ([`slot_groups`]); with
+    /// `motors_apart` (impulse joints, implicit law: the config's
+    /// `physics.motors_apart`) each motor on a joint of its own.
     pub fn spawn(
         &self,
         world: &mut PhysicsWorld,
         model: JointModel,
+        motors_apart: bool,
         base: Pose,
         slot: usize,
     ) -> RobotHandles {
@@ -440,8 +443,11 @@ impl RobotModel {
         let spec = |i: usize| &self.joints[i];
         // Configure every actuated joint's motor before insertion; under
         // the explicit law a joint has none (a motor row would keep it out
-        // of the solver's SIMD lanes).
-        let motors = self.config.pd_law == PdLaw::Implicit;
+        // of the solver's SIMD lanes), and with its motor apart the motor
+        // joint made after insertion holds it.
+        let implicit = self.config.pd_law == PdLaw::Implicit;
+        let apart = motors_apart && implicit && model == JointModel::Impulse;
+        let motors = implicit && !apart;
         for (a, &k) in self.joint_index.iter().enumerate().filter(|_| motors) {
             let data = &mut robot.joints[k].joint;
             data.set_motor_model(JointAxis::AngX, MotorModel::ForceBased);
@@ -508,12 +514,30 @@ impl RobotModel {
             .joint_index
             .iter()
             .zip(&frames)
-            .map(|(&k, &(frame1, frame2))| ActuatedJoint {
+            .enumerate()
+            .map(|(a, (&k, &(frame1, frame2)))| ActuatedJoint {
                 handle: handles[k],
                 body1: ends[k].0,
                 body2: ends[k].1,
                 frame1,
                 frame2,
+                motor: apart.then(|| {
+                    // The hinge's own frames: the motor reads the same
+                    // angle about the same axis as a motor on the hinge.
+                    let mut m = GenericJoint::new(JointAxesMask::empty());
+                    m.set_local_frame1(frame1)
+                        .set_local_frame2(frame2)
+                        .set_contacts_enabled(false)
+                        .set_motor_model(JointAxis::AngX, MotorModel::ForceBased)
+                        .set_motor_max_force(JointAxis::AngX, spec(a).effort)
+                        .set_motor_position(
+                            JointAxis::AngX,
+                            spec(a).default_pos,
+                            self.config.kp,
+                            self.config.kd,
+                        );
+                    world.impulse_joints.insert(ends[k].0, ends[k].1, m, false)
+                }),
             })
             .collect();
         let bodies: Vec<RigidBodyHandle> = links.iter().map(|l| l.body).collect();

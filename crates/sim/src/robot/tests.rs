@@ -196,7 +196,7 @@ fn spawned_stance_reads_back_q0_in_both_models() {
     for model in [JointModel::Impulse, JointModel::Multibody] {
         let mut world = PhysicsWorld::new();
         let base = Pose::from_translation(Vector::new(0.0, 0.0, 1.0));
-        let r = m.spawn(&mut world, model, base, 0);
+        let r = m.spawn(&mut world, model, false, base, 0);
         world.step();
         let mut q = vec![0.0; 12];
         let mut qd = vec![0.0; 12];
