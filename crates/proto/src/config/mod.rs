@@ -175,8 +175,8 @@ impl EnvConfig {
             return Err(FieldError {
                 field: "physics.motors_apart".into(),
                 message: "needs robot.pd_law = \"implicit\" and physics.joint_model = \"impulse\" \
-                          (only an implicit law has motors, and only impulse joints can be \
-                          doubled by a motor joint)"
+                          (the explicit law has no motor to move, and a multibody joint's \
+                          motor belongs to its link)"
                     .into(),
             });
         }

@@ -150,9 +150,9 @@ pub struct PhysicsConfig {
     /// each on its own terrain collider, kept apart by collision groups.
     /// Packed, their joints fill the solver's SIMD lanes (rapier batches a
     /// colour of joints only from 64 up, and never a joint with a motor, so
-    /// packing pays with `robot.pd_law = "explicit"` or `motors_apart`). `num_envs` must be a
-    /// multiple of it. Not written when 1, so stored configs read back as
-    /// they were.
+    /// packing pays with `robot.pd_law = "explicit"` or `motors_apart`).
+    /// `num_envs` must be a multiple of it. Not written when 1, so stored
+    /// configs read back as they were.
     #[serde(skip_serializing_if = "is_one")]
     pub pups_per_world: u32,
     /// Under the implicit PD law, each actuated joint's motor on a rapier

@@ -134,7 +134,7 @@ impl RobotHandles {
     /// its two bodies with no locked axis and a motor about its axis, as
     /// `physics.motors_apart` makes), or none: after a saved state is
     /// loaded, whose handles do not carry them.
-    pub fn find_motor_joints(&mut self, world: &PhysicsWorld) {
+    pub(crate) fn find_motor_joints(&mut self, world: &PhysicsWorld) {
         for j in &mut self.joints {
             j.motor = world
                 .impulse_joints
@@ -145,12 +145,6 @@ impl RobotHandles {
                 })
                 .map(|(h, _)| h);
         }
-    }
-
-    /// Whether the motors are on joints of their own
-    /// (`physics.motors_apart`).
-    pub fn motors_apart(&self) -> bool {
-        self.joints.iter().any(|j| j.motor.is_some())
     }
 
     /// The parent and child bodies of actuated joint `i` (URDF order).
