@@ -78,16 +78,22 @@ fn packed_worlds_go_on_exactly_too() {
     eprintln!("8 envs, 4 a world: {} bytes", saved.len());
 }
 
-#[test]
-fn envs_on_terrain_levels_go_on_exactly_across_level_moves() {
-    // Envs start on levels up to 3 and short episodes that fetch nothing
-    // move them down during the run, so the save holds pups that were
-    // made again on another map (new handles), and the tail moves more.
+/// Four envs, two a world, that start on terrain levels up to 3, and
+/// short episodes that fetch nothing, which move them down during a run:
+/// a save then holds pups that were made again on another map (new
+/// handles), and the steps after it move more.
+fn moving_levels() -> EnvConfig {
     let mut cfg = config(&["stairs_up:0.6"], 4);
     cfg.task.terrain_levels.levels = 4;
     cfg.task.terrain_levels.max_init_level = 3;
     cfg.task.episode_s = 0.5;
     cfg.physics.pups_per_world = 2;
+    cfg
+}
+
+#[test]
+fn envs_on_terrain_levels_go_on_exactly_across_level_moves() {
+    let cfg = moving_levels();
     let levels = |env: &VecEnv| env.snapshot().iter().map(|s| s.level).collect::<Vec<_>>();
     let start = levels(&VecEnv::new(cfg.clone()).unwrap());
     let saved = goes_on_exactly(cfg.clone(), 110, 150);
@@ -104,11 +110,7 @@ fn envs_on_terrain_levels_go_on_exactly_across_level_moves() {
 fn motors_apart_go_on_exactly_across_level_moves() {
     // The motor joints' handles are not in the saved handles: a load finds
     // them in the world again, pups made again on another level included.
-    let mut cfg = config(&["stairs_up:0.6"], 4);
-    cfg.task.terrain_levels.levels = 4;
-    cfg.task.terrain_levels.max_init_level = 3;
-    cfg.task.episode_s = 0.5;
-    cfg.physics.pups_per_world = 2;
+    let mut cfg = moving_levels();
     cfg.physics.motors_apart = true;
     goes_on_exactly(cfg, 110, 150);
 }
