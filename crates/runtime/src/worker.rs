@@ -329,13 +329,9 @@ impl Worker {
         }
     }
 
-    /// One query with one reply; `None` when nobody answered in time.
+    /// One query with one reply ([`Link::ask`]).
     async fn ask(&self, key: &str, payload: Vec<u8>, timeout: Duration) -> Result<Option<Vec<u8>>> {
-        let reply = control::ask(&self.link.session(), key, payload, timeout).await?;
-        if reply.is_some() {
-            self.link.heard();
-        }
-        Ok(reply)
+        self.link.ask(key, payload, timeout).await
     }
 
     async fn main_loop(&mut self) -> Result<()> {
@@ -499,12 +495,24 @@ impl Worker {
             }
             Err(e) => return Err(e.into()),
         }
-        for attempt in 1..=2 {
+        // A manager that is restarting or a link that is down is waited
+        // for, as an upload waits; a corrupt copy is fetched once more.
+        let patience = Instant::now();
+        let mut corrupt = 0;
+        loop {
             let started = Instant::now();
-            let bytes = self
+            let Some(bytes) = self
                 .ask(&self.keys.blob(sha), Vec::new(), Duration::from_secs(120))
                 .await?
-                .ok_or_else(|| anyhow!("blob {sha}: the manager did not answer"))?;
+            else {
+                if self.stop.load(Ordering::Relaxed)
+                    || patience.elapsed().as_secs_f64() > self.opts.args.manager_timeout_s
+                {
+                    bail!("blob {sha}: the manager did not answer");
+                }
+                self.wait_for_manager().await?;
+                continue;
+            };
             let took = started.elapsed();
             match wire::decode::<BlobReply>(&bytes, MAX_BLOB_BYTES)? {
                 BlobReply::Missing(why) => bail!("parent blob {sha}: {why}"),
@@ -515,14 +523,17 @@ impl Worker {
                         self.cache.put(&b)?;
                         return Ok(b);
                     }
+                    corrupt += 1;
                     log(
                         &self.id,
-                        &format!("refusing blob {sha} from the manager: its bytes hash to {got} (try {attempt} of 2)"),
+                        &format!("refusing blob {sha} from the manager: its bytes hash to {got} (try {corrupt} of 2)"),
                     );
+                    if corrupt == 2 {
+                        bail!("blob {sha} arrived corrupt twice (sha256 mismatch)");
+                    }
                 }
             }
         }
-        bail!("blob {sha} arrived corrupt twice (sha256 mismatch)")
     }
 
     async fn unpacked(&self, sha: &str) -> Result<PathBuf> {
