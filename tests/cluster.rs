@@ -230,6 +230,11 @@ fn manager_host(run: &Run, hosts: &netns::Hosts) -> Proc {
 /// Worker `h<i>` on host `i`, dialling the manager's address on its link
 /// with the run's credentials (waited for: the manager makes them).
 fn worker_host(run: &Run, hosts: &netns::Hosts, i: usize) -> Proc {
+    worker_host_with(run, hosts, i, &[])
+}
+
+/// [`worker_host`] with `extra` worker arguments.
+fn worker_host_with(run: &Run, hosts: &netns::Hosts, i: usize, extra: &[&str]) -> Proc {
     let creds = run.worker_credentials();
     let id = format!("h{i}");
     let connect = format!("tls/{}:{}", hosts.manager_address(i), run.port);
@@ -251,7 +256,10 @@ fn worker_host(run: &Run, hosts: &netns::Hosts, i: usize) -> Proc {
             dir.to_str().unwrap(),
             "--progress-s",
             "0.5",
-        ],
+        ]
+        .into_iter()
+        .chain(extra.iter().copied())
+        .collect::<Vec<_>>(),
         &run.dir.path().join(format!("worker-{id}.log")),
     )
 }
@@ -332,11 +340,15 @@ fn an_evolution_completes_across_three_hosts_over_an_impaired_link() {
 fn a_cut_link_ends_the_lease_requeues_the_job_and_the_late_result_is_refused() {
     let _g = serial();
     let hosts = netns::Hosts::new("b", 2);
+    // Two specialists and their child. h1 does two jobs and leaves, so the
+    // child waits for h0 and the run cannot end before the cut-off worker
+    // is back: its late result is always heard (CI once saw a slow run end
+    // while h0 was still reconnecting, and h0 waited for a manager gone).
     let run = Run::new(
         "netcut",
         17612,
         300,
-        "max_species = 2\nmax_mutations = 0",
+        "max_species = 3\nmax_mutations = 0",
         "",
     );
     let mut manager = manager_host(&run, &hosts);
@@ -344,7 +356,8 @@ fn a_cut_link_ends_the_lease_requeues_the_job_and_the_late_result_is_refused() {
     let victim = run.wait_for_lease("h0");
     std::thread::sleep(Duration::from_secs(1));
     hosts.set_link(0, false);
-    let mut w1 = worker_host(&run, &hosts, 1);
+    let cut = Instant::now();
+    let mut w1 = worker_host_with(&run, &hosts, 1, &["--max-jobs", "2"]);
     // No progress gets through for longer than lease_s (5 s): the lease
     // ends and the job goes to the other host as attempt 2.
     run.wait_for("attempt 2 on h1", |s| {
@@ -352,23 +365,36 @@ fn a_cut_link_ends_the_lease_requeues_the_job_and_the_late_result_is_refused() {
             .iter()
             .any(|j| j["id"] == victim && j["attempt"] == 2 && j["worker"] == "h1")
     });
+    // A cut longer than zenoh's lease (10 s) on every machine alike: both
+    // ends drop the transport, and h0 must reconnect.
+    std::thread::sleep(Duration::from_secs(13).saturating_sub(cut.elapsed()));
     hosts.set_link(0, true);
+    assert!(w1.wait("h1").success(), "{}", read(&w1.log));
     assert!(
         manager.wait("the manager").success(),
-        "{}",
-        read(&manager.log)
+        "{}\n{}",
+        read(&manager.log),
+        read(&w0.log)
     );
-    assert!(w1.wait("h1").success(), "{}", read(&w1.log));
-    w0.wait("h0");
+    assert!(w0.wait("h0").success(), "{}", read(&w0.log));
     // What the cut-off worker went through, for the record.
     for l in read(&w0.log).lines().filter(|l| {
-        ["zenoh session", "answered after", "refused", "attempt"]
-            .iter()
-            .any(|w| l.contains(w))
+        [
+            "zenoh session",
+            "answered after",
+            "lost the manager",
+            "refused",
+            "attempt",
+        ]
+        .iter()
+        .any(|w| l.contains(w))
     }) {
         eprintln!("  {l}");
     }
-    run.assert_late_result_refused(&w0, victim, "h1");
+    run.assert_late_result_refused(&w0, victim, "h1", 3);
+    let s = run.status().unwrap();
+    let child = jobs(&s).iter().find(|j| j["kind"] == "child");
+    assert_eq!(child.map(|j| &j["worker"]), Some(&"h0".into()), "{s:#}");
 }
 
 /// What a stranger on the network tries against the manager at ADDR PORT:

@@ -773,7 +773,7 @@ fn a_worker_frozen_past_its_lease_has_its_late_result_refused() {
         read(&manager.log)
     );
     assert!(w1.wait("w1").success(), "{}", read(&w1.log));
-    run.assert_late_result_refused(&w0, victim, "w1");
+    run.assert_late_result_refused(&w0, victim, "w1", 2);
 }
 
 /// A size-limited tmpfs mounted for one test, unmounted when dropped.

@@ -373,20 +373,31 @@ impl Run {
 }
 
 impl Run {
-    /// After a two-species run in which `late`'s lease of job `victim`
-    /// ended: its late result was refused, made no species, and `winner`
-    /// did the job.
-    pub fn assert_late_result_refused(&self, late: &Proc, victim: i64, winner: &str) {
+    /// After a run of `species` species in which `late`'s lease of job
+    /// `victim` ended: its late result was refused, made no species, and
+    /// `winner` did the job.
+    pub fn assert_late_result_refused(
+        &self,
+        late: &Proc,
+        victim: i64,
+        winner: &str,
+        species: usize,
+    ) {
         let log = read(&late.log);
         assert!(
-            log.contains("refused") && (log.contains("stale") || log.contains("not leased")),
+            // Refused as stale, as not leased or, once the winner is done,
+            // as not counted: whichever the late result met.
+            log.contains("refused")
+                && ["stale", "not leased", "not counted"]
+                    .iter()
+                    .any(|why| log.contains(why)),
             "{log}"
         );
         let s = self.status().unwrap();
         assert_eq!(s["complete"], true, "{s:#}");
         assert_eq!(
-            species(&s).len(),
-            2,
+            self::species(&s).len(),
+            species,
             "the late result made no species: {s:#}"
         );
         let j = jobs(&s).iter().find(|j| j["id"] == victim).unwrap();
