@@ -414,6 +414,20 @@ impl RobotModel {
             .collect()
     }
 
+    /// Puts actuated joint `a`'s implicit PD motor on `data`, holding its
+    /// default angle: the same on the hinge or on a joint of its own.
+    fn set_stance_motor(&self, data: &mut GenericJoint, a: usize) {
+        let spec = &self.joints[a];
+        data.set_motor_model(JointAxis::AngX, MotorModel::ForceBased)
+            .set_motor_max_force(JointAxis::AngX, spec.effort)
+            .set_motor_position(
+                JointAxis::AngX,
+                spec.default_pos,
+                self.config.kp,
+                self.config.kd,
+            );
+    }
+
     /// Inserts one copy of the robot into `world` with the root at `base`,
     /// with the collision groups of `slot` ([`slot_groups`]); with
     /// `motors_apart` (impulse joints, implicit law: the config's
@@ -440,7 +454,6 @@ impl RobotModel {
                 }
             }
         }
-        let spec = |i: usize| &self.joints[i];
         // Configure every actuated joint's motor before insertion; under
         // the explicit law a joint has none (a motor row would keep it out
         // of the solver's SIMD lanes), and with its motor apart the motor
@@ -449,15 +462,7 @@ impl RobotModel {
         let apart = motors_apart && implicit && model == JointModel::Impulse;
         let motors = implicit && !apart;
         for (a, &k) in self.joint_index.iter().enumerate().filter(|_| motors) {
-            let data = &mut robot.joints[k].joint;
-            data.set_motor_model(JointAxis::AngX, MotorModel::ForceBased);
-            data.set_motor_max_force(JointAxis::AngX, spec(a).effort);
-            data.set_motor_position(
-                JointAxis::AngX,
-                spec(a).default_pos,
-                self.config.kp,
-                self.config.kd,
-            );
+            self.set_stance_motor(&mut robot.joints[k].joint, a);
         }
         // Frames are read before insertion consumes the template.
         let frames: Vec<(Pose, Pose)> = self
@@ -527,15 +532,8 @@ impl RobotModel {
                     let mut m = GenericJoint::new(JointAxesMask::empty());
                     m.set_local_frame1(frame1)
                         .set_local_frame2(frame2)
-                        .set_contacts_enabled(false)
-                        .set_motor_model(JointAxis::AngX, MotorModel::ForceBased)
-                        .set_motor_max_force(JointAxis::AngX, spec(a).effort)
-                        .set_motor_position(
-                            JointAxis::AngX,
-                            spec(a).default_pos,
-                            self.config.kp,
-                            self.config.kd,
-                        );
+                        .set_contacts_enabled(false);
+                    self.set_stance_motor(&mut m, a);
                     world.impulse_joints.insert(ends[k].0, ends[k].1, m, false)
                 }),
             })
